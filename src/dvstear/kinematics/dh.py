@@ -1,0 +1,191 @@
+"""Denavit-Hartenberg links and serial chains, with the numbers exactly as the dVRK files write them.
+
+As in cisst's ``robModifiedDH`` (which the dVRK console uses): for a revolute joint
+``theta = theta_file + offset + q``; for a prismatic joint ``d = D_file + offset + q``. The modified
+(Craig) convention is ``RotX(alpha) @ TransX(a) @ RotZ(theta) @ TransZ(d)``; the standard one is
+``RotZ(theta) @ TransZ(d) @ TransX(a) @ RotX(alpha)``. Lengths metres, angles radians.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from dvstear.errors import ConfigError, KinematicsError
+
+Array = NDArray[np.float64]
+JointType = Literal["revolute", "prismatic"]
+Convention = Literal["modified", "standard"]
+
+__all__ = ["DHChain", "DHLink", "link_from_config"]
+
+
+@dataclass(frozen=True)
+class DHLink:
+    """One DH link and its joint.
+
+    Attributes are as in the dVRK files: ``alpha``, ``a``, ``theta``, ``d`` (rad, m), the joint
+    ``offset`` (rad or m), the joint limits ``qmin``/``qmax`` (infinite when the file has none),
+    ``mode`` (``"active"`` or ``"passive"``).
+    """
+
+    name: str
+    alpha: float
+    a: float
+    theta: float
+    d: float
+    joint_type: JointType
+    offset: float = 0.0
+    qmin: float = -np.inf
+    qmax: float = np.inf
+    mode: str = "active"
+    convention: Convention = "modified"
+
+    def transform(self, q: ArrayLike) -> Array:
+        """``prev_T_this`` for joint value(s) ``q`` (scalar, or array of shape (N,) -> (N, 4, 4))."""
+        qa = np.asarray(q, dtype=np.float64)
+        if self.joint_type == "revolute":
+            theta = self.theta + self.offset + qa
+            d = np.full_like(qa, self.d)
+        else:
+            theta = np.full_like(qa, self.theta)
+            d = self.d + self.offset + qa
+        ct, st = np.cos(theta), np.sin(theta)
+        ca, sa = np.cos(self.alpha), np.sin(self.alpha)
+        out = np.zeros((*qa.shape, 4, 4))
+        if self.convention == "modified":
+            out[..., 0, 0], out[..., 0, 1], out[..., 0, 3] = ct, -st, self.a
+            out[..., 1, 0], out[..., 1, 1], out[..., 1, 2], out[..., 1, 3] = st * ca, ct * ca, -sa, -sa * d
+            out[..., 2, 0], out[..., 2, 1], out[..., 2, 2], out[..., 2, 3] = st * sa, ct * sa, ca, ca * d
+        else:
+            out[..., 0, 0], out[..., 0, 1], out[..., 0, 2], out[..., 0, 3] = ct, -st * ca, st * sa, self.a * ct
+            out[..., 1, 0], out[..., 1, 1], out[..., 1, 2], out[..., 1, 3] = st, ct * ca, -ct * sa, self.a * st
+            out[..., 2, 1], out[..., 2, 2], out[..., 2, 3] = sa, ca, d
+        out[..., 3, 3] = 1.0
+        return out
+
+
+def _number(obj: Mapping[str, Any], key: str, source: str, default: float | None = None) -> float:
+    if key not in obj:
+        if default is not None:
+            return default
+        raise ConfigError(f"{source}: missing \"{key}\"")
+    value = obj[key]
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{source}: \"{key}\" must be a number, got {value!r}")
+    if not np.isfinite(value):
+        raise ConfigError(f"{source}: \"{key}\" is not finite")
+    return float(value)
+
+
+def link_from_config(
+    obj: Any, source: str, default_name: str, convention: str | None = None
+) -> DHLink:
+    """Parse one link/joint object of a dVRK kinematic, tool or SUJ file."""
+    if not isinstance(obj, Mapping):
+        raise ConfigError(f"{source}: a DH link must be an object, got {type(obj).__name__}")
+    conv = str(obj.get("convention", convention or "modified")).lower()
+    if conv not in ("modified", "standard"):
+        raise ConfigError(f"{source}: unsupported DH convention \"{conv}\" (modified or standard)")
+    jtype = str(obj.get("type", "")).lower()
+    if jtype not in ("revolute", "prismatic"):
+        raise ConfigError(f"{source}: joint \"type\" must be \"revolute\" or \"prismatic\", got {obj.get('type')!r}")
+    qmin = _number(obj, "qmin", source, -np.inf)
+    qmax = _number(obj, "qmax", source, np.inf)
+    if qmin > qmax:
+        raise ConfigError(f"{source}: qmin {qmin} is larger than qmax {qmax}")
+    return DHLink(
+        name=str(obj.get("name", default_name)),
+        alpha=_number(obj, "alpha", source),
+        a=_number(obj, "A", source),
+        theta=_number(obj, "theta", source, 0.0),
+        d=_number(obj, "D", source),
+        joint_type=jtype,  # type: ignore[arg-type]
+        offset=_number(obj, "offset", source, 0.0),
+        qmin=qmin,
+        qmax=qmax,
+        mode=str(obj.get("mode", "active")),
+        convention=conv,  # type: ignore[arg-type]
+    )
+
+
+class DHChain:
+    """A serial chain of DH links: ``base_T_tip = T_1(q_1) @ ... @ T_n(q_n)``."""
+
+    def __init__(self, links: Sequence[DHLink]) -> None:
+        self.links: tuple[DHLink, ...] = tuple(links)
+        self.lower = np.array([lk.qmin for lk in self.links])
+        self.upper = np.array([lk.qmax for lk in self.links])
+
+    def __len__(self) -> int:
+        return len(self.links)
+
+    @property
+    def joint_names(self) -> list[str]:
+        return [lk.name for lk in self.links]
+
+    def check_joints(self, q: ArrayLike, n: int | None = None) -> Array:
+        """Validate a joint vector (or a stack (N, n)) and return it as float64."""
+        n = len(self.links) if n is None else n
+        qa = np.asarray(q, dtype=np.float64)
+        if qa.shape[-1:] != (n,):
+            raise KinematicsError(f"expected {n} joint values ({', '.join(self.joint_names[:n])}), got shape {qa.shape}")
+        if not np.isfinite(qa).all():
+            raise KinematicsError("joint values contain NaN or infinite values")
+        return qa
+
+    def limit_violations(self, q: ArrayLike, tol: float = 1e-9) -> list[str]:
+        """Readable descriptions of the joints of ``q`` (one vector) that are outside their limits."""
+        qa = self.check_joints(q)
+        out = []
+        for lk, value in zip(self.links, qa, strict=True):
+            if value < lk.qmin - tol or value > lk.qmax + tol:
+                unit = "m" if lk.joint_type == "prismatic" else "rad"
+                out.append(f"{lk.name} = {value:.6g} {unit} outside [{lk.qmin:.6g}, {lk.qmax:.6g}]")
+        return out
+
+    def within_limits(self, q: ArrayLike, tol: float = 1e-9) -> bool:
+        qa = self.check_joints(q)
+        return bool(np.all(qa >= self.lower - tol) and np.all(qa <= self.upper + tol))
+
+    def frames(self, q: ArrayLike) -> Array:
+        """``base_T_i`` for every link i: shape (n, 4, 4) for one q, (N, n, 4, 4) for a stack."""
+        qa = self.check_joints(q)
+        out = np.empty((*qa.shape[:-1], len(self.links), 4, 4))
+        acc = np.broadcast_to(np.eye(4), (*qa.shape[:-1], 4, 4))
+        for i, lk in enumerate(self.links):
+            acc = acc @ lk.transform(qa[..., i])
+            out[..., i, :, :] = acc
+        return out
+
+    def fk(self, q: ArrayLike) -> Array:
+        """``base_T_tip``: (4, 4) for one joint vector, (N, 4, 4) for a stack of shape (N, n)."""
+        qa = self.check_joints(q)
+        acc = np.broadcast_to(np.eye(4), (*qa.shape[:-1], 4, 4))
+        for i, lk in enumerate(self.links):
+            acc = acc @ lk.transform(qa[..., i])
+        return np.array(acc)
+
+    def jacobian(self, q: ArrayLike, tip_T_point: Array | None = None) -> tuple[Array, Array]:
+        """Geometric Jacobian (6, n) in the base frame, rows (v, omega), and ``base_T_point``."""
+        frames = self.frames(q)
+        base_T_point = frames[-1] if tip_T_point is None else frames[-1] @ tip_T_point
+        p_end = base_T_point[:3, 3]
+        jac = np.zeros((6, len(self.links)))
+        for i, lk in enumerate(self.links):
+            # Modified DH: joint i moves about/along z of frame i. Standard DH: z of frame i-1.
+            if lk.convention == "modified":
+                ref = frames[i]
+            else:
+                ref = frames[i - 1] if i > 0 else np.eye(4)
+            z, origin = ref[:3, 2], ref[:3, 3]
+            if lk.joint_type == "revolute":
+                jac[:3, i] = np.cross(z, p_end - origin)
+                jac[3:, i] = z
+            else:
+                jac[:3, i] = z
+        return jac, base_T_point

@@ -1,0 +1,214 @@
+"""Closed-form inverse kinematics of the dVRK PSM (6 joints) with joint limits.
+
+Geometry (modified DH, dVRK PSM + wristed instrument): the shaft passes through the RCM (the
+origin); the wrist-pitch axis ``z5`` is perpendicular to the shaft and crosses it at
+``p4 = L * z3``; the wrist-yaw axis ``z6`` sits ``a6`` (9.1 mm for the Large Needle Driver) along
+``x5``. Hence ``z5`` is perpendicular to both ``z6`` and the tool position ``p6``:
+``z5 = +-(z6 x p6)/|z6 x p6|``, then ``x5`` follows, ``p4 = p6 - a6 x5`` gives the shaft and the
+insertion, and the remaining angles are read off one joint at a time. Each sign choice (pitch axis,
+shaft direction, yaw/pitch branch) is a candidate; candidates outside the joint limits are dropped
+and the one nearest ``q_ref`` is returned.
+
+The dVRK files write pi/2 as 1.5708, so the closed form is exact only to ~4e-6 rad for the numbers
+in the files; two or three Newton steps on the exact chain polish the result to ~1e-12, so that
+``FK(IK(pose)) == pose`` holds to 1e-9 for the model exactly as configured.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+from dvstear.errors import KinematicsError, UnreachablePoseError
+from dvstear.geometry.transforms import check_transform
+
+if TYPE_CHECKING:
+    from dvstear.kinematics.arms import PSMKinematics
+
+Array = NDArray[np.float64]
+
+__all__ = ["IK_TOL_M", "IK_TOL_RAD", "psm_ik", "psm_ik_all"]
+
+#: Residual below which an IK solution is accepted (metres, radians).
+IK_TOL_M = 1e-10
+IK_TOL_RAD = 1e-10
+
+_EXPECTED_ALPHA = (np.pi / 2, -np.pi / 2, np.pi / 2, 0.0, -np.pi / 2, -np.pi / 2)
+_EXPECTED_TYPE = ("revolute", "revolute", "prismatic", "revolute", "revolute", "revolute")
+
+
+def _check_structure(psm: PSMKinematics) -> None:
+    links = psm.chain.links
+    ok = len(links) == 6 and all(lk.convention == "modified" for lk in links)
+    if ok:
+        ok = all(
+            lk.joint_type == t and abs(lk.alpha - a) < 1e-3
+            for lk, t, a in zip(links, _EXPECTED_TYPE, _EXPECTED_ALPHA, strict=True)
+        )
+        ok = ok and all(abs(links[i].a) < 1e-12 for i in range(5))
+        ok = ok and all(abs(links[i].d) < 1e-12 for i in (0, 1, 4, 5))
+    if not ok:
+        raise KinematicsError(
+            f"{psm.source}: closed-form IK supports the dVRK PSM with a 3-joint wrist "
+            f"(yaw, pitch, insertion, roll, wrist pitch, wrist yaw); this chain differs"
+        )
+
+
+def _wrap_near(value: float, ref: float, lo: float, hi: float) -> float:
+    """``value + 2 k pi`` closest to ``ref``, preferring values inside [lo, hi]."""
+    base = value + 2.0 * np.pi * np.round((ref - value) / (2.0 * np.pi))
+    options = [base + k * 2.0 * np.pi for k in (-2, -1, 0, 1, 2)]
+    inside = [v for v in options if lo - 1e-9 <= v <= hi + 1e-9]
+    pool = inside or options
+    return min(pool, key=lambda v: abs(v - ref))
+
+
+def _polish(psm: PSMKinematics, q: Array, target: Array, iterations: int = 8) -> tuple[Array, float, float]:
+    """Newton steps on the exact chain; returns q and the final (position, angle) residual."""
+    tool = psm.tooltip_offset
+    q = q.copy()
+    for _ in range(iterations):
+        jac, cur = psm.chain.jacobian(q, tool)
+        e_p = target[:3, 3] - cur[:3, 3]
+        e_w = Rotation.from_matrix(target[:3, :3] @ cur[:3, :3].T).as_rotvec()
+        if np.linalg.norm(e_p) < 1e-14 and np.linalg.norm(e_w) < 1e-14:
+            break
+        dq = np.linalg.lstsq(jac, np.concatenate([e_p, e_w]), rcond=None)[0]
+        q = q + dq
+    cur = psm.fk(q)
+    res_p = float(np.linalg.norm(target[:3, 3] - cur[:3, 3]))
+    res_w = float(Rotation.from_matrix(target[:3, :3] @ cur[:3, :3].T).magnitude())
+    return q, res_p, res_w
+
+
+def _candidates(psm: PSMKinematics, target: Array, q_ref: Array) -> list[Array]:
+    links = psm.chain.links
+    lo, hi = psm.chain.lower, psm.chain.upper
+    r6 = target[:3, :3] @ psm.tooltip_offset[:3, :3].T  # rotation of the last DH frame
+    p6 = target[:3, 3]
+    z6, x6 = r6[:, 2], r6[:, 0]
+    a6 = links[5].a
+    # Shaft length from the RCM to the pitch axis: L = q3 + offset3 + D3 + D4.
+    l_offset = links[2].offset + links[2].d + links[3].d
+    sin_a5, sin_a6 = np.sin(links[4].alpha), np.sin(links[5].alpha)
+
+    normal = np.cross(z6, p6)
+    n_norm = float(np.linalg.norm(normal))
+    out: list[Array] = []
+    for s5 in (1.0, -1.0):
+        if n_norm > 1e-12:
+            z5 = s5 * normal / n_norm
+        else:
+            # z6 points at the RCM: any z5 perpendicular to z6 works; take the reference one.
+            ref_frames = psm.chain.frames(q_ref)
+            z5 = ref_frames[4][:3, 2] - (ref_frames[4][:3, 2] @ z6) * z6
+            z5 = s5 * z5 / max(np.linalg.norm(z5), 1e-300)
+        y5 = z6 / (-sin_a6)  # z6 = R5 RotX(alpha6) e_z = -sin(alpha6) y5
+        x5 = np.cross(y5, z5)
+        x5 /= np.linalg.norm(x5)
+        p4 = p6 - a6 * x5
+        length = float(np.linalg.norm(p4))
+        for s_l in (1.0, -1.0):
+            if length > 1e-12:
+                z3 = s_l * p4 / length
+            else:
+                z3 = psm.chain.frames(q_ref)[2][:3, 2]
+                z3 = z3 - (z3 @ z5) * z5
+                z3 = s_l * z3 / max(np.linalg.norm(z3), 1e-300)
+            q3 = s_l * length - l_offset
+            # z3 = [c1 s2, -c2, s1 s2] with theta_i = q_i + offset_i (alpha = +-pi/2 structure).
+            c2 = -z3[1]
+            for s2 in (1.0, -1.0):
+                sn2 = s2 * np.sqrt(max(0.0, 1.0 - c2 * c2))
+                theta2 = np.arctan2(sn2, c2)
+                if abs(sn2) > 1e-12:
+                    theta1 = np.arctan2(z3[2] / sn2, z3[0] / sn2)
+                else:
+                    theta1 = q_ref[0] + links[0].offset
+                q = np.zeros(6)
+                q[0] = _wrap_near(theta1 - links[0].offset - links[0].theta, q_ref[0], lo[0], hi[0])
+                q[1] = _wrap_near(theta2 - links[1].offset - links[1].theta, q_ref[1], lo[1], hi[1])
+                q[2] = q3
+                r3 = psm.chain.frames(q)[2][:3, :3]
+                v = r3.T @ z5 / (-sin_a5)  # z5 = R3 RotZ(theta4) [0, -sin(a5), cos(a5)]
+                theta4 = np.arctan2(-v[0], v[1])
+                q[3] = _wrap_near(theta4 - links[3].offset - links[3].theta, q_ref[3], lo[3], hi[3])
+                r4 = psm.chain.frames(q)[3][:3, :3]
+                w = r4.T @ x5  # = [c5, cos(a5) s5, sin(a5) s5]
+                theta5 = np.arctan2(w[2] / sin_a5, w[0])
+                q[4] = _wrap_near(theta5 - links[4].offset - links[4].theta, q_ref[4], lo[4], hi[4])
+                r5 = psm.chain.frames(q)[4][:3, :3]
+                m = r5.T @ x6  # = [c6, cos(a6) s6, sin(a6) s6]
+                theta6 = np.arctan2(m[2] / sin_a6, m[0])
+                q[5] = _wrap_near(theta6 - links[5].offset - links[5].theta, q_ref[5], lo[5], hi[5])
+                out.append(q)
+    return out
+
+
+def psm_ik_all(psm: PSMKinematics, rcm_T_psm: ArrayLike, q_ref: ArrayLike | None = None) -> list[Array]:
+    """All distinct joint vectors inside the limits that reach ``rcm_T_psm``, nearest ``q_ref`` first."""
+    _check_structure(psm)
+    target = check_transform(rcm_T_psm, name="rcm_T_psm")
+    if target.ndim != 2:
+        raise KinematicsError("psm_ik takes a single 4x4 pose")
+    ref = _default_ref(psm) if q_ref is None else psm.chain.check_joints(q_ref)
+    scale = _joint_scale(psm)
+    good: list[Array] = []
+    for q0 in _candidates(psm, target, ref):
+        q, res_p, res_w = _polish(psm, q0, target)
+        if res_p > IK_TOL_M or res_w > IK_TOL_RAD or not psm.chain.within_limits(q):
+            continue
+        if all(np.max(np.abs(q - g)) > 1e-7 for g in good):
+            good.append(q)
+    good.sort(key=lambda q: float(np.sum(((q - ref) / scale) ** 2)))
+    return good
+
+
+def psm_ik(psm: PSMKinematics, rcm_T_psm: ArrayLike, q_ref: ArrayLike | None = None) -> Array:
+    """Joint vector (6,) reaching ``rcm_T_psm`` (the tool pose in the RCM frame, metres).
+
+    Parameters
+    ----------
+    psm : PSMKinematics
+        The arm and instrument.
+    rcm_T_psm : array_like, shape (4, 4)
+        Target pose of the tool frame (``local/measured_cp``).
+    q_ref : array_like, shape (6,), optional
+        The solution nearest this joint vector is returned (the robot's current joints, usually).
+        Default: zero angles at mid insertion.
+
+    Raises
+    ------
+    UnreachablePoseError
+        When no solution is inside the joint limits; the message says which joint limits stop it.
+    """
+    solutions = psm_ik_all(psm, rcm_T_psm, q_ref)
+    if solutions:
+        return solutions[0]
+    # Explain: solve without limits and report the violations of the nearest raw solution.
+    target = check_transform(rcm_T_psm, name="rcm_T_psm")
+    ref = _default_ref(psm) if q_ref is None else psm.chain.check_joints(q_ref)
+    reasons = []
+    for q0 in _candidates(psm, target, ref):
+        q, res_p, res_w = _polish(psm, q0, target)
+        if res_p <= 1e-6 and res_w <= 1e-6:
+            reasons.append(psm.chain.limit_violations(q))
+    if reasons:
+        best = min(reasons, key=len)
+        detail = "; ".join(best)
+        raise UnreachablePoseError(f"pose out of reach of {psm.name} ({psm.tool.key}): {detail}")
+    raise UnreachablePoseError(f"pose out of reach of {psm.name} ({psm.tool.key}): no kinematic solution")
+
+
+def _default_ref(psm: PSMKinematics) -> Array:
+    ref = np.zeros(6)
+    ref[2] = 0.5 * (psm.chain.lower[2] + psm.chain.upper[2])
+    return ref
+
+
+def _joint_scale(psm: PSMKinematics) -> Array:
+    span = psm.chain.upper - psm.chain.lower
+    return np.where(np.isfinite(span) & (span > 0), span, 1.0)
