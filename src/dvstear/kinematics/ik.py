@@ -159,10 +159,11 @@ def psm_ik_all(psm: PSMKinematics, rcm_T_psm: ArrayLike, q_ref: ArrayLike | None
     good: list[Array] = []
     for q0 in _candidates(psm, target, ref):
         q, res_p, res_w = _polish(psm, q0, target)
-        if res_p > IK_TOL_M or res_w > IK_TOL_RAD or not psm.chain.within_limits(q):
+        if res_p > IK_TOL_M or res_w > IK_TOL_RAD:
             continue
-        if all(np.max(np.abs(q - g)) > 1e-7 for g in good):
-            good.append(q)
+        for alias in _turn_aliases(psm, q):
+            if psm.chain.within_limits(alias) and all(np.max(np.abs(alias - g)) > 1e-7 for g in good):
+                good.append(alias)
     good.sort(key=lambda q: float(np.sum(((q - ref) / scale) ** 2)))
     return good
 
@@ -201,6 +202,23 @@ def psm_ik(psm: PSMKinematics, rcm_T_psm: ArrayLike, q_ref: ArrayLike | None = N
         detail = "; ".join(best)
         raise UnreachablePoseError(f"pose out of reach of {psm.name} ({psm.tool.key}): {detail}")
     raise UnreachablePoseError(f"pose out of reach of {psm.name} ({psm.tool.key}): no kinematic solution")
+
+
+def _turn_aliases(psm: PSMKinematics, q: Array) -> list[Array]:
+    """``q`` and its copies with revolute joints shifted by whole turns (the roll spans +-260 deg)."""
+    out = [q]
+    for i, lk in enumerate(psm.chain.links):
+        if lk.joint_type != "revolute" or not np.isfinite(lk.qmax - lk.qmin):
+            continue
+        extra = []
+        for base in out:
+            for k in (-2, -1, 1, 2):
+                shifted = base.copy()
+                shifted[i] += 2.0 * np.pi * k
+                if lk.qmin - 1e-9 <= shifted[i] <= lk.qmax + 1e-9:
+                    extra.append(shifted)
+        out.extend(extra)
+    return out
 
 
 def _default_ref(psm: PSMKinematics) -> Array:

@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# One-step setup of a dvstear checkout on Debian 12: apt packages, then the virtual environment
+# .venv/ with dvstear installed editable plus its test and dev extras.
+# Idempotent: it only installs what is missing, and returns in about a second when all is set up.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PYTHON=${PYTHON:-/usr/bin/python3}
+VENV=${VENV:-.venv}
+STAMP="$VENV/.dvstear-installed"
+EXTRAS=${EXTRAS:-test,dev}
+
+log() { printf '[setup] %s\n' "$*"; }
+
+# --- apt packages -----------------------------------------------------------------------------
+mapfile -t wanted < <(grep -v '^\s*#' scripts/apt-packages.txt | awk 'NF {print $1}')
+missing=()
+for pkg in "${wanted[@]}"; do
+    status=$(dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null || true)
+    [[ "$status" == "install ok installed" ]] || missing+=("$pkg")
+done
+if ((${#missing[@]})); then
+    if [[ $(id -u) -ne 0 ]]; then
+        log "missing Debian packages: ${missing[*]}"
+        log "run as root, or: sudo apt-get install -y ${missing[*]}"
+        exit 1
+    fi
+    log "installing Debian packages: ${missing[*]}"
+    export DEBIAN_FRONTEND=noninteractive
+    apt-get update -qq
+    apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+fi
+
+[[ -x "$PYTHON" ]] || PYTHON=$(command -v python3)
+
+# --- virtual environment --------------------------------------------------------------------
+if [[ ! -x "$VENV/bin/python" ]]; then
+    log "creating virtual environment $VENV with $PYTHON"
+    "$PYTHON" -m venv "$VENV"
+    rm -f "$STAMP"
+fi
+# Reinstall when the project's dependencies changed since the last install.
+if [[ ! -f "$STAMP" || pyproject.toml -nt "$STAMP" || scripts/setup.sh -nt "$STAMP" ]]; then
+    log "installing dvstear (editable) with extras [$EXTRAS]"
+    "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
+    "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -e ".[$EXTRAS]"
+    touch "$STAMP"
+fi

@@ -1,0 +1,1 @@
+"""Command-line interface. Each ``cli/<command>.py`` builds its parser and does I/O glue only."""

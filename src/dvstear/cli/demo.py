@@ -1,0 +1,84 @@
+"""``dvstear demo``: the main job on the simulated twin.
+
+Until the end-to-end AR demo exists, this is a walk-through of the kinematics foundation: the
+packaged Si patient cart, the console's chains, PSM inverse kinematics and the ghost-tool geometry.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from dvstear.geometry import FrameGraph, invert, transform_error
+from dvstear.kinematics import PatientCart, instrument_geometry
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser("demo", help="run the demonstration on the simulated dVRK twin")
+    parser.add_argument("--samples", type=int, default=1000, help="random joint vectors for the IK check")
+    parser.add_argument("--seed", type=int, default=0, help="random seed")
+    parser.set_defaults(func=run)
+
+
+def _mm(x: float) -> str:
+    return f"{x * 1e3:.3f} mm"
+
+
+def run(args: argparse.Namespace) -> int:
+    print("dvstear kinematics walk-through (Si patient cart, packaged dVRK configuration files)\n")
+    cart = PatientCart.si_default()
+    psm = cart.psm("PSM1")
+    print(f"1. PSM: {psm.source}\n   instrument {psm.tool.key} ({psm.tool.description}) from {psm.tool.source}")
+    q = np.zeros(6)
+    home = psm.fk(q)
+    q[2] = 0.10
+    inserted = psm.fk(q)
+    print(f"   tool frame at q=0:          ({', '.join(_mm(v) for v in home[:3, 3])})  [expected (0, 0, 6.5 mm)]")
+    print(f"   tool frame at insertion 0.1: ({', '.join(_mm(v) for v in inserted[:3, 3])})  [expected (0, 0, -93.5 mm)]")
+
+    print("\n2. Setup joints at the file's simulated positions, composed as the console does:")
+    q_ecm = np.array([0.0, 0.0, 0.12, 0.0])
+    cart_T_ecm = cart.cart_T_ecm(q_ecm)
+    print(f"   /ECM/measured_cp  (cart_T_ecm) origin: ({', '.join(_mm(v) for v in cart_T_ecm[:3, 3])})")
+    q_psm = np.array([0.1, -0.1, 0.14, 0.3, 0.2, -0.1])
+    graph = FrameGraph()
+    graph.add("cart", "ecm", cart_T_ecm)
+    for name in ("PSM1", "PSM3"):
+        ecm_T_psm = cart.ecm_T_psm(name, q_psm, q_ecm)
+        graph.add("ecm", name, ecm_T_psm)
+        graph.add("cart", f"{name}_rcm", cart.cart_T_psmrcm(name))
+        graph.add(f"{name}_rcm", name, cart.psm(name).fk(q_psm))
+        dist = np.linalg.norm(ecm_T_psm[:3, 3])
+        print(f"   /{name}/measured_cp (ecm_T_psm) origin: ({', '.join(_mm(v) for v in ecm_T_psm[:3, 3])}),"
+              f" {_mm(dist)} from the endoscope tip")
+    problems = graph.check_consistency(tol_m=1e-9, tol_rad=1e-9)
+    print(f"   frame graph over {len(graph.frames)} frames: {'consistent' if not problems else problems}")
+    d, a = transform_error(graph.get("PSM1", "PSM3"), invert(graph.get("PSM3", "PSM1")))
+    print(f"   PSM1_T_PSM3 both ways agree to {d:.1e} m, {a:.1e} rad")
+
+    print(f"\n3. PSM inverse kinematics over {args.samples} seeded random joint vectors inside the limits:")
+    rng = np.random.default_rng(args.seed)
+    worst_q = worst_p = worst_r = 0.0
+    for _ in range(args.samples):
+        qr = rng.uniform(psm.chain.lower, psm.chain.upper)
+        target = psm.fk(qr)
+        qs = psm.ik(target, q_ref=qr + rng.normal(0.0, 0.02, 6))
+        dp, dr = transform_error(psm.fk(qs), target)
+        worst_q = max(worst_q, float(np.max(np.abs(qs - qr))))
+        worst_p, worst_r = max(worst_p, float(dp)), max(worst_r, float(dr))
+    print(f"   max |IK(FK(q)) - q| = {worst_q:.1e};  max FK(IK(pose)) error = {worst_p:.1e} m, {worst_r:.1e} rad")
+
+    print("\n4. Ghost-tool geometry (Large Needle Driver), parts placed backwards from the tool pose:")
+    geo = instrument_geometry(psm)
+    print(f"   pitch-to-yaw {_mm(geo.pitch_to_yaw_m)}, jaw length {_mm(geo.dimensions.jaw_length_m)},"
+          f" shaft diameter {_mm(geo.dimensions.shaft_diameter_m)}")
+    parts = geo.part_poses(inserted, q_wrist_pitch=0.0, q_wrist_yaw=0.0, jaw=0.6)
+    frames = psm.chain.frames(q)
+    d_shaft, _ = transform_error(parts["shaft"], frames[3])
+    d_body, _ = transform_error(parts["body"], frames[4])
+    print(f"   shaft and body frames match the arm's own DH frames to {max(d_shaft, d_body):.1e} m")
+    tip = parts["jaw_left"] @ np.array([*geo.jaw_tip_w, 1.0])
+    print(f"   left jaw tip (jaw 0.6 rad) in the RCM frame: ({', '.join(_mm(v) for v in tip[:3])})")
+    print("\nDone. Next: `dvstear kinematics fk --arm psm-si --joints 0,0,0.1,0,0,0`.")
+    return 0
