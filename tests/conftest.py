@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 #: ../shared/data relative to the repository root (override with DVSTEAR_SHARED_DATA).
-SHARED_DATA = Path(os.environ.get("DVSTEAR_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
+SHARED_DATA = Path(
+    os.environ.get("DVSTEAR_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data")
+)
 
 
 def shared_data(*parts: str) -> Path:

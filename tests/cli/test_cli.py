@@ -38,7 +38,12 @@ def test_fk_with_negative_joints_and_real_file(capsys):
 
 
 @pytest.mark.parametrize(
-    "header", ["q1,q2,q3,q4,q5,q6", "yaw,pitch,insertion,roll,wrist_pitch,wrist_yaw", "outer_yaw,outer_pitch,outer_insertion,outer_roll,wrist_pitch,wrist_yaw"]
+    "header",
+    [
+        "q1,q2,q3,q4,q5,q6",
+        "yaw,pitch,insertion,roll,wrist_pitch,wrist_yaw",
+        "outer_yaw,outer_pitch,outer_insertion,outer_roll,wrist_pitch,wrist_yaw",
+    ],
 )
 def test_fk_joints_file(tmp_path, capsys, header):
     rows = np.array([[0, 0, 0.1, 0, 0, 0], [0.1, -0.2, 0.15, 0.3, 0.2, -0.1], [-0.5, 0.4, 0.05, 1.0, -0.8, 0.6]])
@@ -56,7 +61,10 @@ def test_fk_ecm_suj_and_text(capsys):
     assert main(["kinematics", "fk", "--arm", "ecm-si", "--joints", "0,0,0.1,0"]) == 0
     out = capsys.readouterr().out
     assert "translation" in out and "quaternion" in out
-    assert main(["kinematics", "fk", "--arm", "suj-si", "--suj-arm", "PSM3", "--joints", "0.2,1.6,0.05,1.4,0.4", "--json"]) == 0
+    assert (
+        main(["kinematics", "fk", "--arm", "suj-si", "--suj-arm", "PSM3", "--joints", "0.2,1.6,0.05,1.4,0.4", "--json"])
+        == 0
+    )
     (obj,) = _json_lines(capsys)
     assert np.isfinite(obj["matrix"]).all()
 

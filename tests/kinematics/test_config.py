@@ -84,7 +84,7 @@ def test_aliases_and_names():
     for alias in ARM_ALIASES:
         assert find_arm_file(alias).is_file()
     assert "PSM_Si_KIN_SIMULATED_LARGE_NEEDLE_DRIVER_420006" in packaged_arm_names()
-    with pytest.raises(ConfigError, match="unknown arm \"nope\""):
+    with pytest.raises(ConfigError, match='unknown arm "nope"'):
         find_arm_file("nope")
     with pytest.raises(ConfigError, match="file not found"):
         find_arm_file("/no/such/arm.json")
@@ -112,13 +112,14 @@ def test_missing_kinematic_file(tmp_path):
 
 
 def test_bad_link_fields(tmp_path):
-    kin = '{"DH": {"convention": "modified", "joints": [{"name": "yaw", "alpha": "x", "A": 0, "D": 0, "type": "revolute"}]}}'
+    joint = '{"name": "yaw", "alpha": "x", "A": 0, "D": 0, "type": "revolute"}'
+    kin = '{"DH": {"convention": "modified", "joints": [' + joint + "]}}"
     path = _share(tmp_path, '{"kinematic": "kinematic/K.json", "tool": "LARGE_NEEDLE_DRIVER:420006"}', kin)
     with pytest.raises(ConfigError, match=r"K\.json, DH joint 1: \"alpha\" must be a number"):
         load_psm(path)
     kin = '{"DH": {"joints": [{"alpha": 0, "A": 0, "D": 0, "type": "spherical"}]}}'
     (tmp_path / "kinematic" / "K.json").write_text(kin)
-    with pytest.raises(ConfigError, match="must be \"revolute\" or \"prismatic\""):
+    with pytest.raises(ConfigError, match='must be "revolute" or "prismatic"'):
         load_psm(path)
 
 
@@ -142,7 +143,7 @@ def test_unknown_tool_and_missing_tool(tmp_path):
 def test_ecm_endoscope_validation(tmp_path):
     kin = (find_arm_file("ecm-si").parent.parent / "kinematic" / "ECM_Si.json").read_text()
     path = _share(tmp_path, '{"kinematic": "kinematic/K.json", "endoscope": "PERISCOPE"}', kin)
-    with pytest.raises(ConfigError, match="endoscope type \"PERISCOPE\" is not supported"):
+    with pytest.raises(ConfigError, match='endoscope type "PERISCOPE" is not supported'):
         load_ecm(path)
     assert load_ecm(path, endoscope="Si_HD_UP").endoscope == "Si_HD_UP"
 
@@ -154,5 +155,5 @@ def test_suj_validation(tmp_path):
     with pytest.raises(ConfigError, match="non-empty"):
         load_suj(path)
     path.write_text('{"nothing": 1}')
-    with pytest.raises(ConfigError, match="missing \"arms\""):
+    with pytest.raises(ConfigError, match='missing "arms"'):
         load_suj(path)

@@ -32,7 +32,8 @@ def test_psm_check_values_packaged(arm):
 
 
 @pytest.mark.parametrize(
-    "name", ["PSM_KIN_SIMULATED_LARGE_NEEDLE_DRIVER_400006.json", "PSM_Si_KIN_SIMULATED_LARGE_NEEDLE_DRIVER_420006.json"]
+    "name",
+    ["PSM_KIN_SIMULATED_LARGE_NEEDLE_DRIVER_400006.json", "PSM_Si_KIN_SIMULATED_LARGE_NEEDLE_DRIVER_420006.json"],
 )
 def test_psm_check_values_real_files(name):
     psm = load_psm(shared_data("dvrk-config", "arm", name))
@@ -143,7 +144,7 @@ def test_classic_and_fixed_suj():
     assert np.isfinite(classic.ecm_T_psm("PSM1", np.r_[0, 0, 0.1, 0, 0, 0], np.r_[0, 0, 0.1, 0])).all()
     fixed = load_suj("suj-fixed")
     np.testing.assert_array_equal(fixed["PSM3"].fk()[:3, 3], [0.0, 0.0, 3.0])
-    with pytest.raises(KinematicsError, match="no setup joints for arm \"PSM9\""):
+    with pytest.raises(KinematicsError, match='no setup joints for arm "PSM9"'):
         fixed["PSM9"]
     with pytest.raises(KinematicsError, match="expected 4 active joint values"):
         load_suj("suj-si")["PSM1"].fk(np.zeros(6))

@@ -15,11 +15,9 @@ TOL_M = 1e-9
 TOL_RAD = 1e-9
 
 
-@pytest.mark.parametrize("arm", ["psm-si", "psm-classic"])
-def test_ik_of_fk_over_random_joints(arm):
+def _ik_of_fk(arm: str, n: int, seed: int) -> None:
     psm = load_psm(arm)
-    rng = np.random.default_rng(42)
-    n = 2000
+    rng = np.random.default_rng(seed)
     for _ in range(n):
         q = rng.uniform(psm.chain.lower, psm.chain.upper)
         pose = psm.fk(q)
@@ -29,6 +27,17 @@ def test_ik_of_fk_over_random_joints(arm):
         assert dist < TOL_M and ang < TOL_RAD
         np.testing.assert_allclose(q_ik, q, atol=1e-8)
         assert psm.chain.within_limits(q_ik)
+
+
+@pytest.mark.parametrize("arm", ["psm-si", "psm-classic"])
+def test_ik_of_fk_over_random_joints(arm):
+    _ik_of_fk(arm, n=200, seed=42)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("arm", ["psm-si", "psm-classic"])
+def test_ik_of_fk_over_thousands_of_random_joints(arm):
+    _ik_of_fk(arm, n=3000, seed=43)
 
 
 def test_fk_of_ik_without_seed_on_real_file():

@@ -23,9 +23,9 @@ def parse_numbers(text: str, what: str) -> np.ndarray:
     try:
         values = np.array([float(p) for p in parts])
     except ValueError:
-        raise UsageError(f"{what}: expected comma-separated numbers, got \"{text}\"") from None
+        raise UsageError(f'{what}: expected comma-separated numbers, got "{text}"') from None
     if values.size == 0 or not np.isfinite(values).all():
-        raise UsageError(f"{what}: expected finite numbers, got \"{text}\"")
+        raise UsageError(f'{what}: expected finite numbers, got "{text}"')
     return values
 
 

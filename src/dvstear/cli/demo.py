@@ -35,7 +35,9 @@ def run(args: argparse.Namespace) -> int:
     q[2] = 0.10
     inserted = psm.fk(q)
     print(f"   tool frame at q=0:          ({', '.join(_mm(v) for v in home[:3, 3])})  [expected (0, 0, 6.5 mm)]")
-    print(f"   tool frame at insertion 0.1: ({', '.join(_mm(v) for v in inserted[:3, 3])})  [expected (0, 0, -93.5 mm)]")
+    print(
+        f"   tool frame at insertion 0.1: ({', '.join(_mm(v) for v in inserted[:3, 3])})  [expected (0, 0, -93.5 mm)]"
+    )
 
     print("\n2. Setup joints at the file's simulated positions, composed as the console does:")
     q_ecm = np.array([0.0, 0.0, 0.12, 0.0])
@@ -50,10 +52,12 @@ def run(args: argparse.Namespace) -> int:
         graph.add("cart", f"{name}_rcm", cart.cart_T_psmrcm(name))
         graph.add(f"{name}_rcm", name, cart.psm(name).fk(q_psm))
         dist = np.linalg.norm(ecm_T_psm[:3, 3])
-        print(f"   /{name}/measured_cp (ecm_T_psm) origin: ({', '.join(_mm(v) for v in ecm_T_psm[:3, 3])}),"
-              f" {_mm(dist)} from the endoscope tip")
+        print(
+            f"   /{name}/measured_cp (ecm_T_psm) origin: ({', '.join(_mm(v) for v in ecm_T_psm[:3, 3])}),"
+            f" {_mm(dist)} from the endoscope tip"
+        )
     problems = graph.check_consistency(tol_m=1e-9, tol_rad=1e-9)
-    print(f"   frame graph over {len(graph.frames)} frames: {'consistent' if not problems else problems}")
+    print(f"   frame graph over {len(graph.frames)} frames: {problems or 'consistent'}")
     d, a = transform_error(graph.get("PSM1", "PSM3"), invert(graph.get("PSM3", "PSM1")))
     print(f"   PSM1_T_PSM3 both ways agree to {d:.1e} m, {a:.1e} rad")
 
@@ -71,8 +75,10 @@ def run(args: argparse.Namespace) -> int:
 
     print("\n4. Ghost-tool geometry (Large Needle Driver), parts placed backwards from the tool pose:")
     geo = instrument_geometry(psm)
-    print(f"   pitch-to-yaw {_mm(geo.pitch_to_yaw_m)}, jaw length {_mm(geo.dimensions.jaw_length_m)},"
-          f" shaft diameter {_mm(geo.dimensions.shaft_diameter_m)}")
+    print(
+        f"   pitch-to-yaw {_mm(geo.pitch_to_yaw_m)}, jaw length {_mm(geo.dimensions.jaw_length_m)},"
+        f" shaft diameter {_mm(geo.dimensions.shaft_diameter_m)}"
+    )
     parts = geo.part_poses(inserted, q_wrist_pitch=0.0, q_wrist_yaw=0.0, jaw=0.6)
     frames = psm.chain.frames(q)
     d_shaft, _ = transform_error(parts["shaft"], frames[3])

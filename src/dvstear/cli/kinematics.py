@@ -82,9 +82,7 @@ def _read_joint_rows(path: Path, model: Model) -> list[np.ndarray]:
     elif set(names) <= set(normalised):
         columns = [normalised.index(c) for c in names]
     else:
-        raise ConfigError(
-            f"{path}: header must be {','.join(positional)} or {','.join(names)}; got {','.join(header)}"
-        )
+        raise ConfigError(f"{path}: header must be {','.join(positional)} or {','.join(names)}; got {','.join(header)}")
     out = []
     for line_no, row in enumerate(rows[1:], start=2):
         try:
@@ -103,7 +101,9 @@ def run_fk(args: argparse.Namespace) -> int:
     if args.joints is not None:
         configs = [parse_numbers(args.joints, "--joints")]
         if configs[0].size != n:
-            raise UsageError(f"--joints: {model.name} has {n} joints ({', '.join(_names(model))}), got {configs[0].size}")
+            raise UsageError(
+                f"--joints: {model.name} has {n} joints ({', '.join(_names(model))}), got {configs[0].size}"
+            )
     else:
         configs = _read_joint_rows(args.joints_file, model)
     for q in configs:

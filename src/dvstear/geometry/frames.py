@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -88,7 +89,7 @@ class FrameGraph:
         """``a_T_b``, composed along the shortest chain (inverting edges as needed)."""
         path = self._path(a, b)
         out = np.eye(4)
-        for x, y in zip(path[:-1], path[1:], strict=True):
+        for x, y in pairwise(path):
             out = out @ self._edges[x][y]
         return out
 

@@ -48,9 +48,7 @@ def _segments(
     if np.any(outside):
         if extrapolate == "raise":
             first = int(q[outside][0])
-            raise GeometryError(
-                f"query time {first} ns is outside the series [{int(lo)}, {int(hi)}] ns"
-            )
+            raise GeometryError(f"query time {first} ns is outside the series [{int(lo)}, {int(hi)}] ns")
         q = np.clip(q, lo, hi)
     if stamps.size == 1:
         return np.zeros(q.shape, dtype=np.int64), np.zeros(q.shape), q
@@ -101,9 +99,7 @@ class PoseSeries:
         self.stamps_ns = _check_stamps(stamps_ns)
         self.transforms = check_transform(transforms, name="pose series")
         if self.transforms.ndim != 3 or self.transforms.shape[0] != self.stamps_ns.size:
-            raise GeometryError(
-                f"{self.stamps_ns.size} stamps but transforms of shape {self.transforms.shape}"
-            )
+            raise GeometryError(f"{self.stamps_ns.size} stamps but transforms of shape {self.transforms.shape}")
         # Seconds relative to the first stamp keep float64 exact for runs of many hours.
         self._t_s = (self.stamps_ns - self.stamps_ns[0]).astype(np.float64) * 1e-9
         rots = Rotation.from_matrix(self.transforms[:, :3, :3])

@@ -111,13 +111,10 @@ def check_transform(a_T_b: ArrayLike, tol: float = RIGID_TOL, name: str = "trans
         raise GeometryError(f"{name} contains NaN or infinite values")
     ortho, last, det = _rigidity_defect(arr)
     if np.any(last > tol):
-        raise GeometryError(
-            f"{name} is not homogeneous: last row deviates from [0, 0, 0, 1] by {np.max(last):.3g}"
-        )
+        raise GeometryError(f"{name} is not homogeneous: last row deviates from [0, 0, 0, 1] by {np.max(last):.3g}")
     if np.any(ortho > tol):
         raise GeometryError(
-            f"{name} is not rigid: rotation part deviates from orthonormal by {np.max(ortho):.3g}"
-            f" (tolerance {tol:.3g})"
+            f"{name} is not rigid: rotation part deviates from orthonormal by {np.max(ortho):.3g} (tolerance {tol:.3g})"
         )
     if np.any(det <= 0.0):
         raise GeometryError(f"{name} is a reflection (det(R) = {np.min(det):.3g}), not a rotation")

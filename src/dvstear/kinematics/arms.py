@@ -36,7 +36,7 @@ def endoscope_tip_offset(endoscope: str) -> Array:
     """
     if endoscope not in ENDOSCOPE_TILT_RAD:
         known = ", ".join(sorted(ENDOSCOPE_TILT_RAD))
-        raise KinematicsError(f"unknown endoscope type \"{endoscope}\" (known: {known})")
+        raise KinematicsError(f'unknown endoscope type "{endoscope}" (known: {known})')
     base = np.array([[0.0, 1.0, 0.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
     if endoscope.startswith("Custom"):
         base[2, 3] = 0.18
@@ -182,5 +182,5 @@ class SUJKinematics:
             return self.arms[name]
         except KeyError:
             raise KinematicsError(
-                f"{self.source}: no setup joints for arm \"{name}\" (has {', '.join(self.arms)})"
+                f'{self.source}: no setup joints for arm "{name}" (has {", ".join(self.arms)})'
             ) from None

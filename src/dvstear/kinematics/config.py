@@ -90,7 +90,7 @@ def find_arm_file(spec: PathLike) -> Path:
     if os.sep in text or text.endswith(".json"):
         raise ConfigError(f"{text}: file not found")
     names = ", ".join(sorted(ARM_ALIASES) + packaged_arm_names())
-    raise ConfigError(f"unknown arm \"{text}\": not a file, a packaged arm or an alias ({names})")
+    raise ConfigError(f'unknown arm "{text}": not a file, a packaged arm or an alias ({names})')
 
 
 def _search_roots(arm_file: Path, extra: Sequence[PathLike] = ()) -> list[Path]:
@@ -108,20 +108,19 @@ def _resolve(relative: str, roots: Sequence[Path], source: Path, what: str) -> P
         if candidate.is_file():
             return candidate
     tried = ", ".join(str(r) for r in roots)
-    raise ConfigError(f"{source}: {what} file \"{relative}\" not found (searched {tried})")
+    raise ConfigError(f'{source}: {what} file "{relative}" not found (searched {tried})')
 
 
 def _links(data: Mapping[str, Any], source: str) -> list[DHLink]:
     dh = data.get("DH")
     if not isinstance(dh, Mapping):
-        raise ConfigError(f"{source}: missing \"DH\" object")
+        raise ConfigError(f'{source}: missing "DH" object')
     raw = dh.get("joints", dh.get("links"))
     if not isinstance(raw, list) or not raw:
-        raise ConfigError(f"{source}: \"DH\" must have a non-empty \"joints\" (or \"links\") list")
+        raise ConfigError(f'{source}: "DH" must have a non-empty "joints" (or "links") list')
     convention = dh.get("convention")
     return [
-        link_from_config(item, f"{source}, DH joint {i + 1}", f"joint{i + 1}", convention)
-        for i, item in enumerate(raw)
+        link_from_config(item, f"{source}, DH joint {i + 1}", f"joint{i + 1}", convention) for i, item in enumerate(raw)
     ]
 
 
@@ -129,26 +128,26 @@ def _matrix(value: Any, source: str, what: str) -> np.ndarray:
     try:
         arr = np.array(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{source}: \"{what}\" is not a matrix of numbers") from exc
+        raise ConfigError(f'{source}: "{what}" is not a matrix of numbers') from exc
     if arr.shape != (4, 4):
-        raise ConfigError(f"{source}: \"{what}\" must be a 4x4 matrix, got shape {arr.shape}")
+        raise ConfigError(f'{source}: "{what}" must be a 4x4 matrix, got shape {arr.shape}')
     try:
         return check_transform(arr, tol=1e-3, name=what)
     except Exception as exc:
-        raise ConfigError(f"{source}: \"{what}\": {exc}") from exc
+        raise ConfigError(f'{source}: "{what}": {exc}') from exc
 
 
 def _frame(value: Any, source: str, what: str) -> np.ndarray:
     """A ``{"Translation": [3], "Rotation": [[3x3]]}`` object as in the SUJ files."""
     if not isinstance(value, Mapping) or "Translation" not in value or "Rotation" not in value:
-        raise ConfigError(f"{source}: \"{what}\" must have \"Translation\" and \"Rotation\"")
+        raise ConfigError(f'{source}: "{what}" must have "Translation" and "Rotation"')
     try:
         rot = np.array(value["Rotation"], dtype=np.float64)
         trans = np.array(value["Translation"], dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{source}: \"{what}\" is not made of numbers") from exc
+        raise ConfigError(f'{source}: "{what}" is not made of numbers') from exc
     if rot.shape != (3, 3) or trans.shape != (3,):
-        raise ConfigError(f"{source}: \"{what}\" needs a 3x3 Rotation and 3 Translation values")
+        raise ConfigError(f'{source}: "{what}" needs a 3x3 Rotation and 3 Translation values')
     return _matrix(transform_from_rotation_translation(rot, trans), source, what)
 
 
@@ -156,14 +155,14 @@ def load_tool(key: str, roots: Sequence[Path], source: Path) -> ToolDescription:
     """Resolve a tool key (``NAME:MODEL[VERSION]``) through ``tool/index.json`` and load it."""
     match = _TOOL_KEY.match(key.strip())
     if not match:
-        raise ConfigError(f"{source}: tool \"{key}\" is not of the form NAME:MODEL or NAME:MODEL[VERSION]")
+        raise ConfigError(f'{source}: tool "{key}" is not of the form NAME:MODEL or NAME:MODEL[VERSION]')
     name, model = match["name"], match["model"]
     version = int(match["version"]) if match["version"] else None
     index_file = _resolve("tool/index.json", roots, source, "tool index")
     index = load_jsonc(index_file)
     entries = index.get("instruments")
     if not isinstance(entries, list):
-        raise ConfigError(f"{index_file}: missing \"instruments\" list")
+        raise ConfigError(f'{index_file}: missing "instruments" list')
     found = []
     for entry in entries:
         if not isinstance(entry, Mapping) or str(entry.get("model")) != model:
@@ -175,7 +174,7 @@ def load_tool(key: str, roots: Sequence[Path], source: Path) -> ToolDescription:
             continue
         found.append(entry)
     if not found:
-        raise ConfigError(f"{source}: tool \"{key}\" is not listed in {index_file}")
+        raise ConfigError(f'{source}: tool "{key}" is not listed in {index_file}')
     entry = found[0]  # without a version the console takes the first (non-geared) entry too
     tool_file = _resolve(f"tool/{entry['file']}", roots, source, "tool")
     data = load_jsonc(tool_file)
@@ -218,14 +217,15 @@ def load_psm(
     path, data = _arm_data(spec)
     roots = _search_roots(path, share)
     if "kinematic" not in data:
-        raise ConfigError(f"{path}: missing \"kinematic\" (not a PSM arm file?)")
+        raise ConfigError(f'{path}: missing "kinematic" (not a PSM arm file?)')
     kin_file = _resolve(str(data["kinematic"]), roots, path, "kinematic")
     arm_links = _links(load_jsonc(kin_file), str(kin_file))
     tool_key = tool or data.get("tool")
     if not tool_key:
         detection = data.get("tool_detection", "AUTOMATIC")
         raise ConfigError(
-            f"{path}: no \"tool\" given (tool_detection is {detection}); name the instrument, e.g. LARGE_NEEDLE_DRIVER:420006"
+            f'{path}: no "tool" given (tool_detection is {detection}); '
+            "name the instrument, e.g. LARGE_NEEDLE_DRIVER:420006"
         )
     tool_desc = load_tool(str(tool_key), roots, path)
     return PSMKinematics(
@@ -244,14 +244,14 @@ def load_ecm(
     path, data = _arm_data(spec)
     roots = _search_roots(path, share)
     if "kinematic" not in data:
-        raise ConfigError(f"{path}: missing \"kinematic\" (not an ECM arm file?)")
+        raise ConfigError(f'{path}: missing "kinematic" (not an ECM arm file?)')
     kin_file = _resolve(str(data["kinematic"]), roots, path, "kinematic")
     links = _links(load_jsonc(kin_file), str(kin_file))
     scope = endoscope or data.get("endoscope")
     if not scope:
-        raise ConfigError(f"{path}: \"endoscope\" must be defined (as the dVRK console requires)")
+        raise ConfigError(f'{path}: "endoscope" must be defined (as the dVRK console requires)')
     if scope not in ENDOSCOPE_TILT_RAD:
-        raise ConfigError(f"{path}: endoscope type \"{scope}\" is not supported ({', '.join(ENDOSCOPE_TILT_RAD)})")
+        raise ConfigError(f'{path}: endoscope type "{scope}" is not supported ({", ".join(ENDOSCOPE_TILT_RAD)})')
     pitch = data.get("mounting_pitch")
     return ECMKinematics(
         name=name,
@@ -283,12 +283,12 @@ def load_suj(spec: PathLike) -> SUJKinematics:
     src = str(path)
     arms_raw = data.get("arms")
     if not isinstance(arms_raw, list) or not arms_raw:
-        raise ConfigError(f"{src}: missing \"arms\" list (not a setup-joint file?)")
+        raise ConfigError(f'{src}: missing "arms" list (not a setup-joint file?)')
     arms: dict[str, SUJArm] = {}
     generation = "Classic"
     for i, raw in enumerate(arms_raw):
         if not isinstance(raw, Mapping) or "name" not in raw:
-            raise ConfigError(f"{src}: arm {i + 1} must be an object with a \"name\"")
+            raise ConfigError(f'{src}: arm {i + 1} must be an object with a "name"')
         arm_name = str(raw["name"])
         where = f"{src}, arm {arm_name}"
         if "measured_cp" in raw:
@@ -311,7 +311,7 @@ def load_suj(spec: PathLike) -> SUJKinematics:
             sim_arr = np.array(sim, dtype=np.float64)
             if sim_arr.shape != (n_active,):
                 raise ConfigError(
-                    f"{where}: \"simulated_position\" has {sim_arr.size} values for {n_active} active joints"
+                    f'{where}: "simulated_position" has {sim_arr.size} values for {n_active} active joints'
                 )
         arms[arm_name] = SUJArm(
             name=arm_name,

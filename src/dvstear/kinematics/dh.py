@@ -8,6 +8,7 @@ As in cisst's ``robModifiedDH`` (which the dVRK console uses): for a revolute jo
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -47,6 +48,8 @@ class DHLink:
 
     def transform(self, q: ArrayLike) -> Array:
         """``prev_T_this`` for joint value(s) ``q`` (scalar, or array of shape (N,) -> (N, 4, 4))."""
+        if np.ndim(q) == 0:
+            return self._transform_scalar(float(q))  # type: ignore[arg-type]
         qa = np.asarray(q, dtype=np.float64)
         if self.joint_type == "revolute":
             theta = self.theta + self.offset + qa
@@ -68,32 +71,52 @@ class DHLink:
         out[..., 3, 3] = 1.0
         return out
 
+    def _transform_scalar(self, q: float) -> Array:
+        # Scalar fast path (IK and the 100 Hz loops call this per joint): math instead of numpy.
+        if self.joint_type == "revolute":
+            theta, d = self.theta + self.offset + q, self.d
+        else:
+            theta, d = self.theta, self.d + self.offset + q
+        if self.convention == "modified":
+            return _modified_dh(self.alpha, self.a, theta, d)
+        return self.transform(np.array([q]))[0]
+
+
+def _modified_dh(alpha: float, a: float, theta: float, d: float) -> Array:
+    ct, st, ca, sa = math.cos(theta), math.sin(theta), math.cos(alpha), math.sin(alpha)
+    return np.array(
+        [
+            [ct, -st, 0.0, a],
+            [st * ca, ct * ca, -sa, -sa * d],
+            [st * sa, ct * sa, ca, ca * d],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+
 
 def _number(obj: Mapping[str, Any], key: str, source: str, default: float | None = None) -> float:
     if key not in obj:
         if default is not None:
             return default
-        raise ConfigError(f"{source}: missing \"{key}\"")
+        raise ConfigError(f'{source}: missing "{key}"')
     value = obj[key]
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(f"{source}: \"{key}\" must be a number, got {value!r}")
+        raise ConfigError(f'{source}: "{key}" must be a number, got {value!r}')
     if not np.isfinite(value):
-        raise ConfigError(f"{source}: \"{key}\" is not finite")
+        raise ConfigError(f'{source}: "{key}" is not finite')
     return float(value)
 
 
-def link_from_config(
-    obj: Any, source: str, default_name: str, convention: str | None = None
-) -> DHLink:
+def link_from_config(obj: Any, source: str, default_name: str, convention: str | None = None) -> DHLink:
     """Parse one link/joint object of a dVRK kinematic, tool or SUJ file."""
     if not isinstance(obj, Mapping):
         raise ConfigError(f"{source}: a DH link must be an object, got {type(obj).__name__}")
     conv = str(obj.get("convention", convention or "modified")).lower()
     if conv not in ("modified", "standard"):
-        raise ConfigError(f"{source}: unsupported DH convention \"{conv}\" (modified or standard)")
+        raise ConfigError(f'{source}: unsupported DH convention "{conv}" (modified or standard)')
     jtype = str(obj.get("type", "")).lower()
     if jtype not in ("revolute", "prismatic"):
-        raise ConfigError(f"{source}: joint \"type\" must be \"revolute\" or \"prismatic\", got {obj.get('type')!r}")
+        raise ConfigError(f'{source}: joint "type" must be "revolute" or "prismatic", got {obj.get("type")!r}')
     qmin = _number(obj, "qmin", source, -np.inf)
     qmax = _number(obj, "qmax", source, np.inf)
     if qmin > qmax:
@@ -133,7 +156,9 @@ class DHChain:
         n = len(self.links) if n is None else n
         qa = np.asarray(q, dtype=np.float64)
         if qa.shape[-1:] != (n,):
-            raise KinematicsError(f"expected {n} joint values ({', '.join(self.joint_names[:n])}), got shape {qa.shape}")
+            raise KinematicsError(
+                f"expected {n} joint values ({', '.join(self.joint_names[:n])}), got shape {qa.shape}"
+            )
         if not np.isfinite(qa).all():
             raise KinematicsError("joint values contain NaN or infinite values")
         return qa
@@ -157,14 +182,20 @@ class DHChain:
         qa = self.check_joints(q)
         out = np.empty((*qa.shape[:-1], len(self.links), 4, 4))
         acc = np.broadcast_to(np.eye(4), (*qa.shape[:-1], 4, 4))
+        values = qa.tolist() if qa.ndim == 1 else None
         for i, lk in enumerate(self.links):
-            acc = acc @ lk.transform(qa[..., i])
+            acc = acc @ lk.transform(values[i] if values is not None else qa[..., i])
             out[..., i, :, :] = acc
         return out
 
     def fk(self, q: ArrayLike) -> Array:
         """``base_T_tip``: (4, 4) for one joint vector, (N, 4, 4) for a stack of shape (N, n)."""
         qa = self.check_joints(q)
+        if qa.ndim == 1:
+            acc = np.eye(4)
+            for lk, value in zip(self.links, qa.tolist(), strict=True):
+                acc = acc @ lk.transform(value)
+            return acc
         acc = np.broadcast_to(np.eye(4), (*qa.shape[:-1], 4, 4))
         for i, lk in enumerate(self.links):
             acc = acc @ lk.transform(qa[..., i])

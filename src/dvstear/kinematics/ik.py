@@ -84,7 +84,14 @@ def _polish(psm: PSMKinematics, q: Array, target: Array, iterations: int = 8) ->
     return q, res_p, res_w
 
 
-def _candidates(psm: PSMKinematics, target: Array, q_ref: Array) -> list[Array]:
+def _close(psm: PSMKinematics, q: Array, target: Array, tol: float) -> bool:
+    cur = psm.fk(q)
+    if np.linalg.norm(cur[:3, 3] - target[:3, 3]) > tol:
+        return False
+    return bool(np.abs(cur[:3, :3] - target[:3, :3]).max() <= tol)
+
+
+def _candidates(psm: PSMKinematics, target: Array, q_ref: Array, prune: bool = True) -> list[Array]:
     links = psm.chain.links
     lo, hi = psm.chain.lower, psm.chain.upper
     r6 = target[:3, :3] @ psm.tooltip_offset[:3, :3].T  # rotation of the last DH frame
@@ -132,15 +139,19 @@ def _candidates(psm: PSMKinematics, target: Array, q_ref: Array) -> list[Array]:
                 q[0] = _wrap_near(theta1 - links[0].offset - links[0].theta, q_ref[0], lo[0], hi[0])
                 q[1] = _wrap_near(theta2 - links[1].offset - links[1].theta, q_ref[1], lo[1], hi[1])
                 q[2] = q3
-                r3 = psm.chain.frames(q)[2][:3, :3]
+                if prune and (np.any(q[:3] < lo[:3] - 1e-3) or np.any(q[:3] > hi[:3] + 1e-3)):
+                    continue  # shoulder branch outside the limits: skip the wrist
+                t3 = links[0].transform(q[0]) @ links[1].transform(q[1]) @ links[2].transform(q[2])
+                r3 = t3[:3, :3]
                 v = r3.T @ z5 / (-sin_a5)  # z5 = R3 RotZ(theta4) [0, -sin(a5), cos(a5)]
                 theta4 = np.arctan2(-v[0], v[1])
                 q[3] = _wrap_near(theta4 - links[3].offset - links[3].theta, q_ref[3], lo[3], hi[3])
-                r4 = psm.chain.frames(q)[3][:3, :3]
+                t4 = t3 @ links[3].transform(q[3])
+                r4 = t4[:3, :3]
                 w = r4.T @ x5  # = [c5, cos(a5) s5, sin(a5) s5]
                 theta5 = np.arctan2(w[2] / sin_a5, w[0])
                 q[4] = _wrap_near(theta5 - links[4].offset - links[4].theta, q_ref[4], lo[4], hi[4])
-                r5 = psm.chain.frames(q)[4][:3, :3]
+                r5 = (t4 @ links[4].transform(q[4]))[:3, :3]
                 m = r5.T @ x6  # = [c6, cos(a6) s6, sin(a6) s6]
                 theta6 = np.arctan2(m[2] / sin_a6, m[0])
                 q[5] = _wrap_near(theta6 - links[5].offset - links[5].theta, q_ref[5], lo[5], hi[5])
@@ -158,6 +169,10 @@ def psm_ik_all(psm: PSMKinematics, rcm_T_psm: ArrayLike, q_ref: ArrayLike | None
     scale = _joint_scale(psm)
     good: list[Array] = []
     for q0 in _candidates(psm, target, ref):
+        # The closed form is within ~1e-5 of the exact answer: drop branches that are clearly
+        # outside the limits or wrong before paying for the Newton polish.
+        if not psm.chain.within_limits(q0, tol=1e-3) or not _close(psm, q0, target, 1e-3):
+            continue
         q, res_p, res_w = _polish(psm, q0, target)
         if res_p > IK_TOL_M or res_w > IK_TOL_RAD:
             continue
@@ -193,7 +208,7 @@ def psm_ik(psm: PSMKinematics, rcm_T_psm: ArrayLike, q_ref: ArrayLike | None = N
     target = check_transform(rcm_T_psm, name="rcm_T_psm")
     ref = _default_ref(psm) if q_ref is None else psm.chain.check_joints(q_ref)
     reasons = []
-    for q0 in _candidates(psm, target, ref):
+    for q0 in _candidates(psm, target, ref, prune=False):
         q, res_p, res_w = _polish(psm, q0, target)
         if res_p <= 1e-6 and res_w <= 1e-6:
             reasons.append(psm.chain.limit_violations(q))

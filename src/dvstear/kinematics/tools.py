@@ -58,12 +58,20 @@ TOOL_DIMENSIONS: dict[str, ToolDimensions] = {
     # Large Needle Driver, 8 mm instrument: jaw tips 10.2 mm past the yaw axis (dvrk_model,
     # instrument family 006). Shaft length is the visible part rendered behind the wrist.
     "LARGE_NEEDLE_DRIVER:400006": ToolDimensions(
-        shaft_diameter_m=0.0083, shaft_length_m=0.40, body_diameter_m=0.0080,
-        jaw_length_m=0.0102, jaw_width_m=0.0030, jaw_thickness_m=0.0015,
+        shaft_diameter_m=0.0083,
+        shaft_length_m=0.40,
+        body_diameter_m=0.0080,
+        jaw_length_m=0.0102,
+        jaw_width_m=0.0030,
+        jaw_thickness_m=0.0015,
     ),
     "LARGE_NEEDLE_DRIVER:420006": ToolDimensions(
-        shaft_diameter_m=0.0083, shaft_length_m=0.45, body_diameter_m=0.0080,
-        jaw_length_m=0.0102, jaw_width_m=0.0030, jaw_thickness_m=0.0015,
+        shaft_diameter_m=0.0083,
+        shaft_length_m=0.45,
+        body_diameter_m=0.0080,
+        jaw_length_m=0.0102,
+        jaw_width_m=0.0030,
+        jaw_thickness_m=0.0015,
     ),
 }
 
