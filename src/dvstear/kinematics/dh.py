@@ -206,17 +206,22 @@ class DHChain:
         frames = self.frames(q)
         base_T_point = frames[-1] if tip_T_point is None else frames[-1] @ tip_T_point
         p_end = base_T_point[:3, 3]
+        # Modified DH: joint i moves about/along z of frame i. Standard DH: z of frame i-1.
+        refs = np.array(
+            [
+                frames[i] if lk.convention == "modified" else (frames[i - 1] if i > 0 else np.eye(4))
+                for i, lk in enumerate(self.links)
+            ]
+        )
+        z = refs[:, :3, 2]
+        r = p_end - refs[:, :3, 3]
+        revolute = np.array([lk.joint_type == "revolute" for lk in self.links])
+        # z x r, written out: np.cross is slow on small arrays and this runs in the IK loop
+        cross = np.stack(
+            [z[:, 1] * r[:, 2] - z[:, 2] * r[:, 1], z[:, 2] * r[:, 0] - z[:, 0] * r[:, 2], z[:, 0] * r[:, 1] - z[:, 1] * r[:, 0]],
+            axis=1,
+        )
         jac = np.zeros((6, len(self.links)))
-        for i, lk in enumerate(self.links):
-            # Modified DH: joint i moves about/along z of frame i. Standard DH: z of frame i-1.
-            if lk.convention == "modified":
-                ref = frames[i]
-            else:
-                ref = frames[i - 1] if i > 0 else np.eye(4)
-            z, origin = ref[:3, 2], ref[:3, 3]
-            if lk.joint_type == "revolute":
-                jac[:3, i] = np.cross(z, p_end - origin)
-                jac[3:, i] = z
-            else:
-                jac[:3, i] = z
+        jac[:3] = np.where(revolute[:, None], cross, z).T
+        jac[3:] = np.where(revolute[:, None], z, 0.0).T
         return jac, base_T_point

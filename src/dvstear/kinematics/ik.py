@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 
 Array = NDArray[np.float64]
 
-__all__ = ["IK_TOL_M", "IK_TOL_RAD", "psm_ik", "psm_ik_all"]
+__all__ = ["IK_TOL_M", "IK_TOL_RAD", "psm_ik", "psm_ik_all", "psm_ik_near"]
 
 #: Residual below which an IK solution is accepted (metres, radians).
 IK_TOL_M = 1e-10
@@ -66,6 +66,19 @@ def _wrap_near(value: float, ref: float, lo: float, hi: float) -> float:
     return min(pool, key=lambda v: abs(v - ref))
 
 
+def _rotation_error(target: Array, current: Array) -> Array:
+    """Rotation vector of ``target @ current.T`` (the log map; exact away from pi)."""
+    m = target @ current.T
+    w = 0.5 * np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]])
+    s = float(np.sqrt(w @ w))
+    if s < 1e-15:
+        return w
+    angle = np.arctan2(s, 0.5 * (m[0, 0] + m[1, 1] + m[2, 2] - 1.0))
+    if angle > 3.0:  # near pi the skew part is ill-conditioned: let scipy do it
+        return Rotation.from_matrix(m).as_rotvec()
+    return w * (angle / s)
+
+
 def _polish(psm: PSMKinematics, q: Array, target: Array, iterations: int = 8) -> tuple[Array, float, float]:
     """Newton steps on the exact chain; returns q and the final (position, angle) residual."""
     tool = psm.tooltip_offset
@@ -73,14 +86,17 @@ def _polish(psm: PSMKinematics, q: Array, target: Array, iterations: int = 8) ->
     for _ in range(iterations):
         jac, cur = psm.chain.jacobian(q, tool)
         e_p = target[:3, 3] - cur[:3, 3]
-        e_w = Rotation.from_matrix(target[:3, :3] @ cur[:3, :3].T).as_rotvec()
-        if np.linalg.norm(e_p) < 1e-14 and np.linalg.norm(e_w) < 1e-14:
+        e_w = _rotation_error(target[:3, :3], cur[:3, :3])
+        if e_p @ e_p < 1e-28 and e_w @ e_w < 1e-28:
             break
-        dq = np.linalg.lstsq(jac, np.concatenate([e_p, e_w]), rcond=None)[0]
-        q = q + dq
+        err = np.concatenate([e_p, e_w])
+        if abs(np.linalg.det(jac)) > 1e-12:
+            q = q + np.linalg.solve(jac, err)
+        else:  # at a singularity: least-squares step
+            q = q + np.linalg.lstsq(jac, err, rcond=None)[0]
     cur = psm.fk(q)
     res_p = float(np.linalg.norm(target[:3, 3] - cur[:3, 3]))
-    res_w = float(Rotation.from_matrix(target[:3, :3] @ cur[:3, :3].T).magnitude())
+    res_w = float(np.linalg.norm(_rotation_error(target[:3, :3], cur[:3, :3])))
     return q, res_p, res_w
 
 
@@ -245,3 +261,17 @@ def _default_ref(psm: PSMKinematics) -> Array:
 def _joint_scale(psm: PSMKinematics) -> Array:
     span = psm.chain.upper - psm.chain.lower
     return np.where(np.isfinite(span) & (span > 0), span, 1.0)
+
+
+def psm_ik_near(psm: PSMKinematics, rcm_T_psm: ArrayLike, q_near: ArrayLike) -> Array:
+    """IK for a pose close to the one at ``q_near`` (trajectory tracking).
+
+    Newton steps from ``q_near``; when they do not converge inside the limits, falls back to the
+    closed form (:func:`psm_ik`) seeded with ``q_near``. Same accuracy as :func:`psm_ik`.
+    """
+    target = check_transform(rcm_T_psm, name="rcm_T_psm")
+    q0 = psm.chain.check_joints(q_near)
+    q, res_p, res_w = _polish(psm, q0, target, iterations=6)
+    if res_p <= IK_TOL_M and res_w <= IK_TOL_RAD and psm.chain.within_limits(q) and np.max(np.abs(q - q0)) < 0.5:
+        return q
+    return psm_ik(psm, target, q_ref=q0)

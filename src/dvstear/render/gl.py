@@ -1,0 +1,50 @@
+"""Headless OpenGL contexts (ModernGL on EGL; Mesa's llvmpipe where there is no GPU)."""
+
+from __future__ import annotations
+
+import logging
+import os
+from functools import lru_cache
+from typing import Any
+
+from dvstear.errors import DvstearError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["RenderError", "create_context", "load_shader"]
+
+
+class RenderError(DvstearError):
+    """No OpenGL context can be created, or a shader failed."""
+
+
+def create_context() -> Any:
+    """A standalone OpenGL 3.3+ context on EGL (no display needed).
+
+    ``DVSTEAR_GL_BACKEND`` selects another ModernGL backend (``x11`` for a window system).
+    """
+    try:
+        import moderngl
+    except ImportError as exc:
+        raise RenderError("moderngl is not installed; run `make setup`") from exc
+    backend = os.environ.get("DVSTEAR_GL_BACKEND", "egl")
+    try:
+        ctx = moderngl.create_context(standalone=True, backend=backend, require=330)
+    except Exception as exc:
+        raise RenderError(
+            f"cannot create a headless OpenGL context with backend '{backend}' ({exc}); "
+            "on Debian install libegl1 and libgl1-mesa-dri (scripts/apt-packages.txt)"
+        ) from exc
+    log.info("OpenGL %s on %s", ctx.info["GL_VERSION"], ctx.info["GL_RENDERER"])
+    return ctx
+
+
+@lru_cache(maxsize=32)
+def load_shader(name: str) -> str:
+    """Source of ``render/shaders/<name>``."""
+    from importlib.resources import files
+
+    try:
+        return (files("dvstear.render") / "shaders" / name).read_text(encoding="utf-8")
+    except FileNotFoundError as exc:
+        raise RenderError(f"shader {name} not found in the package") from exc

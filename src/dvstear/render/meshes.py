@@ -1,0 +1,194 @@
+"""Procedural triangle meshes (box, cylinder, sphere, torus, tube along a path, quad) and STL/OBJ loading.
+
+Hand-written because the shapes are simple and exact dimensions matter (an 8.3 mm shaft, a 9.1 mm
+clevis); a mesh library would add a dependency for a few dozen lines. Meshes are in metres, in
+their own part frame, counter-clockwise triangles seen from outside.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from dvstear.errors import DvstearError
+
+F32 = NDArray[np.float32]
+
+__all__ = ["Mesh", "box", "cylinder", "quad", "sphere", "torus", "tube"]
+
+
+@dataclass(frozen=True)
+class Mesh:
+    """Vertex positions (N, 3), normals (N, 3), texture coordinates (N, 2), triangles (M, 3)."""
+
+    positions: F32
+    normals: F32
+    uvs: F32
+    triangles: NDArray[np.uint32]
+
+    def __post_init__(self) -> None:
+        n = len(self.positions)
+        if self.normals.shape != (n, 3) or self.uvs.shape != (n, 2) or self.triangles.ndim != 2:
+            raise DvstearError("mesh arrays have inconsistent shapes")
+        if self.triangles.size and int(self.triangles.max()) >= n:
+            raise DvstearError("mesh triangle indices exceed the vertex count")
+
+    def transformed(self, a_T_mesh: ArrayLike) -> Mesh:
+        T = np.asarray(a_T_mesh, dtype=np.float64)
+        pos = self.positions @ T[:3, :3].T + T[:3, 3]
+        nrm = self.normals @ np.linalg.inv(T[:3, :3]).T
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+        return Mesh(pos.astype(np.float32), nrm.astype(np.float32), self.uvs, self.triangles)
+
+    @staticmethod
+    def merge(*meshes: Mesh) -> Mesh:
+        offsets = np.cumsum([0] + [len(m.positions) for m in meshes[:-1]])
+        return Mesh(
+            np.concatenate([m.positions for m in meshes]).astype(np.float32),
+            np.concatenate([m.normals for m in meshes]).astype(np.float32),
+            np.concatenate([m.uvs for m in meshes]).astype(np.float32),
+            np.concatenate([m.triangles + o for m, o in zip(meshes, offsets, strict=True)]).astype(np.uint32),
+        )
+
+    def interleaved(self) -> F32:
+        """(N, 8) float32: position, normal, uv, as the shaders read them."""
+        return np.hstack([self.positions, self.normals, self.uvs]).astype(np.float32)
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.positions.min(axis=0), self.positions.max(axis=0)
+
+
+def _mesh(pos: ArrayLike, nrm: ArrayLike, uv: ArrayLike, tri: ArrayLike) -> Mesh:
+    return Mesh(
+        np.asarray(pos, dtype=np.float32).reshape(-1, 3),
+        np.asarray(nrm, dtype=np.float32).reshape(-1, 3),
+        np.asarray(uv, dtype=np.float32).reshape(-1, 2),
+        np.asarray(tri, dtype=np.uint32).reshape(-1, 3),
+    )
+
+
+def quad(width: float, height: float) -> Mesh:
+    """A rectangle in the xy plane centred on the origin, facing +z; uv (0, 0) at (-x, +y)."""
+    w, h = width / 2, height / 2
+    pos = [[-w, h, 0], [w, h, 0], [w, -h, 0], [-w, -h, 0]]
+    uv = [[0, 0], [1, 0], [1, 1], [0, 1]]
+    return _mesh(pos, [[0, 0, 1]] * 4, uv, [[0, 2, 1], [0, 3, 2]])
+
+
+def box(size: ArrayLike) -> Mesh:
+    """An axis-aligned box of ``size`` (x, y, z) centred on the origin."""
+    sx, sy, sz = (float(v) / 2 for v in np.asarray(size, dtype=np.float64))
+    faces = []
+    for axis in range(3):
+        for sign in (1.0, -1.0):
+            n = np.zeros(3)
+            n[axis] = sign
+            u = np.zeros(3)
+            u[(axis + 1) % 3] = 1.0
+            v = np.cross(n, u)
+            half = np.array([sx, sy, sz])
+            c = n * half
+            du, dv = u * half, v * half
+            corners = [c - du - dv, c + du - dv, c + du + dv, c - du + dv]
+            faces.append((corners, n))
+    pos, nrm, uv, tri = [], [], [], []
+    for i, (corners, n) in enumerate(faces):
+        pos += corners
+        nrm += [n] * 4
+        uv += [[0, 1], [1, 1], [1, 0], [0, 0]]
+        b = 4 * i
+        tri += [[b, b + 1, b + 2], [b, b + 2, b + 3]]
+    return _mesh(pos, nrm, uv, tri)
+
+
+def cylinder(radius: float, length: float, segments: int = 24, caps: bool = True) -> Mesh:
+    """A cylinder along z from 0 to ``length``."""
+    ang = np.linspace(0.0, 2.0 * np.pi, segments + 1)
+    ring = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=1)
+    pos = np.concatenate([ring * radius, ring * radius + [0, 0, length]])
+    nrm = np.concatenate([ring, ring])
+    uv = np.concatenate([np.stack([ang / (2 * np.pi), np.zeros_like(ang)], 1), np.stack([ang / (2 * np.pi), np.ones_like(ang)], 1)])
+    m = segments + 1
+    tri = [[i, i + 1, m + i + 1] for i in range(segments)] + [[i, m + i + 1, m + i] for i in range(segments)]
+    side = _mesh(pos, nrm, uv, tri)
+    if not caps:
+        return side
+    parts = [side]
+    for z, sign in ((0.0, -1.0), (length, 1.0)):
+        center = [[0.0, 0.0, z]]
+        rim = ring[:-1] * radius + [0, 0, z]
+        cpos = np.concatenate([center, rim])
+        cn = np.tile([0.0, 0.0, sign], (segments + 1, 1))
+        cuv = np.concatenate([[[0.5, 0.5]], 0.5 + 0.5 * ring[:-1, :2]])
+        if sign > 0:
+            ctri = [[0, 1 + i, 1 + (i + 1) % segments] for i in range(segments)]
+        else:
+            ctri = [[0, 1 + (i + 1) % segments, 1 + i] for i in range(segments)]
+        parts.append(_mesh(cpos, cn, cuv, ctri))
+    return Mesh.merge(*parts)
+
+
+def sphere(radius: float, rings: int = 12, segments: int = 18) -> Mesh:
+    theta = np.linspace(0.0, np.pi, rings + 1)
+    phi = np.linspace(0.0, 2.0 * np.pi, segments + 1)
+    tt, pp = np.meshgrid(theta, phi, indexing="ij")
+    n = np.stack([np.sin(tt) * np.cos(pp), np.sin(tt) * np.sin(pp), np.cos(tt)], axis=-1).reshape(-1, 3)
+    uv = np.stack([pp / (2 * np.pi), tt / np.pi], axis=-1).reshape(-1, 2)
+    w = segments + 1
+    tri = []
+    for i in range(rings):
+        for j in range(segments):
+            a, b = i * w + j, (i + 1) * w + j
+            tri += [[a, b, b + 1], [a, b + 1, a + 1]]
+    return _mesh(n * radius, n, uv, tri)
+
+
+def torus(major_radius: float, minor_radius: float, segments: int = 32, sides: int = 12) -> Mesh:
+    """A torus in the xy plane (axis z) centred on the origin."""
+    u = np.linspace(0.0, 2.0 * np.pi, segments + 1)
+    v = np.linspace(0.0, 2.0 * np.pi, sides + 1)
+    uu, vv = np.meshgrid(u, v, indexing="ij")
+    center = np.stack([np.cos(uu), np.sin(uu), np.zeros_like(uu)], axis=-1)
+    nrm = np.stack([np.cos(vv) * np.cos(uu), np.cos(vv) * np.sin(uu), np.sin(vv)], axis=-1)
+    pos = center * major_radius + nrm * minor_radius
+    uv = np.stack([uu / (2 * np.pi), vv / (2 * np.pi)], axis=-1)
+    w = sides + 1
+    tri = []
+    for i in range(segments):
+        for j in range(sides):
+            a, b = i * w + j, (i + 1) * w + j
+            tri += [[a, b, b + 1], [a, b + 1, a + 1]]
+    return _mesh(pos.reshape(-1, 3), nrm.reshape(-1, 3), uv.reshape(-1, 2), tri)
+
+
+def tube(path: ArrayLike, radius: float, sides: int = 10) -> Mesh:
+    """A tube of ``radius`` along a polyline ``path`` (N, 3), with parallel-transport frames."""
+    pts = np.asarray(path, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 2:
+        raise DvstearError("tube path must be an (N, 3) polyline with N >= 2")
+    tangents = np.gradient(pts, axis=0)
+    tangents /= np.maximum(np.linalg.norm(tangents, axis=1, keepdims=True), 1e-12)
+    ref = np.array([0.0, 0.0, 1.0]) if abs(tangents[0, 2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    normal = np.cross(tangents[0], ref)
+    normal /= np.linalg.norm(normal)
+    ang = np.linspace(0.0, 2.0 * np.pi, sides + 1)
+    pos, nrm, uv = [], [], []
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    for i, (p, t) in enumerate(zip(pts, tangents, strict=True)):
+        normal = normal - (normal @ t) * t  # parallel transport
+        normal /= np.linalg.norm(normal)
+        binormal = np.cross(t, normal)
+        ring = np.cos(ang)[:, None] * normal + np.sin(ang)[:, None] * binormal
+        pos.append(p + radius * ring)
+        nrm.append(ring)
+        uv.append(np.stack([np.full_like(ang, arc[i] / max(arc[-1], 1e-12)), ang / (2 * np.pi)], axis=1))
+    w = sides + 1
+    tri = []
+    for i in range(len(pts) - 1):
+        for j in range(sides):
+            a, b = i * w + j, (i + 1) * w + j
+            tri += [[a, b, b + 1], [a, b + 1, a + 1]]
+    return _mesh(np.concatenate(pos), np.concatenate(nrm), np.concatenate(uv), tri)

@@ -1,0 +1,1 @@
+"""The simulated dVRK twin (see :mod:`dvstear.sim.twin`)."""

@@ -1,0 +1,136 @@
+"""The wire chaser's collision circuit: ring-wire contact from the geometry, and an Arduino on a pty.
+
+**Line protocol** (what ``firmware/wire_chaser/wire_chaser.ino`` prints at 115200 baud, and what
+:class:`SerialCollisionEmitter` writes on a pseudo-terminal):
+
+- on start-up (and after a reset) one banner line: ``# dvstear wire-chaser v1``;
+- then one line every 10 ms: ``<millis>,<contact>`` where ``millis`` is the Arduino's
+  ``millis()`` (milliseconds since its reset, wrapping at 2**32) and ``contact`` is ``1`` while the
+  ring touches the wire (the circuit is closed), ``0`` otherwise; lines end with ``\\r\\n``.
+
+A reader must tolerate a partial first line, treat a silence of more than a few periods as a
+disconnect, and resynchronise on the next complete line.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dvstear.tasks.definition import WireChaser
+
+Array = NDArray[np.float64]
+
+__all__ = ["BANNER", "SerialCollisionEmitter", "format_line", "ring_wire_clearance"]
+
+BANNER = "# dvstear wire-chaser v1"
+PERIOD_S = 0.01
+
+_CIRCLE = np.linspace(0.0, 2.0 * np.pi, 96, endpoint=False)
+
+
+def ring_wire_clearance(s_T_ring: Array, wire: WireChaser) -> float:
+    """Smallest gap (m) between the ring's surface and the wire's surface; negative when touching.
+
+    The ring is a torus in its xy plane (axis z); the wire a tube along a polyline.
+    """
+    circle = np.stack([np.cos(_CIRCLE), np.sin(_CIRCLE), np.zeros_like(_CIRCLE)], axis=1) * wire.ring_major_radius_m
+    pts = circle @ s_T_ring[:3, :3].T + s_T_ring[:3, 3]
+    a = wire.wire_points_s[:-1]
+    b = wire.wire_points_s[1:]
+    ab = b - a
+    # distance from every ring point to every wire segment
+    ap = pts[:, None, :] - a[None, :, :]
+    t = np.clip(np.einsum("ijk,jk->ij", ap, ab) / np.maximum(np.einsum("jk,jk->j", ab, ab), 1e-18), 0.0, 1.0)
+    closest = a[None] + t[..., None] * ab[None]
+    dist = np.linalg.norm(pts[:, None, :] - closest, axis=2).min()
+    return float(dist - wire.ring_minor_radius_m - wire.wire_radius_m)
+
+
+def format_line(millis: int, contact: bool) -> bytes:
+    return f"{millis % 2**32},{1 if contact else 0}\r\n".encode("ascii")
+
+
+class SerialCollisionEmitter:
+    """Emulates the Arduino of the collision circuit on a pseudo-terminal.
+
+    ``contact()`` is called every 10 ms; the lines go to the pty's master side, and
+    :attr:`port` (``/dev/pts/N``) is what a serial reader opens, exactly like ``/dev/ttyACM0``.
+    ``unplug()`` and ``replug()`` simulate a cable pulled out and put back (the device disappears).
+    """
+
+    def __init__(self, contact: Callable[[], bool]) -> None:
+        self._contact = contact
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self._master = -1
+        self._slave = -1
+        self.port = ""
+        self._open_pty()
+
+    def _open_pty(self) -> None:
+        import tty
+
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        self._master, self._slave = master, slave
+        self.port = os.ttyname(slave)
+        self._t0 = time.monotonic()
+        self._banner_due = True
+
+    def start(self) -> SerialCollisionEmitter:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="collision-emitter", daemon=True)
+            self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            with self._lock:
+                if self._master >= 0:
+                    data = b""
+                    if self._banner_due:
+                        data += (BANNER + "\r\n").encode("ascii")
+                        self._banner_due = False
+                    millis = int((time.monotonic() - self._t0) * 1000.0)
+                    data += format_line(millis, bool(self._contact()))
+                    try:
+                        os.write(self._master, data)
+                    except OSError:
+                        pass  # nobody reading / buffer full: a real Arduino drops bytes too
+            next_t += PERIOD_S
+            time.sleep(max(0.0, next_t - time.monotonic()))
+
+    def unplug(self) -> None:
+        """The cable is pulled: the device node goes away and readers see an I/O error."""
+        with self._lock:
+            for fd in (self._master, self._slave):
+                if fd >= 0:
+                    os.close(fd)
+            self._master = self._slave = -1
+
+    def replug(self) -> str:
+        """The cable is back (as a new device node, like a USB re-enumeration). Returns the port."""
+        with self._lock:
+            if self._master < 0:
+                self._open_pty()
+        return self.port
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+        self.unplug()
+
+    def __enter__(self) -> SerialCollisionEmitter:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

@@ -1,0 +1,336 @@
+"""Scripted performers: smooth, plausible demonstrations of the tasks, in the task frame.
+
+The expert moves the ring along the wire (single-handed, PSM1; about 47 s like the paper's
+expert) or carries beads from the basket to the 10 posts with both hands (PSM1 the right-hand
+posts, PSM3 the left-hand ones). Jaws open and close, the clutch is pressed now and then (the
+arm holds still meanwhile). The novice is the same plan, slower, with tremor, hesitations,
+extra clutch presses and, in pick-and-place, dropped beads.
+
+The result is a :class:`ScriptedRun`: task-frame tool poses and jaw angles per arm sampled at
+100 Hz, the button timeline, segment marks and what the objects (ring, beads) do. Joint
+trajectories for a given setup are made from it by inverse kinematics in :mod:`dvstear.sim.twin`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dvstear.errors import DvstearError
+from dvstear.geometry.transforms import invert
+from dvstear.sim.motion import Key, min_jerk, sample_keys, smooth_noise
+from dvstear.tasks.definition import TaskDefinition
+
+Array = NDArray[np.float64]
+
+__all__ = ["EXPERT", "NOVICE", "ObjectPhase", "Performer", "ScriptedRun", "script_run"]
+
+SCRIPT_RATE_HZ = 100.0
+#: How deep the jaws grip an object (metres from the jaw pivot).
+GRIP_DEPTH_M = 0.006
+
+
+@dataclass(frozen=True)
+class Performer:
+    """How someone performs: speed factor, tremor amplitude (m), hesitations, failure rate."""
+
+    name: str
+    speed: float
+    tremor_m: float
+    hesitations: int
+    extra_clutches: int
+    drop_probability: float
+
+
+EXPERT = Performer("expert", speed=1.0, tremor_m=0.0003, hesitations=0, extra_clutches=0, drop_probability=0.0)
+NOVICE = Performer("novice", speed=0.6, tremor_m=0.0016, hesitations=4, extra_clutches=3, drop_probability=0.2)
+
+
+@dataclass(frozen=True)
+class ObjectPhase:
+    """From ``t_s`` on, an object is either ``fixed`` at ``s_T_obj`` or ``held`` by ``arm`` at ``psm_T_obj``."""
+
+    t_s: float
+    mode: str
+    pose: Array
+    arm: str | None = None
+
+
+@dataclass(frozen=True)
+class ScriptedRun:
+    task: TaskDefinition
+    performer: Performer
+    t_s: Array
+    s_T_psm: dict[str, Array]
+    jaw: dict[str, Array]
+    clutch: list[tuple[float, float]]
+    segments: dict[str, float]
+    objects: dict[str, list[ObjectPhase]]
+    outcome: dict[str, object] = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s[-1])
+
+    @property
+    def arms(self) -> tuple[str, ...]:
+        return tuple(self.s_T_psm)
+
+
+def _frame(z_axis: Array, y_hint: Array, origin: Array) -> Array:
+    z = z_axis / np.linalg.norm(z_axis)
+    y = y_hint - (y_hint @ z) * z
+    y /= np.linalg.norm(y)
+    out = np.eye(4)
+    out[:3, :3] = np.column_stack([np.cross(y, z), y, z])
+    out[:3, 3] = origin
+    return out
+
+
+#: Nominal tool axis (task frame) of each arm: down, towards the middle, away from the surgeon.
+APPROACH = {"PSM1": np.array([-0.40, 0.30, -0.87]), "PSM3": np.array([0.40, 0.30, -0.87])}
+#: Where each arm's port (RCM) usually is, task frame: the scripts aim the tools from there.
+PORT = {"PSM1": np.array([0.07, -0.06, 0.125]), "PSM3": np.array([-0.07, -0.06, 0.125])}
+#: Angle between the ring's axis and the tool axis (the ring's handle is bent).
+RING_TILT_RAD = np.deg2rad(60.0)
+REST = {"PSM1": np.array([0.040, -0.022, 0.045]), "PSM3": np.array([-0.040, -0.022, 0.045])}
+
+
+def _rest_pose(arm: str) -> Array:
+    return _frame(APPROACH[arm], np.array([1.0, 0.0, 0.0]) if arm == "PSM1" else np.array([-1.0, 0.0, 0.0]), REST[arm])
+
+
+def _timeline(durations: list[tuple[str, float]]) -> list[tuple[str, float, float]]:
+    out, t = [], 0.0
+    for name, d in durations:
+        out.append((name, t, t + d))
+        t += d
+    return out
+
+
+def _still(arm: str, t: Array, rng: np.random.Generator, performer: Performer) -> tuple[Array, Array]:
+    pose = np.repeat(_rest_pose(arm)[None], t.size, axis=0)
+    pose[:, :3, 3] += smooth_noise(rng, t, 0.3 * performer.tremor_m, 0.5)
+    return pose, np.zeros(t.size)
+
+
+def _wire_chaser(task: TaskDefinition, performer: Performer, rng: np.random.Generator) -> ScriptedRun:
+    wc = task.wire_chaser
+    assert wc is not None
+    speed = performer.speed
+    # Path fractions where the performer stops: clutch presses (and a novice's hesitations).
+    s0, sh, s1 = wc.marks["start"], wc.marks["half_way"], wc.marks["end"]
+    stops_1 = sorted([0.5 * (s0 + sh)] + list(rng.uniform(s0 + 0.05, sh - 0.05, performer.hesitations // 2)))
+    stops_2 = sorted([0.5 * (sh + s1)] + list(rng.uniform(sh + 0.05, s1 - 0.05, performer.hesitations - performer.hesitations // 2)))
+    pieces: list[tuple[str, float, float, float]] = [("hold", 3.2, s0, s0)]  # (kind, duration, u_from, u_to)
+    for stops, a, b, mark in ((stops_1, s0, sh, "half_way"), (stops_2, sh, s1, "end")):
+        points = [a, *stops, b]
+        for k in range(len(points) - 1):
+            span = points[k + 1] - points[k]
+            pieces.append(("move", 18.0 * span / (sh - s0) / speed, points[k], points[k + 1]))
+            if k < len(points) - 2:
+                is_clutch = k == 0 or k <= performer.extra_clutches
+                pieces.append(("clutch" if is_clutch else "hesitate", 1.0 if is_clutch else float(rng.uniform(0.8, 2.0)), points[k + 1], points[k + 1]))
+        pieces.append(("mark:" + mark, 2.0 if mark == "half_way" else 1.0, b, b))
+    t_move_end = sum(p[1] for p in pieces)
+    release = [("open", 0.6), ("retract", 1.6), ("close", 0.6)]
+    duration = t_move_end + sum(d for _, d in release)
+    t = np.arange(0.0, duration + 1e-9, 1.0 / SCRIPT_RATE_HZ)
+    u = np.empty(t.size)
+    clutch, segments = [], {"start": 0.0}
+    t_acc = 0.0
+    for kind, d, ua, ub in pieces:
+        sel = (t >= t_acc) & (t <= t_acc + d)
+        u[sel] = ua + (ub - ua) * min_jerk((t[sel] - t_acc) / d)
+        if kind == "clutch":
+            clutch.append((t_acc + 0.1, t_acc + d - 0.1))
+        if kind.startswith("mark:"):
+            segments[kind[5:]] = t_acc
+        t_acc += d
+    u[t > t_move_end] = s1
+    # Ring centre on the wire plus the performer's tremor perpendicular to the wire.
+    arc = wc.arc_length_m
+    pts = wc.wire_points_s
+    tangents = np.gradient(pts, arc, axis=0)
+    tangents /= np.linalg.norm(tangents, axis=1, keepdims=True)
+    target = u * arc[-1]
+    center = np.stack([np.interp(target, arc, pts[:, k]) for k in range(3)], axis=1)
+    tang = np.stack([np.interp(target, arc, tangents[:, k]) for k in range(3)], axis=1)
+    tang /= np.linalg.norm(tang, axis=1, keepdims=True)
+    wobble = smooth_noise(rng, t, performer.tremor_m, 0.4)
+    wobble -= np.sum(wobble * tang, axis=1, keepdims=True) * tang
+    center += wobble
+    # The ring's handle holds it at RING_TILT to the tool axis. The tool axis is chosen on the cone
+    # of that angle around the wire's tangent, as close as possible to the shaft coming from PSM1's
+    # usual port (a task-frame position, so the script is the same in every setup).
+    beta = RING_TILT_RAD
+    psm_T_ring = np.eye(4)
+    n_tool = np.array([0.0, np.sin(beta), np.cos(beta)])
+    e_tool = np.array([0.0, -np.cos(beta), np.sin(beta)])
+    psm_T_ring[:3, :3] = np.column_stack([e_tool, np.cross(n_tool, e_tool), n_tool])
+    psm_T_ring[:3, 3] = [0.0, 0.0, GRIP_DEPTH_M + wc.ring_stem_length_m] + wc.ring_major_radius_m * e_tool
+    poses = np.empty((t.size, 4, 4))
+    for i in range(t.size):
+        d = center[i] - PORT["PSM1"]
+        d /= np.linalg.norm(d)
+        s = 1.0 if d @ tang[i] >= 0 else -1.0
+        u = d - (d @ tang[i]) * tang[i]
+        u /= np.linalg.norm(u)
+        z = s * np.cos(beta) * tang[i] + np.sin(beta) * u
+        y = s * tang[i] - np.cos(beta) * z
+        pose = _frame(z, y, np.zeros(3))
+        pose[:3, 3] = center[i] - pose[:3, :3] @ psm_T_ring[:3, 3]
+        poses[i] = pose
+    jaw = np.zeros(t.size)
+    t_open = t_move_end
+    sel = t > t_open
+    jaw[sel] = 0.7 * min_jerk((t[sel] - t_open) / 0.6)
+    back = (t > t_open + 0.6) & (t <= t_open + 2.2)
+    gone = t > t_open + 2.2
+    retract = np.zeros(t.size)
+    retract[back] = 0.015 * min_jerk((t[back] - t_open - 0.6) / 1.6)
+    retract[gone] = 0.015
+    poses[:, :3, 3] -= retract[:, None] * poses[:, :3, 2]
+    jaw[gone] = 0.7 * (1.0 - min_jerk((t[gone] - t_open - 2.2) / 0.6))
+    segments["release"] = t_open
+    i_open = int(np.searchsorted(t, t_open))
+    objects = {
+        "ring": [
+            ObjectPhase(0.0, "held", psm_T_ring, "PSM1"),
+            ObjectPhase(float(t[i_open]), "fixed", poses[i_open] @ psm_T_ring),
+        ]
+    }
+    idle_pose, idle_jaw = _still("PSM3", t, rng, performer)
+    return ScriptedRun(
+        task=task,
+        performer=performer,
+        t_s=t,
+        s_T_psm={"PSM1": poses, "PSM3": idle_pose},
+        jaw={"PSM1": jaw, "PSM3": idle_jaw},
+        clutch=clutch,
+        segments=segments,
+        objects=objects,
+        outcome={"hand": "PSM1"},
+    )
+
+
+def _pick_and_place(task: TaskDefinition, performer: Performer, rng: np.random.Generator) -> ScriptedRun:
+    pp = task.pick_and_place
+    assert pp is not None
+    speed = performer.speed
+    floor = 0.001
+    n = min(pp.bead_count, len(pp.posts))
+    xs = np.linspace(-0.5, 0.5, n) * (pp.basket_size_m[0] - 0.008)
+    bead_start = [pp.basket_center_s + np.array([x, 0.0, floor + pp.bead_minor_radius_m]) for x in xs]
+    # Right-hand posts (x > 0) for PSM1, left-hand ones for PSM3; front row first, outside in.
+    order = sorted(range(len(pp.posts)), key=lambda i: (pp.posts[i].row != "front", -abs(pp.posts[i].base_s[0])))
+    keys: dict[str, list[Key]] = {arm: [Key(0.0, _rest_pose(arm), 0.0)] for arm in ("PSM1", "PSM3")}
+    objects: dict[str, list[ObjectPhase]] = {}
+    clutch: list[tuple[float, float]] = []
+    segments: dict[str, float] = {"start": 0.0}
+    success: dict[str, bool] = {}
+    t = 1.0
+    beads_for_side = {"PSM1": [i for i in range(n) if xs[i] > 0][::-1], "PSM3": [i for i in range(n) if xs[i] <= 0]}
+    hesitate_at = set(rng.choice(len(order), size=min(performer.hesitations, len(order)), replace=False).tolist())
+    for step, post_index in enumerate(order):
+        post = pp.posts[post_index]
+        arm = "PSM1" if post.base_s[0] > 0 else "PSM3"
+        if not beads_for_side[arm]:
+            arm = "PSM3" if arm == "PSM1" else "PSM1"
+        bead = beads_for_side[arm].pop(0)
+        rest = _rest_pose(arm)
+        # Bead hangs from the jaws: its centre one major radius beyond the grip, its axis vertical.
+        horiz = rest[:3, 2] * np.array([1.0, 1.0, 0.0])
+        horiz /= np.linalg.norm(horiz)
+        def tool_for(bead_center: Array, rest=rest, horiz=horiz) -> Array:
+            pose = rest.copy()
+            grasp = bead_center - pp.bead_major_radius_m * horiz
+            pose[:3, 3] = grasp - GRIP_DEPTH_M * rest[:3, 2]
+            return pose
+        s_T_grasp = tool_for(bead_start[bead])
+        psm_T_bead = invert(s_T_grasp) @ _translation(bead_start[bead])
+        lift = np.array([0.0, 0.0, 0.012])
+        above_post = post.top_s + np.array([0.0, 0.0, 0.006])
+        on_post = post.top_s - np.array([0.0, 0.0, 0.003])
+        drop = rng.random() < performer.drop_probability
+        if drop:
+            on_post = on_post + np.array([rng.uniform(0.003, 0.005) * rng.choice([-1, 1]), -0.004, 0.0])
+        d = 1.0 / speed
+        k = keys[arm]
+        t0 = t
+        if step in hesitate_at:
+            t += float(rng.uniform(1.0, 2.5))
+        seq = [
+            (0.9 * d, tool_for(bead_start[bead] + lift), 0.8),
+            (0.6 * d, s_T_grasp, 0.8),
+            (0.4 * d, s_T_grasp, -0.1),
+            (0.6 * d, tool_for(bead_start[bead] + lift), -0.1),
+            (1.2 * d, tool_for(above_post), -0.1),
+            (0.7 * d, tool_for(on_post), -0.1),
+            (0.4 * d, tool_for(on_post), 0.8),
+            (0.5 * d, tool_for(above_post + np.array([0.0, 0.0, 0.006])), 0.8),
+            (0.8 * d, rest, 0.0),
+        ]
+        k.append(Key(t, k[-1].s_T_psm, k[-1].jaw))
+        for dt, pose, jaw in seq:
+            t += dt
+            k.append(Key(t, pose, jaw))
+        t_grasp = t0 + (t - t0) - sum(s[0] for s in seq[2:])
+        t_release = t - sum(s[0] for s in seq[6:])
+        rest_on = post.base_s + np.array([0.0, 0.0, pp.bead_minor_radius_m]) if not drop else (
+            np.array([on_post[0], on_post[1], pp.bead_minor_radius_m])
+        )
+        objects[f"bead{bead + 1}"] = [
+            ObjectPhase(0.0, "fixed", _translation(bead_start[bead])),
+            ObjectPhase(t_grasp, "held", psm_T_bead, arm),
+            ObjectPhase(t_release, "fixed", _translation(rest_on)),
+        ]
+        success[post.name] = not drop
+        segments[f"post_{post.name}"] = t0
+        if step % 3 == 2 or step < performer.extra_clutches:
+            clutch.append((t + 0.1, t + 0.9))
+            t += 1.0
+    for i in range(n, pp.bead_count):
+        objects[f"bead{i + 1}"] = [ObjectPhase(0.0, "fixed", _translation(bead_start[i] if i < len(bead_start) else pp.basket_center_s))]
+    t += 1.0
+    segments["end"] = t
+    times = np.arange(0.0, t + 1e-9, 1.0 / SCRIPT_RATE_HZ)
+    poses, jaws = {}, {}
+    for arm, k in keys.items():
+        k.append(Key(t, k[-1].s_T_psm, k[-1].jaw))
+        clean = [k[0]]
+        for key in k[1:]:
+            if key.t_s > clean[-1].t_s + 1e-9:
+                clean.append(key)
+        p, j = sample_keys(clean, times)
+        p[:, :3, 3] += smooth_noise(rng, times, performer.tremor_m, 0.6)
+        poses[arm], jaws[arm] = p, j
+    return ScriptedRun(
+        task=task,
+        performer=performer,
+        t_s=times,
+        s_T_psm=poses,
+        jaw=jaws,
+        clutch=clutch,
+        segments=segments,
+        objects=objects,
+        outcome={"success": success},
+    )
+
+
+def _translation(p: Array) -> Array:
+    out = np.eye(4)
+    out[:3, 3] = p
+    return out
+
+
+def script_run(task: TaskDefinition, performer: Performer = EXPERT, seed: int = 0) -> ScriptedRun:
+    """The scripted demonstration of ``task`` by ``performer``; the same seed gives the same run."""
+    rng = np.random.default_rng([seed, 1 if performer.name == "novice" else 0])
+    if task.wire_chaser is not None:
+        return _wire_chaser(task, performer, rng)
+    if task.pick_and_place is not None:
+        return _pick_and_place(task, performer, rng)
+    raise DvstearError(f"task {task.name}: the scripted performers know wire-chaser and pick-and-place tasks only")

@@ -1,0 +1,337 @@
+"""The simulated dVRK: true and reported kinematics of a patient cart running a scripted performer.
+
+``DVRKTwin`` owns the truth. What a real console would publish (reported kinematics with the
+errors of :mod:`dvstear.sim.errors`) comes out through :meth:`DVRKTwin.reported_arm` and the
+sources in :mod:`dvstear.sim.sources`; the ground truth is reachable only through
+:meth:`DVRKTwin.evaluation`, for accuracy measurements, never by the pipeline.
+
+Time: absolute stamps (integer ns) on the session's clock; the run starts at ``epoch_ns``.
+Before the start the arms wait at their first pose; after the end they hold the last one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.interpolate import CubicSpline
+
+from dvstear.errors import DvstearError
+from dvstear.geometry.transforms import invert
+from dvstear.kinematics.arms import PSMKinematics
+from dvstear.kinematics.cart import PatientCart
+from dvstear.kinematics.ik import psm_ik, psm_ik_near
+from dvstear.kinematics.tools import InstrumentGeometry, instrument_geometry
+from dvstear.sim.collision import ring_wire_clearance
+from dvstear.sim.endoscope import EndoscopeConfig
+from dvstear.sim.errors import ErrorModel, compliance_transform
+from dvstear.sim.expert import EXPERT, Performer, ScriptedRun, script_run
+from dvstear.sim.motion import min_jerk
+from dvstear.sim.setups import PSM_NAMES, Setup, load_setup
+from dvstear.sources.base import ArmState, ButtonEvent
+from dvstear.tasks.definition import TaskDefinition, load_task
+
+Array = NDArray[np.float64]
+
+__all__ = ["DVRKTwin", "EcmMove", "TwinTruth"]
+
+PSM_JOINTS = ("yaw", "pitch", "insertion", "roll", "wrist_pitch", "wrist_yaw")
+ECM_JOINTS = ("yaw", "pitch", "insertion", "roll")
+#: Inverse kinematics nodes per second when turning the script into joint trajectories.
+PLAN_RATE_HZ = 20.0
+GRAVITY_CART = np.array([0.0, 0.0, -1.0])
+
+
+@dataclass(frozen=True)
+class EcmMove:
+    """The operator moves the endoscope: ECM joints change by ``delta`` over ``duration_s`` from ``t_s``.
+
+    The console's camera pedal is pressed meanwhile.
+    """
+
+    t_s: float
+    duration_s: float
+    delta: tuple[float, float, float, float]
+
+
+@dataclass
+class _Plan:
+    spline: CubicSpline
+    t_nodes: Array
+    jaw_t: Array
+    jaw: Array
+
+
+def _seed_ints(*parts: object) -> list[int]:
+    digest = hashlib.sha256(repr(parts).encode()).digest()
+    return [int.from_bytes(digest[i : i + 4], "little") for i in range(0, 16, 4)]
+
+
+@dataclass
+class DVRKTwin:
+    """A simulated Si patient cart (setup joints, ECM, PSM1 and PSM3 with Large Needle Drivers)."""
+
+    task: TaskDefinition | str = "wire-chaser"
+    setup: Setup | str = "A"
+    seed: int = 0
+    performer: Performer = EXPERT
+    error_model: ErrorModel = field(default_factory=ErrorModel)
+    endoscope: EndoscopeConfig = field(default_factory=EndoscopeConfig)
+    ecm_moves: tuple[EcmMove, ...] = ()
+    epoch_ns: int = 1_000_000_000
+
+    def __post_init__(self) -> None:
+        if isinstance(self.task, str):
+            self.task = load_task(self.task)
+        if isinstance(self.setup, str):
+            self.setup = load_setup(self.setup)
+        self.cart = PatientCart.si_default(PSM_NAMES)
+
+    # --- the script and its joint trajectories ---------------------------------------------
+
+    @cached_property
+    def run(self) -> ScriptedRun:
+        assert isinstance(self.task, TaskDefinition)
+        return script_run(self.task, self.performer, self.seed)
+
+    @property
+    def duration_ns(self) -> int:
+        return int(round(self.run.duration_s * 1e9))
+
+    @property
+    def end_ns(self) -> int:
+        return self.epoch_ns + self.duration_ns
+
+    @property
+    def psm_names(self) -> tuple[str, ...]:
+        return PSM_NAMES
+
+    def _t_s(self, stamp_ns: int | float) -> float:
+        return float(np.clip((stamp_ns - self.epoch_ns) * 1e-9, 0.0, self.run.duration_s))
+
+    @cached_property
+    def geometry(self) -> dict[str, InstrumentGeometry]:
+        return {name: instrument_geometry(self.cart.psm(name)) for name in PSM_NAMES}
+
+    def _suj_true(self, arm: str) -> Array:
+        assert isinstance(self.setup, Setup)
+        return self.setup.suj[arm]
+
+    @cached_property
+    def cart_T_rcm_true(self) -> dict[str, Array]:
+        return {name: self.cart.cart_T_psmrcm(name, self._suj_true(name)) for name in PSM_NAMES}
+
+    @cached_property
+    def _plans(self) -> dict[str, _Plan]:
+        """IK of the script at PLAN_RATE_HZ, compensating the shaft's sag the way a surgeon's eyes do."""
+        assert isinstance(self.setup, Setup)
+        run = self.run
+        plans = {}
+        step = max(1, int(round(len(run.t_s) / (run.duration_s * PLAN_RATE_HZ))))
+        idx = np.unique(np.r_[np.arange(0, len(run.t_s), step), len(run.t_s) - 1])
+        for name in PSM_NAMES:
+            psm = self.cart.psm(name)
+            rcm_T_s = invert(self.cart_T_rcm_true[name]) @ self.setup.cart_T_s
+            q_nodes = np.empty((idx.size, 6))
+            q_prev: Array | None = None
+            correction = np.zeros(3)
+            for j, i in enumerate(idx):
+                goal = rcm_T_s @ run.s_T_psm[name][i]
+                goal[:3, 3] -= correction
+                try:
+                    q = psm_ik(psm, goal) if q_prev is None else psm_ik_near(psm, goal, q_prev)
+                except DvstearError as exc:
+                    raise DvstearError(
+                        f"setup {self.setup.name}: {name} cannot follow the {run.task.name} script at t = {run.t_s[i]:.2f} s ({exc})"
+                    ) from exc
+                true_pose = self._complied(name, psm, q)
+                correction += true_pose[:3, 3] - (goal[:3, 3] + correction)
+                q_nodes[j] = q
+                q_prev = q
+            plans[name] = _Plan(CubicSpline(run.t_s[idx], q_nodes, axis=0), run.t_s[idx], run.t_s, run.jaw[name])
+        return plans
+
+    def _complied(self, name: str, psm: PSMKinematics, q: Array) -> Array:
+        """True tool pose in the RCM frame: the rigid model plus the shaft's sag (error model 2)."""
+        frames = psm.chain.frames(q)
+        rigid = frames[-1] @ psm.tooltip_offset
+        shaft = frames[2][:3, 2]
+        length = float(np.linalg.norm(frames[3][:3, 3]))
+        g = self.cart_T_rcm_true[name][:3, :3].T @ GRAVITY_CART
+        return compliance_transform(rigid, shaft, g, length, self.error_model.compliance_per_m)
+
+    # --- true state ------------------------------------------------------------------------
+
+    def true_psm_joints(self, name: str, stamp_ns: int) -> tuple[Array, float]:
+        """(6 joint values, jaw angle) of a PSM at ``stamp_ns`` (truth)."""
+        plan = self._plans[name]
+        t = self._t_s(stamp_ns)
+        return np.asarray(plan.spline(t)), float(np.interp(t, plan.jaw_t, plan.jaw))
+
+    def true_ecm_joints(self, stamp_ns: int) -> Array:
+        assert isinstance(self.setup, Setup)
+        q = self.setup.ecm_joints.copy()
+        t = (stamp_ns - self.epoch_ns) * 1e-9
+        for move in self.ecm_moves:
+            q = q + np.asarray(move.delta) * float(min_jerk(np.array((t - move.t_s) / move.duration_s)))
+        return q
+
+    def true_cart_T_ecm(self, stamp_ns: int) -> Array:
+        return self.cart.cart_T_ecm(self.true_ecm_joints(stamp_ns), self._suj_true("ECM"))
+
+    def true_cart_T_psm(self, name: str, stamp_ns: int) -> Array:
+        q, _ = self.true_psm_joints(name, stamp_ns)
+        return self.cart_T_rcm_true[name] @ self._complied(name, self.cart.psm(name), q)
+
+    def object_pose_s(self, obj: str, stamp_ns: int) -> Array:
+        """``s_T_obj`` of a task object (ring, bead) at ``stamp_ns``: held objects follow the true tool."""
+        assert isinstance(self.setup, Setup)
+        t = self._t_s(stamp_ns)
+        phase = [p for p in self.run.objects[obj] if p.t_s <= t + 1e-12][-1]
+        if phase.mode == "fixed":
+            return phase.pose
+        assert phase.arm is not None
+        return invert(self.setup.cart_T_s) @ self.true_cart_T_psm(phase.arm, stamp_ns) @ phase.pose
+
+    def ring_clearance_m(self, stamp_ns: int) -> float | None:
+        """Gap between ring and wire (m, negative when touching); None for tasks without a wire."""
+        assert isinstance(self.task, TaskDefinition)
+        if self.task.wire_chaser is None:
+            return None
+        return ring_wire_clearance(self.object_pose_s("ring", stamp_ns), self.task.wire_chaser)
+
+    def in_contact(self, stamp_ns: int) -> bool:
+        gap = self.ring_clearance_m(stamp_ns)
+        return gap is not None and gap <= 0.0
+
+    # --- reported state (what the console publishes) -----------------------------------------
+
+    @cached_property
+    def suj_offsets(self) -> dict[str, Array]:
+        """Fixed potentiometer offsets per arm (error model 1), drawn until the error is in range."""
+        assert isinstance(self.setup, Setup)
+        em = self.error_model
+        rng = np.random.default_rng(_seed_ints("suj", self.seed, self.setup.name))
+        lo, hi = em.suj_error_range_m
+        for _ in range(1000):
+            offsets = {}
+            for arm in ("ECM", *PSM_NAMES):
+                suj = self.cart.suj[arm]
+                std = np.array([em.suj_prismatic_std_m if lk.joint_type == "prismatic" else em.suj_revolute_std_rad
+                                for lk in suj.chain.links if lk.mode != "passive"])
+                offsets[arm] = rng.normal(0.0, 1.0, std.size) * std
+            errors = [self._suj_error_m(name, offsets) for name in PSM_NAMES]
+            # the error varies a little with the pose: keep 2 mm inside the range
+            if all(lo + 0.002 <= e <= hi - 0.002 for e in errors):
+                return offsets
+        raise DvstearError(f"no setup-joint offsets give errors in [{lo}, {hi}] m; check the error model")
+
+    def _suj_error_m(self, name: str, offsets: dict[str, Array]) -> float:
+        """Worst reported-vs-true ECM-to-PSM position error over the run (5 poses), metres."""
+        assert isinstance(self.setup, Setup)
+        q_ecm = self.setup.ecm_joints
+        worst = 0.0
+        for frac in (0.0, 0.25, 0.5, 0.75, 1.0):
+            q_psm = self.true_psm_joints(name, self.epoch_ns + int(frac * self.duration_ns))[0]
+            true = self.cart.ecm_T_psm(name, q_psm, q_ecm, self._suj_true("ECM"), self._suj_true(name))
+            rep = self.cart.ecm_T_psm(
+                name, q_psm, q_ecm, self._suj_true("ECM") + offsets["ECM"], self._suj_true(name) + offsets[name]
+            )
+            worst = max(worst, float(np.linalg.norm(true[:3, 3] - rep[:3, 3])))
+        return worst
+
+    @cached_property
+    def _cart_T_rcm_reported(self) -> dict[str, Array]:
+        return {n: self.cart.cart_T_psmrcm(n, self._suj_true(n) + self.suj_offsets[n]) for n in PSM_NAMES}
+
+    def _noise(self, *key: object) -> np.random.Generator:
+        return np.random.default_rng(_seed_ints("noise", self.seed, *key))
+
+    def reported_ecm_joints(self, stamp_ns: int, sample: int) -> Array:
+        em = self.error_model
+        q = self.true_ecm_joints(stamp_ns - em.latency_ns)
+        noise = self._noise("ECM", sample).normal(0.0, 1.0, 4) * np.array([em.joint_noise_rad, em.joint_noise_rad, em.joint_noise_m, em.joint_noise_rad])
+        return q + noise
+
+    def reported_cart_T_ecm(self, q_ecm_reported: Array) -> Array:
+        return self.cart.cart_T_ecm(q_ecm_reported, self._suj_true("ECM") + self.suj_offsets["ECM"])
+
+    def reported_arm(self, arm: str, stamp_ns: int, sample: int) -> ArmState:
+        """The console's message for ``arm`` (``ECM``, ``PSM1``, ``PSM3``) at ``stamp_ns``.
+
+        ``sample`` numbers the message (it seeds the noise, so the same sample is always the same).
+        """
+        em = self.error_model
+        q_ecm = self.reported_ecm_joints(stamp_ns, sample)
+        cart_T_ecm = self.reported_cart_T_ecm(q_ecm)
+        if arm == "ECM":
+            return ArmState("ECM", stamp_ns, cart_T_ecm, ECM_JOINTS, q_ecm, None)
+        if arm not in PSM_NAMES:
+            raise DvstearError(f"the twin has no arm {arm} (has ECM, {', '.join(PSM_NAMES)})")
+        q, jaw = self.true_psm_joints(arm, stamp_ns - em.latency_ns)
+        rng = self._noise(arm, sample)
+        noise = rng.normal(0.0, 1.0, 7)
+        q_rep = q + noise[:6] * np.array([em.joint_noise_rad, em.joint_noise_rad, em.joint_noise_m, *([em.joint_noise_rad] * 3)])
+        q_rep[4:6] = q[4:6] * (1.0 + em.cable_gain) + em.cable_bias_rad + noise[4:6] * em.joint_noise_rad
+        jaw_rep = jaw + noise[6] * em.jaw_noise_rad
+        ecm_T_psm = invert(cart_T_ecm) @ self._cart_T_rcm_reported[arm] @ self.cart.psm(arm).fk(q_rep)
+        return ArmState(arm, stamp_ns, ecm_T_psm, PSM_JOINTS, q_rep, float(jaw_rep))
+
+    def button_events(self) -> list[ButtonEvent]:
+        """The console's button timeline for the whole run, in stamp order."""
+        events = [ButtonEvent("operator_present", self.epoch_ns, 1)]
+        for on, off in self.run.clutch:
+            events += [ButtonEvent("clutch", self.epoch_ns + int(on * 1e9), 1), ButtonEvent("clutch", self.epoch_ns + int(off * 1e9), 0)]
+        for move in self.ecm_moves:
+            a = self.epoch_ns + int((move.t_s - 0.2) * 1e9)
+            b = self.epoch_ns + int((move.t_s + move.duration_s + 0.2) * 1e9)
+            events += [ButtonEvent("camera", a, 1), ButtonEvent("camera", b, 0)]
+        events.append(ButtonEvent("operator_present", self.end_ns, 0))
+        return sorted(events, key=lambda e: e.stamp_ns)
+
+    def evaluation(self) -> TwinTruth:
+        """Ground truth, for accuracy evaluation only (never for the pipeline)."""
+        return TwinTruth(self)
+
+
+class TwinTruth:
+    """The twin's ground truth: the evaluation interface. Poses follow the ``a_T_b`` convention."""
+
+    def __init__(self, twin: DVRKTwin) -> None:
+        self._twin = twin
+        assert isinstance(twin.setup, Setup)
+        self.cart_T_s = twin.setup.cart_T_s.copy()
+        self.ecm_T_lc = twin.endoscope.ecm_T_lc()
+        self.ecm_T_rc = twin.endoscope.ecm_T_rc()
+        self.stereo = twin.endoscope.stereo()
+        self.suj_offsets = {k: v.copy() for k, v in twin.suj_offsets.items()}
+
+    def cart_T_ecm(self, stamp_ns: int) -> Array:
+        return self._twin.true_cart_T_ecm(stamp_ns)
+
+    def lc_T_s(self, stamp_ns: int) -> Array:
+        return invert(self.ecm_T_lc) @ invert(self.cart_T_ecm(stamp_ns)) @ self.cart_T_s
+
+    def rc_T_s(self, stamp_ns: int) -> Array:
+        return invert(self.ecm_T_rc) @ invert(self.cart_T_ecm(stamp_ns)) @ self.cart_T_s
+
+    def ecm_T_psm(self, name: str, stamp_ns: int) -> Array:
+        return invert(self.cart_T_ecm(stamp_ns)) @ self._twin.true_cart_T_psm(name, stamp_ns)
+
+    def s_T_psm(self, name: str, stamp_ns: int) -> Array:
+        return invert(self.cart_T_s) @ self._twin.true_cart_T_psm(name, stamp_ns)
+
+    def psm_joints(self, name: str, stamp_ns: int) -> tuple[Array, float]:
+        return self._twin.true_psm_joints(name, stamp_ns)
+
+    def ecm_joints(self, stamp_ns: int) -> Array:
+        return self._twin.true_ecm_joints(stamp_ns)
+
+    def object_pose_s(self, obj: str, stamp_ns: int) -> Array:
+        return self._twin.object_pose_s(obj, stamp_ns)
+
+    def in_contact(self, stamp_ns: int) -> bool:
+        return self._twin.in_contact(stamp_ns)

@@ -1,0 +1,220 @@
+"""Robot and video source interfaces, and the clocks they stamp with.
+
+Data are what the dVRK console publishes (``../shared/reference/dvrk.md``):
+
+- per PSM: ``/PSMx/measured_cp`` (``ecm_T_psm``: the tool in the ECM tip frame, with setup
+  joints), ``/PSMx/measured_js`` (``yaw, pitch, insertion, roll, wrist_pitch, wrist_yaw``) and
+  ``/PSMx/jaw/measured_js`` (the jaw opening angle, rad);
+- the ECM: ``/ECM/measured_cp`` (``cart_T_ecm``) and ``/ECM/measured_js``;
+- the console's ``clutch``, ``camera`` and ``operator_present`` buttons (0 released, 1 pressed, 2 tap).
+
+All stamps are integer nanoseconds on one monotonic clock; a stamp of 0 means "no valid data"
+(dVRK 2.4 publishes invalid data with stamp 0). Images are RGB ``uint8`` arrays (rows top first).
+"""
+
+from __future__ import annotations
+
+import abc
+import threading
+import time
+from dataclasses import dataclass, field
+from types import TracebackType
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dvstear.camera.model import CameraModel
+from dvstear.errors import DvstearError
+
+Array = NDArray[np.float64]
+
+__all__ = [
+    "ArmState",
+    "ButtonEvent",
+    "Clock",
+    "ManualClock",
+    "MonotonicClock",
+    "RobotMessage",
+    "RobotSource",
+    "SourceError",
+    "StereoFrame",
+    "VideoSource",
+]
+
+BUTTONS = ("clutch", "camera", "operator_present")
+
+
+class SourceError(DvstearError):
+    """A robot or video source failed (not connected, stale, malformed data)."""
+
+
+@dataclass(frozen=True)
+class ArmState:
+    """One sample of one arm, as the console publishes it.
+
+    ``measured_cp`` is ``ecm_T_psm`` for a PSM and ``cart_T_ecm`` for the ECM (metres); ``jaw``
+    is the PSM's jaw opening angle in radians (None for the ECM). ``stamp_ns == 0`` marks an
+    invalid sample; such samples carry no pose.
+    """
+
+    arm: str
+    stamp_ns: int
+    measured_cp: Array | None
+    joint_names: tuple[str, ...]
+    joint_positions: Array
+    jaw: float | None = None
+
+    @property
+    def valid(self) -> bool:
+        return self.stamp_ns != 0 and self.measured_cp is not None
+
+
+@dataclass(frozen=True)
+class ButtonEvent:
+    """A console button changed: ``clutch``, ``camera`` or ``operator_present``."""
+
+    button: str
+    stamp_ns: int
+    state: int  # 0 released, 1 pressed, 2 quick tap
+
+    @property
+    def pressed(self) -> bool:
+        return self.state != 0
+
+
+RobotMessage = ArmState | ButtonEvent
+
+
+@dataclass(frozen=True)
+class StereoFrame:
+    """A stereo pair captured at ``stamp_ns`` (RGB uint8, rows top first) and the cameras' intrinsics."""
+
+    stamp_ns: int
+    left: NDArray[np.uint8]
+    right: NDArray[np.uint8]
+    left_camera: CameraModel
+    right_camera: CameraModel
+    index: int = 0
+
+
+class Clock(abc.ABC):
+    """The one monotonic clock a session stamps everything with (integer nanoseconds)."""
+
+    @abc.abstractmethod
+    def now_ns(self) -> int: ...
+
+    @abc.abstractmethod
+    def sleep_until(self, stamp_ns: int) -> None: ...
+
+
+class MonotonicClock(Clock):
+    """``time.monotonic_ns``: the live clock."""
+
+    def now_ns(self) -> int:
+        return time.monotonic_ns()
+
+    def sleep_until(self, stamp_ns: int) -> None:
+        delay = (stamp_ns - time.monotonic_ns()) * 1e-9
+        if delay > 0:
+            time.sleep(delay)
+
+
+@dataclass
+class ManualClock(Clock):
+    """A clock that only moves when told to: deterministic simulation and tests."""
+
+    stamp_ns: int = 1_000_000_000
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def now_ns(self) -> int:
+        with self._lock:
+            return self.stamp_ns
+
+    def advance(self, delta_ns: int) -> int:
+        with self._lock:
+            self.stamp_ns += int(delta_ns)
+            return self.stamp_ns
+
+    def set(self, stamp_ns: int) -> None:
+        with self._lock:
+            if stamp_ns < self.stamp_ns:
+                raise SourceError("a monotonic clock cannot go backwards")
+            self.stamp_ns = int(stamp_ns)
+
+    def sleep_until(self, stamp_ns: int) -> None:
+        # Simulated time: sleeping means the time has come.
+        with self._lock:
+            self.stamp_ns = max(self.stamp_ns, int(stamp_ns))
+
+
+class _Lifecycle:
+    def start(self) -> None:  # noqa: B027 - optional hook
+        """Connect / begin producing data."""
+
+    def stop(self) -> None:  # noqa: B027 - optional hook
+        """Disconnect; safe to call twice."""
+
+    def __enter__(self):  # type: ignore[no-untyped-def]
+        self.start()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        self.stop()
+
+
+class RobotSource(_Lifecycle, abc.ABC):
+    """Time-stamped robot data in the console's form. Implementations: sim, ROS 1, ROS 2, files.
+
+    ``read`` returns every message received since the previous call, in stamp order, waiting up
+    to ``timeout_s`` for at least one; the latest state of each arm and button is kept for the UI.
+    """
+
+    #: Arm names this source provides (``"ECM"``, ``"PSM1"``, ``"PSM3"``...).
+    arms: tuple[str, ...] = ()
+
+    def __init__(self) -> None:
+        self._latest: dict[str, ArmState] = {}
+        self._buttons: dict[str, int] = dict.fromkeys(BUTTONS, 0)
+
+    @property
+    @abc.abstractmethod
+    def clock(self) -> Clock:
+        """The clock this source's stamps are on."""
+
+    @abc.abstractmethod
+    def _read(self, timeout_s: float) -> list[RobotMessage]: ...
+
+    def read(self, timeout_s: float = 0.1) -> list[RobotMessage]:
+        messages = self._read(timeout_s)
+        for msg in messages:
+            if isinstance(msg, ArmState):
+                if msg.valid:
+                    self._latest[msg.arm] = msg
+            else:
+                self._buttons[msg.button] = msg.state
+        return messages
+
+    def latest(self, arm: str) -> ArmState | None:
+        """The most recent valid sample of ``arm`` read so far (None before the first)."""
+        return self._latest.get(arm)
+
+    def button(self, name: str) -> int:
+        """Current state of a console button (0 released, 1 pressed)."""
+        return self._buttons[name]
+
+
+class VideoSource(_Lifecycle, abc.ABC):
+    """Time-stamped stereo frames with their intrinsics. Implementations: sim, ROS 1, ROS 2, files."""
+
+    @property
+    @abc.abstractmethod
+    def clock(self) -> Clock: ...
+
+    @property
+    @abc.abstractmethod
+    def cameras(self) -> tuple[CameraModel, CameraModel]:
+        """(left, right) intrinsics of the frames this source produces."""
+
+    @abc.abstractmethod
+    def read(self, timeout_s: float = 0.5) -> StereoFrame | None:
+        """The next frame, waiting up to ``timeout_s``; None when none came."""
