@@ -112,7 +112,7 @@ def pick_and_place() -> dict:
         posts.append({"name": f"F{i + 1}", "row": "front", "base": r([x, -0.004, 0.0]), "height": 0.012, "radius": 0.001})
     for i, x in enumerate(np.linspace(-0.018, 0.018, 4)):
         posts.append({"name": f"B{i + 1}", "row": "back", "base": r([x, 0.016, 0.0]), "height": 0.018, "radius": 0.001})
-    basket = {"center": [0.0, -0.024, 0.0], "size": [0.044, 0.012, 0.005]}
+    basket = {"center": [0.0, -0.026, 0.0], "size": [0.044, 0.017, 0.005]}
     bx, by, bz = basket["size"]
     cx, cy, _ = basket["center"]
     wall = 0.001

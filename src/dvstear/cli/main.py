@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
 from dvstear import __version__
-from dvstear.cli import demo, kinematics
+from dvstear.cli import demo, kinematics, sim
 from dvstear.cli.common import UsageError
 from dvstear.errors import DvstearError
 
@@ -38,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress and details")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     kinematics.add_parser(sub)
+    sim.add_parser(sub)
     demo.add_parser(sub)
     return parser
 
@@ -56,6 +58,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except DvstearError as exc:
         sys.stderr.write(f"dvstear: error: {exc}\n")
         return 1
+    except BrokenPipeError:  # output piped into head & co.
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - silence the flush at exit
+        return 0
     except KeyboardInterrupt:
         sys.stderr.write("dvstear: interrupted\n")
         return 130

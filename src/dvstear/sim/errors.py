@@ -37,7 +37,7 @@ class ErrorModel:
     suj_revolute_std_rad: float = 0.012
     suj_prismatic_std_m: float = 0.004
     suj_error_range_m: tuple[float, float] = (0.010, 0.050)
-    compliance_per_m: float = 0.07
+    compliance_per_m: float = 0.09
     cable_gain: float = 0.03
     cable_bias_rad: float = 0.012
     joint_noise_rad: float = 1e-4

@@ -90,9 +90,9 @@ def _frame(z_axis: Array, y_hint: Array, origin: Array) -> Array:
 
 
 #: Nominal tool axis (task frame) of each arm: down, towards the middle, away from the surgeon.
-APPROACH = {"PSM1": np.array([-0.40, 0.30, -0.87]), "PSM3": np.array([0.40, 0.30, -0.87])}
+APPROACH = {"PSM1": np.array([-0.45, 0.15, -0.88]), "PSM3": np.array([0.45, 0.15, -0.88])}
 #: Where each arm's port (RCM) usually is, task frame: the scripts aim the tools from there.
-PORT = {"PSM1": np.array([0.07, -0.06, 0.125]), "PSM3": np.array([-0.07, -0.06, 0.125])}
+PORT = {"PSM1": np.array([0.09, -0.03, 0.15]), "PSM3": np.array([-0.09, -0.03, 0.15])}
 #: Angle between the ring's axis and the tool axis (the ring's handle is bent).
 RING_TILT_RAD = np.deg2rad(60.0)
 REST = {"PSM1": np.array([0.040, -0.022, 0.045]), "PSM3": np.array([-0.040, -0.022, 0.045])}
@@ -222,8 +222,13 @@ def _pick_and_place(task: TaskDefinition, performer: Performer, rng: np.random.G
     speed = performer.speed
     floor = 0.001
     n = min(pp.bead_count, len(pp.posts))
-    xs = np.linspace(-0.5, 0.5, n) * (pp.basket_size_m[0] - 0.008)
-    bead_start = [pp.basket_center_s + np.array([x, 0.0, floor + pp.bead_minor_radius_m]) for x in xs]
+    # Beads lie flat in the basket in two rows.
+    per_row = (n + 1) // 2
+    span = pp.basket_size_m[0] - 2.0 * (pp.bead_major_radius_m + pp.bead_minor_radius_m) - 0.002
+    row_y = 0.5 * pp.basket_size_m[1] - (pp.bead_major_radius_m + pp.bead_minor_radius_m) - 0.0005
+    xs = np.array([np.linspace(-0.5, 0.5, per_row)[i % per_row] * span for i in range(n)])
+    ys = np.array([row_y if i < per_row else -row_y for i in range(n)])
+    bead_start = [pp.basket_center_s + np.array([x, y, floor + pp.bead_minor_radius_m]) for x, y in zip(xs, ys, strict=True)]
     # Right-hand posts (x > 0) for PSM1, left-hand ones for PSM3; front row first, outside in.
     order = sorted(range(len(pp.posts)), key=lambda i: (pp.posts[i].row != "front", -abs(pp.posts[i].base_s[0])))
     keys: dict[str, list[Key]] = {arm: [Key(0.0, _rest_pose(arm), 0.0)] for arm in ("PSM1", "PSM3")}

@@ -114,7 +114,7 @@ def design_setup(
     frame) with its tool axis at rest pointing at the task.
     """
     cart = cart or PatientCart.si_default(PSM_NAMES)
-    target = np.array([0.0, 0.0, 0.015]) if view_target_s is None else np.asarray(view_target_s, dtype=np.float64)
+    target = np.array([0.0, -0.004, 0.012]) if view_target_s is None else np.asarray(view_target_s, dtype=np.float64)
     el, az = np.deg2rad(view_elevation_deg), np.deg2rad(view_azimuth_deg)
     direction = np.array([np.sin(az) * np.cos(el), -np.cos(az) * np.cos(el), np.sin(el)])
     s_T_lc = _look_at(target + view_distance_m * direction, target, np.array([1.0, 0.0, 0.0]))

@@ -136,33 +136,33 @@ geometry:
   color: [0.93, 0.93, 0.91]
 - name: basket_floor
   shape: box
-  size: [0.044, 0.012, 0.001]
+  size: [0.044, 0.017, 0.001]
   pose:
-    translation: [0.0, -0.024, 0.0005]
+    translation: [0.0, -0.026, 0.0005]
   color: [0.2, 0.45, 0.75]
 - name: basket_front
   shape: box
   size: [0.044, 0.001, 0.005]
   pose:
-    translation: [0.0, -0.03, 0.0025]
+    translation: [0.0, -0.0345, 0.0025]
   color: [0.2, 0.45, 0.75]
 - name: basket_back
   shape: box
   size: [0.044, 0.001, 0.005]
   pose:
-    translation: [0.0, -0.018, 0.0025]
+    translation: [0.0, -0.0175, 0.0025]
   color: [0.2, 0.45, 0.75]
 - name: basket_left
   shape: box
-  size: [0.001, 0.012, 0.005]
+  size: [0.001, 0.017, 0.005]
   pose:
-    translation: [-0.022, -0.024, 0.0025]
+    translation: [-0.022, -0.026, 0.0025]
   color: [0.2, 0.45, 0.75]
 - name: basket_right
   shape: box
-  size: [0.001, 0.012, 0.005]
+  size: [0.001, 0.017, 0.005]
   pose:
-    translation: [0.022, -0.024, 0.0025]
+    translation: [0.022, -0.026, 0.0025]
   color: [0.2, 0.45, 0.75]
 - name: post_F1
   shape: cylinder
@@ -288,5 +288,5 @@ pick_and_place:
     radius: 0.001
   beads: {count: 10, major_radius: 0.0024, minor_radius: 0.0009}
   basket:
-    center: [0.0, -0.024, 0.0]
-    size: [0.044, 0.012, 0.005]
+    center: [0.0, -0.026, 0.0]
+    size: [0.044, 0.017, 0.005]

@@ -1,0 +1,127 @@
+"""``dvstear sim``: the simulated dVRK twin (snapshots, error statistics)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from dvstear.cli.common import UsageError, print_json
+from dvstear.geometry.transforms import invert
+from dvstear.sim.endoscope import EndoscopeConfig, parse_resolution
+from dvstear.sim.expert import EXPERT, NOVICE
+from dvstear.sim.setups import SETUP_NAMES
+from dvstear.sim.twin import DVRKTwin
+from dvstear.tasks.definition import BUILTIN_TASKS
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser("sim", help="the simulated dVRK twin")
+    ssub = parser.add_subparsers(dest="sim_command", required=True, metavar="{snapshot,errors}")
+
+    def twin_options(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--task", default="wire-chaser", help=f"built-in task ({', '.join(BUILTIN_TASKS)}) or a task YAML file")
+        p.add_argument("--setup", default="A", help=f"cart setup ({', '.join(SETUP_NAMES)})")
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--performer", choices=("expert", "novice"), default="expert")
+
+    snap = ssub.add_parser("snapshot", help="write left.png, right.png and truth.json for one moment")
+    twin_options(snap)
+    snap.add_argument("--out", type=Path, required=True, help="output folder")
+    snap.add_argument("--time", type=float, default=None, help="seconds into the demonstration (default: a third of it)")
+    snap.add_argument("--resolution", default="1920x1080", help="per eye, e.g. 1280x720")
+    snap.set_defaults(func=run_snapshot)
+
+    err = ssub.add_parser("errors", help="reported-against-true PSM pose errors of the error model")
+    twin_options(err)
+    err.add_argument("--json", action="store_true")
+    err.set_defaults(func=run_errors)
+
+
+def _twin(args: argparse.Namespace, endoscope: EndoscopeConfig | None = None) -> DVRKTwin:
+    return DVRKTwin(
+        task=args.task,
+        setup=args.setup,
+        seed=args.seed,
+        performer=NOVICE if args.performer == "novice" else EXPERT,
+        endoscope=endoscope or EndoscopeConfig(),
+    )
+
+
+def run_snapshot(args: argparse.Namespace) -> int:
+    from dvstear.sim.sources import SimVideoSource
+
+    width, height = parse_resolution(args.resolution)
+    twin = _twin(args, EndoscopeConfig(width=width, height=height))
+    t_s = twin.run.duration_s / 3 if args.time is None else args.time
+    if not 0.0 <= t_s <= twin.run.duration_s:
+        raise UsageError(f"--time must be within the demonstration, 0 to {twin.run.duration_s:.1f} s")
+    stamp = twin.epoch_ns + int(round(t_s * 1e9))
+    video = SimVideoSource(twin)
+    frame = video.frame_at(stamp)
+    args.out.mkdir(parents=True, exist_ok=True)
+    for name, img in (("left.png", frame.left), ("right.png", frame.right)):
+        if not cv2.imwrite(str(args.out / name), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+            raise UsageError(f"cannot write {args.out / name}")
+    truth = twin.evaluation()
+    cams = {"left": frame.left_camera, "right": frame.right_camera}
+    eye_T_s = {"left": truth.lc_T_s(stamp), "right": truth.rc_T_s(stamp)}
+    markers = {
+        eye: {str(mid): cams[eye].project_from(eye_T_s[eye], m.corners_s).tolist() for mid, m in twin.task.markers.items()}
+        for eye in cams
+    }
+    psms = {}
+    for name in twin.psm_names:
+        q, jaw = truth.psm_joints(name, stamp)
+        psms[name] = {
+            "s_T_psm": truth.s_T_psm(name, stamp).tolist(),
+            "ecm_T_psm_true": truth.ecm_T_psm(name, stamp).tolist(),
+            "ecm_T_psm_reported": twin.reported_arm(name, stamp, 0).measured_cp.tolist(),  # type: ignore[union-attr]
+            "joints": q.tolist(),
+            "jaw": jaw,
+        }
+    doc = {
+        "task": twin.task.name,
+        "setup": twin.setup.name,
+        "seed": twin.seed,
+        "performer": twin.performer.name,
+        "time_s": t_s,
+        "stamp_ns": stamp,
+        "cameras": {eye: {"width": c.width, "height": c.height, "K": c.K.tolist(), "D": c.D.tolist()} for eye, c in cams.items()},
+        "cart_T_s": truth.cart_T_s.tolist(),
+        "cart_T_ecm": truth.cart_T_ecm(stamp).tolist(),
+        "ecm_T_lc": truth.ecm_T_lc.tolist(),
+        "ecm_T_rc": truth.ecm_T_rc.tolist(),
+        "lc_T_s": eye_T_s["left"].tolist(),
+        "rc_T_s": eye_T_s["right"].tolist(),
+        "lc_T_rc": (invert(truth.ecm_T_lc) @ truth.ecm_T_rc).tolist(),
+        "psms": psms,
+        "marker_corners_px": markers,
+    }
+    (args.out / "truth.json").write_text(json.dumps(doc, indent=1))
+    print(f"wrote {args.out / 'left.png'}, {args.out / 'right.png'} and {args.out / 'truth.json'} "
+          f"({twin.task.name}, setup {twin.setup.name}, t = {t_s:.2f} s, {width}x{height} per eye)")
+    return 0
+
+
+def run_errors(args: argparse.Namespace) -> int:
+    from dvstear.sim.stats import reported_pose_errors
+
+    twin = _twin(args)
+    rows = [reported_pose_errors(twin, arm) for arm in twin.psm_names]
+    if args.json:
+        print_json({"task": twin.task.name, "setup": twin.setup.name, "arms": [asdict(r) for r in rows]})
+        return 0
+    print(f"reported vs true ecm_T_psm, {twin.task.name}, setup {twin.setup.name}, seed {twin.seed}:")
+    print(f"{'arm':6s} {'L2 mm (mean +- std, min..max)':34s} {'|x|,|y|,|z| mm':20s} {'angle deg':14s} {'instrument part: mm, deg':>26s}")
+    for r in rows:
+        axes = ", ".join(f"{v:.1f}" for v in r.axis_mm_mean)
+        print(f"{r.arm:6s} {r.l2_mm_mean:6.2f} +- {r.l2_mm_std:4.2f} ({r.l2_mm_min:5.2f}..{r.l2_mm_max:5.2f})       "
+              f"{axes:20s} {r.angle_deg_mean:5.2f} +- {r.angle_deg_std:4.2f}  {r.instrument_mm_mean:6.2f} (max {r.instrument_mm_max:.2f}), {r.instrument_deg_mean:.2f}")
+    offsets = twin.evaluation().suj_offsets
+    print("setup-joint potentiometer offsets: " + "; ".join(f"{k}: {np.array2string(np.round(v, 4))}" for k, v in offsets.items()))
+    return 0

@@ -1,0 +1,290 @@
+"""The twin's endoscope images: the task, its markers and the instruments, rendered headless.
+
+Each eye is rendered as an ideal pinhole image (ModernGL on EGL, multisampled), on a canvas large
+enough to hold the whole field of view, then warped through the eye's lens distortion with
+``cv2.remap`` so that the output is what a real endoscope delivers: distorted, vignetted, noisy.
+Marker corners detected in these images land where the true camera model projects them.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from dvstear.camera.model import CameraModel
+from dvstear.geometry.transforms import invert
+from dvstear.render.meshes import Mesh, box, cylinder, quad, sphere, torus, tube
+from dvstear.render.scene import SceneRenderer
+from dvstear.sim.twin import DVRKTwin
+from dvstear.tasks.definition import Marker, Primitive
+
+Array = NDArray[np.float64]
+U8 = NDArray[np.uint8]
+
+__all__ = ["EndoscopeRenderer", "checkerboard_texture", "marker_texture"]
+
+NEAR_M, FAR_M = 0.004, 1.5
+MARKER_MARGIN = 1.0 / 3.0  # white quiet zone around a marker, as a fraction of its side
+
+
+@functools.lru_cache(maxsize=8)
+def _undistort_grid(K: tuple[float, ...], D: tuple[float, ...], width: int, height: int) -> NDArray[np.float64]:
+    """Normalised undistorted coordinates (H, W, 2) of every pixel of the distorted image."""
+    u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    pts = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)
+    xy = cv2.undistortPoints(pts, np.array(K).reshape(3, 3), np.array(D), R=None, P=None, criteria=crit)
+    return xy.reshape(height, width, 2)
+
+
+class _Eye:
+    """One camera: canvas intrinsics, the remap tables into the distorted image, noise."""
+
+    def __init__(self, camera: CameraModel, ctx: Any, samples: int, noise_sigma: float, vignetting: float, seed: int) -> None:
+        self.camera = camera
+        xy = _undistort_grid(tuple(camera.K.ravel()), tuple(camera.D), camera.width, camera.height)
+        f = 0.5 * (camera.fx + camera.fy)
+        lo, hi = xy.reshape(-1, 2).min(axis=0), xy.reshape(-1, 2).max(axis=0)
+        pad = 3.0
+        width = int(np.ceil((hi[0] - lo[0]) * f + 2 * pad))
+        height = int(np.ceil((hi[1] - lo[1]) * f + 2 * pad))
+        self.K_canvas = np.array([[f, 0.0, pad - lo[0] * f], [0.0, f, pad - lo[1] * f], [0.0, 0.0, 1.0]])
+        map_x = (xy[..., 0] * f + self.K_canvas[0, 2]).astype(np.float32)
+        map_y = (xy[..., 1] * f + self.K_canvas[1, 2]).astype(np.float32)
+        self.map1, self.map2 = cv2.convertMaps(map_x, map_y, cv2.CV_16SC2)
+        self.scene = SceneRenderer(width, height, samples=samples, ctx=ctx)
+        # Vignetting: brightness falls off towards the corners, as with an endoscope's optics.
+        r = np.hypot(xy[..., 0] / max(abs(lo[0]), hi[0]), xy[..., 1] / max(abs(lo[0]), hi[0]))
+        gain = 1.0 - vignetting * np.clip(r, 0.0, 1.0) ** 2.2
+        self.gain = np.repeat((gain * 255.0).astype(np.uint8)[..., None], 3, axis=2)
+        # A bank of noise frames (positive and negative parts) drawn once: fast and deterministic.
+        rng = np.random.default_rng(seed)
+        self.noise = []
+        for _ in range(4):
+            n = rng.normal(0.0, noise_sigma, size=(camera.height, camera.width, 3))
+            self.noise.append((np.clip(n, 0, 255).astype(np.uint8), np.clip(-n, 0, 255).astype(np.uint8)))
+
+    def finish(self, canvas: U8, frame_index: int) -> U8:
+        img = cv2.remap(canvas, self.map1, self.map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        img = cv2.multiply(img, self.gain, scale=1.0 / 255.0)
+        pos, neg = self.noise[frame_index % len(self.noise)]
+        shift = (frame_index * 7919) % 97
+        if shift:
+            pos, neg = np.roll(pos, shift, axis=1), np.roll(neg, -shift, axis=0)
+        return cv2.subtract(cv2.add(img, pos), neg)
+
+
+def marker_texture(dictionary: Any, marker_id: int, cell_px: int = 32) -> U8:
+    """RGB texture of a marker with a white quiet zone (MARKER_MARGIN of its side on each side)."""
+    bits = dictionary.markerSize + 2
+    side = bits * cell_px
+    img = cv2.aruco.generateImageMarker(dictionary, int(marker_id), side, borderBits=1)
+    margin = int(round(MARKER_MARGIN * side))
+    img = cv2.copyMakeBorder(img, margin, margin, margin, margin, cv2.BORDER_CONSTANT, value=255)
+    return np.ascontiguousarray(np.repeat(img[..., None], 3, axis=2))
+
+
+def checkerboard_texture(columns: int, rows: int, square_px: int = 48, margin_squares: float = 1.0) -> U8:
+    """RGB image of a checkerboard with (columns x rows) inner corners, white margin around it."""
+    sq_x, sq_y = columns + 1, rows + 1
+    board = ((np.add.outer(np.arange(sq_y), np.arange(sq_x)) % 2) * 255).astype(np.uint8)
+    board = 255 - board  # black top-left square, like OpenCV's pattern
+    img = cv2.resize(board, (sq_x * square_px, sq_y * square_px), interpolation=cv2.INTER_NEAREST)
+    m = int(round(margin_squares * square_px))
+    img = cv2.copyMakeBorder(img, m, m, m, m, cv2.BORDER_CONSTANT, value=255)
+    return np.ascontiguousarray(np.repeat(img[..., None], 3, axis=2))
+
+
+def _marker_pose(marker: Marker) -> Array:
+    c = marker.corners_s
+    x = c[1] - c[0]
+    x /= np.linalg.norm(x)
+    y = c[0] - c[3]
+    y -= (y @ x) * x
+    y /= np.linalg.norm(y)
+    out = np.eye(4)
+    out[:3, :3] = np.column_stack([x, y, np.cross(x, y)])
+    out[:3, 3] = c.mean(axis=0) + 2e-5 * np.cross(x, y)  # a hair above its block (no z-fighting)
+    return out
+
+
+def _primitive_mesh(p: Primitive) -> Mesh:
+    if p.shape == "box":
+        return box(p.params["size"])
+    if p.shape == "cylinder":
+        return cylinder(p.params["radius"], p.params["length"], segments=28)
+    if p.shape == "sphere":
+        return sphere(p.params["radius"])
+    if p.shape == "torus":
+        return torus(p.params["major_radius"], p.params["minor_radius"])
+    return tube(p.params["points"], p.params["radius"])
+
+
+def _table_texture(seed: int = 7) -> U8:
+    rng = np.random.default_rng(seed)
+    small = rng.normal(0.0, 1.0, (64, 64)).astype(np.float32)
+    fine = cv2.resize(small, (512, 512), interpolation=cv2.INTER_CUBIC) * 0.5 + rng.normal(0.0, 0.35, (512, 512)).astype(np.float32)
+    base = np.array([52, 96, 78], dtype=np.float32)  # surgical-drape green
+    img = base[None, None, :] * (1.0 + 0.12 * fine[..., None])
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+class EndoscopeRenderer:
+    """Renders the twin's stereo endoscope images at any stamp (the truth: what the camera sees)."""
+
+    def __init__(self, twin: DVRKTwin, ctx: Any | None = None) -> None:
+        from dvstear.render.gl import create_context
+
+        self.twin = twin
+        cfg = twin.endoscope
+        self.stereo = cfg.stereo()
+        self.ecm_T_lc = cfg.ecm_T_lc()
+        self.ecm_T_rc = cfg.ecm_T_rc()
+        self.ctx = ctx or create_context()
+        self.eyes = [
+            _Eye(cam, self.ctx, cfg.samples, cfg.noise_sigma, cfg.vignetting, seed=twin.seed * 2 + i)
+            for i, cam in enumerate((self.stereo.left, self.stereo.right))
+        ]
+        self._build()
+
+    def _add(self, name: str, mesh: Mesh, **kw: Any) -> None:
+        for eye in self.eyes:
+            eye.scene.add(name, mesh, **kw)
+
+    def _pose(self, name: str, cart_T_obj: Array) -> None:
+        for eye in self.eyes:
+            eye.scene.set_pose(name, cart_T_obj)
+
+    def _build(self) -> None:
+        twin = self.twin
+        task = twin.task
+        cart_T_s = twin.evaluation().cart_T_s
+        self.cart_T_s = cart_T_s
+        table = np.eye(4)
+        table[2, 3] = -0.0065
+        self._add("table", quad(0.8, 0.8), color=(1, 1, 1), texture_rgb=_table_texture(), world_T_obj=cart_T_s @ table, specular=0.05)
+        for p in task.geometry:
+            self._add(f"task/{p.name}", _primitive_mesh(p), color=p.color, world_T_obj=cart_T_s @ p.s_T_part)
+        dictionary = task.aruco_dictionary_object()
+        for mid, marker in task.markers.items():
+            side = marker.size_m * (1.0 + 2.0 * MARKER_MARGIN)
+            self._add(f"marker/{mid}", quad(side, side), color=(1, 1, 1), texture_rgb=marker_texture(dictionary, mid),
+                      world_T_obj=cart_T_s @ _marker_pose(marker), specular=0.1)
+        self._objects: list[str] = []
+        wc = task.wire_chaser
+        if wc is not None:
+            self._add("task/wire", tube(wc.wire_points_s, wc.wire_radius_m, sides=12), color=(0.85, 0.55, 0.30),
+                      world_T_obj=cart_T_s, specular=0.6, shininess=40.0)
+            colors = {"start": (0.1, 0.75, 0.2), "half_way": (0.95, 0.8, 0.1), "end": (0.85, 0.15, 0.1)}
+            arc = wc.arc_length_m
+            for mark, frac in wc.marks.items():
+                s = frac * arc[-1]
+                sel = (arc > s - 0.0015) & (arc < s + 0.0015)
+                pts = np.array([wc.point_at((s - 0.0015) / arc[-1]), *wc.wire_points_s[sel], wc.point_at((s + 0.0015) / arc[-1])])
+                self._add(f"task/mark_{mark}", tube(pts, wc.wire_radius_m * 1.9), color=colors.get(mark, (1, 1, 1)), world_T_obj=cart_T_s)
+            held = twin.run.objects["ring"][0].pose  # psm_T_ring while held
+            ring_T_psm = invert(held)
+            stem = np.array([[0.0, 0.0, 0.002], [0.0, 0.0, held[2, 3] - wc.ring_major_radius_m * 0.9]])
+            stem_ring = stem @ ring_T_psm[:3, :3].T + ring_T_psm[:3, 3]
+            ring_mesh = Mesh.merge(
+                torus(wc.ring_major_radius_m, wc.ring_minor_radius_m, segments=40, sides=12),
+                tube(np.array([stem_ring[0], 0.5 * (stem_ring[0] + stem_ring[1]), stem_ring[1]]), wc.ring_minor_radius_m),
+            )
+            self._add("object/ring", ring_mesh, color=(0.8, 0.8, 0.85), specular=0.7, shininess=50.0)
+            self._objects.append("ring")
+        pp = task.pick_and_place
+        if pp is not None:
+            bead = torus(pp.bead_major_radius_m, pp.bead_minor_radius_m, segments=28, sides=10)
+            palette = [(0.9, 0.2, 0.2), (0.95, 0.6, 0.1), (0.2, 0.6, 0.9), (0.3, 0.8, 0.3), (0.8, 0.3, 0.8)]
+            for i, name in enumerate(sorted(k for k in twin.run.objects if k.startswith("bead"))):
+                self._add(f"object/{name}", bead, color=palette[i % len(palette)], specular=0.3)
+                self._objects.append(name)
+        for arm in twin.psm_names:
+            geo = twin.geometry[arm]
+            dims = geo.dimensions
+            shaft = cylinder(dims.shaft_diameter_m / 2, dims.shaft_length_m, segments=32)
+            shaft = shaft.transformed(_translation([0.0, 0.0, -dims.shaft_length_m - 0.0015]))
+            body_len = geo.pitch_to_yaw_m + 0.003
+            body = cylinder(dims.body_diameter_m / 2 * 0.92, body_len, segments=28).transformed(
+                _rot_y_90() @ _translation([0.0, 0.0, -0.0015])
+            )
+            jaw = box([dims.jaw_width_m, dims.jaw_thickness_m, dims.jaw_length_m])
+            left = jaw.transformed(_translation([0.0, dims.jaw_thickness_m / 2, dims.jaw_length_m / 2]))
+            right = jaw.transformed(_translation([0.0, -dims.jaw_thickness_m / 2, dims.jaw_length_m / 2]))
+            self._add(f"{arm}/shaft", shaft, color=(0.11, 0.11, 0.12), specular=0.45, shininess=30.0)
+            self._add(f"{arm}/body", body, color=(0.62, 0.63, 0.66), specular=0.6, shininess=40.0)
+            self._add(f"{arm}/jaw_left", left, color=(0.74, 0.75, 0.78), specular=0.6, shininess=40.0)
+            self._add(f"{arm}/jaw_right", right, color=(0.70, 0.71, 0.74), specular=0.6, shininess=40.0)
+        self._board_added = False
+
+    def _update(self, stamp_ns: int) -> Array:
+        twin = self.twin
+        for arm in twin.psm_names:
+            q, jaw = twin.true_psm_joints(arm, stamp_ns)
+            parts = twin.geometry[arm].part_poses(twin.true_cart_T_psm(arm, stamp_ns), q[4], q[5], max(jaw, 0.0))
+            for part, pose in parts.items():
+                self._pose(f"{arm}/{part}", pose)
+        for obj in self._objects:
+            self._pose(f"object/{obj}", self.cart_T_s @ twin.object_pose_s(obj, stamp_ns))
+        return twin.true_cart_T_ecm(stamp_ns)
+
+    def render(self, stamp_ns: int, frame_index: int = 0) -> tuple[U8, U8]:
+        """(left, right) RGB images at ``stamp_ns``."""
+        cart_T_ecm = self._update(stamp_ns)
+        out = []
+        for eye, ecm_T_c in zip(self.eyes, (self.ecm_T_lc, self.ecm_T_rc), strict=True):
+            c_T_cart = invert(cart_T_ecm @ ecm_T_c)
+            canvas = eye.scene.render(eye.K_canvas, c_T_cart, NEAR_M, FAR_M, background=(0.02, 0.02, 0.02))
+            out.append(eye.finish(canvas, frame_index))
+        return out[0], out[1]
+
+    def render_target(self, lc_T_target: Array, texture: U8, size_m: tuple[float, float], frame_index: int = 0) -> tuple[U8, U8]:
+        """Stereo view of a flat target alone (a calibration board) at ``lc_T_target``.
+
+        The target is a quad of ``size_m`` (width, height) centred on its frame's origin, facing +z,
+        texture top row towards +y... as :func:`dvstear.render.meshes.quad` lays it.
+        """
+        name = "calibration/target"
+        for eye in self.eyes:
+            if name in eye.scene:
+                eye.scene.remove(name)
+            eye.scene.add(name, quad(*size_m), color=(1, 1, 1), texture_rgb=texture, specular=0.05)
+        hidden = {}
+        for eye in self.eyes:
+            for obj_name in list(eye.scene._objects):
+                if obj_name != name:
+                    hidden[obj_name] = eye.scene._objects[obj_name].visible
+                    eye.scene.set_visible(obj_name, False)
+        try:
+            out = []
+            lc_T_rc = self.stereo.lc_T_rc
+            for eye, c_T_lc in zip(self.eyes, (np.eye(4), invert(lc_T_rc)), strict=True):
+                eye.scene.set_pose(name, np.eye(4))
+                canvas = eye.scene.render(eye.K_canvas, c_T_lc @ lc_T_target, NEAR_M, FAR_M, background=(0.25, 0.25, 0.25))
+                out.append(eye.finish(canvas, frame_index))
+        finally:
+            for eye in self.eyes:
+                for obj_name, visible in hidden.items():
+                    eye.scene.set_visible(obj_name, visible)
+                eye.scene.remove(name)
+        return out[0], out[1]
+
+    def release(self) -> None:
+        for eye in self.eyes:
+            eye.scene.release()
+
+
+def _translation(t: Any) -> Array:
+    out = np.eye(4)
+    out[:3, 3] = t
+    return out
+
+
+def _rot_y_90() -> Array:
+    out = np.eye(4)
+    out[:3, :3] = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    return out

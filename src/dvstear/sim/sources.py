@@ -1,0 +1,125 @@
+"""The twin as a backend: a :class:`RobotSource` at 100 Hz and a :class:`VideoSource` at 30 Hz.
+
+With the default :class:`~dvstear.sources.base.ManualClock` everything is deterministic: data are
+produced for the stamps up to the clock's time, and advancing the clock (or reading with a
+timeout) moves simulated time on. With a :class:`~dvstear.sources.base.MonotonicClock` the twin
+runs in real time, stamped on the live clock, like a robot.
+"""
+
+from __future__ import annotations
+
+import heapq
+
+from dvstear.sim.twin import DVRKTwin
+from dvstear.sources.base import Clock, ManualClock, MonotonicClock, RobotMessage, RobotSource, SourceError, StereoFrame, VideoSource
+
+__all__ = ["SimRobotSource", "SimVideoSource"]
+
+
+class SimRobotSource(RobotSource):
+    """Reported kinematics of the twin's ECM, PSM1 and PSM3, and its console buttons."""
+
+    def __init__(self, twin: DVRKTwin, clock: Clock | None = None, rate_hz: float = 100.0) -> None:
+        super().__init__()
+        self.twin = twin
+        self._clock = clock or ManualClock(twin.epoch_ns)
+        self.rate_hz = float(rate_hz)
+        self.period_ns = int(round(1e9 / self.rate_hz))
+        self.arms = ("ECM", *twin.psm_names)
+        self._next = 0
+        self._buttons_pending: list[tuple[int, int, RobotMessage]] = []
+        self._started = False
+
+    @property
+    def clock(self) -> Clock:
+        return self._clock
+
+    def start(self) -> None:
+        if self._started:
+            return
+        if isinstance(self._clock, MonotonicClock):
+            self.twin.epoch_ns = self._clock.now_ns()  # the run starts now, on the live clock
+        self._buttons_pending = [(e.stamp_ns, i, e) for i, e in enumerate(self.twin.button_events())]
+        heapq.heapify(self._buttons_pending)
+        self._next = max(0, -(-(self._clock.now_ns() - self.twin.epoch_ns) // self.period_ns))
+        self._started = True
+
+    def stop(self) -> None:
+        self._started = False
+
+    def _read(self, timeout_s: float) -> list[RobotMessage]:
+        if not self._started:
+            raise SourceError("the simulated robot source is not started (use start() or a with block)")
+        now = self._clock.now_ns()
+        next_stamp = self.twin.epoch_ns + self._next * self.period_ns
+        if next_stamp > now:
+            # wait (real time) or move simulated time on (manual clock), within the timeout
+            if next_stamp - now > timeout_s * 1e9:
+                self._clock.sleep_until(now + int(timeout_s * 1e9))
+                return []
+            self._clock.sleep_until(next_stamp)
+            now = self._clock.now_ns()
+        out: list[RobotMessage] = []
+        while self.twin.epoch_ns + self._next * self.period_ns <= now:
+            stamp = self.twin.epoch_ns + self._next * self.period_ns
+            while self._buttons_pending and self._buttons_pending[0][0] <= stamp:
+                out.append(heapq.heappop(self._buttons_pending)[2])
+            for arm in self.arms:
+                out.append(self.twin.reported_arm(arm, stamp, self._next))
+            self._next += 1
+        return out
+
+
+class SimVideoSource(VideoSource):
+    """The twin's stereo endoscope video (rendered on demand, ``rate_hz`` frames per second)."""
+
+    def __init__(self, twin: DVRKTwin, clock: Clock | None = None, rate_hz: float = 30.0, renderer: object | None = None) -> None:
+        self.twin = twin
+        self._clock = clock or ManualClock(twin.epoch_ns)
+        self.rate_hz = float(rate_hz)
+        self._renderer = renderer
+        self._index = 0
+        self._cams = twin.endoscope.stereo()
+
+    @property
+    def clock(self) -> Clock:
+        return self._clock
+
+    @property
+    def cameras(self) -> tuple:  # type: ignore[override]
+        return (self._cams.left, self._cams.right)
+
+    def _render(self):  # type: ignore[no-untyped-def]
+        if self._renderer is None:
+            from dvstear.sim.render import EndoscopeRenderer
+
+            self._renderer = EndoscopeRenderer(self.twin)
+        return self._renderer
+
+    def start(self) -> None:
+        self._render()
+        now = self._clock.now_ns()
+        period = 1e9 / self.rate_hz
+        self._index = max(0, int(-(-(now - self.twin.epoch_ns) // period)))
+
+    def frame_at(self, stamp_ns: int, index: int = 0) -> StereoFrame:
+        """Render the stereo pair at any stamp (for snapshots and offline tools)."""
+        left, right = self._render().render(stamp_ns, index)  # type: ignore[attr-defined]
+        return StereoFrame(stamp_ns, left, right, self._cams.left, self._cams.right, index)
+
+    def read(self, timeout_s: float = 0.5) -> StereoFrame | None:
+        stamp = self.twin.epoch_ns + int(round(self._index * 1e9 / self.rate_hz))
+        now = self._clock.now_ns()
+        if stamp > now:
+            if stamp - now > timeout_s * 1e9:
+                self._clock.sleep_until(now + int(timeout_s * 1e9))
+                return None
+            self._clock.sleep_until(stamp)
+        frame = self.frame_at(stamp, self._index)
+        self._index += 1
+        return frame
+
+    def stop(self) -> None:
+        if self._renderer is not None:
+            self._renderer.release()  # type: ignore[attr-defined]
+            self._renderer = None
