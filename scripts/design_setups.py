@@ -27,17 +27,26 @@ def pose(xyz, yaw_deg):
 DESCRIPTIONS = {
     "A": dict(
         description="Reference: task straight in front of the cart, endoscope 55 degrees above the table.",
-        cart_T_s=pose([-0.04, 0.66, 0.30], 0.0), view_distance_m=0.14, view_elevation_deg=55.0, view_azimuth_deg=0.0,
+        cart_T_s=pose([-0.04, 0.66, 0.30], 0.0),
+        view_distance_m=0.14,
+        view_elevation_deg=55.0,
+        view_azimuth_deg=0.0,
         rcm_s={"PSM1": np.array([0.09, -0.03, 0.15]), "PSM3": np.array([-0.09, -0.03, 0.15])},
     ),
     "B": dict(
         description="Task moved 6 cm right and 4 cm closer, turned 20 degrees; endoscope lower and from the left.",
-        cart_T_s=pose([0.02, 0.62, 0.28], 20.0), view_distance_m=0.13, view_elevation_deg=50.0, view_azimuth_deg=-12.0,
+        cart_T_s=pose([0.02, 0.62, 0.28], 20.0),
+        view_distance_m=0.13,
+        view_elevation_deg=50.0,
+        view_azimuth_deg=-12.0,
         rcm_s={"PSM1": np.array([0.10, -0.02, 0.14]), "PSM3": np.array([-0.085, -0.04, 0.155])},
     ),
     "C": dict(
         description="Task moved 5 cm left and 5 cm further, turned -25 degrees; endoscope steeper and from the right.",
-        cart_T_s=pose([-0.09, 0.71, 0.32], -25.0), view_distance_m=0.15, view_elevation_deg=62.0, view_azimuth_deg=10.0,
+        cart_T_s=pose([-0.09, 0.71, 0.32], -25.0),
+        view_distance_m=0.15,
+        view_elevation_deg=62.0,
+        view_azimuth_deg=10.0,
         rcm_s={"PSM1": np.array([0.085, -0.04, 0.155]), "PSM3": np.array([-0.10, -0.02, 0.145])},
     ),
 }

@@ -107,9 +107,9 @@ class CameraModel:
         """
         pts = np.asarray(p_c, dtype=np.float64).reshape(-1, 3)
         uv, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), self.K, self.D)
-        uv = uv.reshape(-1, 2)
-        uv[pts[:, 2] <= 0.0] = np.nan
-        return uv
+        out = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+        out[pts[:, 2] <= 0.0] = np.nan
+        return out
 
     def project_from(self, c_T_x: ArrayLike, p_x: ArrayLike) -> Array:
         """Pixel coordinates of points given in frame ``x``, with ``c_T_x`` the pose of ``x`` in the camera."""
@@ -120,7 +120,10 @@ class CameraModel:
     def undistort_pixels(self, uv: ArrayLike) -> Array:
         """Normalised image coordinates (N, 2) (x/z, y/z) of distorted pixel coordinates (N, 2)."""
         pts = np.asarray(uv, dtype=np.float64).reshape(-1, 1, 2)
-        return cv2.undistortPoints(pts, self.K, self.D).reshape(-1, 2)
+        # OpenCV's default of 5 iterations leaves ~1e-5 (0.01 px) with endoscope distortion
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)
+        xy = cv2.undistortPoints(pts, self.K, self.D, R=None, P=None, criteria=crit)
+        return np.asarray(xy, dtype=np.float64).reshape(-1, 2)
 
     def in_image(self, uv: ArrayLike, margin: float = 0.0) -> NDArray[np.bool_]:
         pts = np.asarray(uv, dtype=np.float64).reshape(-1, 2)

@@ -24,7 +24,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     ssub = parser.add_subparsers(dest="sim_command", required=True, metavar="{snapshot,errors}")
 
     def twin_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--task", default="wire-chaser", help=f"built-in task ({', '.join(BUILTIN_TASKS)}) or a task YAML file")
+        p.add_argument(
+            "--task", default="wire-chaser", help=f"built-in task ({', '.join(BUILTIN_TASKS)}) or a task YAML file"
+        )
         p.add_argument("--setup", default="A", help=f"cart setup ({', '.join(SETUP_NAMES)})")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--performer", choices=("expert", "novice"), default="expert")
@@ -32,7 +34,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     snap = ssub.add_parser("snapshot", help="write left.png, right.png and truth.json for one moment")
     twin_options(snap)
     snap.add_argument("--out", type=Path, required=True, help="output folder")
-    snap.add_argument("--time", type=float, default=None, help="seconds into the demonstration (default: a third of it)")
+    snap.add_argument(
+        "--time", type=float, default=None, help="seconds into the demonstration (default: a third of it)"
+    )
     snap.add_argument("--resolution", default="1920x1080", help="per eye, e.g. 1280x720")
     snap.set_defaults(func=run_snapshot)
 
@@ -60,7 +64,7 @@ def run_snapshot(args: argparse.Namespace) -> int:
     t_s = twin.run.duration_s / 3 if args.time is None else args.time
     if not 0.0 <= t_s <= twin.run.duration_s:
         raise UsageError(f"--time must be within the demonstration, 0 to {twin.run.duration_s:.1f} s")
-    stamp = twin.epoch_ns + int(round(t_s * 1e9))
+    stamp = twin.epoch_ns + round(t_s * 1e9)
     video = SimVideoSource(twin)
     frame = video.frame_at(stamp)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -71,7 +75,9 @@ def run_snapshot(args: argparse.Namespace) -> int:
     cams = {"left": frame.left_camera, "right": frame.right_camera}
     eye_T_s = {"left": truth.lc_T_s(stamp), "right": truth.rc_T_s(stamp)}
     markers = {
-        eye: {str(mid): cams[eye].project_from(eye_T_s[eye], m.corners_s).tolist() for mid, m in twin.task.markers.items()}
+        eye: {
+            str(mid): cams[eye].project_from(eye_T_s[eye], m.corners_s).tolist() for mid, m in twin.task.markers.items()
+        }
         for eye in cams
     }
     psms = {}
@@ -91,7 +97,9 @@ def run_snapshot(args: argparse.Namespace) -> int:
         "performer": twin.performer.name,
         "time_s": t_s,
         "stamp_ns": stamp,
-        "cameras": {eye: {"width": c.width, "height": c.height, "K": c.K.tolist(), "D": c.D.tolist()} for eye, c in cams.items()},
+        "cameras": {
+            eye: {"width": c.width, "height": c.height, "K": c.K.tolist(), "D": c.D.tolist()} for eye, c in cams.items()
+        },
         "cart_T_s": truth.cart_T_s.tolist(),
         "cart_T_ecm": truth.cart_T_ecm(stamp).tolist(),
         "ecm_T_lc": truth.ecm_T_lc.tolist(),
@@ -103,8 +111,10 @@ def run_snapshot(args: argparse.Namespace) -> int:
         "marker_corners_px": markers,
     }
     (args.out / "truth.json").write_text(json.dumps(doc, indent=1))
-    print(f"wrote {args.out / 'left.png'}, {args.out / 'right.png'} and {args.out / 'truth.json'} "
-          f"({twin.task.name}, setup {twin.setup.name}, t = {t_s:.2f} s, {width}x{height} per eye)")
+    print(
+        f"wrote {args.out / 'left.png'}, {args.out / 'right.png'} and {args.out / 'truth.json'} "
+        f"({twin.task.name}, setup {twin.setup.name}, t = {t_s:.2f} s, {width}x{height} per eye)"
+    )
     return 0
 
 
@@ -117,11 +127,17 @@ def run_errors(args: argparse.Namespace) -> int:
         print_json({"task": twin.task.name, "setup": twin.setup.name, "arms": [asdict(r) for r in rows]})
         return 0
     print(f"reported vs true ecm_T_psm, {twin.task.name}, setup {twin.setup.name}, seed {twin.seed}:")
-    print(f"{'arm':6s} {'L2 mm (mean +- std, min..max)':34s} {'|x|,|y|,|z| mm':20s} {'angle deg':14s} {'instrument part: mm, deg':>26s}")
+    header = ("arm", "L2 mm: mean +- std (min..max)", "|x|, |y|, |z| mm", "angle deg", "instrument part: mm (max), deg")
+    print(f"{header[0]:6s} {header[1]:32s} {header[2]:18s} {header[3]:14s} {header[4]}")
     for r in rows:
+        l2 = f"{r.l2_mm_mean:6.2f} +- {r.l2_mm_std:4.2f} ({r.l2_mm_min:5.2f}..{r.l2_mm_max:5.2f})"
         axes = ", ".join(f"{v:.1f}" for v in r.axis_mm_mean)
-        print(f"{r.arm:6s} {r.l2_mm_mean:6.2f} +- {r.l2_mm_std:4.2f} ({r.l2_mm_min:5.2f}..{r.l2_mm_max:5.2f})       "
-              f"{axes:20s} {r.angle_deg_mean:5.2f} +- {r.angle_deg_std:4.2f}  {r.instrument_mm_mean:6.2f} (max {r.instrument_mm_max:.2f}), {r.instrument_deg_mean:.2f}")
+        angle = f"{r.angle_deg_mean:5.2f} +- {r.angle_deg_std:4.2f}"
+        inst = f"{r.instrument_mm_mean:5.2f} ({r.instrument_mm_max:.2f}), {r.instrument_deg_mean:.2f}"
+        print(f"{r.arm:6s} {l2:32s} {axes:18s} {angle:14s} {inst}")
     offsets = twin.evaluation().suj_offsets
-    print("setup-joint potentiometer offsets: " + "; ".join(f"{k}: {np.array2string(np.round(v, 4))}" for k, v in offsets.items()))
+    print(
+        "setup-joint potentiometer offsets: "
+        + "; ".join(f"{k}: {np.array2string(np.round(v, 4))}" for k, v in offsets.items())
+    )
     return 0

@@ -218,7 +218,11 @@ class DHChain:
         revolute = np.array([lk.joint_type == "revolute" for lk in self.links])
         # z x r, written out: np.cross is slow on small arrays and this runs in the IK loop
         cross = np.stack(
-            [z[:, 1] * r[:, 2] - z[:, 2] * r[:, 1], z[:, 2] * r[:, 0] - z[:, 0] * r[:, 2], z[:, 0] * r[:, 1] - z[:, 1] * r[:, 0]],
+            [
+                z[:, 1] * r[:, 2] - z[:, 2] * r[:, 1],
+                z[:, 2] * r[:, 0] - z[:, 0] * r[:, 2],
+                z[:, 0] * r[:, 1] - z[:, 1] * r[:, 0],
+            ],
             axis=1,
         )
         jac = np.zeros((6, len(self.links)))

@@ -110,7 +110,9 @@ def cylinder(radius: float, length: float, segments: int = 24, caps: bool = True
     ring = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=1)
     pos = np.concatenate([ring * radius, ring * radius + [0, 0, length]])
     nrm = np.concatenate([ring, ring])
-    uv = np.concatenate([np.stack([ang / (2 * np.pi), np.zeros_like(ang)], 1), np.stack([ang / (2 * np.pi), np.ones_like(ang)], 1)])
+    uv = np.concatenate(
+        [np.stack([ang / (2 * np.pi), np.zeros_like(ang)], 1), np.stack([ang / (2 * np.pi), np.ones_like(ang)], 1)]
+    )
     m = segments + 1
     tri = [[i, i + 1, m + i + 1] for i in range(segments)] + [[i, m + i + 1, m + i] for i in range(segments)]
     side = _mesh(pos, nrm, uv, tri)

@@ -43,7 +43,9 @@ class SceneRenderer:
         self.ctx = ctx or create_context()
         self.width, self.height = int(width), int(height)
         try:
-            self.program = self.ctx.program(vertex_shader=load_shader("lit.vert"), fragment_shader=load_shader("lit.frag"))
+            self.program = self.ctx.program(
+                vertex_shader=load_shader("lit.vert"), fragment_shader=load_shader("lit.frag")
+            )
         except moderngl.Error as exc:
             raise RenderError(f"lit shader failed to compile: {exc}") from exc
         size = (self.width, self.height)
@@ -72,7 +74,10 @@ class SceneRenderer:
         vbo = self.ctx.buffer(mesh.interleaved().tobytes())
         ibo = self.ctx.buffer(mesh.triangles.astype(np.uint32).tobytes())
         vao = self.ctx.vertex_array(
-            self.program, [(vbo, "3f 3f 2f", "in_position", "in_normal", "in_uv")], index_buffer=ibo, index_element_size=4
+            self.program,
+            [(vbo, "3f 3f 2f", "in_position", "in_normal", "in_uv")],
+            index_buffer=ibo,
+            index_element_size=4,
         )
         texture = None
         if texture_rgb is not None:

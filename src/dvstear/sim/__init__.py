@@ -22,9 +22,9 @@ __all__ = [
     "EndoscopeConfig",
     "ErrorModel",
     "Performer",
+    "Setup",
     "SimRobotSource",
     "SimVideoSource",
-    "Setup",
     "TwinTruth",
     "load_setup",
 ]

@@ -14,6 +14,7 @@ disconnect, and resynchronise on the next complete line.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 import time
@@ -101,10 +102,9 @@ class SerialCollisionEmitter:
                         self._banner_due = False
                     millis = int((time.monotonic() - self._t0) * 1000.0)
                     data += format_line(millis, bool(self._contact()))
-                    try:
+                    # nobody reading / buffer full: a real Arduino drops bytes too
+                    with contextlib.suppress(OSError):
                         os.write(self._master, data)
-                    except OSError:
-                        pass  # nobody reading / buffer full: a real Arduino drops bytes too
             next_t += PERIOD_S
             time.sleep(max(0.0, next_t - time.monotonic()))
 

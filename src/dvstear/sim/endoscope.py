@@ -38,7 +38,7 @@ def parse_resolution(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise DvstearError(f"resolution must look like 1920x1080, got \"{text}\"") from None
+        raise DvstearError(f'resolution must look like 1920x1080, got "{text}"') from None
     if w < 64 or h < 64:
         raise DvstearError(f"resolution {w}x{h} is too small")
     return w, h
@@ -58,13 +58,15 @@ class EndoscopeConfig:
     def stereo(self) -> StereoCamera:
         """True intrinsics of both eyes at the configured resolution, and the true ``lc_T_rc``."""
         left = CameraModel(
-            1920, 1080,
+            1920,
+            1080,
             np.array([[1452.0, 0.0, 963.2], [0.0, 1450.5, 536.8], [0.0, 0.0, 1.0]]),
             np.array([-0.30, 0.11, 0.0004, -0.0003, 0.0]),
             name="left",
         )
         right = CameraModel(
-            1920, 1080,
+            1920,
+            1080,
             np.array([[1447.0, 0.0, 955.9], [0.0, 1446.2, 541.1], [0.0, 0.0, 1.0]]),
             np.array([-0.295, 0.105, -0.0002, 0.0005, 0.0]),
             name="right",

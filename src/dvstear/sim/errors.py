@@ -51,7 +51,9 @@ class ErrorModel:
         return cls(0.0, 0.0, (0.0, np.inf), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
 
 
-def compliance_transform(rcm_T_psm: Array, shaft_dir_rcm: Array, gravity_rcm: Array, shaft_length_m: float, k: float) -> Array:
+def compliance_transform(
+    rcm_T_psm: Array, shaft_dir_rcm: Array, gravity_rcm: Array, shaft_length_m: float, k: float
+) -> Array:
     """True tool pose in the RCM frame given the rigid-model pose: sag along gravity, tilt at the tip."""
     if k == 0.0 or shaft_length_m <= 0.0:
         return rcm_T_psm

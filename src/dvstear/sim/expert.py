@@ -102,6 +102,17 @@ def _rest_pose(arm: str) -> Array:
     return _frame(APPROACH[arm], np.array([1.0, 0.0, 0.0]) if arm == "PSM1" else np.array([-1.0, 0.0, 0.0]), REST[arm])
 
 
+def _still_envelope(t: Array, clutch: list[tuple[float, float]], ramp_s: float = 0.3) -> Array:
+    """1 while the hands move freely, 0 while the clutch is pressed (smooth ramps): tremor only
+    reaches the tool while the master is engaged."""
+    env = np.ones(t.size)
+    for on, off in clutch:
+        before = np.clip((on - t) / ramp_s, 0.0, 1.0)
+        after = np.clip((t - off) / ramp_s, 0.0, 1.0)
+        env = np.minimum(env, np.maximum(min_jerk(before), min_jerk(after)))
+    return env
+
+
 def _timeline(durations: list[tuple[str, float]]) -> list[tuple[str, float, float]]:
     out, t = [], 0.0
     for name, d in durations:
@@ -110,9 +121,11 @@ def _timeline(durations: list[tuple[str, float]]) -> list[tuple[str, float, floa
     return out
 
 
-def _still(arm: str, t: Array, rng: np.random.Generator, performer: Performer) -> tuple[Array, Array]:
+def _still(
+    arm: str, t: Array, rng: np.random.Generator, performer: Performer, clutch: list[tuple[float, float]]
+) -> tuple[Array, Array]:
     pose = np.repeat(_rest_pose(arm)[None], t.size, axis=0)
-    pose[:, :3, 3] += smooth_noise(rng, t, 0.3 * performer.tremor_m, 0.5)
+    pose[:, :3, 3] += smooth_noise(rng, t, 0.3 * performer.tremor_m, 0.5) * _still_envelope(t, clutch)[:, None]
     return pose, np.zeros(t.size)
 
 
@@ -123,7 +136,9 @@ def _wire_chaser(task: TaskDefinition, performer: Performer, rng: np.random.Gene
     # Path fractions where the performer stops: clutch presses (and a novice's hesitations).
     s0, sh, s1 = wc.marks["start"], wc.marks["half_way"], wc.marks["end"]
     stops_1 = sorted([0.5 * (s0 + sh)] + list(rng.uniform(s0 + 0.05, sh - 0.05, performer.hesitations // 2)))
-    stops_2 = sorted([0.5 * (sh + s1)] + list(rng.uniform(sh + 0.05, s1 - 0.05, performer.hesitations - performer.hesitations // 2)))
+    stops_2 = sorted(
+        [0.5 * (sh + s1)] + list(rng.uniform(sh + 0.05, s1 - 0.05, performer.hesitations - performer.hesitations // 2))
+    )
     pieces: list[tuple[str, float, float, float]] = [("hold", 3.2, s0, s0)]  # (kind, duration, u_from, u_to)
     for stops, a, b, mark in ((stops_1, s0, sh, "half_way"), (stops_2, sh, s1, "end")):
         points = [a, *stops, b]
@@ -132,7 +147,14 @@ def _wire_chaser(task: TaskDefinition, performer: Performer, rng: np.random.Gene
             pieces.append(("move", 18.0 * span / (sh - s0) / speed, points[k], points[k + 1]))
             if k < len(points) - 2:
                 is_clutch = k == 0 or k <= performer.extra_clutches
-                pieces.append(("clutch" if is_clutch else "hesitate", 1.0 if is_clutch else float(rng.uniform(0.8, 2.0)), points[k + 1], points[k + 1]))
+                pieces.append(
+                    (
+                        "clutch" if is_clutch else "hesitate",
+                        1.0 if is_clutch else float(rng.uniform(0.8, 2.0)),
+                        points[k + 1],
+                        points[k + 1],
+                    )
+                )
         pieces.append(("mark:" + mark, 2.0 if mark == "half_way" else 1.0, b, b))
     t_move_end = sum(p[1] for p in pieces)
     release = [("open", 0.6), ("retract", 1.6), ("close", 0.6)]
@@ -159,7 +181,7 @@ def _wire_chaser(task: TaskDefinition, performer: Performer, rng: np.random.Gene
     center = np.stack([np.interp(target, arc, pts[:, k]) for k in range(3)], axis=1)
     tang = np.stack([np.interp(target, arc, tangents[:, k]) for k in range(3)], axis=1)
     tang /= np.linalg.norm(tang, axis=1, keepdims=True)
-    wobble = smooth_noise(rng, t, performer.tremor_m, 0.4)
+    wobble = smooth_noise(rng, t, performer.tremor_m, 0.4) * _still_envelope(t, clutch)[:, None]
     wobble -= np.sum(wobble * tang, axis=1, keepdims=True) * tang
     center += wobble
     # The ring's handle holds it at RING_TILT to the tool axis. The tool axis is chosen on the cone
@@ -202,7 +224,7 @@ def _wire_chaser(task: TaskDefinition, performer: Performer, rng: np.random.Gene
             ObjectPhase(float(t[i_open]), "fixed", poses[i_open] @ psm_T_ring),
         ]
     }
-    idle_pose, idle_jaw = _still("PSM3", t, rng, performer)
+    idle_pose, idle_jaw = _still("PSM3", t, rng, performer, clutch)
     return ScriptedRun(
         task=task,
         performer=performer,
@@ -228,7 +250,9 @@ def _pick_and_place(task: TaskDefinition, performer: Performer, rng: np.random.G
     row_y = 0.5 * pp.basket_size_m[1] - (pp.bead_major_radius_m + pp.bead_minor_radius_m) - 0.0005
     xs = np.array([np.linspace(-0.5, 0.5, per_row)[i % per_row] * span for i in range(n)])
     ys = np.array([row_y if i < per_row else -row_y for i in range(n)])
-    bead_start = [pp.basket_center_s + np.array([x, y, floor + pp.bead_minor_radius_m]) for x, y in zip(xs, ys, strict=True)]
+    bead_start = [
+        pp.basket_center_s + np.array([x, y, floor + pp.bead_minor_radius_m]) for x, y in zip(xs, ys, strict=True)
+    ]
     # Right-hand posts (x > 0) for PSM1, left-hand ones for PSM3; front row first, outside in.
     order = sorted(range(len(pp.posts)), key=lambda i: (pp.posts[i].row != "front", -abs(pp.posts[i].base_s[0])))
     keys: dict[str, list[Key]] = {arm: [Key(0.0, _rest_pose(arm), 0.0)] for arm in ("PSM1", "PSM3")}
@@ -249,11 +273,13 @@ def _pick_and_place(task: TaskDefinition, performer: Performer, rng: np.random.G
         # Bead hangs from the jaws: its centre one major radius beyond the grip, its axis vertical.
         horiz = rest[:3, 2] * np.array([1.0, 1.0, 0.0])
         horiz /= np.linalg.norm(horiz)
+
         def tool_for(bead_center: Array, rest=rest, horiz=horiz) -> Array:
             pose = rest.copy()
             grasp = bead_center - pp.bead_major_radius_m * horiz
             pose[:3, 3] = grasp - GRIP_DEPTH_M * rest[:3, 2]
             return pose
+
         s_T_grasp = tool_for(bead_start[bead])
         psm_T_bead = invert(s_T_grasp) @ _translation(bead_start[bead])
         lift = np.array([0.0, 0.0, 0.012])
@@ -284,8 +310,10 @@ def _pick_and_place(task: TaskDefinition, performer: Performer, rng: np.random.G
             k.append(Key(t, pose, jaw))
         t_grasp = t0 + (t - t0) - sum(s[0] for s in seq[2:])
         t_release = t - sum(s[0] for s in seq[6:])
-        rest_on = post.base_s + np.array([0.0, 0.0, pp.bead_minor_radius_m]) if not drop else (
-            np.array([on_post[0], on_post[1], pp.bead_minor_radius_m])
+        rest_on = (
+            post.base_s + np.array([0.0, 0.0, pp.bead_minor_radius_m])
+            if not drop
+            else (np.array([on_post[0], on_post[1], pp.bead_minor_radius_m]))
         )
         objects[f"bead{bead + 1}"] = [
             ObjectPhase(0.0, "fixed", _translation(bead_start[bead])),
@@ -298,7 +326,9 @@ def _pick_and_place(task: TaskDefinition, performer: Performer, rng: np.random.G
             clutch.append((t + 0.1, t + 0.9))
             t += 1.0
     for i in range(n, pp.bead_count):
-        objects[f"bead{i + 1}"] = [ObjectPhase(0.0, "fixed", _translation(bead_start[i] if i < len(bead_start) else pp.basket_center_s))]
+        objects[f"bead{i + 1}"] = [
+            ObjectPhase(0.0, "fixed", _translation(bead_start[i] if i < len(bead_start) else pp.basket_center_s))
+        ]
     t += 1.0
     segments["end"] = t
     times = np.arange(0.0, t + 1e-9, 1.0 / SCRIPT_RATE_HZ)
@@ -310,7 +340,7 @@ def _pick_and_place(task: TaskDefinition, performer: Performer, rng: np.random.G
             if key.t_s > clean[-1].t_s + 1e-9:
                 clean.append(key)
         p, j = sample_keys(clean, times)
-        p[:, :3, 3] += smooth_noise(rng, times, performer.tremor_m, 0.6)
+        p[:, :3, 3] += smooth_noise(rng, times, performer.tremor_m, 0.6) * _still_envelope(times, clutch)[:, None]
         poses[arm], jaws[arm] = p, j
     return ScriptedRun(
         task=task,

@@ -44,7 +44,9 @@ def _undistort_grid(K: tuple[float, ...], D: tuple[float, ...], width: int, heig
 class _Eye:
     """One camera: canvas intrinsics, the remap tables into the distorted image, noise."""
 
-    def __init__(self, camera: CameraModel, ctx: Any, samples: int, noise_sigma: float, vignetting: float, seed: int) -> None:
+    def __init__(
+        self, camera: CameraModel, ctx: Any, samples: int, noise_sigma: float, vignetting: float, seed: int
+    ) -> None:
         self.camera = camera
         xy = _undistort_grid(tuple(camera.K.ravel()), tuple(camera.D), camera.width, camera.height)
         f = 0.5 * (camera.fx + camera.fy)
@@ -83,7 +85,7 @@ def marker_texture(dictionary: Any, marker_id: int, cell_px: int = 32) -> U8:
     bits = dictionary.markerSize + 2
     side = bits * cell_px
     img = cv2.aruco.generateImageMarker(dictionary, int(marker_id), side, borderBits=1)
-    margin = int(round(MARKER_MARGIN * side))
+    margin = round(MARKER_MARGIN * side)
     img = cv2.copyMakeBorder(img, margin, margin, margin, margin, cv2.BORDER_CONSTANT, value=255)
     return np.ascontiguousarray(np.repeat(img[..., None], 3, axis=2))
 
@@ -94,7 +96,7 @@ def checkerboard_texture(columns: int, rows: int, square_px: int = 48, margin_sq
     board = ((np.add.outer(np.arange(sq_y), np.arange(sq_x)) % 2) * 255).astype(np.uint8)
     board = 255 - board  # black top-left square, like OpenCV's pattern
     img = cv2.resize(board, (sq_x * square_px, sq_y * square_px), interpolation=cv2.INTER_NEAREST)
-    m = int(round(margin_squares * square_px))
+    m = round(margin_squares * square_px)
     img = cv2.copyMakeBorder(img, m, m, m, m, cv2.BORDER_CONSTANT, value=255)
     return np.ascontiguousarray(np.repeat(img[..., None], 3, axis=2))
 
@@ -127,7 +129,9 @@ def _primitive_mesh(p: Primitive) -> Mesh:
 def _table_texture(seed: int = 7) -> U8:
     rng = np.random.default_rng(seed)
     small = rng.normal(0.0, 1.0, (64, 64)).astype(np.float32)
-    fine = cv2.resize(small, (512, 512), interpolation=cv2.INTER_CUBIC) * 0.5 + rng.normal(0.0, 0.35, (512, 512)).astype(np.float32)
+    fine = cv2.resize(small, (512, 512), interpolation=cv2.INTER_CUBIC) * 0.5 + rng.normal(
+        0.0, 0.35, (512, 512)
+    ).astype(np.float32)
     base = np.array([52, 96, 78], dtype=np.float32)  # surgical-drape green
     img = base[None, None, :] * (1.0 + 0.12 * fine[..., None])
     return np.clip(img, 0, 255).astype(np.uint8)
@@ -166,33 +170,61 @@ class EndoscopeRenderer:
         self.cart_T_s = cart_T_s
         table = np.eye(4)
         table[2, 3] = -0.0065
-        self._add("table", quad(0.8, 0.8), color=(1, 1, 1), texture_rgb=_table_texture(), world_T_obj=cart_T_s @ table, specular=0.05)
+        self._add(
+            "table",
+            quad(0.8, 0.8),
+            color=(1, 1, 1),
+            texture_rgb=_table_texture(),
+            world_T_obj=cart_T_s @ table,
+            specular=0.05,
+        )
         for p in task.geometry:
             self._add(f"task/{p.name}", _primitive_mesh(p), color=p.color, world_T_obj=cart_T_s @ p.s_T_part)
         dictionary = task.aruco_dictionary_object()
         for mid, marker in task.markers.items():
             side = marker.size_m * (1.0 + 2.0 * MARKER_MARGIN)
-            self._add(f"marker/{mid}", quad(side, side), color=(1, 1, 1), texture_rgb=marker_texture(dictionary, mid),
-                      world_T_obj=cart_T_s @ _marker_pose(marker), specular=0.1)
+            self._add(
+                f"marker/{mid}",
+                quad(side, side),
+                color=(1, 1, 1),
+                texture_rgb=marker_texture(dictionary, mid),
+                world_T_obj=cart_T_s @ _marker_pose(marker),
+                specular=0.1,
+            )
         self._objects: list[str] = []
         wc = task.wire_chaser
         if wc is not None:
-            self._add("task/wire", tube(wc.wire_points_s, wc.wire_radius_m, sides=12), color=(0.85, 0.55, 0.30),
-                      world_T_obj=cart_T_s, specular=0.6, shininess=40.0)
+            self._add(
+                "task/wire",
+                tube(wc.wire_points_s, wc.wire_radius_m, sides=12),
+                color=(0.85, 0.55, 0.30),
+                world_T_obj=cart_T_s,
+                specular=0.6,
+                shininess=40.0,
+            )
             colors = {"start": (0.1, 0.75, 0.2), "half_way": (0.95, 0.8, 0.1), "end": (0.85, 0.15, 0.1)}
             arc = wc.arc_length_m
             for mark, frac in wc.marks.items():
                 s = frac * arc[-1]
                 sel = (arc > s - 0.0015) & (arc < s + 0.0015)
-                pts = np.array([wc.point_at((s - 0.0015) / arc[-1]), *wc.wire_points_s[sel], wc.point_at((s + 0.0015) / arc[-1])])
-                self._add(f"task/mark_{mark}", tube(pts, wc.wire_radius_m * 1.9), color=colors.get(mark, (1, 1, 1)), world_T_obj=cart_T_s)
+                pts = np.array(
+                    [wc.point_at((s - 0.0015) / arc[-1]), *wc.wire_points_s[sel], wc.point_at((s + 0.0015) / arc[-1])]
+                )
+                self._add(
+                    f"task/mark_{mark}",
+                    tube(pts, wc.wire_radius_m * 1.9),
+                    color=colors.get(mark, (1, 1, 1)),
+                    world_T_obj=cart_T_s,
+                )
             held = twin.run.objects["ring"][0].pose  # psm_T_ring while held
             ring_T_psm = invert(held)
             stem = np.array([[0.0, 0.0, 0.002], [0.0, 0.0, held[2, 3] - wc.ring_major_radius_m * 0.9]])
             stem_ring = stem @ ring_T_psm[:3, :3].T + ring_T_psm[:3, 3]
             ring_mesh = Mesh.merge(
                 torus(wc.ring_major_radius_m, wc.ring_minor_radius_m, segments=40, sides=12),
-                tube(np.array([stem_ring[0], 0.5 * (stem_ring[0] + stem_ring[1]), stem_ring[1]]), wc.ring_minor_radius_m),
+                tube(
+                    np.array([stem_ring[0], 0.5 * (stem_ring[0] + stem_ring[1]), stem_ring[1]]), wc.ring_minor_radius_m
+                ),
             )
             self._add("object/ring", ring_mesh, color=(0.8, 0.8, 0.85), specular=0.7, shininess=50.0)
             self._objects.append("ring")
@@ -242,7 +274,36 @@ class EndoscopeRenderer:
             out.append(eye.finish(canvas, frame_index))
         return out[0], out[1]
 
-    def render_target(self, lc_T_target: Array, texture: U8, size_m: tuple[float, float], frame_index: int = 0) -> tuple[U8, U8]:
+    def occluder_masks(self, stamp_ns: int, dilate_px: int = 3) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        """Where the instruments and the objects they move cover the image (left, right), dilated.
+
+        Ground truth for evaluating detection: a marker corner under an instrument cannot be
+        expected where the camera model projects it.
+        """
+        cart_T_ecm = self._update(stamp_ns)
+        movers = [n for n in self.eyes[0].scene._objects if n.startswith(("PSM", "object/"))]
+        masks = []
+        for eye, ecm_T_c in zip(self.eyes, (self.ecm_T_lc, self.ecm_T_rc), strict=True):
+            saved = {n: o.visible for n, o in eye.scene._objects.items()}
+            for n in saved:
+                eye.scene.set_visible(n, n in movers)
+            try:
+                canvas = eye.scene.render(
+                    eye.K_canvas, invert(cart_T_ecm @ ecm_T_c), NEAR_M, FAR_M, background=(0, 0, 0), ambient=1.0
+                )
+            finally:
+                for n, v in saved.items():
+                    eye.scene.set_visible(n, v)
+            img = cv2.remap(canvas, eye.map1, eye.map2, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT)
+            mask = (img.max(axis=2) > 0).astype(np.uint8)
+            if dilate_px > 0:
+                mask = cv2.dilate(mask, np.ones((2 * dilate_px + 1, 2 * dilate_px + 1), np.uint8))
+            masks.append(mask.astype(bool))
+        return masks[0], masks[1]
+
+    def render_target(
+        self, lc_T_target: Array, texture: U8, size_m: tuple[float, float], frame_index: int = 0
+    ) -> tuple[U8, U8]:
         """Stereo view of a flat target alone (a calibration board) at ``lc_T_target``.
 
         The target is a quad of ``size_m`` (width, height) centred on its frame's origin, facing +z,
@@ -264,7 +325,9 @@ class EndoscopeRenderer:
             lc_T_rc = self.stereo.lc_T_rc
             for eye, c_T_lc in zip(self.eyes, (np.eye(4), invert(lc_T_rc)), strict=True):
                 eye.scene.set_pose(name, np.eye(4))
-                canvas = eye.scene.render(eye.K_canvas, c_T_lc @ lc_T_target, NEAR_M, FAR_M, background=(0.25, 0.25, 0.25))
+                canvas = eye.scene.render(
+                    eye.K_canvas, c_T_lc @ lc_T_target, NEAR_M, FAR_M, background=(0.25, 0.25, 0.25)
+                )
                 out.append(eye.finish(canvas, frame_index))
         finally:
             for eye in self.eyes:

@@ -49,7 +49,10 @@ def setup_to_dict(setup: Setup) -> dict[str, Any]:
         "description": setup.description,
         "suj": {k: [round(float(x), 9) for x in v] for k, v in setup.suj.items()},
         "ecm_joints": [round(float(x), 9) for x in setup.ecm_joints],
-        "cart_T_s": {"translation": [round(float(x), 9) for x in setup.cart_T_s[:3, 3]], "rpy_deg": [round(float(x), 9) for x in rpy]},
+        "cart_T_s": {
+            "translation": [round(float(x), 9) for x in setup.cart_T_s[:3, 3]],
+            "rpy_deg": [round(float(x), 9) for x in rpy],
+        },
     }
 
 
@@ -78,7 +81,7 @@ def load_setup(name: str, path: str | os.PathLike[str] | None = None) -> Setup:
         raise DvstearError(f"{file}: cannot read setups ({exc})") from exc
     setups = data.get("setups", {}) if isinstance(data, dict) else {}
     if name not in setups:
-        raise DvstearError(f"unknown setup \"{name}\" (known: {', '.join(setups)})")
+        raise DvstearError(f'unknown setup "{name}" (known: {", ".join(setups)})')
     return _from_dict(name, setups[name], str(file))
 
 
@@ -134,11 +137,17 @@ def design_setup(
     x0 = np.concatenate([suj_ecm.simulated_position, [0.0, 0.0, 0.12, 0.0]])
     lo = np.concatenate([[0.0], -2 * np.pi * np.ones(n_suj - 1), ecm_lo + 0.05 * (ecm_hi - ecm_lo)])
     hi = np.concatenate([[0.6], 2 * np.pi * np.ones(n_suj - 1), ecm_hi - 0.05 * (ecm_hi - ecm_lo)])
-    sol = least_squares(ecm_residual, np.clip(x0, lo, hi), bounds=(lo, hi), xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=3000)
+    sol = least_squares(
+        ecm_residual, np.clip(x0, lo, hi), bounds=(lo, hi), xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=3000
+    )
     # polish without the regularisation so the view is exact
-    sol = least_squares(lambda x: ecm_residual(x)[:6], sol.x, bounds=(lo, hi), xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=3000)
+    sol = least_squares(
+        lambda x: ecm_residual(x)[:6], sol.x, bounds=(lo, hi), xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=3000
+    )
     if np.linalg.norm(sol.fun[:6]) > 1e-4:
-        raise DvstearError(f"setup {name}: the ECM cannot reach the requested view (residual {np.linalg.norm(sol.fun[:6]):.3g})")
+        raise DvstearError(
+            f"setup {name}: the ECM cannot reach the requested view (residual {np.linalg.norm(sol.fun[:6]):.3g})"
+        )
     suj = {"ECM": sol.x[:n_suj]}
     for psm in PSM_NAMES:
         arm = cart.suj[psm]
@@ -155,13 +164,22 @@ def design_setup(
             n = arm.n_active
             lo_p = np.concatenate([[0.0], -2 * np.pi * np.ones(n - 1)])
             hi_p = np.concatenate([[0.6], 2 * np.pi * np.ones(n - 1)])
-            s = least_squares(psm_residual, np.clip(start, lo_p, hi_p), bounds=(lo_p, hi_p), xtol=1e-14, ftol=1e-14, max_nfev=3000)
+            s = least_squares(
+                psm_residual, np.clip(start, lo_p, hi_p), bounds=(lo_p, hi_p), xtol=1e-14, ftol=1e-14, max_nfev=3000
+            )
             if best is None or s.cost < best.cost:
                 best = s
         assert best is not None
         # keep the best orientation found, then make the RCM position exact
-        best = least_squares(lambda x, r=psm_residual: r(x)[:3], best.x, bounds=(lo_p, hi_p), xtol=1e-15, ftol=1e-15,
-                             gtol=1e-15, max_nfev=3000)
+        best = least_squares(
+            lambda x, r=psm_residual: r(x)[:3],
+            best.x,
+            bounds=(lo_p, hi_p),
+            xtol=1e-15,
+            ftol=1e-15,
+            gtol=1e-15,
+            max_nfev=3000,
+        )
         if np.linalg.norm(best.fun[:3]) > 1e-4:
             raise DvstearError(f"setup {name}: the setup joints of {psm} cannot put its RCM at {rcm_s[psm]}")
         suj[psm] = best.x

@@ -11,7 +11,16 @@ from __future__ import annotations
 import heapq
 
 from dvstear.sim.twin import DVRKTwin
-from dvstear.sources.base import Clock, ManualClock, MonotonicClock, RobotMessage, RobotSource, SourceError, StereoFrame, VideoSource
+from dvstear.sources.base import (
+    Clock,
+    ManualClock,
+    MonotonicClock,
+    RobotMessage,
+    RobotSource,
+    SourceError,
+    StereoFrame,
+    VideoSource,
+)
 
 __all__ = ["SimRobotSource", "SimVideoSource"]
 
@@ -24,7 +33,7 @@ class SimRobotSource(RobotSource):
         self.twin = twin
         self._clock = clock or ManualClock(twin.epoch_ns)
         self.rate_hz = float(rate_hz)
-        self.period_ns = int(round(1e9 / self.rate_hz))
+        self.period_ns = round(1e9 / self.rate_hz)
         self.arms = ("ECM", *twin.psm_names)
         self._next = 0
         self._buttons_pending: list[tuple[int, int, RobotMessage]] = []
@@ -73,7 +82,9 @@ class SimRobotSource(RobotSource):
 class SimVideoSource(VideoSource):
     """The twin's stereo endoscope video (rendered on demand, ``rate_hz`` frames per second)."""
 
-    def __init__(self, twin: DVRKTwin, clock: Clock | None = None, rate_hz: float = 30.0, renderer: object | None = None) -> None:
+    def __init__(
+        self, twin: DVRKTwin, clock: Clock | None = None, rate_hz: float = 30.0, renderer: object | None = None
+    ) -> None:
         self.twin = twin
         self._clock = clock or ManualClock(twin.epoch_ns)
         self.rate_hz = float(rate_hz)
@@ -108,7 +119,7 @@ class SimVideoSource(VideoSource):
         return StereoFrame(stamp_ns, left, right, self._cams.left, self._cams.right, index)
 
     def read(self, timeout_s: float = 0.5) -> StereoFrame | None:
-        stamp = self.twin.epoch_ns + int(round(self._index * 1e9 / self.rate_hz))
+        stamp = self.twin.epoch_ns + round(self._index * 1e9 / self.rate_hz)
         now = self._clock.now_ns()
         if stamp > now:
             if stamp - now > timeout_s * 1e9:

@@ -17,7 +17,7 @@ from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.interpolate import CubicSpline
+from scipy.interpolate import PchipInterpolator
 
 from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import invert
@@ -59,7 +59,7 @@ class EcmMove:
 
 @dataclass
 class _Plan:
-    spline: CubicSpline
+    spline: PchipInterpolator
     t_nodes: Array
     jaw_t: Array
     jaw: Array
@@ -99,7 +99,7 @@ class DVRKTwin:
 
     @property
     def duration_ns(self) -> int:
-        return int(round(self.run.duration_s * 1e9))
+        return round(self.run.duration_s * 1e9)
 
     @property
     def end_ns(self) -> int:
@@ -130,28 +130,35 @@ class DVRKTwin:
         assert isinstance(self.setup, Setup)
         run = self.run
         plans = {}
-        step = max(1, int(round(len(run.t_s) / (run.duration_s * PLAN_RATE_HZ))))
+        step = max(1, round(len(run.t_s) / (run.duration_s * PLAN_RATE_HZ)))
         idx = np.unique(np.r_[np.arange(0, len(run.t_s), step), len(run.t_s) - 1])
         for name in PSM_NAMES:
             psm = self.cart.psm(name)
             rcm_T_s = invert(self.cart_T_rcm_true[name]) @ self.setup.cart_T_s
             q_nodes = np.empty((idx.size, 6))
             q_prev: Array | None = None
-            correction = np.zeros(3)
+            sag_t, sag_r = np.zeros(3), np.eye(3)  # the shaft's sag at the previous node
             for j, i in enumerate(idx):
-                goal = rcm_T_s @ run.s_T_psm[name][i]
-                goal[:3, 3] -= correction
-                try:
-                    q = psm_ik(psm, goal) if q_prev is None else psm_ik_near(psm, goal, q_prev)
-                except DvstearError as exc:
-                    raise DvstearError(
-                        f"setup {self.setup.name}: {name} cannot follow the {run.task.name} script at t = {run.t_s[i]:.2f} s ({exc})"
-                    ) from exc
-                true_pose = self._complied(name, psm, q)
-                correction += true_pose[:3, 3] - (goal[:3, 3] + correction)
+                script = rcm_T_s @ run.s_T_psm[name][i]
+                for _ in range(3 if q_prev is None else 1):  # the first node: iterate the sag
+                    goal = script.copy()
+                    goal[:3, :3] = sag_r.T @ script[:3, :3]
+                    goal[:3, 3] = script[:3, 3] - sag_t
+                    try:
+                        q = psm_ik(psm, goal) if q_prev is None else psm_ik_near(psm, goal, q_prev)
+                    except DvstearError as exc:
+                        raise DvstearError(
+                            f"setup {self.setup.name}: {name} cannot follow the {run.task.name} script "
+                            f"at t = {run.t_s[i]:.2f} s ({exc})"
+                        ) from exc
+                    rigid = psm.fk(q)
+                    true_pose = self._complied(name, psm, q)
+                    sag_t = true_pose[:3, 3] - rigid[:3, 3]
+                    sag_r = true_pose[:3, :3] @ rigid[:3, :3].T
                 q_nodes[j] = q
                 q_prev = q
-            plans[name] = _Plan(CubicSpline(run.t_s[idx], q_nodes, axis=0), run.t_s[idx], run.t_s, run.jaw[name])
+            # PCHIP: smooth, and exactly still where the script holds still (no spline ringing)
+            plans[name] = _Plan(PchipInterpolator(run.t_s[idx], q_nodes, axis=0), run.t_s[idx], run.t_s, run.jaw[name])
         return plans
 
     def _complied(self, name: str, psm: PSMKinematics, q: Array) -> Array:
@@ -220,12 +227,18 @@ class DVRKTwin:
             offsets = {}
             for arm in ("ECM", *PSM_NAMES):
                 suj = self.cart.suj[arm]
-                std = np.array([em.suj_prismatic_std_m if lk.joint_type == "prismatic" else em.suj_revolute_std_rad
-                                for lk in suj.chain.links if lk.mode != "passive"])
+                std = np.array(
+                    [
+                        em.suj_prismatic_std_m if lk.joint_type == "prismatic" else em.suj_revolute_std_rad
+                        for lk in suj.chain.links
+                        if lk.mode != "passive"
+                    ]
+                )
                 offsets[arm] = rng.normal(0.0, 1.0, std.size) * std
             errors = [self._suj_error_m(name, offsets) for name in PSM_NAMES]
-            # the error varies a little with the pose: keep 2 mm inside the range
-            if all(lo + 0.002 <= e <= hi - 0.002 for e in errors):
+            # the error varies a little with the pose: keep 2 mm inside a real range
+            margin = 0.002 if lo > 0.002 else 0.0
+            if all(lo + margin <= e <= hi - margin for e in errors):
                 return offsets
         raise DvstearError(f"no setup-joint offsets give errors in [{lo}, {hi}] m; check the error model")
 
@@ -253,7 +266,9 @@ class DVRKTwin:
     def reported_ecm_joints(self, stamp_ns: int, sample: int) -> Array:
         em = self.error_model
         q = self.true_ecm_joints(stamp_ns - em.latency_ns)
-        noise = self._noise("ECM", sample).normal(0.0, 1.0, 4) * np.array([em.joint_noise_rad, em.joint_noise_rad, em.joint_noise_m, em.joint_noise_rad])
+        noise = self._noise("ECM", sample).normal(0.0, 1.0, 4) * np.array(
+            [em.joint_noise_rad, em.joint_noise_rad, em.joint_noise_m, em.joint_noise_rad]
+        )
         return q + noise
 
     def reported_cart_T_ecm(self, q_ecm_reported: Array) -> Array:
@@ -274,7 +289,9 @@ class DVRKTwin:
         q, jaw = self.true_psm_joints(arm, stamp_ns - em.latency_ns)
         rng = self._noise(arm, sample)
         noise = rng.normal(0.0, 1.0, 7)
-        q_rep = q + noise[:6] * np.array([em.joint_noise_rad, em.joint_noise_rad, em.joint_noise_m, *([em.joint_noise_rad] * 3)])
+        q_rep = q + noise[:6] * np.array(
+            [em.joint_noise_rad, em.joint_noise_rad, em.joint_noise_m, *([em.joint_noise_rad] * 3)]
+        )
         q_rep[4:6] = q[4:6] * (1.0 + em.cable_gain) + em.cable_bias_rad + noise[4:6] * em.joint_noise_rad
         jaw_rep = jaw + noise[6] * em.jaw_noise_rad
         ecm_T_psm = invert(cart_T_ecm) @ self._cart_T_rcm_reported[arm] @ self.cart.psm(arm).fk(q_rep)
@@ -284,7 +301,10 @@ class DVRKTwin:
         """The console's button timeline for the whole run, in stamp order."""
         events = [ButtonEvent("operator_present", self.epoch_ns, 1)]
         for on, off in self.run.clutch:
-            events += [ButtonEvent("clutch", self.epoch_ns + int(on * 1e9), 1), ButtonEvent("clutch", self.epoch_ns + int(off * 1e9), 0)]
+            events += [
+                ButtonEvent("clutch", self.epoch_ns + int(on * 1e9), 1),
+                ButtonEvent("clutch", self.epoch_ns + int(off * 1e9), 0),
+            ]
         for move in self.ecm_moves:
             a = self.epoch_ns + int((move.t_s - 0.2) * 1e9)
             b = self.epoch_ns + int((move.t_s + move.duration_s + 0.2) * 1e9)

@@ -148,17 +148,19 @@ class ManualClock(Clock):
 
 
 class _Lifecycle:
-    def start(self) -> None:  # noqa: B027 - optional hook
+    def start(self) -> None:
         """Connect / begin producing data."""
 
-    def stop(self) -> None:  # noqa: B027 - optional hook
+    def stop(self) -> None:
         """Disconnect; safe to call twice."""
 
     def __enter__(self):  # type: ignore[no-untyped-def]
         self.start()
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.stop()
 
 

@@ -307,7 +307,13 @@ def task_from_dict(data: Any, source: str = "<task>") -> TaskDefinition:
         if np.any(color < 0) or np.any(color > 1):
             raise _err(source, f"{where}.color", "components must be in [0, 1]")
         geometry.append(
-            Primitive(str(g.get("name", f"part{i}")), shape, params, _pose(g.get("pose"), source, f"{where}.pose"), tuple(color))  # type: ignore[arg-type]
+            Primitive(
+                str(g.get("name", f"part{i}")),
+                shape,
+                params,
+                _pose(g.get("pose"), source, f"{where}.pose"),
+                tuple(color),
+            )  # type: ignore[arg-type]
         )
     wire = None
     if "wire_chaser" in data:
@@ -401,7 +407,7 @@ def load_task(spec: str | os.PathLike[str]) -> TaskDefinition:
         elif os.sep in text or text.endswith((".yaml", ".yml")):
             raise TaskError(f"{text}: file not found")
         else:
-            raise TaskError(f"unknown task \"{text}\": not a file and not a built-in task ({', '.join(BUILTIN_TASKS)})")
+            raise TaskError(f'unknown task "{text}": not a file and not a built-in task ({", ".join(BUILTIN_TASKS)})')
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as exc:

@@ -1,0 +1,58 @@
+"""`dvstear sim snapshot` and `dvstear sim errors` from the command line."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+
+from dvstear.cli.main import main
+
+
+def test_snapshot_writes_images_and_truth(tmp_path, capsys):
+    out = tmp_path / "snap"
+    rc = main(
+        [
+            "sim",
+            "snapshot",
+            "--task",
+            "pick-and-place",
+            "--setup",
+            "B",
+            "--out",
+            str(out),
+            "--resolution",
+            "960x540",
+            "--time",
+            "12",
+        ]
+    )
+    assert rc == 0
+    assert "wrote" in capsys.readouterr().out
+    left = cv2.imread(str(out / "left.png"))
+    right = cv2.imread(str(out / "right.png"))
+    assert left.shape == (540, 960, 3) and right.shape == (540, 960, 3)
+    assert not np.array_equal(left, right)
+    truth = json.loads((out / "truth.json").read_text())
+    assert truth["setup"] == "B" and truth["task"] == "pick-and-place" and abs(truth["time_s"] - 12) < 1e-9
+    assert set(truth["psms"]) == {"PSM1", "PSM3"}
+    assert set(truth["marker_corners_px"]["left"]) == {str(i) for i in range(10, 16)}
+    assert np.array(truth["lc_T_s"]).shape == (4, 4)
+
+
+def test_snapshot_rejects_a_time_outside_the_run(tmp_path, capsys):
+    import pytest
+
+    with pytest.raises(SystemExit) as exc:
+        main(["sim", "snapshot", "--out", str(tmp_path), "--time", "999"])
+    assert exc.value.code == 2
+    assert "--time must be within" in capsys.readouterr().err
+
+
+def test_errors_json(capsys):
+    assert main(["sim", "errors", "--setup", "C", "--task", "wire-chaser", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert {a["arm"] for a in doc["arms"]} == {"PSM1", "PSM3"}
+    for arm in doc["arms"]:
+        assert 10 <= arm["l2_mm_mean"] <= 50

@@ -1,0 +1,167 @@
+"""The twin's kinematics: setups, the documented error model, determinism, scripted performers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dvstear.geometry import invert, rotation_angle_between, transform_error
+from dvstear.sim import NOVICE, DVRKTwin, EcmMove, ErrorModel, load_setup
+from dvstear.sim.stats import reported_pose_errors
+
+
+def test_setups_are_clearly_different():
+    setups = [load_setup(n) for n in "ABC"]
+    for a, b in ((0, 1), (0, 2), (1, 2)):
+        sa, sb = setups[a], setups[b]
+        dist, ang = transform_error(sa.cart_T_s, sb.cart_T_s)
+        assert dist > 0.05 and ang > np.deg2rad(15), "the task sits elsewhere"
+        assert np.abs(sa.ecm_joints - sb.ecm_joints).max() > 0.1, "the endoscope points elsewhere"
+        for arm in ("ECM", "PSM1", "PSM3"):
+            assert np.abs(sa.suj[arm] - sb.suj[arm]).max() > 0.05, f"{arm} setup joints moved"
+
+
+@pytest.mark.parametrize("setup", ["A", "B", "C"])
+def test_error_model_statistics(setup, capsys):
+    twin = DVRKTwin(task="pick-and-place", setup=setup)
+    for arm in twin.psm_names:
+        s = reported_pose_errors(twin, arm, step_s=0.5)
+        with capsys.disabled():
+            print(
+                f"\nsetup {setup} {arm}: reported-vs-true L2 {s.l2_mm_mean:.1f} +- {s.l2_mm_std:.1f} mm "
+                f"({s.l2_mm_min:.1f}..{s.l2_mm_max:.1f}), angle {s.angle_deg_mean:.2f} deg; "
+                f"instrument part {s.instrument_mm_mean:.2f} mm (max {s.instrument_mm_max:.2f}), "
+                f"{s.instrument_deg_mean:.2f} deg"
+            )
+        # documented: setup-joint error 10 to 50 mm, fixed for a setup; instrument 1 to 2 mm, varying
+        assert s.l2_mm_min >= 10.0 and s.l2_mm_max <= 50.0
+        assert s.l2_mm_std < 2.0
+        assert 0.6 <= s.instrument_mm_mean <= 2.5 and s.instrument_mm_max <= 3.5
+
+
+def test_perfect_error_model_reports_the_truth():
+    twin = DVRKTwin(task="wire-chaser", setup="B", error_model=ErrorModel.perfect())
+    truth = twin.evaluation()
+    for k in range(0, 4000, 400):
+        stamp = twin.epoch_ns + k * 10_000_000
+        for arm in twin.psm_names:
+            rep = twin.reported_arm(arm, stamp, k)
+            dist, ang = transform_error(rep.measured_cp, truth.ecm_T_psm(arm, stamp))
+            assert dist < 1e-9 and ang < 1e-9
+            q, _jaw = truth.psm_joints(arm, stamp)
+            np.testing.assert_allclose(rep.joint_positions, q, atol=1e-12)
+        ecm = twin.reported_arm("ECM", stamp, k)
+        np.testing.assert_allclose(ecm.measured_cp, truth.cart_T_ecm(stamp), atol=1e-12)
+
+
+def test_latency_delays_the_report():
+    em = ErrorModel.perfect()
+    twin = DVRKTwin(task="wire-chaser", setup="A", error_model=ErrorModel(**{**em.__dict__, "latency_ns": 50_000_000}))
+    truth = twin.evaluation()
+    stamp = twin.epoch_ns + 20_000_000_000
+    rep = twin.reported_arm("PSM1", stamp, 0)
+    dist, _ = transform_error(rep.measured_cp, truth.ecm_T_psm("PSM1", stamp - 50_000_000))
+    assert dist < 1e-9 and rep.stamp_ns == stamp
+
+
+def test_same_seed_same_trajectories():
+    a, b, c = (DVRKTwin(task="wire-chaser", setup="C", seed=s) for s in (5, 5, 6))
+    for k in (0, 1234, 3333):
+        stamp = a.epoch_ns + k * 10_000_000
+        ra, rb, rc = (t.reported_arm("PSM1", stamp, k) for t in (a, b, c))
+        np.testing.assert_array_equal(ra.measured_cp, rb.measured_cp)
+        np.testing.assert_array_equal(ra.joint_positions, rb.joint_positions)
+        assert not np.array_equal(ra.measured_cp, rc.measured_cp)
+    np.testing.assert_array_equal(a.run.s_T_psm["PSM1"], b.run.s_T_psm["PSM1"])
+
+
+def test_expert_wire_chaser():
+    twin = DVRKTwin(task="wire-chaser", setup="A")
+    run = twin.run
+    assert 45.0 <= run.duration_s <= 49.0  # the paper's expert: about 47 s
+    assert set(run.segments) >= {"start", "half_way", "end"}
+    assert run.segments["start"] < run.segments["half_way"] < run.segments["end"]
+    assert len(run.clutch) >= 2
+    truth = twin.evaluation()
+    stamps = twin.epoch_ns + np.arange(0, twin.duration_ns, 100_000_000)
+    gaps = [twin.ring_clearance_m(int(s)) for s in stamps]
+    assert min(gaps) > 0.0, "the expert never touches the wire"
+    # the ring really goes from the start mark to the end mark along the wire
+    wc = twin.task.wire_chaser
+    ring_start = truth.object_pose_s("ring", twin.epoch_ns)[:3, 3]
+    ring_end = truth.object_pose_s("ring", twin.epoch_ns + int(run.segments["end"] * 1e9))[:3, 3]
+    assert np.linalg.norm(ring_start - wc.point_at(wc.marks["start"])) < 0.002
+    assert np.linalg.norm(ring_end - wc.point_at(wc.marks["end"])) < 0.002
+    # the arm holds still while clutched; the jaw opens to release the ring
+    on, off = run.clutch[0]
+    p_on = truth.s_T_psm("PSM1", twin.epoch_ns + int((on + 0.05) * 1e9))
+    p_off = truth.s_T_psm("PSM1", twin.epoch_ns + int((off - 0.05) * 1e9))
+    assert transform_error(p_on, p_off)[0] < 2e-4
+    assert run.jaw["PSM1"].max() > 0.5 and abs(run.jaw["PSM1"][-1]) < 0.05
+    # PSM3 stays out of the way
+    assert np.ptp(run.s_T_psm["PSM3"][:, :3, 3], axis=0).max() < 0.003
+
+
+def test_novice_is_slower_and_touches_the_wire():
+    expert = DVRKTwin(task="wire-chaser", setup="A")
+    novice = DVRKTwin(task="wire-chaser", setup="A", performer=NOVICE)
+    assert novice.run.duration_s > 1.3 * expert.run.duration_s
+    stamps = novice.epoch_ns + np.arange(0, novice.duration_ns, 50_000_000)
+    contacts = sum(novice.in_contact(int(s)) for s in stamps)
+    assert contacts > 0
+    assert len(novice.run.clutch) > len(expert.run.clutch)
+
+
+def test_pick_and_place_both_hands_beads_on_posts():
+    twin = DVRKTwin(task="pick-and-place", setup="B")
+    run = twin.run
+    truth = twin.evaluation()
+    for arm in ("PSM1", "PSM3"):
+        path = np.linalg.norm(np.diff(run.s_T_psm[arm][:, :3, 3], axis=0), axis=1).sum()
+        assert path > 0.2, f"{arm} works too"
+        jaw = run.jaw[arm]
+        opens = np.sum((jaw[1:] > 0.4) & (jaw[:-1] <= 0.4))
+        assert opens >= 6, "opens for every grasp and release"
+    assert all(run.outcome["success"].values())
+    pp = twin.task.pick_and_place
+    end = twin.end_ns
+    on_post = 0
+    for post in pp.posts:
+        for name in run.objects:
+            p = truth.object_pose_s(name, end)[:3, 3]
+            if np.linalg.norm(p[:2] - post.base_s[:2]) < 0.0005:
+                on_post += 1
+    assert on_post == 10
+
+
+def test_ecm_move_changes_the_view_not_the_robot():
+    move = EcmMove(t_s=10.0, duration_s=3.0, delta=(0.12, -0.08, 0.01, 0.1))
+    twin = DVRKTwin(task="wire-chaser", setup="A", ecm_moves=(move,))
+    truth = twin.evaluation()
+    before, after = twin.epoch_ns + 9_000_000_000, twin.epoch_ns + 14_000_000_000
+    assert transform_error(truth.cart_T_ecm(before), truth.cart_T_ecm(after))[0] > 0.005
+    events = [e for e in twin.button_events() if e.button == "camera"]
+    assert [e.state for e in events] == [1, 0]
+    # the tool's pose in the cart does not depend on the endoscope
+    static = DVRKTwin(task="wire-chaser", setup="A")
+    cart_T_psm = invert(truth.cart_T_s) @ np.eye(4)
+    del cart_T_psm
+    a = twin.true_cart_T_psm("PSM1", after)
+    b = static.true_cart_T_psm("PSM1", after)
+    np.testing.assert_allclose(a, b, atol=1e-12)
+    assert rotation_angle_between(truth.ecm_T_psm("PSM1", after), static.evaluation().ecm_T_psm("PSM1", after)) > 0.01
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["wire-chaser", "pick-and-place"])
+def test_scripts_are_reachable_in_every_setup_for_both_performers(task):
+    for setup in "ABC":
+        for performer in (None, NOVICE):
+            kw = {} if performer is None else {"performer": performer}
+            twin = DVRKTwin(task=task, setup=setup, **kw)
+            # planning raises if any pose is out of reach; check the joints stay inside the limits
+            for arm in twin.psm_names:
+                psm = twin.cart.psm(arm)
+                for k in np.linspace(0, twin.duration_ns, 60).astype(np.int64):
+                    q, _ = twin.true_psm_joints(arm, twin.epoch_ns + int(k))
+                    assert psm.chain.within_limits(q, tol=1e-3), (task, setup, arm, q)
