@@ -106,10 +106,11 @@ def test_joints_file_errors(tmp_path, capsys):
     assert "line 2: expected 6 numbers" in capsys.readouterr().err
 
 
-def test_demo_smoke(capsys):
-    assert main(["demo", "--samples", "50"]) == 0
+def test_demo_smoke(capsys, tmp_path):
+    assert main(["demo", "--samples", "50", "--no-render", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "consistent" in out and "max |IK(FK(q)) - q|" in out
+    assert "setup C: reported-vs-true" in out and "collision circuit on /dev/pts/" in out
 
 
 def test_console_script_installed():

@@ -7,6 +7,7 @@ packaged Si patient cart, the console's chains, PSM inverse kinematics and the g
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 
@@ -18,6 +19,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("demo", help="run the demonstration on the simulated dVRK twin")
     parser.add_argument("--samples", type=int, default=1000, help="random joint vectors for the IK check")
     parser.add_argument("--seed", type=int, default=0, help="random seed")
+    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="where the twin's snapshot goes")
+    parser.add_argument("--no-render", action="store_true", help="skip the rendered endoscope view")
     parser.set_defaults(func=run)
 
 
@@ -86,5 +89,53 @@ def run(args: argparse.Namespace) -> int:
     print(f"   shaft and body frames match the arm's own DH frames to {max(d_shaft, d_body):.1e} m")
     tip = parts["jaw_left"] @ np.array([*geo.jaw_tip_w, 1.0])
     print(f"   left jaw tip (jaw 0.6 rad) in the RCM frame: ({', '.join(_mm(v) for v in tip[:3])})")
-    print("\nDone. Next: `dvstear kinematics fk --arm psm-si --joints 0,0,0.1,0,0,0`.")
+    _twin_walkthrough(args)
+    print("\nDone. Next: `dvstear kinematics fk --arm psm-si --joints 0,0,0.1,0,0,0`,")
+    print("      `dvstear sim snapshot --task pick-and-place --setup B --out snap/`, `dvstear sim errors --setup C`.")
     return 0
+
+
+def _twin_walkthrough(args: argparse.Namespace) -> None:
+    import cv2
+
+    from dvstear.sim import DVRKTwin
+    from dvstear.sim.collision import SerialCollisionEmitter
+    from dvstear.sim.stats import reported_pose_errors
+
+    print("\n5. The simulated dVRK twin: three setups of the same cart (setup joints, endoscope, task moved):")
+    for setup in ("A", "B", "C"):
+        twin = DVRKTwin(task="wire-chaser", setup=setup, seed=args.seed)
+        stats = [reported_pose_errors(twin, arm, step_s=1.0) for arm in twin.psm_names]
+        text = "; ".join(
+            f"{s.arm} {s.l2_mm_mean:.1f} mm (instrument part {s.instrument_mm_mean:.1f} mm)" for s in stats
+        )
+        print(f"   setup {setup}: reported-vs-true /PSMx/measured_cp error {text}")
+    twin = DVRKTwin(task="wire-chaser", setup="A", seed=args.seed)
+    print(f"   scripted expert: {twin.task.name}, {twin.run.duration_s:.1f} s, {len(twin.run.clutch)} clutch presses, "
+          f"segments at {', '.join(f'{k} {v:.1f} s' for k, v in twin.run.segments.items())}")
+    if not args.no_render:
+        from dvstear.sim.sources import SimVideoSource
+
+        stamp = twin.epoch_ns + twin.duration_ns // 3
+        video = SimVideoSource(twin)
+        frame = video.frame_at(stamp)
+        video.stop()
+        args.out.mkdir(parents=True, exist_ok=True)
+        for name, img in (("left.png", frame.left), ("right.png", frame.right)):
+            cv2.imwrite(str(args.out / name), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        params = cv2.aruco.DetectorParameters()
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        detector = cv2.aruco.ArucoDetector(twin.task.aruco_dictionary_object(), params)
+        _, ids, _ = detector.detectMarkers(cv2.cvtColor(frame.left, cv2.COLOR_RGB2GRAY))
+        found = sorted(int(i) for i in ids.ravel()) if ids is not None else []
+        print(f"   rendered stereo view ({frame.left.shape[1]}x{frame.left.shape[0]} per eye) -> {args.out}/left.png, "
+              f"right.png; ArUco markers found in the left image: {found}")
+    truth = twin.evaluation()
+    contact = {"now": False}
+    with SerialCollisionEmitter(lambda: contact["now"]) as emitter:
+        import serial
+
+        with serial.Serial(emitter.port, 115200, timeout=0.5) as port:
+            lines = [port.readline().decode().strip() for _ in range(3)]
+    print(f"   collision circuit on {emitter.port}: {' | '.join(lines)}")
+    del truth
