@@ -24,8 +24,10 @@ def bench_video(width: int, height: int, frames: int) -> None:
     for i in range(frames):
         renderer.render(twin.epoch_ns + i * 33_333_333, i)
     elapsed = time.perf_counter() - start
-    print(f"stereo frames at {width}x{height} per eye: {frames / elapsed:6.2f} /s ({1e3 * elapsed / frames:.0f} ms per pair)"
-          f"  [{info['GL_RENDERER']}]")
+    print(
+        f"stereo frames at {width}x{height} per eye: {frames / elapsed:6.2f} /s ({1e3 * elapsed / frames:.0f} ms per pair)"
+        f"  [{info['GL_RENDERER']}]"
+    )
     renderer.release()
 
 
@@ -38,8 +40,10 @@ def bench_robot(seconds: float) -> None:
         clock.advance(int(seconds * 1e9))
         n = len(src.read())
         elapsed = time.perf_counter() - start
-    print(f"robot source (ECM + PSM1 + PSM3 + buttons): {n / elapsed:8.0f} messages/s "
-          f"= {n / 3 / elapsed / 100:.1f}x real time at 100 Hz")
+    print(
+        f"robot source (ECM + PSM1 + PSM3 + buttons): {n / elapsed:8.0f} messages/s "
+        f"= {n / 3 / elapsed / 100:.1f}x real time at 100 Hz"
+    )
 
 
 def main() -> None:

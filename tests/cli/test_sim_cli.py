@@ -56,3 +56,23 @@ def test_errors_json(capsys):
     assert {a["arm"] for a in doc["arms"]} == {"PSM1", "PSM3"}
     for arm in doc["arms"]:
         assert 10 <= arm["l2_mm_mean"] <= 50
+
+
+def test_calibration_images_calibrate_back_to_the_truth(tmp_path, capsys):
+    out = tmp_path / "cal"
+    assert main(["sim", "calibration-images", "--out", str(out), "--views", "10", "--resolution", "960x540"]) == 0
+    truth = json.loads((out / "truth.json").read_text())
+    from dvstear.sim.calibration_views import BoardSpec, find_corners
+
+    board = BoardSpec(9, 6, 0.003)
+    obj, img = [], []
+    for i in range(10):
+        rgb = cv2.cvtColor(cv2.imread(str(out / f"left_{i:02d}.png")), cv2.COLOR_BGR2RGB)
+        corners = find_corners(rgb, board)
+        assert corners is not None, f"board not found in view {i}"
+        obj.append(board.board_points().astype(np.float32))
+        img.append(corners.astype(np.float32))
+    rms, K, _, _, _ = cv2.calibrateCamera(obj, img, (960, 540), None, None)
+    K_true = np.array(truth["cameras"]["left"]["K"])
+    assert rms < 0.15
+    np.testing.assert_allclose(K[:2, :], K_true[:2, :], atol=2.0)  # pixels

@@ -111,8 +111,10 @@ def _twin_walkthrough(args: argparse.Namespace) -> None:
         )
         print(f"   setup {setup}: reported-vs-true /PSMx/measured_cp error {text}")
     twin = DVRKTwin(task="wire-chaser", setup="A", seed=args.seed)
-    print(f"   scripted expert: {twin.task.name}, {twin.run.duration_s:.1f} s, {len(twin.run.clutch)} clutch presses, "
-          f"segments at {', '.join(f'{k} {v:.1f} s' for k, v in twin.run.segments.items())}")
+    print(
+        f"   scripted expert: {twin.task.name}, {twin.run.duration_s:.1f} s, {len(twin.run.clutch)} clutch presses, "
+        f"segments at {', '.join(f'{k} {v:.1f} s' for k, v in twin.run.segments.items())}"
+    )
     if not args.no_render:
         from dvstear.sim.sources import SimVideoSource
 
@@ -128,8 +130,10 @@ def _twin_walkthrough(args: argparse.Namespace) -> None:
         detector = cv2.aruco.ArucoDetector(twin.task.aruco_dictionary_object(), params)
         _, ids, _ = detector.detectMarkers(cv2.cvtColor(frame.left, cv2.COLOR_RGB2GRAY))
         found = sorted(int(i) for i in ids.ravel()) if ids is not None else []
-        print(f"   rendered stereo view ({frame.left.shape[1]}x{frame.left.shape[0]} per eye) -> {args.out}/left.png, "
-              f"right.png; ArUco markers found in the left image: {found}")
+        print(
+            f"   rendered stereo view ({frame.left.shape[1]}x{frame.left.shape[0]} per eye) -> {args.out}/left.png, "
+            f"right.png; ArUco markers found in the left image: {found}"
+        )
     truth = twin.evaluation()
     contact = {"now": False}
     with SerialCollisionEmitter(lambda: contact["now"]) as emitter:

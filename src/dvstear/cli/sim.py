@@ -21,7 +21,7 @@ from dvstear.tasks.definition import BUILTIN_TASKS
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("sim", help="the simulated dVRK twin")
-    ssub = parser.add_subparsers(dest="sim_command", required=True, metavar="{snapshot,errors}")
+    ssub = parser.add_subparsers(dest="sim_command", required=True, metavar="{snapshot,calibration-images,errors}")
 
     def twin_options(p: argparse.ArgumentParser) -> None:
         p.add_argument(
@@ -39,6 +39,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     snap.add_argument("--resolution", default="1920x1080", help="per eye, e.g. 1280x720")
     snap.set_defaults(func=run_snapshot)
+
+    cal = ssub.add_parser("calibration-images", help="stereo checkerboard views for camera calibration")
+    cal.add_argument("--out", type=Path, required=True, help="output folder (left_NN.png, right_NN.png, truth.json)")
+    cal.add_argument("--views", type=int, default=20)
+    cal.add_argument("--board", default="9x6", help="inner corners, columns x rows")
+    cal.add_argument("--square", type=float, default=0.003, help="square size, metres")
+    cal.add_argument("--resolution", default="1920x1080", help="per eye")
+    cal.add_argument("--seed", type=int, default=0)
+    cal.set_defaults(func=run_calibration_images)
 
     err = ssub.add_parser("errors", help="reported-against-true PSM pose errors of the error model")
     twin_options(err)
@@ -114,6 +123,46 @@ def run_snapshot(args: argparse.Namespace) -> int:
     print(
         f"wrote {args.out / 'left.png'}, {args.out / 'right.png'} and {args.out / 'truth.json'} "
         f"({twin.task.name}, setup {twin.setup.name}, t = {t_s:.2f} s, {width}x{height} per eye)"
+    )
+    return 0
+
+
+def run_calibration_images(args: argparse.Namespace) -> int:
+    from dvstear.sim.calibration_views import BoardSpec, calibration_views
+    from dvstear.sim.render import EndoscopeRenderer
+
+    try:
+        columns, rows = (int(v) for v in args.board.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--board must look like 9x6 (inner corners), got {args.board}") from None
+    if args.views < 1 or args.square <= 0:
+        raise UsageError("--views must be >= 1 and --square > 0")
+    width, height = parse_resolution(args.resolution)
+    twin = DVRKTwin(task="wire-chaser", setup="A", endoscope=EndoscopeConfig(width=width, height=height))
+    board = BoardSpec(columns, rows, args.square)
+    renderer = EndoscopeRenderer(twin)
+    args.out.mkdir(parents=True, exist_ok=True)
+    poses = []
+    for view in calibration_views(renderer, board, args.views, seed=args.seed):
+        for eye, img in (("left", view.left), ("right", view.right)):
+            cv2.imwrite(str(args.out / f"{eye}_{view.index:02d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        poses.append(view.lc_T_board.tolist())
+        print(f"\rview {view.index + 1}/{args.views}", end="", flush=True)
+    print()
+    renderer.release()
+    stereo = twin.endoscope.stereo()
+    doc = {
+        "board": {"columns": columns, "rows": rows, "square_m": args.square},
+        "cameras": {
+            e: {"width": c.width, "height": c.height, "K": c.K.tolist(), "D": c.D.tolist()}
+            for e, c in (("left", stereo.left), ("right", stereo.right))
+        },
+        "lc_T_rc": stereo.lc_T_rc.tolist(),
+        "lc_T_board": poses,
+    }
+    (args.out / "truth.json").write_text(json.dumps(doc, indent=1))
+    print(
+        f"wrote {len(poses)} stereo views of a {columns}x{rows} board ({args.square * 1e3:g} mm squares) to {args.out}"
     )
     return 0
 
