@@ -24,10 +24,8 @@ def bench_video(width: int, height: int, frames: int) -> None:
     for i in range(frames):
         renderer.render(twin.epoch_ns + i * 33_333_333, i)
     elapsed = time.perf_counter() - start
-    print(
-        f"stereo frames at {width}x{height} per eye: {frames / elapsed:6.2f} /s ({1e3 * elapsed / frames:.0f} ms per pair)"
-        f"  [{info['GL_RENDERER']}]"
-    )
+    rate = frames / elapsed
+    print(f"stereo frames at {width}x{height} per eye: {rate:6.2f} /s ({1e3 / rate:.0f} ms per pair)  [{info['GL_RENDERER']}]")
     renderer.release()
 
 
