@@ -25,7 +25,8 @@ def bench_video(width: int, height: int, frames: int) -> None:
         renderer.render(twin.epoch_ns + i * 33_333_333, i)
     elapsed = time.perf_counter() - start
     rate = frames / elapsed
-    print(f"stereo frames at {width}x{height} per eye: {rate:6.2f} /s ({1e3 / rate:.0f} ms per pair)  [{info['GL_RENDERER']}]")
+    gl = info["GL_RENDERER"]
+    print(f"stereo frames at {width}x{height} per eye: {rate:6.2f} /s ({1e3 / rate:.0f} ms per pair)  [{gl}]")
     renderer.release()
 
 
