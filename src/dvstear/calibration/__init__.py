@@ -1,0 +1,1 @@
+"""Camera intrinsics, hand-eye and API error correction, and the rig folder that keeps them."""

@@ -1,0 +1,1 @@
+"""ArUco detection and scene registration (the paper's Algorithm 1)."""

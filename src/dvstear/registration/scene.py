@@ -1,0 +1,161 @@
+"""Scene registration, the paper's Algorithm 1: ``c_T_s`` of the task from pooled ArUco corners.
+
+Over ``N_frame`` frames (default 10) the corners of known markers are pooled with their task-frame
+positions (the lookup table WP); with at least ``N_detect`` marker detections (default 10) the pose
+is solved with PnP inside MAGSAC (OpenCV's USAC), refined by Levenberg-Marquardt on the inliers,
+and checked:
+
+- the inlier reprojection error must be small (``max_rms_px``);
+- every frame must agree with the pooled pose (its own RMS error under ``max_frame_rms_px``);
+- every inlier marker must face the camera (a flipped PnP solution puts them facing away);
+- when all inlier points are coplanar (one marker, or a flat board), the two poses of the planar
+  ambiguity are compared and the pose is refused when they fit about equally well.
+
+One marker seen over the frames suffices when its perspective tells the two poses apart.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from dvstear.camera.model import CameraModel
+from dvstear.geometry.transforms import transform_from_rotation_translation
+from dvstear.registration.aruco import Detection, RegistrationError
+from dvstear.tasks.definition import TaskDefinition
+
+log = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+
+__all__ = ["N_DETECT", "N_FRAME", "RegistrationResult", "register_scene"]
+
+#: The paper's defaults (Algorithm 1).
+N_FRAME = 10
+N_DETECT = 10
+
+
+@dataclass(frozen=True)
+class RegistrationResult:
+    """``c_T_s`` for one camera and its quality."""
+
+    c_T_s: Array
+    inliers: int
+    correspondences: int
+    n_detect: int
+    frames: int
+    rms_px: float
+    marker_ids: list[int]
+    per_frame_rms_px: list[float] = field(default_factory=list)
+    ambiguity_ratio: float | None = None  # planar case: error of the other pose / error of this one
+
+
+def _pose(rvec: Array, tvec: Array) -> Array:
+    return transform_from_rotation_translation(cv2.Rodrigues(np.asarray(rvec, dtype=np.float64))[0], np.asarray(tvec).ravel())
+
+
+def _rms(obj: Array, img: Array, rvec: Array, tvec: Array, camera: CameraModel) -> float:
+    proj, _ = cv2.projectPoints(obj, rvec, tvec, camera.K, camera.D)
+    return float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1)))) if len(obj) else 0.0
+
+
+def register_scene(
+    detections: Sequence[Detection],
+    task: TaskDefinition,
+    camera: CameraModel,
+    n_detect: int = N_DETECT,
+    threshold_px: float = 3.0,
+    max_rms_px: float = 2.0,
+    max_frame_rms_px: float = 4.0,
+    min_ambiguity_ratio: float = 1.5,
+) -> RegistrationResult:
+    """Algorithm 1 on ``detections`` (one per frame) of one camera."""
+    obj_list, img_list, frame_of, marker_of = [], [], [], []
+    count = 0
+    for f, det in enumerate(detections):
+        for mid, corners in det.as_dict().items():
+            if mid not in task.markers:  # Algorithm 1: keep known ids only
+                continue
+            count += 1
+            obj_list.append(task.markers[mid].corners_s)
+            img_list.append(corners)
+            frame_of += [f] * 4
+            marker_of += [mid] * 4
+    if count < n_detect:
+        raise RegistrationError(
+            f"only {count} detections of the task's markers in {len(detections)} frames (need {n_detect}); "
+            "check that the markers are in view and lit, or use more frames"
+        )
+    obj = np.concatenate(obj_list).astype(np.float64)
+    img = np.concatenate(img_list).astype(np.float64)
+    frames = np.array(frame_of)
+    markers = np.array(marker_of)
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(
+        obj, img, camera.K, camera.D, iterationsCount=2000, reprojectionError=threshold_px, confidence=0.9999,
+        flags=cv2.USAC_MAGSAC,
+    )
+    if not ok or inl is None or len(inl) < 4:
+        raise RegistrationError("PnP found no consistent pose among the detected markers")
+    idx = inl.ravel()
+    rvec, tvec = cv2.solvePnPRefineLM(obj[idx], img[idx], camera.K, camera.D, rvec, tvec)
+    rms = _rms(obj[idx], img[idx], rvec, tvec, camera)
+    if rms > max_rms_px:
+        raise RegistrationError(f"registration reprojection error {rms:.2f} px exceeds {max_rms_px} px")
+    c_T_s = _pose(rvec, tvec)
+    inlier_markers = sorted({int(m) for m in markers[idx]})
+    # Every marker that supports the pose must face the camera.
+    for mid in inlier_markers:
+        marker = task.markers[mid]
+        n_c = c_T_s[:3, :3] @ marker.normal_s
+        center_c = c_T_s[:3, :3] @ marker.center_s + c_T_s[:3, 3]
+        if n_c @ center_c >= 0.0:
+            raise RegistrationError(f"marker {mid} would face away from the camera: PnP flipped; not using this pose")
+    per_frame = []
+    for f in range(len(detections)):
+        sel = idx[frames[idx] == f]
+        if sel.size:
+            per_frame.append(_rms(obj[sel], img[sel], rvec, tvec, camera))
+    if per_frame and max(per_frame) > max_frame_rms_px:
+        raise RegistrationError(
+            f"frames disagree: one frame's error with the pooled pose is {max(per_frame):.2f} px "
+            f"(> {max_frame_rms_px} px); the camera or the task moved during registration?"
+        )
+    second = _planar_second_solution_px(obj[idx], img[idx], camera)
+    ratio = None if second is None else second / max(rms, 1e-9)
+    # coplanar points: refuse when the other pose of the planar ambiguity also fits the corners
+    if second is not None and second < max(min_ambiguity_ratio * rms, 1.0):
+        raise RegistrationError(
+            f"the markers in view are coplanar and two poses fit them almost equally (error ratio {ratio:.2f}); "
+            "bring a marker at another height into view, or view the markers more obliquely"
+        )
+    return RegistrationResult(
+        c_T_s=c_T_s,
+        inliers=int(idx.size),
+        correspondences=int(obj.shape[0]),
+        n_detect=count,
+        frames=len(detections),
+        rms_px=rms,
+        marker_ids=inlier_markers,
+        per_frame_rms_px=per_frame,
+        ambiguity_ratio=ratio,
+    )
+
+
+def _planar_second_solution_px(obj: Array, img: Array, camera: CameraModel) -> float | None:
+    """For coplanar points, the RMS error (px) of the worse of IPPE's two poses; None if not coplanar."""
+    centred = obj - obj.mean(axis=0)
+    _, s, vt = np.linalg.svd(centred, full_matrices=False)
+    if s[2] > 1e-4 * max(s[0], 1e-12):
+        return None  # not coplanar: PnP is unambiguous
+    # express the points in their plane (z = 0) for IPPE, which returns both solutions
+    flat = centred @ vt.T
+    flat[:, 2] = 0.0
+    n, rvecs, tvecs, _ = cv2.solvePnPGeneric(flat, img, camera.K, camera.D, flags=cv2.SOLVEPNP_IPPE)
+    if n < 2:
+        return float("inf")
+    return max(_rms(flat, img, r, t, camera) for r, t in zip(rvecs, tvecs, strict=True))
