@@ -1,0 +1,236 @@
+"""Hand-eye calibration: dual quaternions (Daniilidis 1999) inside RANSAC over motion pairs, refined.
+
+Eye-in-hand (the endoscope on the ECM): with robot poses ``base_T_hand(i)`` (``cart_T_ecm``) and
+camera-to-target poses ``cam_T_target(i)`` (``c_T_s`` from registration), the target is fixed, so
+``base_T_hand(i) @ X @ cam_T_target(i) = base_T_target`` for all i, with ``X = hand_T_cam``
+(``ecm_T_c``). For two poses i, j, with the hand motion ``B = inv(base_T_hand(i)) @ base_T_hand(j)``
+and the camera motion ``A = cam_T_target(i) @ inv(cam_T_target(j))``::
+
+    B @ X = X @ A
+
+(the paper writes ``A X = X B``, which holds for ``inv(X)``; see ``shared/reference/system.md`` s5).
+Eye-to-hand (a fixed camera watching a target on the hand) is the same problem with the robot poses
+inverted, giving ``X = base_T_cam``.
+
+The linear dual-quaternion solution handles rotation and translation together; RANSAC over motions
+rejects outlier poses; a final nonlinear refinement fits ``X`` and the constant ``base_T_target``
+jointly to all inlier poses, which minimises exactly the chain inconsistency.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from dvstear.calibration.intrinsics import CalibrationError
+from dvstear.geometry.dualquat import DualQuaternion
+from dvstear.geometry.rotations import average_transforms
+from dvstear.geometry.transforms import check_transform, invert, rotation_angle_between, transform_from_rotation_translation
+
+Array = NDArray[np.float64]
+
+__all__ = ["HandEyeResult", "chain_spread", "hand_eye", "motion_errors", "solve_ax_xb"]
+
+
+def _skew(v: Array) -> Array:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def solve_ax_xb(A: Sequence[Array], B: Sequence[Array]) -> Array:
+    """``X`` with ``A_k @ X = X @ B_k`` for all k (Daniilidis 1999, linear dual-quaternion solution).
+
+    Needs at least two motions with non-parallel rotation axes.
+    """
+    rows = []
+    for a_T, b_T in zip(A, B, strict=True):
+        a = DualQuaternion.from_transform(a_T)
+        b = DualQuaternion.from_transform(b_T)
+        # Daniilidis eq. 31: the scalar parts are equal (same screw angle), the vector parts give
+        # [a - b, [a + b]x, 0, 0; a' - b', [a' + b']x, a - b, [a + b]x] (q; q') = 0
+        av, bv, adv, bdv = a.real[1:], b.real[1:], a.dual[1:], b.dual[1:]
+        top = np.hstack([(av - bv)[:, None], _skew(av + bv), np.zeros((3, 4))])
+        bot = np.hstack([(adv - bdv)[:, None], _skew(adv + bdv), (av - bv)[:, None], _skew(av + bv)])
+        rows += [top, bot]
+    T = np.vstack(rows)
+    _, s, vt = np.linalg.svd(T)
+    if s.size >= 7 and s[5] < 1e-9 * max(s[0], 1e-300):
+        raise CalibrationError("hand-eye motions are degenerate (rotations about parallel axes?)")
+    v7, v8 = vt[6], vt[7]
+    u1, w1, u2, w2 = v7[:4], v7[4:], v8[:4], v8[4:]
+    # lambda1 v7 + lambda2 v8 with |q| = 1 and q.q' = 0 (eqs. 34-35)
+    a = u1 @ w1
+    b = u1 @ w2 + u2 @ w1
+    c = u2 @ w2
+    if abs(a) < 1e-15:
+        roots = [-c / b] if abs(b) > 1e-15 else [0.0]
+    else:
+        disc = max(b * b - 4 * a * c, 0.0)
+        roots = [(-b + np.sqrt(disc)) / (2 * a), (-b - np.sqrt(disc)) / (2 * a)]
+    best = max(roots, key=lambda s_: s_ * s_ * (u1 @ u1) + 2 * s_ * (u1 @ u2) + u2 @ u2)
+    val = best * best * (u1 @ u1) + 2 * best * (u1 @ u2) + u2 @ u2
+    lam2 = 1.0 / np.sqrt(val)
+    lam1 = best * lam2
+    x = lam1 * v7 + lam2 * v8
+    return DualQuaternion(x[:4], x[4:]).to_transform()
+
+
+@dataclass(frozen=True)
+class HandEyeResult:
+    """``X`` (``hand_T_cam``, or ``base_T_cam`` eye-to-hand), the constant ``base_T_target``, the
+    inlier poses and motions, and per-motion residuals of ``B X = X A`` (mm, degrees)."""
+
+    X: Array
+    base_T_target: Array
+    inlier_poses: list[int]
+    motions: list[tuple[int, int]]
+    inlier_motions: list[int]
+    residual_mm: Array
+    residual_deg: Array
+    eye_to_hand: bool = False
+
+    @property
+    def rms_mm(self) -> float:
+        return float(np.sqrt(np.mean(self.residual_mm[self.inlier_motions] ** 2)))
+
+    @property
+    def rms_deg(self) -> float:
+        return float(np.sqrt(np.mean(self.residual_deg[self.inlier_motions] ** 2)))
+
+
+def _motions(n: int, max_all: int = 60) -> list[tuple[int, int]]:
+    if n <= max_all:
+        return list(itertools.combinations(range(n), 2))
+    return [(i, i + 1) for i in range(n - 1)] + [(i, i + 2) for i in range(n - 2)]
+
+
+def motion_errors(X: Array, hand: Sequence[Array], cam: Sequence[Array], motions: Sequence[tuple[int, int]]) -> tuple[Array, Array]:
+    """Per motion: translation (mm) and rotation (deg) mismatch between ``B X`` and ``X A``."""
+    mm, deg = [], []
+    for i, j in motions:
+        B = invert(hand[i]) @ hand[j]
+        A = cam[i] @ invert(cam[j])
+        lhs, rhs = B @ X, X @ A
+        mm.append(np.linalg.norm(lhs[:3, 3] - rhs[:3, 3]) * 1e3)
+        deg.append(np.degrees(rotation_angle_between(lhs, rhs)))
+    return np.array(mm), np.array(deg)
+
+
+def chain_spread(X: Array, hand: Sequence[Array], cam: Sequence[Array]) -> tuple[float, float]:
+    """Spread of the transform that must stay constant, ``base_T_hand @ X @ cam_T_target``:
+    RMS distance (mm) and RMS angle (deg) of the per-pose transforms from their mean."""
+    chain = np.stack([h @ X @ c for h, c in zip(hand, cam, strict=True)])
+    mean = average_transforms(chain)
+    d = np.linalg.norm(chain[:, :3, 3] - mean[:3, 3], axis=1) * 1e3
+    a = np.degrees(np.array([rotation_angle_between(c, mean) for c in chain]))
+    return float(np.sqrt(np.mean(d**2))), float(np.sqrt(np.mean(a**2)))
+
+
+def _refine(X: Array, hand: Sequence[Array], cam: Sequence[Array], scale_mm: float, scale_deg: float) -> tuple[Array, Array]:
+    """Joint least squares of X and Y = base_T_target: Y = hand_i X cam_i for every pose."""
+    chain = np.stack([h @ X @ c for h, c in zip(hand, cam, strict=True)])
+    Y = average_transforms(chain)
+
+    def unpack(p: Array) -> tuple[Array, Array]:
+        x = transform_from_rotation_translation(Rotation.from_rotvec(p[:3]).as_matrix(), p[3:6])
+        y = transform_from_rotation_translation(Rotation.from_rotvec(p[6:9]).as_matrix(), p[9:12])
+        return x, y
+
+    def residual(p: Array) -> Array:
+        x, y = unpack(p)
+        out = []
+        for h, c in zip(hand, cam, strict=True):
+            pred = h @ x @ c
+            out.append((pred[:3, 3] - y[:3, 3]) * 1e3 / scale_mm)
+            out.append(np.degrees(Rotation.from_matrix(y[:3, :3].T @ pred[:3, :3]).as_rotvec()) / scale_deg)
+        return np.concatenate(out)
+
+    p0 = np.concatenate([Rotation.from_matrix(X[:3, :3]).as_rotvec(), X[:3, 3], Rotation.from_matrix(Y[:3, :3]).as_rotvec(), Y[:3, 3]])
+    sol = least_squares(residual, p0, method="lm", xtol=1e-12, ftol=1e-12)
+    return unpack(sol.x)
+
+
+def hand_eye(
+    base_T_hand: ArrayLike,
+    cam_T_target: ArrayLike,
+    eye_to_hand: bool = False,
+    threshold_mm: float = 5.0,
+    threshold_deg: float = 1.5,
+    iterations: int = 300,
+    refine: bool = True,
+    seed: int = 0,
+    rotation_weight: float = 10.0,
+) -> HandEyeResult:
+    """Solve ``X`` from N poses (N >= 3): ``base_T_hand`` (N, 4, 4) and ``cam_T_target`` (N, 4, 4).
+
+    ``threshold_mm`` and ``threshold_deg`` scale the residuals of ``B X = X A``; the inlier bound is
+    the larger of them and three robust standard deviations of the best model's residuals, so noisy
+    data keep their poses and gross outliers go. A pose is kept when most of its motions are inliers.
+    """
+    hand = check_transform(base_T_hand, tol=1e-4, name="robot poses")
+    cam = check_transform(cam_T_target, tol=1e-4, name="camera-to-target poses")
+    if hand.ndim != 3 or cam.shape != hand.shape:
+        raise CalibrationError(f"need as many robot as target poses, got {hand.shape[0]} and {cam.shape[0]}")
+    n = hand.shape[0]
+    if n < 3:
+        raise CalibrationError(f"hand-eye calibration needs at least 3 poses, got {n}")
+    if eye_to_hand:
+        hand = invert(hand)  # hand_T_base: the camera is then "on" the moving base
+    motions = _motions(n)
+
+    def fit(ids: Sequence[int]) -> Array:
+        A = [invert(hand[motions[k][0]]) @ hand[motions[k][1]] for k in ids]
+        B = [cam[motions[k][0]] @ invert(cam[motions[k][1]]) for k in ids]
+        return solve_ax_xb(A, B)
+
+    rng = np.random.default_rng(seed)
+
+    def score(X: Array) -> Array:
+        mm, deg = motion_errors(X, hand, cam, motions)
+        return np.hypot(mm / threshold_mm, deg / threshold_deg)  # 1.0 = at both thresholds
+
+    # LMedS-style RANSAC: keep the sample whose model has the smallest median residual (robust to
+    # up to half the motions being bad), then set the inlier bound from that model's own noise,
+    # never tighter than the given thresholds.
+    best_med, best_r = np.inf, None
+    for _ in range(iterations):
+        sample = rng.choice(len(motions), size=min(3, len(motions)), replace=False)
+        try:
+            r = score(fit(sample))
+        except (CalibrationError, np.linalg.LinAlgError, ValueError):
+            continue
+        med = float(np.median(r))
+        if med < best_med:
+            best_med, best_r = med, r
+    if best_r is None:
+        raise CalibrationError("hand-eye calibration failed on every sample of motions (degenerate motions?)")
+    bound = max(1.0, 3.0 * 1.4826 * best_med)
+    best_inliers = [k for k in range(len(motions)) if best_r[k] < bound]
+    if len(best_inliers) < 2:
+        raise CalibrationError(
+            f"no consistent hand-eye solution: fewer than 2 motions agree within {threshold_mm} mm / {threshold_deg} deg"
+        )
+    X = fit(best_inliers)
+    # keep poses whose motions mostly agree (an outlier pose spoils all its motions)
+    votes = np.zeros(n)
+    total = np.zeros(n)
+    inlier_set = set(best_inliers)
+    for k, (i, j) in enumerate(motions):
+        total[[i, j]] += 1
+        if k in inlier_set:
+            votes[[i, j]] += 1
+    poses = [i for i in range(n) if total[i] and votes[i] / total[i] >= 0.5]
+    if len(poses) < 3:
+        raise CalibrationError("fewer than 3 poses agree with each other; check the data")
+    if refine:
+        X, Y = _refine(X, hand[poses], cam[poses], threshold_mm / 5.0, threshold_deg / 5.0 / rotation_weight)
+    else:
+        Y = average_transforms(np.stack([hand[i] @ X @ cam[i] for i in poses]))
+    mm, deg = motion_errors(X, hand, cam, motions)
+    inlier_motions = [k for k, (i, j) in enumerate(motions) if i in poses and j in poses]
+    return HandEyeResult(X, Y, poses, motions, inlier_motions, mm, deg, eye_to_hand)
