@@ -183,50 +183,44 @@ def hand_eye(
         hand = invert(hand)  # hand_T_base: the camera is then "on" the moving base
     motions = _motions(n)
 
-    def fit(ids: Sequence[int]) -> Array:
-        A = [invert(hand[motions[k][0]]) @ hand[motions[k][1]] for k in ids]
-        B = [cam[motions[k][0]] @ invert(cam[motions[k][1]]) for k in ids]
+    def fit(pairs: Sequence[tuple[int, int]]) -> Array:
+        A = [invert(hand[a]) @ hand[b] for a, b in pairs]
+        B = [cam[a] @ invert(cam[b]) for a, b in pairs]
         return solve_ax_xb(A, B)
 
-    rng = np.random.default_rng(seed)
-
-    def score(X: Array) -> Array:
-        mm, deg = motion_errors(X, hand, cam, motions)
+    def pose_residuals(X: Array, ref: Sequence[int]) -> Array:
+        """How far each pose's chain base_T_hand X cam_T_target is from the reference poses' mean."""
+        chain = np.stack([h @ X @ c for h, c in zip(hand, cam, strict=True)])
+        Y = average_transforms(chain[list(ref)])
+        mm = np.linalg.norm(chain[:, :3, 3] - Y[:3, 3], axis=1) * 1e3
+        deg = np.degrees(np.array([rotation_angle_between(c, Y) for c in chain]))
         return np.hypot(mm / threshold_mm, deg / threshold_deg)  # 1.0 = at both thresholds
 
-    # LMedS-style RANSAC: keep the sample whose model has the smallest median residual (robust to
-    # up to half the motions being bad), then set the inlier bound from that model's own noise,
-    # never tighter than the given thresholds.
+    # LMedS-style RANSAC over poses (an outlier pose spoils every motion it is part of): keep the
+    # sample of 3 poses whose model has the smallest median pose residual (robust to up to half the
+    # poses being wrong), then set the inlier bound from that model's own noise, never tighter than
+    # the given thresholds.
+    rng = np.random.default_rng(seed)
     best_med, best_r = np.inf, None
     for _ in range(iterations):
-        sample = rng.choice(len(motions), size=min(3, len(motions)), replace=False)
+        sample = sorted(rng.choice(n, size=3, replace=False).tolist())
         try:
-            r = score(fit(sample))
+            X = fit(list(itertools.combinations(sample, 2)))
         except (CalibrationError, np.linalg.LinAlgError, ValueError):
             continue
+        r = pose_residuals(X, sample)
         med = float(np.median(r))
         if med < best_med:
             best_med, best_r = med, r
     if best_r is None:
-        raise CalibrationError("hand-eye calibration failed on every sample of motions (degenerate motions?)")
+        raise CalibrationError("hand-eye calibration failed on every sample of poses (degenerate motions?)")
     bound = max(1.0, 3.0 * 1.4826 * best_med)
-    best_inliers = [k for k in range(len(motions)) if best_r[k] < bound]
-    if len(best_inliers) < 2:
-        raise CalibrationError(
-            f"no consistent hand-eye solution: fewer than 2 motions agree within {threshold_mm} mm / {threshold_deg} deg"
-        )
-    X = fit(best_inliers)
-    # keep poses whose motions mostly agree (an outlier pose spoils all its motions)
-    votes = np.zeros(n)
-    total = np.zeros(n)
-    inlier_set = set(best_inliers)
-    for k, (i, j) in enumerate(motions):
-        total[[i, j]] += 1
-        if k in inlier_set:
-            votes[[i, j]] += 1
-    poses = [i for i in range(n) if total[i] and votes[i] / total[i] >= 0.5]
+    poses = [i for i in range(n) if best_r[i] < bound]
     if len(poses) < 3:
-        raise CalibrationError("fewer than 3 poses agree with each other; check the data")
+        raise CalibrationError(
+            f"fewer than 3 poses agree within {threshold_mm} mm / {threshold_deg} deg; check the data"
+        )
+    X = fit(list(itertools.combinations(poses, 2)) if len(poses) <= 60 else [(a, b) for a, b in zip(poses, poses[1:])])
     if refine:
         X, Y = _refine(X, hand[poses], cam[poses], threshold_mm / 5.0, threshold_deg / 5.0 / rotation_weight)
     else:

@@ -1,0 +1,143 @@
+"""The rig folder: every calibration of one stereo endoscope and its robot, with metadata.
+
+Layout (all YAML, human-readable)::
+
+    rig/
+      rig.yaml          metadata: for each calibration, when, from what data, with which errors
+      left.yaml         ROS camera_calibration file of the left eye (what the dVRK video stack reads)
+      right.yaml        the right eye
+      stereo.yaml       lc_T_rc
+      hand_eye.yaml     ecm_T_lc, ecm_T_rc (the cameras in the ECM tip frame)
+      api_correction.yaml   T_cor per PSM and eye (camera coordinates)
+
+Writing one calibration never touches the others; a missing one reads as a clear error.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from dvstear import __version__
+from dvstear.camera.io import read_ros_camera, write_ros_camera
+from dvstear.camera.model import CameraModel
+from dvstear.errors import DvstearError
+from dvstear.geometry.transforms import check_transform
+
+__all__ = ["Rig", "RigError"]
+
+EYES = ("left", "right")
+
+
+class RigError(DvstearError):
+    """A calibration is missing from the rig folder, or a rig file is malformed."""
+
+
+def _mat(T: Any) -> list[list[float]]:
+    return [[float(v) for v in row] for row in np.asarray(T, dtype=np.float64)]
+
+
+class Rig:
+    """A rig folder (created on first write)."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+
+    # --- metadata -------------------------------------------------------------------------
+
+    def metadata(self) -> dict[str, Any]:
+        f = self.path / "rig.yaml"
+        if not f.is_file():
+            return {"dvstear_version": __version__, "calibrations": {}}
+        try:
+            data = yaml.safe_load(f.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise RigError(f"{f}: not valid YAML ({exc})") from exc
+        data.setdefault("calibrations", {})
+        return data
+
+    def _record(self, kind: str, source: str, errors: dict[str, Any]) -> None:
+        meta = self.metadata()
+        meta["dvstear_version"] = __version__
+        meta["calibrations"][kind] = {
+            "when": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "source": source,
+            "errors": errors,
+        }
+        self._write("rig.yaml", meta)
+
+    def _write(self, name: str, data: Any) -> None:
+        self.path.mkdir(parents=True, exist_ok=True)
+        tmp = self.path / f".{name}.tmp"
+        tmp.write_text(yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=120))
+        os.replace(tmp, self.path / name)  # atomic: a crash never leaves half a file
+
+    def _read(self, name: str, what: str) -> dict[str, Any]:
+        f = self.path / name
+        if not f.is_file():
+            raise RigError(f"{self.path}: no {what} yet ({name} missing); run the matching `dvstear calibrate` command")
+        try:
+            data = yaml.safe_load(f.read_text())
+        except yaml.YAMLError as exc:
+            raise RigError(f"{f}: not valid YAML ({exc})") from exc
+        if not isinstance(data, dict):
+            raise RigError(f"{f}: malformed")
+        return data
+
+    # --- cameras --------------------------------------------------------------------------
+
+    def save_camera(self, eye: str, camera: CameraModel, source: str, errors: dict[str, Any]) -> None:
+        if eye not in EYES:
+            raise RigError(f"eye must be left or right, got {eye}")
+        named = CameraModel(camera.width, camera.height, camera.K, camera.D, camera.R, camera.P, eye)
+        self.path.mkdir(parents=True, exist_ok=True)
+        write_ros_camera(self.path / f"{eye}.yaml", named)
+        self._record(f"intrinsics_{eye}", source, errors)
+
+    def camera(self, eye: str) -> CameraModel:
+        f = self.path / f"{eye}.yaml"
+        if not f.is_file():
+            raise RigError(f"{self.path}: no {eye} camera intrinsics yet; run `dvstear calibrate camera --rig {self.path} --eye {eye}`")
+        return read_ros_camera(f)
+
+    def save_stereo(self, lc_T_rc: Any, source: str, errors: dict[str, Any]) -> None:
+        self._write("stereo.yaml", {"lc_T_rc": _mat(check_transform(lc_T_rc, name="lc_T_rc"))})
+        self._record("stereo", source, errors)
+
+    def lc_T_rc(self) -> np.ndarray:
+        return check_transform(self._read("stereo.yaml", "stereo calibration")["lc_T_rc"], name="lc_T_rc")
+
+    # --- hand-eye -------------------------------------------------------------------------
+
+    def save_hand_eye(self, eye: str, ecm_T_c: Any, source: str, errors: dict[str, Any]) -> None:
+        data = self._read("hand_eye.yaml", "hand-eye") if (self.path / "hand_eye.yaml").is_file() else {}
+        data[f"ecm_T_{eye[0]}c"] = _mat(check_transform(ecm_T_c, tol=1e-5, name="ecm_T_c"))
+        self._write("hand_eye.yaml", data)
+        self._record(f"hand_eye_{eye}", source, errors)
+
+    def ecm_T_c(self, eye: str) -> np.ndarray:
+        data = self._read("hand_eye.yaml", "hand-eye calibration")
+        key = f"ecm_T_{eye[0]}c"
+        if key not in data:
+            raise RigError(f"{self.path}/hand_eye.yaml: no {key}; calibrate the {eye} camera's hand-eye")
+        return check_transform(data[key], tol=1e-5, name=key)
+
+    # --- API correction -------------------------------------------------------------------
+
+    def save_api_correction(self, psm: str, eye: str, T_cor: Any, source: str, errors: dict[str, Any]) -> None:
+        data = self._read("api_correction.yaml", "API correction") if (self.path / "api_correction.yaml").is_file() else {}
+        data.setdefault(psm, {})[eye] = _mat(check_transform(T_cor, tol=1e-5, name="T_cor"))
+        self._write("api_correction.yaml", data)
+        self._record(f"api_correction_{psm}_{eye}", source, errors)
+
+    def T_cor(self, psm: str, eye: str) -> np.ndarray:
+        data = self._read("api_correction.yaml", "API correction")
+        try:
+            return check_transform(data[psm][eye], tol=1e-5, name=f"T_cor {psm} {eye}")
+        except KeyError:
+            raise RigError(f"{self.path}/api_correction.yaml: no correction for {psm} / {eye} camera") from None

@@ -1,0 +1,278 @@
+"""``dvstear calibrate ...`` and ``dvstear register``: calibration from files, with --json output."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import glob
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from dvstear.calibration.intrinsics import Board, BoardView, calibrate_mono, calibrate_stereo, detect_board
+from dvstear.cli.common import UsageError, print_json
+from dvstear.errors import DvstearError
+from dvstear.geometry.transforms import transform_from_pq_xyzw
+
+HAND_EYE_COLUMNS = [f"robot_{k}" for k in ("x", "y", "z", "qx", "qy", "qz", "qw")] + [
+    f"target_{k}" for k in ("x", "y", "z", "qx", "qy", "qz", "qw")
+]
+API_COLUMNS = ["reported_x", "reported_y", "reported_z", "actual_x", "actual_y", "actual_z"]
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    cal = sub.add_parser("calibrate", help="camera, stereo, hand-eye and API-correction calibration")
+    csub = cal.add_subparsers(dest="cal_command", required=True, metavar="{camera,stereo,hand-eye,api}")
+
+    def board_options(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--board", required=True, help="checkerboard inner corners (9x6) or ChArUco squares (5x7), columns x rows")
+        p.add_argument("--square", type=float, required=True, help="square size, metres")
+        p.add_argument("--charuco", action="store_true", help="the board is a ChArUco board")
+        p.add_argument("--marker", type=float, default=0.0, help="ChArUco marker size, metres")
+        p.add_argument("--dictionary", default="DICT_6X6_250", help="ChArUco dictionary")
+        p.add_argument("--rig", type=Path, help="rig folder to write the result to")
+        p.add_argument("--json", action="store_true")
+
+    cam = csub.add_parser("camera", help="intrinsics of one camera from board images")
+    cam.add_argument("--images", required=True, help="glob of image files, e.g. 'left*.png'")
+    cam.add_argument("--eye", choices=("left", "right"), default="left", help="which eye (for --rig)")
+    board_options(cam)
+    cam.set_defaults(func=run_camera)
+
+    st = csub.add_parser("stereo", help="both cameras and their relative pose from paired board images")
+    st.add_argument("--left", required=True, help="glob of left images")
+    st.add_argument("--right", required=True, help="glob of right images (paired by sorted order)")
+    board_options(st)
+    st.set_defaults(func=run_stereo)
+
+    he = csub.add_parser("hand-eye", help="hand-eye from robot and camera-to-target pose pairs (CSV)")
+    he.add_argument("--pairs", type=Path, required=True, help="CSV with " + ",".join(HAND_EYE_COLUMNS))
+    he.add_argument("--eye-to-hand", action="store_true", help="fixed camera, target on the hand: solve cart_T_c")
+    he.add_argument("--threshold-mm", type=float, default=5.0)
+    he.add_argument("--threshold-deg", type=float, default=1.5)
+    he.add_argument("--json", action="store_true")
+    he.set_defaults(func=run_hand_eye)
+
+    api = csub.add_parser("api", help="API error correction from reported and actual 3D points (CSV)")
+    api.add_argument("--points", type=Path, required=True, help="CSV with " + ",".join(API_COLUMNS) + "[,set]")
+    api.add_argument("--threshold-mm", type=float, default=2.0)
+    api.add_argument("--json", action="store_true")
+    api.set_defaults(func=run_api)
+
+    reg = sub.add_parser("register", help="scene registration (Algorithm 1): c_T_s from images of the task")
+    reg.add_argument("--task", required=True, help="task name or YAML file")
+    reg.add_argument("--camera", type=Path, required=True, help="camera calibration (ROS or OpenCV YAML)")
+    reg.add_argument("--images", required=True, help="glob of frames (Algorithm 1 pools them)")
+    reg.add_argument("--min-detections", type=int, default=10)
+    reg.add_argument("--json", action="store_true")
+    reg.set_defaults(func=run_register)
+
+
+def _board(args: argparse.Namespace) -> Board:
+    kind = "charuco" if args.charuco else "checkerboard"
+    return Board.parse(args.board, args.square, kind, args.marker, args.dictionary)
+
+
+def _paths(pattern: str) -> list[str]:
+    paths = sorted(glob.glob(pattern))
+    if not paths:
+        raise UsageError(f"no files match {pattern!r}")
+    return paths
+
+
+def _views(paths: list[str], board: Board) -> tuple[list[BoardView], tuple[int, int], list[str]]:
+    views, missing, size = [], [], None
+    for i, p in enumerate(paths):
+        gray = cv2.imread(p, cv2.IMREAD_GRAYSCALE)
+        if gray is None:
+            raise DvstearError(f"{p}: not an image OpenCV can read")
+        if size is None:
+            size = (gray.shape[1], gray.shape[0])
+        elif size != (gray.shape[1], gray.shape[0]):
+            raise DvstearError(f"{p}: {gray.shape[1]}x{gray.shape[0]} differs from the first image ({size[0]}x{size[1]})")
+        view = detect_board(gray, board, name=f"{i:03d}:{Path(p).name}")
+        if view is None:
+            missing.append(p)
+        else:
+            views.append(view)
+    assert size is not None
+    return views, size, missing
+
+
+def _intrinsics_doc(result, missing: list[str]) -> dict:  # type: ignore[no-untyped-def]
+    cam = result.camera
+    return {
+        "rms_px": result.rms_px,
+        "K": cam.K.tolist(),
+        "dist": cam.D.tolist(),
+        "image_size": [cam.width, cam.height],
+        "per_view_rms_px": result.per_view_rms_px,
+        "views_used": len(result.used),
+        "rejected": result.rejected,
+        "board_not_found": missing,
+    }
+
+
+def run_camera(args: argparse.Namespace) -> int:
+    board = _board(args)
+    paths = _paths(args.images)
+    views, size, missing = _views(paths, board)
+    result = calibrate_mono(views, size, name=args.eye)
+    doc = _intrinsics_doc(result, missing)
+    if args.rig:
+        from dvstear.calibration.rig import Rig
+
+        Rig(args.rig).save_camera(args.eye, result.camera, f"{len(views)} views of {args.images}", {"rms_px": result.rms_px})
+    if args.json:
+        print_json(doc)
+    else:
+        print(f"{args.eye} camera from {len(views)} of {len(paths)} images: RMS reprojection error {result.rms_px:.4f} px")
+        print("K =\n" + np.array2string(result.camera.K, precision=3, suppress_small=True))
+        print("dist = " + np.array2string(result.camera.D, precision=5))
+        for name, why in result.rejected.items():
+            print(f"  rejected {name}: {why}")
+        for p in missing:
+            print(f"  no board found in {p}")
+    return 0
+
+
+def run_stereo(args: argparse.Namespace) -> int:
+    board = _board(args)
+    left_paths, right_paths = _paths(args.left), _paths(args.right)
+    if len(left_paths) != len(right_paths):
+        raise UsageError(f"{len(left_paths)} left but {len(right_paths)} right images")
+    lv, size, lm = _views(left_paths, board)
+    rv, size_r, rm = _views(right_paths, board)
+    if size != size_r:
+        raise UsageError("left and right images differ in size")
+    # pair by position in the sorted lists
+    lv = [BoardView(v.name.split(":")[0], v.image_points, v.object_points) for v in lv]
+    rv = [BoardView(v.name.split(":")[0], v.image_points, v.object_points) for v in rv]
+    result = calibrate_stereo(lv, rv, size)
+    doc = {
+        "left": _intrinsics_doc(result.left, lm),
+        "right": _intrinsics_doc(result.right, rm),
+        "lc_T_rc": result.lc_T_rc.tolist(),
+        "baseline": result.baseline_m,
+        "stereo_rms_px": result.rms_px,
+    }
+    if args.rig:
+        from dvstear.calibration.rig import Rig
+
+        rig = Rig(args.rig)
+        rig.save_camera("left", result.left.camera, args.left, {"rms_px": result.left.rms_px})
+        rig.save_camera("right", result.right.camera, args.right, {"rms_px": result.right.rms_px})
+        rig.save_stereo(result.lc_T_rc, f"{args.left} + {args.right}", {"rms_px": result.rms_px})
+    if args.json:
+        print_json(doc)
+    else:
+        print(f"left RMS {result.left.rms_px:.4f} px, right RMS {result.right.rms_px:.4f} px, stereo RMS {result.rms_px:.4f} px")
+        print(f"baseline {result.baseline_m:.6g} (units of --square); lc_T_rc =\n" + np.array2string(result.lc_T_rc, precision=5, suppress_small=True))
+    return 0
+
+
+def _read_csv(path: Path, columns: list[str]) -> tuple[np.ndarray, list[dict[str, str]]]:
+    try:
+        rows = list(csv.DictReader(path.read_text(encoding="utf-8").splitlines()))
+    except OSError as exc:
+        raise DvstearError(f"{path}: cannot read ({exc.strerror})") from exc
+    if not rows:
+        raise DvstearError(f"{path}: no data rows")
+    missing = [c for c in columns if c not in rows[0]]
+    if missing:
+        raise DvstearError(f"{path}: missing columns {', '.join(missing)}")
+    try:
+        data = np.array([[float(r[c]) for c in columns] for r in rows])
+    except ValueError as exc:
+        raise DvstearError(f"{path}: not a number ({exc})") from exc
+    if not np.isfinite(data).all():
+        raise DvstearError(f"{path}: NaN or infinite values")
+    return data, rows
+
+
+def run_hand_eye(args: argparse.Namespace) -> int:
+    from dvstear.calibration.handeye import hand_eye
+
+    data, _ = _read_csv(args.pairs, HAND_EYE_COLUMNS)
+    robot = transform_from_pq_xyzw(data[:, 0:3], data[:, 3:7])
+    target = transform_from_pq_xyzw(data[:, 7:10], data[:, 10:14])
+    result = hand_eye(robot, target, eye_to_hand=args.eye_to_hand, threshold_mm=args.threshold_mm, threshold_deg=args.threshold_deg)
+    name = "cart_T_c" if args.eye_to_hand else "ecm_T_c"
+    doc = {
+        name: result.X.tolist(),
+        "inliers": result.inlier_poses,
+        "outliers": [i for i in range(len(robot)) if i not in result.inlier_poses],
+        "residual_mm": {"rms": result.rms_mm, "per_motion": result.residual_mm.tolist()},
+        "residual_deg": {"rms": result.rms_deg, "per_motion": result.residual_deg.tolist()},
+        "motions": [list(m) for m in result.motions],
+    }
+    if args.json:
+        print_json(doc)
+    else:
+        print(f"{name} from {len(result.inlier_poses)} of {len(robot)} poses (B X = X A residual RMS "
+              f"{result.rms_mm:.3f} mm, {result.rms_deg:.3f} deg):")
+        print(np.array2string(result.X, precision=6, suppress_small=True))
+    return 0
+
+
+def run_api(args: argparse.Namespace) -> int:
+    from dvstear.calibration.api_correction import api_correction
+
+    data, rows = _read_csv(args.points, API_COLUMNS)
+    sets = [r.get("set", "fit").strip().lower() or "fit" for r in rows]
+    fit = [i for i, s in enumerate(sets) if s == "fit"]
+    test = [i for i, s in enumerate(sets) if s == "test"]
+    result = api_correction(data[:, :3], data[:, 3:], fit, test, threshold_mm=args.threshold_mm)
+    doc = {
+        "T_cor": result.T_cor.tolist(),
+        "inliers": result.inliers,
+        "fit_residual_mm": result.fit_residual_mm.tolist(),
+        "heldout_residual_mm": result.heldout_residual_mm.tolist(),
+        "uncorrected_heldout_mm": result.uncorrected_heldout_mm.tolist(),
+    }
+    if args.json:
+        print_json(doc)
+    else:
+        print(f"T_cor from {len(result.inliers)} of {len(fit)} fitted points; fit residual mean "
+              f"{result.fit_residual_mm.mean():.3f} mm")
+        if test:
+            print(f"held-out points: {result.heldout_mean_mm:.3f} mm after correction "
+                  f"(before: {result.uncorrected_heldout_mm.mean():.3f} mm)")
+        print(np.array2string(result.T_cor, precision=6, suppress_small=True))
+    return 0
+
+
+def run_register(args: argparse.Namespace) -> int:
+    from dvstear.camera.io import read_camera
+    from dvstear.registration.aruco import MarkerDetector
+    from dvstear.registration.scene import register_scene
+    from dvstear.tasks.definition import load_task
+
+    task = load_task(args.task)
+    camera = read_camera(args.camera)
+    detector = MarkerDetector(task.aruco_dictionary)
+    detections = []
+    for p in _paths(args.images):
+        img = cv2.imread(p, cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            raise DvstearError(f"{p}: not an image OpenCV can read")
+        detections.append(detector.detect(img))
+    result = register_scene(detections, task, camera, n_detect=args.min_detections)
+    doc = {
+        "c_T_s": result.c_T_s.tolist(),
+        "rms_px": result.rms_px,
+        "inliers": result.inliers,
+        "correspondences": result.correspondences,
+        "detections": result.n_detect,
+        "frames": result.frames,
+        "marker_ids": result.marker_ids,
+        "per_frame_rms_px": result.per_frame_rms_px,
+    }
+    if args.json:
+        print_json(doc)
+    else:
+        print(f"c_T_s from {result.frames} frames ({result.n_detect} marker detections, markers {result.marker_ids}), "
+              f"{result.inliers}/{result.correspondences} inlier corners, RMS {result.rms_px:.3f} px:")
+        print(np.array2string(result.c_T_s, precision=6, suppress_small=True))
+    return 0
