@@ -10,7 +10,8 @@ Parameters (all in :class:`ErrorModel`, metres and radians):
 2. **Instrument compliance** (``compliance_per_m``): the shaft sags under gravity. The true tip is
    displaced by ``compliance_per_m * L**2`` along gravity perpendicular to the shaft (L: shaft
    length beyond the RCM, metres) and tilted by ``1.5 * deflection / L`` (a cantilever with an end
-   load): about 0.5 to 2.5 mm over the workspace, varying with the pose. Not in the reported pose.
+   load): about 0.5 to 1.5 mm over the tasks' workspace (shaft 0.1 to 0.2 m beyond the RCM), varying
+   with the pose. Not in the reported pose.
 3. **Cable stretch** (``cable_gain``, ``cable_bias_rad``): the reported wrist pitch and yaw are
    ``true * (1 + gain) + bias``; with the 9.1 mm wrist this is a fraction of a millimetre and about
    1 to 2 degrees at the tool frame.
@@ -37,7 +38,7 @@ class ErrorModel:
     suj_revolute_std_rad: float = 0.012
     suj_prismatic_std_m: float = 0.004
     suj_error_range_m: tuple[float, float] = (0.010, 0.050)
-    compliance_per_m: float = 0.09
+    compliance_per_m: float = 0.05
     cable_gain: float = 0.03
     cable_bias_rad: float = 0.012
     joint_noise_rad: float = 1e-4

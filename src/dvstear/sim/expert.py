@@ -69,6 +69,8 @@ class ScriptedRun:
     segments: dict[str, float]
     objects: dict[str, list[ObjectPhase]]
     outcome: dict[str, object] = field(default_factory=dict)
+    #: moments (s) the operator taps the camera pedal to accept something (fiducial touches)
+    camera_taps: list[float] = field(default_factory=list)
 
     @property
     def duration_s(self) -> float:
@@ -359,6 +361,48 @@ def _translation(p: Array) -> Array:
     out = np.eye(4)
     out[:3, 3] = p
     return out
+
+
+def touch_script(task: TaskDefinition, arm: str, fiducials: list[str], seed: int = 0, jaw_length_m: float = 0.0102) -> ScriptedRun:
+    """The operator touches ``fiducials`` (task fiducial names) in turn with ``arm``'s closed jaw tips,
+    tapping the camera pedal while each touch is held (the API-correction collection, paper s. II-D).
+    The other arm waits at rest."""
+    unknown = [f for f in fiducials if f not in task.fiducials]
+    if unknown:
+        raise DvstearError(f"task {task.name} has no fiducials {', '.join(unknown)}")
+    rng = np.random.default_rng([seed, 7])
+    rest = _rest_pose(arm)
+    keys = [Key(0.0, rest, 0.0)]
+    taps, segments = [], {"start": 0.0}
+    t = 1.0
+    keys.append(Key(t, rest, 0.0))
+    for name in fiducials:
+        touch = rest.copy()
+        touch[:3, 3] = task.fiducials[name] - jaw_length_m * rest[:3, 2]
+        above = touch.copy()
+        above[:3, 3] -= 0.008 * rest[:3, 2]
+        t += 1.0
+        keys.append(Key(t, above, 0.0))
+        t += 0.7
+        keys.append(Key(t, touch, 0.0))
+        segments[f"touch_{name}"] = t
+        taps.append(t + 0.5)
+        t += 1.0
+        keys.append(Key(t, touch, 0.0))
+        t += 0.5
+        keys.append(Key(t, above, 0.0))
+    t += 1.0
+    keys.append(Key(t, rest, 0.0))
+    segments["end"] = t
+    times = np.arange(0.0, t + 1e-9, 1.0 / SCRIPT_RATE_HZ)
+    poses, jaw = sample_keys(keys, times)
+    other = "PSM3" if arm == "PSM1" else "PSM1"
+    idle, idle_jaw = _still(other, times, rng, EXPERT, [])
+    return ScriptedRun(
+        task=task, performer=EXPERT, t_s=times, s_T_psm={arm: poses, other: idle} if arm == "PSM1" else {other: idle, arm: poses},
+        jaw={arm: jaw, other: idle_jaw}, clutch=[], segments=segments, objects={}, outcome={"touched": list(fiducials)},
+        camera_taps=taps,
+    )
 
 
 def script_run(task: TaskDefinition, performer: Performer = EXPERT, seed: int = 0) -> ScriptedRun:

@@ -216,6 +216,7 @@ class EndoscopeRenderer:
                     color=colors.get(mark, (1, 1, 1)),
                     world_T_obj=cart_T_s,
                 )
+        if wc is not None and "ring" in twin.run.objects:
             held = twin.run.objects["ring"][0].pose  # psm_T_ring while held
             ring_T_psm = invert(held)
             stem = np.array([[0.0, 0.0, 0.002], [0.0, 0.0, held[2, 3] - wc.ring_major_radius_m * 0.9]])

@@ -130,6 +130,11 @@ class SimVideoSource(VideoSource):
         self._index += 1
         return frame
 
+    def drop_until(self, stamp_ns: int) -> None:
+        # frames not read are never rendered
+        period = 1e9 / self.rate_hz
+        self._index = max(self._index, int(-(-(stamp_ns - self.twin.epoch_ns) // period)))
+
     def stop(self) -> None:
         if self._renderer is not None:
             self._renderer.release()  # type: ignore[attr-defined]

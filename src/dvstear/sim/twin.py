@@ -28,7 +28,7 @@ from dvstear.kinematics.tools import InstrumentGeometry, instrument_geometry
 from dvstear.sim.collision import ring_wire_clearance
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.errors import ErrorModel, compliance_transform
-from dvstear.sim.expert import EXPERT, Performer, ScriptedRun, script_run
+from dvstear.sim.expert import EXPERT, Performer, ScriptedRun, script_run, touch_script
 from dvstear.sim.motion import min_jerk
 from dvstear.sim.setups import PSM_NAMES, Setup, load_setup
 from dvstear.sources.base import ArmState, ButtonEvent
@@ -82,6 +82,8 @@ class DVRKTwin:
     endoscope: EndoscopeConfig = field(default_factory=EndoscopeConfig)
     ecm_moves: tuple[EcmMove, ...] = ()
     epoch_ns: int = 1_000_000_000
+    #: ``("touch", arm, [fiducial names])`` replaces the task demonstration by fiducial touches
+    script: tuple[str, str, tuple[str, ...]] | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.task, str):
@@ -95,6 +97,11 @@ class DVRKTwin:
     @cached_property
     def run(self) -> ScriptedRun:
         assert isinstance(self.task, TaskDefinition)
+        if self.script is not None:
+            kind, arm, names = self.script
+            if kind != "touch":
+                raise DvstearError(f"unknown twin script {kind!r} (known: touch)")
+            return touch_script(self.task, arm, list(names), self.seed)
         return script_run(self.task, self.performer, self.seed)
 
     @property
@@ -280,8 +287,13 @@ class DVRKTwin:
         ``sample`` numbers the message (it seeds the noise, so the same sample is always the same).
         """
         em = self.error_model
-        q_ecm = self.reported_ecm_joints(stamp_ns, sample)
-        cart_T_ecm = self.reported_cart_T_ecm(q_ecm)
+        cached = self.__dict__.get("_ecm_sample")
+        if cached is not None and cached[0] == (stamp_ns, sample):
+            q_ecm, cart_T_ecm = cached[1], cached[2]
+        else:  # the ECM sample is shared by the three arms' messages of one tick
+            q_ecm = self.reported_ecm_joints(stamp_ns, sample)
+            cart_T_ecm = self.reported_cart_T_ecm(q_ecm)
+            self.__dict__["_ecm_sample"] = ((stamp_ns, sample), q_ecm, cart_T_ecm)
         if arm == "ECM":
             return ArmState("ECM", stamp_ns, cart_T_ecm, ECM_JOINTS, q_ecm, None)
         if arm not in PSM_NAMES:
@@ -305,6 +317,9 @@ class DVRKTwin:
                 ButtonEvent("clutch", self.epoch_ns + int(on * 1e9), 1),
                 ButtonEvent("clutch", self.epoch_ns + int(off * 1e9), 0),
             ]
+        for tap in self.run.camera_taps:
+            a = self.epoch_ns + int(tap * 1e9)
+            events += [ButtonEvent("camera", a, 1), ButtonEvent("camera", a + 150_000_000, 0)]
         for move in self.ecm_moves:
             a = self.epoch_ns + int((move.t_s - 0.2) * 1e9)
             b = self.epoch_ns + int((move.t_s + move.duration_s + 0.2) * 1e9)

@@ -220,3 +220,10 @@ class VideoSource(_Lifecycle, abc.ABC):
     @abc.abstractmethod
     def read(self, timeout_s: float = 0.5) -> StereoFrame | None:
         """The next frame, waiting up to ``timeout_s``; None when none came."""
+
+    def drop_until(self, stamp_ns: int) -> None:
+        """Discard frames stamped before ``stamp_ns`` (a collector that only needs the latest)."""
+        while True:
+            frame = self.read(timeout_s=0.0)
+            if frame is None or frame.stamp_ns >= stamp_ns:
+                return

@@ -1,0 +1,179 @@
+"""Collecting calibration data from live sources (the twin, or a robot through ROS).
+
+- :func:`collect_hand_eye_samples`: the operator moves the ECM through poses (camera pedal);
+  whenever it has been still for a moment, the scene is registered in both cameras (Algorithm 1)
+  and the reported ``cart_T_ecm`` is kept with it.
+- :func:`collect_fiducial_touches`: the operator is shown the next fiducial, touches it with the
+  closed jaws and accepts with the camera pedal (or :meth:`TouchCollector.accept` from a key).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dvstear.calibration.intrinsics import CalibrationError
+from dvstear.camera.model import CameraModel
+from dvstear.registration.aruco import Detection, MarkerDetector, RegistrationError
+from dvstear.registration.scene import N_DETECT, N_FRAME, RegistrationResult, register_scene
+from dvstear.sources.base import ArmState, ButtonEvent, RobotSource, VideoSource
+from dvstear.tasks.definition import TaskDefinition
+
+log = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+
+__all__ = ["HandEyeSample", "TouchSample", "collect_fiducial_touches", "collect_hand_eye_samples", "register_now"]
+
+
+@dataclass(frozen=True)
+class HandEyeSample:
+    stamp_ns: int
+    cart_T_ecm: Array  # as reported by /ECM/measured_cp
+    left: RegistrationResult
+    right: RegistrationResult
+
+
+def register_now(
+    video: VideoSource, task: TaskDefinition, cameras: tuple[CameraModel, CameraModel], frames: int = N_FRAME, n_detect: int = N_DETECT
+) -> tuple[RegistrationResult, RegistrationResult, int]:
+    """Register the scene in both cameras from the next ``frames`` frames; returns (left, right, last stamp)."""
+    detector = MarkerDetector(task.aruco_dictionary)
+    dl: list[Detection] = []
+    dr: list[Detection] = []
+    stamp = 0
+    while len(dl) < frames:
+        frame = video.read(timeout_s=1.0)
+        if frame is None:
+            raise RegistrationError("the video source stopped during registration")
+        dl.append(detector.detect(frame.left))
+        dr.append(detector.detect(frame.right))
+        stamp = frame.stamp_ns
+    return register_scene(dl, task, cameras[0], n_detect=n_detect), register_scene(dr, task, cameras[1], n_detect=n_detect), stamp
+
+
+def collect_hand_eye_samples(
+    robot: RobotSource,
+    video: VideoSource,
+    task: TaskDefinition,
+    cameras: tuple[CameraModel, CameraModel],
+    poses: int,
+    frames_per_pose: int = N_FRAME,
+    settle_s: float = 0.3,
+    still_rad: float = 2e-3,
+    until_ns: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[HandEyeSample]:
+    """One sample per still ECM pose, ``poses`` of them (fewer if the sources end or ``until_ns`` passes)."""
+    samples: list[HandEyeSample] = []
+    still_since: int | None = None
+    last_q: Array | None = None
+    pedal = False
+    taken_here = False
+    while len(samples) < poses:
+        msgs = robot.read(timeout_s=0.05)
+        now = robot.clock.now_ns()
+        if until_ns is not None and now > until_ns:
+            break
+        for m in msgs:
+            if isinstance(m, ButtonEvent) and m.button == "camera":
+                pedal = m.pressed
+                if pedal:
+                    still_since, taken_here = None, False
+            elif isinstance(m, ArmState) and m.arm == "ECM" and m.valid:
+                q = m.joint_positions
+                if last_q is None or np.max(np.abs(q - last_q)) > still_rad:
+                    still_since, taken_here = (None if pedal else m.stamp_ns), False
+                    last_q = q
+                elif still_since is None and not pedal:
+                    still_since = m.stamp_ns
+        if pedal or still_since is None or taken_here or now - still_since < settle_s * 1e9:
+            continue
+        video.drop_until(now)
+        try:
+            left, right, stamp = register_now(video, task, cameras, frames_per_pose, n_detect=min(N_DETECT, 2 * frames_per_pose))
+        except RegistrationError as exc:
+            log.warning("no registration at this ECM pose (%s); move the endoscope on", exc)
+            taken_here = True
+            continue
+        ecm = robot.latest("ECM")
+        robot.read(timeout_s=0.0)  # the robot's state at the frames' time
+        ecm = robot.latest("ECM") or ecm
+        if ecm is None or ecm.measured_cp is None:
+            raise CalibrationError("no valid /ECM/measured_cp received")
+        samples.append(HandEyeSample(stamp, ecm.measured_cp.copy(), left, right))
+        taken_here = True
+        if progress:
+            progress(len(samples), poses)
+    return samples
+
+
+@dataclass(frozen=True)
+class TouchSample:
+    fiducial: str
+    stamp_ns: int
+    ecm_T_psm: Array  # as reported by /PSMx/measured_cp when the touch was accepted
+
+
+@dataclass
+class TouchCollector:
+    """Walks the operator through the fiducials; feed it robot messages, it records accepted touches."""
+
+    arm: str
+    fiducials: Sequence[str]
+    prompt: Callable[[str, int, int], None] | None = None
+    accept_buttons: tuple[str, ...] = ("camera",)
+    samples: list[TouchSample] = field(default_factory=list)
+    _latest: ArmState | None = None
+
+    def __post_init__(self) -> None:
+        self._announce()
+
+    @property
+    def done(self) -> bool:
+        return len(self.samples) >= len(self.fiducials)
+
+    @property
+    def current(self) -> str | None:
+        return None if self.done else self.fiducials[len(self.samples)]
+
+    def _announce(self) -> None:
+        if self.prompt and not self.done:
+            self.prompt(self.fiducials[len(self.samples)], len(self.samples) + 1, len(self.fiducials))
+
+    def feed(self, messages: Sequence[object]) -> None:
+        for m in messages:
+            if isinstance(m, ArmState) and m.arm == self.arm and m.valid:
+                self._latest = m
+            elif isinstance(m, ButtonEvent) and m.button in self.accept_buttons and m.state == 1:
+                self.accept()
+
+    def accept(self) -> None:
+        """Accept the current touch (pedal or key)."""
+        if self.done:
+            return
+        if self._latest is None or self._latest.measured_cp is None:
+            log.warning("touch not accepted: no valid /%s/measured_cp yet", self.arm)
+            return
+        self.samples.append(TouchSample(self.fiducials[len(self.samples)], self._latest.stamp_ns, self._latest.measured_cp.copy()))
+        self._announce()
+
+
+def collect_fiducial_touches(
+    robot: RobotSource,
+    arm: str,
+    fiducials: Sequence[str],
+    prompt: Callable[[str, int, int], None] | None = None,
+    until_ns: int | None = None,
+) -> list[TouchSample]:
+    """Run a :class:`TouchCollector` on ``robot`` until every fiducial is touched (or ``until_ns``)."""
+    collector = TouchCollector(arm, fiducials, prompt)
+    while not collector.done:
+        collector.feed(robot.read(timeout_s=0.1))
+        if until_ns is not None and robot.clock.now_ns() > until_ns:
+            break
+    return collector.samples

@@ -1,0 +1,215 @@
+"""The whole calibration, end to end on the twin: from rendered images and reported kinematics only.
+
+1. Intrinsics of both eyes from rendered checkerboard views (paper Table II);
+2. hand-eye of both eyes from ECM motions: 31 poses to fit, 10 to test (Table III);
+3. API correction of PSM1 and PSM3 for both eyes: 8 touched fiducials to fit, 8 to test (Table IV).
+
+The pipeline sees only what a real system sees (images, ``/ECM/measured_cp``, ``/PSMx/measured_cp``,
+pedals); the twin's ground truth is used afterwards, to say how right each estimate is.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dvstear.calibration.api_correction import ApiCorrectionResult, api_correction
+from dvstear.calibration.collect import collect_fiducial_touches, collect_hand_eye_samples, register_now
+from dvstear.calibration.handeye import HandEyeResult, hand_eye, motion_errors
+from dvstear.calibration.intrinsics import Board, BoardView, StereoResult, calibrate_stereo, detect_board
+from dvstear.calibration.rig import Rig
+from dvstear.geometry.transforms import invert, transform_error
+from dvstear.sim.calibration_views import BoardSpec, calibration_views
+from dvstear.sim.endoscope import EndoscopeConfig
+from dvstear.sim.render import EndoscopeRenderer
+from dvstear.sim.sources import SimRobotSource, SimVideoSource
+from dvstear.sim.twin import DVRKTwin, EcmMove
+from dvstear.sources.base import ManualClock
+
+Array = NDArray[np.float64]
+
+__all__ = ["TwinCalibrationReport", "calibrate_twin"]
+
+
+@dataclass
+class TwinCalibrationReport:
+    setup: str
+    stereo: StereoResult
+    intrinsics_vs_truth: dict[str, dict[str, float]]
+    hand_eye: dict[str, HandEyeResult]
+    hand_eye_heldout: dict[str, tuple[Array, Array]]  # eye -> (mm, deg) per held-out motion
+    hand_eye_vs_truth: dict[str, tuple[float, float]]  # eye -> (mm, deg)
+    api: dict[tuple[str, str], ApiCorrectionResult]  # (psm, eye)
+    api_vs_truth_mm: dict[tuple[str, str], float] = field(default_factory=dict)
+
+    def tables(self) -> str:
+        L = []
+        s = self.stereo
+        L.append("Table II  camera calibration (reprojection error, px)")
+        L.append(f"  left  {s.left.rms_px:.3f}  (per view {np.mean(list(s.left.per_view_rms_px.values())):.3f} "
+                 f"+- {np.std(list(s.left.per_view_rms_px.values())):.3f}); fx error vs truth {self.intrinsics_vs_truth['left']['fx_pct']:.3f} %")
+        L.append(f"  right {s.right.rms_px:.3f}  (per view {np.mean(list(s.right.per_view_rms_px.values())):.3f} "
+                 f"+- {np.std(list(s.right.per_view_rms_px.values())):.3f}); fx error vs truth {self.intrinsics_vs_truth['right']['fx_pct']:.3f} %")
+        L.append("Table III hand-eye on held-out motions (mm, deg)")
+        for eye in ("left", "right"):
+            mm, deg = self.hand_eye_heldout[eye]
+            tm, td = self.hand_eye_vs_truth[eye]
+            L.append(f"  {eye:5s} {mm.mean():.3f} +- {mm.std():.3f} mm, {deg.mean():.3f} +- {deg.std():.3f} deg "
+                     f"({len(self.hand_eye[eye].inlier_poses)} fit poses); ecm_T_c vs truth {tm:.3f} mm, {td:.3f} deg")
+        L.append("Table IV  API correction on 8 held-out points (mm)")
+        allv = []
+        for (psm, eye), r in sorted(self.api.items()):
+            allv += list(r.heldout_residual_mm)
+            L.append(f"  {psm} {eye:5s} {r.heldout_mean_mm:.3f} mm (uncorrected {r.uncorrected_heldout_mm.mean():.1f} mm); "
+                     f"corrected tip vs truth {self.api_vs_truth_mm.get((psm, eye), float('nan')):.3f} mm")
+        L.append(f"  mean {np.mean(allv):.3f} +- {np.std(allv):.3f} mm   (paper: 0.55 +- 0.62 mm)")
+        return "\n".join(L)
+
+
+def _ecm_tour(twin: DVRKTwin, n: int, rng: np.random.Generator, start_s: float) -> tuple[EcmMove, ...]:
+    """n still ECM poses reached by moves of 0.6 s every 1.4 s (varied rotations for hand-eye)."""
+    moves, current = [], np.zeros(4)
+    t = start_s
+    for _ in range(n):
+        goal = np.array([rng.uniform(-0.10, 0.10), rng.uniform(-0.08, 0.08), rng.uniform(-0.015, 0.015), rng.uniform(-0.35, 0.35)])
+        moves.append(EcmMove(t, 0.6, tuple(goal - current)))  # type: ignore[arg-type]
+        current = goal
+        t += 1.4
+    return tuple(moves)
+
+
+def calibrate_twin(
+    setup: str = "A",
+    seed: int = 0,
+    resolution: tuple[int, int] = (960, 540),
+    board_views: int = 20,
+    n_fit: int = 31,
+    n_test: int = 10,
+    frames_per_pose: int = 3,
+    rig: Rig | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> TwinCalibrationReport:
+    say = progress or (lambda _msg: None)
+    endoscope = EndoscopeConfig(width=resolution[0], height=resolution[1])
+    truth_twin = DVRKTwin(task="wire-chaser", setup=setup, seed=seed, endoscope=endoscope)
+    truth = truth_twin.evaluation()
+
+    # 1. intrinsics (Table II)
+    say(f"intrinsics: rendering {board_views} stereo checkerboard views")
+    spec = BoardSpec(9, 6, 0.003)
+    board = Board("checkerboard", 9, 6, spec.square_m)
+    renderer = EndoscopeRenderer(truth_twin)
+    left_views, right_views = [], []
+    import cv2
+
+    for view in calibration_views(renderer, spec, board_views, seed=seed):
+        for img, out in ((view.left, left_views), (view.right, right_views)):
+            v = detect_board(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), board, name=f"{view.index:02d}")
+            if v is not None:
+                out.append(BoardView(v.name, v.image_points, v.object_points))
+    renderer.release()
+    stereo = calibrate_stereo(left_views, right_views, resolution)
+    cams = (stereo.left.camera, stereo.right.camera)
+    true_cams = (truth.stereo.left, truth.stereo.right)
+    vs_truth = {
+        eye: {"fx_pct": 100 * abs(c.fx - t.fx) / t.fx, "cx_px": abs(c.cx - t.cx), "cy_px": abs(c.cy - t.cy)}
+        for eye, c, t in zip(("left", "right"), cams, true_cams, strict=True)
+    }
+    if rig:
+        for eye, res in (("left", stereo.left), ("right", stereo.right)):
+            rig.save_camera(eye, res.camera, f"twin setup {setup}: {len(res.used)} rendered board views", {"rms_px": res.rms_px})
+        rig.save_stereo(stereo.lc_T_rc, f"twin setup {setup}", {"rms_px": stereo.rms_px})
+
+    # 2. hand-eye (Table III)
+    n_poses = n_fit + n_test
+    say(f"hand-eye: moving the ECM through {n_poses} poses, registering the task at each")
+    rng = np.random.default_rng([seed, 11])
+    twin = DVRKTwin(task="wire-chaser", setup=setup, seed=seed, endoscope=endoscope, ecm_moves=_ecm_tour(truth_twin, n_poses, rng, 1.0))
+    clock = ManualClock(twin.epoch_ns)
+    with SimRobotSource(twin, clock=clock) as robot, SimVideoSource(twin, clock=clock) as video:
+        samples = collect_hand_eye_samples(
+            robot, video, twin.task, cams, n_poses, frames_per_pose=frames_per_pose,
+            until_ns=twin.epoch_ns + int((1.0 + 1.4 * n_poses + 2.0) * 1e9),
+            progress=lambda i, n: say(f"  pose {i}/{n}") if i % 10 == 0 else None,
+        )
+    if len(samples) < n_fit + 2:
+        raise RuntimeError(f"only {len(samples)} ECM poses were registered")
+    fit_s, test_s = samples[:n_fit], samples[n_fit:]
+    results, heldout, he_truth = {}, {}, {}
+    for eye, attr, true_X in (("left", "left", truth.ecm_T_lc), ("right", "right", truth.ecm_T_rc)):
+        hand = np.stack([s.cart_T_ecm for s in fit_s])
+        cam = np.stack([getattr(s, attr).c_T_s for s in fit_s])
+        res = hand_eye(hand, cam)
+        results[eye] = res
+        th = np.stack([s.cart_T_ecm for s in test_s])
+        tc = np.stack([getattr(s, attr).c_T_s for s in test_s])
+        heldout[eye] = motion_errors(res.X, th, tc, [(i, i + 1) for i in range(len(test_s) - 1)] + [(0, len(test_s) - 1)])
+        d, a = transform_error(res.X, true_X)
+        he_truth[eye] = (float(d) * 1e3, float(np.degrees(a)))
+        if rig:
+            rig.save_hand_eye(eye, res.X, f"twin setup {setup}: {len(fit_s)} ECM poses",
+                              {"heldout_mm": float(heldout[eye][0].mean()), "heldout_deg": float(heldout[eye][1].mean())})
+
+    # 3. API correction (Table IV)
+    api: dict[tuple[str, str], ApiCorrectionResult] = {}
+    api_truth: dict[tuple[str, str], float] = {}
+    names = list(truth_twin.task.fiducials)
+    order = list(np.random.default_rng([seed, 13]).permutation(len(names)))[:16]
+    chosen = [names[i] for i in order]
+    for psm in ("PSM1", "PSM3"):
+        say(f"API correction: {psm} touches {len(chosen)} fiducials")
+        touch = DVRKTwin(task="wire-chaser", setup=setup, seed=seed, endoscope=endoscope, script=("touch", psm, tuple(chosen)))
+        clock = ManualClock(touch.epoch_ns)
+        with SimRobotSource(touch, clock=clock) as robot, SimVideoSource(touch, clock=clock) as video:
+            reg_l, reg_r, _ = register_now(video, touch.task, cams, frames=10)
+            touches = collect_fiducial_touches(robot, psm, chosen, until_ns=touch.end_ns + 1_000_000_000)
+        tip = np.array([0.0, 0.0, touch.geometry[psm].dimensions.jaw_length_m, 1.0])
+        p_s = np.array([touch.task.fiducials[t.fiducial] for t in touches])
+        ev = touch.evaluation()
+        for eye, reg, X, true_eye_T_s in (("left", reg_l, results["left"].X, ev.lc_T_s), ("right", reg_r, results["right"].X, ev.rc_T_s)):
+            rep = np.array([(invert(X) @ t.ecm_T_psm @ tip)[:3] for t in touches])
+            act = p_s @ reg.c_T_s[:3, :3].T + reg.c_T_s[:3, 3]
+            r = api_correction(rep, act, fit=range(8), test=range(8, len(touches)))
+            api[(psm, eye)] = r
+            # truth: the corrected held-out tips against where the tips really were
+            true_c = p_s @ true_eye_T_s(touch.epoch_ns)[:3, :3].T + true_eye_T_s(touch.epoch_ns)[:3, 3]
+            corrected = rep @ r.T_cor[:3, :3].T + r.T_cor[:3, 3]
+            api_truth[(psm, eye)] = float(np.linalg.norm(corrected[8:] - true_c[8:], axis=1).mean() * 1e3)
+            if rig:
+                rig.save_api_correction(psm, eye, r.T_cor, f"twin setup {setup}: {len(touches)} touches",
+                                        {"heldout_mm": r.heldout_mean_mm, "inliers": len(r.inliers)})
+    return TwinCalibrationReport(setup, stereo, vs_truth, results, heldout, he_truth, api, api_truth)
+
+
+def report_dict(report: TwinCalibrationReport) -> dict[str, Any]:
+    return {
+        "setup": report.setup,
+        "intrinsics": {
+            eye: {"rms_px": r.rms_px, "K": r.camera.K.tolist(), "dist": r.camera.D.tolist(), **report.intrinsics_vs_truth[eye]}
+            for eye, r in (("left", report.stereo.left), ("right", report.stereo.right))
+        },
+        "baseline_m": report.stereo.baseline_m,
+        "hand_eye": {
+            eye: {
+                "ecm_T_c": r.X.tolist(),
+                "heldout_mm": report.hand_eye_heldout[eye][0].tolist(),
+                "heldout_deg": report.hand_eye_heldout[eye][1].tolist(),
+                "vs_truth_mm": report.hand_eye_vs_truth[eye][0],
+                "vs_truth_deg": report.hand_eye_vs_truth[eye][1],
+            }
+            for eye, r in report.hand_eye.items()
+        },
+        "api_correction": {
+            f"{psm}/{eye}": {
+                "T_cor": r.T_cor.tolist(),
+                "heldout_mm": r.heldout_residual_mm.tolist(),
+                "uncorrected_mm": r.uncorrected_heldout_mm.tolist(),
+                "vs_truth_mm": report.api_vs_truth_mm[(psm, eye)],
+            }
+            for (psm, eye), r in report.api.items()
+        },
+    }
