@@ -29,6 +29,7 @@ format: setup
 bench: setup
 	$(PY) benchmarks/bench_kinematics.py
 	$(PY) benchmarks/bench_sim.py
+	$(PY) benchmarks/bench_calibration.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache src/*.egg-info

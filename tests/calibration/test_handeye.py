@@ -22,7 +22,13 @@ OPENCV_METHODS = {
 
 
 def opencv_hand_eye(hand, cam, method):
-    R, t = cv2.calibrateHandEye([h[:3, :3] for h in hand], [h[:3, 3] for h in hand], [c[:3, :3] for c in cam], [c[:3, 3] for c in cam], method=method)
+    R, t = cv2.calibrateHandEye(
+        [h[:3, :3] for h in hand],
+        [h[:3, 3] for h in hand],
+        [c[:3, :3] for c in cam],
+        [c[:3, 3] for c in cam],
+        method=method,
+    )
     X = np.eye(4)
     X[:3, :3], X[:3, 3] = R, t.ravel()
     return X
@@ -80,7 +86,7 @@ def test_eye_to_hand(rng):
 def test_noise_and_outliers_ours_stays_accurate(rng, outlier_fraction):
     X, hand, cam = _synthetic(rng, 31)
     cam = np.stack([_perturb(rng, c, 0.3, 0.1) for c in cam])  # registration noise
-    n_out = int(round(outlier_fraction * len(cam)))
+    n_out = round(outlier_fraction * len(cam))
     for k in rng.choice(len(cam), n_out, replace=False):
         cam[k] = _perturb(rng, cam[k], 40.0, 8.0)  # a wrong registration
     ours = hand_eye(hand, cam)
@@ -92,7 +98,7 @@ def test_noise_and_outliers_ours_stays_accurate(rng, outlier_fraction):
 
 
 def test_held_out_motions(rng):
-    X, hand, cam = _synthetic(rng, 41)
+    _X, hand, cam = _synthetic(rng, 41)
     cam = np.stack([_perturb(rng, c, 0.2, 0.05) for c in cam])
     fit = hand_eye(hand[:31], cam[:31])
     mm, deg = motion_errors(fit.X, hand[31:], cam[31:], [(i, i + 1) for i in range(9)] + [(0, 9)])

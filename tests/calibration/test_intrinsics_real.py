@@ -73,7 +73,13 @@ def test_ros_yaml_round_trip(tmp_path):
     np.testing.assert_array_equal(back.D, cam.D)
     assert back.P.shape == (3, 4) and back.width == 640
     text = path.read_text()
-    for key in ("image_width", "camera_matrix", "distortion_model: plumb_bob", "rectification_matrix", "projection_matrix"):
+    for key in (
+        "image_width",
+        "camera_matrix",
+        "distortion_model: plumb_bob",
+        "rectification_matrix",
+        "projection_matrix",
+    ):
         assert key in text
 
 

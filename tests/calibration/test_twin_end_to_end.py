@@ -31,8 +31,15 @@ def test_calibration_end_to_end_on_the_twin(tmp_path, capsys):
     assert all(r.uncorrected_heldout_mm.mean() > 5.0 for r in report.api.values())
     # everything is in the rig folder, with its errors
     meta = rig.metadata()["calibrations"]
-    for key in ("intrinsics_left", "intrinsics_right", "stereo", "hand_eye_left", "hand_eye_right",
-                "api_correction_PSM1_left", "api_correction_PSM3_right"):
+    for key in (
+        "intrinsics_left",
+        "intrinsics_right",
+        "stereo",
+        "hand_eye_left",
+        "hand_eye_right",
+        "api_correction_PSM1_left",
+        "api_correction_PSM3_right",
+    ):
         assert key in meta and "errors" in meta[key] and "when" in meta[key]
     np.testing.assert_allclose(rig.ecm_T_c("left"), report.hand_eye["left"].X)
     assert rig.camera("right").width == 960

@@ -17,7 +17,9 @@ def _gold():
     return root, json.loads((root / "gold_marker_corners.json").read_text())
 
 
-@pytest.mark.parametrize("image", ["singlemarkersoriginal.jpg", "choriginal.jpg", "chocclusion_original.jpg", "gboriginal.jpg"])
+@pytest.mark.parametrize(
+    "image", ["singlemarkersoriginal.jpg", "choriginal.jpg", "chocclusion_original.jpg", "gboriginal.jpg"]
+)
 def test_gold_marker_corners(image):
     root, gold = _gold()
     g = gold[image]

@@ -39,7 +39,11 @@ class HandEyeSample:
 
 
 def register_now(
-    video: VideoSource, task: TaskDefinition, cameras: tuple[CameraModel, CameraModel], frames: int = N_FRAME, n_detect: int = N_DETECT
+    video: VideoSource,
+    task: TaskDefinition,
+    cameras: tuple[CameraModel, CameraModel],
+    frames: int = N_FRAME,
+    n_detect: int = N_DETECT,
 ) -> tuple[RegistrationResult, RegistrationResult, int]:
     """Register the scene in both cameras from the next ``frames`` frames; returns (left, right, last stamp)."""
     detector = MarkerDetector(task.aruco_dictionary)
@@ -53,7 +57,11 @@ def register_now(
         dl.append(detector.detect(frame.left))
         dr.append(detector.detect(frame.right))
         stamp = frame.stamp_ns
-    return register_scene(dl, task, cameras[0], n_detect=n_detect), register_scene(dr, task, cameras[1], n_detect=n_detect), stamp
+    return (
+        register_scene(dl, task, cameras[0], n_detect=n_detect),
+        register_scene(dr, task, cameras[1], n_detect=n_detect),
+        stamp,
+    )
 
 
 def collect_hand_eye_samples(
@@ -95,7 +103,9 @@ def collect_hand_eye_samples(
             continue
         video.drop_until(now)
         try:
-            left, right, stamp = register_now(video, task, cameras, frames_per_pose, n_detect=min(N_DETECT, 2 * frames_per_pose))
+            left, right, stamp = register_now(
+                video, task, cameras, frames_per_pose, n_detect=min(N_DETECT, 2 * frames_per_pose)
+            )
         except RegistrationError as exc:
             log.warning("no registration at this ECM pose (%s); move the endoscope on", exc)
             taken_here = True
@@ -159,7 +169,9 @@ class TouchCollector:
         if self._latest is None or self._latest.measured_cp is None:
             log.warning("touch not accepted: no valid /%s/measured_cp yet", self.arm)
             return
-        self.samples.append(TouchSample(self.fiducials[len(self.samples)], self._latest.stamp_ns, self._latest.measured_cp.copy()))
+        self.samples.append(
+            TouchSample(self.fiducials[len(self.samples)], self._latest.stamp_ns, self._latest.measured_cp.copy())
+        )
         self._announce()
 
 

@@ -31,7 +31,12 @@ from scipy.spatial.transform import Rotation
 from dvstear.calibration.intrinsics import CalibrationError
 from dvstear.geometry.dualquat import DualQuaternion
 from dvstear.geometry.rotations import average_transforms
-from dvstear.geometry.transforms import check_transform, invert, rotation_angle_between, transform_from_rotation_translation
+from dvstear.geometry.transforms import (
+    check_transform,
+    invert,
+    rotation_angle_between,
+    transform_from_rotation_translation,
+)
 
 Array = NDArray[np.float64]
 
@@ -109,7 +114,9 @@ def _motions(n: int, max_all: int = 60) -> list[tuple[int, int]]:
     return [(i, i + 1) for i in range(n - 1)] + [(i, i + 2) for i in range(n - 2)]
 
 
-def motion_errors(X: Array, hand: Sequence[Array], cam: Sequence[Array], motions: Sequence[tuple[int, int]]) -> tuple[Array, Array]:
+def motion_errors(
+    X: Array, hand: Sequence[Array], cam: Sequence[Array], motions: Sequence[tuple[int, int]]
+) -> tuple[Array, Array]:
     """Per motion: translation (mm) and rotation (deg) mismatch between ``B X`` and ``X A``."""
     mm, deg = [], []
     for i, j in motions:
@@ -131,7 +138,9 @@ def chain_spread(X: Array, hand: Sequence[Array], cam: Sequence[Array]) -> tuple
     return float(np.sqrt(np.mean(d**2))), float(np.sqrt(np.mean(a**2)))
 
 
-def _refine(X: Array, hand: Sequence[Array], cam: Sequence[Array], scale_mm: float, scale_deg: float) -> tuple[Array, Array]:
+def _refine(
+    X: Array, hand: Sequence[Array], cam: Sequence[Array], scale_mm: float, scale_deg: float
+) -> tuple[Array, Array]:
     """Joint least squares of X and Y = base_T_target: Y = hand_i X cam_i for every pose."""
     chain = np.stack([h @ X @ c for h, c in zip(hand, cam, strict=True)])
     Y = average_transforms(chain)
@@ -150,7 +159,9 @@ def _refine(X: Array, hand: Sequence[Array], cam: Sequence[Array], scale_mm: flo
             out.append(np.degrees(Rotation.from_matrix(y[:3, :3].T @ pred[:3, :3]).as_rotvec()) / scale_deg)
         return np.concatenate(out)
 
-    p0 = np.concatenate([Rotation.from_matrix(X[:3, :3]).as_rotvec(), X[:3, 3], Rotation.from_matrix(Y[:3, :3]).as_rotvec(), Y[:3, 3]])
+    p0 = np.concatenate(
+        [Rotation.from_matrix(X[:3, :3]).as_rotvec(), X[:3, 3], Rotation.from_matrix(Y[:3, :3]).as_rotvec(), Y[:3, 3]]
+    )
     sol = least_squares(residual, p0, method="lm", xtol=1e-12, ftol=1e-12)
     return unpack(sol.x)
 
@@ -220,7 +231,8 @@ def hand_eye(
         raise CalibrationError(
             f"fewer than 3 poses agree within {threshold_mm} mm / {threshold_deg} deg; check the data"
         )
-    X = fit(list(itertools.combinations(poses, 2)) if len(poses) <= 60 else [(a, b) for a, b in zip(poses, poses[1:])])
+    pairs = list(itertools.combinations(poses, 2)) if len(poses) <= 60 else list(itertools.pairwise(poses))
+    X = fit(pairs)
     if refine:
         X, Y = _refine(X, hand[poses], cam[poses], threshold_mm / 5.0, threshold_deg / 5.0 / rotation_weight)
     else:

@@ -65,11 +65,18 @@ class Board:
             raise CalibrationError("a ChArUco board's marker must be smaller than its squares")
 
     @classmethod
-    def parse(cls, text: str, square_m: float, kind: str = "checkerboard", marker_m: float = 0.0, dictionary: str = "DICT_6X6_250") -> Board:
+    def parse(
+        cls,
+        text: str,
+        square_m: float,
+        kind: str = "checkerboard",
+        marker_m: float = 0.0,
+        dictionary: str = "DICT_6X6_250",
+    ) -> Board:
         try:
             cols, rows = (int(v) for v in text.lower().split("x"))
         except ValueError:
-            raise CalibrationError(f"board must look like 9x6, got \"{text}\"") from None
+            raise CalibrationError(f'board must look like 9x6, got "{text}"') from None
         return cls(kind, cols, rows, square_m, marker_m, dictionary)
 
     def object_points(self) -> Array:
@@ -120,7 +127,9 @@ class IntrinsicsResult:
     board_poses: dict[str, Array] = field(default_factory=dict)  # c_T_board per used view
 
 
-def _per_view_errors(views: Sequence[BoardView], K: Array, D: Array, rvecs: Sequence[Array], tvecs: Sequence[Array]) -> list[float]:
+def _per_view_errors(
+    views: Sequence[BoardView], K: Array, D: Array, rvecs: Sequence[Array], tvecs: Sequence[Array]
+) -> list[float]:
     out = []
     for v, r, t in zip(views, rvecs, tvecs, strict=True):
         proj, _ = cv2.projectPoints(v.object_points, r, t, K, D)
@@ -159,8 +168,18 @@ def calibrate_mono(
             log.info("rejecting view %s (%.2f px)", kept[i].name, errors[i])
         kept = [v for i, v in enumerate(kept) if i not in bad]
     camera = CameraModel(image_size[0], image_size[1], K, D.ravel(), name=name)
-    poses = {v.name: transform_from_rotation_translation(cv2.Rodrigues(r)[0], t.ravel()) for v, r, t in zip(kept, rvecs, tvecs, strict=True)}
-    return IntrinsicsResult(camera, float(rms), {v.name: e for v, e in zip(kept, errors, strict=True)}, [v.name for v in kept], rejected, poses)
+    poses = {
+        v.name: transform_from_rotation_translation(cv2.Rodrigues(r)[0], t.ravel())
+        for v, r, t in zip(kept, rvecs, tvecs, strict=True)
+    }
+    return IntrinsicsResult(
+        camera,
+        float(rms),
+        {v.name: e for v, e in zip(kept, errors, strict=True)},
+        [v.name for v in kept],
+        rejected,
+        poses,
+    )
 
 
 @dataclass(frozen=True)
@@ -189,8 +208,16 @@ def calibrate_stereo(
     left = calibrate_mono(left_views, image_size, "left", flags)
     right = calibrate_mono(right_views, image_size, "right", flags)
     by_name = {v.name: v for v in right_views}
-    pairs = [(lv, by_name[lv.name]) for lv in left_views if lv.name in by_name and lv.name in left.used and lv.name in right.used]
-    pairs = [(a, b) for a, b in pairs if len(a.image_points) == len(b.image_points) and np.array_equal(a.object_points, b.object_points)]
+    pairs = [
+        (lv, by_name[lv.name])
+        for lv in left_views
+        if lv.name in by_name and lv.name in left.used and lv.name in right.used
+    ]
+    pairs = [
+        (a, b)
+        for a, b in pairs
+        if len(a.image_points) == len(b.image_points) and np.array_equal(a.object_points, b.object_points)
+    ]
     if len(pairs) < 3:
         raise CalibrationError(f"only {len(pairs)} views show the board to both cameras; at least 3 are needed")
     obj = [a.object_points.astype(np.float32) for a, _ in pairs]
@@ -198,8 +225,16 @@ def calibrate_stereo(
     img_r = [b.image_points.astype(np.float32) for _, b in pairs]
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-6)
     rms, _, _, _, _, R, T, _, _ = cv2.stereoCalibrate(
-        obj, img_l, img_r, left.camera.K, left.camera.D, right.camera.K, right.camera.D, image_size,
-        criteria=crit, flags=cv2.CALIB_FIX_INTRINSIC,
+        obj,
+        img_l,
+        img_r,
+        left.camera.K,
+        left.camera.D,
+        right.camera.K,
+        right.camera.D,
+        image_size,
+        criteria=crit,
+        flags=cv2.CALIB_FIX_INTRINSIC,
     )
     # OpenCV's (R, T) maps left-camera points into the right camera: rc_T_lc.
     rc_T_lc = transform_from_rotation_translation(R, T.ravel())

@@ -102,7 +102,10 @@ class Rig:
     def camera(self, eye: str) -> CameraModel:
         f = self.path / f"{eye}.yaml"
         if not f.is_file():
-            raise RigError(f"{self.path}: no {eye} camera intrinsics yet; run `dvstear calibrate camera --rig {self.path} --eye {eye}`")
+            raise RigError(
+                f"{self.path}: no {eye} camera intrinsics yet; "
+                f"run `dvstear calibrate camera --rig {self.path} --eye {eye}`"
+            )
         return read_ros_camera(f)
 
     def save_stereo(self, lc_T_rc: Any, source: str, errors: dict[str, Any]) -> None:
@@ -130,7 +133,9 @@ class Rig:
     # --- API correction -------------------------------------------------------------------
 
     def save_api_correction(self, psm: str, eye: str, T_cor: Any, source: str, errors: dict[str, Any]) -> None:
-        data = self._read("api_correction.yaml", "API correction") if (self.path / "api_correction.yaml").is_file() else {}
+        data = (
+            self._read("api_correction.yaml", "API correction") if (self.path / "api_correction.yaml").is_file() else {}
+        )
         data.setdefault(psm, {})[eye] = _mat(check_transform(T_cor, tol=1e-5, name="T_cor"))
         self._write("api_correction.yaml", data)
         self._record(f"api_correction_{psm}_{eye}", source, errors)

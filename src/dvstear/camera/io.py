@@ -85,11 +85,17 @@ def read_ros_camera(path: PathLike) -> CameraModel:
         K = _matrix(doc["camera_matrix"], f"{p}: camera_matrix")
         no_distortion = {"rows": 1, "cols": 5, "data": [0.0] * 5}
         D = _matrix(doc.get("distortion_coefficients", no_distortion), f"{p}: distortion_coefficients")
-        R = _matrix(doc["rectification_matrix"], f"{p}: rectification_matrix") if "rectification_matrix" in doc else np.eye(3)
+        R = (
+            _matrix(doc["rectification_matrix"], f"{p}: rectification_matrix")
+            if "rectification_matrix" in doc
+            else np.eye(3)
+        )
         P = _matrix(doc["projection_matrix"], f"{p}: projection_matrix") if "projection_matrix" in doc else None
         if K.shape != (3, 3) or R.shape != (3, 3) or (P is not None and P.shape != (3, 4)):
             raise CameraError(f"{p}: camera_matrix and rectification_matrix must be 3x3, projection_matrix 3x4")
-        return CameraModel(int(doc["image_width"]), int(doc["image_height"]), K, D.ravel(), R, P, str(doc.get("camera_name", p.stem)))
+        return CameraModel(
+            int(doc["image_width"]), int(doc["image_height"]), K, D.ravel(), R, P, str(doc.get("camera_name", p.stem))
+        )
     except KeyError as exc:
         raise CameraError(f"{p}: missing {exc}") from exc
 
@@ -105,16 +111,21 @@ def read_opencv_camera(path: PathLike, prefix: str = "") -> CameraModel:
     try:
         if not fs.isOpened():
             raise CameraError(f"{p}: OpenCV cannot read this file")
-        names = [("camera_matrix", "distortion_coefficients"), ("K", "D"), (f"M{prefix or 1}", f"D{prefix or 1}"), ("cameraMatrix", "distCoeffs")]
+        names = [
+            ("camera_matrix", "distortion_coefficients"),
+            ("K", "D"),
+            (f"M{prefix or 1}", f"D{prefix or 1}"),
+            ("cameraMatrix", "distCoeffs"),
+        ]
         for k_name, d_name in names:
             k_node = fs.getNode(k_name)
             if not k_node.empty():
-                K = k_node.mat()
+                K = np.asarray(k_node.mat(), dtype=np.float64)
                 d_node = fs.getNode(d_name)
-                D = d_node.mat().ravel() if not d_node.empty() else np.zeros(5)
+                D = np.asarray(d_node.mat(), dtype=np.float64).ravel() if not d_node.empty() else np.zeros(5)
                 w, h = fs.getNode("image_width"), fs.getNode("image_height")
-                width = int(w.real()) if not w.empty() else int(round(2 * K[0, 2] + 1))
-                height = int(h.real()) if not h.empty() else int(round(2 * K[1, 2] + 1))
+                width = int(w.real()) if not w.empty() else round(2 * K[0, 2] + 1)
+                height = int(h.real()) if not h.empty() else round(2 * K[1, 2] + 1)
                 return CameraModel(width, height, K, D, name=p.stem)
         raise CameraError(f"{p}: no camera matrix found (looked for {', '.join(n for n, _ in names)})")
     finally:

@@ -23,10 +23,12 @@ API_COLUMNS = ["reported_x", "reported_y", "reported_z", "actual_x", "actual_y",
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     cal = sub.add_parser("calibrate", help="camera, stereo, hand-eye and API-correction calibration")
-    csub = cal.add_subparsers(dest="cal_command", required=True, metavar="{camera,stereo,hand-eye,api}")
+    csub = cal.add_subparsers(dest="cal_command", required=True, metavar="{camera,stereo,hand-eye,api,twin}")
 
     def board_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--board", required=True, help="checkerboard inner corners (9x6) or ChArUco squares (5x7), columns x rows")
+        p.add_argument(
+            "--board", required=True, help="checkerboard inner corners (9x6) or ChArUco squares (5x7), columns x rows"
+        )
         p.add_argument("--square", type=float, required=True, help="square size, metres")
         p.add_argument("--charuco", action="store_true", help="the board is a ChArUco board")
         p.add_argument("--marker", type=float, default=0.0, help="ChArUco marker size, metres")
@@ -60,6 +62,14 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     api.add_argument("--json", action="store_true")
     api.set_defaults(func=run_api)
 
+    tw = csub.add_parser("twin", help="the whole calibration on the simulated twin (paper Tables II-IV)")
+    tw.add_argument("--setup", default="A")
+    tw.add_argument("--seed", type=int, default=0)
+    tw.add_argument("--resolution", default="960x540", help="per eye")
+    tw.add_argument("--rig", type=Path, help="rig folder to write every calibration to")
+    tw.add_argument("--json", action="store_true")
+    tw.set_defaults(func=run_twin)
+
     reg = sub.add_parser("register", help="scene registration (Algorithm 1): c_T_s from images of the task")
     reg.add_argument("--task", required=True, help="task name or YAML file")
     reg.add_argument("--camera", type=Path, required=True, help="camera calibration (ROS or OpenCV YAML)")
@@ -90,7 +100,9 @@ def _views(paths: list[str], board: Board) -> tuple[list[BoardView], tuple[int, 
         if size is None:
             size = (gray.shape[1], gray.shape[0])
         elif size != (gray.shape[1], gray.shape[0]):
-            raise DvstearError(f"{p}: {gray.shape[1]}x{gray.shape[0]} differs from the first image ({size[0]}x{size[1]})")
+            raise DvstearError(
+                f"{p}: {gray.shape[1]}x{gray.shape[0]} differs from the first image ({size[0]}x{size[1]})"
+            )
         view = detect_board(gray, board, name=f"{i:03d}:{Path(p).name}")
         if view is None:
             missing.append(p)
@@ -123,11 +135,15 @@ def run_camera(args: argparse.Namespace) -> int:
     if args.rig:
         from dvstear.calibration.rig import Rig
 
-        Rig(args.rig).save_camera(args.eye, result.camera, f"{len(views)} views of {args.images}", {"rms_px": result.rms_px})
+        Rig(args.rig).save_camera(
+            args.eye, result.camera, f"{len(views)} views of {args.images}", {"rms_px": result.rms_px}
+        )
     if args.json:
         print_json(doc)
     else:
-        print(f"{args.eye} camera from {len(views)} of {len(paths)} images: RMS reprojection error {result.rms_px:.4f} px")
+        print(
+            f"{args.eye} camera from {len(views)} of {len(paths)} images: RMS reprojection error {result.rms_px:.4f} px"
+        )
         print("K =\n" + np.array2string(result.camera.K, precision=3, suppress_small=True))
         print("dist = " + np.array2string(result.camera.D, precision=5))
         for name, why in result.rejected.items():
@@ -167,8 +183,14 @@ def run_stereo(args: argparse.Namespace) -> int:
     if args.json:
         print_json(doc)
     else:
-        print(f"left RMS {result.left.rms_px:.4f} px, right RMS {result.right.rms_px:.4f} px, stereo RMS {result.rms_px:.4f} px")
-        print(f"baseline {result.baseline_m:.6g} (units of --square); lc_T_rc =\n" + np.array2string(result.lc_T_rc, precision=5, suppress_small=True))
+        print(
+            f"left RMS {result.left.rms_px:.4f} px, right RMS {result.right.rms_px:.4f} px, "
+            f"stereo RMS {result.rms_px:.4f} px"
+        )
+        print(
+            f"baseline {result.baseline_m:.6g} (units of --square); lc_T_rc =\n"
+            + np.array2string(result.lc_T_rc, precision=5, suppress_small=True)
+        )
     return 0
 
 
@@ -197,7 +219,9 @@ def run_hand_eye(args: argparse.Namespace) -> int:
     data, _ = _read_csv(args.pairs, HAND_EYE_COLUMNS)
     robot = transform_from_pq_xyzw(data[:, 0:3], data[:, 3:7])
     target = transform_from_pq_xyzw(data[:, 7:10], data[:, 10:14])
-    result = hand_eye(robot, target, eye_to_hand=args.eye_to_hand, threshold_mm=args.threshold_mm, threshold_deg=args.threshold_deg)
+    result = hand_eye(
+        robot, target, eye_to_hand=args.eye_to_hand, threshold_mm=args.threshold_mm, threshold_deg=args.threshold_deg
+    )
     name = "cart_T_c" if args.eye_to_hand else "ecm_T_c"
     doc = {
         name: result.X.tolist(),
@@ -210,8 +234,10 @@ def run_hand_eye(args: argparse.Namespace) -> int:
     if args.json:
         print_json(doc)
     else:
-        print(f"{name} from {len(result.inlier_poses)} of {len(robot)} poses (B X = X A residual RMS "
-              f"{result.rms_mm:.3f} mm, {result.rms_deg:.3f} deg):")
+        print(
+            f"{name} from {len(result.inlier_poses)} of {len(robot)} poses (B X = X A residual RMS "
+            f"{result.rms_mm:.3f} mm, {result.rms_deg:.3f} deg):"
+        )
         print(np.array2string(result.X, precision=6, suppress_small=True))
     return 0
 
@@ -234,11 +260,15 @@ def run_api(args: argparse.Namespace) -> int:
     if args.json:
         print_json(doc)
     else:
-        print(f"T_cor from {len(result.inliers)} of {len(fit)} fitted points; fit residual mean "
-              f"{result.fit_residual_mm.mean():.3f} mm")
+        print(
+            f"T_cor from {len(result.inliers)} of {len(fit)} fitted points; fit residual mean "
+            f"{result.fit_residual_mm.mean():.3f} mm"
+        )
         if test:
-            print(f"held-out points: {result.heldout_mean_mm:.3f} mm after correction "
-                  f"(before: {result.uncorrected_heldout_mm.mean():.3f} mm)")
+            print(
+                f"held-out points: {result.heldout_mean_mm:.3f} mm after correction "
+                f"(before: {result.uncorrected_heldout_mm.mean():.3f} mm)"
+            )
         print(np.array2string(result.T_cor, precision=6, suppress_small=True))
     return 0
 
@@ -272,7 +302,31 @@ def run_register(args: argparse.Namespace) -> int:
     if args.json:
         print_json(doc)
     else:
-        print(f"c_T_s from {result.frames} frames ({result.n_detect} marker detections, markers {result.marker_ids}), "
-              f"{result.inliers}/{result.correspondences} inlier corners, RMS {result.rms_px:.3f} px:")
+        print(
+            f"c_T_s from {result.frames} frames ({result.n_detect} marker detections, markers {result.marker_ids}), "
+            f"{result.inliers}/{result.correspondences} inlier corners, RMS {result.rms_px:.3f} px:"
+        )
         print(np.array2string(result.c_T_s, precision=6, suppress_small=True))
+    return 0
+
+
+def run_twin(args: argparse.Namespace) -> int:
+    import sys
+
+    from dvstear.calibration.rig import Rig
+    from dvstear.eval.twin_calibration import calibrate_twin, report_dict
+    from dvstear.sim.endoscope import parse_resolution
+
+    def say(msg: str) -> None:
+        sys.stderr.write(msg + "\n")
+
+    report = calibrate_twin(
+        args.setup, args.seed, parse_resolution(args.resolution), rig=Rig(args.rig) if args.rig else None, progress=say
+    )
+    if args.json:
+        print_json(report_dict(report))
+    else:
+        print(report.tables())
+        if args.rig:
+            print(f"calibrations written to {args.rig}/")
     return 0

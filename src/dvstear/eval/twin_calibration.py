@@ -50,22 +50,27 @@ class TwinCalibrationReport:
         L = []
         s = self.stereo
         L.append("Table II  camera calibration (reprojection error, px)")
-        L.append(f"  left  {s.left.rms_px:.3f}  (per view {np.mean(list(s.left.per_view_rms_px.values())):.3f} "
-                 f"+- {np.std(list(s.left.per_view_rms_px.values())):.3f}); fx error vs truth {self.intrinsics_vs_truth['left']['fx_pct']:.3f} %")
-        L.append(f"  right {s.right.rms_px:.3f}  (per view {np.mean(list(s.right.per_view_rms_px.values())):.3f} "
-                 f"+- {np.std(list(s.right.per_view_rms_px.values())):.3f}); fx error vs truth {self.intrinsics_vs_truth['right']['fx_pct']:.3f} %")
+        for eye, res in (("left", s.left), ("right", s.right)):
+            views = list(res.per_view_rms_px.values())
+            fx = self.intrinsics_vs_truth[eye]["fx_pct"]
+            per_view = f"per view {np.mean(views):.3f} +- {np.std(views):.3f}"
+            L.append(f"  {eye:5s} {res.rms_px:.3f}  ({per_view}); fx error vs truth {fx:.3f} %")
         L.append("Table III hand-eye on held-out motions (mm, deg)")
         for eye in ("left", "right"):
             mm, deg = self.hand_eye_heldout[eye]
             tm, td = self.hand_eye_vs_truth[eye]
-            L.append(f"  {eye:5s} {mm.mean():.3f} +- {mm.std():.3f} mm, {deg.mean():.3f} +- {deg.std():.3f} deg "
-                     f"({len(self.hand_eye[eye].inlier_poses)} fit poses); ecm_T_c vs truth {tm:.3f} mm, {td:.3f} deg")
+            L.append(
+                f"  {eye:5s} {mm.mean():.3f} +- {mm.std():.3f} mm, {deg.mean():.3f} +- {deg.std():.3f} deg "
+                f"({len(self.hand_eye[eye].inlier_poses)} fit poses); ecm_T_c vs truth {tm:.3f} mm, {td:.3f} deg"
+            )
         L.append("Table IV  API correction on 8 held-out points (mm)")
         allv = []
         for (psm, eye), r in sorted(self.api.items()):
             allv += list(r.heldout_residual_mm)
-            L.append(f"  {psm} {eye:5s} {r.heldout_mean_mm:.3f} mm (uncorrected {r.uncorrected_heldout_mm.mean():.1f} mm); "
-                     f"corrected tip vs truth {self.api_vs_truth_mm.get((psm, eye), float('nan')):.3f} mm")
+            L.append(
+                f"  {psm} {eye:5s} {r.heldout_mean_mm:.3f} mm (uncorrected {r.uncorrected_heldout_mm.mean():.1f} mm); "
+                f"corrected tip vs truth {self.api_vs_truth_mm.get((psm, eye), float('nan')):.3f} mm"
+            )
         L.append(f"  mean {np.mean(allv):.3f} +- {np.std(allv):.3f} mm   (paper: 0.55 +- 0.62 mm)")
         return "\n".join(L)
 
@@ -75,7 +80,9 @@ def _ecm_tour(twin: DVRKTwin, n: int, rng: np.random.Generator, start_s: float) 
     moves, current = [], np.zeros(4)
     t = start_s
     for _ in range(n):
-        goal = np.array([rng.uniform(-0.10, 0.10), rng.uniform(-0.08, 0.08), rng.uniform(-0.015, 0.015), rng.uniform(-0.35, 0.35)])
+        goal = np.array(
+            [rng.uniform(-0.10, 0.10), rng.uniform(-0.08, 0.08), rng.uniform(-0.015, 0.015), rng.uniform(-0.35, 0.35)]
+        )
         moves.append(EcmMove(t, 0.6, tuple(goal - current)))  # type: ignore[arg-type]
         current = goal
         t += 1.4
@@ -121,18 +128,31 @@ def calibrate_twin(
     }
     if rig:
         for eye, res in (("left", stereo.left), ("right", stereo.right)):
-            rig.save_camera(eye, res.camera, f"twin setup {setup}: {len(res.used)} rendered board views", {"rms_px": res.rms_px})
+            rig.save_camera(
+                eye, res.camera, f"twin setup {setup}: {len(res.used)} rendered board views", {"rms_px": res.rms_px}
+            )
         rig.save_stereo(stereo.lc_T_rc, f"twin setup {setup}", {"rms_px": stereo.rms_px})
 
     # 2. hand-eye (Table III)
     n_poses = n_fit + n_test
     say(f"hand-eye: moving the ECM through {n_poses} poses, registering the task at each")
     rng = np.random.default_rng([seed, 11])
-    twin = DVRKTwin(task="wire-chaser", setup=setup, seed=seed, endoscope=endoscope, ecm_moves=_ecm_tour(truth_twin, n_poses, rng, 1.0))
+    twin = DVRKTwin(
+        task="wire-chaser",
+        setup=setup,
+        seed=seed,
+        endoscope=endoscope,
+        ecm_moves=_ecm_tour(truth_twin, n_poses, rng, 1.0),
+    )
     clock = ManualClock(twin.epoch_ns)
     with SimRobotSource(twin, clock=clock) as robot, SimVideoSource(twin, clock=clock) as video:
         samples = collect_hand_eye_samples(
-            robot, video, twin.task, cams, n_poses, frames_per_pose=frames_per_pose,
+            robot,
+            video,
+            twin.task,
+            cams,
+            n_poses,
+            frames_per_pose=frames_per_pose,
             until_ns=twin.epoch_ns + int((1.0 + 1.4 * n_poses + 2.0) * 1e9),
             progress=lambda i, n: say(f"  pose {i}/{n}") if i % 10 == 0 else None,
         )
@@ -147,12 +167,18 @@ def calibrate_twin(
         results[eye] = res
         th = np.stack([s.cart_T_ecm for s in test_s])
         tc = np.stack([getattr(s, attr).c_T_s for s in test_s])
-        heldout[eye] = motion_errors(res.X, th, tc, [(i, i + 1) for i in range(len(test_s) - 1)] + [(0, len(test_s) - 1)])
+        heldout[eye] = motion_errors(
+            res.X, th, tc, [(i, i + 1) for i in range(len(test_s) - 1)] + [(0, len(test_s) - 1)]
+        )
         d, a = transform_error(res.X, true_X)
         he_truth[eye] = (float(d) * 1e3, float(np.degrees(a)))
         if rig:
-            rig.save_hand_eye(eye, res.X, f"twin setup {setup}: {len(fit_s)} ECM poses",
-                              {"heldout_mm": float(heldout[eye][0].mean()), "heldout_deg": float(heldout[eye][1].mean())})
+            rig.save_hand_eye(
+                eye,
+                res.X,
+                f"twin setup {setup}: {len(fit_s)} ECM poses",
+                {"heldout_mm": float(heldout[eye][0].mean()), "heldout_deg": float(heldout[eye][1].mean())},
+            )
 
     # 3. API correction (Table IV)
     api: dict[tuple[str, str], ApiCorrectionResult] = {}
@@ -162,7 +188,9 @@ def calibrate_twin(
     chosen = [names[i] for i in order]
     for psm in ("PSM1", "PSM3"):
         say(f"API correction: {psm} touches {len(chosen)} fiducials")
-        touch = DVRKTwin(task="wire-chaser", setup=setup, seed=seed, endoscope=endoscope, script=("touch", psm, tuple(chosen)))
+        touch = DVRKTwin(
+            task="wire-chaser", setup=setup, seed=seed, endoscope=endoscope, script=("touch", psm, tuple(chosen))
+        )
         clock = ManualClock(touch.epoch_ns)
         with SimRobotSource(touch, clock=clock) as robot, SimVideoSource(touch, clock=clock) as video:
             reg_l, reg_r, _ = register_now(video, touch.task, cams, frames=10)
@@ -170,7 +198,10 @@ def calibrate_twin(
         tip = np.array([0.0, 0.0, touch.geometry[psm].dimensions.jaw_length_m, 1.0])
         p_s = np.array([touch.task.fiducials[t.fiducial] for t in touches])
         ev = touch.evaluation()
-        for eye, reg, X, true_eye_T_s in (("left", reg_l, results["left"].X, ev.lc_T_s), ("right", reg_r, results["right"].X, ev.rc_T_s)):
+        for eye, reg, X, true_eye_T_s in (
+            ("left", reg_l, results["left"].X, ev.lc_T_s),
+            ("right", reg_r, results["right"].X, ev.rc_T_s),
+        ):
             rep = np.array([(invert(X) @ t.ecm_T_psm @ tip)[:3] for t in touches])
             act = p_s @ reg.c_T_s[:3, :3].T + reg.c_T_s[:3, 3]
             r = api_correction(rep, act, fit=range(8), test=range(8, len(touches)))
@@ -180,8 +211,13 @@ def calibrate_twin(
             corrected = rep @ r.T_cor[:3, :3].T + r.T_cor[:3, 3]
             api_truth[(psm, eye)] = float(np.linalg.norm(corrected[8:] - true_c[8:], axis=1).mean() * 1e3)
             if rig:
-                rig.save_api_correction(psm, eye, r.T_cor, f"twin setup {setup}: {len(touches)} touches",
-                                        {"heldout_mm": r.heldout_mean_mm, "inliers": len(r.inliers)})
+                rig.save_api_correction(
+                    psm,
+                    eye,
+                    r.T_cor,
+                    f"twin setup {setup}: {len(touches)} touches",
+                    {"heldout_mm": r.heldout_mean_mm, "inliers": len(r.inliers)},
+                )
     return TwinCalibrationReport(setup, stereo, vs_truth, results, heldout, he_truth, api, api_truth)
 
 
@@ -189,7 +225,12 @@ def report_dict(report: TwinCalibrationReport) -> dict[str, Any]:
     return {
         "setup": report.setup,
         "intrinsics": {
-            eye: {"rms_px": r.rms_px, "K": r.camera.K.tolist(), "dist": r.camera.D.tolist(), **report.intrinsics_vs_truth[eye]}
+            eye: {
+                "rms_px": r.rms_px,
+                "K": r.camera.K.tolist(),
+                "dist": r.camera.D.tolist(),
+                **report.intrinsics_vs_truth[eye],
+            }
             for eye, r in (("left", report.stereo.left), ("right", report.stereo.right))
         },
         "baseline_m": report.stereo.baseline_m,

@@ -56,7 +56,12 @@ class Detection:
 class MarkerDetector:
     """Detects markers of one dictionary; ``refine`` adds sub-pixel corner refinement."""
 
-    def __init__(self, dictionary: cv2.aruco.Dictionary | str, refine: bool = True, parameters: cv2.aruco.DetectorParameters | None = None) -> None:
+    def __init__(
+        self,
+        dictionary: cv2.aruco.Dictionary | str,
+        refine: bool = True,
+        parameters: cv2.aruco.DetectorParameters | None = None,
+    ) -> None:
         self.dictionary = load_dictionary(dictionary) if isinstance(dictionary, str) else dictionary
         params = parameters or cv2.aruco.DetectorParameters()
         if refine and parameters is None:

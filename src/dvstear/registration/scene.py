@@ -51,12 +51,14 @@ class RegistrationResult:
     frames: int
     rms_px: float
     marker_ids: list[int]
-    per_frame_rms_px: list[float] = field(default_factory=list)
+    per_frame_rms_px: list[float] = field(default_factory=list)  # median corner error per frame
     ambiguity_ratio: float | None = None  # planar case: error of the other pose / error of this one
 
 
 def _pose(rvec: Array, tvec: Array) -> Array:
-    return transform_from_rotation_translation(cv2.Rodrigues(np.asarray(rvec, dtype=np.float64))[0], np.asarray(tvec).ravel())
+    return transform_from_rotation_translation(
+        cv2.Rodrigues(np.asarray(rvec, dtype=np.float64))[0], np.asarray(tvec).ravel()
+    )
 
 
 def _rms(obj: Array, img: Array, rvec: Array, tvec: Array, camera: CameraModel) -> float:
@@ -96,7 +98,13 @@ def register_scene(
     frames = np.array(frame_of)
     markers = np.array(marker_of)
     ok, rvec, tvec, inl = cv2.solvePnPRansac(
-        obj, img, camera.K, camera.D, iterationsCount=2000, reprojectionError=threshold_px, confidence=0.9999,
+        obj,
+        img,
+        camera.K,
+        camera.D,
+        iterationsCount=2000,
+        reprojectionError=threshold_px,
+        confidence=0.9999,
         flags=cv2.USAC_MAGSAC,
     )
     if not ok or inl is None or len(inl) < 4:
@@ -115,20 +123,24 @@ def register_scene(
         center_c = c_T_s[:3, :3] @ marker.center_s + c_T_s[:3, 3]
         if n_c @ center_c >= 0.0:
             raise RegistrationError(f"marker {mid} would face away from the camera: PnP flipped; not using this pose")
+    # Every frame must agree with the pooled pose: the median error of all its corners (inliers or
+    # not: a frame whose corners were all rejected is exactly the one that moved).
+    proj, _ = cv2.projectPoints(obj, rvec, tvec, camera.K, camera.D)
+    err = np.linalg.norm(proj.reshape(-1, 2) - img, axis=1)
     per_frame = []
     for f in range(len(detections)):
-        sel = idx[frames[idx] == f]
-        if sel.size:
-            per_frame.append(_rms(obj[sel], img[sel], rvec, tvec, camera))
+        sel = frames == f
+        if np.any(sel):
+            per_frame.append(float(np.median(err[sel])))
     if per_frame and max(per_frame) > max_frame_rms_px:
         raise RegistrationError(
-            f"frames disagree: one frame's error with the pooled pose is {max(per_frame):.2f} px "
+            f"frames disagree: one frame's median error with the pooled pose is {max(per_frame):.2f} px "
             f"(> {max_frame_rms_px} px); the camera or the task moved during registration?"
         )
     second = _planar_second_solution_px(obj[idx], img[idx], camera)
     ratio = None if second is None else second / max(rms, 1e-9)
     # coplanar points: refuse when the other pose of the planar ambiguity also fits the corners
-    if second is not None and second < max(min_ambiguity_ratio * rms, 1.0):
+    if second is not None and second < max(min_ambiguity_ratio * rms, 0.25):
         raise RegistrationError(
             f"the markers in view are coplanar and two poses fit them almost equally (error ratio {ratio:.2f}); "
             "bring a marker at another height into view, or view the markers more obliquely"

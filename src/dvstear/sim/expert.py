@@ -363,7 +363,9 @@ def _translation(p: Array) -> Array:
     return out
 
 
-def touch_script(task: TaskDefinition, arm: str, fiducials: list[str], seed: int = 0, jaw_length_m: float = 0.0102) -> ScriptedRun:
+def touch_script(
+    task: TaskDefinition, arm: str, fiducials: list[str], seed: int = 0, jaw_length_m: float = 0.0102
+) -> ScriptedRun:
     """The operator touches ``fiducials`` (task fiducial names) in turn with ``arm``'s closed jaw tips,
     tapping the camera pedal while each touch is held (the API-correction collection, paper s. II-D).
     The other arm waits at rest."""
@@ -399,8 +401,15 @@ def touch_script(task: TaskDefinition, arm: str, fiducials: list[str], seed: int
     other = "PSM3" if arm == "PSM1" else "PSM1"
     idle, idle_jaw = _still(other, times, rng, EXPERT, [])
     return ScriptedRun(
-        task=task, performer=EXPERT, t_s=times, s_T_psm={arm: poses, other: idle} if arm == "PSM1" else {other: idle, arm: poses},
-        jaw={arm: jaw, other: idle_jaw}, clutch=[], segments=segments, objects={}, outcome={"touched": list(fiducials)},
+        task=task,
+        performer=EXPERT,
+        t_s=times,
+        s_T_psm={arm: poses, other: idle} if arm == "PSM1" else {other: idle, arm: poses},
+        jaw={arm: jaw, other: idle_jaw},
+        clutch=[],
+        segments=segments,
+        objects={},
+        outcome={"touched": list(fiducials)},
         camera_taps=taps,
     )
 

@@ -1,0 +1,68 @@
+"""Scene registration (Algorithm 1) on the twin's rendered frames, against the true camera pose."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dvstear.geometry import transform_error
+from dvstear.registration.aruco import Detection, MarkerDetector, RegistrationError
+from dvstear.registration.scene import register_scene
+from dvstear.sim import DVRKTwin, SimVideoSource
+from dvstear.sim.endoscope import EndoscopeConfig
+
+
+@pytest.fixture(scope="module")
+def frames():
+    twin = DVRKTwin(task="pick-and-place", setup="C", endoscope=EndoscopeConfig(width=960, height=540))
+    video = SimVideoSource(twin)
+    detector = MarkerDetector(twin.task.aruco_dictionary)
+    dets = []
+    for i in range(10):
+        f = video.frame_at(twin.epoch_ns + i * 33_333_333, i)
+        dets.append((detector.detect(f.left), detector.detect(f.right)))
+    video.stop()
+    return twin, dets, video.cameras
+
+
+def test_register_both_cameras_accurately(frames):
+    twin, dets, (left, right) = frames
+    truth = twin.evaluation()
+    for eye, cam, expected in ((0, left, truth.lc_T_s(twin.epoch_ns)), (1, right, truth.rc_T_s(twin.epoch_ns))):
+        result = register_scene([d[eye] for d in dets], twin.task, cam)
+        dist, ang = transform_error(result.c_T_s, expected)
+        assert dist < 0.2e-3 and np.degrees(ang) < 0.2  # the true intrinsics: sub-0.2 mm
+        assert result.frames == 10 and result.n_detect >= 10 and result.rms_px < 0.6
+
+
+def _only(det: Detection, ids: set[int]) -> Detection:
+    keep = np.array([i in ids for i in det.ids])
+    return Detection(det.ids[keep], det.corners[keep])
+
+
+def test_one_marker_visible(frames):
+    twin, dets, (left, _) = frames
+    truth = twin.evaluation()
+    mid = int(dets[0][0].ids[0])
+    result = register_scene([_only(d[0], {mid}) for d in dets], twin.task, left)
+    dist, ang = transform_error(result.c_T_s, truth.lc_T_s(twin.epoch_ns))
+    assert result.marker_ids == [mid]
+    assert dist < 2e-3 and np.degrees(ang) < 2.0
+    assert result.ambiguity_ratio is not None and result.ambiguity_ratio > 1.5
+
+
+def test_thin_evidence_fails_clearly(frames):
+    twin, dets, (left, _) = frames
+    with pytest.raises(RegistrationError, match="only 3 detections"):
+        register_scene([_only(d[0], {int(dets[0][0].ids[0])}) for d in dets[:3]], twin.task, left)
+    empty = Detection(np.zeros(0, dtype=np.int64), np.zeros((0, 4, 2)))
+    with pytest.raises(RegistrationError, match="0 detections"):
+        register_scene([empty] * 10, twin.task, left)
+
+
+def test_moved_between_frames_is_refused(frames):
+    twin, dets, (left, _) = frames
+    moved = [d[0] for d in dets]
+    moved[5] = Detection(moved[5].ids, moved[5].corners + 6.0)  # the camera jumped in frame 5
+    with pytest.raises(RegistrationError, match=r"frames disagree|reprojection error"):
+        register_scene(moved, twin.task, left, threshold_px=8.0)
