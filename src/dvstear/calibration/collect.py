@@ -1,5 +1,6 @@
 """Collecting calibration data from live sources (the twin, or a robot through ROS).
 
+- :func:`collect_board_views`: checkerboard or ChArUco views for the intrinsics, from the video;
 - :func:`collect_hand_eye_samples`: the operator moves the ECM through poses (camera pedal);
   whenever it has been still for a moment, the scene is registered in both cameras (Algorithm 1)
   and the reported ``cart_T_ecm`` is kept with it.
@@ -16,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from dvstear.calibration.intrinsics import CalibrationError
+from dvstear.calibration.intrinsics import Board, BoardView, CalibrationError, detect_board
 from dvstear.camera.model import CameraModel
 from dvstear.registration.aruco import Detection, MarkerDetector, RegistrationError
 from dvstear.registration.scene import N_DETECT, N_FRAME, RegistrationResult, register_scene
@@ -27,7 +28,15 @@ log = logging.getLogger(__name__)
 
 Array = NDArray[np.float64]
 
-__all__ = ["HandEyeSample", "TouchSample", "collect_fiducial_touches", "collect_hand_eye_samples", "register_now"]
+__all__ = [
+    "HandEyeSample",
+    "TouchCollector",
+    "TouchSample",
+    "collect_board_views",
+    "collect_fiducial_touches",
+    "collect_hand_eye_samples",
+    "register_now",
+]
 
 
 @dataclass(frozen=True)
@@ -189,3 +198,45 @@ def collect_fiducial_touches(
         if until_ns is not None and robot.clock.now_ns() > until_ns:
             break
     return collector.samples
+
+
+def collect_board_views(
+    video: VideoSource,
+    board: Board,
+    views: int,
+    min_motion_px: float = 30.0,
+    max_frames: int = 10_000,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[list[BoardView], list[BoardView]]:
+    """Board views from a live stereo source: a frame is kept when both eyes see the whole board
+    and it moved by ``min_motion_px`` (mean corner displacement) since the last kept view.
+
+    Returns (left views, right views), paired by name, for :func:`calibrate_stereo`.
+    """
+    import cv2
+
+    left: list[BoardView] = []
+    right: list[BoardView] = []
+    last: NDArray[np.float64] | None = None
+    for _ in range(max_frames):
+        if len(left) >= views:
+            break
+        frame = video.read(timeout_s=1.0)
+        if frame is None:
+            break
+        name = f"{len(left):03d}"
+        lv = detect_board(cv2.cvtColor(frame.left, cv2.COLOR_RGB2GRAY), board, name)
+        if lv is None:
+            continue
+        if last is not None and lv.image_points.shape == last.shape:
+            if float(np.mean(np.linalg.norm(lv.image_points - last, axis=1))) < min_motion_px:
+                continue
+        rv = detect_board(cv2.cvtColor(frame.right, cv2.COLOR_RGB2GRAY), board, name)
+        if rv is None or len(rv.image_points) != len(lv.image_points):
+            continue
+        left.append(lv)
+        right.append(rv)
+        last = lv.image_points
+        if progress:
+            progress(len(left), views)
+    return left, right
