@@ -228,9 +228,9 @@ def collect_board_views(
         lv = detect_board(cv2.cvtColor(frame.left, cv2.COLOR_RGB2GRAY), board, name)
         if lv is None:
             continue
-        if last is not None and lv.image_points.shape == last.shape:
-            if float(np.mean(np.linalg.norm(lv.image_points - last, axis=1))) < min_motion_px:
-                continue
+        moved = last is None or lv.image_points.shape != last.shape
+        if not moved and float(np.mean(np.linalg.norm(lv.image_points - last, axis=1))) < min_motion_px:  # type: ignore[operator]
+            continue
         rv = detect_board(cv2.cvtColor(frame.right, cv2.COLOR_RGB2GRAY), board, name)
         if rv is None or len(rv.image_points) != len(lv.image_points):
             continue
