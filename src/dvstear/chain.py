@@ -1,0 +1,76 @@
+"""The transform chains of the method, in one place (``shared/reference/system.md`` s1 and s3).
+
+Recording (paper eq. 1), the tool in the task frame::
+
+    ecmi_T_ecm = inv(cart_T_ecmi) @ cart_T_ecm
+    s_T_psm    = inv(lci_T_s) @ T_cor @ inv(ecm_T_lc) @ ecmi_T_ecm @ ecm_T_psm
+
+Playback (paper eq. 3), the task seen from each camera now::
+
+    lc_T_s = inv(ecm_T_lc) @ inv(ecmi_T_ecm) @ ecm_T_lc @ lci_T_s
+
+``i`` marks the moment of scene registration. Recording, playback, evaluation and the UI all call
+these functions; nobody else multiplies these matrices.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from dvstear.geometry.transforms import check_transform, invert
+
+Array = NDArray[np.float64]
+
+__all__ = ["TaskCalibration", "ecmi_T_ecm", "eye_T_s", "s_T_psm"]
+
+
+def ecmi_T_ecm(cart_T_ecmi: ArrayLike, cart_T_ecm: ArrayLike) -> Array:
+    """Motion of the ECM tip since registration (works on stacks of ``cart_T_ecm``)."""
+    return invert(np.asarray(cart_T_ecmi, dtype=np.float64)) @ np.asarray(cart_T_ecm, dtype=np.float64)
+
+
+def s_T_psm(
+    lci_T_s: ArrayLike, T_cor: ArrayLike, ecm_T_lc: ArrayLike, ecmi_T_ecm_: ArrayLike, ecm_T_psm: ArrayLike
+) -> Array:
+    """Paper eq. 1: the PSM tool frame in the task frame (stacks of the last two are fine)."""
+    fixed = invert(np.asarray(lci_T_s, dtype=np.float64)) @ np.asarray(T_cor, dtype=np.float64) @ invert(
+        np.asarray(ecm_T_lc, dtype=np.float64)
+    )
+    return fixed @ np.asarray(ecmi_T_ecm_, dtype=np.float64) @ np.asarray(ecm_T_psm, dtype=np.float64)
+
+
+def eye_T_s(ecm_T_eye: ArrayLike, ecmi_T_ecm_: ArrayLike, eyei_T_s: ArrayLike) -> Array:
+    """Paper eq. 3: ``lc_T_s`` (or ``rc_T_s``) now, from the registration and the ECM motion since."""
+    ecm_T_c = np.asarray(ecm_T_eye, dtype=np.float64)
+    return invert(ecm_T_c) @ invert(np.asarray(ecmi_T_ecm_, dtype=np.float64)) @ ecm_T_c @ np.asarray(eyei_T_s, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class TaskCalibration:
+    """Everything constant in eq. 1 and eq. 3 for one session: registration, hand-eye, API correction."""
+
+    lci_T_s: Array
+    rci_T_s: Array
+    ecm_T_lc: Array
+    ecm_T_rc: Array
+    cart_T_ecmi: Array
+    T_cor_left: dict[str, Array]  # per PSM
+
+    def __post_init__(self) -> None:
+        for name in ("lci_T_s", "rci_T_s", "ecm_T_lc", "ecm_T_rc", "cart_T_ecmi"):
+            object.__setattr__(self, name, check_transform(getattr(self, name), tol=1e-5, name=name))
+        object.__setattr__(self, "T_cor_left", {k: check_transform(v, tol=1e-5, name=f"T_cor {k}") for k, v in self.T_cor_left.items()})
+
+    def s_T_psm(self, psm: str, cart_T_ecm: ArrayLike, ecm_T_psm: ArrayLike) -> Array:
+        """Eq. 1 for ``psm`` (the left camera's chain, as the paper records)."""
+        T_cor = self.T_cor_left.get(psm, np.eye(4))
+        return s_T_psm(self.lci_T_s, T_cor, self.ecm_T_lc, ecmi_T_ecm(self.cart_T_ecmi, cart_T_ecm), ecm_T_psm)
+
+    def lc_T_s(self, cart_T_ecm: ArrayLike) -> Array:
+        return eye_T_s(self.ecm_T_lc, ecmi_T_ecm(self.cart_T_ecmi, cart_T_ecm), self.lci_T_s)
+
+    def rc_T_s(self, cart_T_ecm: ArrayLike) -> Array:
+        return eye_T_s(self.ecm_T_rc, ecmi_T_ecm(self.cart_T_ecmi, cart_T_ecm), self.rci_T_s)

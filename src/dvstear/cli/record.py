@@ -1,0 +1,158 @@
+"""``dvstear record``, ``dvstear info``, ``dvstear export csv``: task-frame recordings."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from dvstear.cli.common import UsageError, print_json
+from dvstear.geometry.transforms import pq_xyzw_from_transform
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    rec = sub.add_parser("record", help="record a demonstration in the task frame (ROS 2 bag, MCAP)")
+    rec.add_argument("--source", choices=("sim",), default="sim", help="robot and video source (ROS: issue 7)")
+    rec.add_argument("--task", default="wire-chaser")
+    rec.add_argument("--setup", default="A", help="twin setup (sim)")
+    rec.add_argument("--seed", type=int, default=0)
+    rec.add_argument("--duration", type=float, default=5.0, help="seconds to record")
+    rec.add_argument("--out", type=Path, required=True, help="recording name, e.g. run1.mcap (a bag folder run1/ holding run1.mcap)")
+    rec.add_argument("--rig", type=Path, help="rig folder with the calibrations (see `dvstear calibrate`)")
+    rec.add_argument("--realtime", action="store_true", help="run the twin on the live clock (like a robot)")
+    rec.add_argument("--resolution", default="960x540", help="twin video resolution used for the registration")
+    rec.set_defaults(func=run_record)
+
+    info = sub.add_parser("info", help="summarise a recording")
+    info.add_argument("file", type=Path)
+    info.add_argument("--json", action="store_true")
+    info.set_defaults(func=run_info)
+
+    exp = sub.add_parser("export", help="export a recording")
+    esub = exp.add_subparsers(dest="export_format", required=True, metavar="{csv}")
+    c = esub.add_parser("csv", help="one CSV per stream (for MATLAB and pandas)")
+    c.add_argument("file", type=Path)
+    c.add_argument("--out", type=Path, help="output folder (default: <recording>_csv)")
+    c.set_defaults(func=run_export_csv)
+
+
+def _bag_path(out: Path) -> Path:
+    return out.with_suffix("") if out.suffix == ".mcap" else out
+
+
+def run_record(args: argparse.Namespace) -> int:
+    from dvstear.calibration.rig import Rig
+    from dvstear.recording.recorder import Recorder, recording_metadata
+    from dvstear.recording.session import oracle_calibration, session_calibration
+    from dvstear.recording.writer import RecordingWriter
+    from dvstear.sim import DVRKTwin, SimRobotSource, SimVideoSource
+    from dvstear.sim.endoscope import EndoscopeConfig, parse_resolution
+    from dvstear.sources.base import ManualClock, MonotonicClock
+
+    if args.duration <= 0:
+        raise UsageError("--duration must be positive")
+    w, h = parse_resolution(args.resolution)
+    twin = DVRKTwin(task=args.task, setup=args.setup, seed=args.seed, endoscope=EndoscopeConfig(width=w, height=h))
+    clock = MonotonicClock() if args.realtime else ManualClock(twin.epoch_ns)
+    psms = twin.psm_names
+    bag = _bag_path(args.out)
+    with SimRobotSource(twin, clock=clock) as robot, SimVideoSource(twin, clock=clock) as video:
+        if args.rig:
+            cal, T_right = session_calibration(Rig(args.rig), robot, video, twin.task, psms)
+        else:
+            sys.stderr.write("no --rig: using the twin's true hand-eye and an ideal API correction (demo only)\n")
+            cal, T_right = oracle_calibration(twin, robot, video, psms), None
+        start = robot.clock.now_ns()
+        meta = recording_metadata(cal, twin.task.raw, {p: twin.cart.psm(p).tool.key for p in psms}, twin.setup.name, start, T_right)
+        writer = RecordingWriter(bag, psms, meta)
+        recorder = Recorder(robot, writer, cal, twin.task.name, psms)
+        recorder.mark_segment("start", start)
+        end = start + int(args.duration * 1e9)
+        last_report = start
+        try:
+            while robot.clock.now_ns() < end:
+                recorder.step(timeout_s=0.05)
+                now = robot.clock.now_ns()
+                if now - last_report >= 1_000_000_000:
+                    last_report = now
+                    print(f"recorded up to {now} ns ({(now - start) * 1e-9:.1f} s)", flush=True)
+        finally:
+            recorder.mark_segment("end", robot.clock.now_ns())
+            recorder.close()
+    n = recorder.stats.samples
+    print(f"wrote {bag}/{bag.name}.mcap: {', '.join(f'{k} {v}' for k, v in n.items())} samples, {len(recorder.stats.gaps)} gaps")
+    return 0
+
+
+def run_info(args: argparse.Namespace) -> int:
+    from dvstear.recording.reader import read_recording
+
+    rec = read_recording(args.file)
+    streams = {}
+    for topic, st in sorted(rec.stamps.items()):
+        rate = (len(st) - 1) / ((st[-1] - st[0]) * 1e-9) if len(st) > 1 and st[-1] > st[0] else 0.0
+        streams[topic] = {"messages": int(len(st)), "start_ns": int(st[0]) if len(st) else None, "end_ns": int(st[-1]) if len(st) else None, "rate_hz": rate}
+    doc = {
+        "file": str(args.file),
+        "truncated": rec.truncated,
+        "task": rec.metadata.get("task", {}).get("name"),
+        "setup": rec.metadata.get("setup"),
+        "tools": rec.metadata.get("tools"),
+        "software_version": rec.metadata.get("software_version"),
+        "streams": streams,
+        "gaps": rec.gaps,
+        "segments": rec.segments,
+    }
+    if args.json:
+        print_json(doc)
+        return 0
+    print(f"{args.file}: task {doc['task']}, setup {doc['setup']}, dvstear {doc['software_version']}"
+          + (" (TRUNCATED: read up to the last complete chunk)" if rec.truncated else ""))
+    for topic, s in streams.items():
+        dur = ((s["end_ns"] or 0) - (s["start_ns"] or 0)) * 1e-9
+        print(f"  {topic:28s} {s['messages']:7d} messages  {dur:7.2f} s  {s['rate_hz']:6.1f} Hz")
+    print(f"  gaps: {len(rec.gaps)}" + "".join(f"\n    {g['stream']}: {(g['end_ns'] - g['start_ns']) * 1e-9:.3f} s, {g['reason']}" for g in rec.gaps))
+    if rec.segments:
+        print("  segments: " + ", ".join(f"{s['name']} @ {s['stamp_ns']}" for s in rec.segments))
+    return 0
+
+
+def run_export_csv(args: argparse.Namespace) -> int:
+    from dvstear.recording.reader import read_recording
+
+    rec = read_recording(args.file)
+    out = args.out or Path(str(_bag_path(args.file)) + "_csv")
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for topic, stamps in sorted(rec.stamps.items()):
+        name = topic.strip("/").replace("/", "_") + ".csv"
+        with (out / name).open("w", newline="") as f:
+            w = csv.writer(f)
+            if topic in rec.poses:
+                w.writerow(["stamp_ns", "x_m", "y_m", "z_m", "qx", "qy", "qz", "qw"])
+                t, q = pq_xyzw_from_transform(rec.poses[topic])
+                for s, tt, qq in zip(stamps, np.atleast_2d(t), np.atleast_2d(q), strict=True):
+                    w.writerow([int(s), *map(repr, tt.tolist()), *map(repr, qq.tolist())])
+            elif topic in rec.joints:
+                w.writerow(["stamp_ns", *rec.joint_names[topic]])
+                for s, row in zip(stamps, rec.joints[topic], strict=True):
+                    w.writerow([int(s), *map(repr, row.tolist())])
+            elif topic in rec.values:
+                w.writerow(["stamp_ns", "value"])
+                for s, v in zip(stamps, rec.values[topic], strict=True):
+                    w.writerow([int(s), int(v)])
+            else:
+                continue
+        written.append(name)
+    if rec.gaps:
+        with (out / "gaps.csv").open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["stream", "start_ns", "end_ns", "reason"])
+            for g in rec.gaps:
+                w.writerow([g["stream"], g["start_ns"], g["end_ns"], g["reason"]])
+        written.append("gaps.csv")
+    print(f"wrote {len(written)} CSV files to {out}/ (columns: stamp_ns, then metres and quaternion xyzw, joint names, or value)")
+    return 0

@@ -1,0 +1,178 @@
+"""The recorder: robot data to a task-frame recording, with nothing invalid recorded as valid.
+
+Every sample is checked before it is written: stamp 0 (the dVRK's "no data"), NaN or non-rigid
+poses, stamps going backwards or jumping, and silence longer than ``stale_s`` are recorded as gaps
+on ``/dvstear/gaps`` with their reason, never as samples. ``/PSMx/task_cp`` is eq. 1 of
+:mod:`dvstear.chain` with the ECM pose of the same tick.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from dvstear import __version__
+from dvstear.chain import TaskCalibration
+from dvstear.geometry.transforms import is_rigid
+from dvstear.recording.writer import RecordingWriter
+from dvstear.sources.base import ArmState, ButtonEvent, RobotSource
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Recorder", "RecorderStats"]
+
+
+@dataclass
+class RecorderStats:
+    samples: dict[str, int] = field(default_factory=dict)
+    gaps: list[dict[str, Any]] = field(default_factory=list)
+
+
+@dataclass
+class _ArmTrack:
+    last_ns: int = 0
+    gap_start: int | None = None
+    gap_reason: str = ""
+
+
+class Recorder:
+    """Records from a :class:`RobotSource` into a :class:`RecordingWriter`."""
+
+    def __init__(
+        self,
+        source: RobotSource,
+        writer: RecordingWriter,
+        calibration: TaskCalibration,
+        task_name: str,
+        psms: tuple[str, ...] = ("PSM1", "PSM3"),
+        stale_s: float = 0.1,
+        max_jump_s: float = 1.0,
+        collision: Callable[[], tuple[int, bool] | None] | None = None,
+    ) -> None:
+        self.source, self.writer, self.cal = source, writer, calibration
+        self.psms = psms
+        self.task_frame = f"task/{task_name}"
+        self.stale_ns = int(stale_s * 1e9)
+        self.max_jump_ns = int(max_jump_s * 1e9)
+        self.collision = collision
+        self._tracks = {arm: _ArmTrack() for arm in ("ECM", *psms)}
+        self._ecm: ArmState | None = None
+        self.stats = RecorderStats(samples=dict.fromkeys(("ECM", *psms), 0))
+
+    def mark_segment(self, name: str, stamp_ns: int) -> None:
+        self.writer.write_json("/dvstear/segments", stamp_ns, {"name": name, "stamp_ns": int(stamp_ns)})
+
+    def _gap(self, arm: str, start: int, end: int, reason: str) -> None:
+        doc = {"stream": arm, "start_ns": int(start), "end_ns": int(end), "reason": reason}
+        self.writer.write_json("/dvstear/gaps", max(int(end), 1), doc)
+        self.stats.gaps.append(doc)
+        log.warning("gap in %s: %s (%.3f s)", arm, reason, (end - start) * 1e-9)
+
+    def _bad(self, arm: str, stamp: int, reason: str) -> None:
+        tr = self._tracks[arm]
+        if tr.gap_start is None:
+            tr.gap_start, tr.gap_reason = (stamp if stamp else tr.last_ns), reason
+
+    def _good(self, arm: str, stamp: int) -> None:
+        tr = self._tracks[arm]
+        if tr.gap_start is not None:
+            self._gap(arm, tr.gap_start, stamp, tr.gap_reason)
+            tr.gap_start = None
+        tr.last_ns = stamp
+
+    def _check(self, m: ArmState) -> str | None:
+        if m.stamp_ns == 0 or m.measured_cp is None:
+            return "invalid sample (stamp 0)"
+        if not np.isfinite(m.measured_cp).all() or not np.isfinite(m.joint_positions).all():
+            return "NaN in the pose or joints"
+        if not is_rigid(m.measured_cp, tol=1e-4):
+            return "non-rigid pose"
+        tr = self._tracks[m.arm]
+        if tr.last_ns and m.stamp_ns <= tr.last_ns:
+            return "clock went backwards"
+        if tr.last_ns and m.stamp_ns - tr.last_ns > self.max_jump_ns:
+            return "clock jump"
+        return None
+
+    def step(self, timeout_s: float = 0.1) -> int:
+        """Read what the source has and record it; returns the number of messages handled."""
+        msgs = self.source.read(timeout_s)
+        now = self.source.clock.now_ns()
+        for m in msgs:
+            if isinstance(m, ButtonEvent):
+                self.writer.write_joy(f"/console/{m.button}", m.stamp_ns, m.state)
+                continue
+            if m.arm not in self._tracks:
+                continue
+            reason = self._check(m)
+            if reason is not None:
+                if reason == "clock jump":  # the samples are fine; the time between them is missing
+                    self._gap(m.arm, self._tracks[m.arm].last_ns, m.stamp_ns, reason)
+                    self._tracks[m.arm].last_ns = m.stamp_ns
+                else:
+                    self._bad(m.arm, m.stamp_ns, reason)
+                    continue
+            self._write(m)
+            self._good(m.arm, m.stamp_ns)
+        # silence: a stream that has not spoken for stale_s is a gap until it comes back
+        for arm, tr in self._tracks.items():
+            if tr.last_ns and tr.gap_start is None and now - tr.last_ns > self.stale_ns:
+                tr.gap_start, tr.gap_reason = tr.last_ns, f"stale: no message for more than {self.stale_ns / 1e6:.0f} ms"
+        if self.collision is not None:
+            sample = self.collision()
+            if sample is not None:
+                self.writer.write_bool("/collision", sample[0], sample[1])
+        return len(msgs)
+
+    def _write(self, m: ArmState) -> None:
+        w = self.writer
+        assert m.measured_cp is not None
+        if m.arm == "ECM":
+            self._ecm = m
+            w.write_pose("/ECM/measured_cp", m.stamp_ns, m.measured_cp, "Cart")
+            w.write_joints("/ECM/measured_js", m.stamp_ns, m.joint_names, m.joint_positions)
+        else:
+            w.write_pose(f"/{m.arm}/measured_cp", m.stamp_ns, m.measured_cp, "ECM")
+            w.write_joints(f"/{m.arm}/measured_js", m.stamp_ns, m.joint_names, m.joint_positions)
+            if m.jaw is not None:
+                w.write_joints(f"/{m.arm}/jaw/measured_js", m.stamp_ns, ("jaw",), [m.jaw])
+            ecm = self._ecm
+            if ecm is None or ecm.measured_cp is None or abs(ecm.stamp_ns - m.stamp_ns) > 20_000_000:
+                self._bad(m.arm, m.stamp_ns, "no ECM pose at this time")
+                return
+            s_T_psm = self.cal.s_T_psm(m.arm, ecm.measured_cp, m.measured_cp)
+            w.write_pose(f"/{m.arm}/task_cp", m.stamp_ns, s_T_psm, self.task_frame)
+        self.stats.samples[m.arm] += 1
+
+    def close(self) -> None:
+        now = self.source.clock.now_ns()
+        for arm, tr in self._tracks.items():
+            if tr.gap_start is not None:
+                self._gap(arm, tr.gap_start, now, tr.gap_reason)
+        self.writer.close()
+
+
+def recording_metadata(cal: TaskCalibration, task_raw: dict[str, Any], tools: dict[str, str], setup: str, start_ns: int, T_cor_right: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The constants a recording carries (so it can be re-processed or replayed anywhere)."""
+
+    def m(T: Any) -> list[list[float]]:
+        return np.asarray(T, dtype=np.float64).tolist()
+
+    return {
+        "software_version": __version__,
+        "start_ns": int(start_ns),
+        "setup": setup,
+        "tools": tools,
+        "task": task_raw,
+        "lci_T_s": m(cal.lci_T_s),
+        "rci_T_s": m(cal.rci_T_s),
+        "ecm_T_lc": m(cal.ecm_T_lc),
+        "ecm_T_rc": m(cal.ecm_T_rc),
+        "cart_T_ecmi": m(cal.cart_T_ecmi),
+        "T_cor": {psm: {"left": m(T), **({"right": m(T_cor_right[psm])} if T_cor_right and psm in T_cor_right else {})}
+                  for psm, T in cal.T_cor_left.items()},
+    }

@@ -1,0 +1,39 @@
+"""The topics of a dvstear recording and their ROS 2 message types (one table, used by writer and reader).
+
+Per PSM (``PSM1``, ``PSM3``): ``/PSMx/task_cp`` (``s_T_psm``, frame_id ``task/<name>``), the raw
+``/PSMx/measured_cp`` (``ecm_T_psm`` as reported, frame_id ``ECM``), ``/PSMx/measured_js`` and
+``/PSMx/jaw/measured_js``. The ECM: ``/ECM/measured_cp`` (``cart_T_ecm``, frame_id ``Cart``) and
+``/ECM/measured_js``. The console: ``/console/clutch``, ``/console/camera``,
+``/console/operator_present`` (``sensor_msgs/Joy``, buttons[0]). ``/collision`` (``std_msgs/Bool``).
+dvstear's own: ``/dvstear/metadata`` (JSON, first message: constant transforms, task, tools, setup,
+version), ``/dvstear/gaps`` (JSON: stream, start_ns, end_ns, reason) and ``/dvstear/segments``.
+"""
+
+from __future__ import annotations
+
+POSE = "geometry_msgs/msg/PoseStamped"
+JOINTS = "sensor_msgs/msg/JointState"
+JOY = "sensor_msgs/msg/Joy"
+BOOL = "std_msgs/msg/Bool"
+STRING = "std_msgs/msg/String"
+
+PSMS = ("PSM1", "PSM3")
+BUTTONS = ("clutch", "camera", "operator_present")
+
+
+def topic_table(psms: tuple[str, ...] = PSMS) -> dict[str, str]:
+    """topic -> message type, in a stable order."""
+    table: dict[str, str] = {"/dvstear/metadata": STRING}
+    for p in psms:
+        table[f"/{p}/task_cp"] = POSE
+        table[f"/{p}/measured_cp"] = POSE
+        table[f"/{p}/measured_js"] = JOINTS
+        table[f"/{p}/jaw/measured_js"] = JOINTS
+    table["/ECM/measured_cp"] = POSE
+    table["/ECM/measured_js"] = JOINTS
+    for b in BUTTONS:
+        table[f"/console/{b}"] = JOY
+    table["/collision"] = BOOL
+    table["/dvstear/gaps"] = STRING
+    table["/dvstear/segments"] = STRING
+    return table

@@ -1,0 +1,108 @@
+"""Writing a recording: a ROS 2 bag (MCAP storage) through ``rosbags``, flushed at least every second.
+
+rosbags closes an MCAP chunk only when it reaches 1 MiB (about 10 s of dVRK data), so a crash
+could lose that much. The writer closes the chunk and flushes the file every ``flush_interval_ns``
+of message time; after a SIGKILL the file holds every complete chunk, and
+:mod:`dvstear.recording.reader` reads it up to there (the bag's metadata.yaml, written at close, is
+not needed).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from dvstear.errors import DvstearError
+from dvstear.geometry.transforms import pq_xyzw_from_transform
+from dvstear.recording.topics import BOOL, JOINTS, JOY, POSE, STRING, topic_table
+
+__all__ = ["RecordingError", "RecordingWriter", "typestore"]
+
+
+class RecordingError(DvstearError):
+    """A recording cannot be written or read."""
+
+
+def typestore():  # type: ignore[no-untyped-def]
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+class RecordingWriter:
+    """Writes the topics of :func:`topic_table` to ``path`` (a bag folder holding ``<name>.mcap``)."""
+
+    def __init__(self, path: str | os.PathLike[str], psms: tuple[str, ...], metadata: dict[str, Any], flush_interval_ns: int = 500_000_000) -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        self.path = Path(path)
+        if self.path.exists():
+            raise RecordingError(f"{self.path}: exists already; choose a new recording name (nothing was overwritten)")
+        self.ts = typestore()
+        self._w = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._w.open()
+        self._conns = {topic: self._w.add_connection(topic, msgtype, typestore=self.ts) for topic, msgtype in topic_table(psms).items()}
+        self._types = self.ts.types
+        self.flush_interval_ns = flush_interval_ns
+        self._last_flush_ns: int | None = None
+        self.counts: dict[str, int] = dict.fromkeys(self._conns, 0)
+        self._w.set_custom_data("dvstear", json.dumps({"version": metadata.get("software_version", "")}))
+        self.write_json("/dvstear/metadata", int(metadata.get("start_ns", 0)), metadata)
+        self.flush()
+
+    def _header(self, stamp_ns: int, frame_id: str):  # type: ignore[no-untyped-def]
+        T = self._types
+        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000), frame_id=frame_id)
+
+    def _write(self, topic: str, stamp_ns: int, msg: Any, msgtype: str) -> None:
+        self._w.write(self._conns[topic], int(stamp_ns), self.ts.serialize_cdr(msg, msgtype))
+        self.counts[topic] += 1
+        if self._last_flush_ns is None:
+            self._last_flush_ns = stamp_ns
+        elif stamp_ns - self._last_flush_ns >= self.flush_interval_ns:
+            self.flush()
+            self._last_flush_ns = stamp_ns
+
+    def write_pose(self, topic: str, stamp_ns: int, a_T_b: ArrayLike, frame_id: str) -> None:
+        T = self._types
+        t, q = pq_xyzw_from_transform(np.asarray(a_T_b, dtype=np.float64))
+        pose = T["geometry_msgs/msg/Pose"](
+            position=T["geometry_msgs/msg/Point"](x=float(t[0]), y=float(t[1]), z=float(t[2])),
+            orientation=T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
+        )
+        self._write(topic, stamp_ns, T[POSE](header=self._header(stamp_ns, frame_id), pose=pose), POSE)
+
+    def write_joints(self, topic: str, stamp_ns: int, names: tuple[str, ...], positions: ArrayLike) -> None:
+        T = self._types
+        pos = np.asarray(positions, dtype=np.float64).ravel()
+        msg = T[JOINTS](header=self._header(stamp_ns, ""), name=list(names), position=pos, velocity=np.zeros(0), effort=np.zeros(0))
+        self._write(topic, stamp_ns, msg, JOINTS)
+
+    def write_joy(self, topic: str, stamp_ns: int, state: int) -> None:
+        T = self._types
+        msg = T[JOY](header=self._header(stamp_ns, ""), axes=np.zeros(0, dtype=np.float32), buttons=np.array([state], dtype=np.int32))
+        self._write(topic, stamp_ns, msg, JOY)
+
+    def write_bool(self, topic: str, stamp_ns: int, value: bool) -> None:
+        self._write(topic, stamp_ns, self._types[BOOL](data=bool(value)), BOOL)
+
+    def write_json(self, topic: str, stamp_ns: int, obj: Any) -> None:
+        self._write(topic, stamp_ns, self._types[STRING](data=json.dumps(obj)), STRING)
+
+    def flush(self) -> None:
+        """Close the pending MCAP chunk and push it to disk (relies on rosbags' McapWriter storage)."""
+        storage = self._w.storage
+        if storage is not None and hasattr(storage, "close_chunk") and storage.chunk.bio.tell():
+            storage.close_chunk()
+        bio = getattr(storage, "bio", None)
+        if bio is not None:
+            bio.flush()
+            os.fsync(bio.fileno())
+
+    def close(self) -> None:
+        self._w.close()
