@@ -24,6 +24,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     rec.add_argument("--rig", type=Path, help="rig folder with the calibrations (see `dvstear calibrate`)")
     rec.add_argument("--realtime", action="store_true", help="run the twin on the live clock (like a robot)")
     rec.add_argument("--resolution", default="960x540", help="twin video resolution used for the registration")
+    rec.add_argument("--collision-port", help="serial port of the collision sensor (default with the twin: its emulated Arduino)")
     rec.set_defaults(func=run_record)
 
     info = sub.add_parser("info", help="summarise a recording")
@@ -68,7 +69,19 @@ def run_record(args: argparse.Namespace) -> int:
         start = robot.clock.now_ns()
         meta = recording_metadata(cal, twin.task.raw, {p: twin.cart.psm(p).tool.key for p in psms}, twin.setup.name, start, T_right)
         writer = RecordingWriter(bag, psms, meta)
-        recorder = Recorder(robot, writer, cal, twin.task.name, psms)
+        emitter = sensor = None
+        if twin.task.wire_chaser is not None:
+            # the twin's circuit on a pseudo-terminal, read by the same code as a real Arduino
+            from dvstear.recording.collision_sensor import CollisionSensor
+            from dvstear.sim.collision import SerialCollisionEmitter
+
+            emitter = SerialCollisionEmitter(lambda: twin.in_contact(robot.clock.now_ns())).start()
+            sensor = CollisionSensor(args.collision_port or emitter.port, now_ns=robot.clock.now_ns).start()
+        elif args.collision_port:
+            from dvstear.recording.collision_sensor import CollisionSensor
+
+            sensor = CollisionSensor(args.collision_port, now_ns=robot.clock.now_ns).start()
+        recorder = Recorder(robot, writer, cal, twin.task.name, psms, collision=sensor)
         recorder.mark_segment("start", start)
         end = start + int(args.duration * 1e9)
         last_report = start
@@ -82,6 +95,10 @@ def run_record(args: argparse.Namespace) -> int:
         finally:
             recorder.mark_segment("end", robot.clock.now_ns())
             recorder.close()
+            if sensor is not None:
+                sensor.stop()
+            if emitter is not None:
+                emitter.stop()
     n = recorder.stats.samples
     print(f"wrote {bag}/{bag.name}.mcap: {', '.join(f'{k} {v}' for k, v in n.items())} samples, {len(recorder.stats.gaps)} gaps")
     return 0

@@ -142,7 +142,18 @@ def _parse(p: Path, data: bytes) -> Recording:
         rec.stamps[topic] = np.array([t for t, _ in decoded], dtype=np.int64)
         if msgtype.endswith("PoseStamped"):
             pos = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in decoded]).reshape(-1, 3)
-            quat = np.array([[m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w] for _, m in decoded]).reshape(-1, 4)
+            o = [m.pose.orientation for _, m in decoded]
+            quat = np.array([[q.x, q.y, q.z, q.w] for q in o]).reshape(-1, 4)
+            # the writer stores unit quaternions and finite positions: anything else is damage
+            with np.errstate(all="ignore"):
+                ok = np.isfinite(pos).all(axis=1) & np.isfinite(quat).all(axis=1)
+                ok &= np.abs(np.linalg.norm(np.where(np.isfinite(quat), quat, 0.0), axis=1) - 1.0) < 1e-6
+            if not ok.all():
+                bad = rec.stamps[topic][~ok]
+                rec.gaps.append({"stream": topic, "start_ns": int(bad.min()), "end_ns": int(bad.max()),
+                                 "reason": f"{int((~ok).sum())} corrupted samples in the file"})
+                rec.stamps[topic] = rec.stamps[topic][ok]
+                pos, quat = pos[ok], quat[ok]
             rec.poses[topic] = transform_from_pq_xyzw(pos, quat) if len(pos) else np.zeros((0, 4, 4))
         elif msgtype.endswith("JointState"):
             rec.joints[topic] = np.array([np.asarray(m.position, dtype=np.float64) for _, m in decoded])
@@ -156,7 +167,7 @@ def _parse(p: Path, data: bytes) -> Recording:
             if topic == "/dvstear/metadata" and docs:
                 rec.metadata = docs[0]
             elif topic == "/dvstear/gaps":
-                rec.gaps = docs
+                rec.gaps = docs + rec.gaps
             elif topic == "/dvstear/segments":
                 rec.segments = docs
     if not rec.metadata:

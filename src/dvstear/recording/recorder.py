@@ -9,7 +9,6 @@ on ``/dvstear/gaps`` with their reason, never as samples. ``/PSMx/task_cp`` is e
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -18,6 +17,7 @@ import numpy as np
 from dvstear import __version__
 from dvstear.chain import TaskCalibration
 from dvstear.geometry.transforms import is_rigid
+from dvstear.recording.collision_sensor import CollisionSensor
 from dvstear.recording.writer import RecordingWriter
 from dvstear.sources.base import ArmState, ButtonEvent, RobotSource
 
@@ -51,7 +51,7 @@ class Recorder:
         psms: tuple[str, ...] = ("PSM1", "PSM3"),
         stale_s: float = 0.1,
         max_jump_s: float = 1.0,
-        collision: Callable[[], tuple[int, bool] | None] | None = None,
+        collision: CollisionSensor | None = None,
     ) -> None:
         self.source, self.writer, self.cal = source, writer, calibration
         self.psms = psms
@@ -62,6 +62,8 @@ class Recorder:
         self._tracks = {arm: _ArmTrack() for arm in ("ECM", *psms)}
         self._ecm: ArmState | None = None
         self.stats = RecorderStats(samples=dict.fromkeys(("ECM", *psms), 0))
+        self._collision_gap: tuple[int, str] | None = None
+        self._collision_last = 0
 
     def mark_segment(self, name: str, stamp_ns: int) -> None:
         self.writer.write_json("/dvstear/segments", stamp_ns, {"name": name, "stamp_ns": int(stamp_ns)})
@@ -123,10 +125,25 @@ class Recorder:
             if tr.last_ns and tr.gap_start is None and now - tr.last_ns > self.stale_ns:
                 tr.gap_start, tr.gap_reason = tr.last_ns, f"stale: no message for more than {self.stale_ns / 1e6:.0f} ms"
         if self.collision is not None:
-            sample = self.collision()
-            if sample is not None:
-                self.writer.write_bool("/collision", sample[0], sample[1])
+            self._collision(now)
         return len(msgs)
+
+    def _collision(self, now: int) -> None:
+        sensor = self.collision
+        assert sensor is not None
+        while not sensor.events.empty():
+            kind, stamp, detail = sensor.events.get()
+            if kind == "disconnected" and self._collision_gap is None:
+                self._collision_gap = (stamp, detail)
+            elif kind == "connected" and self._collision_gap is not None:
+                self._gap("collision", self._collision_gap[0], stamp, f"collision sensor disconnected ({self._collision_gap[1]})")
+                self._collision_gap = None
+        last = self._collision_last
+        for s in sensor.drain():
+            if s.stamp_ns > last:  # one monotonic clock: never out of order
+                self.writer.write_bool("/collision", s.stamp_ns, s.contact)
+                last = s.stamp_ns
+        self._collision_last = last
 
     def _write(self, m: ArmState) -> None:
         w = self.writer
@@ -150,6 +167,8 @@ class Recorder:
 
     def close(self) -> None:
         now = self.source.clock.now_ns()
+        if self._collision_gap is not None:
+            self._gap("collision", self._collision_gap[0], now, f"collision sensor disconnected ({self._collision_gap[1]})")
         for arm, tr in self._tracks.items():
             if tr.gap_start is not None:
                 self._gap(arm, tr.gap_start, now, tr.gap_reason)

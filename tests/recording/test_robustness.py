@@ -1,0 +1,150 @@
+"""Nothing lost, nothing invalid: gaps with reasons, SIGKILL, truncated and corrupted files."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dvstear.chain import TaskCalibration
+from dvstear.recording.reader import read_recording
+from dvstear.recording.recorder import Recorder
+from dvstear.recording.writer import RecordingError, RecordingWriter
+from dvstear.sources import ArmState, ManualClock, RobotSource
+
+PSM_NAMES = ("yaw", "pitch", "insertion", "roll", "wrist_pitch", "wrist_yaw")
+
+
+class ScriptedSource(RobotSource):
+    """Hand-made console messages, including the bad ones a robot produces."""
+
+    arms = ("ECM", "PSM1")
+
+    def __init__(self, script):
+        super().__init__()
+        self._clock = ManualClock(0)
+        self._script = list(script)  # (clock_ns, [messages])
+
+    @property
+    def clock(self):
+        return self._clock
+
+    def _read(self, timeout_s):
+        if not self._script:
+            self._clock.advance(int(timeout_s * 1e9))
+            return []
+        t, msgs = self._script.pop(0)
+        self._clock.set(max(t, self._clock.now_ns()))
+        return msgs
+
+
+def _pose(x=0.0):
+    T = np.eye(4)
+    T[0, 3] = x
+    return T
+
+
+def _tick(stamp, psm_pose=None, ecm_pose=None):
+    psm_pose = _pose(0.01) if psm_pose is None else psm_pose
+    ecm_pose = _pose() if ecm_pose is None else ecm_pose
+    return [ArmState("ECM", stamp, ecm_pose, ("yaw", "pitch", "insertion", "roll"), np.zeros(4)),
+            ArmState("PSM1", stamp, psm_pose, PSM_NAMES, np.zeros(6), 0.1)]
+
+
+def test_bad_samples_become_gaps_never_samples(tmp_path):
+    ms = 1_000_000
+    script = [(k * 10 * ms, _tick(k * 10 * ms)) for k in range(1, 11)]
+    script += [(110 * ms, [ArmState("PSM1", 0, None, PSM_NAMES, np.zeros(6))])]  # stamp 0: invalid
+    bad = _pose()
+    bad[0, 0] = np.nan
+    script += [(120 * ms, _tick(120 * ms, psm_pose=bad))]  # NaN pose
+    skew = _pose()
+    skew[:3, :3] *= 1.2
+    script += [(130 * ms, _tick(130 * ms, psm_pose=skew))]  # not rigid
+    script += [(k * 10 * ms, _tick(k * 10 * ms)) for k in range(14, 20)]
+    script += [(800 * ms, [])]  # silence: 610 ms
+    script += [(k * 10 * ms, _tick(k * 10 * ms)) for k in range(81, 90)]
+    script += [(k * 10 * ms, _tick(k * 10 * ms)) for k in range(85, 87)]  # stamps going backwards
+    cal = TaskCalibration(np.eye(4), np.eye(4), np.eye(4), np.eye(4), np.eye(4), {"PSM1": np.eye(4)})
+    writer = RecordingWriter(tmp_path / "bad", ("PSM1",), {"start_ns": 1})
+    rec = Recorder(ScriptedSource(script), writer, cal, "t", ("PSM1",), stale_s=0.1)
+    for _ in range(len(script) + 2):
+        rec.step(0.01)
+    rec.close()
+    r = read_recording(tmp_path / "bad")
+    stamps = r.stamps["/PSM1/task_cp"]
+    assert 0 not in stamps and 120 * ms not in stamps and 130 * ms not in stamps
+    assert np.all(np.diff(stamps) > 0)  # nothing out of order
+    assert np.isfinite(r.poses["/PSM1/task_cp"]).all()
+    reasons = " | ".join(g["reason"] for g in r.gaps if g["stream"] == "PSM1")
+    assert "stamp 0" in reasons and "stale" in reasons and "backwards" in reasons
+
+
+def test_sigkill_loses_at_most_the_last_second(tmp_path):
+    out = tmp_path / "killed.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dvstear.cli.main", "record", "--source", "sim", "--duration", "30", "--realtime", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )
+    last = None
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if line.startswith("recorded up to"):
+            last = int(line.split()[3])
+            if line.split()[5].startswith("(4"):
+                break
+    # the recorder printed that it had data up to `last`; kill it without warning
+    kill_clock = time.monotonic_ns()
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert last is not None
+    rec = read_recording(out)
+    assert rec.truncated  # no footer: it was killed
+    stamps = rec.stamps["/PSM1/task_cp"]
+    expected = np.arange(stamps[0], last - 1_000_000_000, 10_000_000)
+    assert np.isin(expected, stamps).all(), "a sample older than one second is missing"
+    assert kill_clock - stamps[-1] < 2_000_000_000
+
+
+def test_fuzzed_and_truncated_files_fail_cleanly(tmp_path):
+    writer = RecordingWriter(tmp_path / "ok", ("PSM1",), {"start_ns": 1})
+    for k in range(400):
+        writer.write_pose("/PSM1/task_cp", 1_000_000 + k * 10_000_000, _pose(k * 1e-4), "task/t")
+    writer.close()
+    data = (tmp_path / "ok" / "ok.mcap").read_bytes()
+    rng = np.random.default_rng(0)
+    outcomes = {"read": 0, "error": 0}
+    for i in range(150):
+        mutated = bytearray(data)
+        if i % 3 == 0:
+            mutated = mutated[: rng.integers(0, len(data))]
+        else:
+            for _ in range(rng.integers(1, 20)):
+                mutated[rng.integers(0, len(mutated))] = rng.integers(0, 256)
+        f = tmp_path / f"f{i}.mcap"
+        f.write_bytes(bytes(mutated))
+        try:
+            rec = read_recording(f)
+            outcomes["read"] += 1
+            for st, poses in ((rec.stamps.get("/PSM1/task_cp"), rec.poses.get("/PSM1/task_cp")),):
+                if st is not None:
+                    assert len(st) == len(poses)
+        except RecordingError:
+            outcomes["error"] += 1
+    assert outcomes["read"] > 0 and outcomes["error"] > 0
+
+
+def test_refuses_to_overwrite(tmp_path):
+    RecordingWriter(tmp_path / "x", ("PSM1",), {"start_ns": 1}).close()
+    with pytest.raises(RecordingError, match="exists already"):
+        RecordingWriter(tmp_path / "x", ("PSM1",), {"start_ns": 1})
+    with pytest.raises(RecordingError, match="not an MCAP file"):
+        (tmp_path / "y.mcap").write_bytes(b"hello")
+        read_recording(Path(tmp_path / "y.mcap"))
