@@ -30,6 +30,7 @@ bench: setup
 	$(PY) benchmarks/bench_kinematics.py
 	$(PY) benchmarks/bench_sim.py
 	$(PY) benchmarks/bench_calibration.py
+	$(PY) benchmarks/bench_recording.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache src/*.egg-info

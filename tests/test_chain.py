@@ -10,13 +10,21 @@ from dvstear.sim import DVRKTwin, EcmMove, ErrorModel
 
 
 def test_eq1_and_eq3_against_truth_with_the_ecm_moving():
-    twin = DVRKTwin(task="wire-chaser", setup="B", error_model=ErrorModel.perfect(),
-                    ecm_moves=(EcmMove(5.0, 2.0, (0.1, -0.05, 0.01, 0.2)),))
+    twin = DVRKTwin(
+        task="wire-chaser",
+        setup="B",
+        error_model=ErrorModel.perfect(),
+        ecm_moves=(EcmMove(5.0, 2.0, (0.1, -0.05, 0.01, 0.2)),),
+    )
     truth = twin.evaluation()
     t_reg = twin.epoch_ns  # registration at the start
     cal = TaskCalibration(
-        lci_T_s=truth.lc_T_s(t_reg), rci_T_s=truth.rc_T_s(t_reg), ecm_T_lc=truth.ecm_T_lc, ecm_T_rc=truth.ecm_T_rc,
-        cart_T_ecmi=truth.cart_T_ecm(t_reg), T_cor_left={"PSM1": np.eye(4)},
+        lci_T_s=truth.lc_T_s(t_reg),
+        rci_T_s=truth.rc_T_s(t_reg),
+        ecm_T_lc=truth.ecm_T_lc,
+        ecm_T_rc=truth.ecm_T_rc,
+        cart_T_ecmi=truth.cart_T_ecm(t_reg),
+        T_cor_left={"PSM1": np.eye(4)},
     )
     for t in (t_reg, t_reg + 6_000_000_000, t_reg + 20_000_000_000):  # before, during, after the ECM move
         cart_T_ecm = twin.reported_arm("ECM", t, 0).measured_cp

@@ -36,8 +36,10 @@ def s_T_psm(
     lci_T_s: ArrayLike, T_cor: ArrayLike, ecm_T_lc: ArrayLike, ecmi_T_ecm_: ArrayLike, ecm_T_psm: ArrayLike
 ) -> Array:
     """Paper eq. 1: the PSM tool frame in the task frame (stacks of the last two are fine)."""
-    fixed = invert(np.asarray(lci_T_s, dtype=np.float64)) @ np.asarray(T_cor, dtype=np.float64) @ invert(
-        np.asarray(ecm_T_lc, dtype=np.float64)
+    fixed = (
+        invert(np.asarray(lci_T_s, dtype=np.float64))
+        @ np.asarray(T_cor, dtype=np.float64)
+        @ invert(np.asarray(ecm_T_lc, dtype=np.float64))
     )
     return fixed @ np.asarray(ecmi_T_ecm_, dtype=np.float64) @ np.asarray(ecm_T_psm, dtype=np.float64)
 
@@ -45,7 +47,12 @@ def s_T_psm(
 def eye_T_s(ecm_T_eye: ArrayLike, ecmi_T_ecm_: ArrayLike, eyei_T_s: ArrayLike) -> Array:
     """Paper eq. 3: ``lc_T_s`` (or ``rc_T_s``) now, from the registration and the ECM motion since."""
     ecm_T_c = np.asarray(ecm_T_eye, dtype=np.float64)
-    return invert(ecm_T_c) @ invert(np.asarray(ecmi_T_ecm_, dtype=np.float64)) @ ecm_T_c @ np.asarray(eyei_T_s, dtype=np.float64)
+    return (
+        invert(ecm_T_c)
+        @ invert(np.asarray(ecmi_T_ecm_, dtype=np.float64))
+        @ ecm_T_c
+        @ np.asarray(eyei_T_s, dtype=np.float64)
+    )
 
 
 @dataclass(frozen=True)
@@ -62,7 +69,9 @@ class TaskCalibration:
     def __post_init__(self) -> None:
         for name in ("lci_T_s", "rci_T_s", "ecm_T_lc", "ecm_T_rc", "cart_T_ecmi"):
             object.__setattr__(self, name, check_transform(getattr(self, name), tol=1e-5, name=name))
-        object.__setattr__(self, "T_cor_left", {k: check_transform(v, tol=1e-5, name=f"T_cor {k}") for k, v in self.T_cor_left.items()})
+        object.__setattr__(
+            self, "T_cor_left", {k: check_transform(v, tol=1e-5, name=f"T_cor {k}") for k, v in self.T_cor_left.items()}
+        )
 
     def s_T_psm(self, psm: str, cart_T_ecm: ArrayLike, ecm_T_psm: ArrayLike) -> Array:
         """Eq. 1 for ``psm`` (the left camera's chain, as the paper records)."""

@@ -37,7 +37,7 @@ def test_reads_contacts_and_reconnects_after_unplug():
             events = []
             while not sensor.events.empty():
                 events.append(sensor.events.get())
-            assert ("disconnected" in [e[0] for e in events])
+            assert "disconnected" in [e[0] for e in events]
             emitter.replug()  # a new device node, as after a USB re-plug
             assert _wait(lambda: sensor.connected, timeout=8.0), "the reader reconnects by itself"
             sensor.drain()

@@ -45,8 +45,10 @@ def test_recorded_task_frame_pose_against_truth(tmp_path, task, capsys):
     for psm in twin.psm_names:
         axes, l2, ang = table_i(twin, recording, psm)
         with capsys.disabled():
-            print(f"\n{task} {psm}: |x|,|y|,|z| {axes.mean(0).round(2)} mm, L2 {l2.mean():.2f} +- {l2.std():.2f} mm, "
-                  f"angle {ang.mean():.2f} +- {ang.std():.2f} deg over {len(l2)} samples")
+            print(
+                f"\n{task} {psm}: |x|,|y|,|z| {axes.mean(0).round(2)} mm, L2 {l2.mean():.2f} +- {l2.std():.2f} mm, "
+                f"angle {ang.mean():.2f} +- {ang.std():.2f} deg over {len(l2)} samples"
+            )
         # what remains is the instrument's sag and cable stretch (the API correction is rigid)
         assert l2.mean() < 2.0 and l2.max() < 3.0
         assert ang.mean() < 3.0
@@ -59,7 +61,7 @@ def test_same_demonstration_in_three_setups_agrees(tmp_path):
     trajectories = []
     move = (EcmMove(9.0, 1.5, (0.08, -0.05, 0.01, 0.15)),)  # the ECM is moved during setup B's recording
     for setup, moves in (("A", ()), ("B", move), ("C", ())):
-        twin, recording = record(tmp_path, setup=setup, ecm_moves=moves, name=f"rec_{setup}")
+        _twin, recording = record(tmp_path, setup=setup, ecm_moves=moves, name=f"rec_{setup}")
         stamps, poses = recording.s_T_psm("PSM1")
         trajectories.append(PoseSeries(stamps - stamps[0], poses))
     t = np.arange(0, 3_900_000_000, 50_000_000)

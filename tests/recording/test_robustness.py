@@ -53,8 +53,10 @@ def _pose(x=0.0):
 def _tick(stamp, psm_pose=None, ecm_pose=None):
     psm_pose = _pose(0.01) if psm_pose is None else psm_pose
     ecm_pose = _pose() if ecm_pose is None else ecm_pose
-    return [ArmState("ECM", stamp, ecm_pose, ("yaw", "pitch", "insertion", "roll"), np.zeros(4)),
-            ArmState("PSM1", stamp, psm_pose, PSM_NAMES, np.zeros(6), 0.1)]
+    return [
+        ArmState("ECM", stamp, ecm_pose, ("yaw", "pitch", "insertion", "roll"), np.zeros(4)),
+        ArmState("PSM1", stamp, psm_pose, PSM_NAMES, np.zeros(6), 0.1),
+    ]
 
 
 def test_bad_samples_become_gaps_never_samples(tmp_path):
@@ -89,8 +91,22 @@ def test_bad_samples_become_gaps_never_samples(tmp_path):
 def test_sigkill_loses_at_most_the_last_second(tmp_path):
     out = tmp_path / "killed.mcap"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "dvstear.cli.main", "record", "--source", "sim", "--duration", "30", "--realtime", "--out", str(out)],
-        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+        [
+            sys.executable,
+            "-m",
+            "dvstear.cli.main",
+            "record",
+            "--source",
+            "sim",
+            "--duration",
+            "30",
+            "--realtime",
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
     )
     last = None
     deadline = time.monotonic() + 120

@@ -20,11 +20,15 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     rec.add_argument("--setup", default="A", help="twin setup (sim)")
     rec.add_argument("--seed", type=int, default=0)
     rec.add_argument("--duration", type=float, default=5.0, help="seconds to record")
-    rec.add_argument("--out", type=Path, required=True, help="recording name, e.g. run1.mcap (a bag folder run1/ holding run1.mcap)")
+    rec.add_argument(
+        "--out", type=Path, required=True, help="recording name, e.g. run1.mcap (a bag folder run1/ holding run1.mcap)"
+    )
     rec.add_argument("--rig", type=Path, help="rig folder with the calibrations (see `dvstear calibrate`)")
     rec.add_argument("--realtime", action="store_true", help="run the twin on the live clock (like a robot)")
     rec.add_argument("--resolution", default="960x540", help="twin video resolution used for the registration")
-    rec.add_argument("--collision-port", help="serial port of the collision sensor (default with the twin: its emulated Arduino)")
+    rec.add_argument(
+        "--collision-port", help="serial port of the collision sensor (default with the twin: its emulated Arduino)"
+    )
     rec.set_defaults(func=run_record)
 
     info = sub.add_parser("info", help="summarise a recording")
@@ -67,7 +71,9 @@ def run_record(args: argparse.Namespace) -> int:
             sys.stderr.write("no --rig: using the twin's true hand-eye and an ideal API correction (demo only)\n")
             cal, T_right = oracle_calibration(twin, robot, video, psms), None
         start = robot.clock.now_ns()
-        meta = recording_metadata(cal, twin.task.raw, {p: twin.cart.psm(p).tool.key for p in psms}, twin.setup.name, start, T_right)
+        meta = recording_metadata(
+            cal, twin.task.raw, {p: twin.cart.psm(p).tool.key for p in psms}, twin.setup.name, start, T_right
+        )
         writer = RecordingWriter(bag, psms, meta)
         emitter = sensor = None
         if twin.task.wire_chaser is not None:
@@ -100,7 +106,10 @@ def run_record(args: argparse.Namespace) -> int:
             if emitter is not None:
                 emitter.stop()
     n = recorder.stats.samples
-    print(f"wrote {bag}/{bag.name}.mcap: {', '.join(f'{k} {v}' for k, v in n.items())} samples, {len(recorder.stats.gaps)} gaps")
+    print(
+        f"wrote {bag}/{bag.name}.mcap: {', '.join(f'{k} {v}' for k, v in n.items())} samples, "
+        f"{len(recorder.stats.gaps)} gaps"
+    )
     return 0
 
 
@@ -111,7 +120,12 @@ def run_info(args: argparse.Namespace) -> int:
     streams = {}
     for topic, st in sorted(rec.stamps.items()):
         rate = (len(st) - 1) / ((st[-1] - st[0]) * 1e-9) if len(st) > 1 and st[-1] > st[0] else 0.0
-        streams[topic] = {"messages": int(len(st)), "start_ns": int(st[0]) if len(st) else None, "end_ns": int(st[-1]) if len(st) else None, "rate_hz": rate}
+        streams[topic] = {
+            "messages": len(st),
+            "start_ns": int(st[0]) if len(st) else None,
+            "end_ns": int(st[-1]) if len(st) else None,
+            "rate_hz": rate,
+        }
     doc = {
         "file": str(args.file),
         "truncated": rec.truncated,
@@ -126,12 +140,17 @@ def run_info(args: argparse.Namespace) -> int:
     if args.json:
         print_json(doc)
         return 0
-    print(f"{args.file}: task {doc['task']}, setup {doc['setup']}, dvstear {doc['software_version']}"
-          + (" (TRUNCATED: read up to the last complete chunk)" if rec.truncated else ""))
+    print(
+        f"{args.file}: task {doc['task']}, setup {doc['setup']}, dvstear {doc['software_version']}"
+        + (" (TRUNCATED: read up to the last complete chunk)" if rec.truncated else "")
+    )
     for topic, s in streams.items():
         dur = ((s["end_ns"] or 0) - (s["start_ns"] or 0)) * 1e-9
         print(f"  {topic:28s} {s['messages']:7d} messages  {dur:7.2f} s  {s['rate_hz']:6.1f} Hz")
-    print(f"  gaps: {len(rec.gaps)}" + "".join(f"\n    {g['stream']}: {(g['end_ns'] - g['start_ns']) * 1e-9:.3f} s, {g['reason']}" for g in rec.gaps))
+    print(
+        f"  gaps: {len(rec.gaps)}"
+        + "".join(f"\n    {g['stream']}: {(g['end_ns'] - g['start_ns']) * 1e-9:.3f} s, {g['reason']}" for g in rec.gaps)
+    )
     if rec.segments:
         print("  segments: " + ", ".join(f"{s['name']} @ {s['stamp_ns']}" for s in rec.segments))
     return 0
@@ -171,5 +190,8 @@ def run_export_csv(args: argparse.Namespace) -> int:
             for g in rec.gaps:
                 w.writerow([g["stream"], g["start_ns"], g["end_ns"], g["reason"]])
         written.append("gaps.csv")
-    print(f"wrote {len(written)} CSV files to {out}/ (columns: stamp_ns, then metres and quaternion xyzw, joint names, or value)")
+    print(
+        f"wrote {len(written)} CSV files to {out}/ "
+        "(columns: stamp_ns, then metres and quaternion xyzw, joint names, or value)"
+    )
     return 0

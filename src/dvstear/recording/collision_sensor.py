@@ -43,7 +43,13 @@ def parse_line(line: bytes) -> tuple[int, bool] | None:
 class CollisionSensor:
     """Reads the sensor at ``port`` (a path, or a glob like ``/dev/ttyACM*``) in the background."""
 
-    def __init__(self, port: str | Callable[[], str], now_ns: Callable[[], int] = time.monotonic_ns, stale_s: float = 0.1, retry_s: float = 0.5) -> None:
+    def __init__(
+        self,
+        port: str | Callable[[], str],
+        now_ns: Callable[[], int] = time.monotonic_ns,
+        stale_s: float = 0.1,
+        retry_s: float = 0.5,
+    ) -> None:
         self._port = port
         self._now = now_ns
         self.stale_ns = int(stale_s * 1e9)
@@ -76,7 +82,9 @@ class CollisionSensor:
         if connected != self.connected:
             self.connected = connected
             self.events.put(("connected" if connected else "disconnected", self._now(), detail))
-            (log.info if connected else log.warning)("collision sensor %s (%s)", "connected" if connected else "disconnected", detail)
+            (log.info if connected else log.warning)(
+                "collision sensor %s (%s)", "connected" if connected else "disconnected", detail
+            )
 
     def _run(self) -> None:
         import serial

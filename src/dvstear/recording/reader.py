@@ -141,7 +141,9 @@ def _parse(p: Path, data: bytes) -> Recording:
         decoded = [(t, ts.deserialize_cdr(b, msgtype)) for t, b in msgs]
         rec.stamps[topic] = np.array([t for t, _ in decoded], dtype=np.int64)
         if msgtype.endswith("PoseStamped"):
-            pos = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in decoded]).reshape(-1, 3)
+            pos = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in decoded]).reshape(
+                -1, 3
+            )
             o = [m.pose.orientation for _, m in decoded]
             quat = np.array([[q.x, q.y, q.z, q.w] for q in o]).reshape(-1, 4)
             # the writer stores unit quaternions and finite positions: anything else is damage
@@ -150,8 +152,14 @@ def _parse(p: Path, data: bytes) -> Recording:
                 ok &= np.abs(np.linalg.norm(np.where(np.isfinite(quat), quat, 0.0), axis=1) - 1.0) < 1e-6
             if not ok.all():
                 bad = rec.stamps[topic][~ok]
-                rec.gaps.append({"stream": topic, "start_ns": int(bad.min()), "end_ns": int(bad.max()),
-                                 "reason": f"{int((~ok).sum())} corrupted samples in the file"})
+                rec.gaps.append(
+                    {
+                        "stream": topic,
+                        "start_ns": int(bad.min()),
+                        "end_ns": int(bad.max()),
+                        "reason": f"{int((~ok).sum())} corrupted samples in the file",
+                    }
+                )
                 rec.stamps[topic] = rec.stamps[topic][ok]
                 pos, quat = pos[ok], quat[ok]
             rec.poses[topic] = transform_from_pq_xyzw(pos, quat) if len(pos) else np.zeros((0, 4, 4))
@@ -173,4 +181,3 @@ def _parse(p: Path, data: bytes) -> Recording:
     if not rec.metadata:
         raise RecordingError(f"{p}: no dvstear metadata (not a dvstear recording, or cut off before its first second)")
     return rec
-

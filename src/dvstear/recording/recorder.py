@@ -121,9 +121,12 @@ class Recorder:
             self._write(m)
             self._good(m.arm, m.stamp_ns)
         # silence: a stream that has not spoken for stale_s is a gap until it comes back
-        for arm, tr in self._tracks.items():
+        for _arm, tr in self._tracks.items():
             if tr.last_ns and tr.gap_start is None and now - tr.last_ns > self.stale_ns:
-                tr.gap_start, tr.gap_reason = tr.last_ns, f"stale: no message for more than {self.stale_ns / 1e6:.0f} ms"
+                tr.gap_start, tr.gap_reason = (
+                    tr.last_ns,
+                    f"stale: no message for more than {self.stale_ns / 1e6:.0f} ms",
+                )
         if self.collision is not None:
             self._collision(now)
         return len(msgs)
@@ -136,7 +139,12 @@ class Recorder:
             if kind == "disconnected" and self._collision_gap is None:
                 self._collision_gap = (stamp, detail)
             elif kind == "connected" and self._collision_gap is not None:
-                self._gap("collision", self._collision_gap[0], stamp, f"collision sensor disconnected ({self._collision_gap[1]})")
+                self._gap(
+                    "collision",
+                    self._collision_gap[0],
+                    stamp,
+                    f"collision sensor disconnected ({self._collision_gap[1]})",
+                )
                 self._collision_gap = None
         last = self._collision_last
         for s in sensor.drain():
@@ -168,14 +176,23 @@ class Recorder:
     def close(self) -> None:
         now = self.source.clock.now_ns()
         if self._collision_gap is not None:
-            self._gap("collision", self._collision_gap[0], now, f"collision sensor disconnected ({self._collision_gap[1]})")
+            self._gap(
+                "collision", self._collision_gap[0], now, f"collision sensor disconnected ({self._collision_gap[1]})"
+            )
         for arm, tr in self._tracks.items():
             if tr.gap_start is not None:
                 self._gap(arm, tr.gap_start, now, tr.gap_reason)
         self.writer.close()
 
 
-def recording_metadata(cal: TaskCalibration, task_raw: dict[str, Any], tools: dict[str, str], setup: str, start_ns: int, T_cor_right: dict[str, Any] | None = None) -> dict[str, Any]:
+def recording_metadata(
+    cal: TaskCalibration,
+    task_raw: dict[str, Any],
+    tools: dict[str, str],
+    setup: str,
+    start_ns: int,
+    T_cor_right: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """The constants a recording carries (so it can be re-processed or replayed anywhere)."""
 
     def m(T: Any) -> list[list[float]]:
@@ -192,6 +209,8 @@ def recording_metadata(cal: TaskCalibration, task_raw: dict[str, Any], tools: di
         "ecm_T_lc": m(cal.ecm_T_lc),
         "ecm_T_rc": m(cal.ecm_T_rc),
         "cart_T_ecmi": m(cal.cart_T_ecmi),
-        "T_cor": {psm: {"left": m(T), **({"right": m(T_cor_right[psm])} if T_cor_right and psm in T_cor_right else {})}
-                  for psm, T in cal.T_cor_left.items()},
+        "T_cor": {
+            psm: {"left": m(T), **({"right": m(T_cor_right[psm])} if T_cor_right and psm in T_cor_right else {})}
+            for psm, T in cal.T_cor_left.items()
+        },
     }

@@ -24,7 +24,9 @@ def _latest_ecm(robot: RobotSource, tries: int = 50) -> ArmState:
     raise SourceError("no valid /ECM/measured_cp from the robot; is the console running?")
 
 
-def session_calibration(rig: Rig, robot: RobotSource, video: VideoSource, task: TaskDefinition, psms: tuple[str, ...]) -> tuple[TaskCalibration, dict[str, np.ndarray]]:
+def session_calibration(
+    rig: Rig, robot: RobotSource, video: VideoSource, task: TaskDefinition, psms: tuple[str, ...]
+) -> tuple[TaskCalibration, dict[str, np.ndarray]]:
     """Register the task now (Algorithm 1, both eyes) and combine it with the rig's calibrations.
 
     Returns the calibration (left-camera chain, as recorded) and the right-eye ``T_cor`` per PSM.

@@ -37,7 +37,13 @@ def typestore():  # type: ignore[no-untyped-def]
 class RecordingWriter:
     """Writes the topics of :func:`topic_table` to ``path`` (a bag folder holding ``<name>.mcap``)."""
 
-    def __init__(self, path: str | os.PathLike[str], psms: tuple[str, ...], metadata: dict[str, Any], flush_interval_ns: int = 500_000_000) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        psms: tuple[str, ...],
+        metadata: dict[str, Any],
+        flush_interval_ns: int = 500_000_000,
+    ) -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer
 
         self.path = Path(path)
@@ -46,7 +52,10 @@ class RecordingWriter:
         self.ts = typestore()
         self._w = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
         self._w.open()
-        self._conns = {topic: self._w.add_connection(topic, msgtype, typestore=self.ts) for topic, msgtype in topic_table(psms).items()}
+        self._conns = {
+            topic: self._w.add_connection(topic, msgtype, typestore=self.ts)
+            for topic, msgtype in topic_table(psms).items()
+        }
         self._types = self.ts.types
         self.flush_interval_ns = flush_interval_ns
         self._last_flush_ns: int | None = None
@@ -57,7 +66,10 @@ class RecordingWriter:
 
     def _header(self, stamp_ns: int, frame_id: str):  # type: ignore[no-untyped-def]
         T = self._types
-        return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000), frame_id=frame_id)
+        return T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000),
+            frame_id=frame_id,
+        )
 
     def _write(self, topic: str, stamp_ns: int, msg: Any, msgtype: str) -> None:
         self._w.write(self._conns[topic], int(stamp_ns), self.ts.serialize_cdr(msg, msgtype))
@@ -80,12 +92,18 @@ class RecordingWriter:
     def write_joints(self, topic: str, stamp_ns: int, names: tuple[str, ...], positions: ArrayLike) -> None:
         T = self._types
         pos = np.asarray(positions, dtype=np.float64).ravel()
-        msg = T[JOINTS](header=self._header(stamp_ns, ""), name=list(names), position=pos, velocity=np.zeros(0), effort=np.zeros(0))
+        msg = T[JOINTS](
+            header=self._header(stamp_ns, ""), name=list(names), position=pos, velocity=np.zeros(0), effort=np.zeros(0)
+        )
         self._write(topic, stamp_ns, msg, JOINTS)
 
     def write_joy(self, topic: str, stamp_ns: int, state: int) -> None:
         T = self._types
-        msg = T[JOY](header=self._header(stamp_ns, ""), axes=np.zeros(0, dtype=np.float32), buttons=np.array([state], dtype=np.int32))
+        msg = T[JOY](
+            header=self._header(stamp_ns, ""),
+            axes=np.zeros(0, dtype=np.float32),
+            buttons=np.array([state], dtype=np.int32),
+        )
         self._write(topic, stamp_ns, msg, JOY)
 
     def write_bool(self, topic: str, stamp_ns: int, value: bool) -> None:
