@@ -87,6 +87,14 @@ def run_record(args: argparse.Namespace) -> int:
             from dvstear.recording.collision_sensor import CollisionSensor
 
             sensor = CollisionSensor(args.collision_port, now_ns=robot.clock.now_ns).start()
+        if sensor is not None:
+            import time
+
+            deadline = time.monotonic() + 3.0
+            while not sensor.connected and time.monotonic() < deadline:
+                time.sleep(0.02)
+            if not sensor.connected:
+                sys.stderr.write("the collision sensor is not answering; recording without it (a gap is recorded)\n")
         recorder = Recorder(robot, writer, cal, twin.task.name, psms, collision=sensor)
         recorder.mark_segment("start", start)
         end = start + int(args.duration * 1e9)

@@ -63,6 +63,8 @@ class Recorder:
         self._ecm: ArmState | None = None
         self.stats = RecorderStats(samples=dict.fromkeys(("ECM", *psms), 0))
         self._collision_gap: tuple[int, str] | None = None
+        if collision is not None and not collision.connected:
+            self._collision_gap = (source.clock.now_ns(), "not connected when the recording started")
         self._collision_last = 0
 
     def mark_segment(self, name: str, stamp_ns: int) -> None:
