@@ -1,0 +1,51 @@
+"""The whole pipeline on the twin: calibrate (rig), register, record; the recording against the truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dvstear.calibration.rig import Rig
+from dvstear.eval.twin_calibration import calibrate_twin
+from dvstear.geometry import rotation_angle_between
+from dvstear.recording.reader import read_recording
+from dvstear.recording.recorder import Recorder, recording_metadata
+from dvstear.recording.session import session_calibration
+from dvstear.recording.writer import RecordingWriter
+from dvstear.sim import DVRKTwin, SimRobotSource, SimVideoSource
+from dvstear.sim.endoscope import EndoscopeConfig
+from dvstear.sources import ManualClock
+
+
+@pytest.mark.slow
+def test_recording_with_the_estimated_calibration(tmp_path, capsys):
+    rig = Rig(tmp_path / "rig")
+    calibrate_twin("A", rig=rig)
+    twin = DVRKTwin(task="wire-chaser", setup="A", endoscope=EndoscopeConfig(width=960, height=540))
+    clock = ManualClock(twin.epoch_ns + 2_000_000_000)
+    with SimRobotSource(twin, clock=clock) as robot, SimVideoSource(twin, clock=clock) as video:
+        cal, T_right = session_calibration(rig, robot, video, twin.task, twin.psm_names)
+        start = clock.now_ns()
+        writer = RecordingWriter(
+            tmp_path / "rec", twin.psm_names, recording_metadata(cal, twin.task.raw, {}, "A", start, T_right)
+        )
+        rec = Recorder(robot, writer, cal, twin.task.name, twin.psm_names)
+        while clock.now_ns() < start + 20_000_000_000:
+            rec.step(0.05)
+        rec.close()
+    recording = read_recording(tmp_path / "rec")
+    truth = twin.evaluation()
+    rows = []
+    for psm in twin.psm_names:
+        stamps, poses = recording.s_T_psm(psm)
+        true = np.stack([truth.s_T_psm(psm, int(s)) for s in stamps[::10]])
+        d = np.abs(poses[::10, :3, 3] - true[:, :3, 3]) * 1e3
+        l2 = np.linalg.norm(d, axis=1)
+        ang = np.degrees([rotation_angle_between(a, b) for a, b in zip(poses[::10], true, strict=True)])
+        rows.append(
+            f"{psm}: |x|,|y|,|z| {d.mean(0).round(2)} mm, L2 {l2.mean():.2f} +- {l2.std():.2f} mm, "
+            f"angle {ang.mean():.2f} +- {ang.std():.2f} deg ({len(stamps)} samples)"
+        )
+        assert l2.mean() < 3.0 and ang.mean() < 4.0  # consistent with the calibration errors
+    with capsys.disabled():
+        print("\nTable I on the twin (estimated rig):\n  " + "\n  ".join(rows))
