@@ -164,3 +164,23 @@ def test_refuses_to_overwrite(tmp_path):
     with pytest.raises(RecordingError, match="not an MCAP file"):
         (tmp_path / "y.mcap").write_bytes(b"hello")
         read_recording(Path(tmp_path / "y.mcap"))
+
+
+def test_pedal_taps_mark_segments(tmp_path):
+    from dvstear.sim import DVRKTwin, SimRobotSource
+
+    twin = DVRKTwin(task="wire-chaser", setup="A")
+    clock = ManualClock(twin.epoch_ns)
+    cal = TaskCalibration(np.eye(4), np.eye(4), np.eye(4), np.eye(4), np.eye(4), {"PSM1": np.eye(4), "PSM3": np.eye(4)})
+    with SimRobotSource(twin, clock=clock) as robot:
+        writer = RecordingWriter(tmp_path / "seg", twin.psm_names, {"start_ns": 1})
+        rec = Recorder(robot, writer, cal, "wire-chaser", twin.psm_names, segment_button="camera")
+        while clock.now_ns() < twin.end_ns:
+            clock.advance(200_000_000)
+            rec.step(0.0)
+        rec.close()
+    r = read_recording(tmp_path / "seg")
+    names = [s["name"] for s in r.segments]
+    assert names == ["start", "half_way", "end"]
+    half = r.segments[1]["stamp_ns"] - twin.epoch_ns
+    assert abs(half * 1e-9 - twin.run.segments["half_way"]) < 0.3

@@ -140,8 +140,9 @@ def test_ecm_move_changes_the_view_not_the_robot():
     truth = twin.evaluation()
     before, after = twin.epoch_ns + 9_000_000_000, twin.epoch_ns + 14_000_000_000
     assert transform_error(truth.cart_T_ecm(before), truth.cart_T_ecm(after))[0] > 0.005
-    events = [e for e in twin.button_events() if e.button == "camera"]
-    assert [e.state for e in events] == [1, 0]
+    window = (twin.epoch_ns + 9_000_000_000, twin.epoch_ns + 14_000_000_000)
+    events = [e for e in twin.button_events() if e.button == "camera" and window[0] <= e.stamp_ns <= window[1]]
+    assert [e.state for e in events] == [1, 0]  # held down while the endoscope moves
     # the tool's pose in the cart does not depend on the endoscope
     static = DVRKTwin(task="wire-chaser", setup="A")
     cart_T_psm = invert(truth.cart_T_s) @ np.eye(4)

@@ -29,6 +29,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     rec.add_argument(
         "--collision-port", help="serial port of the collision sensor (default with the twin: its emulated Arduino)"
     )
+    rec.add_argument(
+        "--segments-by", choices=("camera", "clutch"), help="a quick tap of this pedal marks start, half_way, end"
+    )
     rec.set_defaults(func=run_record)
 
     info = sub.add_parser("info", help="summarise a recording")
@@ -95,8 +98,9 @@ def run_record(args: argparse.Namespace) -> int:
                 time.sleep(0.02)
             if not sensor.connected:
                 sys.stderr.write("the collision sensor is not answering; recording without it (a gap is recorded)\n")
-        recorder = Recorder(robot, writer, cal, twin.task.name, psms, collision=sensor)
-        recorder.mark_segment("start", start)
+        recorder = Recorder(robot, writer, cal, twin.task.name, psms, collision=sensor, segment_button=args.segments_by)
+        if args.segments_by is None:
+            recorder.mark_segment("start", start)
         end = start + int(args.duration * 1e9)
         last_report = start
         try:
@@ -107,7 +111,8 @@ def run_record(args: argparse.Namespace) -> int:
                     last_report = now
                     print(f"recorded up to {now} ns ({(now - start) * 1e-9:.1f} s)", flush=True)
         finally:
-            recorder.mark_segment("end", robot.clock.now_ns())
+            if args.segments_by is None:
+                recorder.mark_segment("end", robot.clock.now_ns())
             recorder.close()
             if sensor is not None:
                 sensor.stop()

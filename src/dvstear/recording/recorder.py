@@ -52,6 +52,8 @@ class Recorder:
         stale_s: float = 0.1,
         max_jump_s: float = 1.0,
         collision: CollisionSensor | None = None,
+        segment_button: str | None = None,
+        segment_names: tuple[str, ...] = ("start", "half_way", "end"),
     ) -> None:
         self.source, self.writer, self.cal = source, writer, calibration
         self.psms = psms
@@ -59,6 +61,9 @@ class Recorder:
         self.stale_ns = int(stale_s * 1e9)
         self.max_jump_ns = int(max_jump_s * 1e9)
         self.collision = collision
+        self.segment_button = segment_button
+        self.segment_names = segment_names
+        self.segments_marked = 0
         self._tracks = {arm: _ArmTrack() for arm in ("ECM", *psms)}
         self._ecm: ArmState | None = None
         self.stats = RecorderStats(samples=dict.fromkeys(("ECM", *psms), 0))
@@ -109,6 +114,11 @@ class Recorder:
         for m in msgs:
             if isinstance(m, ButtonEvent):
                 self.writer.write_joy(f"/console/{m.button}", m.stamp_ns, m.state)
+                if m.button == self.segment_button and m.state == 2 and self.segments_marked < len(self.segment_names):
+                    self.mark_segment(
+                        self.segment_names[self.segments_marked], m.stamp_ns
+                    )  # a quick tap marks the next segment
+                    self.segments_marked += 1
                 continue
             if m.arm not in self._tracks:
                 continue

@@ -227,10 +227,13 @@ def _wire_chaser(task: TaskDefinition, performer: Performer, rng: np.random.Gene
         ]
     }
     idle_pose, idle_jaw = _still("PSM3", t, rng, performer, clutch)
+    # the surgeon taps the camera pedal at the start, half-way and end marks (segment marks)
+    taps = [0.2, segments["half_way"], segments["end"]]
     return ScriptedRun(
         task=task,
         performer=performer,
         t_s=t,
+        camera_taps=taps,
         s_T_psm={"PSM1": poses, "PSM3": idle_pose},
         jaw={"PSM1": jaw, "PSM3": idle_jaw},
         clutch=clutch,

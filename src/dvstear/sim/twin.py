@@ -319,7 +319,12 @@ class DVRKTwin:
             ]
         for tap in self.run.camera_taps:
             a = self.epoch_ns + int(tap * 1e9)
-            events += [ButtonEvent("camera", a, 1), ButtonEvent("camera", a + 150_000_000, 0)]
+            # a quick press: the console publishes pressed (1), quick tap (2), released (0)
+            events += [
+                ButtonEvent("camera", a, 1),
+                ButtonEvent("camera", a + 150_000_000, 2),
+                ButtonEvent("camera", a + 150_000_001, 0),
+            ]
         for move in self.ecm_moves:
             a = self.epoch_ns + int((move.t_s - 0.2) * 1e9)
             b = self.epoch_ns + int((move.t_s + move.duration_s + 0.2) * 1e9)
