@@ -37,3 +37,18 @@ def test_record_refuses_to_overwrite(tmp_path, capsys):
     assert "exists already" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["record", "--duration", "-1", "--out", str(tmp_path / "x.mcap")])
+
+
+def test_pedal_controlled_wire_chaser_run(tmp_path, capsys):
+    out = tmp_path / "run.mcap"
+    # the twin's expert taps the camera pedal at the start, half-way and end marks of its 47 s run
+    assert (
+        main(["record", "--task", "wire-chaser", "--pedal-control", "camera", "--duration", "60", "--out", str(out)])
+        == 0
+    )
+    assert main(["info", str(out), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out.splitlines()[-1])
+    assert [s["name"] for s in doc["segments"]] == ["start", "half_way", "end"]
+    seconds = (doc["segments"][2]["stamp_ns"] - doc["segments"][0]["stamp_ns"]) * 1e-9
+    assert 42.0 < seconds < 44.0  # start (0.2 s) to end (43.2 s) of the expert's run
+    assert doc["streams"]["/PSM1/task_cp"]["end_ns"] <= doc["segments"][2]["stamp_ns"] + 100_000_000

@@ -32,6 +32,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     rec.add_argument(
         "--segments-by", choices=("camera", "clutch"), help="a quick tap of this pedal marks start, half_way, end"
     )
+    rec.add_argument(
+        "--pedal-control",
+        choices=("camera", "clutch"),
+        help="wait for a quick tap of this pedal to start; taps mark half_way and end; the end tap stops the recording",
+    )
     rec.set_defaults(func=run_record)
 
     info = sub.add_parser("info", help="summarise a recording")
@@ -74,6 +79,22 @@ def run_record(args: argparse.Namespace) -> int:
             sys.stderr.write("no --rig: using the twin's true hand-eye and an ideal API correction (demo only)\n")
             cal, T_right = oracle_calibration(twin, robot, video, psms), None
         start = robot.clock.now_ns()
+        if args.pedal_control:
+            from dvstear.sources.base import ButtonEvent
+
+            print(f"waiting for a quick tap of the {args.pedal_control} pedal to start recording", flush=True)
+            wait_end = start + int(args.duration * 1e9)
+            while robot.clock.now_ns() < wait_end:
+                taps = [
+                    m
+                    for m in robot.read(timeout_s=0.05)
+                    if isinstance(m, ButtonEvent) and m.button == args.pedal_control and m.state == 2
+                ]
+                if taps:
+                    start = taps[0].stamp_ns
+                    break
+            else:
+                raise UsageError(f"no tap of the {args.pedal_control} pedal within --duration; nothing recorded")
         meta = recording_metadata(
             cal, twin.task.raw, {p: twin.cart.psm(p).tool.key for p in psms}, twin.setup.name, start, T_right
         )
@@ -98,20 +119,26 @@ def run_record(args: argparse.Namespace) -> int:
                 time.sleep(0.02)
             if not sensor.connected:
                 sys.stderr.write("the collision sensor is not answering; recording without it (a gap is recorded)\n")
-        recorder = Recorder(robot, writer, cal, twin.task.name, psms, collision=sensor, segment_button=args.segments_by)
-        if args.segments_by is None:
+        button = args.pedal_control or args.segments_by
+        recorder = Recorder(robot, writer, cal, twin.task.name, psms, collision=sensor, segment_button=button)
+        if args.pedal_control:
+            recorder.mark_segment("start", start)  # the tap that started the recording
+            recorder.segments_marked = 1
+        elif args.segments_by is None:
             recorder.mark_segment("start", start)
         end = start + int(args.duration * 1e9)
         last_report = start
         try:
             while robot.clock.now_ns() < end:
                 recorder.step(timeout_s=0.05)
+                if args.pedal_control and recorder.segments_marked >= len(recorder.segment_names):
+                    break  # the end tap
                 now = robot.clock.now_ns()
                 if now - last_report >= 1_000_000_000:
                     last_report = now
                     print(f"recorded up to {now} ns ({(now - start) * 1e-9:.1f} s)", flush=True)
         finally:
-            if args.segments_by is None:
+            if args.segments_by is None and args.pedal_control is None:
                 recorder.mark_segment("end", robot.clock.now_ns())
             recorder.close()
             if sensor is not None:
