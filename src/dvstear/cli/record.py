@@ -32,6 +32,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     rec.add_argument(
         "--segments-by", choices=("camera", "clutch"), help="a quick tap of this pedal marks start, half_way, end"
     )
+    rec.add_argument("--stale-ms", type=float, default=100.0, help="a stream silent this long is recorded as a gap")
     rec.add_argument(
         "--pedal-control",
         choices=("camera", "clutch"),
@@ -120,7 +121,16 @@ def run_record(args: argparse.Namespace) -> int:
             if not sensor.connected:
                 sys.stderr.write("the collision sensor is not answering; recording without it (a gap is recorded)\n")
         button = args.pedal_control or args.segments_by
-        recorder = Recorder(robot, writer, cal, twin.task.name, psms, collision=sensor, segment_button=button)
+        recorder = Recorder(
+            robot,
+            writer,
+            cal,
+            twin.task.name,
+            psms,
+            stale_s=args.stale_ms / 1e3,
+            collision=sensor,
+            segment_button=button,
+        )
         if args.pedal_control:
             recorder.mark_segment("start", start)  # the tap that started the recording
             recorder.segments_marked = 1
