@@ -52,3 +52,21 @@ def test_meshes_are_closed_and_sized():
     assert abs(hi[2] - 0.05) < 1e-7 and abs(lo[2]) < 1e-7
     t = tube(np.array([[0, 0, 0], [0.01, 0, 0], [0.02, 0.01, 0]]), 0.001)
     assert len(t.positions) == 3 * 11
+
+
+def test_instrument_meshes_sit_in_their_part_frames():
+    from dvstear.kinematics import instrument_geometry, load_psm
+    from dvstear.render.instrument import PARTS, instrument_meshes
+
+    geo = instrument_geometry(load_psm("psm-si"))
+    meshes = instrument_meshes(geo)
+    assert set(meshes) == set(PARTS)
+    lo, hi = meshes["shaft"].bounds
+    assert hi[2] < 0 and lo[2] < -0.3  # behind the pitch axis, along -z
+    assert abs((hi[0] - lo[0]) - geo.dimensions.shaft_diameter_m) < 1e-6
+    lo, hi = meshes["body"].bounds
+    assert hi[0] > geo.pitch_to_yaw_m and lo[0] < 0  # spans pitch to yaw axis along x
+    lo, hi = meshes["jaw_left"].bounds
+    assert abs(hi[2] - geo.dimensions.jaw_length_m) < 1e-7 and lo[1] >= -1e-9
+    lo, hi = meshes["jaw_right"].bounds
+    assert hi[1] <= 1e-9

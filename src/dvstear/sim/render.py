@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from dvstear.camera.model import CameraModel
 from dvstear.geometry.transforms import invert
+from dvstear.render.instrument import instrument_meshes
 from dvstear.render.meshes import Mesh, box, cylinder, quad, sphere, torus, tube
 from dvstear.render.scene import SceneRenderer
 from dvstear.sim.twin import DVRKTwin
@@ -236,22 +237,15 @@ class EndoscopeRenderer:
             for i, name in enumerate(sorted(k for k in twin.run.objects if k.startswith("bead"))):
                 self._add(f"object/{name}", bead, color=palette[i % len(palette)], specular=0.3)
                 self._objects.append(name)
+        looks = {
+            "shaft": {"color": (0.11, 0.11, 0.12), "specular": 0.45, "shininess": 30.0},
+            "body": {"color": (0.62, 0.63, 0.66), "specular": 0.6, "shininess": 40.0},
+            "jaw_left": {"color": (0.74, 0.75, 0.78), "specular": 0.6, "shininess": 40.0},
+            "jaw_right": {"color": (0.70, 0.71, 0.74), "specular": 0.6, "shininess": 40.0},
+        }
         for arm in twin.psm_names:
-            geo = twin.geometry[arm]
-            dims = geo.dimensions
-            shaft = cylinder(dims.shaft_diameter_m / 2, dims.shaft_length_m, segments=32)
-            shaft = shaft.transformed(_translation([0.0, 0.0, -dims.shaft_length_m - 0.0015]))
-            body_len = geo.pitch_to_yaw_m + 0.003
-            body = cylinder(dims.body_diameter_m / 2 * 0.92, body_len, segments=28).transformed(
-                _rot_y_90() @ _translation([0.0, 0.0, -0.0015])
-            )
-            jaw = box([dims.jaw_width_m, dims.jaw_thickness_m, dims.jaw_length_m])
-            left = jaw.transformed(_translation([0.0, dims.jaw_thickness_m / 2, dims.jaw_length_m / 2]))
-            right = jaw.transformed(_translation([0.0, -dims.jaw_thickness_m / 2, dims.jaw_length_m / 2]))
-            self._add(f"{arm}/shaft", shaft, color=(0.11, 0.11, 0.12), specular=0.45, shininess=30.0)
-            self._add(f"{arm}/body", body, color=(0.62, 0.63, 0.66), specular=0.6, shininess=40.0)
-            self._add(f"{arm}/jaw_left", left, color=(0.74, 0.75, 0.78), specular=0.6, shininess=40.0)
-            self._add(f"{arm}/jaw_right", right, color=(0.70, 0.71, 0.74), specular=0.6, shininess=40.0)
+            for part, mesh in instrument_meshes(twin.geometry[arm]).items():
+                self._add(f"{arm}/{part}", mesh, **looks[part])
         self._board_added = False
 
     def _update(self, stamp_ns: int) -> Array:
@@ -340,15 +334,3 @@ class EndoscopeRenderer:
     def release(self) -> None:
         for eye in self.eyes:
             eye.scene.release()
-
-
-def _translation(t: Any) -> Array:
-    out = np.eye(4)
-    out[:3, 3] = t
-    return out
-
-
-def _rot_y_90() -> Array:
-    out = np.eye(4)
-    out[:3, :3] = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
-    return out
