@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dvstear.geometry import invert, rotation_angle_between, transform_error
+from dvstear.geometry import rotation_angle_between, transform_error
 from dvstear.sim import NOVICE, DVRKTwin, EcmMove, ErrorModel, load_setup
 from dvstear.sim.stats import reported_pose_errors
 
@@ -145,8 +145,6 @@ def test_ecm_move_changes_the_view_not_the_robot():
     assert [e.state for e in events] == [1, 0]  # held down while the endoscope moves
     # the tool's pose in the cart does not depend on the endoscope
     static = DVRKTwin(task="wire-chaser", setup="A")
-    cart_T_psm = invert(truth.cart_T_s) @ np.eye(4)
-    del cart_T_psm
     a = twin.true_cart_T_psm("PSM1", after)
     b = static.true_cart_T_psm("PSM1", after)
     np.testing.assert_allclose(a, b, atol=1e-12)

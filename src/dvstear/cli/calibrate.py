@@ -297,7 +297,7 @@ def run_register(args: argparse.Namespace) -> int:
         "detections": result.n_detect,
         "frames": result.frames,
         "marker_ids": result.marker_ids,
-        "per_frame_rms_px": result.per_frame_rms_px,
+        "per_frame_median_px": result.per_frame_median_px,
     }
     if args.json:
         print_json(doc)

@@ -134,7 +134,6 @@ def _twin_walkthrough(args: argparse.Namespace) -> None:
             f"   rendered stereo view ({frame.left.shape[1]}x{frame.left.shape[0]} per eye) -> {args.out}/left.png, "
             f"right.png; ArUco markers found in the left image: {found}"
         )
-    truth = twin.evaluation()
     contact = {"now": False}
     with SerialCollisionEmitter(lambda: contact["now"]) as emitter:
         import serial
@@ -142,4 +141,3 @@ def _twin_walkthrough(args: argparse.Namespace) -> None:
         with serial.Serial(emitter.port, 115200, timeout=0.5) as port:
             lines = [port.readline().decode().strip() for _ in range(3)]
     print(f"   collision circuit on {emitter.port}: {' | '.join(lines)}")
-    del truth

@@ -51,7 +51,7 @@ class RegistrationResult:
     frames: int
     rms_px: float
     marker_ids: list[int]
-    per_frame_rms_px: list[float] = field(default_factory=list)  # median corner error per frame
+    per_frame_median_px: list[float] = field(default_factory=list)  # median corner error per frame
     ambiguity_ratio: float | None = None  # planar case: error of the other pose / error of this one
 
 
@@ -153,7 +153,7 @@ def register_scene(
         frames=len(detections),
         rms_px=rms,
         marker_ids=inlier_markers,
-        per_frame_rms_px=per_frame,
+        per_frame_median_px=per_frame,
         ambiguity_ratio=ratio,
     )
 

@@ -246,7 +246,6 @@ class EndoscopeRenderer:
         for arm in twin.psm_names:
             for part, mesh in instrument_meshes(twin.geometry[arm]).items():
                 self._add(f"{arm}/{part}", mesh, **looks[part])
-        self._board_added = False
 
     def _update(self, stamp_ns: int) -> Array:
         twin = self.twin
