@@ -107,7 +107,7 @@ def test_joints_file_errors(tmp_path, capsys):
 
 
 def test_demo_smoke(capsys, tmp_path):
-    assert main(["demo", "--samples", "50", "--no-render", "--out", str(tmp_path)]) == 0
+    assert main(["demo", "--walkthrough", "--samples", "50", "--no-render", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "consistent" in out and "max |IK(FK(q)) - q|" in out
     assert "setup C: reported-vs-true" in out and "collision circuit on /dev/pts/" in out

@@ -1,7 +1,8 @@
 """``dvstear demo``: the main job on the simulated twin.
 
-Until the end-to-end AR demo exists, this is a walk-through of the kinematics foundation: the
-packaged Si patient cart, the console's chains, PSM inverse kinematics and the ghost-tool geometry.
+By default the end-to-end AR demonstration (:mod:`dvstear.eval.end_to_end`): calibrate, record the
+expert in setup A, replay the ghosts over setup B's live video, measure them against ground truth.
+``--walkthrough`` prints the tour of the foundations instead (kinematics, the twin, the collision circuit).
 """
 
 from __future__ import annotations
@@ -16,12 +17,64 @@ from dvstear.kinematics import PatientCart, instrument_geometry
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    parser = sub.add_parser("demo", help="run the demonstration on the simulated dVRK twin")
-    parser.add_argument("--samples", type=int, default=1000, help="random joint vectors for the IK check")
+    parser = sub.add_parser(
+        "demo",
+        help="the end-to-end AR demonstration on the simulated dVRK twin",
+        description="Calibrate, record the expert in setup A, replay the ghosts over setup B's live video and "
+        "measure them against ground truth. Writes AR videos, the recording, the rig, stills and report.html.",
+    )
+    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     parser.add_argument("--seed", type=int, default=0, help="random seed")
-    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="where the twin's snapshot goes")
-    parser.add_argument("--no-render", action="store_true", help="skip the rendered endoscope view")
-    parser.set_defaults(func=run)
+    parser.add_argument("--task", default="wire-chaser", help="wire-chaser or pick-and-place")
+    parser.add_argument("--speed", type=float, default=1.0, help="playback speed (0.25 to 2 typical)")
+    parser.add_argument("--resolution", default=None, help="per eye, WxH (default 960x540; --quick 640x360)")
+    parser.add_argument("--fps", type=float, default=None, help="video rate of the twin (default 15; --quick 5)")
+    parser.add_argument("--play-seconds", type=float, default=None, help="play only this much of the recording")
+    parser.add_argument("--quick", action="store_true", help="small and short (for tests): about a minute")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser.add_argument("--walkthrough", action="store_true", help="the tour of the foundations instead")
+    parser.add_argument("--samples", type=int, default=1000, help="walkthrough: random joint vectors for the IK check")
+    parser.add_argument("--no-render", action="store_true", help="walkthrough: skip the rendered endoscope view")
+    parser.set_defaults(func=run_demo_command)
+
+
+def run_demo_command(args: argparse.Namespace) -> int:
+    import sys
+
+    if args.walkthrough:
+        return run(args)
+    from dvstear.eval.end_to_end import DemoConfig, run_demo
+    from dvstear.sim.endoscope import parse_resolution
+
+    kw: dict = {"task": args.task, "seed": args.seed, "speed": args.speed}
+    if args.resolution:
+        kw["resolution"] = parse_resolution(args.resolution)
+    if args.fps:
+        kw["fps"] = args.fps
+    if args.play_seconds:
+        kw["play_s"] = args.play_seconds
+    cfg = DemoConfig.quick(args.out, **kw) if args.quick else DemoConfig(out=args.out, **kw)
+    say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
+    doc = run_demo(cfg, progress=say)
+    if args.json:
+        from dvstear.cli.common import print_json
+
+        keys = ("tip_error_mm", "angle_error_deg", "image_error_px", "tip_error_mm_without_api_correction")
+        print_json({**{k: doc[k] for k in keys}, "playback": doc["playback"], "timings_s": doc["timings_s"],
+                    "outputs": doc["outputs"]})
+        return 0
+    print("\nGhost against the expert's true instrument in setup B (mean / p95):")
+    for psm in sorted(doc["tip_error_mm"]):
+        t, a, p = doc["tip_error_mm"][psm], doc["angle_error_deg"][psm], doc["image_error_px"][psm]
+        r = doc["tip_error_mm_without_api_correction"][psm]
+        print(
+            f"  {psm}: tip {t['mean']:.2f} / {t['p95']:.2f} mm, orientation {a['mean']:.2f} / {a['p95']:.2f} deg, "
+            f"image {p['mean']:.1f} / {p['p95']:.1f} px; without API correction tip {r['mean']:.1f} mm"
+        )
+    print(f"  (paper, real dVRK: 3.86 mm)\nreport: {doc['outputs']['report']}")
+    print(f"videos: {', '.join(doc['outputs']['videos'].values())}")
+    print(f"total {doc['timings_s']['total_s']:.0f} s")
+    return 0
 
 
 def _mm(x: float) -> str:

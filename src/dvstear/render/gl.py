@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 from functools import lru_cache
 from typing import Any
 
@@ -11,7 +12,9 @@ from dvstear.errors import DvstearError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RenderError", "create_context", "load_shader"]
+__all__ = ["RenderError", "create_context", "load_shader", "shared_context"]
+
+_local = threading.local()
 
 
 class RenderError(DvstearError):
@@ -36,6 +39,18 @@ def create_context() -> Any:
             "on Debian install libegl1 and libgl1-mesa-dri (scripts/apt-packages.txt)"
         ) from exc
     log.info("OpenGL %s on %s", ctx.info["GL_VERSION"], ctx.info["GL_RENDERER"])
+    return ctx
+
+
+def shared_context() -> Any:
+    """The calling thread's one OpenGL context, created on first use.
+
+    All renderers of a thread share it: standalone contexts are not made current when used, so
+    two of them in one thread would draw into each other's state (and can crash the driver).
+    """
+    ctx = getattr(_local, "ctx", None)
+    if ctx is None:
+        ctx = _local.ctx = create_context()
     return ctx
 
 

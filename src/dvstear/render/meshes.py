@@ -78,10 +78,14 @@ def quad(width: float, height: float) -> Mesh:
     return _mesh(pos, [[0, 0, 1]] * 4, uv, [[0, 2, 1], [0, 3, 2]])
 
 
-def box(size: ArrayLike) -> Mesh:
-    """An axis-aligned box of ``size`` (x, y, z) centred on the origin."""
-    sx, sy, sz = (float(v) / 2 for v in np.asarray(size, dtype=np.float64))
-    faces = []
+def box(size: ArrayLike, max_edge: float | None = None) -> Mesh:
+    """An axis-aligned box of ``size`` (x, y, z) centred on the origin.
+
+    With ``max_edge`` (metres) each face is a grid whose cells are at most that long, so that a
+    lens model applied per vertex (the ghost renderer) bends the edges as the lens does.
+    """
+    half = np.asarray(size, dtype=np.float64).reshape(3) / 2
+    pos, nrm, uv, tri = [], [], [], []
     for axis in range(3):
         for sign in (1.0, -1.0):
             n = np.zeros(3)
@@ -89,32 +93,43 @@ def box(size: ArrayLike) -> Mesh:
             u = np.zeros(3)
             u[(axis + 1) % 3] = 1.0
             v = np.cross(n, u)
-            half = np.array([sx, sy, sz])
-            c = n * half
             du, dv = u * half, v * half
-            corners = [c - du - dv, c + du - dv, c + du + dv, c - du + dv]
-            faces.append((corners, n))
-    pos, nrm, uv, tri = [], [], [], []
-    for i, (corners, n) in enumerate(faces):
-        pos += corners
-        nrm += [n] * 4
-        uv += [[0, 1], [1, 1], [1, 0], [0, 0]]
-        b = 4 * i
-        tri += [[b, b + 1, b + 2], [b, b + 2, b + 3]]
+            lu, lv = 2 * np.linalg.norm(du), 2 * np.linalg.norm(dv)
+            nu = max(1, int(np.ceil(lu / max_edge))) if max_edge else 1
+            nv = max(1, int(np.ceil(lv / max_edge))) if max_edge else 1
+            a, b = np.meshgrid(np.linspace(-1.0, 1.0, nu + 1), np.linspace(-1.0, 1.0, nv + 1), indexing="ij")
+            grid = n * half + a.reshape(-1, 1) * du + b.reshape(-1, 1) * dv
+            base = len(pos)
+            pos += list(grid)
+            nrm += [n] * len(grid)
+            uv += list(np.stack([(a.ravel() + 1) / 2, 1 - (b.ravel() + 1) / 2], axis=1))
+            for i in range(nu):
+                for j in range(nv):
+                    k = base + i * (nv + 1) + j
+                    tri += [[k, k + nv + 1, k + nv + 2], [k, k + nv + 2, k + 1]]
     return _mesh(pos, nrm, uv, tri)
 
 
-def cylinder(radius: float, length: float, segments: int = 24, caps: bool = True) -> Mesh:
-    """A cylinder along z from 0 to ``length``."""
+def cylinder(
+    radius: float, length: float, segments: int = 24, caps: bool = True, rings: int = 1, cuts: ArrayLike | None = None
+) -> Mesh:
+    """A cylinder along z from 0 to ``length``, its side cut into ``rings`` equal bands along z
+    (or at the heights ``cuts``, strictly increasing from 0 to ``length``)."""
     ang = np.linspace(0.0, 2.0 * np.pi, segments + 1)
     ring = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=1)
-    pos = np.concatenate([ring * radius, ring * radius + [0, 0, length]])
-    nrm = np.concatenate([ring, ring])
-    uv = np.concatenate(
-        [np.stack([ang / (2 * np.pi), np.zeros_like(ang)], 1), np.stack([ang / (2 * np.pi), np.ones_like(ang)], 1)]
-    )
+    zs = np.linspace(0.0, length, rings + 1) if cuts is None else np.asarray(cuts, dtype=np.float64)
+    if zs[0] != 0.0 or abs(zs[-1] - length) > 1e-12 or np.any(np.diff(zs) <= 0):
+        raise DvstearError("cylinder cuts must increase strictly from 0 to the length")
+    rings = len(zs) - 1
+    pos = np.concatenate([ring * radius + [0, 0, z] for z in zs])
+    nrm = np.concatenate([ring] * (rings + 1))
+    uv = np.concatenate([np.stack([ang / (2 * np.pi), np.full_like(ang, z / length)], 1) for z in zs])
     m = segments + 1
-    tri = [[i, i + 1, m + i + 1] for i in range(segments)] + [[i, m + i + 1, m + i] for i in range(segments)]
+    tri = []
+    for r in range(rings):
+        b = r * m
+        tri += [[b + i, b + i + 1, b + m + i + 1] for i in range(segments)]
+        tri += [[b + i, b + m + i + 1, b + m + i] for i in range(segments)]
     side = _mesh(pos, nrm, uv, tri)
     if not caps:
         return side

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from dvstear.render.gl import RenderError, create_context, load_shader
+from dvstear.render.gl import RenderError, load_shader, shared_context
 from dvstear.render.meshes import Mesh
 from dvstear.render.projection import gl_projection, gl_view
 
@@ -40,7 +40,7 @@ class SceneRenderer:
         import moderngl
 
         self._mgl = moderngl
-        self.ctx = ctx or create_context()
+        self.ctx = ctx or shared_context()
         self.width, self.height = int(width), int(height)
         try:
             self.program = self.ctx.program(

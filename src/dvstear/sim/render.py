@@ -142,14 +142,14 @@ class EndoscopeRenderer:
     """Renders the twin's stereo endoscope images at any stamp (the truth: what the camera sees)."""
 
     def __init__(self, twin: DVRKTwin, ctx: Any | None = None) -> None:
-        from dvstear.render.gl import create_context
+        from dvstear.render.gl import shared_context
 
         self.twin = twin
         cfg = twin.endoscope
         self.stereo = cfg.stereo()
         self.ecm_T_lc = cfg.ecm_T_lc()
         self.ecm_T_rc = cfg.ecm_T_rc()
-        self.ctx = ctx or create_context()
+        self.ctx = ctx or shared_context()
         self.eyes = [
             _Eye(cam, self.ctx, cfg.samples, cfg.noise_sigma, cfg.vignetting, seed=twin.seed * 2 + i)
             for i, cam in enumerate((self.stereo.left, self.stereo.right))

@@ -1,0 +1,169 @@
+"""Ghosts composited onto incoming stereo frames.
+
+At each frame: the recording time from the :class:`PlaybackClock`, each PSM's parts in the task
+frame from the :class:`GhostTrajectory`, the task seen from each eye *now* by paper eq. 3 with the
+ECM pose at the frame's own stamp (:meth:`TaskCalibration.lc_T_s`), then the ghost layer of each eye
+(:class:`GhostRenderer`, ROI only) blended in place. Nothing is allocated per frame beyond small
+pose arrays; the output images are either the caller's buffers or the compositor's own.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from dvstear.camera.model import CameraModel
+from dvstear.chain import TaskCalibration
+from dvstear.errors import DvstearError
+from dvstear.kinematics.tools import InstrumentGeometry
+from dvstear.playback.trajectory import PART_ORDER, GhostTrajectory
+from dvstear.render.ghost import GhostLayer, GhostPart, GhostRenderer, GhostStyle, composite_layer, composite_scratch
+from dvstear.render.instrument import instrument_meshes, load_cad_parts
+from dvstear.render.meshes import Mesh
+
+Array = NDArray[np.float64]
+U8 = NDArray[np.uint8]
+
+__all__ = ["Compositor", "GhostPoses", "ghost_parts"]
+
+#: edges of the procedural ghost meshes are cut to this length (per-vertex lens model; see ghost.vert)
+GHOST_MAX_EDGE_M = 0.004
+
+
+def ghost_parts(
+    geometries: dict[str, InstrumentGeometry], cad: dict[str, str] | None = None
+) -> list[GhostPart]:
+    """Ghost parts of each PSM in :data:`PART_ORDER`: procedural, or a lab's CAD description per PSM."""
+    out = []
+    for psm, geo in geometries.items():
+        meshes: dict[str, Mesh]
+        if cad and psm in cad:
+            meshes = load_cad_parts(cad[psm], geo)
+        else:
+            meshes = instrument_meshes(geo, max_edge_m=GHOST_MAX_EDGE_M)
+        out += [GhostPart(psm, part, meshes[part]) for part in PART_ORDER]
+    return out
+
+
+@dataclass
+class GhostPoses:
+    """Where the ghosts are at one recording time: ``s_T_part`` per part (NaN where not valid)."""
+
+    rec_ns: int
+    s_T_parts: Array  # (P, 4, 4)
+    valid: dict[str, bool]
+
+
+class Compositor:
+    """Composites the recorded instruments of ``trajectory`` onto stereo frames.
+
+    ``calibration`` is the *current* session's (novice side): its registration ``lci_T_s`` /
+    ``rci_T_s``, hand-eye and ``cart_T_ecmi``. ``psms`` selects which PSMs to show (both by default).
+    """
+
+    def __init__(
+        self,
+        trajectory: GhostTrajectory,
+        calibration: TaskCalibration,
+        cameras: tuple[CameraModel, CameraModel],
+        style: GhostStyle | None = None,
+        psms: tuple[str, ...] | None = None,
+        cad: dict[str, str] | None = None,
+        samples: int = 0,
+        ctx: object | None = None,
+    ) -> None:
+        self.trajectory = trajectory
+        self.calibration = calibration
+        self.cameras = cameras
+        self.psms = psms or trajectory.psms
+        unknown = set(self.psms) - set(trajectory.psms)
+        if unknown:
+            raise DvstearError(f"the recording has no {sorted(unknown)} (it has {list(trajectory.psms)})")
+        geos = {p: trajectory.tracks[p].geometry for p in self.psms}
+        self.renderer = GhostRenderer(cameras, ghost_parts(geos, cad), style=style, samples=samples, ctx=ctx)
+        self._n = len(self.renderer.parts)
+        self._scratch = composite_scratch(max(c.width for c in cameras), max(c.height for c in cameras))
+        self._outs: list[U8 | None] = [None, None]
+        self.last_layers: tuple[GhostLayer, GhostLayer] | None = None
+
+    @property
+    def style(self) -> GhostStyle:
+        return self.renderer.style
+
+    def set_style(self, style: GhostStyle) -> None:
+        self.renderer.apply_style(style)
+
+    def poses(self, rec_ns: int) -> GhostPoses:
+        out = np.full((self._n, 4, 4), np.nan)
+        valid = {}
+        for k, psm in enumerate(self.psms):
+            parts = self.trajectory.parts_s(psm, rec_ns)
+            valid[psm] = parts is not None
+            if parts is not None:
+                out[4 * k : 4 * k + 4] = parts
+        return GhostPoses(rec_ns, out, valid)
+
+    def eye_T_s(self, cart_T_ecm: ArrayLike) -> tuple[Array, Array]:
+        """Eq. 3 for both eyes at this ECM pose."""
+        return self.calibration.lc_T_s(cart_T_ecm), self.calibration.rc_T_s(cart_T_ecm)
+
+    def composite(
+        self,
+        left: U8,
+        right: U8,
+        cart_T_ecm: ArrayLike,
+        rec_ns: int,
+        out: tuple[U8, U8] | None = None,
+        in_place: bool = False,
+    ) -> tuple[U8, U8]:
+        """Both eyes with the ghosts at recording time ``rec_ns``, the ECM at ``cart_T_ecm``.
+
+        By default the inputs are untouched and the results go to the compositor's own buffers
+        (or ``out``); ``in_place=True`` draws on the inputs themselves.
+        """
+        poses = self.poses(rec_ns)
+        return self.composite_poses(left, right, cart_T_ecm, poses.s_T_parts, out, in_place)
+
+    def composite_poses(
+        self,
+        left: U8,
+        right: U8,
+        cart_T_ecm: ArrayLike,
+        s_T_parts: Array,
+        out: tuple[U8, U8] | None = None,
+        in_place: bool = False,
+    ) -> tuple[U8, U8]:
+        T = np.asarray(cart_T_ecm, dtype=np.float64)
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            raise DvstearError("the ECM pose for this frame is missing or not finite; frame left without ghosts")
+        views = self.eye_T_s(T)
+        results = []
+        layers = []
+        for eye, (img, c_T_s) in enumerate(zip((left, right), views, strict=True)):
+            if img.shape != (self.cameras[eye].height, self.cameras[eye].width, 3):
+                raise DvstearError(
+                    f"{('left', 'right')[eye]} frame is {img.shape[1]}x{img.shape[0]}, "
+                    f"the camera calibration is {self.cameras[eye].width}x{self.cameras[eye].height}"
+                )
+            if in_place:
+                dst = img
+            else:
+                dst = out[eye] if out is not None else self._buffer(eye, img)
+                np.copyto(dst, img)
+            layer = self.renderer.render(eye, c_T_s @ s_T_parts)
+            composite_layer(dst, layer, self._scratch)
+            layers.append(layer)
+            results.append(dst)
+        self.last_layers = (layers[0], layers[1])
+        return results[0], results[1]
+
+    def _buffer(self, eye: int, like: U8) -> U8:
+        buf = self._outs[eye]
+        if buf is None or buf.shape != like.shape:
+            buf = self._outs[eye] = np.empty_like(like)
+        return buf
+
+    def release(self) -> None:
+        self.renderer.release()

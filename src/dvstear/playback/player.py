@@ -1,0 +1,155 @@
+"""The playback loop: video frames in, ghosts composited at each frame's stamp, frames out.
+
+For each stereo frame: robot messages up to the frame's stamp are read; the ECM pose at the
+frame's stamp is interpolated from the measured ECM poses around it (:class:`EcmTrack`); the
+recording time comes from the :class:`PlaybackClock`; the compositor draws; every output gets the
+pair. A frame whose ECM pose is unknown or stale is passed on without ghosts, and counted.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dvstear.geometry.interpolation import interpolate_pose
+from dvstear.playback.clock import PlaybackClock
+from dvstear.playback.compositor import Compositor
+from dvstear.playback.outputs import FrameOutput
+from dvstear.sources.base import ArmState, RobotSource, StereoFrame, VideoSource
+
+Array = NDArray[np.float64]
+
+__all__ = ["EcmTrack", "Player", "PlayerStats"]
+
+
+class EcmTrack:
+    """Recent valid ``/ECM/measured_cp`` samples; the pose at any stamp among them (SLERP + linear)."""
+
+    def __init__(self, max_age_ns: int = 200_000_000, keep: int = 256) -> None:
+        self.max_age_ns = int(max_age_ns)
+        self._samples: deque[tuple[int, Array]] = deque(maxlen=keep)
+
+    def add(self, state: ArmState) -> None:
+        if state.arm != "ECM" or not state.valid or state.measured_cp is None:
+            return
+        if self._samples and state.stamp_ns <= self._samples[-1][0]:
+            return  # out of order or repeated: keep the track monotonic
+        self._samples.append((int(state.stamp_ns), np.asarray(state.measured_cp, dtype=np.float64)))
+
+    @property
+    def last_stamp_ns(self) -> int:
+        return self._samples[-1][0] if self._samples else -1
+
+    def at(self, stamp_ns: int) -> Array | None:
+        """``cart_T_ecm`` at ``stamp_ns``; None when there is no sample within ``max_age_ns`` of it."""
+        s = self._samples
+        if not s:
+            return None
+        if stamp_ns >= s[-1][0]:
+            return s[-1][1] if stamp_ns - s[-1][0] <= self.max_age_ns else None
+        if stamp_ns <= s[0][0]:
+            return s[0][1] if s[0][0] - stamp_ns <= self.max_age_ns else None
+        stamps = [t for t, _ in s]
+        i = int(np.searchsorted(stamps, stamp_ns))
+        (t0, a), (t1, b) = s[i - 1], s[i]
+        if t1 - t0 > 2 * self.max_age_ns:
+            return None
+        return interpolate_pose(a, b, (stamp_ns - t0) / (t1 - t0))
+
+
+@dataclass
+class PlayerStats:
+    frames: int = 0
+    composited: int = 0
+    without_ecm: int = 0
+    compose_s: list[float] = field(default_factory=list)
+
+    def summary(self) -> dict[str, float]:
+        c = np.array(self.compose_s) * 1e3 if self.compose_s else np.zeros(1)
+        return {
+            "frames": self.frames,
+            "composited": self.composited,
+            "frames_without_ecm_pose": self.without_ecm,
+            "compose_ms_median": float(np.median(c)),
+            "compose_ms_p99": float(np.percentile(c, 99)),
+        }
+
+
+class Player:
+    """Plays ``compositor``'s recording over ``video`` at ``clock``'s pace into ``outputs``."""
+
+    def __init__(
+        self,
+        video: VideoSource,
+        robot: RobotSource,
+        compositor: Compositor,
+        clock: PlaybackClock,
+        outputs: list[FrameOutput],
+        on_frame: Callable[[StereoFrame, int, tuple[NDArray[np.uint8], NDArray[np.uint8]]], None] | None = None,
+    ) -> None:
+        self.video, self.robot, self.compositor, self.clock = video, robot, compositor, clock
+        self.outputs = outputs
+        self.on_frame = on_frame
+        self.ecm = EcmTrack()
+        self.stats = PlayerStats()
+        self.stop_requested = False
+        self.last_stamp_ns = 0
+
+    def _pump_robot(self, until_ns: int, wait_s: float = 0.03) -> None:
+        """Take robot messages until one ECM sample at or after the frame (to interpolate), or ``wait_s``."""
+        deadline = time.monotonic() + wait_s
+        while True:
+            msgs = self.robot.read(timeout_s=0.012)
+            for m in msgs:
+                if isinstance(m, ArmState):
+                    self.ecm.add(m)
+            if self.ecm.last_stamp_ns >= until_ns or time.monotonic() > deadline:
+                return
+
+    def step(self, timeout_s: float = 1.0) -> bool:
+        """Process one frame; False when no frame came within ``timeout_s``."""
+        frame = self.video.read(timeout_s=timeout_s)
+        if frame is None:
+            return False
+        self._pump_robot(frame.stamp_ns)
+        self.last_stamp_ns = frame.stamp_ns
+        self.stats.frames += 1
+        rec_ns = self.clock.position(frame.stamp_ns)
+        cart_T_ecm = self.ecm.at(frame.stamp_ns)
+        if cart_T_ecm is None:
+            self.stats.without_ecm += 1
+            out = (frame.left, frame.right)
+        else:
+            t0 = time.perf_counter()
+            out = self.compositor.composite(frame.left, frame.right, cart_T_ecm, rec_ns)
+            self.stats.compose_s.append(time.perf_counter() - t0)
+            self.stats.composited += 1
+        for o in self.outputs:
+            o.write(frame.stamp_ns, out[0], out[1])
+        if self.on_frame is not None:
+            self.on_frame(frame, rec_ns, out)
+        return True
+
+    def run(
+        self, max_frames: int | None = None, progress: Callable[[int, int], None] | None = None
+    ) -> PlayerStats:
+        """Until the (non-looping) recording ends, ``max_frames``, or :attr:`stop_requested`."""
+        n = 0
+        while not self.stop_requested and (max_frames is None or n < max_frames):
+            if not self.step():
+                continue
+            n += 1
+            if progress is not None:
+                progress(n, max_frames or 0)
+            if self.clock.finished(self.last_stamp_ns):
+                break
+        return self.stats
+
+    def close(self) -> None:
+        for o in self.outputs:
+            o.close()

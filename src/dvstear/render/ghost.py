@@ -1,0 +1,489 @@
+"""Semi-transparent ghost instruments over the raw stereo endoscope video.
+
+Design for speed (the compositor runs at the video rate on every frame of both eyes):
+
+* the lens model is applied per vertex in the vertex shader (``shaders/ghost.vert``), so the
+  overlay is drawn straight into the distorted image: no full-frame remap;
+* each eye rasterises only the region of interest (ROI) the ghosts cover, found on the CPU by
+  projecting the parts' bounding boxes; framebuffers come from a small cache of ROI-sized
+  buckets, so a frame allocates nothing on the GPU side and the GL work is proportional to what
+  the ghosts cover;
+* all parts of all PSMs are one vertex buffer with a part index per vertex, drawn in one call with
+  the parts' poses, colours and visibility as uniform arrays;
+* the shader writes premultiplied colour and opacity to two attachments, read back into
+  preallocated buffers, and compositing is three in-place 8-bit OpenCV operations on the ROI.
+
+Depth between parts is correct (depth test on the nearest surface), so a ghost never shows its
+own hidden surfaces. Frames are RGB, top row first; pixel (u, v) is OpenCV's (u, v).
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from dvstear.camera.model import CameraModel
+from dvstear.errors import DvstearError
+from dvstear.render.gl import RenderError, load_shader, shared_context
+from dvstear.render.meshes import Mesh
+
+Array = NDArray[np.float64]
+U8 = NDArray[np.uint8]
+
+__all__ = [
+    "GhostLayer",
+    "GhostPart",
+    "GhostRenderer",
+    "GhostStyle",
+    "composite_layer",
+    "composite_scratch",
+    "project_capped",
+]
+
+MAX_PARTS = 16  # as in the shaders
+#: default colours per PSM (RGB 0..1): PSM1 cyan-blue, PSM2 amber, PSM3 green
+PSM_COLORS: dict[str, tuple[float, float, float]] = {
+    "PSM1": (0.25, 0.75, 1.0),
+    "PSM2": (1.0, 0.7, 0.2),
+    "PSM3": (0.35, 1.0, 0.45),
+}
+
+
+@dataclass
+class GhostStyle:
+    """How ghosts look: colour per PSM, opacity per part, visibility per part or PSM."""
+
+    colors: dict[str, tuple[float, float, float]] = field(default_factory=lambda: dict(PSM_COLORS))
+    opacity: dict[str, float] = field(
+        default_factory=lambda: {"shaft": 0.28, "body": 0.4, "jaw_left": 0.5, "jaw_right": 0.5}
+    )
+    hidden: set[str] = field(default_factory=set)  # "PSM3" or "PSM1/shaft"
+    ambient: float = 0.35
+    rim: float = 0.6
+
+    def color(self, psm: str) -> tuple[float, float, float]:
+        return self.colors.get(psm, (0.9, 0.9, 0.9))
+
+    def visible(self, psm: str, part: str) -> bool:
+        return psm not in self.hidden and f"{psm}/{part}" not in self.hidden
+
+
+@dataclass(frozen=True)
+class GhostPart:
+    """One rigid part of one instrument: its mesh in its own frame."""
+
+    psm: str
+    name: str
+    mesh: Mesh
+
+
+@dataclass
+class GhostLayer:
+    """The ghosts of one eye, as tiles: ``(x0, y0, rgba)`` with ``rgba`` an (h, w, 4) uint8 view of
+    premultiplied colour and, in alpha, how much of the video to keep (255 = all of it).
+
+    ``roi`` (x0, y0, w, h) bounds the tiles. The views are into the renderer's buffers, valid until
+    its next ``render`` of the same eye.
+    """
+
+    roi: tuple[int, int, int, int]
+    tiles: list[tuple[int, int, U8]]
+
+    @property
+    def empty(self) -> bool:
+        return not self.tiles
+
+    @property
+    def area_px(self) -> int:
+        return sum(t[2].shape[0] * t[2].shape[1] for t in self.tiles)
+
+    def opacity(self, width: int, height: int) -> NDArray[np.float32]:
+        """Opacity (0..1) over a whole image of ``width`` x ``height`` (for tests and analysis)."""
+        out = np.zeros((height, width), np.float32)
+        for x0, y0, rgba in self.tiles:
+            h, w = rgba.shape[:2]
+            out[y0 : y0 + h, x0 : x0 + w] = 1.0 - rgba[..., 3] / 255.0
+        return out
+
+
+def _distortion_shift(x: Array, y: Array, D: Array, r2_max: float) -> tuple[Array, Array]:
+    """CPU twin of the shader's ``distortion_shift`` (same capping), vectorised."""
+    d = np.zeros(8)
+    d[: min(8, len(D))] = D[:8]
+    r2 = x * x + y * y
+    s = np.where(r2 > r2_max, np.sqrt(r2_max / np.maximum(r2, 1e-300)), 1.0)
+    xs, ys = x * s, y * s
+    r2 = np.minimum(r2, r2_max)
+    r4, r6 = r2 * r2, r2 * r2 * r2
+    radial = (1 + d[0] * r2 + d[1] * r4 + d[4] * r6) / (1 + d[5] * r2 + d[6] * r4 + d[7] * r6)
+    dx = xs * radial + 2 * d[2] * xs * ys + d[3] * (r2 + 2 * xs * xs)
+    dy = ys * radial + d[2] * (r2 + 2 * ys * ys) + 2 * d[3] * xs * ys
+    return (dx - xs) / s, (dy - ys) / s
+
+
+def distortion_r2_max(camera: CameraModel, margin: float = 1.15) -> float:
+    """Squared normalised radius up to which the lens model is trusted: the image border's, plus a margin.
+
+    Beyond it a polynomial lens model can fold back into the image; the renderer continues the
+    distortion linearly there instead (everything beyond lies outside the image anyway).
+    """
+    w, h = camera.width, camera.height
+    t = np.linspace(0.0, 1.0, 33)
+    border = np.concatenate(
+        [
+            np.stack([t * (w - 1), np.zeros_like(t)], 1),
+            np.stack([t * (w - 1), np.full_like(t, h - 1)], 1),
+            np.stack([np.zeros_like(t), t * (h - 1)], 1),
+            np.stack([np.full_like(t, w - 1), t * (h - 1)], 1),
+        ]
+    )
+    xy = camera.undistort_pixels(border)
+    return float(np.max(np.sum(xy * xy, axis=1)) * margin * margin)
+
+
+def project_capped(camera: CameraModel, p_c: Array, r2_max: float) -> Array:
+    """Pixels of camera-frame points (N, 3) exactly as the ghost shader computes them (z > 0)."""
+    K = camera.K
+    z = p_c[:, 2]
+    x, y = p_c[:, 0] / z, p_c[:, 1] / z
+    sx, sy = _distortion_shift(x, y, camera.D, r2_max)
+    x, y = x + sx, y + sy
+    return np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], axis=1)
+
+
+# 12 edges of a box, as pairs of corner indices (corners ordered by the bits of their index)
+_EDGES = np.array([(a, b) for a in range(8) for b in range(8) if a < b and bin(a ^ b).count("1") == 1])
+_EDGE_T = np.linspace(0.0, 1.0, 12)
+CELL_PX = 8  # coverage is estimated on a grid of 8 px cells...
+BAND_PX = 64  # ...and read back and composited in bands of 64 rows (llvmpipe's tile height),
+GAP_PX = 48  # split where a band has this much uncovered width
+
+
+class _Eye:
+    def __init__(self, camera: CameraModel) -> None:
+        self.camera = camera
+        self.r2_max = distortion_r2_max(camera)
+        d = np.zeros(8)
+        d[: min(8, len(camera.D))] = camera.D[:8]
+        self.dist = d.astype("f4").tobytes()
+        self.rgba = np.empty(camera.width * camera.height * 4, dtype=np.uint8)
+        self.cells = np.zeros((-(-camera.height // CELL_PX), -(-camera.width // CELL_PX)), np.uint8)
+        self.band_cols = np.zeros((-(-camera.height // BAND_PX), self.cells.shape[1]), np.bool_)
+
+
+class GhostRenderer:
+    """Renders the ghost parts for the two eyes of a stereo endoscope (or one camera).
+
+    ``parts`` fixes the set of parts (at most 16); per frame, :meth:`render` takes one pose
+    ``c_T_part`` per part (OpenCV camera frame) and returns the eye's :class:`GhostLayer`.
+    ``samples`` > 1 turns on multisampling (smoother edges; the resolve then costs the whole ROI).
+    ``cull_back_faces`` needs closed meshes wound counter-clockwise seen from outside (the procedural
+    parts are; :func:`~dvstear.render.instrument.load_cad_parts` repairs CAD meshes to be).
+    """
+
+    def __init__(
+        self,
+        cameras: tuple[CameraModel, ...],
+        parts: list[GhostPart],
+        style: GhostStyle | None = None,
+        samples: int = 0,
+        near_m: float = 0.002,
+        far_m: float = 2.0,
+        pad_px: int = 3,
+        bucket_px: int = 128,
+        cull_back_faces: bool = True,
+        ctx: Any | None = None,
+    ) -> None:
+        import moderngl
+
+        if not parts:
+            raise DvstearError("a ghost renderer needs at least one part")
+        if len(parts) > MAX_PARTS:
+            raise DvstearError(f"at most {MAX_PARTS} ghost parts, got {len(parts)}")
+        self._mgl = moderngl
+        self.ctx = ctx or shared_context()
+        self.parts = list(parts)
+        self.style = style or GhostStyle()
+        self.near_m, self.far_m = float(near_m), float(far_m)
+        self.pad_px, self.bucket_px = int(pad_px), int(bucket_px)
+        self.cull_back_faces = bool(cull_back_faces)
+        self.samples = min(int(samples), self.ctx.max_samples) if samples > 1 else 0
+        self.eyes = [_Eye(c) for c in cameras]
+        try:
+            self.program = self.ctx.program(
+                vertex_shader=load_shader("ghost.vert"), fragment_shader=load_shader("ghost.frag")
+            )
+        except moderngl.Error as exc:
+            raise RenderError(f"ghost shader failed to compile: {exc}") from exc
+        data, tris, corners = [], [], []
+        offset = 0
+        for i, part in enumerate(self.parts):
+            m = part.mesh
+            data.append(np.hstack([m.positions, m.normals, np.full((len(m.positions), 1), i, np.float32)]))
+            tris.append(m.triangles + offset)
+            offset += len(m.positions)
+            lo, hi = m.bounds
+            bits = (np.arange(8)[:, None] >> np.arange(3)[None, :]) & 1
+            corners.append(np.where(bits, hi, lo))
+        self._corners = np.stack(corners).astype(np.float64)  # (P, 8, 3) bounding-box corners per part
+        self._vbo = self.ctx.buffer(np.concatenate(data).astype("f4").tobytes())
+        self._ibo = self.ctx.buffer(np.concatenate(tris).astype(np.uint32).tobytes())
+        self._vao = self.ctx.vertex_array(
+            self.program,
+            [(self._vbo, "3f 3f 1f", "in_position", "in_normal", "in_part")],
+            index_buffer=self._ibo,
+            index_element_size=4,
+        )
+        self._clear_program = self.ctx.program(
+            vertex_shader="#version 330\nin vec2 in_xy;\nvoid main() { gl_Position = vec4(in_xy, 1.0, 1.0); }\n",
+            fragment_shader="#version 330\nout vec4 f_color;\nvoid main() { f_color = vec4(0.0, 0.0, 0.0, 1.0); }\n",
+        )
+        self._clear_xy = np.zeros((6 * 256, 2), "f4")
+        self._clear_vbo = self.ctx.buffer(reserve=self._clear_xy.nbytes)
+        self._clear_vao = self.ctx.vertex_array(self._clear_program, [(self._clear_vbo, "2f", "in_xy")])
+        self._kernel = np.ones((3, 3), np.uint8)
+        self._gap_kernel = np.ones((1, GAP_PX // CELL_PX + 1), np.uint8)
+        self._fbos: OrderedDict[tuple[int, int], tuple[Any, Any, tuple[Any, ...]]] = OrderedDict()
+        self._visible = np.zeros(MAX_PARTS, dtype="f4")
+        self._colors = np.zeros((MAX_PARTS, 4), dtype="f4")
+        self._mats = np.zeros((MAX_PARTS, 4, 4), dtype="f4")
+        self.apply_style()
+
+    # -- configuration ---------------------------------------------------------------------------------
+    def apply_style(self, style: GhostStyle | None = None) -> None:
+        """Colours, opacities and visibility from ``style`` (call after changing it)."""
+        if style is not None:
+            self.style = style
+        for i, part in enumerate(self.parts):
+            rgb = self.style.color(part.psm)
+            self._colors[i] = (*rgb, self.style.opacity.get(part.name, 0.5))
+            self._visible[i] = 1.0 if self.style.visible(part.psm, part.name) else 0.0
+        self.program["u_color"].write(self._colors.tobytes())
+        self.program["u_ambient"].value = self.style.ambient
+        self.program["u_rim"].value = self.style.rim
+
+    # -- coverage --------------------------------------------------------------------------------------
+    def _outline(self, eye: int, c_T_parts: Array, visible: NDArray[np.bool_]) -> list[Array]:
+        """Per visible part, pixel points whose convex hull covers the part's image."""
+        e = self.eyes[eye]
+        idx = np.flatnonzero(visible)
+        if idx.size == 0:
+            return []
+        R, t = c_T_parts[idx, :3, :3], c_T_parts[idx, :3, 3]
+        pts = np.einsum("pij,pkj->pki", R, self._corners[idx]) + t[:, None, :]  # (P, 8, 3)
+        a, b = pts[:, _EDGES[:, 0]], pts[:, _EDGES[:, 1]]  # (P, 12, 3) edges of each part's box
+        near = self.near_m
+        za, zb = a[..., 2], b[..., 2]
+        keep = (za > near) | (zb > near)  # (P, 12)
+        # clip each edge to z >= near, then sample it (the lens bends edges between end points)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ta = np.where(za < near, (near - za) / (zb - za), 0.0)
+            tb = np.where(zb < near, (near - za) / (zb - za), 1.0)
+        ts = ta[..., None] + (tb - ta)[..., None] * _EDGE_T  # (P, 12, S)
+        samples = a[..., None, :] + ts[..., None] * (b - a)[..., None, :]  # (P, 12, S, 3)
+        samples[..., 2] = np.maximum(samples[..., 2], near)
+        uv = project_capped(e.camera, samples.reshape(-1, 3), e.r2_max).reshape(len(idx), -1, 2)
+        keep_s = np.repeat(keep, len(_EDGE_T), axis=1)
+        return [uv[k][keep_s[k]] for k in range(len(idx)) if keep_s[k].any()]
+
+    def coverage(
+        self, eye: int, c_T_parts: Array, visible: NDArray[np.bool_] | None = None
+    ) -> list[tuple[int, int, int, int]]:
+        """Rectangles (x0, y0, w, h), one per band of 64 rows, that cover the visible parts in ``eye``."""
+        e = self.eyes[eye]
+        cam = e.camera
+        vis = self._visible[: len(self.parts)] > 0.5 if visible is None else visible
+        outlines = self._outline(eye, c_T_parts, vis)
+        cells = e.cells
+        cells[...] = 0
+        pad = self.pad_px
+        for uv in outlines:
+            lo, hi = uv.min(axis=0), uv.max(axis=0)
+            if hi[0] < -pad or hi[1] < -pad or lo[0] > cam.width + pad or lo[1] > cam.height + pad:
+                continue
+            c = np.clip(uv / CELL_PX, -1e5, 1e5).astype(np.int32)
+            hull = cv2.convexHull(c.reshape(-1, 1, 2))
+            cv2.fillConvexPoly(cells, hull, 1)
+        # one cell of margin all round: the hull was drawn at cell resolution, plus the padding
+        cv2.dilate(cells, self._kernel, dst=cells)
+        per_band = BAND_PX // CELL_PX
+        nb = cells.shape[0] // per_band
+        cols = e.band_cols
+        # columns covered anywhere in each band of 64 rows (vectorised over bands), closed over
+        # gaps narrower than GAP_PX so that one instrument gives one rectangle per band
+        np.any(cells[: nb * per_band].reshape(nb, per_band, -1), axis=1, out=cols[:nb])
+        if nb < len(cols):
+            np.any(cells[nb * per_band :], axis=0, out=cols[nb])
+        closed = cv2.morphologyEx(cols.view(np.uint8), cv2.MORPH_CLOSE, self._gap_kernel)
+        edges = np.diff(np.pad(closed, ((0, 0), (1, 1))).astype(np.int8), axis=1)
+        sb, sc = np.nonzero(edges > 0)
+        _, ec = np.nonzero(edges < 0)
+        rects = []
+        for band, c0, c1 in zip(sb.tolist(), sc.tolist(), ec.tolist(), strict=True):
+            x0 = max(c0 * CELL_PX - pad, 0)
+            x1 = min(c1 * CELL_PX + pad, cam.width)
+            y0 = band * BAND_PX
+            y1 = min(y0 + BAND_PX, cam.height)
+            if x1 > x0:
+                rects.append((x0, y0, x1 - x0, y1 - y0))
+        return rects
+
+    def _fbo(self, w: int, h: int) -> tuple[Any, Any]:
+        b = self.bucket_px
+        key = (-(-w // b) * b, -(-h // b) * b)
+        if key in self._fbos:
+            self._fbos.move_to_end(key)
+            ms, res, _ = self._fbos[key]
+            return ms, res
+        ctx = self.ctx
+        color = ctx.renderbuffer(key, 4)
+        if self.samples:
+            resolve = ctx.framebuffer(color_attachments=[color])
+            ms_color = ctx.renderbuffer(key, 4, samples=self.samples)
+            depth = ctx.depth_renderbuffer(key, samples=self.samples)
+            ms = ctx.framebuffer(color_attachments=[ms_color], depth_attachment=depth)
+            owned: tuple[Any, ...] = (color, resolve, ms_color, depth, ms)
+        else:
+            depth = ctx.depth_renderbuffer(key)
+            ms = resolve = ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
+            owned = (color, depth, ms)
+        self._fbos[key] = (ms, resolve, owned)
+        while len(self._fbos) > 6:  # ROI sizes change slowly: a few buckets serve a whole session
+            _, (_, _, old) = self._fbos.popitem(last=False)
+            for o in old:
+                o.release()
+        return ms, resolve
+
+    # -- per frame -------------------------------------------------------------------------------------
+    def render(self, eye: int, c_T_parts: ArrayLike, full_frame: bool = False) -> GhostLayer:
+        """The ghost layer of ``eye`` for the parts at ``c_T_parts`` (P, 4, 4), camera frame.
+
+        A part whose pose is not finite is hidden (never drawn somewhere wrong).
+        ``full_frame=True`` rasterises and reads back the whole image (for comparisons).
+        """
+        T = np.asarray(c_T_parts, dtype=np.float64)
+        n = len(self.parts)
+        if T.shape != (n, 4, 4):
+            raise DvstearError(f"expected {n} part poses (P, 4, 4), got shape {T.shape}")
+        finite = np.isfinite(T).all(axis=(1, 2))
+        T = np.where(finite[:, None, None], T, 0.0)
+        vis = (self._visible[:n] > 0.5) & finite
+        e = self.eyes[eye]
+        cam = e.camera
+        if full_frame:
+            rects = [(0, 0, cam.width, cam.height)] if vis.any() else []
+        else:
+            rects = self.coverage(eye, T, vis)
+        if not rects:
+            return GhostLayer((0, 0, 0, 0), [])
+        x0 = min(r[0] for r in rects)
+        y0 = min(r[1] for r in rects)
+        w = max(r[0] + r[2] for r in rects) - x0
+        h = max(r[1] + r[3] for r in rects) - y0
+        ms, resolve = self._fbo(w, h)
+        prog = self.program
+        self._mats[:n] = T.transpose(0, 2, 1)  # column-major for GL
+        prog["u_c_T_part"].write(self._mats.tobytes())
+        visible = self._visible.copy()
+        visible[:n] = vis
+        prog["u_visible"].write(visible.tobytes())
+        K = cam.K
+        prog["u_K"].value = (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+        prog["u_skew"].value = K[0, 1]
+        prog["u_dist"].write(e.dist)
+        prog["u_r2_max"].value = e.r2_max
+        prog["u_roi"].value = (x0, y0, w, h)
+        prog["u_near_far"].value = (self.near_m, self.far_m)
+        ms.use()
+        ms.viewport = (0, 0, w, h)
+        # clear only the tiles that will be read: quads at the far plane (a partial glClear is a slow
+        # path in llvmpipe, a whole-buffer one costs the whole ROI); the rest of the buffer is stale
+        # and never read
+        q = self._clear_xy
+        for k, (rx, ry, rw, rh) in enumerate(rects[: len(q) // 6]):
+            xa, xb = 2.0 * (rx - x0) / w - 1.0, 2.0 * (rx + rw - x0) / w - 1.0
+            ya, yb = 2.0 * (ry - y0) / h - 1.0, 2.0 * (ry + rh - y0) / h - 1.0
+            q[6 * k : 6 * k + 6] = ((xa, ya), (xb, ya), (xb, yb), (xa, ya), (xb, yb), (xa, yb))
+        nq = min(len(rects), len(q) // 6)
+        self._clear_vbo.write(q[: 6 * nq].tobytes())
+        self.ctx.disable(self._mgl.CULL_FACE | self._mgl.BLEND)
+        self.ctx.enable(self._mgl.DEPTH_TEST)
+        self.ctx.depth_func = "1"  # always: overwrite the stale depth
+        self._clear_vao.render(vertices=6 * nq)
+        self.ctx.depth_func = "<"
+        self.ctx.enable(self._mgl.DEPTH_TEST)
+        self.ctx.disable(self._mgl.BLEND)
+        if self.cull_back_faces:
+            # meshes wind counter-clockwise seen from outside; image rows run upwards in the
+            # framebuffer (see ghost.vert), which mirrors the winding: outside faces are clockwise
+            self.ctx.enable(self._mgl.CULL_FACE)
+            self.ctx.front_face = "cw"
+            self.ctx.cull_face = "back"
+        else:
+            self.ctx.disable(self._mgl.CULL_FACE)
+        self._vao.render()
+        if ms is not resolve:
+            self.ctx.copy_framebuffer(resolve, ms)
+        tiles = []
+        pos = 0
+        for rx, ry, rw, rh in rects:
+            size = rw * rh * 4
+            buf = e.rgba[pos : pos + size]
+            resolve.read_into(buf, viewport=(rx - x0, ry - y0, rw, rh), components=4, alignment=1)
+            tiles.append((rx, ry, buf.reshape(rh, rw, 4)))
+            pos += size
+        return GhostLayer((x0, y0, w, h), tiles)
+
+    def release(self) -> None:
+        for _, _, owned in self._fbos.values():
+            for o in owned:
+                o.release()
+        self._fbos.clear()
+        self._vao.release()
+        self._vbo.release()
+        self._clear_vao.release()
+        self._clear_vbo.release()
+        self._clear_program.release()
+        self._ibo.release()
+        self.program.release()
+
+
+class _Scratch:
+    """Preallocated per-thread buffers for :func:`composite_layer`."""
+
+    def __init__(self, size: int) -> None:
+        self.keep = np.empty(size, np.uint8)
+        self.rgb = np.empty(size, np.uint8)
+        self.keep1 = np.empty(size // 3 + 1, np.uint8)
+
+
+def composite_layer(frame: U8, layer: GhostLayer, scratch: _Scratch | None = None) -> U8:
+    """``frame = frame * keep + premultiplied`` on the layer's tiles, in place; returns ``frame``.
+
+    ``scratch`` (from :func:`composite_scratch`) avoids allocations per call.
+    """
+    for x0, y0, rgba in layer.tiles:
+        h, w = rgba.shape[:2]
+        n = h * w * 3
+        if scratch is None or scratch.keep.size < n:
+            scratch = _Scratch(n)
+        keep = scratch.keep[:n].reshape(h, w, 3)
+        rgb = scratch.rgb[:n].reshape(h, w, 3)
+        view = frame[y0 : y0 + h, x0 : x0 + w]
+        # split the tile (three cheap passes; cv2.mixChannels does it in one, three times slower)
+        cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB, dst=rgb)
+        cv2.extractChannel(rgba, 3, dst=scratch.keep1[: h * w].reshape(h, w))
+        cv2.merge([scratch.keep1[: h * w].reshape(h, w)] * 3, dst=keep)
+        cv2.multiply(view, keep, dst=view, scale=1.0 / 255.0)
+        cv2.add(view, rgb, dst=view)
+    return frame
+
+
+def composite_scratch(width: int, height: int) -> _Scratch:
+    """Buffers for :func:`composite_layer` on images up to ``width`` x ``height``."""
+    return _Scratch(width * height * 3)
