@@ -89,8 +89,7 @@ def _record(cfg: DemoConfig, rig: Rig, bag: Path, say: Callable[[str], None]) ->
         writer = RecordingWriter(bag, psms, meta)
         # (no collision circuit here: simulated time runs faster than the serial line; `dvstear record` has it)
         recorder = Recorder(robot, writer, cal, twin.task.name, psms, segment_button="camera")
-        recorder.mark_segment("start", start)
-        recorder.segments_marked = 1
+        # the expert taps the camera pedal at the start, half way and at the end: the segments
         end = twin.end_ns
         last = start
         try:

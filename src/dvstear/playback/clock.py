@@ -56,6 +56,11 @@ class PlaybackClock:
             return self._wrap(self._anchor_rec)
         return self._wrap(self._anchor_rec + round((video_ns - self._anchor_video) * self.speed))
 
+    def cue(self, rec_ns: int) -> None:
+        """Before playing: start at ``rec_ns`` on the first frame (whatever its stamp)."""
+        self._anchor_video = None
+        self._anchor_rec = self._wrap(int(rec_ns))
+
     def finished(self, video_ns: int) -> bool:
         """True once a non-looping playback has reached the end."""
         return not self.loop and self.position(video_ns) >= self.end_ns

@@ -129,10 +129,10 @@ class Player:
             out = self.compositor.composite(frame.left, frame.right, cart_T_ecm, rec_ns)
             self.stats.compose_s.append(time.perf_counter() - t0)
             self.stats.composited += 1
+        if self.on_frame is not None:  # may draw more (the live validation overlay) before the outputs
+            self.on_frame(frame, rec_ns, out)
         for o in self.outputs:
             o.write(frame.stamp_ns, out[0], out[1])
-        if self.on_frame is not None:
-            self.on_frame(frame, rec_ns, out)
         return True
 
     def run(

@@ -89,13 +89,14 @@ class GhostTrajectory:
         ``/ECM/measured_cp`` with the recording's constants but no API correction (for comparison).
         """
         tools = rec.metadata.get("tools", {})
-        names = psms or tuple(sorted(p for p in tools if f"/{p}/task_cp" in rec.poses))
+        recorded = sorted(t.split("/")[1] for t in rec.poses if t.endswith("/task_cp"))
+        names = psms or tuple(recorded)
         tracks: dict[str, PsmTrack] = {}
         cal = None if api_correction else calibration_from_metadata(rec, api_correction=False)
         for psm in names:
             topic = f"/{psm}/task_cp"
             if topic not in rec.poses or len(rec.stamps[topic]) < 2:
-                raise DvstearError(f"{rec.path}: no {topic} to replay (PSMs here: {sorted(tools)})")
+                raise DvstearError(f"{rec.path}: no {topic} to replay (PSMs here: {recorded})")
             stamps, s_T = rec.stamps[topic], rec.poses[topic]
             if cal is not None:
                 stamps, s_T = _recompute(rec, psm, cal)

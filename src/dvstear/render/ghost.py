@@ -65,6 +65,7 @@ class GhostStyle:
     hidden: set[str] = field(default_factory=set)  # "PSM3" or "PSM1/shaft"
     ambient: float = 0.35
     rim: float = 0.6
+    specular: float = 0.35
 
     def color(self, psm: str) -> tuple[float, float, float]:
         return self.colors.get(psm, (0.9, 0.9, 0.9))
@@ -266,6 +267,7 @@ class GhostRenderer:
         self.program["u_color"].write(self._colors.tobytes())
         self.program["u_ambient"].value = self.style.ambient
         self.program["u_rim"].value = self.style.rim
+        self.program["u_specular"].value = self.style.specular
 
     # -- coverage --------------------------------------------------------------------------------------
     def _outline(self, eye: int, c_T_parts: Array, visible: NDArray[np.bool_]) -> list[Array]:
@@ -284,8 +286,8 @@ class GhostRenderer:
         with np.errstate(divide="ignore", invalid="ignore"):
             ta = np.where(za < near, (near - za) / (zb - za), 0.0)
             tb = np.where(zb < near, (near - za) / (zb - za), 1.0)
-        ts = ta[..., None] + (tb - ta)[..., None] * _EDGE_T  # (P, 12, S)
-        samples = a[..., None, :] + ts[..., None] * (b - a)[..., None, :]  # (P, 12, S, 3)
+            ts = ta[..., None] + (tb - ta)[..., None] * _EDGE_T  # (P, 12, S)
+            samples = a[..., None, :] + ts[..., None] * (b - a)[..., None, :]  # (P, 12, S, 3)
         samples[..., 2] = np.maximum(samples[..., 2], near)
         uv = project_capped(e.camera, samples.reshape(-1, 3), e.r2_max).reshape(len(idx), -1, 2)
         keep_s = np.repeat(keep, len(_EDGE_T), axis=1)

@@ -16,6 +16,7 @@ uniform vec4 u_roi;
 uniform vec2 u_near_far;
 uniform float u_ambient;
 uniform float u_rim;
+uniform float u_specular;
 in vec3 in_position;
 in vec3 in_normal;
 in float in_part;
@@ -49,7 +50,7 @@ void main() {
     vec3 n = normalize(mat3(u_c_T_part[i]) * in_normal);
     float facing = abs(dot(n, normalize(-p.xyz)));
     float f2 = facing * facing, f4 = f2 * f2, f8 = f4 * f4, f16 = f8 * f8;
-    vec3 rgb = clamp(c.rgb * (u_ambient + (1.0 - u_ambient) * facing) + vec3(f16 * f16 * 0.35), 0.0, 1.0);
+    vec3 rgb = clamp(c.rgb * (u_ambient + (1.0 - u_ambient) * facing) + vec3(f16 * f16 * u_specular), 0.0, 1.0);
     float a = clamp(c.a * (1.0 + u_rim * (1.0 - facing)), 0.0, 1.0);
     v_shade = vec4(rgb * a, 1.0 - a);
     if (u_visible[i] < 0.5) {

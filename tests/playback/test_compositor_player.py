@@ -1,0 +1,113 @@
+"""Compositor and player on the twin: ghosts where the truth is, stamps, bad input, MP4 outputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dvstear.chain import TaskCalibration
+from dvstear.errors import DvstearError
+from dvstear.geometry.interpolation import PoseSeries
+from dvstear.playback.clock import PlaybackClock
+from dvstear.playback.compositor import Compositor
+from dvstear.playback.outputs import CallbackOutput, StereoMp4Output
+from dvstear.playback.player import EcmTrack, Player
+from dvstear.playback.trajectory import GhostTrajectory, PsmTrack
+from dvstear.sim import DVRKTwin, SimRobotSource, SimVideoSource
+from dvstear.sim.endoscope import EndoscopeConfig
+from dvstear.sources.base import ArmState, ManualClock
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """The twin's expert replayed over its own video with the true calibration: ghost == truth."""
+    twin = DVRKTwin(task="wire-chaser", setup="A", seed=0, endoscope=EndoscopeConfig(width=640, height=360))
+    truth = twin.evaluation()
+    stamps = twin.epoch_ns + np.arange(0, 3_000_000_000, 10_000_000, dtype=np.int64)
+    tracks = {}
+    for psm in twin.psm_names:
+        poses = np.stack([truth.s_T_psm(psm, int(t)) for t in stamps])
+        q = np.stack([truth.psm_joints(psm, int(t))[0] for t in stamps])
+        jaw = np.array([truth.psm_joints(psm, int(t))[1] for t in stamps])
+        tracks[psm] = PsmTrack(psm, PoseSeries(stamps, poses), stamps, q[:, 4:6], stamps, jaw, twin.geometry[psm], [])
+    traj = GhostTrajectory(tracks, [("start", int(stamps[0]))])
+    t0 = twin.epoch_ns
+    cal = TaskCalibration(truth.lc_T_s(t0), truth.rc_T_s(t0), truth.ecm_T_lc, truth.ecm_T_rc, truth.cart_T_ecm(t0), {})
+    return twin, truth, traj, cal
+
+
+def test_ghost_covers_the_true_instrument(scene):
+    from dvstear.sim.render import EndoscopeRenderer
+
+    twin, truth, traj, cal = scene
+    cams = (truth.stereo.left, truth.stereo.right)
+    comp = Compositor(traj, cal, cams)
+    renderer = EndoscopeRenderer(twin)
+    try:
+        t = twin.epoch_ns + 1_500_000_000
+        masks = renderer.occluder_masks(t, dilate_px=0)
+        comp.composite(np.zeros((360, 640, 3), np.uint8), np.zeros((360, 640, 3), np.uint8), truth.cart_T_ecm(t), t)
+        for eye, layer in enumerate(comp.last_layers):
+            ghost = layer.opacity(640, 360) > 0.05
+            inst = masks[eye]
+            iou = (ghost & inst).sum() / (ghost | inst).sum()
+            assert iou > 0.8, f"eye {eye}: ghost vs true instrument IoU {iou:.2f}"
+    finally:
+        renderer.release()
+        comp.release()
+
+
+def test_compositor_rejects_bad_input_and_keeps_frames(scene):
+    twin, truth, traj, cal = scene
+    cams = (truth.stereo.left, truth.stereo.right)
+    comp = Compositor(traj, cal, cams)
+    try:
+        left = np.full((360, 640, 3), 7, np.uint8)
+        right = left.copy()
+        with pytest.raises(DvstearError, match="ECM pose"):
+            comp.composite(left, right, np.full((4, 4), np.nan), traj.start_ns)
+        with pytest.raises(DvstearError, match="calibration is 640x360"):
+            comp.composite(np.zeros((10, 10, 3), np.uint8), right, truth.cart_T_ecm(traj.start_ns), traj.start_ns)
+        out = comp.composite(left, right, truth.cart_T_ecm(traj.start_ns), traj.start_ns)
+        assert (left == 7).all() and (out[0] != 7).any()  # inputs untouched by default
+        empty = comp.composite(left, right, truth.cart_T_ecm(traj.start_ns), traj.end_ns + 10**9)
+        assert (empty[0] == 7).all()  # past the recording: no ghost, frame unchanged
+        with pytest.raises(DvstearError, match="PSM2"):
+            Compositor(traj, cal, cams, psms=("PSM2",))
+    finally:
+        comp.release()
+
+
+def test_ecm_track_interpolates_and_goes_stale():
+    track = EcmTrack(max_age_ns=50_000_000)
+    for k in range(3):
+        T = np.eye(4)
+        T[0, 3] = 0.01 * k
+        track.add(ArmState("ECM", 1_000_000_000 + k * 10_000_000, T, (), np.zeros(4)))
+    track.add(ArmState("ECM", 0, None, (), np.zeros(4)))  # invalid: ignored
+    assert abs(track.at(1_005_000_000)[0, 3] - 0.005) < 1e-12
+    assert track.at(1_030_000_000)[0, 3] == 0.02
+    assert track.at(1_200_000_000) is None
+
+
+def test_player_follows_frame_stamps_and_writes_mp4(scene, tmp_path):
+    import av
+
+    twin, truth, traj, cal = scene
+    clock = ManualClock(twin.epoch_ns)
+    got = []
+    with SimRobotSource(twin, clock=clock) as robot, SimVideoSource(twin, clock=clock, rate_hz=10) as video:
+        comp = Compositor(traj, cal, video.cameras)
+        pclock = PlaybackClock(traj.start_ns, traj.end_ns, speed=0.5)
+        mp4 = StereoMp4Output(tmp_path, 640, 360, 10)
+        player = Player(video, robot, comp, pclock, [mp4, CallbackOutput(lambda s, a, b: got.append(s))])
+        stats = player.run(max_frames=6)
+        player.close()
+        comp.release()
+    assert stats.composited == 6 and stats.without_ecm == 0
+    assert np.all(np.diff(got) == 100_000_000)  # every frame, in order
+    assert pclock.position(got[-1]) == traj.start_ns + (got[-1] - got[0]) // 2  # half speed
+    for eye in ("left", "right", "side_by_side"):
+        with av.open(str(tmp_path / f"{eye}.mp4")) as c:
+            frames = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
+        assert len(frames) == 6 and frames[0].shape == (360, 1280 if eye == "side_by_side" else 640, 3)

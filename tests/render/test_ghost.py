@@ -1,0 +1,163 @@
+"""Ghost renderer: pixel accuracy against the camera model, tiles, depth, bad poses, CAD meshes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dvstear.camera.model import CameraModel
+from dvstear.errors import ConfigError, DvstearError
+from dvstear.render.ghost import GhostPart, GhostRenderer, GhostStyle, composite_layer, project_capped
+from dvstear.render.meshes import box, quad
+
+CAM_D = CameraModel(
+    1280, 720, np.array([[1000.0, 0.0, 642.3], [0.0, 1002.0, 357.9], [0.0, 0.0, 1.0]]), np.array([-0.3, 0.11, 4e-4, -3e-4, 0.0])
+)
+CAM_0 = CameraModel(1280, 720, CAM_D.K, np.zeros(5))
+
+N_SQ = 12
+
+
+def _squares(side_m: float = 0.0004) -> list[GhostPart]:
+    return [GhostPart("PSM1", f"sq{i}", quad(side_m, side_m)) for i in range(N_SQ)]
+
+
+def _targets(cam: CameraModel, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Poses of small squares facing the camera, spread over the image, corners included."""
+    uv = np.column_stack([rng.uniform(25, cam.width - 25, N_SQ), rng.uniform(25, cam.height - 25, N_SQ)])
+    uv[:4] = [[30, 30], [cam.width - 30, 30], [30, cam.height - 30], [cam.width - 30, cam.height - 30]]
+    z = rng.uniform(0.06, 0.15, N_SQ)
+    xy = cam.undistort_pixels(uv)
+    T = np.tile(np.eye(4), (N_SQ, 1, 1))
+    T[:, :3, 3] = np.column_stack([xy * z[:, None], z])
+    return T, T[:, :3, 3]
+
+
+@pytest.mark.parametrize("cam", [CAM_0, CAM_D], ids=["pinhole", "distorted"])
+def test_ghost_lands_where_the_camera_model_projects_it(cam, rng):
+    """Centroid of each rendered square vs OpenCV's projection of its centre: within half a pixel."""
+    style = GhostStyle(opacity={f"sq{i}": 1.0 for i in range(N_SQ)}, rim=0.0, specular=0.0)
+    r = GhostRenderer((cam,), _squares(), style=style, samples=4, cull_back_faces=False)
+    try:
+        T, centres = _targets(cam, rng)
+        layer = r.render(0, T)
+        alpha = layer.opacity(cam.width, cam.height)
+        expected = cam.project(centres)
+        yy, xx = np.mgrid[0 : cam.height, 0 : cam.width]
+        errs = []
+        for uv in expected:
+            win = (np.abs(xx - uv[0]) < 12) & (np.abs(yy - uv[1]) < 12)
+            a = alpha * win
+            assert a.sum() > 1.0, f"square at {uv} not drawn"
+            c = np.array([(a * xx).sum(), (a * yy).sum()]) / a.sum()
+            errs.append(np.linalg.norm(c - uv))
+        print(f"max centroid error {max(errs):.3f} px")
+        assert max(errs) < 0.5, errs
+    finally:
+        r.release()
+
+
+def test_cpu_and_shader_projection_agree_with_opencv_inside_the_image(rng):
+    uv = np.column_stack([rng.uniform(0, CAM_D.width, 500), rng.uniform(0, CAM_D.height, 500)])
+    xy = CAM_D.undistort_pixels(uv)
+    p = np.column_stack([xy * 0.1, np.full(len(xy), 0.1)])
+    from dvstear.render.ghost import distortion_r2_max
+
+    np.testing.assert_allclose(project_capped(CAM_D, p, distortion_r2_max(CAM_D)), CAM_D.project(p), atol=1e-6)
+
+
+def _two_boxes() -> tuple[list[GhostPart], np.ndarray]:
+    parts = [GhostPart("PSM1", "near", box([0.01, 0.01, 0.002])), GhostPart("PSM3", "far", box([0.02, 0.02, 0.002]))]
+    T = np.tile(np.eye(4), (2, 1, 1))
+    T[0, :3, 3] = [0.0, 0.0, 0.08]
+    T[1, :3, 3] = [0.0, 0.0, 0.10]
+    return parts, T
+
+
+def test_depth_between_parts_and_colour_per_psm():
+    parts, T = _two_boxes()
+    style = GhostStyle(opacity={"near": 1.0, "far": 1.0}, rim=0.0, ambient=1.0, specular=0.0)
+    r = GhostRenderer((CAM_0,), parts, style=style)
+    try:
+        frame = np.zeros((720, 1280, 3), np.uint8)
+        composite_layer(frame, r.render(0, T))
+        u, v = CAM_0.project(np.array([[0.0, 0.0, 0.08]]))[0].round().astype(int)
+        near_rgb = np.array(style.color("PSM1")) * 255
+        np.testing.assert_allclose(frame[v, u], near_rgb, atol=3)  # the near part hides the far one
+        u2, v2 = CAM_0.project(np.array([[0.009, 0.009, 0.10]]))[0].round().astype(int)
+        np.testing.assert_allclose(frame[v2, u2], np.array(style.color("PSM3")) * 255, atol=3)
+        # drawn in the other order (swap the parts' order in the buffer): same picture
+        r2 = GhostRenderer((CAM_0,), parts[::-1], style=style)
+        frame2 = np.zeros_like(frame)
+        composite_layer(frame2, r2.render(0, T[::-1]))
+        assert np.abs(frame2.astype(int) - frame).max() <= 2
+        r2.release()
+    finally:
+        r.release()
+
+
+def test_opacity_blends_and_tiles_cover_only_the_ghosts():
+    parts, T = _two_boxes()
+    style = GhostStyle(
+        opacity={"near": 0.5, "far": 0.5}, rim=0.0, ambient=1.0, specular=0.0, colors={"PSM1": (1, 1, 1), "PSM3": (1, 1, 1)}
+    )
+    r = GhostRenderer((CAM_0,), parts, style=style)
+    try:
+        frame = np.full((720, 1280, 3), 100, np.uint8)
+        layer = r.render(0, T)
+        assert 0 < layer.area_px < 0.25 * 1280 * 720
+        composite_layer(frame, layer)
+        u, v = CAM_0.project(np.array([[0.0, 0.0, 0.08]]))[0].round().astype(int)
+        np.testing.assert_allclose(frame[v, u], 0.5 * 100 + 0.5 * 255, atol=2)
+        assert (frame[5, 5] == 100).all()  # far from the ghosts: untouched
+    finally:
+        r.release()
+
+
+def test_hidden_parts_nan_poses_and_empty_views():
+    parts, T = _two_boxes()
+    r = GhostRenderer((CAM_0,), parts, style=GhostStyle(hidden={"PSM3"}))
+    try:
+        full = r.render(0, T).opacity(1280, 720)
+        T_nan = T.copy()
+        T_nan[0, 0, 0] = np.nan
+        only_far_hidden = r.render(0, T_nan)
+        assert only_far_hidden.empty  # PSM1's pose is NaN, PSM3 is hidden: nothing drawn
+        assert full.max() > 0
+        behind = T.copy()
+        behind[:, 2, 3] = -0.1
+        assert r.render(0, behind).empty
+        with pytest.raises(DvstearError, match="part poses"):
+            r.render(0, T[:1])
+    finally:
+        r.release()
+
+
+def test_cad_parts_load_with_their_frames(tmp_path):
+    import trimesh
+
+    from dvstear.render.instrument import load_cad_parts
+    from dvstear.sim import DVRKTwin
+
+    trimesh.creation.box(extents=(2.0, 3.0, 40.0)).export(tmp_path / "jaw.stl")
+    trimesh.creation.cylinder(radius=4.0, height=10.0).export(tmp_path / "clevis.obj")
+    (tmp_path / "lnd.yaml").write_text(
+        "units: mm\nparts:\n  jaw_left: {file: jaw.stl, part_T_mesh: {xyz: [0, 0, 20], rpy_deg: [0, 0, 0]}}\n"
+        "  body: {file: clevis.obj}\n"
+    )
+    geo = DVRKTwin(task="wire-chaser", setup="A").geometry["PSM1"]
+    parts = load_cad_parts(tmp_path / "lnd.yaml", geo)
+    assert set(parts) == {"shaft", "body", "jaw_left", "jaw_right"}
+    lo, hi = parts["jaw_left"].bounds
+    np.testing.assert_allclose(lo, [-0.001, -0.0015, 0.0], atol=1e-9)
+    np.testing.assert_allclose(hi, [0.001, 0.0015, 0.040], atol=1e-9)
+    (tmp_path / "bad.yaml").write_text("units: furlong\nparts: {}\n")
+    with pytest.raises(ConfigError, match="units"):
+        load_cad_parts(tmp_path / "bad.yaml", geo)
+    (tmp_path / "missing.yaml").write_text("parts:\n  body: {file: nowhere.stl}\n")
+    with pytest.raises(ConfigError, match="not found"):
+        load_cad_parts(tmp_path / "missing.yaml", geo)
+    (tmp_path / "junk.stl").write_bytes(b"solid junk\nthis is not an stl\n")
+    (tmp_path / "junk.yaml").write_text("parts:\n  body: {file: junk.stl}\n")
+    with pytest.raises(ConfigError):
+        load_cad_parts(tmp_path / "junk.yaml", geo)
