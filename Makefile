@@ -31,6 +31,7 @@ bench: setup
 	$(PY) benchmarks/bench_sim.py
 	$(PY) benchmarks/bench_calibration.py
 	$(PY) benchmarks/bench_recording.py
+	$(PY) benchmarks/bench_composite.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache src/*.egg-info

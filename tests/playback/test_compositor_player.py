@@ -58,7 +58,7 @@ def test_ghost_covers_the_true_instrument(scene):
 
 
 def test_compositor_rejects_bad_input_and_keeps_frames(scene):
-    twin, truth, traj, cal = scene
+    _twin, truth, traj, cal = scene
     cams = (truth.stereo.left, truth.stereo.right)
     comp = Compositor(traj, cal, cams)
     try:
@@ -93,7 +93,7 @@ def test_ecm_track_interpolates_and_goes_stale():
 def test_player_follows_frame_stamps_and_writes_mp4(scene, tmp_path):
     import av
 
-    twin, truth, traj, cal = scene
+    twin, _truth, traj, cal = scene
     clock = ManualClock(twin.epoch_ns)
     got = []
     with SimRobotSource(twin, clock=clock) as robot, SimVideoSource(twin, clock=clock, rate_hz=10) as video:

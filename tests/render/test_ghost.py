@@ -11,7 +11,10 @@ from dvstear.render.ghost import GhostPart, GhostRenderer, GhostStyle, composite
 from dvstear.render.meshes import box, quad
 
 CAM_D = CameraModel(
-    1280, 720, np.array([[1000.0, 0.0, 642.3], [0.0, 1002.0, 357.9], [0.0, 0.0, 1.0]]), np.array([-0.3, 0.11, 4e-4, -3e-4, 0.0])
+    1280,
+    720,
+    np.array([[1000.0, 0.0, 642.3], [0.0, 1002.0, 357.9], [0.0, 0.0, 1.0]]),
+    np.array([-0.3, 0.11, 4e-4, -3e-4, 0.0]),
 )
 CAM_0 = CameraModel(1280, 720, CAM_D.K, np.zeros(5))
 
@@ -99,7 +102,11 @@ def test_depth_between_parts_and_colour_per_psm():
 def test_opacity_blends_and_tiles_cover_only_the_ghosts():
     parts, T = _two_boxes()
     style = GhostStyle(
-        opacity={"near": 0.5, "far": 0.5}, rim=0.0, ambient=1.0, specular=0.0, colors={"PSM1": (1, 1, 1), "PSM3": (1, 1, 1)}
+        opacity={"near": 0.5, "far": 0.5},
+        rim=0.0,
+        ambient=1.0,
+        specular=0.0,
+        colors={"PSM1": (1, 1, 1), "PSM3": (1, 1, 1)},
     )
     r = GhostRenderer((CAM_0,), parts, style=style)
     try:

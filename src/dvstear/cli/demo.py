@@ -60,8 +60,14 @@ def run_demo_command(args: argparse.Namespace) -> int:
         from dvstear.cli.common import print_json
 
         keys = ("tip_error_mm", "angle_error_deg", "image_error_px", "tip_error_mm_without_api_correction")
-        print_json({**{k: doc[k] for k in keys}, "playback": doc["playback"], "timings_s": doc["timings_s"],
-                    "outputs": doc["outputs"]})
+        print_json(
+            {
+                **{k: doc[k] for k in keys},
+                "playback": doc["playback"],
+                "timings_s": doc["timings_s"],
+                "outputs": doc["outputs"],
+            }
+        )
         return 0
     print("\nGhost against the expert's true instrument in setup B (mean / p95):")
     for psm in sorted(doc["tip_error_mm"]):

@@ -55,7 +55,9 @@ def run_bench_composite(args: argparse.Namespace) -> int:
     from dvstear.sim.endoscope import parse_resolution
 
     w, h = parse_resolution(args.resolution)
-    doc = bench_composite(frames=args.frames, width=w, height=h, samples=args.msaa, baseline_frames=args.baseline_frames)
+    doc = bench_composite(
+        frames=args.frames, width=w, height=h, samples=args.msaa, baseline_frames=args.baseline_frames
+    )
     if args.json:
         print_json(doc)
         return 0
@@ -137,7 +139,9 @@ def run_play(args: argparse.Namespace) -> int:
             cams = video.cameras
         if cams[0].size != (w, h):
             cams = (cams[0].scaled(w, h), cams[1].scaled(w, h))
-        pclock = PlaybackClock(traj.start_ns, traj.end_ns, speed=args.speed, loop=args.loop, segments=tuple(traj.segments))
+        pclock = PlaybackClock(
+            traj.start_ns, traj.end_ns, speed=args.speed, loop=args.loop, segments=tuple(traj.segments)
+        )
         comp = Compositor(traj, cal, cams, style=style, psms=psms, cad=cad or None, samples=args.msaa)
         start = _start(args.start, traj)
         outputs: list = []
@@ -173,9 +177,9 @@ def run_play(args: argparse.Namespace) -> int:
         try:
             stats = player.run(
                 max_frames=frames,
-                progress=lambda i, n: print(f"frame {i}" + (f"/{n}" if n else ""), flush=True)
-                if i % 30 == 0 and not args.json
-                else None,
+                progress=lambda i, n: (
+                    print(f"frame {i}" + (f"/{n}" if n else ""), flush=True) if i % 30 == 0 and not args.json else None
+                ),
             )
         finally:
             player.close()
@@ -198,7 +202,8 @@ def run_play(args: argparse.Namespace) -> int:
     else:
         s = doc["playback"]
         print(
-            f"played {s['frames']} frames ({s['composited']} with ghosts, {s['frames_without_ecm_pose']} without an ECM "
+            f"played {s['frames']} frames ({s['composited']} with ghosts, "
+            f"{s['frames_without_ecm_pose']} without an ECM "
             f"pose); compositing {s['compose_ms_median']:.1f} ms median"
         )
         for p, v in doc.get("validation", {}).items():

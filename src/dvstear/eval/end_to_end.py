@@ -83,9 +83,7 @@ def _record(cfg: DemoConfig, rig: Rig, bag: Path, say: Callable[[str], None]) ->
     with SimRobotSource(twin, clock=clock) as robot, SimVideoSource(twin, clock=clock) as video:
         cal, T_right = session_calibration(rig, robot, video, twin.task, psms)
         start = robot.clock.now_ns()
-        meta = recording_metadata(
-            cal, twin.task.raw, {p: twin.cart.psm(p).tool.key for p in psms}, "A", start, T_right
-        )
+        meta = recording_metadata(cal, twin.task.raw, {p: twin.cart.psm(p).tool.key for p in psms}, "A", start, T_right)
         writer = RecordingWriter(bag, psms, meta)
         # (no collision circuit here: simulated time runs faster than the serial line; `dvstear record` has it)
         recorder = Recorder(robot, writer, cal, twin.task.name, psms, segment_button="camera")
@@ -209,7 +207,10 @@ def run_demo(cfg: DemoConfig, progress: Callable[[str], None] | None = None) -> 
     timings: dict[str, float] = {}
 
     # 1. calibration
-    say(f"[1/5] calibrating cameras, hand-eye and API correction on the twin (setup A, {cfg.resolution[0]}x{cfg.resolution[1]})")
+    say(
+        "[1/5] calibrating cameras, hand-eye and API correction on the twin "
+        f"(setup A, {cfg.resolution[0]}x{cfg.resolution[1]})"
+    )
     t0 = time.monotonic()
     rig = Rig(out / "rig")
     report = calibrate_twin(
@@ -258,7 +259,10 @@ def run_demo(cfg: DemoConfig, progress: Callable[[str], None] | None = None) -> 
     duration_ns = traj.duration_ns if cfg.play_s is None else min(traj.duration_ns, int(cfg.play_s * 1e9 * cfg.speed))
     pclock = PlaybackClock(traj.start_ns, traj.start_ns + duration_ns, speed=cfg.speed, segments=tuple(traj.segments))
     n_frames = int(np.ceil(duration_ns / cfg.speed * 1e-9 * cfg.fps))
-    say(f"[4/5] playing the expert over setup B's live stereo video: {n_frames} frames at {cfg.fps:g} fps, {cfg.speed:g}x")
+    say(
+        f"[4/5] playing the expert over setup B's live stereo video: {n_frames} frames at {cfg.fps:g} fps, "
+        f"{cfg.speed:g}x"
+    )
     t0 = time.monotonic()
     comp = Compositor(traj, cal_b, cams, samples=4)
     videos = StereoMp4Output(out / "ar", cfg.resolution[0], cfg.resolution[1], cfg.fps)

@@ -36,9 +36,9 @@ def bench_composite(
     frames: int = 300, width: int = 1920, height: int = 1080, samples: int = 0, baseline_frames: int = 30
 ) -> dict[str, Any]:
     from dvstear.chain import TaskCalibration
+    from dvstear.geometry.interpolation import PoseSeries
     from dvstear.playback.compositor import Compositor
     from dvstear.playback.trajectory import GhostTrajectory, PsmTrack
-    from dvstear.geometry.interpolation import PoseSeries
     from dvstear.sim import DVRKTwin
     from dvstear.sim.endoscope import EndoscopeConfig
     from dvstear.sim.sources import SimVideoSource
@@ -56,9 +56,7 @@ def bench_composite(
         )
     traj = GhostTrajectory(tracks, [], max_gap_ns=200_000_000)
     t0 = twin.epoch_ns
-    cal = TaskCalibration(
-        truth.lc_T_s(t0), truth.rc_T_s(t0), truth.ecm_T_lc, truth.ecm_T_rc, truth.cart_T_ecm(t0), {}
-    )
+    cal = TaskCalibration(truth.lc_T_s(t0), truth.rc_T_s(t0), truth.ecm_T_lc, truth.ecm_T_rc, truth.cart_T_ecm(t0), {})
     video = SimVideoSource(twin)
     frame = video.frame_at(int(stamps[len(stamps) // 3]))
     video.stop()

@@ -32,9 +32,7 @@ __all__ = ["Compositor", "GhostPoses", "ghost_parts"]
 GHOST_MAX_EDGE_M = 0.004
 
 
-def ghost_parts(
-    geometries: dict[str, InstrumentGeometry], cad: dict[str, str] | None = None
-) -> list[GhostPart]:
+def ghost_parts(geometries: dict[str, InstrumentGeometry], cad: dict[str, str] | None = None) -> list[GhostPart]:
     """Ghost parts of each PSM in :data:`PART_ORDER`: procedural, or a lab's CAD description per PSM."""
     out = []
     for psm, geo in geometries.items():

@@ -135,9 +135,7 @@ class Player:
             o.write(frame.stamp_ns, out[0], out[1])
         return True
 
-    def run(
-        self, max_frames: int | None = None, progress: Callable[[int, int], None] | None = None
-    ) -> PlayerStats:
+    def run(self, max_frames: int | None = None, progress: Callable[[int, int], None] | None = None) -> PlayerStats:
         """Until the (non-looping) recording ends, ``max_frames``, or :attr:`stop_requested`."""
         n = 0
         while not self.stop_requested and (max_frames is None or n < max_frames):

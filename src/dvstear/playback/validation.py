@@ -31,7 +31,7 @@ from dvstear.sources.base import ArmState
 Array = NDArray[np.float64]
 U8 = NDArray[np.uint8]
 
-__all__ = ["LiveValidator", "TouchCheck", "VALIDATION_STYLE"]
+__all__ = ["VALIDATION_STYLE", "LiveValidator", "TouchCheck"]
 
 #: magenta, faint: clearly not a ghost of the expert
 VALIDATION_STYLE = GhostStyle(
@@ -134,8 +134,20 @@ class LiveValidator:
             drawn_true_s = (invert(truth.lc_T_s(stamp_ns)) @ self.calibration.lc_T_s(cart_T_ecm) @ [*drawn_s, 1.0])[:3]
             px = {}
             for eye, cam, est, true_T, tcam in (
-                ("left", self.cameras[0], self.calibration.lc_T_s(cart_T_ecm), truth.lc_T_s(stamp_ns), truth.stereo.left),
-                ("right", self.cameras[1], self.calibration.rc_T_s(cart_T_ecm), truth.rc_T_s(stamp_ns), truth.stereo.right),
+                (
+                    "left",
+                    self.cameras[0],
+                    self.calibration.lc_T_s(cart_T_ecm),
+                    truth.lc_T_s(stamp_ns),
+                    truth.stereo.left,
+                ),
+                (
+                    "right",
+                    self.cameras[1],
+                    self.calibration.rc_T_s(cart_T_ecm),
+                    truth.rc_T_s(stamp_ns),
+                    truth.stereo.right,
+                ),
             ):
                 drawn = cam.project_from(est, drawn_s[None])[0]
                 seen = tcam.project_from(true_T, true_s[None])[0]

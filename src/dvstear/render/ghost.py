@@ -270,12 +270,10 @@ class GhostRenderer:
         self.program["u_specular"].value = self.style.specular
 
     # -- coverage --------------------------------------------------------------------------------------
-    def _outline(self, eye: int, c_T_parts: Array, visible: NDArray[np.bool_]) -> list[Array]:
-        """Per visible part, pixel points whose convex hull covers the part's image."""
+    def _outline(self, eye: int, c_T_parts: Array, visible: NDArray[np.bool_]) -> tuple[Array, NDArray[np.bool_]]:
+        """Pixel points (P, M, 2) per visible part whose convex hull covers its image, and which are valid."""
         e = self.eyes[eye]
         idx = np.flatnonzero(visible)
-        if idx.size == 0:
-            return []
         R, t = c_T_parts[idx, :3, :3], c_T_parts[idx, :3, 3]
         pts = np.einsum("pij,pkj->pki", R, self._corners[idx]) + t[:, None, :]  # (P, 8, 3)
         a, b = pts[:, _EDGES[:, 0]], pts[:, _EDGES[:, 1]]  # (P, 12, 3) edges of each part's box
@@ -290,8 +288,7 @@ class GhostRenderer:
             samples = a[..., None, :] + ts[..., None] * (b - a)[..., None, :]  # (P, 12, S, 3)
         samples[..., 2] = np.maximum(samples[..., 2], near)
         uv = project_capped(e.camera, samples.reshape(-1, 3), e.r2_max).reshape(len(idx), -1, 2)
-        keep_s = np.repeat(keep, len(_EDGE_T), axis=1)
-        return [uv[k][keep_s[k]] for k in range(len(idx)) if keep_s[k].any()]
+        return uv, np.repeat(keep, len(_EDGE_T), axis=1)
 
     def coverage(
         self, eye: int, c_T_parts: Array, visible: NDArray[np.bool_] | None = None
@@ -300,17 +297,22 @@ class GhostRenderer:
         e = self.eyes[eye]
         cam = e.camera
         vis = self._visible[: len(self.parts)] > 0.5 if visible is None else visible
-        outlines = self._outline(eye, c_T_parts, vis)
         cells = e.cells
         cells[...] = 0
         pad = self.pad_px
-        for uv in outlines:
-            lo, hi = uv.min(axis=0), uv.max(axis=0)
-            if hi[0] < -pad or hi[1] < -pad or lo[0] > cam.width + pad or lo[1] > cam.height + pad:
-                continue
-            c = np.clip(uv / CELL_PX, -1e5, 1e5).astype(np.int32)
-            hull = cv2.convexHull(c.reshape(-1, 1, 2))
-            cv2.fillConvexPoly(cells, hull, 1)
+        if vis.any():
+            uv, keep = self._outline(eye, c_T_parts, vis)
+            with np.errstate(invalid="ignore"):
+                valid = keep & np.isfinite(uv).all(axis=2)
+            lo = np.where(valid[..., None], uv, np.inf).min(axis=1)  # (P, 2); inf for parts all behind
+            hi = np.where(valid[..., None], uv, -np.inf).max(axis=1)
+            seen = (
+                (hi[:, 0] >= -pad) & (hi[:, 1] >= -pad) & (lo[:, 0] <= cam.width + pad) & (lo[:, 1] <= cam.height + pad)
+            )
+            cell_uv = np.minimum(np.maximum(np.nan_to_num(uv) * (1.0 / CELL_PX), -1e5), 1e5).astype(np.int32)
+            for k in np.flatnonzero(seen):
+                hull = cv2.convexHull(cell_uv[k][valid[k]].reshape(-1, 1, 2))
+                cv2.fillConvexPoly(cells, hull, 1)
         # one cell of margin all round: the hull was drawn at cell resolution, plus the padding
         cv2.dilate(cells, self._kernel, dst=cells)
         per_band = BAND_PX // CELL_PX

@@ -43,7 +43,9 @@ def _translation(x: float, y: float, z: float) -> np.ndarray:
     return out
 
 
-def instrument_meshes(geometry: InstrumentGeometry, segments: int = 32, max_edge_m: float | None = None) -> dict[str, Mesh]:
+def instrument_meshes(
+    geometry: InstrumentGeometry, segments: int = 32, max_edge_m: float | None = None
+) -> dict[str, Mesh]:
     """Meshes of the four parts (metres), keyed like :meth:`InstrumentGeometry.part_poses`.
 
     ``max_edge_m`` bounds the length of the edges along the shaft and of the jaws' faces (the ghost
@@ -91,7 +93,9 @@ def load_mesh_file(path: str | os.PathLike[str], scale: float = 1.0) -> Mesh:
         raise ConfigError(f"{p}: mesh has NaN or infinite vertices")
     nrm = np.asarray(loaded.vertex_normals, dtype=np.float64)
     uv = np.zeros((len(pos), 2))
-    return Mesh(pos.astype(np.float32), nrm.astype(np.float32), uv.astype(np.float32), np.asarray(loaded.faces, np.uint32))
+    return Mesh(
+        pos.astype(np.float32), nrm.astype(np.float32), uv.astype(np.float32), np.asarray(loaded.faces, np.uint32)
+    )
 
 
 def _pose(entry: Any, scale: float, where: str) -> np.ndarray:
