@@ -46,3 +46,9 @@ if [[ ! -f "$STAMP" || pyproject.toml -nt "$STAMP" || scripts/setup.sh -nt "$STA
     "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -e ".[$EXTRAS]"
     touch "$STAMP"
 fi
+
+# --- Debian's ROS 1 packages, visible from the venv (appended: the venv's own packages win) ------
+PTH=$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/dvstear-debian-ros1.pth
+if [[ -d /usr/lib/python3/dist-packages && ! -f "$PTH" ]]; then
+    echo "import sys; p = '/usr/lib/python3/dist-packages'; p in sys.path or sys.path.append(p)" > "$PTH"
+fi

@@ -17,7 +17,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "at the novice's pace. With --source sim the twin provides robot and video (setup B by default).",
     )
     p.add_argument("recording", type=Path, help="a dvstear recording (bag folder or .mcap)")
-    p.add_argument("--source", choices=("sim",), default="sim", help="robot and video source")
+    from dvstear.cli.record import add_source_options
+
+    add_source_options(p)
+    p.add_argument("--no-publish", action="store_true", help="ROS: do not publish /<rig>/{left,right}/image_ar")
     p.add_argument("--rig", type=Path, help="rig folder (cameras, hand-eye, API correction) for the registration")
     p.add_argument("--setup", default="B", help="twin setup (sim)")
     p.add_argument("--seed", type=int, default=1)
@@ -117,26 +120,33 @@ def run_play(args: argparse.Namespace) -> int:
     if args.opacity is not None:
         style.opacity = {k: min(1.0, v * args.opacity) for k, v in style.opacity.items()}
 
-    w, h = parse_resolution(args.resolution)
-    twin = DVRKTwin(
-        task=rec.metadata.get("task", {}).get("name", "wire-chaser"),
-        setup=args.setup,
-        seed=args.seed,
-        performer=NOVICE if args.performer == "novice" else EXPERT,
-        endoscope=EndoscopeConfig(width=w, height=h),
-    )
-    clock = ManualClock(twin.epoch_ns)
-    robot = SimRobotSource(twin, clock=clock)
-    video = SimVideoSource(twin, clock=clock, rate_hz=args.fps)
+    twin = None
+    if args.source == "sim":
+        w, h = parse_resolution(args.resolution)
+        twin = DVRKTwin(
+            task=rec.metadata.get("task", {}).get("name", "wire-chaser"),
+            setup=args.setup,
+            seed=args.seed,
+            performer=NOVICE if args.performer == "novice" else EXPERT,
+            endoscope=EndoscopeConfig(width=w, height=h),
+        )
+        clock = ManualClock(twin.epoch_ns)
+        robot = SimRobotSource(twin, clock=clock)
+        video = SimVideoSource(twin, clock=clock, rate_hz=args.fps)
+        task, live_psms = twin.task, twin.psm_names
+    else:
+        robot, video, task, live_psms = _ros_sources(args, rec, traj)
     with robot, video:
         if args.rig:
             rig = Rig(args.rig)
-            cal, _ = session_calibration(rig, robot, video, twin.task, twin.psm_names)
+            cal, _ = session_calibration(rig, robot, video, task, live_psms)
             cams = (rig.camera("left"), rig.camera("right"))
         else:
             sys.stderr.write("no --rig: using the twin's true calibration (demo only)\n")
-            cal = oracle_calibration(twin, robot, video, twin.psm_names)
+            cal = oracle_calibration(twin, robot, video, live_psms)
             cams = video.cameras
+        live_cams = video.cameras
+        w, h = live_cams[0].size
         if cams[0].size != (w, h):
             cams = (cams[0].scaled(w, h), cams[1].scaled(w, h))
         pclock = PlaybackClock(
@@ -149,22 +159,28 @@ def run_play(args: argparse.Namespace) -> int:
             outputs.append(StereoMp4Output(args.out, w, h, args.fps))
         if args.window:
             outputs.append(WindowOutput(on_key=lambda k: _key(k, pclock, player)))
+        if args.source == "ros1" and not args.no_publish:
+            from dvstear.sources.ros1 import Ros1ImagePublisher
+
+            outputs.append(Ros1ImagePublisher(args.rig_name))
         validator = None
         if args.validate:
             from dvstear.playback.validation import LiveValidator
 
-            validator = LiveValidator(cal, cams, {p: twin.geometry[p] for p in twin.psm_names}, ctx=comp.renderer.ctx)
+            geos = {p: traj.tracks[p].geometry for p in live_psms if p in traj.tracks}
+            fiducials = {k: v for k, v in task.fiducials.items()} if hasattr(task, "fiducials") else None
+            validator = LiveValidator(cal, cams, geos, fiducials, ctx=comp.renderer.ctx)
 
         def on_frame(frame, rec_ns, images):  # type: ignore[no-untyped-def]
             if validator is not None:
                 cart_T_ecm = player.ecm.at(frame.stamp_ns)
-                states = {p: robot.latest(p) for p in twin.psm_names}
+                states = {p: s for p in validator.psms if (s := robot.latest(p)) is not None}
                 if cart_T_ecm is not None:
-                    validator.draw(images[0], images[1], cart_T_ecm, {k: v for k, v in states.items() if v})
-                    err = validator.errors_against_truth(
-                        cart_T_ecm, {k: v for k, v in states.items() if v}, twin.evaluation(), frame.stamp_ns
-                    )
-                    validation.append(err)
+                    validator.draw(images[0], images[1], cart_T_ecm, states)
+                    if twin is not None:
+                        validation.append(
+                            validator.errors_against_truth(cart_T_ecm, states, twin.evaluation(), frame.stamp_ns)
+                        )
 
         validation: list = []
         player = Player(video, robot, comp, pclock, outputs, on_frame=on_frame)
@@ -195,8 +211,11 @@ def run_play(args: argparse.Namespace) -> int:
                 "task_mm_mean": float(np.mean([v[p]["task_mm"] for v in validation if p in v])),
                 "px_mean": float(np.mean([np.mean(list(v[p]["px"].values())) for v in validation if p in v])),
             }
-            for p in twin.psm_names
+            for p in live_psms
+            if any(p in v for v in validation)
         }
+    if hasattr(robot, "timing"):
+        doc["robot_timing"] = robot.timing()
     if args.json:
         print_json(doc)
     else:
@@ -211,6 +230,30 @@ def run_play(args: argparse.Namespace) -> int:
         for v in doc.get("videos", {}).values():
             print(f"wrote {v}")
     return 0
+
+
+def _ros_sources(args: argparse.Namespace, rec, traj):  # type: ignore[no-untyped-def]
+    if args.source == "ros2":
+        from dvstear.sources.ros2 import Ros2RobotSource, Ros2VideoSource, require_rclpy
+
+        require_rclpy()
+        robot_cls, video_cls = Ros2RobotSource, Ros2VideoSource
+    else:
+        from dvstear.sources.ros1 import Ros1RobotSource, Ros1VideoSource
+
+        robot_cls, video_cls = Ros1RobotSource, Ros1VideoSource
+    if not args.rig:
+        raise UsageError(f"--source {args.source} needs --rig (this robot's cameras, hand-eye and API correction)")
+    from dvstear.tasks.definition import task_from_dict
+
+    task = task_from_dict(rec.metadata["task"], source=f"{args.recording} (metadata)")  # the recorded task
+    psms = tuple(args.psm) if args.psm else traj.psms
+    return (
+        robot_cls(psms=psms, ecm=args.ecm_name),
+        video_cls(rig=args.rig_name, compressed=args.compressed),
+        task,
+        psms,
+    )
 
 
 def _key(key: str, clock, player) -> None:  # type: ignore[no-untyped-def]

@@ -15,8 +15,11 @@ from dvstear.geometry.transforms import pq_xyzw_from_transform
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     rec = sub.add_parser("record", help="record a demonstration in the task frame (ROS 2 bag, MCAP)")
-    rec.add_argument("--source", choices=("sim",), default="sim", help="robot and video source (ROS: issue 7)")
-    rec.add_argument("--task", default="wire-chaser")
+    add_source_options(rec)
+    rec.add_argument("--task", default="wire-chaser", help="built-in task name or a task YAML file")
+    rec.add_argument("--psm", action="append", help="ROS: a PSM to record (repeatable; default PSM1 and PSM3)")
+    rec.add_argument("--tool", default="LARGE_NEEDLE_DRIVER:420006[1]", help="ROS: the instruments' tool key")
+    rec.add_argument("--setup-name", default="lab", help="ROS: a name for this cart setup, kept in the recording")
     rec.add_argument("--setup", default="A", help="twin setup (sim)")
     rec.add_argument("--seed", type=int, default=0)
     rec.add_argument("--duration", type=float, default=5.0, help="seconds to record")
@@ -57,25 +60,57 @@ def _bag_path(out: Path) -> Path:
     return out.with_suffix("") if out.suffix == ".mcap" else out
 
 
+def open_sources(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    """(robot, video, task, psms, tools, setup name, twin or None) for ``--source`` (sim or ros1)."""
+    from dvstear.sim.endoscope import EndoscopeConfig, parse_resolution
+
+    if args.source == "ros1":
+        from dvstear.sources.ros1 import Ros1RobotSource, Ros1VideoSource
+        from dvstear.tasks.definition import load_task
+
+        if not args.rig:
+            raise UsageError("--source ros1 needs --rig (the cameras, hand-eye and API correction of this robot)")
+        psms = tuple(args.psm or ("PSM1", "PSM3"))
+        robot = Ros1RobotSource(psms=psms, ecm=args.ecm_name)
+        video = Ros1VideoSource(rig=args.rig_name, compressed=args.compressed)
+        tools = dict.fromkeys(psms, args.tool)
+        return robot, video, load_task(args.task), psms, tools, args.setup_name, None
+    from dvstear.sim import DVRKTwin, SimRobotSource, SimVideoSource
+    from dvstear.sources.base import ManualClock, MonotonicClock
+
+    w, h = parse_resolution(args.resolution)
+    twin = DVRKTwin(task=args.task, setup=args.setup, seed=args.seed, endoscope=EndoscopeConfig(width=w, height=h))
+    clock = MonotonicClock() if args.realtime else ManualClock(twin.epoch_ns)
+    tools = {p: twin.cart.psm(p).tool.key for p in twin.psm_names}
+    robot, video = SimRobotSource(twin, clock=clock), SimVideoSource(twin, clock=clock)
+    return robot, video, twin.task, twin.psm_names, tools, twin.setup.name, twin
+
+
+def add_source_options(p: argparse.ArgumentParser) -> None:
+    """``--source`` and the ROS options shared by every command that reads a robot or video."""
+    p.add_argument("--source", choices=("sim", "ros1", "ros2"), default="sim", help="robot and video source")
+    p.add_argument("--rig-name", default="jhu_daVinci", help="ROS: stereo rig name in /<rig>/left/image_raw")
+    p.add_argument("--ecm-name", default="ECM", help="ROS: the ECM's arm name")
+    p.add_argument("--compressed", action="store_true", help="ROS: subscribe to image_raw/compressed")
+
+
 def run_record(args: argparse.Namespace) -> int:
     from dvstear.calibration.rig import Rig
     from dvstear.recording.recorder import Recorder, recording_metadata
     from dvstear.recording.session import oracle_calibration, session_calibration
     from dvstear.recording.writer import RecordingWriter
-    from dvstear.sim import DVRKTwin, SimRobotSource, SimVideoSource
-    from dvstear.sim.endoscope import EndoscopeConfig, parse_resolution
-    from dvstear.sources.base import ManualClock, MonotonicClock
 
     if args.duration <= 0:
         raise UsageError("--duration must be positive")
-    w, h = parse_resolution(args.resolution)
-    twin = DVRKTwin(task=args.task, setup=args.setup, seed=args.seed, endoscope=EndoscopeConfig(width=w, height=h))
-    clock = MonotonicClock() if args.realtime else ManualClock(twin.epoch_ns)
-    psms = twin.psm_names
+    if args.source == "ros2":
+        from dvstear.sources.ros2 import require_rclpy
+
+        require_rclpy()
+    robot, video, task, psms, tools, setup_name, twin = open_sources(args)
     bag = _bag_path(args.out)
-    with SimRobotSource(twin, clock=clock) as robot, SimVideoSource(twin, clock=clock) as video:
+    with robot, video:
         if args.rig:
-            cal, T_right = session_calibration(Rig(args.rig), robot, video, twin.task, psms)
+            cal, T_right = session_calibration(Rig(args.rig), robot, video, task, psms)
         else:
             sys.stderr.write("no --rig: using the twin's true hand-eye and an ideal API correction (demo only)\n")
             cal, T_right = oracle_calibration(twin, robot, video, psms), None
@@ -96,12 +131,10 @@ def run_record(args: argparse.Namespace) -> int:
                     break
             else:
                 raise UsageError(f"no tap of the {args.pedal_control} pedal within --duration; nothing recorded")
-        meta = recording_metadata(
-            cal, twin.task.raw, {p: twin.cart.psm(p).tool.key for p in psms}, twin.setup.name, start, T_right
-        )
+        meta = recording_metadata(cal, task.raw, tools, setup_name, start, T_right)
         writer = RecordingWriter(bag, psms, meta)
         emitter = sensor = None
-        if twin.task.wire_chaser is not None:
+        if twin is not None and twin.task.wire_chaser is not None:
             # the twin's circuit on a pseudo-terminal, read by the same code as a real Arduino
             from dvstear.recording.collision_sensor import CollisionSensor
             from dvstear.sim.collision import SerialCollisionEmitter
@@ -125,7 +158,7 @@ def run_record(args: argparse.Namespace) -> int:
             robot,
             writer,
             cal,
-            twin.task.name,
+            task.name,
             psms,
             stale_s=args.stale_ms / 1e3,
             collision=sensor,
@@ -150,12 +183,20 @@ def run_record(args: argparse.Namespace) -> int:
         finally:
             if args.segments_by is None and args.pedal_control is None:
                 recorder.mark_segment("end", robot.clock.now_ns())
+            timing = robot.timing() if hasattr(robot, "timing") else None
+            if timing:
+                writer.write_json("/dvstear/timing", robot.clock.now_ns(), timing)
             recorder.close()
             if sensor is not None:
                 sensor.stop()
             if emitter is not None:
                 emitter.stop()
     n = recorder.stats.samples
+    for stream, t in (timing or {}).items():
+        print(
+            f"  {stream:24s} {t['messages']:6d} messages, {t['missed']} missed, latency "
+            f"{t['latency_ms_median']:.1f} ms median, {t['latency_ms_p99']:.1f} ms p99"
+        )
     print(
         f"wrote {bag}/{bag.name}.mcap: {', '.join(f'{k} {v}' for k, v in n.items())} samples, "
         f"{len(recorder.stats.gaps)} gaps"

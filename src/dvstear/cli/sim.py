@@ -20,8 +20,12 @@ from dvstear.tasks.definition import BUILTIN_TASKS
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    parser = sub.add_parser("sim", help="the simulated dVRK twin")
-    ssub = parser.add_subparsers(dest="sim_command", required=True, metavar="{snapshot,calibration-images,errors}")
+    parser = sub.add_parser(
+        "sim",
+        help="the simulated dVRK twin",
+        description="Tools around the twin; `dvstear sim --ros1` runs it as a ROS 1 node publishing the console's topics.",
+    )
+    ssub = parser.add_subparsers(dest="sim_command", required=False, metavar="{snapshot,calibration-images,errors}")
 
     def twin_options(p: argparse.ArgumentParser) -> None:
         p.add_argument(
@@ -48,6 +52,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     cal.add_argument("--resolution", default="1920x1080", help="per eye")
     cal.add_argument("--seed", type=int, default=0)
     cal.set_defaults(func=run_calibration_images)
+
+    parser.add_argument("--ros1", action="store_true", help="run the twin as a ROS 1 node (uses ROS_MASTER_URI)")
+    twin_options(parser)
+    parser.add_argument("--duration", type=float, help="seconds to publish (default: the whole demonstration)")
+    parser.add_argument("--resolution", default="640x360", help="per eye, for the published images")
+    parser.add_argument("--fps", type=float, default=10.0, help="image rate (rendering on llvmpipe limits it)")
+    parser.add_argument("--rig-name", default="jhu_daVinci", help="stereo rig name in the image topics")
+    parser.add_argument("--no-video", action="store_true", help="publish the kinematics only")
+    parser.add_argument("--epoch-ns", type=int, help=argparse.SUPPRESS)  # internal: the video process
+    parser.add_argument("--video-only", action="store_true", help=argparse.SUPPRESS)
+    parser.set_defaults(func=run_sim_node)
 
     err = ssub.add_parser("errors", help="reported-against-true PSM pose errors of the error model")
     twin_options(err)
@@ -189,4 +204,50 @@ def run_errors(args: argparse.Namespace) -> int:
         "setup-joint potentiometer offsets: "
         + "; ".join(f"{k}: {np.array2string(np.round(v, 4))}" for k, v in offsets.items())
     )
+    return 0
+
+
+def run_sim_node(args: argparse.Namespace) -> int:
+    from dvstear.cli.common import UsageError
+
+    if not args.ros1:
+        raise UsageError("give a subcommand (snapshot, calibration-images, errors) or --ros1")
+    import subprocess
+    import sys
+    import time
+
+    from dvstear.sim.ros_node import TwinRosNode
+
+    w, h = parse_resolution(args.resolution)
+    twin = _twin(args, EndoscopeConfig(width=w, height=h))
+    if args.video_only:
+        node = TwinRosNode(twin, rig=args.rig_name, video_fps=args.fps, video=True)
+        node.run(args.duration, epoch_ns=args.epoch_ns, kinematics=False)
+        return 0
+    # Rendering holds the interpreter for tens of ms per frame: the images come from a second
+    # process on the same twin epoch, so the 100 Hz kinematics never wait for them.
+    epoch = time.time_ns() + 1_500_000_000
+    child = None
+    if not args.no_video:
+        cmd = [sys.executable, "-m", "dvstear.cli.main", "sim", "--ros1", "--video-only", "--epoch-ns", str(epoch)]
+        cmd += ["--task", args.task, "--setup", args.setup, "--seed", str(args.seed), "--performer", args.performer]
+        cmd += ["--resolution", args.resolution, "--fps", str(args.fps), "--rig-name", args.rig_name]
+        if args.duration:
+            cmd += ["--duration", str(args.duration)]
+        child = subprocess.Popen(cmd)
+    node = TwinRosNode(twin, rig=args.rig_name, video_fps=args.fps, video=False)
+    print(
+        f"twin ({twin.task.name}, setup {twin.setup.name}) publishing the dVRK console's topics at 100 Hz"
+        + ("" if args.no_video else f" and /{args.rig_name}/{{left,right}}/image_raw at up to {args.fps:g} fps"),
+        flush=True,
+    )
+    try:
+        node.run(args.duration, epoch_ns=epoch)
+    except KeyboardInterrupt:
+        node.stop()
+    finally:
+        if child is not None:
+            child.terminate()
+            child.wait(timeout=10)
+    print(f"published {node.published} arm samples", flush=True)
     return 0

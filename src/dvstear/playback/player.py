@@ -68,6 +68,8 @@ class PlayerStats:
     composited: int = 0
     without_ecm: int = 0
     compose_s: list[float] = field(default_factory=list)
+    added_s: list[float] = field(default_factory=list)  # frame read -> handed to every output
+    age_s: list[float] = field(default_factory=list)  # frame stamp -> handed to every output (source clock)
 
     def summary(self) -> dict[str, float]:
         c = np.array(self.compose_s) * 1e3 if self.compose_s else np.zeros(1)
@@ -77,6 +79,9 @@ class PlayerStats:
             "frames_without_ecm_pose": self.without_ecm,
             "compose_ms_median": float(np.median(c)),
             "compose_ms_p99": float(np.percentile(c, 99)),
+            "added_latency_ms_median": float(np.median(self.added_s) * 1e3) if self.added_s else float("nan"),
+            "added_latency_ms_p99": float(np.percentile(self.added_s, 99) * 1e3) if self.added_s else float("nan"),
+            "frame_age_ms_median": float(np.median(self.age_s) * 1e3) if self.age_s else float("nan"),
         }
 
 
@@ -116,6 +121,7 @@ class Player:
         frame = self.video.read(timeout_s=timeout_s)
         if frame is None:
             return False
+        t_read = time.perf_counter()
         self._pump_robot(frame.stamp_ns)
         self.last_stamp_ns = frame.stamp_ns
         self.stats.frames += 1
@@ -133,6 +139,8 @@ class Player:
             self.on_frame(frame, rec_ns, out)
         for o in self.outputs:
             o.write(frame.stamp_ns, out[0], out[1])
+        self.stats.added_s.append(time.perf_counter() - t_read)
+        self.stats.age_s.append((self.video.clock.now_ns() - frame.stamp_ns) * 1e-9)
         return True
 
     def run(self, max_frames: int | None = None, progress: Callable[[int, int], None] | None = None) -> PlayerStats:

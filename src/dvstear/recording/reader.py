@@ -72,6 +72,7 @@ class Recording:
     values: dict[str, Array] = field(default_factory=dict)  # buttons, collision -> (N,)
     gaps: list[dict[str, Any]] = field(default_factory=list)
     segments: list[dict[str, Any]] = field(default_factory=list)
+    timing: dict[str, Any] = field(default_factory=dict)  # ROS sources: per-stream messages, missed, latency
     truncated: bool = False
 
     def s_T_psm(self, psm: str) -> tuple[NDArray[np.int64], Array]:
@@ -178,6 +179,8 @@ def _parse(p: Path, data: bytes) -> Recording:
                 rec.gaps = docs + rec.gaps
             elif topic == "/dvstear/segments":
                 rec.segments = docs
+            elif topic == "/dvstear/timing" and docs:
+                rec.timing = docs[-1]
     if not rec.metadata:
         raise RecordingError(f"{p}: no dvstear metadata (not a dvstear recording, or cut off before its first second)")
     return rec

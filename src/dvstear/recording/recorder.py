@@ -37,6 +37,7 @@ class _ArmTrack:
     last_ns: int = 0
     gap_start: int | None = None
     gap_reason: str = ""
+    gap_detected: int | None = None  # when the recorder noticed (clock of the source)
 
 
 class Recorder:
@@ -75,8 +76,10 @@ class Recorder:
     def mark_segment(self, name: str, stamp_ns: int) -> None:
         self.writer.write_json("/dvstear/segments", stamp_ns, {"name": name, "stamp_ns": int(stamp_ns)})
 
-    def _gap(self, arm: str, start: int, end: int, reason: str) -> None:
+    def _gap(self, arm: str, start: int, end: int, reason: str, detected: int | None = None) -> None:
         doc = {"stream": arm, "start_ns": int(start), "end_ns": int(end), "reason": reason}
+        if detected is not None:
+            doc["detected_ns"] = int(detected)
         self.writer.write_json("/dvstear/gaps", max(int(end), 1), doc)
         self.stats.gaps.append(doc)
         log.warning("gap in %s: %s (%.3f s)", arm, reason, (end - start) * 1e-9)
@@ -85,12 +88,13 @@ class Recorder:
         tr = self._tracks[arm]
         if tr.gap_start is None:
             tr.gap_start, tr.gap_reason = (stamp if stamp else tr.last_ns), reason
+            tr.gap_detected = self.source.clock.now_ns()
 
     def _good(self, arm: str, stamp: int) -> None:
         tr = self._tracks[arm]
         if tr.gap_start is not None:
-            self._gap(arm, tr.gap_start, stamp, tr.gap_reason)
-            tr.gap_start = None
+            self._gap(arm, tr.gap_start, stamp, tr.gap_reason, tr.gap_detected)
+            tr.gap_start = tr.gap_detected = None
         tr.last_ns = stamp
 
     def _check(self, m: ArmState) -> str | None:
@@ -139,6 +143,7 @@ class Recorder:
                     tr.last_ns,
                     f"stale: no message for more than {self.stale_ns / 1e6:.0f} ms",
                 )
+                tr.gap_detected = now
         if self.collision is not None:
             self._collision(now)
         return len(msgs)
@@ -193,7 +198,7 @@ class Recorder:
             )
         for arm, tr in self._tracks.items():
             if tr.gap_start is not None:
-                self._gap(arm, tr.gap_start, now, tr.gap_reason)
+                self._gap(arm, tr.gap_start, now, tr.gap_reason, tr.gap_detected)
         self.writer.close()
 
 

@@ -6,7 +6,8 @@ Per PSM (``PSM1``, ``PSM3``): ``/PSMx/task_cp`` (``s_T_psm``, frame_id ``task/<n
 ``/ECM/measured_js``. The console: ``/console/clutch``, ``/console/camera``,
 ``/console/operator_present`` (``sensor_msgs/Joy``, buttons[0]). ``/collision`` (``std_msgs/Bool``).
 dvstear's own: ``/dvstear/metadata`` (JSON, first message: constant transforms, task, tools, setup,
-version), ``/dvstear/gaps`` (JSON: stream, start_ns, end_ns, reason) and ``/dvstear/segments``.
+version), ``/dvstear/gaps`` (JSON: stream, start_ns, end_ns, reason, detected_ns), ``/dvstear/segments``
+and, from ROS sources, ``/dvstear/timing`` (per stream: messages, missed samples, latency).
 """
 
 from __future__ import annotations
@@ -36,4 +37,5 @@ def topic_table(psms: tuple[str, ...] = PSMS) -> dict[str, str]:
     table["/collision"] = BOOL
     table["/dvstear/gaps"] = STRING
     table["/dvstear/segments"] = STRING
+    table["/dvstear/timing"] = STRING  # ROS sources: messages, missed samples, latency per stream
     return table
