@@ -53,16 +53,27 @@ def register_now(
     cameras: tuple[CameraModel, CameraModel],
     frames: int = N_FRAME,
     n_detect: int = N_DETECT,
+    wait_s: float = 15.0,
 ) -> tuple[RegistrationResult, RegistrationResult, int]:
     """Register the scene in both cameras from the next ``frames`` frames; returns (left, right, last stamp)."""
     detector = MarkerDetector(task.aruco_dictionary)
     dl: list[Detection] = []
     dr: list[Detection] = []
     stamp = 0
+    import time
+
+    waited_since = time.monotonic()
     while len(dl) < frames:
         frame = video.read(timeout_s=1.0)
         if frame is None:
-            raise RegistrationError("the video source stopped during registration")
+            # a live source may not have sent anything yet; a file or the twin that ends has stopped
+            if time.monotonic() - waited_since > wait_s:
+                raise RegistrationError(f"no video frame for {wait_s:.0f} s during registration (is the camera on?)")
+            continue
+        waited_since = time.monotonic()
+        if (frame.left.shape[1], frame.left.shape[0]) != cameras[0].size:
+            w, h = frame.left.shape[1], frame.left.shape[0]
+            cameras = (cameras[0].scaled(w, h), cameras[1].scaled(w, h))  # calibrated at another resolution
         dl.append(detector.detect(frame.left))
         dr.append(detector.detect(frame.right))
         stamp = frame.stamp_ns

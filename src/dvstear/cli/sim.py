@@ -60,7 +60,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--fps", type=float, default=10.0, help="image rate (rendering on llvmpipe limits it)")
     parser.add_argument("--rig-name", default="jhu_daVinci", help="stereo rig name in the image topics")
     parser.add_argument("--no-video", action="store_true", help="publish the kinematics only")
-    parser.add_argument("--epoch-ns", type=int, help=argparse.SUPPRESS)  # internal: the video process
+    parser.add_argument(
+        "--epoch-ns", type=int, help="ROS time (ns) at which the twin's script starts (default: 1.5 s from now)"
+    )
     parser.add_argument("--video-only", action="store_true", help=argparse.SUPPRESS)
     parser.set_defaults(func=run_sim_node)
 
@@ -226,7 +228,7 @@ def run_sim_node(args: argparse.Namespace) -> int:
         return 0
     # Rendering holds the interpreter for tens of ms per frame: the images come from a second
     # process on the same twin epoch, so the 100 Hz kinematics never wait for them.
-    epoch = time.time_ns() + 1_500_000_000
+    epoch = args.epoch_ns if args.epoch_ns is not None else time.time_ns() + 1_500_000_000
     child = None
     if not args.no_video:
         cmd = [sys.executable, "-m", "dvstear.cli.main", "sim", "--ros1", "--video-only", "--epoch-ns", str(epoch)]

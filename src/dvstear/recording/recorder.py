@@ -66,7 +66,8 @@ class Recorder:
         self.segment_names = segment_names
         self.segments_marked = 0
         self._tracks = {arm: _ArmTrack() for arm in ("ECM", *psms)}
-        self._ecm: ArmState | None = None
+        # the ECM sample the session's registration last saw: the first PSM samples pair with it
+        self._ecm: ArmState | None = source.latest("ECM")
         self.stats = RecorderStats(samples=dict.fromkeys(("ECM", *psms), 0))
         self._collision_gap: tuple[int, str] | None = None
         if collision is not None and not collision.connected:
@@ -129,7 +130,8 @@ class Recorder:
             reason = self._check(m)
             if reason is not None:
                 if reason == "clock jump":  # the samples are fine; the time between them is missing
-                    self._gap(m.arm, self._tracks[m.arm].last_ns, m.stamp_ns, reason)
+                    if self._tracks[m.arm].gap_start is None:  # (an open stale gap already covers it)
+                        self._gap(m.arm, self._tracks[m.arm].last_ns, m.stamp_ns, reason)
                     self._tracks[m.arm].last_ns = m.stamp_ns
                 else:
                     self._bad(m.arm, m.stamp_ns, reason)

@@ -12,7 +12,7 @@ from dvstear.geometry.transforms import invert
 from dvstear.sources.base import ArmState, RobotSource, SourceError, VideoSource
 from dvstear.tasks.definition import TaskDefinition
 
-__all__ = ["oracle_calibration", "session_calibration"]
+__all__ = ["oracle_api_correction", "oracle_calibration", "session_calibration", "write_truth_rig"]
 
 
 def _latest_ecm(robot: RobotSource, tries: int = 50) -> ArmState:
@@ -44,6 +44,21 @@ def session_calibration(
     return cal, T_right
 
 
+def oracle_api_correction(twin, psm: str, eye: str = "left") -> np.ndarray:  # type: ignore[no-untyped-def]
+    """The API correction a perfect touch session would give on the twin (Kabsch on true tips)."""
+    truth = twin.evaluation()
+    ecm_T_c = truth.ecm_T_lc if eye == "left" else truth.ecm_T_rc
+    c_T_s = truth.lc_T_s if eye == "left" else truth.rc_T_s
+    tip = np.array([0.0, 0.0, 0.0102, 1.0])
+    rep, act = [], []
+    for k, frac in enumerate(np.linspace(0.0, 1.0, 24)):
+        stamp = twin.epoch_ns + int(frac * twin.duration_ns)
+        state = twin.reported_arm(psm, stamp, 10_000 + k)
+        rep.append((invert(ecm_T_c) @ state.measured_cp @ tip)[:3])
+        act.append((c_T_s(stamp) @ truth.s_T_psm(psm, stamp) @ tip)[:3])
+    return kabsch_umeyama(np.array(rep), np.array(act))
+
+
 def oracle_calibration(twin, robot: RobotSource, video: VideoSource, psms: tuple[str, ...]) -> TaskCalibration:  # type: ignore[no-untyped-def]
     """For demos without a rig: the twin's true intrinsics and hand-eye, a registration from its
     images, and the API correction a perfect touch session would give (Kabsch on true tips)."""
@@ -51,14 +66,19 @@ def oracle_calibration(twin, robot: RobotSource, video: VideoSource, psms: tuple
     cams = (truth.stereo.left, truth.stereo.right)
     left, right, _ = register_now(video, twin.task, cams)
     ecm = _latest_ecm(robot)
-    T_cor = {}
-    tip = np.array([0.0, 0.0, 0.0102, 1.0])
-    for psm in psms:
-        rep, act = [], []
-        for k, frac in enumerate(np.linspace(0.0, 1.0, 24)):
-            stamp = twin.epoch_ns + int(frac * twin.duration_ns)
-            state = twin.reported_arm(psm, stamp, 10_000 + k)
-            rep.append((invert(truth.ecm_T_lc) @ state.measured_cp @ tip)[:3])
-            act.append((truth.lc_T_s(stamp) @ truth.s_T_psm(psm, stamp) @ tip)[:3])
-        T_cor[psm] = kabsch_umeyama(np.array(rep), np.array(act))
+    T_cor = {psm: oracle_api_correction(twin, psm) for psm in psms}
     return TaskCalibration(left.c_T_s, right.c_T_s, truth.ecm_T_lc, truth.ecm_T_rc, ecm.measured_cp, T_cor)  # type: ignore[arg-type]
+
+
+def write_truth_rig(twin, path) -> Rig:  # type: ignore[no-untyped-def]
+    """A rig folder holding the twin's true calibrations (to drive a robot-side pipeline, e.g. over ROS)."""
+    truth = twin.evaluation()
+    rig = Rig(path)
+    src = f"the twin's ground truth (setup {twin.setup.name})"
+    for eye, cam, X in (("left", truth.stereo.left, truth.ecm_T_lc), ("right", truth.stereo.right, truth.ecm_T_rc)):
+        rig.save_camera(eye, cam, src, {"rms_px": 0.0})
+        rig.save_hand_eye(eye, X, src, {"heldout_mm": 0.0, "heldout_deg": 0.0})
+        for psm in twin.psm_names:
+            rig.save_api_correction(psm, eye, oracle_api_correction(twin, psm, eye), src, {"heldout_mm": 0.0})
+    rig.save_stereo(truth.stereo.lc_T_rc, src, {"rms_px": 0.0})
+    return rig

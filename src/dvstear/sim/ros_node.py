@@ -146,6 +146,10 @@ class TwinRosNode:
             delay = (stamp - time.time_ns()) * 1e-9
             if delay > 0:
                 time.sleep(delay)
+            elif delay < -2 * period * 1e-9:
+                # behind (start-up, a stall): a console publishes now, never a backlog of old samples
+                k = -(-(time.time_ns() - twin.epoch_ns) // period)
+                continue
             while events and events[0].stamp_ns <= stamp:
                 e = events.pop(0)
                 self._publish_button(e.button, e.stamp_ns, e.state)

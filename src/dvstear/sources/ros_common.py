@@ -77,6 +77,7 @@ class RobotAssembler:
         self._js: dict[str, tuple[tuple[str, ...], np.ndarray]] = {}
         self._jaw: dict[str, float] = {}
         self.timing = _Timing()
+        self.waiting_for_joints = 0
 
     def _push(self, msg: RobotMessage) -> None:
         with self._cv:
@@ -86,8 +87,11 @@ class RobotAssembler:
     def on_measured_cp(self, arm: str, msg: Any) -> None:
         stamp = stamp_ns(msg.header)
         self.timing.note(f"/{arm}/measured_cp", stamp, self.clock.now_ns(), self.period_ns)
+        if arm not in self._js:
+            self.waiting_for_joints += 1  # a pose before the arm's first joint state: not usable yet
+            return
         pose = pose_from_msg(msg) if stamp else None
-        names, q = self._js.get(arm, ((), np.zeros(0)))
+        names, q = self._js[arm]
         self._push(ArmState(arm, stamp if pose is not None else 0, pose, names, q, self._jaw.get(arm)))
 
     def on_measured_js(self, arm: str, msg: Any) -> None:
