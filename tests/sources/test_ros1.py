@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 import signal
-import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -82,7 +82,7 @@ def test_contract_topics_types_and_frames(roscore):
                 assert msg.header.stamp.to_nsec() > 0
     finally:
         _stop(node)
-    readme = open("README.md", encoding="utf-8").read()
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
     assert markdown_table() in readme, "the README's topic table is not contract.markdown_table()"
 
 
@@ -116,7 +116,10 @@ def test_record_over_ros_matches_in_process(roscore, rig, tmp_path, capsys):
     truth = twin.evaluation()
     for psm in ("PSM1", "PSM3"):
         st, poses = rec.s_T_psm(psm)
-        err = [np.linalg.norm(p[:3, 3] - truth.s_T_psm(psm, int(t))[:3, 3]) for t, p in zip(st[::50], poses[::50])]
+        err = [
+            np.linalg.norm(p[:3, 3] - truth.s_T_psm(psm, int(t))[:3, 3])
+            for t, p in zip(st[::50], poses[::50], strict=True)
+        ]
         assert max(err) < 1.0e-3, err
 
 
@@ -137,7 +140,9 @@ def test_killed_publisher_is_a_gap_and_recording_resumes(roscore, tmp_path):
         deadline = time.monotonic() + 20
         while robot.latest("PSM1") is None and time.monotonic() < deadline:
             robot.read(0.1)
-        writer = RecordingWriter(tmp_path / "kill", ("PSM1", "PSM3"), recording_metadata(cal, twin.task.raw, {}, "A", 0))
+        writer = RecordingWriter(
+            tmp_path / "kill", ("PSM1", "PSM3"), recording_metadata(cal, twin.task.raw, {}, "A", 0)
+        )
         recorder = Recorder(robot, writer, cal, "wire-chaser", stale_s=0.1)
         end = time.monotonic() + 1.5
         while time.monotonic() < end:
@@ -185,7 +190,9 @@ def test_play_publishes_ar_images_at_the_video_rate(roscore, rig, tmp_path, caps
     _twin_obj, _rec = record(tmp_path, seconds=6.0, start_s=2.0)
     init_node()
     got = []
-    sub = rospy.Subscriber("/jhu_daVinci/left/image_ar", Image, lambda m: got.append((time.time_ns(), m.header.stamp.to_nsec())))
+    sub = rospy.Subscriber(
+        "/jhu_daVinci/left/image_ar", Image, lambda m: got.append((time.time_ns(), m.header.stamp.to_nsec()))
+    )
     node = start_twin(roscore, "--duration", "30", "--resolution", RES, "--fps", "5")
     try:
         args = ["play", str(tmp_path / "rec"), "--source", "ros1", "--rig", str(rig), "--fps", "5", "--duration", "4"]

@@ -23,7 +23,7 @@ API_COLUMNS = ["reported_x", "reported_y", "reported_z", "actual_x", "actual_y",
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     cal = sub.add_parser("calibrate", help="camera, stereo, hand-eye and API-correction calibration")
-    csub = cal.add_subparsers(dest="cal_command", required=True, metavar="{camera,stereo,hand-eye,api,twin}")
+    csub = cal.add_subparsers(dest="cal_command", required=True, metavar="{camera,stereo,hand-eye,api,twin,collect}")
 
     def board_options(p: argparse.ArgumentParser) -> None:
         p.add_argument(
@@ -69,6 +69,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     tw.add_argument("--rig", type=Path, help="rig folder to write every calibration to")
     tw.add_argument("--json", action="store_true")
     tw.set_defaults(func=run_twin)
+
+    add_live_parsers(csub)
 
     reg = sub.add_parser("register", help="scene registration (Algorithm 1): c_T_s from images of the task")
     reg.add_argument("--task", required=True, help="task name or YAML file")
@@ -329,4 +331,158 @@ def run_twin(args: argparse.Namespace) -> int:
         print(report.tables())
         if args.rig:
             print(f"calibrations written to {args.rig}/")
+    return 0
+
+
+# --- live collection from a robot (sim or ROS) ---------------------------------------------------
+
+
+def add_live_parsers(sub: argparse._SubParsersAction) -> None:
+    """``dvstear calibrate collect-hand-eye``, ``collect-api`` and ``dvstear register --live``."""
+    from dvstear.cli.record import add_source_options
+
+    live = sub.add_parser(
+        "collect",
+        help="collect a calibration live from a robot (hand-eye or API correction) into a rig",
+        description="Hand-eye: move the ECM through still poses; each is registered from the video (Algorithm 1) and "
+        "paired with /ECM/measured_cp. API correction: touch the task's fiducials with the jaw tip, a quick tap of "
+        "the camera pedal per fiducial. Results are saved into the rig folder.",
+    )
+    lsub = live.add_subparsers(dest="collect_kind", required=True, metavar="{hand-eye,api}")
+    he = lsub.add_parser("hand-eye", help="hand-eye of both eyes from still ECM poses")
+    api = lsub.add_parser("api", help="API correction of one PSM from fiducial touches")
+    for p in (he, api):
+        add_source_options(p)
+        p.add_argument("--rig", type=Path, required=True, help="rig folder with the cameras (written back)")
+        p.add_argument("--task", default="wire-chaser")
+        p.add_argument("--timeout", type=float, default=600.0, help="give up after this many seconds")
+        p.add_argument("--seed", type=int, default=0, help="sim: the twin's seed")
+        p.add_argument("--setup", default="A", help="sim: the twin's setup")
+    he.add_argument("--poses", type=int, default=31, help="still ECM poses to fit")
+    he.add_argument("--test-poses", type=int, default=10, help="more poses, held out to report the error")
+    he.set_defaults(func=run_collect_hand_eye)
+    api.add_argument("--psm", required=True)
+    api.add_argument("--fiducials", help="comma-separated fiducial names (default: all of the task's)")
+    api.add_argument("--fit", type=int, default=8, help="touches used to fit; the rest are held out")
+    api.set_defaults(func=run_collect_api)
+
+
+def _live_sources(args: argparse.Namespace, twin_kw: dict):  # type: ignore[no-untyped-def]
+    from dvstear.calibration.rig import Rig
+    from dvstear.tasks.definition import load_task
+
+    rig = Rig(args.rig)
+    cams = (rig.camera("left"), rig.camera("right"))
+    task = load_task(args.task)
+    if args.source == "sim":
+        from dvstear.sim import DVRKTwin, SimRobotSource, SimVideoSource
+        from dvstear.sim.endoscope import EndoscopeConfig
+        from dvstear.sources.base import ManualClock
+
+        endoscope = EndoscopeConfig(width=cams[0].width, height=cams[0].height)
+        twin = DVRKTwin(task=task, setup=args.setup, seed=args.seed, endoscope=endoscope, **twin_kw)
+        clock = ManualClock(twin.epoch_ns)
+        return rig, cams, task, SimRobotSource(twin, clock=clock), SimVideoSource(twin, clock=clock), twin
+    if args.source == "ros2":
+        from dvstear.sources.ros2 import Ros2RobotSource as R
+        from dvstear.sources.ros2 import Ros2VideoSource as V
+        from dvstear.sources.ros2 import require_rclpy
+
+        require_rclpy()
+    else:
+        from dvstear.sources.ros1 import Ros1RobotSource as R  # type: ignore[assignment]
+        from dvstear.sources.ros1 import Ros1VideoSource as V  # type: ignore[assignment]
+    psms = (args.psm,) if getattr(args, "psm", None) else ("PSM1", "PSM3")
+    return rig, cams, task, R(psms=psms, ecm=args.ecm_name), V(rig=args.rig_name, compressed=args.compressed), None
+
+
+def run_collect_hand_eye(args: argparse.Namespace) -> int:
+    from dvstear.calibration.collect import collect_hand_eye_samples
+    from dvstear.calibration.handeye import hand_eye, motion_errors
+
+    n = args.poses + args.test_poses
+    if args.poses < 3 or args.test_poses < 0:
+        raise UsageError("--poses must be at least 3 and --test-poses not negative")
+    twin_kw: dict = {}
+    if args.source == "sim":
+        from dvstear.eval.twin_calibration import _ecm_tour
+        from dvstear.sim import DVRKTwin
+
+        twin_kw["ecm_moves"] = _ecm_tour(DVRKTwin(setup=args.setup), n, np.random.default_rng([args.seed, 11]), 1.0)
+    rig, cams, task, robot, video, _twin = _live_sources(args, twin_kw)
+    print(f"move the ECM through {n} still poses with the task's markers in view", flush=True)
+    with robot, video:
+        until = robot.clock.now_ns() + int(args.timeout * 1e9)
+        samples = collect_hand_eye_samples(
+            robot, video, task, cams, n, until_ns=until, progress=lambda i, k: print(f"  pose {i}/{k}", flush=True)
+        )
+    if len(samples) < args.poses:
+        raise DvstearError(f"only {len(samples)} still ECM poses were registered (needed {args.poses})")
+    fit, test = samples[: args.poses], samples[args.poses :]
+    for eye in ("left", "right"):
+        hand = np.stack([s.cart_T_ecm for s in fit])
+        cam = np.stack([getattr(s, eye).c_T_s for s in fit])
+        res = hand_eye(hand, cam)
+        errors: dict = {"fit_poses": len(fit), "inliers": len(res.inlier_poses)}
+        if len(test) >= 2:
+            th = np.stack([s.cart_T_ecm for s in test])
+            tc = np.stack([getattr(s, eye).c_T_s for s in test])
+            mm, deg = motion_errors(res.X, th, tc, [(i, i + 1) for i in range(len(test) - 1)])
+            errors.update({"heldout_mm": float(np.mean(mm)), "heldout_deg": float(np.mean(deg))})
+        rig.save_hand_eye(eye, res.X, f"live collection ({args.source}), {len(fit)} ECM poses", errors)
+        print(
+            f"{eye}: ecm_T_c saved; "
+            + ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in errors.items())
+        )
+    return 0
+
+
+def run_collect_api(args: argparse.Namespace) -> int:
+    from dvstear.calibration.api_correction import api_correction
+    from dvstear.calibration.collect import collect_fiducial_touches, register_now
+    from dvstear.geometry.transforms import invert
+    from dvstear.tasks.definition import load_task
+
+    names = args.fiducials.split(",") if args.fiducials else list(load_task(args.task).fiducials)
+    twin_kw: dict = {"script": ("touch", args.psm, tuple(names))} if args.source == "sim" else {}
+    rig, cams, task, robot, video, _twin = _live_sources(args, twin_kw)
+    unknown = [n for n in names if n not in task.fiducials]
+    if unknown:
+        raise UsageError(f"the task has no fiducials {unknown} (it has {sorted(task.fiducials)})")
+    if len(names) < args.fit + 2:
+        raise UsageError(f"{len(names)} fiducials: need at least --fit + 2 = {args.fit + 2}")
+    with robot, video:
+        reg_l, reg_r, _ = register_now(video, task, cams)
+        print(f"touch {len(names)} fiducials with the {args.psm} jaw tip; a quick camera-pedal tap on each", flush=True)
+        until = robot.clock.now_ns() + int(args.timeout * 1e9)
+        touches = collect_fiducial_touches(
+            robot,
+            args.psm,
+            names,
+            prompt=lambda name, i, k: print(f"  {i}/{k}: touch {name}", flush=True),
+            until_ns=until,
+        )
+    if len(touches) < args.fit + 2:
+        raise DvstearError(f"only {len(touches)} fiducials were touched before the timeout")
+    from dvstear.kinematics import instrument_geometry, load_psm
+
+    # the jaw tip in the tool frame, as the twin's calibration uses it (Large Needle Driver, 420006)
+    geo_tip = np.array([0.0, 0.0, instrument_geometry(load_psm("psm-si")).dimensions.jaw_length_m, 1.0])
+    p_s = np.array([task.fiducials[t.fiducial] for t in touches])
+    for eye, reg in (("left", reg_l), ("right", reg_r)):
+        X = rig.ecm_T_c(eye)
+        rep = np.array([(invert(X) @ t.ecm_T_psm @ geo_tip)[:3] for t in touches])
+        act = p_s @ reg.c_T_s[:3, :3].T + reg.c_T_s[:3, 3]
+        r = api_correction(rep, act, fit=range(args.fit), test=range(args.fit, len(touches)))
+        rig.save_api_correction(
+            args.psm,
+            eye,
+            r.T_cor,
+            f"live touches ({args.source}), {len(touches)} fiducials",
+            {"heldout_mm": r.heldout_mean_mm, "inliers": len(r.inliers)},
+        )
+        print(
+            f"{args.psm} {eye}: held-out error {r.heldout_mean_mm:.3f} mm "
+            f"(uncorrected {r.uncorrected_heldout_mm.mean():.1f} mm); saved"
+        )
     return 0

@@ -23,7 +23,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "sim",
         help="the simulated dVRK twin",
-        description="Tools around the twin; `dvstear sim --ros1` runs it as a ROS 1 node publishing the console's topics.",
+        description="Tools around the twin; `dvstear sim --ros1` runs it as a ROS 1 node "
+        "publishing the console's topics.",
     )
     ssub = parser.add_subparsers(dest="sim_command", required=False, metavar="{snapshot,calibration-images,errors}")
 

@@ -45,15 +45,22 @@ def session_calibration(
 
 
 def oracle_api_correction(twin, psm: str, eye: str = "left") -> np.ndarray:  # type: ignore[no-untyped-def]
-    """The API correction a perfect touch session would give on the twin (Kabsch on true tips)."""
-    truth = twin.evaluation()
+    """The API correction a perfect touch session would give on the twin (Kabsch on true tips).
+
+    The tips are sampled along a touch of all the task's fiducials by the same cart (same setup,
+    seed and error model), so they span the workspace even for an arm the task leaves idle.
+    """
+    import dataclasses
+
+    touch = dataclasses.replace(twin, script=("touch", psm, tuple(twin.task.fiducials)), ecm_moves=())
+    truth = touch.evaluation()
     ecm_T_c = truth.ecm_T_lc if eye == "left" else truth.ecm_T_rc
     c_T_s = truth.lc_T_s if eye == "left" else truth.rc_T_s
     tip = np.array([0.0, 0.0, 0.0102, 1.0])
     rep, act = [], []
-    for k, frac in enumerate(np.linspace(0.0, 1.0, 24)):
-        stamp = twin.epoch_ns + int(frac * twin.duration_ns)
-        state = twin.reported_arm(psm, stamp, 10_000 + k)
+    for k, frac in enumerate(np.linspace(0.0, 1.0, 48)):
+        stamp = touch.epoch_ns + int(frac * touch.duration_ns)
+        state = touch.reported_arm(psm, stamp, 10_000 + k)
         rep.append((invert(ecm_T_c) @ state.measured_cp @ tip)[:3])
         act.append((c_T_s(stamp) @ truth.s_T_psm(psm, stamp) @ tip)[:3])
     return kabsch_umeyama(np.array(rep), np.array(act))
