@@ -36,11 +36,23 @@ def _targets(cam: CameraModel, rng: np.random.Generator) -> tuple[np.ndarray, np
     return T, T[:, :3, 3]
 
 
-@pytest.mark.parametrize("cam", [CAM_0, CAM_D], ids=["pinhole", "distorted"])
-def test_ghost_lands_where_the_camera_model_projects_it(cam, rng):
+CAM_HD = CameraModel(
+    1920,
+    1080,
+    np.array([[1500.0, 0.0, 960.7], [0.0, 1500.0, 539.2], [0.0, 0.0, 1.0]]),
+    np.array([-0.3, 0.11, 4e-4, -3e-4, 0.0]),
+)
+
+
+@pytest.mark.parametrize(
+    ("cam", "scale"), [(CAM_0, 1), (CAM_D, 1), (CAM_HD, 2)], ids=["pinhole", "distorted", "distorted-half-res-layer"]
+)
+def test_ghost_lands_where_the_camera_model_projects_it(cam, scale, rng):
     """Centroid of each rendered square vs OpenCV's projection of its centre: within half a pixel."""
     style = GhostStyle(opacity={f"sq{i}": 1.0 for i in range(N_SQ)}, rim=0.0, specular=0.0)
-    r = GhostRenderer((cam,), _squares(), style=style, samples=4, cull_back_faces=False)
+    side = 0.0004 if scale == 1 else 0.0008
+    parts = [GhostPart("PSM1", f"sq{i}", quad(side, side)) for i in range(N_SQ)]
+    r = GhostRenderer((cam,), parts, style=style, samples=4, cull_back_faces=False, layer_scale=scale)
     try:
         T, centres = _targets(cam, rng)
         layer = r.render(0, T)
@@ -49,7 +61,7 @@ def test_ghost_lands_where_the_camera_model_projects_it(cam, rng):
         yy, xx = np.mgrid[0 : cam.height, 0 : cam.width]
         errs = []
         for uv in expected:
-            win = (np.abs(xx - uv[0]) < 12) & (np.abs(yy - uv[1]) < 12)
+            win = (np.abs(xx - uv[0]) < 16) & (np.abs(yy - uv[1]) < 16)
             a = alpha * win
             assert a.sum() > 1.0, f"square at {uv} not drawn"
             c = np.array([(a * xx).sum(), (a * yy).sum()]) / a.sum()

@@ -88,12 +88,14 @@ class GhostLayer:
     """The ghosts of one eye, as tiles: ``(x0, y0, rgba)`` with ``rgba`` an (h, w, 4) uint8 view of
     premultiplied colour and, in alpha, how much of the video to keep (255 = all of it).
 
-    ``roi`` (x0, y0, w, h) bounds the tiles. The views are into the renderer's buffers, valid until
-    its next ``render`` of the same eye.
+    ``roi`` (x0, y0, w, h) bounds the tiles. With ``scale`` 2 the tiles hold the layer at half the
+    image's resolution (``x0, y0`` stay in image pixels); compositing upsamples them bilinearly.
+    The views are into the renderer's buffers, valid until its next ``render`` of the same eye.
     """
 
     roi: tuple[int, int, int, int]
     tiles: list[tuple[int, int, U8]]
+    scale: int = 1
 
     @property
     def empty(self) -> bool:
@@ -101,14 +103,20 @@ class GhostLayer:
 
     @property
     def area_px(self) -> int:
-        return sum(t[2].shape[0] * t[2].shape[1] for t in self.tiles)
+        """Image pixels the tiles cover."""
+        return sum(t[2].shape[0] * t[2].shape[1] for t in self.tiles) * self.scale**2
 
     def opacity(self, width: int, height: int) -> NDArray[np.float32]:
         """Opacity (0..1) over a whole image of ``width`` x ``height`` (for tests and analysis)."""
         out = np.zeros((height, width), np.float32)
         for x0, y0, rgba in self.tiles:
-            h, w = rgba.shape[:2]
-            out[y0 : y0 + h, x0 : x0 + w] = 1.0 - rgba[..., 3] / 255.0
+            keep = rgba[..., 3]
+            if self.scale != 1:
+                keep = cv2.resize(
+                    keep, (keep.shape[1] * self.scale, keep.shape[0] * self.scale), interpolation=cv2.INTER_LINEAR
+                )
+            h, w = keep.shape[:2]
+            out[y0 : y0 + h, x0 : x0 + w] = 1.0 - keep / 255.0
         return out
 
 
@@ -195,9 +203,10 @@ class GhostRenderer:
         samples: int = 0,
         near_m: float = 0.002,
         far_m: float = 2.0,
-        pad_px: int = 3,
+        pad_px: int = 4,
         bucket_px: int = 128,
         cull_back_faces: bool = True,
+        layer_scale: int | str = 1,
         ctx: Any | None = None,
     ) -> None:
         import moderngl
@@ -213,6 +222,16 @@ class GhostRenderer:
         self.near_m, self.far_m = float(near_m), float(far_m)
         self.pad_px, self.bucket_px = int(pad_px), int(bucket_px)
         self.cull_back_faces = bool(cull_back_faces)
+        if layer_scale == "auto":
+            # half resolution above 1280 px wide: 4x fewer fragments to rasterise, bilinear upsampling
+            # when blending (measured on llvmpipe at 1080p: about 5 % faster overall, softer edges)
+            layer_scale = 2 if max(c.width for c in cameras) > 1280 else 1
+        if layer_scale not in (1, 2):
+            raise DvstearError(f"layer_scale must be 1, 2 or 'auto', got {layer_scale!r}")
+        self.layer_scale = int(layer_scale)
+        if any(c.width % 2 or c.height % 2 for c in cameras) and self.layer_scale == 2:
+            self.layer_scale = 1
+        self.clear_mode = "full"  # or "tiles" (quads over the tiles only; slower on llvmpipe)
         self.samples = min(int(samples), self.ctx.max_samples) if samples > 1 else 0
         self.eyes = [_Eye(c) for c in cameras]
         try:
@@ -329,7 +348,7 @@ class GhostRenderer:
         _, ec = np.nonzero(edges < 0)
         rects = []
         for band, c0, c1 in zip(sb.tolist(), sc.tolist(), ec.tolist(), strict=True):
-            x0 = max(c0 * CELL_PX - pad, 0)
+            x0 = max(c0 * CELL_PX - pad, 0)  # CELL_PX and pad are even: rects align to the layer scale
             x1 = min(c1 * CELL_PX + pad, cam.width)
             y0 = band * BAND_PX
             y1 = min(y0 + BAND_PX, cam.height)
@@ -389,7 +408,10 @@ class GhostRenderer:
         y0 = min(r[1] for r in rects)
         w = max(r[0] + r[2] for r in rects) - x0
         h = max(r[1] + r[3] for r in rects) - y0
-        ms, resolve = self._fbo(w, h)
+        s = self.layer_scale
+        if s > 1 and (x0 % s or y0 % s or w % s or h % s):
+            raise DvstearError("internal: ghost tiles not aligned to the layer scale")
+        ms, resolve = self._fbo(w // s, h // s)
         prog = self.program
         self._mats[:n] = T.transpose(0, 2, 1)  # column-major for GL
         prog["u_c_T_part"].write(self._mats.tobytes())
@@ -404,23 +426,15 @@ class GhostRenderer:
         prog["u_roi"].value = (x0, y0, w, h)
         prog["u_near_far"].value = (self.near_m, self.far_m)
         ms.use()
-        ms.viewport = (0, 0, w, h)
-        # clear only the tiles that will be read: quads at the far plane (a partial glClear is a slow
-        # path in llvmpipe, a whole-buffer one costs the whole ROI); the rest of the buffer is stale
-        # and never read
-        q = self._clear_xy
-        for k, (rx, ry, rw, rh) in enumerate(rects[: len(q) // 6]):
-            xa, xb = 2.0 * (rx - x0) / w - 1.0, 2.0 * (rx + rw - x0) / w - 1.0
-            ya, yb = 2.0 * (ry - y0) / h - 1.0, 2.0 * (ry + rh - y0) / h - 1.0
-            q[6 * k : 6 * k + 6] = ((xa, ya), (xb, ya), (xb, yb), (xa, ya), (xb, yb), (xa, yb))
-        nq = min(len(rects), len(q) // 6)
-        self._clear_vbo.write(q[: 6 * nq].tobytes())
-        self.ctx.disable(self._mgl.CULL_FACE | self._mgl.BLEND)
+        ms.viewport = (0, 0, w // s, h // s)  # the shader maps the ROI to NDC; the viewport sets its resolution
+        if self.clear_mode == "full":
+            # a whole-buffer clear is a memset in llvmpipe (0.6 ns/px): cheaper than drawing quads over
+            # the tiles (4 ns/px) although it covers the whole ROI bucket
+            ms.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
+        else:
+            self._clear_tiles(rects, x0, y0, w, h)
         self.ctx.enable(self._mgl.DEPTH_TEST)
-        self.ctx.depth_func = "1"  # always: overwrite the stale depth
-        self._clear_vao.render(vertices=6 * nq)
         self.ctx.depth_func = "<"
-        self.ctx.enable(self._mgl.DEPTH_TEST)
         self.ctx.disable(self._mgl.BLEND)
         if self.cull_back_faces:
             # meshes wind counter-clockwise seen from outside; image rows run upwards in the
@@ -436,12 +450,28 @@ class GhostRenderer:
         tiles = []
         pos = 0
         for rx, ry, rw, rh in rects:
-            size = rw * rh * 4
+            tw, th = rw // s, rh // s
+            size = tw * th * 4
             buf = e.rgba[pos : pos + size]
-            resolve.read_into(buf, viewport=(rx - x0, ry - y0, rw, rh), components=4, alignment=1)
-            tiles.append((rx, ry, buf.reshape(rh, rw, 4)))
+            resolve.read_into(buf, viewport=((rx - x0) // s, (ry - y0) // s, tw, th), components=4, alignment=1)
+            tiles.append((rx, ry, buf.reshape(th, tw, 4)))
             pos += size
-        return GhostLayer((x0, y0, w, h), tiles)
+        return GhostLayer((x0, y0, w, h), tiles, s)
+
+    def _clear_tiles(self, rects: list[tuple[int, int, int, int]], x0: int, y0: int, w: int, h: int) -> None:
+        """Clear only the tiles that will be read: quads at the far plane (the rest stays stale, unread)."""
+        q = self._clear_xy
+        for k, (rx, ry, rw, rh) in enumerate(rects[: len(q) // 6]):
+            xa, xb = 2.0 * (rx - x0) / w - 1.0, 2.0 * (rx + rw - x0) / w - 1.0
+            ya, yb = 2.0 * (ry - y0) / h - 1.0, 2.0 * (ry + rh - y0) / h - 1.0
+            q[6 * k : 6 * k + 6] = ((xa, ya), (xb, ya), (xb, yb), (xa, ya), (xb, yb), (xa, yb))
+        nq = min(len(rects), len(q) // 6)
+        self._clear_vbo.write(q[: 6 * nq].tobytes())
+        self.ctx.disable(self._mgl.CULL_FACE | self._mgl.BLEND)
+        self.ctx.enable(self._mgl.DEPTH_TEST)
+        self.ctx.depth_func = "1"  # always: overwrite the stale depth
+        self._clear_vao.render(vertices=6 * nq)
+        self.ctx.depth_func = "<"
 
     def release(self) -> None:
         for _, _, owned in self._fbos.values():
@@ -464,6 +494,7 @@ class _Scratch:
         self.keep = np.empty(size, np.uint8)
         self.rgb = np.empty(size, np.uint8)
         self.keep1 = np.empty(size // 3 + 1, np.uint8)
+        self.up = np.empty(size // 3 * 4 + 4, np.uint8)
 
 
 def composite_layer(frame: U8, layer: GhostLayer, scratch: _Scratch | None = None) -> U8:
@@ -472,6 +503,16 @@ def composite_layer(frame: U8, layer: GhostLayer, scratch: _Scratch | None = Non
     ``scratch`` (from :func:`composite_scratch`) avoids allocations per call.
     """
     for x0, y0, rgba in layer.tiles:
+        if layer.scale != 1:
+            s = layer.scale
+            th, tw = rgba.shape[:2]
+            n4 = th * tw * s * s * 4
+            if scratch is None or scratch.up.size < n4:
+                scratch = _Scratch(n4)
+            up = scratch.up[:n4].reshape(th * s, tw * s, 4)
+            # bilinear, pixel centres aligned with the shader's mapping (see ghost.vert)
+            cv2.resize(rgba, (tw * s, th * s), dst=up, interpolation=cv2.INTER_LINEAR)
+            rgba = up
         h, w = rgba.shape[:2]
         n = h * w * 3
         if scratch is None or scratch.keep.size < n:
