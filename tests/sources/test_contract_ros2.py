@@ -1,0 +1,57 @@
+"""The contract table and conversions (no ROS needed), and ROS 2's clear refusal where rclpy is absent."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace as NS
+
+import numpy as np
+import pytest
+
+from dvstear.sources.contract import contract, image_to_rgb, markdown_table, pose_from_msg, stamp_ns
+
+
+def test_table_has_the_consoles_topics_types_and_frames():
+    t = {x.name: x for x in contract(("PSM1", "PSM3"), "ECM", "rig")}
+    assert t["/PSM1/measured_cp"].ros1_type == "geometry_msgs/PoseStamped" and t["/PSM1/measured_cp"].frame_id == "ECM"
+    assert t["/ECM/measured_cp"].frame_id == "Cart"
+    assert t["/PSM3/jaw/measured_js"].ros2_type == "sensor_msgs/msg/JointState"
+    assert t["/console/camera"].qos.endswith("transient_local")
+    assert {"/rig/left/image_raw", "/rig/right/camera_info", "/rig/left/image_ar"} <= set(t)
+    assert "/rig/left/image_raw/compressed" in {x.name for x in contract(rig="rig", compressed=True)}
+    assert markdown_table().count("\n") == len(contract()) + 1
+
+
+def test_conversions_of_either_ros_version():
+    h1 = NS(stamp=NS(secs=3, nsecs=5))
+    h2 = NS(stamp=NS(sec=3, nanosec=5))
+    assert stamp_ns(h1) == stamp_ns(h2) == 3_000_000_005
+    pose = NS(pose=NS(position=NS(x=0.1, y=0.2, z=0.3), orientation=NS(x=0.0, y=0.0, z=0.0, w=1.0)))
+    np.testing.assert_allclose(pose_from_msg(pose)[:3, 3], [0.1, 0.2, 0.3])
+    pose.pose.orientation.w = float("nan")
+    assert pose_from_msg(pose) is None
+    bgr = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
+    img = NS(encoding="bgr8", height=2, width=3, step=9, data=bgr.tobytes())
+    np.testing.assert_array_equal(image_to_rgb(img), bgr[..., ::-1])
+    from dvstear.sources.base import SourceError
+
+    with pytest.raises(SourceError, match="truncated"):
+        image_to_rgb(NS(encoding="rgb8", height=2, width=3, step=9, data=b"\x00" * 10))
+    with pytest.raises(SourceError, match="encoding"):
+        image_to_rgb(NS(encoding="yuv422", height=2, width=3, step=9, data=b"\x00" * 18))
+
+
+def test_ros2_says_clearly_when_rclpy_is_absent(tmp_path, capsys):
+    try:
+        import rclpy  # noqa: F401
+
+        pytest.skip("rclpy is installed here: the refusal path does not apply")
+    except ImportError:
+        pass
+    from dvstear.cli.main import main
+    from dvstear.sources.base import SourceError
+    from dvstear.sources.ros2 import require_rclpy
+
+    with pytest.raises(SourceError, match="ROS 2 is not available"):
+        require_rclpy()
+    assert main(["record", "--source", "ros2", "--rig", str(tmp_path), "--out", str(tmp_path / "x.mcap")]) == 1
+    assert "ROS 2 is not available" in capsys.readouterr().err
