@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from types import SimpleNamespace as NS
+from types import SimpleNamespace as Ns
 
 import numpy as np
 import pytest
@@ -22,22 +22,22 @@ def test_table_has_the_consoles_topics_types_and_frames():
 
 
 def test_conversions_of_either_ros_version():
-    h1 = NS(stamp=NS(secs=3, nsecs=5))
-    h2 = NS(stamp=NS(sec=3, nanosec=5))
+    h1 = Ns(stamp=Ns(secs=3, nsecs=5))
+    h2 = Ns(stamp=Ns(sec=3, nanosec=5))
     assert stamp_ns(h1) == stamp_ns(h2) == 3_000_000_005
-    pose = NS(pose=NS(position=NS(x=0.1, y=0.2, z=0.3), orientation=NS(x=0.0, y=0.0, z=0.0, w=1.0)))
+    pose = Ns(pose=Ns(position=Ns(x=0.1, y=0.2, z=0.3), orientation=Ns(x=0.0, y=0.0, z=0.0, w=1.0)))
     np.testing.assert_allclose(pose_from_msg(pose)[:3, 3], [0.1, 0.2, 0.3])
     pose.pose.orientation.w = float("nan")
     assert pose_from_msg(pose) is None
     bgr = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
-    img = NS(encoding="bgr8", height=2, width=3, step=9, data=bgr.tobytes())
+    img = Ns(encoding="bgr8", height=2, width=3, step=9, data=bgr.tobytes())
     np.testing.assert_array_equal(image_to_rgb(img), bgr[..., ::-1])
     from dvstear.sources.base import SourceError
 
     with pytest.raises(SourceError, match="truncated"):
-        image_to_rgb(NS(encoding="rgb8", height=2, width=3, step=9, data=b"\x00" * 10))
+        image_to_rgb(Ns(encoding="rgb8", height=2, width=3, step=9, data=b"\x00" * 10))
     with pytest.raises(SourceError, match="encoding"):
-        image_to_rgb(NS(encoding="yuv422", height=2, width=3, step=9, data=b"\x00" * 18))
+        image_to_rgb(Ns(encoding="yuv422", height=2, width=3, step=9, data=b"\x00" * 18))
 
 
 def test_ros2_says_clearly_when_rclpy_is_absent(tmp_path, capsys):
