@@ -111,3 +111,12 @@ def test_player_follows_frame_stamps_and_writes_mp4(scene, tmp_path):
         with av.open(str(tmp_path / f"{eye}.mp4")) as c:
             frames = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
         assert len(frames) == 6 and frames[0].shape == (360, 1280 if eye == "side_by_side" else 640, 3)
+
+
+def test_window_output_says_why_it_cannot_open(monkeypatch):
+    from dvstear.playback.outputs import WindowOutput
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(DvstearError, match="no display"):
+        WindowOutput()
