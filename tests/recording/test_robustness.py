@@ -184,3 +184,16 @@ def test_pedal_taps_mark_segments(tmp_path):
     assert names == ["start", "half_way", "end"]
     half = r.segments[1]["stamp_ns"] - twin.epoch_ns
     assert abs(half * 1e-9 - twin.run.segments["half_way"]) < 0.3
+
+
+def test_joint_states_of_another_length_are_a_gap_not_a_crash(tmp_path):
+    w = RecordingWriter(tmp_path / "j", ("PSM1",), {"start_ns": 1})
+    for k in range(5):
+        q = np.zeros(6) if k != 2 else np.zeros(0)  # one sample taken before the arm's joints were known
+        w.write_joints("/PSM1/measured_js", 1_000 + k * 10_000_000, PSM_NAMES if k != 2 else (), q)
+    w.close()
+    rec = read_recording(tmp_path / "j")
+    assert rec.joints["/PSM1/measured_js"].shape == (4, 6)
+    assert len(rec.stamps["/PSM1/measured_js"]) == 4
+    gap = [g for g in rec.gaps if g["stream"] == "/PSM1/measured_js"]
+    assert gap and "instead of 6" in gap[0]["reason"]

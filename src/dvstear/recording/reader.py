@@ -165,7 +165,26 @@ def _parse(p: Path, data: bytes) -> Recording:
                 pos, quat = pos[ok], quat[ok]
             rec.poses[topic] = transform_from_pq_xyzw(pos, quat) if len(pos) else np.zeros((0, 4, 4))
         elif msgtype.endswith("JointState"):
-            rec.joints[topic] = np.array([np.asarray(m.position, dtype=np.float64) for _, m in decoded])
+            sizes = [len(m.position) for _, m in decoded]
+            if sizes and len(set(sizes)) > 1:
+                # e.g. a sample taken before the arm's first joint state: keep the usual length only
+                usual = max(set(sizes), key=sizes.count)
+                keep = np.array([n == usual for n in sizes])
+                bad = rec.stamps[topic][~keep]
+                rec.gaps.append(
+                    {
+                        "stream": topic,
+                        "start_ns": int(bad.min()),
+                        "end_ns": int(bad.max()),
+                        "reason": f"{int((~keep).sum())} joint states with {sorted(set(sizes) - {usual})} joints "
+                        f"instead of {usual}",
+                    }
+                )
+                decoded = [d for d, k in zip(decoded, keep, strict=True) if k]
+                rec.stamps[topic] = rec.stamps[topic][keep]
+            rec.joints[topic] = np.array([np.asarray(m.position, dtype=np.float64) for _, m in decoded]).reshape(
+                len(decoded), -1
+            )
             rec.joint_names[topic] = list(decoded[0][1].name) if decoded else []
         elif msgtype.endswith("Joy"):
             rec.values[topic] = np.array([float(m.buttons[0]) if len(m.buttons) else 0.0 for _, m in decoded])
