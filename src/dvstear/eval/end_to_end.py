@@ -114,13 +114,17 @@ def _plots(errors: dict[str, GhostErrors], out: Path) -> dict[str, str]:
     corrected, raw = errors["with_api_correction"], errors["without_api_correction"]
     psms = sorted(corrected.tip_mm)
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
-    for psm in psms:
+    log_bins = np.logspace(-2, 2, 81)  # 0.01 to 100 mm: with and without correction on one axis
+    for k, psm in enumerate(psms):
         a, b = corrected.arrays(psm), raw.arrays(psm)
-        axes[0].hist(a["tip_mm"], bins=30, alpha=0.6, label=f"{psm}")
-        axes[1].hist(a["angle_deg"], bins=30, alpha=0.6, label=f"{psm}")
-        axes[2].hist(np.concatenate([a["px_left"], a["px_right"]]), bins=30, alpha=0.6, label=f"{psm}")
-        axes[0].axvline(np.mean(b["tip_mm"]), ls="--", color="k", lw=0.8)
-    axes[0].set_xlabel("tip error in the task frame (mm)\n(dashed: mean without API correction)")
+        color = f"C{k}"
+        axes[0].hist(a["tip_mm"], bins=log_bins, alpha=0.6, color=color, label=f"{psm}")
+        axes[0].hist(b["tip_mm"], bins=log_bins, histtype="step", color=color, label=f"{psm}, no API correction")
+        axes[1].hist(a["angle_deg"], bins=30, alpha=0.6, color=color, label=f"{psm}")
+        axes[2].hist(np.concatenate([a["px_left"], a["px_right"]]), bins=30, alpha=0.6, color=color, label=f"{psm}")
+    axes[0].axvline(3.86, ls="--", color="k", lw=0.8, label="paper (real dVRK), mean")
+    axes[0].set_xscale("log")
+    axes[0].set_xlabel("tip error in the task frame (mm)")
     axes[1].set_xlabel("orientation error (deg)")
     axes[2].set_xlabel("image error, both eyes (px)")
     for ax in axes:
