@@ -39,3 +39,20 @@ def test_collect_hand_eye_saves_into_the_rig(rig, capsys):
     assert main(["calibrate", "collect", "hand-eye", "--rig", str(r.path), "--poses", "8", "--test-poses", "3"]) == 0
     d, a = transform_error(r.ecm_T_c("left"), twin.evaluation().ecm_T_lc)
     assert d < 0.003 and np.degrees(a) < 1.5, (d, np.degrees(a))
+
+
+def test_register_live_from_a_source(capsys):
+    import json
+
+    from dvstear.geometry.transforms import transform_error
+    from dvstear.sim import DVRKTwin
+    from dvstear.sim.endoscope import EndoscopeConfig
+
+    assert main(["register", "--task", "wire-chaser", "--source", "sim", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    twin = DVRKTwin(task="wire-chaser", endoscope=EndoscopeConfig(width=960, height=540))
+    d, a = transform_error(np.array(doc["c_T_s"]), twin.evaluation().lc_T_s(twin.epoch_ns))
+    assert d < 1e-3 and np.degrees(a) < 0.2, (d, np.degrees(a))
+    with pytest.raises(SystemExit):
+        main(["register", "--task", "wire-chaser"])  # neither files nor a source
+    assert "--images (files) or --source" in capsys.readouterr().err

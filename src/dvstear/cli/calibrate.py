@@ -74,8 +74,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
     reg = sub.add_parser("register", help="scene registration (Algorithm 1): c_T_s from images of the task")
     reg.add_argument("--task", required=True, help="task name or YAML file")
-    reg.add_argument("--camera", type=Path, required=True, help="camera calibration (ROS or OpenCV YAML)")
-    reg.add_argument("--images", required=True, help="glob of frames (Algorithm 1 pools them)")
+    reg.add_argument("--camera", type=Path, help="camera calibration (ROS or OpenCV YAML); live: default the rig's")
+    reg.add_argument("--images", help="glob of frames (Algorithm 1 pools them); without it: live from --source")
+    reg.add_argument("--source", choices=("sim", "ros1", "ros2"), help="live: register from this video source")
+    reg.add_argument("--rig", type=Path, help="live: rig folder with the cameras")
+    reg.add_argument("--rig-name", default="jhu_daVinci", help="ROS: stereo rig name")
+    reg.add_argument("--compressed", action="store_true", help="ROS: subscribe to image_raw/compressed")
+    reg.add_argument("--frames", type=int, default=10, help="live: frames to pool")
     reg.add_argument("--min-detections", type=int, default=10)
     reg.add_argument("--json", action="store_true")
     reg.set_defaults(func=run_register)
@@ -275,6 +280,44 @@ def run_api(args: argparse.Namespace) -> int:
     return 0
 
 
+def _register_live(args: argparse.Namespace, task):  # type: ignore[no-untyped-def]
+    """Algorithm 1 on the next frames of a live source (left eye; both eyes are registered)."""
+    from dvstear.calibration.collect import register_now
+    from dvstear.calibration.rig import Rig
+    from dvstear.camera.io import read_camera
+
+    if args.source is None:
+        raise UsageError("give --images (files) or --source (live video)")
+    if args.rig:
+        rig = Rig(args.rig)
+        cams = (rig.camera("left"), rig.camera("right"))
+    elif args.camera:
+        cams = (read_camera(args.camera),) * 2
+    else:
+        cams = None
+    if args.source == "sim":
+        from dvstear.sim import DVRKTwin, SimVideoSource
+        from dvstear.sim.endoscope import EndoscopeConfig
+
+        size = cams[0].size if cams else (960, 540)
+        twin = DVRKTwin(task=task, endoscope=EndoscopeConfig(width=size[0], height=size[1]))
+        video = SimVideoSource(twin)
+        cams = cams or video.cameras
+    elif args.source == "ros2":
+        from dvstear.sources.ros2 import Ros2VideoSource, require_rclpy
+
+        require_rclpy()
+        video = Ros2VideoSource(rig=args.rig_name, compressed=args.compressed)
+    else:
+        from dvstear.sources.ros1 import Ros1VideoSource
+
+        video = Ros1VideoSource(rig=args.rig_name, compressed=args.compressed)
+    with video:
+        cams = cams or video.cameras  # the camera_info topics, when no calibration is given
+        left, _right, _ = register_now(video, task, cams, frames=args.frames, n_detect=args.min_detections)
+    return left
+
+
 def run_register(args: argparse.Namespace) -> int:
     from dvstear.camera.io import read_camera
     from dvstear.registration.aruco import MarkerDetector
@@ -282,15 +325,20 @@ def run_register(args: argparse.Namespace) -> int:
     from dvstear.tasks.definition import load_task
 
     task = load_task(args.task)
-    camera = read_camera(args.camera)
-    detector = MarkerDetector(task.aruco_dictionary)
-    detections = []
-    for p in _paths(args.images):
-        img = cv2.imread(p, cv2.IMREAD_GRAYSCALE)
-        if img is None:
-            raise DvstearError(f"{p}: not an image OpenCV can read")
-        detections.append(detector.detect(img))
-    result = register_scene(detections, task, camera, n_detect=args.min_detections)
+    if args.images:
+        if args.camera is None:
+            raise UsageError("--images needs --camera")
+        camera = read_camera(args.camera)
+        detector = MarkerDetector(task.aruco_dictionary)
+        detections = []
+        for p in _paths(args.images):
+            img = cv2.imread(p, cv2.IMREAD_GRAYSCALE)
+            if img is None:
+                raise DvstearError(f"{p}: not an image OpenCV can read")
+            detections.append(detector.detect(img))
+        result = register_scene(detections, task, camera, n_detect=args.min_detections)
+    else:
+        result = _register_live(args, task)
     doc = {
         "c_T_s": result.c_T_s.tolist(),
         "rms_px": result.rms_px,
