@@ -19,6 +19,8 @@ from dvstear.sources.contract import camera_info_fields, contract, fill_pose
 
 __all__ = ["TwinRosNode"]
 
+MAX_BACKLOG_S = 0.25
+
 
 class TwinRosNode:
     def __init__(
@@ -146,8 +148,9 @@ class TwinRosNode:
             delay = (stamp - time.time_ns()) * 1e-9
             if delay > 0:
                 time.sleep(delay)
-            elif delay < -2 * period * 1e-9:
-                # behind (start-up, a stall): a console publishes now, never a backlog of old samples
+            elif delay < -MAX_BACKLOG_S:
+                # far behind (a long stall): a console publishes now, never a backlog of old samples;
+                # a short stall (a busy CPU) is caught up, samples late but none missing
                 k = -(-(time.time_ns() - twin.epoch_ns) // period)
                 continue
             while events and events[0].stamp_ns <= stamp:
