@@ -120,3 +120,21 @@ def test_window_output_says_why_it_cannot_open(monkeypatch):
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     with pytest.raises(DvstearError, match="no display"):
         WindowOutput()
+
+
+def test_player_stops_when_the_video_stops(scene):
+    traj = scene[2]
+
+    class Silent:
+        clock = ManualClock(0)
+
+        def read(self, timeout_s=0.5):
+            return None
+
+    class NoRobot:
+        def read(self, timeout_s=0.1):
+            return []
+
+    player = Player(Silent(), NoRobot(), None, PlaybackClock(traj.start_ns, traj.end_ns), [])
+    stats = player.run(max_frames=10, idle_timeout_s=0.2)
+    assert stats.video_stopped and stats.frames == 0

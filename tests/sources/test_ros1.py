@@ -98,7 +98,7 @@ def test_record_over_ros_matches_in_process(roscore, rig, tmp_path, capsys):
     from dvstear.recording.reader import read_recording
 
     epoch = time.time_ns() + 4_000_000_000
-    node = start_twin(roscore, "--duration", "14", "--resolution", RES, "--fps", "5", "--epoch-ns", str(epoch))
+    node = start_twin(roscore, "--duration", "40", "--resolution", RES, "--fps", "5", "--epoch-ns", str(epoch))
     try:
         out = tmp_path / "ros.mcap"
         args = ["record", "--source", "ros1", "--rig", str(rig), "--duration", "3", "--out", str(out)]
@@ -202,7 +202,7 @@ def test_play_publishes_ar_images_at_the_video_rate(roscore, rig, tmp_path, caps
         "/jhu_daVinci/left/image_ar", Image, lambda m: got.append((time.time_ns(), m.header.stamp.to_nsec()))
     )
     sub_raw = rospy.Subscriber("/jhu_daVinci/left/image_raw", Image, lambda m: raw.append(m.header.stamp.to_nsec()))
-    node = start_twin(roscore, "--duration", "30", "--resolution", RES, "--fps", "5")
+    node = start_twin(roscore, "--duration", "90", "--resolution", RES, "--fps", "5")
     try:
         args = ["play", str(tmp_path / "rec"), "--source", "ros1", "--rig", str(rig), "--fps", "5", "--duration", "4"]
         assert main([*args, "--msaa", "0", "--json"]) == 0

@@ -226,7 +226,7 @@ def run_sim_node(args: argparse.Namespace) -> int:
     if args.video_only:
         import os
 
-        os.nice(10)  # on a busy CPU the 100 Hz kinematics process comes first, as on a robot
+        os.nice(5)  # on a busy CPU the 100 Hz kinematics process comes first, as on a robot
         node = TwinRosNode(twin, rig=args.rig_name, video_fps=args.fps, video=True)
         node.run(args.duration, epoch_ns=args.epoch_ns, kinematics=False)
         return 0

@@ -8,6 +8,7 @@ pair. A frame whose ECM pose is unknown or stale is passed on without ghosts, an
 
 from __future__ import annotations
 
+import logging
 import time
 from collections import deque
 from collections.abc import Callable
@@ -25,6 +26,8 @@ from dvstear.sources.base import ArmState, RobotSource, StereoFrame, VideoSource
 Array = NDArray[np.float64]
 
 __all__ = ["EcmTrack", "Player", "PlayerStats"]
+
+log = logging.getLogger(__name__)
 
 
 class EcmTrack:
@@ -70,6 +73,7 @@ class PlayerStats:
     compose_s: list[float] = field(default_factory=list)
     added_s: list[float] = field(default_factory=list)  # frame read -> handed to every output
     age_s: list[float] = field(default_factory=list)  # frame stamp -> handed to every output (source clock)
+    video_stopped: bool = False
 
     def summary(self) -> dict[str, float]:
         c = np.array(self.compose_s) * 1e3 if self.compose_s else np.zeros(1)
@@ -77,6 +81,7 @@ class PlayerStats:
             "frames": self.frames,
             "composited": self.composited,
             "frames_without_ecm_pose": self.without_ecm,
+            "video_stopped": self.video_stopped,
             "compose_ms_median": float(np.median(c)),
             "compose_ms_p99": float(np.percentile(c, 99)),
             "added_latency_ms_median": float(np.median(self.added_s) * 1e3) if self.added_s else float("nan"),
@@ -143,12 +148,24 @@ class Player:
         self.stats.age_s.append((self.video.clock.now_ns() - frame.stamp_ns) * 1e-9)
         return True
 
-    def run(self, max_frames: int | None = None, progress: Callable[[int, int], None] | None = None) -> PlayerStats:
-        """Until the (non-looping) recording ends, ``max_frames``, or :attr:`stop_requested`."""
+    def run(
+        self,
+        max_frames: int | None = None,
+        progress: Callable[[int, int], None] | None = None,
+        idle_timeout_s: float = 10.0,
+    ) -> PlayerStats:
+        """Until the (non-looping) recording ends, ``max_frames``, :attr:`stop_requested`, or no video
+        frame for ``idle_timeout_s`` (the camera stopped: ``stats.video_stopped`` is set)."""
         n = 0
+        last_frame = time.monotonic()
         while not self.stop_requested and (max_frames is None or n < max_frames):
             if not self.step():
+                if time.monotonic() - last_frame > idle_timeout_s:
+                    log.warning("no video frame for %.0f s: playback stops", idle_timeout_s)
+                    self.stats.video_stopped = True
+                    break
                 continue
+            last_frame = time.monotonic()
             n += 1
             if progress is not None:
                 progress(n, max_frames or 0)
