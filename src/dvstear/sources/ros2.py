@@ -146,14 +146,7 @@ class Ros2VideoSource(VideoSource):
 
     @property
     def cameras(self) -> tuple[CameraModel, CameraModel]:
-        import time
-
-        deadline = time.monotonic() + self.wait_info_s
-        while len(self.assembler.cameras) < 2 and time.monotonic() < deadline:
-            time.sleep(0.02)
-        if len(self.assembler.cameras) < 2:
-            raise SourceError(f"no camera_info on /{self.rig}/left and /{self.rig}/right within {self.wait_info_s} s")
-        return self.assembler.cameras["left"], self.assembler.cameras["right"]
+        return self.assembler.wait_cameras(self.wait_info_s, self.rig)
 
     def read(self, timeout_s: float = 0.5) -> StereoFrame | None:
         if not self._subs:

@@ -188,6 +188,15 @@ class StereoAssembler:
             stamp, image_to_rgb(left), image_to_rgb(right), self.cameras["left"], self.cameras["right"], self.index
         )
 
+    def wait_cameras(self, timeout_s: float, rig: str) -> tuple[CameraModel, CameraModel]:
+        """(left, right) from the camera_info topics, waiting up to ``timeout_s`` for both."""
+        deadline = time.monotonic() + timeout_s
+        while len(self.cameras) < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        if len(self.cameras) < 2:
+            raise SourceError(f"no camera_info on /{rig}/left and /{rig}/right within {timeout_s} s")
+        return self.cameras["left"], self.cameras["right"]
+
     def read(self, timeout_s: float) -> StereoFrame | None:
         with self._cv:
             if not self._frames and timeout_s > 0:
