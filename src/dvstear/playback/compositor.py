@@ -137,25 +137,29 @@ class Compositor:
         if T.shape != (4, 4) or not np.isfinite(T).all():
             raise DvstearError("the ECM pose for this frame is missing or not finite; frame left without ghosts")
         views = self.eye_T_s(T)
-        results = []
-        layers = []
-        for eye, (img, c_T_s) in enumerate(zip((left, right), views, strict=True)):
+        imgs = (left, right)
+        for eye, img in enumerate(imgs):
             if img.shape != (self.cameras[eye].height, self.cameras[eye].width, 3):
                 raise DvstearError(
                     f"{('left', 'right')[eye]} frame is {img.shape[1]}x{img.shape[0]}, "
                     f"the camera calibration is {self.cameras[eye].width}x{self.cameras[eye].height}"
                 )
-            if in_place:
-                dst = img
-            else:
-                dst = out[eye] if out is not None else self._buffer(eye, img)
-                np.copyto(dst, img)
-            layer = self.renderer.render(eye, c_T_s @ s_T_parts)
-            composite_layer(dst, layer, self._scratch)
-            layers.append(layer)
-            results.append(dst)
-        self.last_layers = (layers[0], layers[1])
-        return results[0], results[1]
+        r = self.renderer
+        # the GL driver draws one eye while this thread copies or blends the other (2 cores busy)
+        r.submit(0, views[0] @ s_T_parts)
+        if in_place:
+            dst = imgs
+        else:
+            dst = out if out is not None else (self._buffer(0, left), self._buffer(1, right))
+            np.copyto(dst[0], left)
+            np.copyto(dst[1], right)
+        layer0 = r.collect(0)
+        r.submit(1, views[1] @ s_T_parts)
+        composite_layer(dst[0], layer0, self._scratch)
+        layer1 = r.collect(1)
+        composite_layer(dst[1], layer1, self._scratch)
+        self.last_layers = (layer0, layer1)
+        return dst[0], dst[1]
 
     def _buffer(self, eye: int, like: U8) -> U8:
         buf = self._outs[eye]

@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from dvstear.camera.model import CameraModel
 from dvstear.errors import DvstearError
-from dvstear.render.gl import RenderError, load_shader, shared_context
+from dvstear.render.gl import RenderError, flush, load_shader, shared_context
 from dvstear.render.meshes import Mesh
 
 Array = NDArray[np.float64]
@@ -167,10 +167,13 @@ def project_capped(camera: CameraModel, p_c: Array, r2_max: float) -> Array:
 
 # 12 edges of a box, as pairs of corner indices (corners ordered by the bits of their index)
 _EDGES = np.array([(a, b) for a in range(8) for b in range(8) if a < b and bin(a ^ b).count("1") == 1])
-_EDGE_T = np.linspace(0.0, 1.0, 12)
+EDGE_STEP_M = 0.01  # coverage samples the parts' bounding-box edges every 10 mm (2 to 12 points an edge):
+EDGE_SAMPLES_MAX = 12  # the lens bends an edge between samples by well under the padding
 CELL_PX = 8  # coverage is estimated on a grid of 8 px cells...
 BAND_PX = 64  # ...and read back and composited in bands of 64 rows (llvmpipe's tile height),
 GAP_PX = 48  # split where a band has this much uncovered width
+DEPTH_EPOCHS = 64  # frames per whole clear of a persistent target (each gets 1/64 of the depth range)
+GL_CLIP_DISTANCE0 = 0x3000
 
 
 class _Eye:
@@ -181,8 +184,24 @@ class _Eye:
         d[: min(8, len(camera.D))] = camera.D[:8]
         self.dist = d.astype("f4").tobytes()
         self.rgba = np.empty(camera.width * camera.height * 4, dtype=np.uint8)
-        self.cells = np.zeros((-(-camera.height // CELL_PX), -(-camera.width // CELL_PX)), np.uint8)
-        self.band_cols = np.zeros((-(-camera.height // BAND_PX), self.cells.shape[1]), np.bool_)
+        self.cells_w = -(-camera.width // CELL_PX)
+        # the cell grid's rows are padded to whole uint64 words (coverage ORs eight cells at a time)
+        self.cells = np.zeros((-(-camera.height // CELL_PX), -(-self.cells_w // 8) * 8), np.uint8)
+        self.band_cols = np.zeros((-(-camera.height // BAND_PX), self.cells.shape[1]), np.uint8)
+        self.runs = np.zeros((len(self.band_cols), self.cells_w + 2), np.int8)
+        self.target: tuple[Any, Any, Any] | None = None  # colour texture, depth, framebuffer (no MSAA)
+        self.epoch = 0  # depth range of the next frame (see GhostRenderer._begin_persistent)
+        self.pending: _Pending | None = None
+
+
+@dataclass
+class _Pending:
+    """What :meth:`GhostRenderer.submit` drew for one eye, until :meth:`GhostRenderer.collect` reads it."""
+
+    rects: list[tuple[int, int, int, int]]
+    roi: tuple[int, int, int, int]
+    fbo: Any
+    origin: tuple[int, int]
 
 
 class GhostRenderer:
@@ -231,7 +250,6 @@ class GhostRenderer:
         self.layer_scale = int(layer_scale)
         if any(c.width % 2 or c.height % 2 for c in cameras) and self.layer_scale == 2:
             self.layer_scale = 1
-        self.clear_mode = "full"  # or "tiles" (quads over the tiles only; slower on llvmpipe)
         self.samples = min(int(samples), self.ctx.max_samples) if samples > 1 else 0
         self.eyes = [_Eye(c) for c in cameras]
         try:
@@ -251,6 +269,7 @@ class GhostRenderer:
             bits = (np.arange(8)[:, None] >> np.arange(3)[None, :]) & 1
             corners.append(np.where(bits, hi, lo))
         self._corners = np.stack(corners).astype(np.float64)  # (P, 8, 3) bounding-box corners per part
+        self._init_edge_samples()
         self._vbo = self.ctx.buffer(np.concatenate(data).astype("f4").tobytes())
         self._ibo = self.ctx.buffer(np.concatenate(tris).astype(np.uint32).tobytes())
         self._vao = self.ctx.vertex_array(
@@ -259,20 +278,31 @@ class GhostRenderer:
             index_buffer=self._ibo,
             index_element_size=4,
         )
-        self._clear_program = self.ctx.program(
-            vertex_shader="#version 330\nin vec2 in_xy;\nvoid main() { gl_Position = vec4(in_xy, 1.0, 1.0); }\n",
-            fragment_shader="#version 330\nout vec4 f_color;\nvoid main() { f_color = vec4(0.0, 0.0, 0.0, 1.0); }\n",
-        )
-        self._clear_xy = np.zeros((6 * 256, 2), "f4")
-        self._clear_vbo = self.ctx.buffer(reserve=self._clear_xy.nbytes)
-        self._clear_vao = self.ctx.vertex_array(self._clear_program, [(self._clear_vbo, "2f", "in_xy")])
         self._kernel = np.ones((3, 3), np.uint8)
         self._gap_kernel = np.ones((1, GAP_PX // CELL_PX + 1), np.uint8)
         self._fbos: OrderedDict[tuple[int, int], tuple[Any, Any, tuple[Any, ...]]] = OrderedDict()
         self._visible = np.zeros(MAX_PARTS, dtype="f4")
+        self._frame_visible = np.zeros(MAX_PARTS, dtype="f4")
+        self._blank = np.zeros(0, np.uint8)
+        self._roi_resolve: Any = None
         self._colors = np.zeros((MAX_PARTS, 4), dtype="f4")
         self._mats = np.zeros((MAX_PARTS, 4, 4), dtype="f4")
         self.apply_style()
+
+    def _init_edge_samples(self) -> None:
+        """Where coverage samples the parts' bounding boxes: edges (as corner rows of all parts) and
+        points along them, more points on longer edges, grouped by part."""
+        P = len(self.parts)
+        self._edge_part = np.repeat(np.arange(P), len(_EDGES))
+        self._edge_a = (self._edge_part * 8 + np.tile(_EDGES[:, 0], P)).astype(np.intp)
+        self._edge_b = (self._edge_part * 8 + np.tile(_EDGES[:, 1], P)).astype(np.intp)
+        c = self._corners.reshape(-1, 3)
+        lengths = np.linalg.norm(c[self._edge_b] - c[self._edge_a], axis=1)
+        counts = np.clip(np.ceil(lengths / EDGE_STEP_M).astype(int) + 1, 2, EDGE_SAMPLES_MAX)
+        self._sample_edge = np.repeat(np.arange(len(counts)), counts)
+        self._sample_t = np.concatenate([np.linspace(0.0, 1.0, n) for n in counts])
+        self._sample_part = self._edge_part[self._sample_edge]
+        self._part_sample_start = np.searchsorted(self._sample_part, np.arange(P + 1))
 
     # -- configuration ---------------------------------------------------------------------------------
     def apply_style(self, style: GhostStyle | None = None) -> None:
@@ -290,24 +320,28 @@ class GhostRenderer:
 
     # -- coverage --------------------------------------------------------------------------------------
     def _outline(self, eye: int, c_T_parts: Array, visible: NDArray[np.bool_]) -> tuple[Array, NDArray[np.bool_]]:
-        """Pixel points (P, M, 2) per visible part whose convex hull covers its image, and which are valid."""
+        """Pixels (S, 2) of points along the edges of every part's bounding box, and which are valid
+        (visible part, edge in front of the near plane); :attr:`_sample_part` says whose they are.
+
+        Edges are clipped to the near plane before sampling; the convex hull of a part's samples
+        covers its image (the lens bends edges between samples by much less than the padding).
+        """
         e = self.eyes[eye]
-        idx = np.flatnonzero(visible)
-        R, t = c_T_parts[idx, :3, :3], c_T_parts[idx, :3, 3]
-        pts = np.einsum("pij,pkj->pki", R, self._corners[idx]) + t[:, None, :]  # (P, 8, 3)
-        a, b = pts[:, _EDGES[:, 0]], pts[:, _EDGES[:, 1]]  # (P, 12, 3) edges of each part's box
+        R, t = c_T_parts[:, :3, :3], c_T_parts[:, :3, 3]
+        ends = np.einsum("pij,pkj->pki", R, self._corners) + t[:, None, :]  # (P, 8, 3)
+        ends = ends.reshape(-1, 3)
+        a, b = ends[self._edge_a], ends[self._edge_b]  # (E, 3) edges of all parts
         near = self.near_m
-        za, zb = a[..., 2], b[..., 2]
-        keep = (za > near) | (zb > near)  # (P, 12)
-        # clip each edge to z >= near, then sample it (the lens bends edges between end points)
+        za, zb = a[:, 2], b[:, 2]
+        keep = ((za > near) | (zb > near)) & visible[self._edge_part]
         with np.errstate(divide="ignore", invalid="ignore"):
             ta = np.where(za < near, (near - za) / (zb - za), 0.0)
             tb = np.where(zb < near, (near - za) / (zb - za), 1.0)
-            ts = ta[..., None] + (tb - ta)[..., None] * _EDGE_T  # (P, 12, S)
-            samples = a[..., None, :] + ts[..., None] * (b - a)[..., None, :]  # (P, 12, S, 3)
-        samples[..., 2] = np.maximum(samples[..., 2], near)
-        uv = project_capped(e.camera, samples.reshape(-1, 3), e.r2_max).reshape(len(idx), -1, 2)
-        return uv, np.repeat(keep, len(_EDGE_T), axis=1)
+        se = self._sample_edge
+        ts = (ta[se] + (tb - ta)[se] * self._sample_t)[:, None]
+        pts = a[se] + ts * (b - a)[se]  # (S, 3)
+        np.maximum(pts[:, 2], near, out=pts[:, 2])
+        return project_capped(e.camera, pts, e.r2_max), keep[se]
 
     def coverage(
         self, eye: int, c_T_parts: Array, visible: NDArray[np.bool_] | None = None
@@ -320,30 +354,34 @@ class GhostRenderer:
         cells[...] = 0
         pad = self.pad_px
         if vis.any():
-            uv, keep = self._outline(eye, c_T_parts, vis)
+            uv, valid = self._outline(eye, c_T_parts, vis)
             with np.errstate(invalid="ignore"):
-                valid = keep & np.isfinite(uv).all(axis=2)
-            lo = np.where(valid[..., None], uv, np.inf).min(axis=1)  # (P, 2); inf for parts all behind
-            hi = np.where(valid[..., None], uv, -np.inf).max(axis=1)
-            seen = (
-                (hi[:, 0] >= -pad) & (hi[:, 1] >= -pad) & (lo[:, 0] <= cam.width + pad) & (lo[:, 1] <= cam.height + pad)
-            )
-            cell_uv = np.minimum(np.maximum(np.nan_to_num(uv) * (1.0 / CELL_PX), -1e5), 1e5).astype(np.int32)
-            for k in np.flatnonzero(seen):
-                hull = cv2.convexHull(cell_uv[k][valid[k]].reshape(-1, 1, 2))
+                valid &= np.isfinite(uv).all(axis=1)
+                # in the image (plus padding)? then drawn into the cell grid as each part's convex hull
+                inside = valid & (uv[:, 0] >= -pad) & (uv[:, 1] >= -pad)
+                inside &= (uv[:, 0] <= cam.width + pad) & (uv[:, 1] <= cam.height + pad)
+            cell_uv = np.clip(np.nan_to_num(uv) * (1.0 / CELL_PX), -1e5, 1e5).astype(np.int32)
+            starts = self._part_sample_start
+            for k in np.unique(self._sample_part[inside]).tolist():
+                lo, hi = starts[k], starts[k + 1]
+                hull = cv2.convexHull(cell_uv[lo:hi][valid[lo:hi]])
                 cv2.fillConvexPoly(cells, hull, 1)
         # one cell of margin all round: the hull was drawn at cell resolution, plus the padding
         cv2.dilate(cells, self._kernel, dst=cells)
         per_band = BAND_PX // CELL_PX
         nb = cells.shape[0] // per_band
         cols = e.band_cols
-        # columns covered anywhere in each band of 64 rows (vectorised over bands), closed over
-        # gaps narrower than GAP_PX so that one instrument gives one rectangle per band
-        np.any(cells[: nb * per_band].reshape(nb, per_band, -1), axis=1, out=cols[:nb])
+        # columns covered anywhere in each band of 64 rows: OR over the band's rows, eight cells
+        # at a time (rows viewed as uint64), closed over gaps narrower than GAP_PX so that one
+        # instrument gives one rectangle per band
+        words = cells[: nb * per_band].view(np.uint64).reshape(nb, per_band, -1)
+        np.bitwise_or.reduce(words, axis=1, out=cols[:nb].view(np.uint64))
         if nb < len(cols):
-            np.any(cells[nb * per_band :], axis=0, out=cols[nb])
-        closed = cv2.morphologyEx(cols.view(np.uint8), cv2.MORPH_CLOSE, self._gap_kernel)
-        edges = np.diff(np.pad(closed, ((0, 0), (1, 1))).astype(np.int8), axis=1)
+            np.bitwise_or.reduce(cells[nb * per_band :].view(np.uint64), axis=0, out=cols[nb].view(np.uint64))
+        closed = cv2.morphologyEx(cols, cv2.MORPH_CLOSE, self._gap_kernel)
+        runs = e.runs  # zero columns either side, so that every run has a start and an end
+        runs[:, 1:-1] = closed[:, : e.cells_w]
+        edges = np.diff(runs, axis=1)
         sb, sc = np.nonzero(edges > 0)
         _, ec = np.nonzero(edges < 0)
         rects = []
@@ -388,6 +426,16 @@ class GhostRenderer:
 
         A part whose pose is not finite is hidden (never drawn somewhere wrong).
         ``full_frame=True`` rasterises and reads back the whole image (for comparisons).
+        Same as :meth:`submit` then :meth:`collect`.
+        """
+        self.submit(eye, c_T_parts, full_frame)
+        return self.collect(eye)
+
+    def submit(self, eye: int, c_T_parts: ArrayLike, full_frame: bool = False) -> None:
+        """Start drawing the ghosts of ``eye`` (see :meth:`render`) without waiting for the result.
+
+        The GL driver rasterises while the caller does other work (on llvmpipe, on its own threads);
+        :meth:`collect` waits for it and returns the layer.
         """
         T = np.asarray(c_T_parts, dtype=np.float64)
         n = len(self.parts)
@@ -398,12 +446,14 @@ class GhostRenderer:
         vis = (self._visible[:n] > 0.5) & finite
         e = self.eyes[eye]
         cam = e.camera
+        e.pending = None
         if full_frame:
             rects = [(0, 0, cam.width, cam.height)] if vis.any() else []
         else:
             rects = self.coverage(eye, T, vis)
         if not rects:
-            return GhostLayer((0, 0, 0, 0), [])
+            e.pending = _Pending([], (0, 0, 0, 0), None, (0, 0))
+            return
         x0 = min(r[0] for r in rects)
         y0 = min(r[1] for r in rects)
         w = max(r[0] + r[2] for r in rects) - x0
@@ -411,78 +461,135 @@ class GhostRenderer:
         s = self.layer_scale
         if s > 1 and (x0 % s or y0 % s or w % s or h % s):
             raise DvstearError("internal: ghost tiles not aligned to the layer scale")
-        ms, resolve = self._fbo(w // s, h // s)
         prog = self.program
         self._mats[:n] = T.transpose(0, 2, 1)  # column-major for GL
         prog["u_c_T_part"].write(self._mats.tobytes())
-        visible = self._visible.copy()
-        visible[:n] = vis
-        prog["u_visible"].write(visible.tobytes())
+        self._frame_visible[:n] = vis
+        prog["u_visible"].write(self._frame_visible.tobytes())
         K = cam.K
         prog["u_K"].value = (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
         prog["u_skew"].value = K[0, 1]
         prog["u_dist"].write(e.dist)
         prog["u_r2_max"].value = e.r2_max
-        prog["u_roi"].value = (x0, y0, w, h)
         prog["u_near_far"].value = (self.near_m, self.far_m)
-        ms.use()
-        ms.viewport = (0, 0, w // s, h // s)  # the shader maps the ROI to NDC; the viewport sets its resolution
-        if self.clear_mode == "full":
-            # a whole-buffer clear is a memset in llvmpipe (0.6 ns/px): cheaper than drawing quads over
-            # the tiles (4 ns/px) although it covers the whole ROI bucket
-            ms.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
+        if self.samples:
+            fbo, origin = self._begin_roi(x0, y0, w, h)
         else:
-            self._clear_tiles(rects, x0, y0, w, h)
-        self.ctx.enable(self._mgl.DEPTH_TEST)
-        self.ctx.depth_func = "<"
-        self.ctx.disable(self._mgl.BLEND)
-        if self.cull_back_faces:
-            # meshes wind counter-clockwise seen from outside; image rows run upwards in the
-            # framebuffer (see ghost.vert), which mirrors the winding: outside faces are clockwise
-            self.ctx.enable(self._mgl.CULL_FACE)
-            self.ctx.front_face = "cw"
-            self.ctx.cull_face = "back"
-        else:
-            self.ctx.disable(self._mgl.CULL_FACE)
-        self._vao.render()
-        if ms is not resolve:
-            self.ctx.copy_framebuffer(resolve, ms)
+            fbo, origin = self._begin_persistent(e, rects, clear=full_frame)
+        self._draw()
+        if self.samples:
+            self.ctx.copy_framebuffer(self._roi_resolve, fbo)
+            fbo = self._roi_resolve
+        flush()
+        e.pending = _Pending(rects, (x0, y0, w, h), fbo, origin)
+
+    def collect(self, eye: int) -> GhostLayer:
+        """The layer of the last :meth:`submit` for ``eye`` (waits for the GL driver to finish it).
+
+        Its tiles are views into the eye's own buffers, valid until the eye's next ``submit``.
+        """
+        e = self.eyes[eye]
+        p = e.pending
+        if p is None:
+            raise DvstearError(f"nothing submitted for eye {eye}")
+        e.pending = None
+        if not p.rects:
+            return GhostLayer((0, 0, 0, 0), [])
+        s = self.layer_scale
         tiles = []
         pos = 0
-        for rx, ry, rw, rh in rects:
+        ox, oy = p.origin
+        for rx, ry, rw, rh in p.rects:
             tw, th = rw // s, rh // s
             size = tw * th * 4
             buf = e.rgba[pos : pos + size]
-            resolve.read_into(buf, viewport=((rx - x0) // s, (ry - y0) // s, tw, th), components=4, alignment=1)
+            p.fbo.read_into(buf, viewport=((rx - ox) // s, (ry - oy) // s, tw, th), components=4, alignment=1)
             tiles.append((rx, ry, buf.reshape(th, tw, 4)))
             pos += size
-        return GhostLayer((x0, y0, w, h), tiles, s)
+        return GhostLayer(p.roi, tiles, s)
 
-    def _clear_tiles(self, rects: list[tuple[int, int, int, int]], x0: int, y0: int, w: int, h: int) -> None:
-        """Clear only the tiles that will be read: quads at the far plane (the rest stays stale, unread)."""
-        q = self._clear_xy
-        for k, (rx, ry, rw, rh) in enumerate(rects[: len(q) // 6]):
-            xa, xb = 2.0 * (rx - x0) / w - 1.0, 2.0 * (rx + rw - x0) / w - 1.0
-            ya, yb = 2.0 * (ry - y0) / h - 1.0, 2.0 * (ry + rh - y0) / h - 1.0
-            q[6 * k : 6 * k + 6] = ((xa, ya), (xb, ya), (xb, yb), (xa, ya), (xb, yb), (xa, yb))
-        nq = min(len(rects), len(q) // 6)
-        self._clear_vbo.write(q[: 6 * nq].tobytes())
-        self.ctx.disable(self._mgl.CULL_FACE | self._mgl.BLEND)
-        self.ctx.enable(self._mgl.DEPTH_TEST)
-        self.ctx.depth_func = "1"  # always: overwrite the stale depth
-        self._clear_vao.render(vertices=6 * nq)
-        self.ctx.depth_func = "<"
+    def _begin_persistent(
+        self, e: _Eye, rects: list[tuple[int, int, int, int]], clear: bool = False
+    ) -> tuple[Any, tuple[int, int]]:
+        """Without multisampling: the eye's own whole-image target, never cleared whole per frame.
+
+        llvmpipe clears by writing every 64x64 bin of a framebuffer, even bins no triangle touches
+        (about 1 ms per 1080p eye, as much as drawing the ghosts); a bin with nothing to do costs
+        nothing. So only the tiles about to be read are reset, by a plain upload of "no ghost"
+        (memcpy speed), and the depth buffer is not cleared at all: each frame draws in its own
+        window-depth range, nearer than every earlier frame's (``u_depth``), so stale depth never
+        hides a new fragment; every ``DEPTH_EPOCHS`` frames the whole target is cleared once.
+        """
+        s = self.layer_scale
+        if e.target is None:
+            cw, ch = e.camera.width // s, e.camera.height // s
+            color = self.ctx.texture((cw, ch), 4)
+            depth = self.ctx.depth_renderbuffer((cw, ch))
+            e.target = (color, depth, self.ctx.framebuffer(color_attachments=[color], depth_attachment=depth))
+            e.epoch = 0
+        color, _, fbo = e.target
+        fbo.use()
+        fbo.viewport = (0, 0, color.width, color.height)
+        if clear or e.epoch == 0:
+            fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
+            e.epoch = 0
+        else:
+            blank = self._blank
+            for rx, ry, rw, rh in rects:
+                tw, th = rw // s, rh // s
+                if blank.size < tw * th * 4:
+                    blank = self._blank = np.tile(np.array([0, 0, 0, 255], np.uint8), tw * th)
+                color.write(blank[: tw * th * 4], viewport=(rx // s, ry // s, tw, th), alignment=1)
+        k = e.epoch
+        self.program["u_depth"].value = (1.0 - (k + 1) / DEPTH_EPOCHS, 1.0 - k / DEPTH_EPOCHS)
+        e.epoch = (k + 1) % DEPTH_EPOCHS
+        self.program["u_roi"].value = (0, 0, e.camera.width, e.camera.height)
+        return fbo, (0, 0)
+
+    def _begin_roi(self, x0: int, y0: int, w: int, h: int) -> tuple[Any, tuple[int, int]]:
+        """With multisampling: a region-of-interest target from a few size buckets, cleared whole
+        (a multisampled buffer cannot be reset by upload, and its resolve must stay small)."""
+        s = self.layer_scale
+        fbo, resolve = self._fbo(w // s, h // s)
+        self._roi_resolve = resolve
+        fbo.use()
+        fbo.viewport = (0, 0, w // s, h // s)  # the shader maps the ROI to NDC; the viewport sets its resolution
+        fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
+        self.program["u_depth"].value = (0.0, 1.0)
+        self.program["u_roi"].value = (x0, y0, w, h)
+        return fbo, (x0, y0)
+
+    def _draw(self) -> None:
+        ctx = self.ctx
+        ctx.enable(self._mgl.DEPTH_TEST)
+        ctx.depth_func = "<"
+        ctx.disable(self._mgl.BLEND)
+        ctx.enable_direct(GL_CLIP_DISTANCE0)
+        ctx.enable_direct(GL_CLIP_DISTANCE0 + 1)
+        if self.cull_back_faces:
+            # meshes wind counter-clockwise seen from outside; image rows run upwards in the
+            # framebuffer (see ghost.vert), which mirrors the winding: outside faces are clockwise
+            ctx.enable(self._mgl.CULL_FACE)
+            ctx.front_face = "cw"
+            ctx.cull_face = "back"
+        else:
+            ctx.disable(self._mgl.CULL_FACE)
+        self._vao.render()
+        ctx.disable_direct(GL_CLIP_DISTANCE0)
+        ctx.disable_direct(GL_CLIP_DISTANCE0 + 1)
 
     def release(self) -> None:
         for _, _, owned in self._fbos.values():
             for o in owned:
                 o.release()
         self._fbos.clear()
+        for e in self.eyes:
+            if e.target is not None:
+                for o in e.target:
+                    o.release()
+                e.target = None
         self._vao.release()
         self._vbo.release()
-        self._clear_vao.release()
-        self._clear_vbo.release()
-        self._clear_program.release()
         self._ibo.release()
         self.program.release()
 

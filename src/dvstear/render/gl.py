@@ -12,7 +12,7 @@ from dvstear.errors import DvstearError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RenderError", "create_context", "load_shader", "shared_context"]
+__all__ = ["RenderError", "create_context", "flush", "load_shader", "shared_context"]
 
 _local = threading.local()
 
@@ -63,3 +63,37 @@ def load_shader(name: str) -> str:
         return (files("dvstear.render") / "shaders" / name).read_text(encoding="utf-8")
     except FileNotFoundError as exc:
         raise RenderError(f"shader {name} not found in the package") from exc
+
+
+@lru_cache(maxsize=1)
+def _gl_flush() -> Any:
+    """``glFlush`` of the current context, or None.
+
+    Written by hand because ModernGL exposes ``glFinish`` but not ``glFlush``; the entry point comes
+    from the window-system library (EGL, else GLX), whose dispatch targets the thread's context.
+    """
+    import ctypes
+
+    for lib, getter in (("libEGL.so.1", "eglGetProcAddress"), ("libGL.so.1", "glXGetProcAddress")):
+        try:
+            get = getattr(ctypes.CDLL(lib), getter)
+        except (OSError, AttributeError):
+            continue
+        get.restype = ctypes.c_void_p
+        get.argtypes = [ctypes.c_char_p]
+        addr = get(b"glFlush")
+        if addr:
+            return ctypes.CFUNCTYPE(None)(addr)
+    log.info("glFlush not found: rendering starts only when its results are read")
+    return None
+
+
+def flush() -> None:
+    """Hand the commands issued so far to the driver without waiting for them (``glFlush``).
+
+    With Mesa's llvmpipe this starts rasterising on its own threads at once, so the caller can do
+    CPU work (blending the other eye) while the ghosts are drawn.
+    """
+    fn = _gl_flush()
+    if fn is not None:
+        fn()

@@ -14,6 +14,7 @@ uniform float u_dist[8];             // k1 k2 p1 p2 k3 k4 k5 k6
 uniform float u_r2_max;              // distortion is continued linearly beyond this radius^2
 uniform vec4 u_roi;
 uniform vec2 u_near_far;
+uniform vec2 u_depth;                // window-depth sub-range of this frame (see GhostRenderer)
 uniform float u_ambient;
 uniform float u_rim;
 uniform float u_specular;
@@ -53,11 +54,16 @@ void main() {
     vec3 rgb = clamp(c.rgb * (u_ambient + (1.0 - u_ambient) * facing) + vec3(f16 * f16 * u_specular), 0.0, 1.0);
     float a = clamp(c.a * (1.0 + u_rim * (1.0 - facing)), 0.0, 1.0);
     v_shade = vec4(rgb * a, 1.0 - a);
+    float z = p.z;
+    // near and far planes as user clip planes: the depth below is remapped to this frame's sub-range,
+    // so the clip volume's own z bounds no longer cut at near and far
+    gl_ClipDistance[0] = z - u_near_far.x;
+    gl_ClipDistance[1] = u_near_far.y - z;
     if (u_visible[i] < 0.5) {
         gl_Position = vec4(0.0, 0.0, 2.0, 1.0);  // outside the clip volume: dropped
+        gl_ClipDistance[0] = -1.0;
         return;
     }
-    float z = p.z;
     // pixel * z, linear in p (exact clipping at the near plane), plus the lens shift
     vec2 uvz = vec2(u_K.x * p.x + u_skew * p.y + u_K.z * z, u_K.y * p.y + u_K.w * z);
     if (z > 1e-6) {
@@ -68,5 +74,9 @@ void main() {
     float xn = 2.0 * (uvz.x + 0.5 * z - u_roi.x * z) / u_roi.z - z;
     float yn = 2.0 * (uvz.y + 0.5 * z - u_roi.y * z) / u_roi.w - z;
     float zn = u_near_far.x, zf = u_near_far.y;
-    gl_Position = vec4(xn, yn, ((zf + zn) * z - 2.0 * zf * zn) / (zf - zn), z);
+    // perspective depth (NDC z, times w), then squeezed into the window-depth range u_depth: each
+    // frame draws nearer than every earlier frame, so the depth buffer needs no clear per frame
+    float zc = ((zf + zn) * z - 2.0 * zf * zn) / (zf - zn);
+    float span = u_depth.y - u_depth.x;
+    gl_Position = vec4(xn, yn, (2.0 * u_depth.x - 1.0 + span) * z + span * zc, z);
 }
