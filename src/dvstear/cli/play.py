@@ -36,6 +36,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--opacity", type=float, help="scale every part's opacity (0..2)")
     p.add_argument("--cad", action="append", default=[], help="PSMx=description.yaml: a lab's own meshes")
     p.add_argument("--msaa", type=int, default=4, help="multisampling (0 for the fastest compositing)")
+    p.add_argument(
+        "--layer-scale",
+        choices=("auto", "1", "2"),
+        default="auto",
+        help="ghost layer at full (1) or half (2) resolution; auto: half above 1280 px wide",
+    )
     p.add_argument("--validate", action="store_true", help="also draw the live instruments (calibration check)")
     p.add_argument("--out", type=Path, help="folder for left.mp4, right.mp4, side_by_side.mp4")
     p.add_argument("--window", action="store_true", help="show a live window (needs a display)")
@@ -49,8 +55,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--baseline-frames", type=int, default=30)
     c.add_argument("--resolution", default="1920x1080")
     c.add_argument("--msaa", type=int, default=0)
+    c.add_argument("--layer-scale", choices=("auto", "1", "2"), default="auto")
     c.add_argument("--json", action="store_true")
     c.set_defaults(func=run_bench_composite)
+
+
+def _layer_scale(value: str) -> int | str:
+    return value if value == "auto" else int(value)
 
 
 def run_bench_composite(args: argparse.Namespace) -> int:
@@ -59,12 +70,17 @@ def run_bench_composite(args: argparse.Namespace) -> int:
 
     w, h = parse_resolution(args.resolution)
     doc = bench_composite(
-        frames=args.frames, width=w, height=h, samples=args.msaa, baseline_frames=args.baseline_frames
+        frames=args.frames,
+        width=w,
+        height=h,
+        samples=args.msaa,
+        baseline_frames=args.baseline_frames,
+        layer_scale=_layer_scale(args.layer_scale),
     )
     if args.json:
         print_json(doc)
         return 0
-    print(f"{w}x{h} stereo, {doc['gl_renderer']}, MSAA {doc['msaa_samples']}")
+    print(f"{w}x{h} stereo, {doc['gl_renderer']}, MSAA {doc['msaa_samples']}, layer scale {doc['layer_scale']}")
     print(
         f"ours:     {doc['stereo_fps']:8.1f} stereo frames/s (latency median {doc['latency_ms']['median']:.2f} ms, "
         f"p99 {doc['latency_ms']['p99']:.2f} ms)"
@@ -152,7 +168,16 @@ def run_play(args: argparse.Namespace) -> int:
         pclock = PlaybackClock(
             traj.start_ns, traj.end_ns, speed=args.speed, loop=args.loop, segments=tuple(traj.segments)
         )
-        comp = Compositor(traj, cal, cams, style=style, psms=psms, cad=cad or None, samples=args.msaa)
+        comp = Compositor(
+            traj,
+            cal,
+            cams,
+            style=style,
+            psms=psms,
+            cad=cad or None,
+            samples=args.msaa,
+            layer_scale=_layer_scale(args.layer_scale),
+        )
         start = _start(args.start, traj)
         outputs: list = []
         if args.out:

@@ -33,7 +33,12 @@ def _timeit(fn: Callable[[int], None], n: int, warmup: int = 5) -> np.ndarray:
 
 
 def bench_composite(
-    frames: int = 300, width: int = 1920, height: int = 1080, samples: int = 0, baseline_frames: int = 30
+    frames: int = 300,
+    width: int = 1920,
+    height: int = 1080,
+    samples: int = 0,
+    baseline_frames: int = 30,
+    layer_scale: int | str = "auto",
 ) -> dict[str, Any]:
     from dvstear.chain import TaskCalibration
     from dvstear.geometry.interpolation import PoseSeries
@@ -61,8 +66,12 @@ def bench_composite(
     frame = video.frame_at(int(stamps[len(stamps) // 3]))
     video.stop()
     cams = (frame.left_camera, frame.right_camera)
-    comp = Compositor(traj, cal, cams, samples=samples)
+    comp = Compositor(traj, cal, cams, samples=samples, layer_scale=layer_scale)
     renderer = comp.renderer
+    # the baseline: the same ghosts at full resolution over the whole frame
+    from dvstear.render.ghost import GhostRenderer
+
+    base_renderer = GhostRenderer(cams, renderer.parts, samples=samples, layer_scale=1, ctx=renderer.ctx)
     gl = renderer.ctx.info["GL_RENDERER"]
     left, right = frame.left, frame.right
     outs = (np.empty_like(left), np.empty_like(right))
@@ -83,7 +92,7 @@ def bench_composite(
     def baseline(i: int) -> None:
         views = comp.eye_T_s(cart_T_ecm[i % m])
         for eye, (img, c_T_s) in enumerate(zip((left, right), views, strict=True)):
-            layer = renderer.render(eye, c_T_s @ pose_at[i % m], full_frame=True)
+            layer = base_renderer.render(eye, c_T_s @ pose_at[i % m], full_frame=True)
             if layer.empty:
                 np.copyto(outs[eye], img)
                 continue
@@ -98,23 +107,27 @@ def bench_composite(
         ours(i)
         if comp.last_layers is not None:
             coverage.append(np.mean([lay.area_px / (width * height) for lay in comp.last_layers]))
-    # correctness: ours and the baseline give the same image (up to 8-bit rounding)
+    # correctness: ours and the baseline give the same image (up to 8-bit rounding and, with a
+    # half-resolution layer, the ghosts' edges)
     ours(m // 3)
     ref = [o.copy() for o in outs]
     baseline(m // 3)
-    diff = max(int(np.abs(ref[k].astype(np.int16) - outs[k]).max()) for k in range(2))
+    diffs = [np.abs(ref[k].astype(np.int16) - outs[k]) for k in range(2)]
     t_base = _timeit(baseline, baseline_frames, warmup=2)
     t_copy = _timeit(copy, frames)
     comp.release()
+    base_renderer.release()
     return {
         "resolution": [width, height],
         "frames": frames,
         "msaa_samples": renderer.samples,
+        "layer_scale": renderer.layer_scale,
         "gl_renderer": gl,
         "stereo_fps": float(1.0 / np.mean(t_ours)),
         "latency_ms": {"median": float(np.median(t_ours) * 1e3), "p99": float(np.percentile(t_ours, 99) * 1e3)},
         "baseline_stereo_fps": float(1.0 / np.mean(t_base)),
         "copy_stereo_fps": float(1.0 / np.mean(t_copy)),
         "tile_fraction_of_frame_mean": float(np.mean(coverage)) if coverage else 0.0,
-        "max_abs_difference_to_baseline": diff,
+        "max_abs_difference_to_baseline": max(int(d.max()) for d in diffs),
+        "mean_abs_difference_to_baseline": float(np.mean([d.mean() for d in diffs])),
     }

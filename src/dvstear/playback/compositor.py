@@ -70,6 +70,7 @@ class Compositor:
         psms: tuple[str, ...] | None = None,
         cad: dict[str, str] | None = None,
         samples: int = 0,
+        layer_scale: int | str = "auto",
         ctx: object | None = None,
     ) -> None:
         self.trajectory = trajectory
@@ -80,7 +81,9 @@ class Compositor:
         if unknown:
             raise DvstearError(f"the recording has no {sorted(unknown)} (it has {list(trajectory.psms)})")
         geos = {p: trajectory.tracks[p].geometry for p in self.psms}
-        self.renderer = GhostRenderer(cameras, ghost_parts(geos, cad), style=style, samples=samples, ctx=ctx)
+        self.renderer = GhostRenderer(
+            cameras, ghost_parts(geos, cad), style=style, samples=samples, layer_scale=layer_scale, ctx=ctx
+        )
         self._n = len(self.renderer.parts)
         self._scratch = composite_scratch(max(c.width for c in cameras), max(c.height for c in cameras))
         self._outs: list[U8 | None] = [None, None]
@@ -146,7 +149,8 @@ class Compositor:
                 )
         r = self.renderer
         # the GL driver draws one eye while this thread copies or blends the other (2 cores busy)
-        r.submit(0, views[0] @ s_T_parts)
+        r.prepare([views[0] @ s_T_parts, views[1] @ s_T_parts])
+        r.submit(0)
         if in_place:
             dst = imgs
         else:
@@ -154,7 +158,7 @@ class Compositor:
             np.copyto(dst[0], left)
             np.copyto(dst[1], right)
         layer0 = r.collect(0)
-        r.submit(1, views[1] @ s_T_parts)
+        r.submit(1)
         composite_layer(dst[0], layer0, self._scratch)
         layer1 = r.collect(1)
         composite_layer(dst[1], layer1, self._scratch)

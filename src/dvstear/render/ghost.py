@@ -43,6 +43,7 @@ __all__ = [
     "composite_layer",
     "composite_scratch",
     "project_capped",
+    "upsample_layer",
 ]
 
 MAX_PARTS = 16  # as in the shaders
@@ -89,7 +90,8 @@ class GhostLayer:
     premultiplied colour and, in alpha, how much of the video to keep (255 = all of it).
 
     ``roi`` (x0, y0, w, h) bounds the tiles. With ``scale`` 2 the tiles hold the layer at half the
-    image's resolution (``x0, y0`` stay in image pixels); compositing upsamples them bilinearly.
+    image's resolution (``x0, y0`` stay in image pixels; tile pixel j is image pixel x0 + 2j) and
+    compositing upsamples them (:func:`upsample_layer`).
     The views are into the renderer's buffers, valid until its next ``render`` of the same eye.
     """
 
@@ -110,29 +112,35 @@ class GhostLayer:
         """Opacity (0..1) over a whole image of ``width`` x ``height`` (for tests and analysis)."""
         out = np.zeros((height, width), np.float32)
         for x0, y0, rgba in self.tiles:
-            keep = rgba[..., 3]
             if self.scale != 1:
-                keep = cv2.resize(
-                    keep, (keep.shape[1] * self.scale, keep.shape[0] * self.scale), interpolation=cv2.INTER_LINEAR
-                )
+                rgba = upsample_layer(rgba)
+            keep = rgba[..., 3]
             h, w = keep.shape[:2]
             out[y0 : y0 + h, x0 : x0 + w] = 1.0 - keep / 255.0
         return out
 
 
-def _distortion_shift(x: Array, y: Array, D: Array, r2_max: float) -> tuple[Array, Array]:
-    """CPU twin of the shader's ``distortion_shift`` (same capping), vectorised."""
-    d = np.zeros(8)
-    d[: min(8, len(D))] = D[:8]
+def _distortion_shift(x: Array, y: Array, D: Array, r2_max: ArrayLike) -> tuple[Array, Array]:
+    """CPU twin of the shader's ``distortion_shift`` (same capping), vectorised.
+
+    ``D`` holds the lens coefficients in its last axis (up to 8: k1 k2 p1 p2 k3 k4 k5 k6); leading
+    axes broadcast against ``x`` and ``y`` as ``r2_max`` does (one camera per row, for instance).
+    """
+    D = np.asarray(D, dtype=np.float64)
+    d = np.zeros((*D.shape[:-1], 8))
+    d[..., : min(8, D.shape[-1])] = D[..., :8]
+    k1, k2, p1, p2, k3, k4, k5, k6 = np.moveaxis(d, -1, 0)
     r2 = x * x + y * y
-    s = np.where(r2 > r2_max, np.sqrt(r2_max / np.maximum(r2, 1e-300)), 1.0)
+    over = r2 > r2_max
+    s = np.sqrt(np.divide(r2_max, r2, out=np.ones_like(r2), where=over))
     xs, ys = x * s, y * s
     r2 = np.minimum(r2, r2_max)
-    r4, r6 = r2 * r2, r2 * r2 * r2
-    radial = (1 + d[0] * r2 + d[1] * r4 + d[4] * r6) / (1 + d[5] * r2 + d[6] * r4 + d[7] * r6)
-    dx = xs * radial + 2 * d[2] * xs * ys + d[3] * (r2 + 2 * xs * xs)
-    dy = ys * radial + d[2] * (r2 + 2 * ys * ys) + 2 * d[3] * xs * ys
-    return (dx - xs) / s, (dy - ys) / s
+    r4 = r2 * r2
+    r6 = r4 * r2
+    radial = (1 + k1 * r2 + k2 * r4 + k3 * r6) / (1 + k4 * r2 + k5 * r4 + k6 * r6)
+    dx = xs * (radial - 1) + 2 * p1 * xs * ys + p2 * (r2 + 2 * xs * xs)
+    dy = ys * (radial - 1) + p1 * (r2 + 2 * ys * ys) + 2 * p2 * xs * ys
+    return dx / s, dy / s
 
 
 def distortion_r2_max(camera: CameraModel, margin: float = 1.15) -> float:
@@ -192,6 +200,7 @@ class _Eye:
         self.target: tuple[Any, Any, Any] | None = None  # colour texture, depth, framebuffer (no MSAA)
         self.epoch = 0  # depth range of the next frame (see GhostRenderer._begin_persistent)
         self.pending: _Pending | None = None
+        self.plan: tuple[Any, Any, list[tuple[int, int, int, int]], bool] | None = None
 
 
 @dataclass
@@ -242,8 +251,9 @@ class GhostRenderer:
         self.pad_px, self.bucket_px = int(pad_px), int(bucket_px)
         self.cull_back_faces = bool(cull_back_faces)
         if layer_scale == "auto":
-            # half resolution above 1280 px wide: 4x fewer fragments to rasterise, bilinear upsampling
-            # when blending (measured on llvmpipe at 1080p: about 5 % faster overall, softer edges)
+            # half resolution above 1280 px wide: 4x fewer fragments to rasterise, reset and read back,
+            # upsampled when blending; at 1080p the edges come out smoother than a full-resolution
+            # layer without multisampling (and close to MSAA 4), and compositing is ~30 % faster
             layer_scale = 2 if max(c.width for c in cameras) > 1280 else 1
         if layer_scale not in (1, 2):
             raise DvstearError(f"layer_scale must be 1, 2 or 'auto', got {layer_scale!r}")
@@ -253,9 +263,11 @@ class GhostRenderer:
         self.samples = min(int(samples), self.ctx.max_samples) if samples > 1 else 0
         self.eyes = [_Eye(c) for c in cameras]
         try:
-            self.program = self.ctx.program(
-                vertex_shader=load_shader("ghost.vert"), fragment_shader=load_shader("ghost.frag")
-            )
+            # one program per eye: the eye's camera model is set once, not on every frame
+            self.programs = [
+                self.ctx.program(vertex_shader=load_shader("ghost.vert"), fragment_shader=load_shader("ghost.frag"))
+                for _ in cameras
+            ]
         except moderngl.Error as exc:
             raise RenderError(f"ghost shader failed to compile: {exc}") from exc
         data, tris, corners = [], [], []
@@ -270,14 +282,36 @@ class GhostRenderer:
             corners.append(np.where(bits, hi, lo))
         self._corners = np.stack(corners).astype(np.float64)  # (P, 8, 3) bounding-box corners per part
         self._init_edge_samples()
+        self._cam_params = np.array(
+            [
+                [e.camera.K[0, 0], e.camera.K[1, 1], e.camera.K[0, 2], e.camera.K[1, 2], e.camera.K[0, 1]]
+                + list(np.frombuffer(e.dist, np.float32).astype(np.float64))
+                + [e.r2_max, e.camera.width, e.camera.height]
+                for e in self.eyes
+            ]
+        )
         self._vbo = self.ctx.buffer(np.concatenate(data).astype("f4").tobytes())
         self._ibo = self.ctx.buffer(np.concatenate(tris).astype(np.uint32).tobytes())
-        self._vao = self.ctx.vertex_array(
-            self.program,
-            [(self._vbo, "3f 3f 1f", "in_position", "in_normal", "in_part")],
-            index_buffer=self._ibo,
-            index_element_size=4,
-        )
+        self._vaos = [
+            self.ctx.vertex_array(
+                prog,
+                [(self._vbo, "3f 3f 1f", "in_position", "in_normal", "in_part")],
+                index_buffer=self._ibo,
+                index_element_size=4,
+            )
+            for prog in self.programs
+        ]
+        for prog, e in zip(self.programs, self.eyes, strict=True):
+            K = e.camera.K
+            prog["u_K"].value = (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+            prog["u_skew"].value = K[0, 1]
+            prog["u_dist"].write(e.dist)
+            prog["u_r2_max"].value = e.r2_max
+            prog["u_near_far"].value = (self.near_m, self.far_m)
+        self._u_pose = [prog["u_c_T_part"] for prog in self.programs]
+        self._u_visible = [prog["u_visible"] for prog in self.programs]
+        self._u_depth = [prog["u_depth"] for prog in self.programs]
+        self._u_roi = [prog["u_roi"] for prog in self.programs]
         self._kernel = np.ones((3, 3), np.uint8)
         self._gap_kernel = np.ones((1, GAP_PX // CELL_PX + 1), np.uint8)
         self._fbos: OrderedDict[tuple[int, int], tuple[Any, Any, tuple[Any, ...]]] = OrderedDict()
@@ -313,59 +347,82 @@ class GhostRenderer:
             rgb = self.style.color(part.psm)
             self._colors[i] = (*rgb, self.style.opacity.get(part.name, 0.5))
             self._visible[i] = 1.0 if self.style.visible(part.psm, part.name) else 0.0
-        self.program["u_color"].write(self._colors.tobytes())
-        self.program["u_ambient"].value = self.style.ambient
-        self.program["u_rim"].value = self.style.rim
-        self.program["u_specular"].value = self.style.specular
+        for prog in self.programs:
+            prog["u_color"].write(self._colors.tobytes())
+            prog["u_ambient"].value = self.style.ambient
+            prog["u_rim"].value = self.style.rim
+            prog["u_specular"].value = self.style.specular
 
     # -- coverage --------------------------------------------------------------------------------------
-    def _outline(self, eye: int, c_T_parts: Array, visible: NDArray[np.bool_]) -> tuple[Array, NDArray[np.bool_]]:
-        """Pixels (S, 2) of points along the edges of every part's bounding box, and which are valid
-        (visible part, edge in front of the near plane); :attr:`_sample_part` says whose they are.
+    def _outline(
+        self, eyes: list[int], c_T_parts: Array, visible: NDArray[np.bool_]
+    ) -> tuple[Array, NDArray[np.bool_]]:
+        """Pixels (E, S, 2) of points along the edges of every part's bounding box in each of ``eyes``
+        (``c_T_parts`` (E, P, 4, 4)), and which are valid (visible part, in front of the near plane);
+        :attr:`_sample_part` says whose they are.
 
         Edges are clipped to the near plane before sampling; the convex hull of a part's samples
         covers its image (the lens bends edges between samples by much less than the padding).
         """
-        e = self.eyes[eye]
-        R, t = c_T_parts[:, :3, :3], c_T_parts[:, :3, 3]
-        ends = np.einsum("pij,pkj->pki", R, self._corners) + t[:, None, :]  # (P, 8, 3)
-        ends = ends.reshape(-1, 3)
-        a, b = ends[self._edge_a], ends[self._edge_b]  # (E, 3) edges of all parts
+        R, t = c_T_parts[..., :3, :3], c_T_parts[..., :3, 3]
+        ends = np.einsum("epij,pkj->epki", R, self._corners) + t[:, :, None, :]  # (E, P, 8, 3)
+        ends = ends.reshape(len(eyes), -1, 3)
+        a, b = ends[:, self._edge_a], ends[:, self._edge_b]  # (E, edges, 3): all parts' box edges
         near = self.near_m
-        za, zb = a[:, 2], b[:, 2]
-        keep = ((za > near) | (zb > near)) & visible[self._edge_part]
+        za, zb = a[..., 2], b[..., 2]
+        keep = ((za > near) | (zb > near)) & visible[:, self._edge_part]
         with np.errstate(divide="ignore", invalid="ignore"):
             ta = np.where(za < near, (near - za) / (zb - za), 0.0)
             tb = np.where(zb < near, (near - za) / (zb - za), 1.0)
         se = self._sample_edge
-        ts = (ta[se] + (tb - ta)[se] * self._sample_t)[:, None]
-        pts = a[se] + ts * (b - a)[se]  # (S, 3)
-        np.maximum(pts[:, 2], near, out=pts[:, 2])
-        return project_capped(e.camera, pts, e.r2_max), keep[se]
+        ts = ta[:, se] + (tb - ta)[:, se] * self._sample_t
+        pts = a[:, se] + ts[..., None] * (b - a)[:, se]  # (E, S, 3)
+        z = np.maximum(pts[..., 2], near)
+        x, y = pts[..., 0] / z, pts[..., 1] / z
+        cam = self._cam_params[eyes]  # (E, 5 + 8 + 1): fx fy cx cy skew, lens, r2_max
+        sx, sy = _distortion_shift(x, y, cam[:, None, 5:13], cam[:, 13:14])
+        x += sx
+        y += sy
+        uv = np.stack([cam[:, 0:1] * x + cam[:, 4:5] * y + cam[:, 2:3], cam[:, 1:2] * y + cam[:, 3:4]], axis=-1)
+        return uv, keep[:, se]
 
     def coverage(
         self, eye: int, c_T_parts: Array, visible: NDArray[np.bool_] | None = None
     ) -> list[tuple[int, int, int, int]]:
         """Rectangles (x0, y0, w, h), one per band of 64 rows, that cover the visible parts in ``eye``."""
+        vis = self._visible[: len(self.parts)] > 0.5 if visible is None else visible
+        return self._coverage([eye], np.asarray(c_T_parts, np.float64)[None], vis[None])[0]
+
+    def _coverage(
+        self, eyes: list[int], c_T_parts: Array, visible: NDArray[np.bool_]
+    ) -> list[list[tuple[int, int, int, int]]]:
+        """:meth:`coverage` of several eyes at once (one projection for all: the cost is per call)."""
+        pad = self.pad_px
+        for eye in eyes:
+            self.eyes[eye].cells[...] = 0
+        if visible.any():
+            uv, valid = self._outline(eyes, c_T_parts, visible)
+            sizes = self._cam_params[eyes, 14:16][:, None, :]  # (E, 1, 2) width, height
+            with np.errstate(invalid="ignore"):
+                valid &= np.isfinite(uv).all(axis=-1)
+                # in the image (plus padding)? then drawn into the cell grid as each part's convex hull
+                inside = valid & (uv >= -pad).all(axis=-1) & (uv <= sizes + pad).all(axis=-1)
+            uv[~valid] = 0.0
+            cell_uv = np.clip(uv * (1.0 / CELL_PX), -1e5, 1e5).astype(np.int32)
+            starts = self._part_sample_start
+            for i, eye in enumerate(eyes):
+                cells = self.eyes[eye].cells
+                for k in np.unique(self._sample_part[inside[i]]).tolist():
+                    lo, hi = starts[k], starts[k + 1]
+                    cv2.fillConvexPoly(cells, cv2.convexHull(cell_uv[i, lo:hi][valid[i, lo:hi]]), 1)
+        return [self._bands(eye) for eye in eyes]
+
+    def _bands(self, eye: int) -> list[tuple[int, int, int, int]]:
+        """The rectangles of :meth:`coverage` from the eye's cell grid."""
         e = self.eyes[eye]
         cam = e.camera
-        vis = self._visible[: len(self.parts)] > 0.5 if visible is None else visible
         cells = e.cells
-        cells[...] = 0
         pad = self.pad_px
-        if vis.any():
-            uv, valid = self._outline(eye, c_T_parts, vis)
-            with np.errstate(invalid="ignore"):
-                valid &= np.isfinite(uv).all(axis=1)
-                # in the image (plus padding)? then drawn into the cell grid as each part's convex hull
-                inside = valid & (uv[:, 0] >= -pad) & (uv[:, 1] >= -pad)
-                inside &= (uv[:, 0] <= cam.width + pad) & (uv[:, 1] <= cam.height + pad)
-            cell_uv = np.clip(np.nan_to_num(uv) * (1.0 / CELL_PX), -1e5, 1e5).astype(np.int32)
-            starts = self._part_sample_start
-            for k in np.unique(self._sample_part[inside]).tolist():
-                lo, hi = starts[k], starts[k + 1]
-                hull = cv2.convexHull(cell_uv[lo:hi][valid[lo:hi]])
-                cv2.fillConvexPoly(cells, hull, 1)
         # one cell of margin all round: the hull was drawn at cell resolution, plus the padding
         cv2.dilate(cells, self._kernel, dst=cells)
         per_band = BAND_PX // CELL_PX
@@ -431,26 +488,49 @@ class GhostRenderer:
         self.submit(eye, c_T_parts, full_frame)
         return self.collect(eye)
 
-    def submit(self, eye: int, c_T_parts: ArrayLike, full_frame: bool = False) -> None:
+    def prepare(self, c_T_parts: list[ArrayLike], eyes: list[int] | None = None, full_frame: bool = False) -> None:
+        """Poses (P, 4, 4) per eye (``eyes``, all by default) and what each eye's ghosts cover, for
+        the next :meth:`submit` of each; one pass for all eyes (cheaper than one pass each)."""
+        eyes = list(range(len(self.eyes))) if eyes is None else list(eyes)
+        n = len(self.parts)
+        Ts = []
+        for T in c_T_parts:
+            T = np.asarray(T, dtype=np.float64)
+            if T.shape != (n, 4, 4):
+                raise DvstearError(f"expected {n} part poses (P, 4, 4), got shape {T.shape}")
+            Ts.append(T)
+        if len(Ts) != len(eyes):
+            raise DvstearError(f"{len(Ts)} pose sets for {len(eyes)} eyes")
+        T_all = np.stack(Ts)
+        finite = np.isfinite(T_all).all(axis=(2, 3))  # a part whose pose is not finite is hidden
+        T_all = np.where(finite[..., None, None], T_all, 0.0)
+        vis = (self._visible[:n] > 0.5) & finite
+        if full_frame:
+            rects = [
+                [(0, 0, self.eyes[eye].camera.width, self.eyes[eye].camera.height)] if vis[i].any() else []
+                for i, eye in enumerate(eyes)
+            ]
+        else:
+            rects = self._coverage(eyes, T_all, vis)
+        for i, eye in enumerate(eyes):
+            self.eyes[eye].plan = (T_all[i], vis[i], rects[i], full_frame)
+
+    def submit(self, eye: int, c_T_parts: ArrayLike | None = None, full_frame: bool = False) -> None:
         """Start drawing the ghosts of ``eye`` (see :meth:`render`) without waiting for the result.
 
-        The GL driver rasterises while the caller does other work (on llvmpipe, on its own threads);
+        ``c_T_parts`` as for :meth:`render`, or None for the poses given to :meth:`prepare`. The GL
+        driver rasterises while the caller does other work (on llvmpipe, on its own threads);
         :meth:`collect` waits for it and returns the layer.
         """
-        T = np.asarray(c_T_parts, dtype=np.float64)
-        n = len(self.parts)
-        if T.shape != (n, 4, 4):
-            raise DvstearError(f"expected {n} part poses (P, 4, 4), got shape {T.shape}")
-        finite = np.isfinite(T).all(axis=(1, 2))
-        T = np.where(finite[:, None, None], T, 0.0)
-        vis = (self._visible[:n] > 0.5) & finite
+        if c_T_parts is not None:
+            self.prepare([c_T_parts], [eye], full_frame)
         e = self.eyes[eye]
-        cam = e.camera
+        if e.plan is None:
+            raise DvstearError(f"no poses prepared for eye {eye}")
+        T, vis, rects, full_frame = e.plan
+        e.plan = None
         e.pending = None
-        if full_frame:
-            rects = [(0, 0, cam.width, cam.height)] if vis.any() else []
-        else:
-            rects = self.coverage(eye, T, vis)
+        n = len(self.parts)
         if not rects:
             e.pending = _Pending([], (0, 0, 0, 0), None, (0, 0))
             return
@@ -461,22 +541,15 @@ class GhostRenderer:
         s = self.layer_scale
         if s > 1 and (x0 % s or y0 % s or w % s or h % s):
             raise DvstearError("internal: ghost tiles not aligned to the layer scale")
-        prog = self.program
         self._mats[:n] = T.transpose(0, 2, 1)  # column-major for GL
-        prog["u_c_T_part"].write(self._mats.tobytes())
+        self._u_pose[eye].write(self._mats.tobytes())
         self._frame_visible[:n] = vis
-        prog["u_visible"].write(self._frame_visible.tobytes())
-        K = cam.K
-        prog["u_K"].value = (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
-        prog["u_skew"].value = K[0, 1]
-        prog["u_dist"].write(e.dist)
-        prog["u_r2_max"].value = e.r2_max
-        prog["u_near_far"].value = (self.near_m, self.far_m)
+        self._u_visible[eye].write(self._frame_visible.tobytes())
         if self.samples:
-            fbo, origin = self._begin_roi(x0, y0, w, h)
+            fbo, origin = self._begin_roi(eye, x0, y0, w, h)
         else:
-            fbo, origin = self._begin_persistent(e, rects, clear=full_frame)
-        self._draw()
+            fbo, origin = self._begin_persistent(eye, rects, clear=full_frame)
+        self._draw(eye)
         if self.samples:
             self.ctx.copy_framebuffer(self._roi_resolve, fbo)
             fbo = self._roi_resolve
@@ -509,7 +582,7 @@ class GhostRenderer:
         return GhostLayer(p.roi, tiles, s)
 
     def _begin_persistent(
-        self, e: _Eye, rects: list[tuple[int, int, int, int]], clear: bool = False
+        self, eye: int, rects: list[tuple[int, int, int, int]], clear: bool = False
     ) -> tuple[Any, tuple[int, int]]:
         """Without multisampling: the eye's own whole-image target, never cleared whole per frame.
 
@@ -521,6 +594,7 @@ class GhostRenderer:
         hides a new fragment; every ``DEPTH_EPOCHS`` frames the whole target is cleared once.
         """
         s = self.layer_scale
+        e = self.eyes[eye]
         if e.target is None:
             cw, ch = e.camera.width // s, e.camera.height // s
             color = self.ctx.texture((cw, ch), 4)
@@ -541,12 +615,12 @@ class GhostRenderer:
                     blank = self._blank = np.tile(np.array([0, 0, 0, 255], np.uint8), tw * th)
                 color.write(blank[: tw * th * 4], viewport=(rx // s, ry // s, tw, th), alignment=1)
         k = e.epoch
-        self.program["u_depth"].value = (1.0 - (k + 1) / DEPTH_EPOCHS, 1.0 - k / DEPTH_EPOCHS)
+        self._u_depth[eye].value = (1.0 - (k + 1) / DEPTH_EPOCHS, 1.0 - k / DEPTH_EPOCHS)
         e.epoch = (k + 1) % DEPTH_EPOCHS
-        self.program["u_roi"].value = (0, 0, e.camera.width, e.camera.height)
+        self._u_roi[eye].value = self._roi_uniform(0, 0, e.camera.width, e.camera.height)
         return fbo, (0, 0)
 
-    def _begin_roi(self, x0: int, y0: int, w: int, h: int) -> tuple[Any, tuple[int, int]]:
+    def _begin_roi(self, eye: int, x0: int, y0: int, w: int, h: int) -> tuple[Any, tuple[int, int]]:
         """With multisampling: a region-of-interest target from a few size buckets, cleared whole
         (a multisampled buffer cannot be reset by upload, and its resolve must stay small)."""
         s = self.layer_scale
@@ -555,11 +629,17 @@ class GhostRenderer:
         fbo.use()
         fbo.viewport = (0, 0, w // s, h // s)  # the shader maps the ROI to NDC; the viewport sets its resolution
         fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
-        self.program["u_depth"].value = (0.0, 1.0)
-        self.program["u_roi"].value = (x0, y0, w, h)
+        self._u_depth[eye].value = (0.0, 1.0)
+        self._u_roi[eye].value = self._roi_uniform(x0, y0, w, h)
         return fbo, (x0, y0)
 
-    def _draw(self) -> None:
+    def _roi_uniform(self, x0: int, y0: int, w: int, h: int) -> tuple[float, float, float, float]:
+        """The shader's ROI: at half resolution, shifted so that layer pixel j is image pixel 2j
+        (the grid :func:`upsample_layer` expects) rather than the centre of pixels 2j and 2j + 1."""
+        shift = 0.5 * (self.layer_scale - 1)
+        return (x0 - shift, y0 - shift, w, h)
+
+    def _draw(self, eye: int) -> None:
         ctx = self.ctx
         ctx.enable(self._mgl.DEPTH_TEST)
         ctx.depth_func = "<"
@@ -574,7 +654,7 @@ class GhostRenderer:
             ctx.cull_face = "back"
         else:
             ctx.disable(self._mgl.CULL_FACE)
-        self._vao.render()
+        self._vaos[eye].render()
         ctx.disable_direct(GL_CLIP_DISTANCE0)
         ctx.disable_direct(GL_CLIP_DISTANCE0 + 1)
 
@@ -588,10 +668,12 @@ class GhostRenderer:
                 for o in e.target:
                     o.release()
                 e.target = None
-        self._vao.release()
+        for vao in self._vaos:
+            vao.release()
         self._vbo.release()
         self._ibo.release()
-        self.program.release()
+        for prog in self.programs:
+            prog.release()
 
 
 class _Scratch:
@@ -616,10 +698,7 @@ def composite_layer(frame: U8, layer: GhostLayer, scratch: _Scratch | None = Non
             n4 = th * tw * s * s * 4
             if scratch is None or scratch.up.size < n4:
                 scratch = _Scratch(n4)
-            up = scratch.up[:n4].reshape(th * s, tw * s, 4)
-            # bilinear, pixel centres aligned with the shader's mapping (see ghost.vert)
-            cv2.resize(rgba, (tw * s, th * s), dst=up, interpolation=cv2.INTER_LINEAR)
-            rgba = up
+            rgba = upsample_layer(rgba, scratch.up[:n4].reshape(th * s, tw * s, 4))
         h, w = rgba.shape[:2]
         n = h * w * 3
         if scratch is None or scratch.keep.size < n:
@@ -634,6 +713,16 @@ def composite_layer(frame: U8, layer: GhostLayer, scratch: _Scratch | None = Non
         cv2.multiply(view, keep, dst=view, scale=1.0 / 255.0)
         cv2.add(view, rgb, dst=view)
     return frame
+
+
+def upsample_layer(rgba: U8, dst: U8 | None = None) -> U8:
+    """A half-resolution layer tile at full resolution: layer pixel j becomes pixel 2j, pixels in between
+    interpolated (OpenCV's ``pyrUp``: a little smoother than bilinear and 40 % faster here)."""
+    h, w = rgba.shape[:2]
+    if dst is None:
+        dst = np.empty((2 * h, 2 * w, rgba.shape[2]), np.uint8)
+    cv2.pyrUp(rgba, dst=dst, dstsize=(2 * w, 2 * h))
+    return dst
 
 
 def composite_scratch(width: int, height: int) -> _Scratch:
