@@ -131,15 +131,17 @@ def _distortion_shift(x: Array, y: Array, D: Array, r2_max: ArrayLike) -> tuple[
     d[..., : min(8, D.shape[-1])] = D[..., :8]
     k1, k2, p1, p2, k3, k4, k5, k6 = np.moveaxis(d, -1, 0)
     r2 = x * x + y * y
-    over = r2 > r2_max
-    s = np.sqrt(np.divide(r2_max, r2, out=np.ones_like(r2), where=over))
+    # beyond r2_max the point is pulled in to r2_max (and the shift scaled back out by 1 / s)
+    capped = np.maximum(r2, r2_max)
+    s = np.sqrt(np.divide(r2_max, capped, out=capped))
     xs, ys = x * s, y * s
     r2 = np.minimum(r2, r2_max)
     r4 = r2 * r2
     r6 = r4 * r2
-    radial = (1 + k1 * r2 + k2 * r4 + k3 * r6) / (1 + k4 * r2 + k5 * r4 + k6 * r6)
-    dx = xs * (radial - 1) + 2 * p1 * xs * ys + p2 * (r2 + 2 * xs * xs)
-    dy = ys * (radial - 1) + p1 * (r2 + 2 * ys * ys) + 2 * p2 * xs * ys
+    radial = (1 + k1 * r2 + k2 * r4 + k3 * r6) / (1 + k4 * r2 + k5 * r4 + k6 * r6) - 1
+    two_xy = 2 * xs * ys
+    dx = xs * radial + p1 * two_xy + p2 * (r2 + 2 * xs * xs)
+    dy = ys * radial + p1 * (r2 + 2 * ys * ys) + p2 * two_xy
     return dx / s, dy / s
 
 
@@ -192,11 +194,6 @@ class _Eye:
         d[: min(8, len(camera.D))] = camera.D[:8]
         self.dist = d.astype("f4").tobytes()
         self.rgba = np.empty(camera.width * camera.height * 4, dtype=np.uint8)
-        self.cells_w = -(-camera.width // CELL_PX)
-        # the cell grid's rows are padded to whole uint64 words (coverage ORs eight cells at a time)
-        self.cells = np.zeros((-(-camera.height // CELL_PX), -(-self.cells_w // 8) * 8), np.uint8)
-        self.band_cols = np.zeros((-(-camera.height // BAND_PX), self.cells.shape[1]), np.uint8)
-        self.runs = np.zeros((len(self.band_cols), self.cells_w + 2), np.int8)
         self.target: tuple[Any, Any, Any] | None = None  # colour texture, depth, framebuffer (no MSAA)
         self.epoch = 0  # depth range of the next frame (see GhostRenderer._begin_persistent)
         self.pending: _Pending | None = None
@@ -312,6 +309,16 @@ class GhostRenderer:
         self._u_visible = [prog["u_visible"] for prog in self.programs]
         self._u_depth = [prog["u_depth"] for prog in self.programs]
         self._u_roi = [prog["u_roi"] for prog in self.programs]
+        # coverage grid of all eyes, stacked: per eye whole bands of cells, at least two spare rows
+        # below the image (cleared after drawing the hulls but the first, so that dilating one
+        # eye's grid never reaches the next), rows padded to whole uint64 words
+        per_band = BAND_PX // CELL_PX
+        self._cells_w = max(-(-c.width // CELL_PX) for c in cameras)
+        self._cells_h = [-(-c.height // CELL_PX) for c in cameras]
+        bands = max(-(-(h + 2) // per_band) for h in self._cells_h)
+        self._cells = np.zeros((len(cameras), bands * per_band, -(-self._cells_w // 8) * 8), np.uint8)
+        self._band_cols = np.zeros((len(cameras) * bands, self._cells.shape[2]), np.uint8)
+        self._runs = np.zeros((len(self._band_cols), self._cells_w + 2), np.int8)
         self._kernel = np.ones((3, 3), np.uint8)
         self._gap_kernel = np.ones((1, GAP_PX // CELL_PX + 1), np.uint8)
         self._fbos: OrderedDict[tuple[int, int], tuple[Any, Any, tuple[Any, ...]]] = OrderedDict()
@@ -398,8 +405,8 @@ class GhostRenderer:
     ) -> list[list[tuple[int, int, int, int]]]:
         """:meth:`coverage` of several eyes at once (one projection for all: the cost is per call)."""
         pad = self.pad_px
-        for eye in eyes:
-            self.eyes[eye].cells[...] = 0
+        cells = self._cells
+        cells[...] = 0
         if visible.any():
             uv, valid = self._outline(eyes, c_T_parts, visible)
             sizes = self._cam_params[eyes, 14:16][:, None, :]  # (E, 1, 2) width, height
@@ -411,45 +418,47 @@ class GhostRenderer:
             cell_uv = np.clip(uv * (1.0 / CELL_PX), -1e5, 1e5).astype(np.int32)
             starts = self._part_sample_start
             for i, eye in enumerate(eyes):
-                cells = self.eyes[eye].cells
                 for k in np.unique(self._sample_part[inside[i]]).tolist():
                     lo, hi = starts[k], starts[k + 1]
-                    cv2.fillConvexPoly(cells, cv2.convexHull(cell_uv[i, lo:hi][valid[i, lo:hi]]), 1)
-        return [self._bands(eye) for eye in eyes]
+                    cv2.fillConvexPoly(cells[eye], cv2.convexHull(cell_uv[i, lo:hi][valid[i, lo:hi]]), 1)
+                cells[eye, self._cells_h[eye] + 1 :] = 0
+        rects = self._bands()
+        return [rects[eye] for eye in eyes]
 
-    def _bands(self, eye: int) -> list[tuple[int, int, int, int]]:
-        """The rectangles of :meth:`coverage` from the eye's cell grid."""
-        e = self.eyes[eye]
-        cam = e.camera
-        cells = e.cells
+    def _bands(self) -> list[list[tuple[int, int, int, int]]]:
+        """The rectangles of :meth:`coverage` of every eye from the cell grid (all eyes at once)."""
+        cells = self._cells
         pad = self.pad_px
+        n_eyes, rows, width = cells.shape
+        flat = cells.reshape(n_eyes * rows, width)
         # one cell of margin all round: the hull was drawn at cell resolution, plus the padding
-        cv2.dilate(cells, self._kernel, dst=cells)
+        cv2.dilate(flat, self._kernel, dst=flat)
         per_band = BAND_PX // CELL_PX
-        nb = cells.shape[0] // per_band
-        cols = e.band_cols
+        bands = rows // per_band
+        cols = self._band_cols
         # columns covered anywhere in each band of 64 rows: OR over the band's rows, eight cells
         # at a time (rows viewed as uint64), closed over gaps narrower than GAP_PX so that one
         # instrument gives one rectangle per band
-        words = cells[: nb * per_band].view(np.uint64).reshape(nb, per_band, -1)
-        np.bitwise_or.reduce(words, axis=1, out=cols[:nb].view(np.uint64))
-        if nb < len(cols):
-            np.bitwise_or.reduce(cells[nb * per_band :].view(np.uint64), axis=0, out=cols[nb].view(np.uint64))
+        words = cells.view(np.uint64).reshape(n_eyes * bands, per_band, -1)
+        np.bitwise_or.reduce(words, axis=1, out=cols.view(np.uint64))
         closed = cv2.morphologyEx(cols, cv2.MORPH_CLOSE, self._gap_kernel)
-        runs = e.runs  # zero columns either side, so that every run has a start and an end
-        runs[:, 1:-1] = closed[:, : e.cells_w]
+        runs = self._runs  # zero columns either side, so that every run has a start and an end
+        runs[:, 1:-1] = closed[:, : self._cells_w]
         edges = np.diff(runs, axis=1)
         sb, sc = np.nonzero(edges > 0)
         _, ec = np.nonzero(edges < 0)
-        rects = []
-        for band, c0, c1 in zip(sb.tolist(), sc.tolist(), ec.tolist(), strict=True):
+        out: list[list[tuple[int, int, int, int]]] = [[] for _ in range(n_eyes)]
+        sizes = [(e.camera.width, e.camera.height) for e in self.eyes]
+        for row, c0, c1 in zip(sb.tolist(), sc.tolist(), ec.tolist(), strict=True):
+            eye, band = divmod(row, bands)
+            w, h = sizes[eye]
             x0 = max(c0 * CELL_PX - pad, 0)  # CELL_PX and pad are even: rects align to the layer scale
-            x1 = min(c1 * CELL_PX + pad, cam.width)
+            x1 = min(c1 * CELL_PX + pad, w)
             y0 = band * BAND_PX
-            y1 = min(y0 + BAND_PX, cam.height)
-            if x1 > x0:
-                rects.append((x0, y0, x1 - x0, y1 - y0))
-        return rects
+            y1 = min(y0 + BAND_PX, h)
+            if x1 > x0 and y1 > y0:
+                out[eye].append((x0, y0, x1 - x0, y1 - y0))
+        return out
 
     def _fbo(self, w: int, h: int) -> tuple[Any, Any]:
         b = self.bucket_px
