@@ -175,15 +175,43 @@ def project_capped(camera: CameraModel, p_c: Array, r2_max: float) -> Array:
     return np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], axis=1)
 
 
-# 12 edges of a box, as pairs of corner indices (corners ordered by the bits of their index)
-_EDGES = np.array([(a, b) for a in range(8) for b in range(8) if a < b and bin(a ^ b).count("1") == 1])
-EDGE_STEP_M = 0.01  # coverage samples the parts' bounding-box edges every 10 mm (2 to 12 points an edge):
+# 24 edges of an octagonal prism (corners 0-7 one end, 8-15 the other, in order round the axis)
+_EDGES = np.array(
+    [(k, (k + 1) % 8) for k in range(8)] + [(8 + k, 8 + (k + 1) % 8) for k in range(8)] + [(k, 8 + k) for k in range(8)]
+)
+EDGE_STEP_M = 0.01  # coverage samples the parts' bounding-prism edges every 10 mm (2 to 12 points an edge):
 EDGE_SAMPLES_MAX = 12  # the lens bends an edge between samples by well under the padding
 CELL_PX = 8  # coverage is estimated on a grid of 8 px cells...
 BAND_PX = 64  # ...and read back and composited in bands of 64 rows (llvmpipe's tile height),
 GAP_PX = 48  # split where a band has this much uncovered width
 DEPTH_EPOCHS = 64  # frames per whole clear of a persistent target (each gets 1/64 of the depth range)
 GL_CLIP_DISTANCE0 = 0x3000
+
+
+def _bounding_prism(points: ArrayLike) -> Array:
+    """Corners (16, 3) of an octagonal prism that contains ``points``: along their longest extent,
+    its cross-section the octagon of eight support lines 45 degrees apart.
+
+    Much tighter round a cylinder (the shaft) than the bounding box, whose diagonal seen end-on is
+    41 % wider than the cylinder; the octagon's is 8 % wider.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    axis = int(np.argmax(hi - lo))
+    u_ax, v_ax = [i for i in range(3) if i != axis]
+    ang = np.arange(8) * (np.pi / 4)
+    normals = np.stack([np.cos(ang), np.sin(ang)], axis=1)  # (8, 2) in the (u, v) plane
+    support = (p[:, [u_ax, v_ax]] @ normals.T).max(axis=0)  # (8,)
+    # corner k: where support lines k and k + 1 meet
+    corners_uv = np.stack(
+        [np.linalg.solve(np.stack([normals[k], normals[(k + 1) % 8]]), support[[k, (k + 1) % 8]]) for k in range(8)]
+    )
+    out = np.zeros((16, 3))
+    for end, z in enumerate((lo[axis], hi[axis])):
+        out[8 * end : 8 * end + 8, u_ax] = corners_uv[:, 0]
+        out[8 * end : 8 * end + 8, v_ax] = corners_uv[:, 1]
+        out[8 * end : 8 * end + 8, axis] = z
+    return out
 
 
 class _Eye:
@@ -274,10 +302,8 @@ class GhostRenderer:
             data.append(np.hstack([m.positions, m.normals, np.full((len(m.positions), 1), i, np.float32)]))
             tris.append(m.triangles + offset)
             offset += len(m.positions)
-            lo, hi = m.bounds
-            bits = (np.arange(8)[:, None] >> np.arange(3)[None, :]) & 1
-            corners.append(np.where(bits, hi, lo))
-        self._corners = np.stack(corners).astype(np.float64)  # (P, 8, 3) bounding-box corners per part
+            corners.append(_bounding_prism(m.positions))
+        self._corners = np.stack(corners)  # (P, 16, 3) corners of each part's bounding prism
         self._init_edge_samples()
         self._cam_params = np.array(
             [
@@ -331,12 +357,12 @@ class GhostRenderer:
         self.apply_style()
 
     def _init_edge_samples(self) -> None:
-        """Where coverage samples the parts' bounding boxes: edges (as corner rows of all parts) and
+        """Where coverage samples the parts' bounding prisms: edges (as corner rows of all parts) and
         points along them, more points on longer edges, grouped by part."""
-        P = len(self.parts)
+        P, nc = self._corners.shape[:2]
         self._edge_part = np.repeat(np.arange(P), len(_EDGES))
-        self._edge_a = (self._edge_part * 8 + np.tile(_EDGES[:, 0], P)).astype(np.intp)
-        self._edge_b = (self._edge_part * 8 + np.tile(_EDGES[:, 1], P)).astype(np.intp)
+        self._edge_a = (self._edge_part * nc + np.tile(_EDGES[:, 0], P)).astype(np.intp)
+        self._edge_b = (self._edge_part * nc + np.tile(_EDGES[:, 1], P)).astype(np.intp)
         c = self._corners.reshape(-1, 3)
         lengths = np.linalg.norm(c[self._edge_b] - c[self._edge_a], axis=1)
         counts = np.clip(np.ceil(lengths / EDGE_STEP_M).astype(int) + 1, 2, EDGE_SAMPLES_MAX)
@@ -372,9 +398,9 @@ class GhostRenderer:
         covers its image (the lens bends edges between samples by much less than the padding).
         """
         R, t = c_T_parts[..., :3, :3], c_T_parts[..., :3, 3]
-        ends = np.einsum("epij,pkj->epki", R, self._corners) + t[:, :, None, :]  # (E, P, 8, 3)
+        ends = np.einsum("epij,pkj->epki", R, self._corners) + t[:, :, None, :]  # (E, P, 16, 3)
         ends = ends.reshape(len(eyes), -1, 3)
-        a, b = ends[:, self._edge_a], ends[:, self._edge_b]  # (E, edges, 3): all parts' box edges
+        a, b = ends[:, self._edge_a], ends[:, self._edge_b]  # (E, edges, 3): all parts' prism edges
         near = self.near_m
         za, zb = a[..., 2], b[..., 2]
         keep = ((za > near) | (zb > near)) & visible[:, self._edge_part]
