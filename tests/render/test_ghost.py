@@ -45,14 +45,16 @@ CAM_HD = CameraModel(
 
 
 @pytest.mark.parametrize(
-    ("cam", "scale"), [(CAM_0, 1), (CAM_D, 1), (CAM_HD, 2)], ids=["pinhole", "distorted", "distorted-half-res-layer"]
+    ("cam", "scale", "samples"),
+    [(CAM_0, 1, 4), (CAM_D, 1, 4), (CAM_HD, 2, 4), (CAM_D, 1, 0), (CAM_HD, 2, 0)],
+    ids=["pinhole", "distorted", "distorted-half-res-layer", "distorted-no-msaa", "distorted-half-res-no-msaa"],
 )
-def test_ghost_lands_where_the_camera_model_projects_it(cam, scale, rng):
+def test_ghost_lands_where_the_camera_model_projects_it(cam, scale, samples, rng):
     """Centroid of each rendered square vs OpenCV's projection of its centre: within half a pixel."""
     style = GhostStyle(opacity={f"sq{i}": 1.0 for i in range(N_SQ)}, rim=0.0, specular=0.0)
     side = 0.0004 if scale == 1 else 0.0008
     parts = [GhostPart("PSM1", f"sq{i}", quad(side, side)) for i in range(N_SQ)]
-    r = GhostRenderer((cam,), parts, style=style, samples=4, cull_back_faces=False, layer_scale=scale)
+    r = GhostRenderer((cam,), parts, style=style, samples=samples, cull_back_faces=False, layer_scale=scale)
     try:
         T, centres = _targets(cam, rng)
         layer = r.render(0, T)
@@ -66,8 +68,14 @@ def test_ghost_lands_where_the_camera_model_projects_it(cam, scale, rng):
             assert a.sum() > 1.0, f"square at {uv} not drawn"
             c = np.array([(a * xx).sum(), (a * yy).sum()]) / a.sum()
             errs.append(np.linalg.norm(c - uv))
-        print(f"max centroid error {max(errs):.3f} px")
-        assert max(errs) < 0.5, errs
+        print(f"centroid error mean {np.mean(errs):.3f} px, max {max(errs):.3f} px")
+        if scale == 2 and not samples:
+            # half resolution without multisampling: edges snap to 2-px layer pixels (aliasing,
+            # unbiased), so single 12-px squares move by up to a pixel; the geometry is exact
+            # (the same layer with multisampling is within 0.2 px)
+            assert max(errs) < 1.0 and np.mean(errs) < 0.5, errs
+        else:
+            assert max(errs) < 0.5, errs
     finally:
         r.release()
 
@@ -180,3 +188,79 @@ def test_cad_parts_load_with_their_frames(tmp_path):
     (tmp_path / "junk.yaml").write_text("parts:\n  body: {file: junk.stl}\n")
     with pytest.raises(ConfigError):
         load_cad_parts(tmp_path / "junk.yaml", geo)
+
+
+@pytest.mark.parametrize("scale", [1, 2])
+def test_reused_target_gives_the_same_layer_as_a_cleared_one(scale, rng):
+    """Without multisampling the target is never cleared whole per frame (tiles reset, depth in
+    per-frame ranges): frame after frame, past the depth ranges' wrap, each layer equals one drawn
+    on a freshly cleared target."""
+    from dvstear.render.ghost import DEPTH_EPOCHS
+
+    cam = CAM_D if scale == 1 else CAM_HD
+    parts, T0 = _two_boxes()
+    r = GhostRenderer((cam,), parts, layer_scale=scale)
+    ref = GhostRenderer((cam,), parts, layer_scale=scale, ctx=r.ctx)
+    try:
+        for k in range(DEPTH_EPOCHS + 6):
+            T = T0.copy()
+            T[:, :2, 3] += rng.uniform(-0.03, 0.03, (2, 2))  # both boxes wander over the image
+            T[:, 2, 3] += rng.uniform(-0.02, 0.03)
+            if k % 7 == 3:
+                T[0, 2, 3] = T[1, 2, 3] + 0.01  # sometimes the other box in front
+            got = r.render(0, T)
+            want = ref.render(0, T, full_frame=True)  # whole target cleared before drawing
+            a, b = got.opacity(cam.width, cam.height), want.opacity(cam.width, cam.height)
+            assert np.abs(a - b).max() <= 1.5 / 255, f"frame {k}"
+            fa = np.full((cam.height, cam.width, 3), 90, np.uint8)
+            fb = fa.copy()
+            composite_layer(fa, got)
+            composite_layer(fb, want)
+            assert np.abs(fa.astype(int) - fb).max() <= 1, f"frame {k}"
+    finally:
+        r.release()
+        ref.release()
+
+
+def test_half_resolution_layer_has_no_seams_between_bands():
+    """Tiles are bands of 64 rows; a ghost crossing from one band into the next is upsampled with
+    its neighbours across the band edge (the tiles' apron), so band edges look like any other row."""
+    parts = [GhostPart("PSM1", "bar", box([0.06, 0.004, 0.004], max_edge=0.004))]
+    T = np.eye(4)[None].copy()
+    ang = np.deg2rad(35.0)
+    T[0, :3, :3] = [[np.cos(ang), -np.sin(ang), 0], [np.sin(ang), np.cos(ang), 0], [0, 0, 1]]
+    T[0, :3, 3] = [0.0, 0.0, 0.09]
+    style = GhostStyle(opacity={"bar": 0.8}, rim=0.0, specular=0.0)
+    half = GhostRenderer((CAM_HD,), parts, style=style, layer_scale=2)
+    full = GhostRenderer((CAM_HD,), parts, style=style, layer_scale=1, samples=8, ctx=half.ctx)
+    try:
+        d = np.abs(half.render(0, T).opacity(1920, 1080) - full.render(0, T).opacity(1920, 1080)).max(axis=1)
+        edges = np.r_[63:1080:64, 64:1080:64]
+        seam, other = d[edges].max(), np.delete(d, edges).max()
+        print(f"band-edge rows {seam:.3f}, other rows {other:.3f}")
+        assert other > 0.05  # the bar does cross rows of both kinds
+        assert seam <= other + 0.05
+    finally:
+        half.release()
+        full.release()
+
+
+def test_prepare_submit_collect():
+    parts, T = _two_boxes()
+    r = GhostRenderer((CAM_0, CAM_D), parts)
+    try:
+        with pytest.raises(DvstearError, match="no poses prepared"):
+            r.submit(1)
+        with pytest.raises(DvstearError, match="2 pose sets for 1 eyes"):
+            r.prepare([T, T], [0])
+        r.prepare([T, T])
+        assert r.rects(0) and r.rects(1)
+        r.submit(0)
+        r.submit(1)  # both eyes in flight at once
+        right, left = r.collect(1), r.collect(0)
+        assert left.area_px > 0 and right.area_px > 0
+        with pytest.raises(DvstearError, match="nothing submitted"):
+            r.collect(0)
+        np.testing.assert_allclose(left.opacity(1280, 720), r.render(0, T).opacity(1280, 720))
+    finally:
+        r.release()

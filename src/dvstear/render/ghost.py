@@ -90,14 +90,18 @@ class GhostLayer:
     premultiplied colour and, in alpha, how much of the video to keep (255 = all of it).
 
     ``roi`` (x0, y0, w, h) bounds the tiles. With ``scale`` 2 the tiles hold the layer at half the
-    image's resolution (``x0, y0`` stay in image pixels; tile pixel j is image pixel x0 + 2j) and
-    compositing upsamples them (:func:`upsample_layer`).
+    image's resolution (``x0, y0`` stay in image pixels) with an ``apron`` of one layer pixel all
+    round (tile pixel a + j is image pixel x0 + 2j), and compositing upsamples them
+    (:func:`upsample_layer`); the apron holds the neighbours the upsampling needs at tile edges, so
+    ghosts crossing from one band of tiles into the next show no seam.
     The views are into the renderer's buffers, valid until its next ``render`` of the same eye.
     """
 
     roi: tuple[int, int, int, int]
     tiles: list[tuple[int, int, U8]]
     scale: int = 1
+    #: layer pixels of margin round each tile (at half resolution: the upsampling's neighbours)
+    apron: int = 0
 
     @property
     def empty(self) -> bool:
@@ -106,14 +110,15 @@ class GhostLayer:
     @property
     def area_px(self) -> int:
         """Image pixels the tiles cover."""
-        return sum(t[2].shape[0] * t[2].shape[1] for t in self.tiles) * self.scale**2
+        a2 = 2 * self.apron
+        return sum((t[2].shape[0] - a2) * (t[2].shape[1] - a2) for t in self.tiles) * self.scale**2
 
     def opacity(self, width: int, height: int) -> NDArray[np.float32]:
         """Opacity (0..1) over a whole image of ``width`` x ``height`` (for tests and analysis)."""
         out = np.zeros((height, width), np.float32)
         for x0, y0, rgba in self.tiles:
             if self.scale != 1:
-                rgba = upsample_layer(rgba)
+                rgba = upsample_layer(rgba, apron=self.apron)
             keep = rgba[..., 3]
             h, w = keep.shape[:2]
             out[y0 : y0 + h, x0 : x0 + w] = 1.0 - keep / 255.0
@@ -285,6 +290,7 @@ class GhostRenderer:
         self.layer_scale = int(layer_scale)
         if any(c.width % 2 or c.height % 2 for c in cameras) and self.layer_scale == 2:
             self.layer_scale = 1
+        self.apron = 1 if self.layer_scale > 1 else 0  # layer pixels read round each tile
         self.samples = min(int(samples), self.ctx.max_samples) if samples > 1 else 0
         self.eyes = [_Eye(c) for c in cameras]
         try:
@@ -591,6 +597,13 @@ class GhostRenderer:
         flush()
         e.pending = _Pending(rects, (x0, y0, w, h), fbo, origin)
 
+    def rects(self, eye: int) -> list[tuple[int, int, int, int]]:
+        """The tiles (x, y, w, h) prepared or submitted for ``eye`` and not collected yet."""
+        e = self.eyes[eye]
+        if e.plan is not None:
+            return list(e.plan[2])
+        return list(e.pending.rects) if e.pending is not None else []
+
     def collect(self, eye: int) -> GhostLayer:
         """The layer of the last :meth:`submit` for ``eye`` (waits for the GL driver to finish it).
 
@@ -603,18 +616,18 @@ class GhostRenderer:
         e.pending = None
         if not p.rects:
             return GhostLayer((0, 0, 0, 0), [])
-        s = self.layer_scale
+        s, a = self.layer_scale, self.apron
         tiles = []
         pos = 0
         ox, oy = p.origin
         for rx, ry, rw, rh in p.rects:
-            tw, th = rw // s, rh // s
+            tw, th = rw // s + 2 * a, rh // s + 2 * a  # with the apron
             size = tw * th * 4
             buf = e.rgba[pos : pos + size]
             p.fbo.read_into(buf, viewport=((rx - ox) // s, (ry - oy) // s, tw, th), components=4, alignment=1)
             tiles.append((rx, ry, buf.reshape(th, tw, 4)))
             pos += size
-        return GhostLayer(p.roi, tiles, s)
+        return GhostLayer(p.roi, tiles, s, a)
 
     def _begin_persistent(
         self, eye: int, rects: list[tuple[int, int, int, int]], clear: bool = False
@@ -630,8 +643,9 @@ class GhostRenderer:
         """
         s = self.layer_scale
         e = self.eyes[eye]
+        a = self.apron
         if e.target is None:
-            cw, ch = e.camera.width // s, e.camera.height // s
+            cw, ch = e.camera.width // s + 2 * a, e.camera.height // s + 2 * a
             color = self.ctx.texture((cw, ch), 4)
             depth = self.ctx.depth_renderbuffer((cw, ch))
             e.target = (color, depth, self.ctx.framebuffer(color_attachments=[color], depth_attachment=depth))
@@ -645,7 +659,7 @@ class GhostRenderer:
         else:
             blank = self._blank
             for rx, ry, rw, rh in rects:
-                tw, th = rw // s, rh // s
+                tw, th = rw // s + 2 * a, rh // s + 2 * a  # with the apron
                 if blank.size < tw * th * 4:
                     blank = self._blank = np.tile(np.array([0, 0, 0, 255], np.uint8), tw * th)
                 color.write(blank[: tw * th * 4], viewport=(rx // s, ry // s, tw, th), alignment=1)
@@ -658,21 +672,24 @@ class GhostRenderer:
     def _begin_roi(self, eye: int, x0: int, y0: int, w: int, h: int) -> tuple[Any, tuple[int, int]]:
         """With multisampling: a region-of-interest target from a few size buckets, cleared whole
         (a multisampled buffer cannot be reset by upload, and its resolve must stay small)."""
-        s = self.layer_scale
-        fbo, resolve = self._fbo(w // s, h // s)
+        s, a = self.layer_scale, self.apron
+        fbo, resolve = self._fbo(w // s + 2 * a, h // s + 2 * a)
         self._roi_resolve = resolve
         fbo.use()
-        fbo.viewport = (0, 0, w // s, h // s)  # the shader maps the ROI to NDC; the viewport sets its resolution
+        # the shader maps the ROI (and apron) to NDC; the viewport sets its resolution
+        fbo.viewport = (0, 0, w // s + 2 * a, h // s + 2 * a)
         fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
         self._u_depth[eye].value = (0.0, 1.0)
         self._u_roi[eye].value = self._roi_uniform(x0, y0, w, h)
         return fbo, (x0, y0)
 
     def _roi_uniform(self, x0: int, y0: int, w: int, h: int) -> tuple[float, float, float, float]:
-        """The shader's ROI: at half resolution, shifted so that layer pixel j is image pixel 2j
-        (the grid :func:`upsample_layer` expects) rather than the centre of pixels 2j and 2j + 1."""
-        shift = 0.5 * (self.layer_scale - 1)
-        return (x0 - shift, y0 - shift, w, h)
+        """The shader's ROI for a target whose layer pixel ``apron + j`` is image pixel ``x0 + 2j``
+        at half resolution (the grid :func:`upsample_layer` expects, rather than the centre of
+        pixels 2j and 2j + 1), with the apron all round."""
+        margin = 0.5 * (self.layer_scale - 1) + self.apron * self.layer_scale
+        grow = 2 * self.apron * self.layer_scale
+        return (x0 - margin, y0 - margin, w + grow, h + grow)
 
     def _draw(self, eye: int) -> None:
         ctx = self.ctx
@@ -728,12 +745,11 @@ def composite_layer(frame: U8, layer: GhostLayer, scratch: _Scratch | None = Non
     """
     for x0, y0, rgba in layer.tiles:
         if layer.scale != 1:
-            s = layer.scale
             th, tw = rgba.shape[:2]
-            n4 = th * tw * s * s * 4
+            n4 = th * tw * 16
             if scratch is None or scratch.up.size < n4:
                 scratch = _Scratch(n4)
-            rgba = upsample_layer(rgba, scratch.up[:n4].reshape(th * s, tw * s, 4))
+            rgba = upsample_layer(rgba, scratch.up[:n4].reshape(th * 2, tw * 2, 4), layer.apron)
         h, w = rgba.shape[:2]
         n = h * w * 3
         if scratch is None or scratch.keep.size < n:
@@ -750,14 +766,19 @@ def composite_layer(frame: U8, layer: GhostLayer, scratch: _Scratch | None = Non
     return frame
 
 
-def upsample_layer(rgba: U8, dst: U8 | None = None) -> U8:
+def upsample_layer(rgba: U8, dst: U8 | None = None, apron: int = 0) -> U8:
     """A half-resolution layer tile at full resolution: layer pixel j becomes pixel 2j, pixels in between
-    interpolated (OpenCV's ``pyrUp``: a little smoother than bilinear and 40 % faster here)."""
+    interpolated (OpenCV's ``pyrUp``: a little smoother than bilinear and 40 % faster here).
+
+    ``dst`` (twice the tile's size) receives the result; the view returned leaves out the
+    ``apron`` (layer pixels round the tile, there only as neighbours for the interpolation).
+    """
     h, w = rgba.shape[:2]
     if dst is None:
         dst = np.empty((2 * h, 2 * w, rgba.shape[2]), np.uint8)
     cv2.pyrUp(rgba, dst=dst, dstsize=(2 * w, 2 * h))
-    return dst
+    a = 2 * apron
+    return dst[a : 2 * h - a, a : 2 * w - a]
 
 
 def composite_scratch(width: int, height: int) -> _Scratch:
