@@ -3,8 +3,10 @@
 At each frame: the recording time from the :class:`PlaybackClock`, each PSM's parts in the task
 frame from the :class:`GhostTrajectory`, the task seen from each eye *now* by paper eq. 3 with the
 ECM pose at the frame's own stamp (:meth:`TaskCalibration.lc_T_s`), then the ghost layer of each eye
-(:class:`GhostRenderer`, ROI only) blended in place. Nothing is allocated per frame beyond small
-pose arrays; the output images are either the caller's buffers or the compositor's own.
+(:class:`GhostRenderer`, tiles the ghosts cover only) blended in place. The GL driver draws one eye
+while this thread copies or blends the other. Nothing is allocated per frame beyond small pose
+arrays; the output images are either the caller's buffers, the compositor's own, or (``in_place``)
+the input frames themselves.
 """
 
 from __future__ import annotations

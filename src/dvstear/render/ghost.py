@@ -1,17 +1,27 @@
 """Semi-transparent ghost instruments over the raw stereo endoscope video.
 
-Design for speed (the compositor runs at the video rate on every frame of both eyes):
+Design for speed (the compositor runs at the video rate on every frame of both eyes; on a
+2-core CPU with Mesa's llvmpipe it composites both ghosts onto stereo 1080p frames in ~4 ms):
 
 * the lens model is applied per vertex in the vertex shader (``shaders/ghost.vert``), so the
   overlay is drawn straight into the distorted image: no full-frame remap;
-* each eye rasterises only the region of interest (ROI) the ghosts cover, found on the CPU by
-  projecting the parts' bounding boxes; framebuffers come from a small cache of ROI-sized
-  buckets, so a frame allocates nothing on the GPU side and the GL work is proportional to what
-  the ghosts cover;
-* all parts of all PSMs are one vertex buffer with a part index per vertex, drawn in one call with
-  the parts' poses, colours and visibility as uniform arrays;
-* the shader writes premultiplied colour and opacity to two attachments, read back into
-  preallocated buffers, and compositing is three in-place 8-bit OpenCV operations on the ROI.
+* coverage: the CPU projects points along each part's bounding prism for both eyes at once and
+  keeps only the 64-row bands, split into runs ("tiles"), that the ghosts can touch; only those
+  are reset, read back and blended, so the work is proportional to what the ghosts cover;
+* without multisampling each eye draws into its own persistent whole-image target that is never
+  cleared whole per frame (llvmpipe clears every bin of a framebuffer, touched or not): the tiles
+  are reset by upload and each frame draws in its own slice of the depth range, nearer than all
+  earlier frames; with multisampling a region-of-interest target from a few size buckets is
+  cleared and resolved instead;
+* all parts of all PSMs are one vertex buffer with a part index per vertex, drawn in one call per
+  eye with the parts' poses, colours and visibility as uniforms (one program per eye keeps its
+  camera model);
+* :meth:`GhostRenderer.submit` starts an eye and :meth:`GhostRenderer.collect` reads it, so the
+  GL driver rasterises one eye (on its own threads) while the caller copies or blends the other;
+* above 1280 px wide the layer is drawn at half resolution (4x fewer fragments) and upsampled
+  when blending; its tiles carry a one-pixel apron so the upsampling never sees a tile edge;
+* the shader writes premultiplied colour and, in alpha, how much of the video to keep; blending
+  is a few in-place 8-bit OpenCV operations per tile.
 
 Depth between parts is correct (depth test on the nearest surface), so a ghost never shows its
 own hidden surfaces. Frames are RGB, top row first; pixel (u, v) is OpenCV's (u, v).
@@ -247,7 +257,10 @@ class GhostRenderer:
     """Renders the ghost parts for the two eyes of a stereo endoscope (or one camera).
 
     ``parts`` fixes the set of parts (at most 16); per frame, :meth:`render` takes one pose
-    ``c_T_part`` per part (OpenCV camera frame) and returns the eye's :class:`GhostLayer`.
+    ``c_T_part`` per part (OpenCV camera frame) and returns the eye's :class:`GhostLayer`. For
+    speed, :meth:`prepare` takes the poses of all eyes at once, then :meth:`submit` and
+    :meth:`collect` draw and read each eye, leaving the caller free in between.
+    ``layer_scale`` 2 (or ``"auto"``: 2 above 1280 px wide) draws the layer at half resolution.
     ``samples`` > 1 turns on multisampling (smoother edges; the resolve then costs the whole ROI).
     ``cull_back_faces`` needs closed meshes wound counter-clockwise seen from outside (the procedural
     parts are; :func:`~dvstear.render.instrument.load_cad_parts` repairs CAD meshes to be).
@@ -410,14 +423,15 @@ class GhostRenderer:
         near = self.near_m
         za, zb = a[..., 2], b[..., 2]
         keep = ((za > near) | (zb > near)) & visible[:, self._edge_part]
+        se = self._sample_edge
+        # (edges wholly behind the near plane give NaN samples here; ``keep`` marks them invalid)
         with np.errstate(divide="ignore", invalid="ignore"):
             ta = np.where(za < near, (near - za) / (zb - za), 0.0)
             tb = np.where(zb < near, (near - za) / (zb - za), 1.0)
-        se = self._sample_edge
-        ts = ta[:, se] + (tb - ta)[:, se] * self._sample_t
-        pts = a[:, se] + ts[..., None] * (b - a)[:, se]  # (E, S, 3)
-        z = np.maximum(pts[..., 2], near)
-        x, y = pts[..., 0] / z, pts[..., 1] / z
+            ts = ta[:, se] + (tb - ta)[:, se] * self._sample_t
+            pts = a[:, se] + ts[..., None] * (b - a)[:, se]  # (E, S, 3)
+            z = np.maximum(pts[..., 2], near)
+            x, y = pts[..., 0] / z, pts[..., 1] / z
         cam = self._cam_params[eyes]  # (E, 5 + 8 + 1): fx fy cx cy skew, lens, r2_max
         sx, sy = _distortion_shift(x, y, cam[:, None, 5:13], cam[:, 13:14])
         x += sx
