@@ -199,6 +199,7 @@ EDGE_SAMPLES_MAX = 12  # the lens bends an edge between samples by well under th
 CELL_PX = 8  # coverage is estimated on a grid of 8 px cells...
 BAND_PX = 64  # ...and read back and composited in bands of 64 rows (llvmpipe's tile height),
 GAP_PX = 48  # split where a band has this much uncovered width
+WRIST_PARTS = frozenset({"body", "jaw_left", "jaw_right"})  # hulled together in coverage
 DEPTH_EPOCHS = 64  # frames per whole clear of a persistent target (each gets 1/64 of the depth range)
 GL_CLIP_DISTANCE0 = 0x3000
 
@@ -388,7 +389,17 @@ class GhostRenderer:
         self._sample_edge = np.repeat(np.arange(len(counts)), counts)
         self._sample_t = np.concatenate([np.linspace(0.0, 1.0, n) for n in counts])
         self._sample_part = self._edge_part[self._sample_edge]
-        self._part_sample_start = np.searchsorted(self._sample_part, np.arange(P + 1))
+        starts = np.searchsorted(self._sample_part, np.arange(P + 1))
+        # one convex hull per group of parts: each part alone, but an instrument's wrist (clevis and
+        # jaws: small, adjacent) as one (its hull is hardly bigger than theirs, and costs a third)
+        groups: list[list[int]] = []
+        for k, part in enumerate(self.parts):
+            prev = self.parts[k - 1] if k else None
+            if prev is not None and part.name in WRIST_PARTS and prev.name in WRIST_PARTS and prev.psm == part.psm:
+                groups[-1].append(k)
+            else:
+                groups.append([k])
+        self._hull_starts = np.array([starts[g[0]] for g in groups] + [starts[-1]], dtype=np.intp)
 
     # -- configuration ---------------------------------------------------------------------------------
     def apply_style(self, style: GhostStyle | None = None) -> None:
@@ -462,10 +473,11 @@ class GhostRenderer:
                 inside = valid & (uv >= -pad).all(axis=-1) & (uv <= sizes + pad).all(axis=-1)
             uv[~valid] = 0.0
             cell_uv = np.clip(uv * (1.0 / CELL_PX), -1e5, 1e5).astype(np.int32)
-            starts = self._part_sample_start
+            starts = self._hull_starts
+            seen = np.logical_or.reduceat(inside, starts[:-1], axis=1)  # (E, groups)
             for i, eye in enumerate(eyes):
-                for k in np.unique(self._sample_part[inside[i]]).tolist():
-                    lo, hi = starts[k], starts[k + 1]
+                for g in np.flatnonzero(seen[i]).tolist():
+                    lo, hi = starts[g], starts[g + 1]
                     cv2.fillConvexPoly(cells[eye], cv2.convexHull(cell_uv[i, lo:hi][valid[i, lo:hi]]), 1)
                 cells[eye, self._cells_h[eye] + 1 :] = 0
         rects = self._bands()
