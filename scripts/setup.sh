@@ -47,6 +47,21 @@ if [[ ! -f "$STAMP" || pyproject.toml -nt "$STAMP" || scripts/setup.sh -nt "$STA
     touch "$STAMP"
 fi
 
+# --- compiled compositing kernel (optional: without it compositing uses OpenCV, at half the speed)
+KSRC=src/dvstear/render/csrc/composite.c
+KLIB=src/dvstear/render/_composite.so
+if [[ ! -f "$KLIB" || "$KSRC" -nt "$KLIB" ]]; then
+    CC=${CC:-cc}
+    if command -v "$CC" >/dev/null; then
+        cflags=(-O3 -fPIC -shared)
+        [[ $(uname -m) == x86_64 ]] && cflags+=(-mssse3)
+        log "compiling the compositing kernel $KLIB"
+        "$CC" "${cflags[@]}" -o "$KLIB" "$KSRC" || log "the kernel did not compile: compositing uses OpenCV"
+    else
+        log "no C compiler ($CC): compositing uses OpenCV (install gcc for twice the speed)"
+    fi
+fi
+
 # --- Debian's ROS 1 packages, visible from the venv (appended: the venv's own packages win) ------
 PTH=$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/dvstear-debian-ros1.pth
 if [[ -d /usr/lib/python3/dist-packages && ! -f "$PTH" ]]; then

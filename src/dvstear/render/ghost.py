@@ -39,6 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from dvstear.camera.model import CameraModel
 from dvstear.errors import DvstearError
+from dvstear.render import native
 from dvstear.render.gl import RenderError, flush, load_shader, shared_context
 from dvstear.render.meshes import Mesh
 
@@ -112,6 +113,8 @@ class GhostLayer:
     scale: int = 1
     #: layer pixels of margin round each tile (at half resolution: the upsampling's neighbours)
     apron: int = 0
+    #: all tiles' pixels one after another (the buffer the tiles are views of), when they are so
+    packed: U8 | None = None
 
     @property
     def empty(self) -> bool:
@@ -653,7 +656,7 @@ class GhostRenderer:
             p.fbo.read_into(buf, viewport=((rx - ox) // s, (ry - oy) // s, tw, th), components=4, alignment=1)
             tiles.append((rx, ry, buf.reshape(th, tw, 4)))
             pos += size
-        return GhostLayer(p.roi, tiles, s, a)
+        return GhostLayer(p.roi, tiles, s, a, packed=e.rgba[:pos])
 
     def _begin_persistent(
         self, eye: int, rects: list[tuple[int, int, int, int]], clear: bool = False
@@ -767,8 +770,18 @@ class _Scratch:
 def composite_layer(frame: U8, layer: GhostLayer, scratch: _Scratch | None = None) -> U8:
     """``frame = frame * keep + premultiplied`` on the layer's tiles, in place; returns ``frame``.
 
-    ``scratch`` (from :func:`composite_scratch`) avoids allocations per call.
+    ``scratch`` (from :func:`composite_scratch`) avoids allocations per call. Uses the compiled
+    kernel (:mod:`dvstear.render.native`) where it is built, else OpenCV (same results).
     """
+    if layer.empty:
+        return frame
+    if layer.packed is not None and native.available():
+        a, s = layer.apron, layer.scale
+        tiles = np.array(
+            [(x0, y0, t.shape[1] - 2 * a, t.shape[0] - 2 * a) for x0, y0, t in layer.tiles], dtype=np.int32
+        )
+        if native.composite_tiles(frame, layer.packed, tiles, s):
+            return frame
     for x0, y0, rgba in layer.tiles:
         if layer.scale != 1:
             th, tw = rgba.shape[:2]
