@@ -254,7 +254,6 @@ def test_prepare_submit_collect():
         with pytest.raises(DvstearError, match="2 pose sets for 1 eyes"):
             r.prepare([T, T], [0])
         r.prepare([T, T])
-        assert r.rects(0) and r.rects(1)
         r.submit(0)
         r.submit(1)  # both eyes in flight at once
         right, left = r.collect(1), r.collect(0)

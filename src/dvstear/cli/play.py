@@ -36,12 +36,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--opacity", type=float, help="scale every part's opacity (0..2)")
     p.add_argument("--cad", action="append", default=[], help="PSMx=description.yaml: a lab's own meshes")
     p.add_argument("--msaa", type=int, default=4, help="multisampling (0 for the fastest compositing)")
-    p.add_argument(
-        "--layer-scale",
-        choices=("auto", "1", "2"),
-        default="auto",
-        help="ghost layer at full (1) or half (2) resolution; auto: half above 1280 px wide",
-    )
+    _add_layer_scale(p)
     p.add_argument("--validate", action="store_true", help="also draw the live instruments (calibration check)")
     p.add_argument("--out", type=Path, help="folder for left.mp4, right.mp4, side_by_side.mp4")
     p.add_argument("--window", action="store_true", help="show a live window (needs a display)")
@@ -55,13 +50,27 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--baseline-frames", type=int, default=30)
     c.add_argument("--resolution", default="1920x1080")
     c.add_argument("--msaa", type=int, default=0)
-    c.add_argument("--layer-scale", choices=("auto", "1", "2"), default="auto")
+    _add_layer_scale(c)
     c.add_argument("--json", action="store_true")
     c.set_defaults(func=run_bench_composite)
 
 
-def _layer_scale(value: str) -> int | str:
-    return value if value == "auto" else int(value)
+def layer_scale(value: str) -> int | str:
+    """``--layer-scale``: auto, 1 or 2."""
+    if value == "auto":
+        return value
+    if value in ("1", "2"):
+        return int(value)
+    raise argparse.ArgumentTypeError(f"expected auto, 1 or 2, got {value!r}")
+
+
+def _add_layer_scale(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--layer-scale",
+        type=layer_scale,
+        default="auto",
+        help="ghost layer at full (1) or half (2) resolution; auto: half above 1280 px wide",
+    )
 
 
 def run_bench_composite(args: argparse.Namespace) -> int:
@@ -75,7 +84,7 @@ def run_bench_composite(args: argparse.Namespace) -> int:
         height=h,
         samples=args.msaa,
         baseline_frames=args.baseline_frames,
-        layer_scale=_layer_scale(args.layer_scale),
+        layer_scale=args.layer_scale,
     )
     if args.json:
         print_json(doc)
@@ -176,7 +185,7 @@ def run_play(args: argparse.Namespace) -> int:
             psms=psms,
             cad=cad or None,
             samples=args.msaa,
-            layer_scale=_layer_scale(args.layer_scale),
+            layer_scale=args.layer_scale,
         )
         start = _start(args.start, traj)
         outputs: list = []

@@ -3,9 +3,9 @@
 Both ghosts (PSM1 and PSM3, the expert's poses along the wire-chaser run) are composited onto
 stereo frames of the twin's endoscope. Three measurements in the same run:
 
-* ``ours``: :class:`Compositor` (ROI rendering, per-vertex lens model, in-place 8-bit blend into
-  preallocated output buffers: includes copying each input frame to its output);
-* ``baseline``: the same scene rasterised over the whole frame, read back whole as RGBA, blended
+* ``ours``: :class:`Compositor` (only the tiles the ghosts cover, per-vertex lens model, 8-bit blend
+  into preallocated output buffers: includes copying each input frame to its output);
+* ``baseline``: the same scene rasterised at full resolution over the whole frame, read back whole as RGBA, blended
   in float32 numpy over the whole frame (what a first implementation does);
 * ``copy``: copying the two input frames to the output buffers, nothing else (memory-bandwidth floor).
 """

@@ -183,14 +183,22 @@ def distortion_r2_max(camera: CameraModel, margin: float = 1.15) -> float:
     return float(np.max(np.sum(xy * xy, axis=1)) * margin * margin)
 
 
+def _pixels(x: Array, y: Array, K: Array, D: Array, r2_max: ArrayLike) -> Array:
+    """Pixels (..., 2) of normalised coordinates through the shader's lens model; ``K`` holds
+    fx fy cx cy skew in its last axis (leading axes broadcast, as for :func:`_distortion_shift`)."""
+    sx, sy = _distortion_shift(x, y, D, r2_max)
+    x, y = x + sx, y + sy
+    fx, fy, cx, cy, skew = np.moveaxis(np.asarray(K, dtype=np.float64), -1, 0)
+    return np.stack([fx * x + skew * y + cx, fy * y + cy], axis=-1)
+
+
 def project_capped(camera: CameraModel, p_c: Array, r2_max: float) -> Array:
     """Pixels of camera-frame points (N, 3) exactly as the ghost shader computes them (z > 0)."""
     K = camera.K
     z = p_c[:, 2]
-    x, y = p_c[:, 0] / z, p_c[:, 1] / z
-    sx, sy = _distortion_shift(x, y, camera.D, r2_max)
-    x, y = x + sx, y + sy
-    return np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], axis=1)
+    return _pixels(
+        p_c[:, 0] / z, p_c[:, 1] / z, np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]]), camera.D, r2_max
+    )
 
 
 # 24 edges of an octagonal prism (corners 0-7 one end, 8-15 the other, in order round the axis)
@@ -423,7 +431,7 @@ class GhostRenderer:
     def _outline(
         self, eyes: list[int], c_T_parts: Array, visible: NDArray[np.bool_]
     ) -> tuple[Array, NDArray[np.bool_]]:
-        """Pixels (E, S, 2) of points along the edges of every part's bounding box in each of ``eyes``
+        """Pixels (E, S, 2) of points along the edges of every part's bounding prism in each of ``eyes``
         (``c_T_parts`` (E, P, 4, 4)), and which are valid (visible part, in front of the near plane);
         :attr:`_sample_part` says whose they are.
 
@@ -446,12 +454,8 @@ class GhostRenderer:
             pts = a[:, se] + ts[..., None] * (b - a)[:, se]  # (E, S, 3)
             z = np.maximum(pts[..., 2], near)
             x, y = pts[..., 0] / z, pts[..., 1] / z
-        cam = self._cam_params[eyes]  # (E, 5 + 8 + 1): fx fy cx cy skew, lens, r2_max
-        sx, sy = _distortion_shift(x, y, cam[:, None, 5:13], cam[:, 13:14])
-        x += sx
-        y += sy
-        uv = np.stack([cam[:, 0:1] * x + cam[:, 4:5] * y + cam[:, 2:3], cam[:, 1:2] * y + cam[:, 3:4]], axis=-1)
-        return uv, keep[:, se]
+        cam = self._cam_params[eyes]  # (E, 16): fx fy cx cy skew, 8 lens terms, r2_max, width, height
+        return _pixels(x, y, cam[:, None, 0:5], cam[:, None, 5:13], cam[:, 13:14]), keep[:, se]
 
     def coverage(
         self, eye: int, c_T_parts: Array, visible: NDArray[np.bool_] | None = None
@@ -625,13 +629,6 @@ class GhostRenderer:
             fbo = self._roi_resolve
         flush()
         e.pending = _Pending(rects, (x0, y0, w, h), fbo, origin)
-
-    def rects(self, eye: int) -> list[tuple[int, int, int, int]]:
-        """The tiles (x, y, w, h) prepared or submitted for ``eye`` and not collected yet."""
-        e = self.eyes[eye]
-        if e.plan is not None:
-            return list(e.plan[2])
-        return list(e.pending.rects) if e.pending is not None else []
 
     def collect(self, eye: int) -> GhostLayer:
         """The layer of the last :meth:`submit` for ``eye`` (waits for the GL driver to finish it).
