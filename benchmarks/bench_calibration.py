@@ -59,7 +59,7 @@ def bench_hand_eye(trials: int) -> None:
                 cam = np.stack([perturb(rng, invert(X) @ invert(h) @ Y, mm, deg) for h in hand])
                 for k in rng.choice(31, round(frac * 31), replace=False):
                     cam[k] = perturb(rng, cam[k], 40.0, 8.0)
-                est = {"ours": hand_eye(hand, cam).X}
+                est = {"ours": hand_eye(hand, cam).hand_T_cam}
                 for name, m in METHODS.items():
                     R, t = cv2.calibrateHandEye(
                         [h[:3, :3] for h in hand],

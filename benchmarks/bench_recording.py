@@ -16,10 +16,10 @@ import numpy as np
 
 from dvstear.recording.reader import read_recording
 from dvstear.recording.recorder import Recorder, recording_metadata
-from dvstear.recording.session import oracle_calibration
 from dvstear.recording.writer import RecordingWriter
 from dvstear.sim import DVRKTwin, SimRobotSource, SimVideoSource
 from dvstear.sim.endoscope import EndoscopeConfig
+from dvstear.sim.oracle import oracle_calibration
 from dvstear.sources import ManualClock, MonotonicClock
 
 

@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # One-step setup of a dvstear checkout on Debian 12: apt packages, then the virtual environment
-# .venv/ with dvstear installed editable plus its test and dev extras.
+# .venv/ with dvstear installed editable plus its test, dev and ros2 extras (ROS 2 Jazzy's rclpy
+# and message packages as PyPI wheels). A lab with a sourced ROS 2 workspace runs
+# `ROS2_WHEELS=0 make setup` to use its own rclpy instead.
 # Idempotent: it only installs what is missing, and returns in about a second when all is set up.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -8,7 +10,8 @@ cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-/usr/bin/python3}
 VENV=${VENV:-.venv}
 STAMP="$VENV/.dvstear-installed"
-EXTRAS=${EXTRAS:-test,dev}
+ROS2_WHEELS=${ROS2_WHEELS:-1}
+if [[ "$ROS2_WHEELS" == 0 ]]; then EXTRAS=${EXTRAS:-test,dev}; else EXTRAS=${EXTRAS:-test,dev,ros2}; fi
 
 log() { printf '[setup] %s\n' "$*"; }
 
@@ -40,11 +43,11 @@ if [[ ! -x "$VENV/bin/python" ]]; then
     rm -f "$STAMP"
 fi
 # Reinstall when the project's dependencies changed since the last install.
-if [[ ! -f "$STAMP" || pyproject.toml -nt "$STAMP" || scripts/setup.sh -nt "$STAMP" ]]; then
+if [[ ! -f "$STAMP" || pyproject.toml -nt "$STAMP" || scripts/setup.sh -nt "$STAMP" || "$(cat "$STAMP")" != "$EXTRAS" ]]; then
     log "installing dvstear (editable) with extras [$EXTRAS]"
     "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
     "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -e ".[$EXTRAS]"
-    touch "$STAMP"
+    echo "$EXTRAS" > "$STAMP"
 fi
 
 # --- compiled compositing kernel (optional: without it compositing uses OpenCV, at half the speed)

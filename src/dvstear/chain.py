@@ -9,8 +9,15 @@ Playback (paper eq. 3), the task seen from each camera now::
 
     lc_T_s = inv(ecm_T_lc) @ inv(ecmi_T_ecm) @ ecm_T_lc @ lci_T_s
 
-``i`` marks the moment of scene registration. Recording, playback, evaluation and the UI all call
-these functions; nobody else multiplies these matrices.
+API correction (paper s. III-C), a point ``p_psm`` of the tool (its jaw tip) where the kinematics
+put it in the camera frame, and where the registration says the touched fiducial ``p_s`` is::
+
+    p_ck = inv(ecm_T_c) @ ecm_T_psm @ p_psm        (reported; ``ck``: the camera frame as the kinematics see it)
+    p_c  = c_T_s @ p_s                             (actual)
+    T_cor = c_T_ck                                 (fitted so that p_c = T_cor @ p_ck)
+
+``i`` marks the moment of scene registration. Recording, playback, calibration, evaluation and the
+UI all call these functions; nobody else multiplies these matrices.
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ from dvstear.geometry.transforms import check_transform, invert
 
 Array = NDArray[np.float64]
 
-__all__ = ["TaskCalibration", "ecmi_T_ecm", "eye_T_s", "s_T_psm"]
+__all__ = ["TaskCalibration", "ecmi_T_ecm", "eye_T_s", "p_c_actual", "p_ck_reported", "s_T_psm"]
 
 
 def ecmi_T_ecm(cart_T_ecmi: ArrayLike, cart_T_ecm: ArrayLike) -> Array:
@@ -55,9 +62,28 @@ def eye_T_s(ecm_T_eye: ArrayLike, ecmi_T_ecm_: ArrayLike, eyei_T_s: ArrayLike) -
     )
 
 
+def p_ck_reported(ecm_T_c: ArrayLike, ecm_T_psm: ArrayLike, p_psm: ArrayLike) -> Array:
+    """Where the kinematics put the tool point ``p_psm`` (metres, tool frame) in the camera frame.
+
+    ``ecm_T_psm`` may be a stack (N, 4, 4); returns (N, 3) (or (3,) for one pose).
+    """
+    T = invert(np.asarray(ecm_T_c, dtype=np.float64)) @ np.asarray(ecm_T_psm, dtype=np.float64)
+    p = np.append(np.asarray(p_psm, dtype=np.float64).reshape(3), 1.0)
+    return (T @ p)[..., :3]
+
+
+def p_c_actual(c_T_s: ArrayLike, p_s: ArrayLike) -> Array:
+    """Task points ``p_s`` (N, 3), metres, in the camera frame through the registration ``c_T_s``."""
+    T = np.asarray(c_T_s, dtype=np.float64)
+    return np.asarray(p_s, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+
+
 @dataclass(frozen=True)
 class TaskCalibration:
-    """Everything constant in eq. 1 and eq. 3 for one session: registration, hand-eye, API correction."""
+    """Everything constant in eq. 1 and eq. 3 for one session: registration, hand-eye, API correction.
+
+    ``T_cor_left[psm]`` is that PSM's ``c_T_ck`` for the left camera (see the module docstring).
+    """
 
     lci_T_s: Array
     rci_T_s: Array

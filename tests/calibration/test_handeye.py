@@ -63,7 +63,7 @@ def test_direction_of_the_equation_on_ground_truth(rng):
 def test_exact_recovery_and_linear_solver(rng):
     X, hand, cam = _synthetic(rng)
     result = hand_eye(hand, cam)
-    dist, ang = transform_error(result.X, X)
+    dist, ang = transform_error(result.hand_T_cam, X)
     assert dist < 1e-9 and ang < 1e-9
     assert result.inlier_poses == list(range(31))
     A = [invert(hand[0]) @ hand[k] for k in (1, 2, 3)]
@@ -78,7 +78,7 @@ def test_eye_to_hand(rng):
     base_T_hand = np.stack([random_transform(rng, 0.3) for _ in range(20)])
     cam_T_target = np.stack([invert(base_T_cam) @ h @ hand_T_target for h in base_T_hand])
     result = hand_eye(base_T_hand, cam_T_target, eye_to_hand=True)
-    dist, ang = transform_error(result.X, base_T_cam)
+    dist, ang = transform_error(result.hand_T_cam, base_T_cam)
     assert dist < 1e-9 and ang < 1e-9
 
 
@@ -90,7 +90,7 @@ def test_noise_and_outliers_ours_stays_accurate(rng, outlier_fraction):
     for k in rng.choice(len(cam), n_out, replace=False):
         cam[k] = _perturb(rng, cam[k], 40.0, 8.0)  # a wrong registration
     ours = hand_eye(hand, cam)
-    dist, ang = transform_error(ours.X, X)
+    dist, ang = transform_error(ours.hand_T_cam, X)
     assert dist < 0.6e-3 and np.degrees(ang) < 0.1, (dist, np.degrees(ang))
     if n_out:
         best = min(transform_error(opencv_hand_eye(hand, cam, m), X)[0] for m in OPENCV_METHODS.values())
@@ -101,7 +101,7 @@ def test_held_out_motions(rng):
     _X, hand, cam = _synthetic(rng, 41)
     cam = np.stack([_perturb(rng, c, 0.2, 0.05) for c in cam])
     fit = hand_eye(hand[:31], cam[:31])
-    mm, deg = motion_errors(fit.X, hand[31:], cam[31:], [(i, i + 1) for i in range(9)] + [(0, 9)])
+    mm, deg = motion_errors(fit.hand_T_cam, hand[31:], cam[31:], [(i, i + 1) for i in range(9)] + [(0, 9)])
     assert mm.mean() < 1.0 and deg.mean() < 0.2
 
 
@@ -124,7 +124,7 @@ def _assert_no_worse_than_opencv(hand, cam, eye_to_hand, capsys, name):
     ours = hand_eye(hand, cam, eye_to_hand=eye_to_hand)
     P = invert(hand) if eye_to_hand else hand
     idx = ours.inlier_poses
-    o_mm, o_deg = chain_spread(ours.X, P[idx], cam[idx])
+    o_mm, o_deg = chain_spread(ours.hand_T_cam, P[idx], cam[idx])
     rows = [f"{name}: ours {o_mm:.3f} mm / {o_deg:.3f} deg on {len(idx)} of {len(P)} poses"]
     best_mm = best_deg = np.inf
     for method_name, method in OPENCV_METHODS.items():

@@ -41,5 +41,5 @@ def test_calibration_end_to_end_on_the_twin(tmp_path, capsys):
         "api_correction_PSM3_right",
     ):
         assert key in meta and "errors" in meta[key] and "when" in meta[key]
-    np.testing.assert_allclose(rig.ecm_T_c("left"), report.hand_eye["left"].X)
+    np.testing.assert_allclose(rig.ecm_T_c("left"), report.hand_eye["left"].hand_T_cam)
     assert rig.camera("right").width == 960

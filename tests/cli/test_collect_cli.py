@@ -10,9 +10,9 @@ from dvstear.cli.main import main
 
 @pytest.fixture
 def rig(tmp_path):
-    from dvstear.recording.session import write_truth_rig
     from dvstear.sim import DVRKTwin
     from dvstear.sim.endoscope import EndoscopeConfig
+    from dvstear.sim.oracle import write_truth_rig
 
     twin = DVRKTwin(task="wire-chaser", setup="A", endoscope=EndoscopeConfig(width=640, height=360))
     return twin, write_truth_rig(twin, tmp_path / "rig")

@@ -8,10 +8,10 @@ import pytest
 from dvstear.geometry import PoseSeries, rotation_angle_between
 from dvstear.recording.reader import read_recording
 from dvstear.recording.recorder import Recorder, recording_metadata
-from dvstear.recording.session import oracle_calibration
 from dvstear.recording.writer import RecordingWriter
 from dvstear.sim import DVRKTwin, EcmMove, SimRobotSource, SimVideoSource
 from dvstear.sim.endoscope import EndoscopeConfig
+from dvstear.sim.oracle import oracle_calibration
 from dvstear.sources import ManualClock
 
 

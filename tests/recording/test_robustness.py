@@ -43,6 +43,9 @@ class ScriptedSource(RobotSource):
         self._clock.set(max(t, self._clock.now_ns()))
         return msgs
 
+    def timing(self):
+        return {}
+
 
 def _pose(x=0.0):
     T = np.eye(4)

@@ -31,7 +31,7 @@ def _twin(epoch_ns=None):
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
-    from dvstear.recording.session import write_truth_rig
+    from dvstear.sim.oracle import write_truth_rig
 
     return write_truth_rig(_twin(), tmp_path_factory.mktemp("rig") / "rig").path
 

@@ -20,7 +20,7 @@ from dvstear.calibration.intrinsics import CalibrationError
 
 Array = NDArray[np.float64]
 
-__all__ = ["ApiCorrectionResult", "api_correction", "kabsch_umeyama"]
+__all__ = ["ApiCorrectionResult", "api_correction", "api_correction_from_touches", "kabsch_umeyama"]
 
 
 def kabsch_umeyama(p_from: ArrayLike, p_to: ArrayLike) -> Array:
@@ -45,13 +45,18 @@ def kabsch_umeyama(p_from: ArrayLike, p_to: ArrayLike) -> Array:
 
 @dataclass(frozen=True)
 class ApiCorrectionResult:
-    """``T_cor`` (maps reported camera-frame points onto actual ones), inliers and errors (mm)."""
+    """``T_cor`` = ``c_T_ck`` (maps points of the camera frame as the kinematics see it, ``ck``, into
+    the camera frame ``c``: reported onto actual), inliers and errors (mm)."""
 
     T_cor: Array
     inliers: list[int]
     fit_residual_mm: Array
     heldout_residual_mm: Array
     uncorrected_heldout_mm: Array
+
+    @property
+    def c_T_ck(self) -> Array:
+        return self.T_cor
 
     @property
     def heldout_mean_mm(self) -> float:
@@ -105,3 +110,32 @@ def api_correction(
     held = np.linalg.norm(_apply(T_cor, rep[test_idx]) - act[test_idx], axis=1) * 1e3
     raw = np.linalg.norm(rep[test_idx] - act[test_idx], axis=1) * 1e3
     return ApiCorrectionResult(T_cor, [int(fit_idx[i]) for i in inl], fit_res, held, raw)
+
+
+def api_correction_from_touches(
+    ecm_T_c: ArrayLike,
+    c_T_s: ArrayLike,
+    ecm_T_psm: ArrayLike,
+    p_s: ArrayLike,
+    tip_psm: ArrayLike,
+    fit: Sequence[int] | None = None,
+    test: Sequence[int] | None = None,
+    threshold_mm: float = 2.0,
+) -> ApiCorrectionResult:
+    """The paper's API correction from fiducial touches, for one camera.
+
+    Parameters
+    ----------
+    ecm_T_c: (4, 4) the hand-eye of this camera (metres).
+    c_T_s: (4, 4) the registration of the task in this camera.
+    ecm_T_psm: (N, 4, 4) ``measured_cp`` of the PSM at each touch.
+    p_s: (N, 3) the touched fiducials in the task frame (metres).
+    tip_psm: (3,) the touching point in the tool frame (the fitted tool's jaw tip,
+        :func:`dvstear.kinematics.tools.jaw_tip_psm`).
+    fit, test: indices of the touches to fit and to hold out (default: all fitted, none held out).
+    """
+    from dvstear.chain import p_c_actual, p_ck_reported
+
+    rep = p_ck_reported(ecm_T_c, np.asarray(ecm_T_psm, dtype=np.float64).reshape(-1, 4, 4), tip_psm)
+    act = p_c_actual(c_T_s, np.asarray(p_s, dtype=np.float64).reshape(-1, 3))
+    return api_correction(rep, act, fit, test, threshold_mm=threshold_mm)

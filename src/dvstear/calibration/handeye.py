@@ -3,12 +3,13 @@
 Eye-in-hand (the endoscope on the ECM): with robot poses ``base_T_hand(i)`` (``cart_T_ecm``) and
 camera-to-target poses ``cam_T_target(i)`` (``c_T_s`` from registration), the target is fixed, so
 ``base_T_hand(i) @ X @ cam_T_target(i) = base_T_target`` for all i, with ``X = hand_T_cam``
-(``ecm_T_c``). For two poses i, j, with the hand motion ``B = inv(base_T_hand(i)) @ base_T_hand(j)``
-and the camera motion ``A = cam_T_target(i) @ inv(cam_T_target(j))``::
+(``ecm_T_c``). For two poses i, j, with the hand motion ``A = inv(base_T_hand(i)) @ base_T_hand(j)``
+and the camera motion ``B = cam_T_target(i) @ inv(cam_T_target(j))``::
 
-    B @ X = X @ A
+    A @ X = X @ B
 
-(the paper writes ``A X = X B``, which holds for ``inv(X)``; see ``shared/reference/system.md`` s5).
+the same letters in this docstring, :func:`solve_ax_xb`, :func:`hand_eye` and :func:`motion_errors`
+(``shared/reference/system.md`` s5 discusses the paper's own lettering).
 Eye-to-hand (a fixed camera watching a target on the hand) is the same problem with the robot poses
 inverted, giving ``X = base_T_cam``.
 
@@ -40,7 +41,16 @@ from dvstear.geometry.transforms import (
 
 Array = NDArray[np.float64]
 
-__all__ = ["HandEyeResult", "chain_spread", "hand_eye", "motion_errors", "solve_ax_xb"]
+__all__ = [
+    "HandEyeFit",
+    "HandEyeResult",
+    "chain_spread",
+    "fit_hand_eye",
+    "hand_eye",
+    "heldout_motions",
+    "motion_errors",
+    "solve_ax_xb",
+]
 
 
 def _skew(v: Array) -> Array:
@@ -87,10 +97,10 @@ def solve_ax_xb(A: Sequence[Array], B: Sequence[Array]) -> Array:
 
 @dataclass(frozen=True)
 class HandEyeResult:
-    """``X`` (``hand_T_cam``, or ``base_T_cam`` eye-to-hand), the constant ``base_T_target``, the
-    inlier poses and motions, and per-motion residuals of ``B X = X A`` (mm, degrees)."""
+    """``hand_T_cam`` (``ecm_T_c``; eye-to-hand: ``base_T_cam``), the constant ``base_T_target``, the
+    inlier poses and motions, and per-motion residuals of ``A X = X B`` (mm, degrees)."""
 
-    X: Array
+    hand_T_cam: Array
     base_T_target: Array
     inlier_poses: list[int]
     motions: list[tuple[int, int]]
@@ -117,12 +127,13 @@ def _motions(n: int, max_all: int = 60) -> list[tuple[int, int]]:
 def motion_errors(
     X: Array, hand: Sequence[Array], cam: Sequence[Array], motions: Sequence[tuple[int, int]]
 ) -> tuple[Array, Array]:
-    """Per motion: translation (mm) and rotation (deg) mismatch between ``B X`` and ``X A``."""
+    """Per motion: translation (mm) and rotation (deg) mismatch between ``A X`` and ``X B``
+    (``A`` the hand's motion, ``B`` the camera's, ``X = hand_T_cam``)."""
     mm, deg = [], []
     for i, j in motions:
-        B = invert(hand[i]) @ hand[j]
-        A = cam[i] @ invert(cam[j])
-        lhs, rhs = B @ X, X @ A
+        A = invert(hand[i]) @ hand[j]
+        B = cam[i] @ invert(cam[j])
+        lhs, rhs = A @ X, X @ B
         mm.append(np.linalg.norm(lhs[:3, 3] - rhs[:3, 3]) * 1e3)
         deg.append(np.degrees(rotation_angle_between(lhs, rhs)))
     return np.array(mm), np.array(deg)
@@ -179,7 +190,7 @@ def hand_eye(
 ) -> HandEyeResult:
     """Solve ``X`` from N poses (N >= 3): ``base_T_hand`` (N, 4, 4) and ``cam_T_target`` (N, 4, 4).
 
-    ``threshold_mm`` and ``threshold_deg`` scale the residuals of ``B X = X A``; the inlier bound is
+    ``threshold_mm`` and ``threshold_deg`` scale the residuals of ``A X = X B``; the inlier bound is
     the larger of them and three robust standard deviations of the best model's residuals, so noisy
     data keep their poses and gross outliers go. A pose is kept when most of its motions are inliers.
     """
@@ -240,3 +251,69 @@ def hand_eye(
     mm, deg = motion_errors(X, hand, cam, motions)
     inlier_motions = [k for k, (i, j) in enumerate(motions) if i in poses and j in poses]
     return HandEyeResult(X, Y, poses, motions, inlier_motions, mm, deg, eye_to_hand)
+
+
+def heldout_motions(n: int) -> list[tuple[int, int]]:
+    """The held-out motions of ``n`` held-out poses: each to the next, and the first to the last.
+
+    The one definition of the held-out hand-eye error: the paper's Table III tests 10 motions;
+    the CLI, the twin's calibration, the evaluation and the UI all use this.
+    """
+    if n < 2:
+        return []
+    return [(i, i + 1) for i in range(n - 1)] + ([(0, n - 1)] if n > 2 else [])
+
+
+@dataclass(frozen=True)
+class HandEyeFit:
+    """A hand-eye fit and its error on poses it did not see (mm and degrees per held-out motion)."""
+
+    result: HandEyeResult
+    heldout_mm: Array
+    heldout_deg: Array
+    fit_poses: int
+
+    @property
+    def hand_T_cam(self) -> Array:
+        return self.result.hand_T_cam
+
+    def errors(self) -> dict[str, float | int]:
+        """What a rig's ``hand_eye.yaml`` stores about this fit."""
+        doc: dict[str, float | int] = {
+            "fit_poses": self.fit_poses,
+            "inliers": len(self.result.inlier_poses),
+            "fit_rms_mm": self.result.rms_mm,
+            "fit_rms_deg": self.result.rms_deg,
+        }
+        if self.heldout_mm.size:
+            doc.update(
+                {
+                    "heldout_motions": int(self.heldout_mm.size),
+                    "heldout_mm": float(self.heldout_mm.mean()),
+                    "heldout_deg": float(self.heldout_deg.mean()),
+                }
+            )
+        return doc
+
+
+def fit_hand_eye(
+    fit_base_T_hand: ArrayLike,
+    fit_cam_T_target: ArrayLike,
+    test_base_T_hand: ArrayLike | None = None,
+    test_cam_T_target: ArrayLike | None = None,
+    **options: float,
+) -> HandEyeFit:
+    """Hand-eye from the fit poses, its error on the held-out poses (:func:`heldout_motions`).
+
+    ``options`` go to :func:`hand_eye` (thresholds, iterations...).
+    """
+    result = hand_eye(fit_base_T_hand, fit_cam_T_target, **options)  # type: ignore[arg-type]
+    n_fit = len(np.asarray(fit_base_T_hand))
+    if test_base_T_hand is None or test_cam_T_target is None or len(np.asarray(test_base_T_hand)) < 2:
+        return HandEyeFit(result, np.zeros(0), np.zeros(0), n_fit)
+    th = check_transform(test_base_T_hand, tol=1e-4, name="held-out robot poses")
+    tc = check_transform(test_cam_T_target, tol=1e-4, name="held-out camera-to-target poses")
+    if result.eye_to_hand:
+        th = invert(th)
+    mm, deg = motion_errors(result.hand_T_cam, th, tc, heldout_motions(len(th)))
+    return HandEyeFit(result, mm, deg, n_fit)

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from dvstear.calibration.intrinsics import Board, BoardView, calibrate_mono, calibrate_stereo, detect_board
-from dvstear.cli.common import UsageError, print_json
+from dvstear.cli.common import UsageError, add_source_options, print_json, source_config
 from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import transform_from_pq_xyzw
 
@@ -76,10 +76,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     reg.add_argument("--task", required=True, help="task name or YAML file")
     reg.add_argument("--camera", type=Path, help="camera calibration (ROS or OpenCV YAML); live: default the rig's")
     reg.add_argument("--images", help="glob of frames (Algorithm 1 pools them); without it: live from --source")
-    reg.add_argument("--source", choices=("sim", "ros1", "ros2"), help="live: register from this video source")
+    add_source_options(reg)
+    reg.set_defaults(source=None)
     reg.add_argument("--rig", type=Path, help="live: rig folder with the cameras")
-    reg.add_argument("--rig-name", default="jhu_daVinci", help="ROS: stereo rig name")
-    reg.add_argument("--compressed", action="store_true", help="ROS: subscribe to image_raw/compressed")
     reg.add_argument("--frames", type=int, default=10, help="live: frames to pool")
     reg.add_argument("--min-detections", type=int, default=10)
     reg.add_argument("--json", action="store_true")
@@ -231,7 +230,7 @@ def run_hand_eye(args: argparse.Namespace) -> int:
     )
     name = "cart_T_c" if args.eye_to_hand else "ecm_T_c"
     doc = {
-        name: result.X.tolist(),
+        name: result.hand_T_cam.tolist(),
         "inliers": result.inlier_poses,
         "outliers": [i for i in range(len(robot)) if i not in result.inlier_poses],
         "residual_mm": {"rms": result.rms_mm, "per_motion": result.residual_mm.tolist()},
@@ -242,10 +241,10 @@ def run_hand_eye(args: argparse.Namespace) -> int:
         print_json(doc)
     else:
         print(
-            f"{name} from {len(result.inlier_poses)} of {len(robot)} poses (B X = X A residual RMS "
+            f"{name} from {len(result.inlier_poses)} of {len(robot)} poses (A X = X B residual RMS "
             f"{result.rms_mm:.3f} mm, {result.rms_deg:.3f} deg):"
         )
-        print(np.array2string(result.X, precision=6, suppress_small=True))
+        print(np.array2string(result.hand_T_cam, precision=6, suppress_small=True))
     return 0
 
 
@@ -285,6 +284,7 @@ def _register_live(args: argparse.Namespace, task):  # type: ignore[no-untyped-d
     from dvstear.calibration.collect import register_now
     from dvstear.calibration.rig import Rig
     from dvstear.camera.io import read_camera
+    from dvstear.sources.factory import open_sources
 
     if args.source is None:
         raise UsageError("give --images (files) or --source (live video)")
@@ -295,25 +295,12 @@ def _register_live(args: argparse.Namespace, task):  # type: ignore[no-untyped-d
         cams = (read_camera(args.camera),) * 2
     else:
         cams = None
-    if args.source == "sim":
-        from dvstear.sim import DVRKTwin, SimVideoSource
-        from dvstear.sim.endoscope import EndoscopeConfig
-
-        size = cams[0].size if cams else (960, 540)
-        twin = DVRKTwin(task=task, endoscope=EndoscopeConfig(width=size[0], height=size[1]))
-        video = SimVideoSource(twin)
-        cams = cams or video.cameras
-    elif args.source == "ros2":
-        from dvstear.sources.ros2 import Ros2VideoSource, require_rclpy
-
-        require_rclpy()
-        video = Ros2VideoSource(rig=args.rig_name, compressed=args.compressed)
-    else:
-        from dvstear.sources.ros1 import Ros1VideoSource
-
-        video = Ros1VideoSource(rig=args.rig_name, compressed=args.compressed)
-    with video:
-        cams = cams or video.cameras  # the camera_info topics, when no calibration is given
+    kind, cfg = source_config(args, task=task)
+    if cams is not None:
+        cfg.resolution = cams[0].size  # the twin renders at the calibration's size
+    with open_sources(kind, cfg) as sources:
+        video = sources.require_video()
+        cams = cams or video.cameras  # the camera_info topics (or the twin's), when no calibration is given
         left, _right, _ = register_now(video, task, cams, frames=args.frames, n_detect=args.min_detections)
     return left
 
@@ -386,9 +373,7 @@ def run_twin(args: argparse.Namespace) -> int:
 
 
 def add_live_parsers(sub: argparse._SubParsersAction) -> None:
-    """``dvstear calibrate collect-hand-eye``, ``collect-api`` and ``dvstear register --live``."""
-    from dvstear.cli.record import add_source_options
-
+    """``dvstear calibrate collect hand-eye`` and ``collect api``."""
     live = sub.add_parser(
         "collect",
         help="collect a calibration live from a robot (hand-eye or API correction) into a rig",
@@ -404,80 +389,63 @@ def add_live_parsers(sub: argparse._SubParsersAction) -> None:
         p.add_argument("--rig", type=Path, required=True, help="rig folder with the cameras (written back)")
         p.add_argument("--task", default="wire-chaser")
         p.add_argument("--timeout", type=float, default=600.0, help="give up after this many seconds")
-        p.add_argument("--seed", type=int, default=0, help="sim: the twin's seed")
-        p.add_argument("--setup", default="A", help="sim: the twin's setup")
     he.add_argument("--poses", type=int, default=31, help="still ECM poses to fit")
     he.add_argument("--test-poses", type=int, default=10, help="more poses, held out to report the error")
     he.set_defaults(func=run_collect_hand_eye)
-    api.add_argument("--psm", required=True)
     api.add_argument("--fiducials", help="comma-separated fiducial names (default: all of the task's)")
     api.add_argument("--fit", type=int, default=8, help="touches used to fit; the rest are held out")
     api.set_defaults(func=run_collect_api)
 
 
-def _live_sources(args: argparse.Namespace, twin_kw: dict):  # type: ignore[no-untyped-def]
+def _live_sources(args: argparse.Namespace, twin_overrides: dict):  # type: ignore[no-untyped-def]
     from dvstear.calibration.rig import Rig
-    from dvstear.tasks.definition import load_task
+    from dvstear.sources.factory import open_sources
 
     rig = Rig(args.rig)
     cams = (rig.camera("left"), rig.camera("right"))
-    task = load_task(args.task)
-    if args.source == "sim":
-        from dvstear.sim import DVRKTwin, SimRobotSource, SimVideoSource
-        from dvstear.sim.endoscope import EndoscopeConfig
-        from dvstear.sources.base import ManualClock
-
-        endoscope = EndoscopeConfig(width=cams[0].width, height=cams[0].height)
-        twin = DVRKTwin(task=task, setup=args.setup, seed=args.seed, endoscope=endoscope, **twin_kw)
-        clock = ManualClock(twin.epoch_ns)
-        return rig, cams, task, SimRobotSource(twin, clock=clock), SimVideoSource(twin, clock=clock), twin
-    if args.source == "ros2":
-        from dvstear.sources.ros2 import Ros2RobotSource as R
-        from dvstear.sources.ros2 import Ros2VideoSource as V
-        from dvstear.sources.ros2 import require_rclpy
-
-        require_rclpy()
-    else:
-        from dvstear.sources.ros1 import Ros1RobotSource as R  # type: ignore[assignment]
-        from dvstear.sources.ros1 import Ros1VideoSource as V  # type: ignore[assignment]
-    psms = (args.psm,) if getattr(args, "psm", None) else ("PSM1", "PSM3")
-    return rig, cams, task, R(psms=psms, ecm=args.ecm_name), V(rig=args.rig_name, compressed=args.compressed), None
+    kind, cfg = source_config(args, task=args.task, twin_overrides=twin_overrides, resolution=cams[0].size)
+    return rig, cams, open_sources(kind, cfg)
 
 
 def run_collect_hand_eye(args: argparse.Namespace) -> int:
     from dvstear.calibration.collect import collect_hand_eye_samples
-    from dvstear.calibration.handeye import hand_eye, motion_errors
+    from dvstear.calibration.handeye import fit_hand_eye
 
     n = args.poses + args.test_poses
     if args.poses < 3 or args.test_poses < 0:
         raise UsageError("--poses must be at least 3 and --test-poses not negative")
-    twin_kw: dict = {}
+    overrides: dict = {}
     if args.source == "sim":
-        from dvstear.eval.twin_calibration import _ecm_tour
+        from dvstear.eval.twin_calibration import ecm_tour
         from dvstear.sim import DVRKTwin
 
-        twin_kw["ecm_moves"] = _ecm_tour(DVRKTwin(setup=args.setup), n, np.random.default_rng([args.seed, 11]), 1.0)
-    rig, cams, task, robot, video, _twin = _live_sources(args, twin_kw)
+        overrides["ecm_moves"] = ecm_tour(DVRKTwin(setup=args.setup), n, np.random.default_rng([args.seed, 11]), 1.0)
+    rig, cams, sources = _live_sources(args, overrides)
     print(f"move the ECM through {n} still poses with the task's markers in view", flush=True)
-    with robot, video:
-        until = robot.clock.now_ns() + int(args.timeout * 1e9)
+    with sources:
+        assert sources.task is not None
+        until = sources.robot.clock.now_ns() + int(args.timeout * 1e9)
         samples = collect_hand_eye_samples(
-            robot, video, task, cams, n, until_ns=until, progress=lambda i, k: print(f"  pose {i}/{k}", flush=True)
+            sources.robot,
+            sources.require_video(),
+            sources.task,
+            cams,
+            n,
+            until_ns=until,
+            progress=lambda i, k: print(f"  pose {i}/{k}", flush=True),
         )
     if len(samples) < args.poses:
         raise DvstearError(f"only {len(samples)} still ECM poses were registered (needed {args.poses})")
     fit, test = samples[: args.poses], samples[args.poses :]
     for eye in ("left", "right"):
-        hand = np.stack([s.cart_T_ecm for s in fit])
-        cam = np.stack([getattr(s, eye).c_T_s for s in fit])
-        res = hand_eye(hand, cam)
-        errors: dict = {"fit_poses": len(fit), "inliers": len(res.inlier_poses)}
-        if len(test) >= 2:
-            th = np.stack([s.cart_T_ecm for s in test])
-            tc = np.stack([getattr(s, eye).c_T_s for s in test])
-            mm, deg = motion_errors(res.X, th, tc, [(i, i + 1) for i in range(len(test) - 1)])
-            errors.update({"heldout_mm": float(np.mean(mm)), "heldout_deg": float(np.mean(deg))})
-        rig.save_hand_eye(eye, res.X, f"live collection ({args.source}), {len(fit)} ECM poses", errors)
+        res = fit_hand_eye(
+            np.stack([s.cart_T_ecm for s in fit]),
+            np.stack([getattr(s, eye).c_T_s for s in fit]),
+            np.stack([s.cart_T_ecm for s in test]) if test else None,
+            np.stack([getattr(s, eye).c_T_s for s in test]) if test else None,
+        )
+        errors = res.errors()
+        rig.save_hand_eye(eye, res.hand_T_cam, f"live collection ({args.source}), {len(fit)} ECM poses", errors)
         print(
             f"{eye}: ecm_T_c saved; "
             + ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in errors.items())
@@ -486,51 +454,53 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
 
 
 def run_collect_api(args: argparse.Namespace) -> int:
-    from dvstear.calibration.api_correction import api_correction
+    from dvstear.calibration.api_correction import api_correction_from_touches
     from dvstear.calibration.collect import collect_fiducial_touches, register_now
-    from dvstear.geometry.transforms import invert
+    from dvstear.kinematics.tools import jaw_tip_psm
     from dvstear.tasks.definition import load_task
 
-    names = args.fiducials.split(",") if args.fiducials else list(load_task(args.task).fiducials)
-    twin_kw: dict = {"script": ("touch", args.psm, tuple(names))} if args.source == "sim" else {}
-    rig, cams, task, robot, video, _twin = _live_sources(args, twin_kw)
+    if not args.psm or len(args.psm) != 1:
+        raise UsageError("give the one PSM that touches: --psm PSM1")
+    psm = args.psm[0]
+    task = load_task(args.task)
+    names = args.fiducials.split(",") if args.fiducials else list(task.fiducials)
     unknown = [n for n in names if n not in task.fiducials]
     if unknown:
         raise UsageError(f"the task has no fiducials {unknown} (it has {sorted(task.fiducials)})")
     if len(names) < args.fit + 2:
         raise UsageError(f"{len(names)} fiducials: need at least --fit + 2 = {args.fit + 2}")
-    with robot, video:
-        reg_l, reg_r, _ = register_now(video, task, cams)
-        print(f"touch {len(names)} fiducials with the {args.psm} jaw tip; a quick camera-pedal tap on each", flush=True)
-        until = robot.clock.now_ns() + int(args.timeout * 1e9)
+    overrides: dict = {"script": ("touch", psm, tuple(names))} if args.source == "sim" else {}
+    rig, cams, sources = _live_sources(args, overrides)
+    with sources:
+        reg_l, reg_r, _ = register_now(sources.require_video(), task, cams)
+        print(f"touch {len(names)} fiducials with the {psm} jaw tip; a quick camera-pedal tap on each", flush=True)
+        until = sources.robot.clock.now_ns() + int(args.timeout * 1e9)
         touches = collect_fiducial_touches(
-            robot,
-            args.psm,
+            sources.robot,
+            psm,
             names,
             prompt=lambda name, i, k: print(f"  {i}/{k}: touch {name}", flush=True),
             until_ns=until,
         )
+        tool = sources.tools.get(psm, args.tool)
     if len(touches) < args.fit + 2:
         raise DvstearError(f"only {len(touches)} fiducials were touched before the timeout")
-    from dvstear.kinematics import instrument_geometry, load_psm
-
-    # the jaw tip in the tool frame, as the twin's calibration uses it (Large Needle Driver, 420006)
-    geo_tip = np.array([0.0, 0.0, instrument_geometry(load_psm("psm-si")).dimensions.jaw_length_m, 1.0])
+    tip = jaw_tip_psm(tool)  # the touching point of the instrument this PSM holds
     p_s = np.array([task.fiducials[t.fiducial] for t in touches])
+    ecm_T_psm = np.stack([t.ecm_T_psm for t in touches])
     for eye, reg in (("left", reg_l), ("right", reg_r)):
-        X = rig.ecm_T_c(eye)
-        rep = np.array([(invert(X) @ t.ecm_T_psm @ geo_tip)[:3] for t in touches])
-        act = p_s @ reg.c_T_s[:3, :3].T + reg.c_T_s[:3, 3]
-        r = api_correction(rep, act, fit=range(args.fit), test=range(args.fit, len(touches)))
+        r = api_correction_from_touches(
+            rig.ecm_T_c(eye), reg.c_T_s, ecm_T_psm, p_s, tip, fit=range(args.fit), test=range(args.fit, len(touches))
+        )
         rig.save_api_correction(
-            args.psm,
+            psm,
             eye,
             r.T_cor,
-            f"live touches ({args.source}), {len(touches)} fiducials",
+            f"live touches ({args.source}), {len(touches)} fiducials, tool {tool}",
             {"heldout_mm": r.heldout_mean_mm, "inliers": len(r.inliers)},
         )
         print(
-            f"{args.psm} {eye}: held-out error {r.heldout_mean_mm:.3f} mm "
+            f"{psm} {eye}: held-out error {r.heldout_mean_mm:.3f} mm "
             f"(uncorrected {r.uncorrected_heldout_mm.mean():.1f} mm); saved"
         )
     return 0

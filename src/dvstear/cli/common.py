@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -60,3 +61,76 @@ def format_pose(a_T_b: ArrayLike, label: str) -> str:
         f"  quaternion (x, y, z, w): {q[0]:.6f}, {q[1]:.6f}, {q[2]:.6f}, {q[3]:.6f}\n"
         f"  matrix:\n{rows}"
     )
+
+
+# --- the source options every command that reads a robot or its video shares ---------------------
+
+
+def add_source_options(
+    p: Any,
+    twin_setup: str = "A",
+    twin_seed: int = 0,
+    resolution: str = "960x540",
+    fps: float = 30.0,
+    performer: str = "expert",
+) -> None:
+    """``--source`` and the options of each kind (ROS names, the twin's setup, a recording's path)."""
+    from dvstear.sources.factory import SOURCE_KINDS
+
+    p.add_argument("--source", default="sim", help=f"robot and video source: {', '.join(SOURCE_KINDS)}")
+    g = p.add_argument_group("ROS sources (ros1, ros2)")
+    g.add_argument("--rig-name", default="jhu_daVinci", help="stereo rig name in /<rig>/left/image_raw")
+    g.add_argument("--ecm-name", default="ECM", help="the ECM's arm name")
+    g.add_argument("--compressed", action="store_true", help="subscribe to image_raw/compressed")
+    g.add_argument("--psm", action="append", help="a PSM to use (repeatable; default PSM1 and PSM3)")
+    g.add_argument("--tool", default="LARGE_NEEDLE_DRIVER:420006[1]", help="the instruments' tool key")
+    g.add_argument("--setup-name", default="lab", help="a name for this cart setup, kept in recordings")
+    t = p.add_argument_group("the simulated twin (sim)")
+    t.add_argument("--setup", default=twin_setup, help=f"twin cart setup (A, B, C; default {twin_setup})")
+    t.add_argument("--seed", type=int, default=twin_seed, help="twin seed")
+    t.add_argument("--resolution", default=resolution, help="twin video resolution per eye")
+    t.add_argument("--fps", type=float, default=fps, help="twin video rate")
+    t.add_argument("--realtime", action="store_true", help="run the twin on the live clock (like a robot)")
+    t.add_argument("--performer", choices=("expert", "novice"), default=performer, help="who moves the twin")
+    r = p.add_argument_group("a recording as the source (recording)")
+    r.add_argument("--from", dest="from_recording", type=Path, help="the recording to replay as the robot")
+    r.add_argument(
+        "--replay-speed", type=float, help="replay at this multiple of real time (default: as fast as it is read)"
+    )
+
+
+def source_config(args: Any, **overrides: Any) -> tuple[str, Any]:
+    """(kind, :class:`~dvstear.sources.factory.SourceConfig`) from the options of :func:`add_source_options`."""
+    from dvstear.sim.endoscope import parse_resolution
+    from dvstear.sources.base import SourceError
+    from dvstear.sources.factory import SourceConfig, check_kind
+
+    try:
+        kind = check_kind(args.source)
+    except SourceError as exc:
+        raise UsageError(str(exc)) from None
+    if kind == "recording" and args.from_recording is None:
+        raise UsageError("--source recording needs --from RECORDING (the recording to replay)")
+    if args.replay_speed is not None and not args.replay_speed > 0:
+        raise UsageError("--replay-speed must be positive")
+    if not args.fps > 0:
+        raise UsageError("--fps must be positive")
+    cfg = SourceConfig(
+        psms=tuple(args.psm) if args.psm else None,
+        ecm=args.ecm_name,
+        rig_name=args.rig_name,
+        compressed=args.compressed,
+        tool=args.tool,
+        setup_name=args.setup_name,
+        setup=args.setup,
+        seed=args.seed,
+        resolution=parse_resolution(args.resolution),
+        video_fps=args.fps,
+        realtime=args.realtime,
+        performer=args.performer,
+        recording=args.from_recording,
+        replay_speed=args.replay_speed,
+    )
+    for k, v in overrides.items():
+        setattr(cfg, k, v)
+    return kind, cfg

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dvstear.cli.common import UsageError, print_json
+from dvstear.cli.common import UsageError, add_source_options, print_json, source_config
 from dvstear.geometry.transforms import pq_xyzw_from_transform
 
 
@@ -17,18 +17,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     rec = sub.add_parser("record", help="record a demonstration in the task frame (ROS 2 bag, MCAP)")
     add_source_options(rec)
     rec.add_argument("--task", default="wire-chaser", help="built-in task name or a task YAML file")
-    rec.add_argument("--psm", action="append", help="ROS: a PSM to record (repeatable; default PSM1 and PSM3)")
-    rec.add_argument("--tool", default="LARGE_NEEDLE_DRIVER:420006[1]", help="ROS: the instruments' tool key")
-    rec.add_argument("--setup-name", default="lab", help="ROS: a name for this cart setup, kept in the recording")
-    rec.add_argument("--setup", default="A", help="twin setup (sim)")
-    rec.add_argument("--seed", type=int, default=0)
     rec.add_argument("--duration", type=float, default=5.0, help="seconds to record")
     rec.add_argument(
         "--out", type=Path, required=True, help="recording name, e.g. run1.mcap (a bag folder run1/ holding run1.mcap)"
     )
     rec.add_argument("--rig", type=Path, help="rig folder with the calibrations (see `dvstear calibrate`)")
-    rec.add_argument("--realtime", action="store_true", help="run the twin on the live clock (like a robot)")
-    rec.add_argument("--resolution", default="960x540", help="twin video resolution used for the registration")
+    rec.add_argument("--video", action="store_true", help="also record the stereo video (JPEG, image_raw/compressed)")
     rec.add_argument(
         "--collision-port", help="serial port of the collision sensor (default with the twin: its emulated Arduino)"
     )
@@ -56,152 +50,59 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     c.set_defaults(func=run_export_csv)
 
 
-def _bag_path(out: Path) -> Path:
-    return out.with_suffix("") if out.suffix == ".mcap" else out
-
-
-def open_sources(args: argparse.Namespace):  # type: ignore[no-untyped-def]
-    """(robot, video, task, psms, tools, setup name, twin or None) for ``--source`` (sim or ros1)."""
-    from dvstear.sim.endoscope import EndoscopeConfig, parse_resolution
-
-    if args.source == "ros1":
-        from dvstear.sources.ros1 import Ros1RobotSource, Ros1VideoSource
-        from dvstear.tasks.definition import load_task
-
-        if not args.rig:
-            raise UsageError("--source ros1 needs --rig (the cameras, hand-eye and API correction of this robot)")
-        psms = tuple(args.psm or ("PSM1", "PSM3"))
-        robot = Ros1RobotSource(psms=psms, ecm=args.ecm_name)
-        video = Ros1VideoSource(rig=args.rig_name, compressed=args.compressed)
-        tools = dict.fromkeys(psms, args.tool)
-        return robot, video, load_task(args.task), psms, tools, args.setup_name, None
-    from dvstear.sim import DVRKTwin, SimRobotSource, SimVideoSource
-    from dvstear.sources.base import ManualClock, MonotonicClock
-
-    w, h = parse_resolution(args.resolution)
-    twin = DVRKTwin(task=args.task, setup=args.setup, seed=args.seed, endoscope=EndoscopeConfig(width=w, height=h))
-    clock = MonotonicClock() if args.realtime else ManualClock(twin.epoch_ns)
-    tools = {p: twin.cart.psm(p).tool.key for p in twin.psm_names}
-    robot, video = SimRobotSource(twin, clock=clock), SimVideoSource(twin, clock=clock)
-    return robot, video, twin.task, twin.psm_names, tools, twin.setup.name, twin
-
-
-def add_source_options(p: argparse.ArgumentParser) -> None:
-    """``--source`` and the ROS options shared by every command that reads a robot or video."""
-    p.add_argument("--source", choices=("sim", "ros1", "ros2"), default="sim", help="robot and video source")
-    p.add_argument("--rig-name", default="jhu_daVinci", help="ROS: stereo rig name in /<rig>/left/image_raw")
-    p.add_argument("--ecm-name", default="ECM", help="ROS: the ECM's arm name")
-    p.add_argument("--compressed", action="store_true", help="ROS: subscribe to image_raw/compressed")
-
-
 def run_record(args: argparse.Namespace) -> int:
     from dvstear.calibration.rig import Rig
-    from dvstear.recording.recorder import Recorder, recording_metadata
-    from dvstear.recording.session import oracle_calibration, session_calibration
-    from dvstear.recording.writer import RecordingWriter
+    from dvstear.recording.session import RecordingSession, session_calibration
+    from dvstear.sim.oracle import oracle_calibration
+    from dvstear.sources.factory import open_sources
 
-    if args.duration <= 0:
+    if not args.duration > 0:
         raise UsageError("--duration must be positive")
-    if args.source == "ros2":
-        from dvstear.sources.ros2 import require_rclpy
-
-        require_rclpy()
-    robot, video, task, psms, tools, setup_name, twin = open_sources(args)
-    bag = _bag_path(args.out)
-    with robot, video:
+    kind, cfg = source_config(args, task=args.task)
+    if kind != "sim" and not args.rig:
+        raise UsageError(f"--source {kind} needs --rig (the cameras, hand-eye and API correction of this robot)")
+    sources = open_sources(kind, cfg)
+    with sources:
+        video = sources.require_video()
+        assert sources.task is not None
         if args.rig:
-            cal, T_right = session_calibration(Rig(args.rig), robot, video, task, psms)
+            cal, T_right = session_calibration(Rig(args.rig), sources.robot, video, sources.task, sources.psms)
         else:
             sys.stderr.write("no --rig: using the twin's true hand-eye and an ideal API correction (demo only)\n")
-            cal, T_right = oracle_calibration(twin, robot, video, psms), None
-        start = robot.clock.now_ns()
-        if args.pedal_control:
-            from dvstear.sources.base import ButtonEvent
-
-            print(f"waiting for a quick tap of the {args.pedal_control} pedal to start recording", flush=True)
-            wait_end = start + int(args.duration * 1e9)
-            while robot.clock.now_ns() < wait_end:
-                taps = [
-                    m
-                    for m in robot.read(timeout_s=0.05)
-                    if isinstance(m, ButtonEvent) and m.button == args.pedal_control and m.state == 2
-                ]
-                if taps:
-                    start = taps[0].stamp_ns
-                    break
-            else:
-                raise UsageError(f"no tap of the {args.pedal_control} pedal within --duration; nothing recorded")
-        meta = recording_metadata(cal, task.raw, tools, setup_name, start, T_right)
-        writer = RecordingWriter(bag, psms, meta)
-        emitter = sensor = None
-        if twin is not None and twin.task.wire_chaser is not None:
-            # the twin's circuit on a pseudo-terminal, read by the same code as a real Arduino
-            from dvstear.recording.collision_sensor import CollisionSensor
-            from dvstear.sim.collision import SerialCollisionEmitter
-
-            emitter = SerialCollisionEmitter(lambda: twin.in_contact(robot.clock.now_ns())).start()
-            sensor = CollisionSensor(args.collision_port or emitter.port, now_ns=robot.clock.now_ns).start()
-        elif args.collision_port:
-            from dvstear.recording.collision_sensor import CollisionSensor
-
-            sensor = CollisionSensor(args.collision_port, now_ns=robot.clock.now_ns).start()
-        if sensor is not None:
-            import time
-
-            deadline = time.monotonic() + 3.0
-            while not sensor.connected and time.monotonic() < deadline:
-                time.sleep(0.02)
-            if not sensor.connected:
-                sys.stderr.write("the collision sensor is not answering; recording without it (a gap is recorded)\n")
-        button = args.pedal_control or args.segments_by
-        recorder = Recorder(
-            robot,
-            writer,
+            assert sources.twin is not None
+            cal, T_right = oracle_calibration(sources.twin, sources.robot, video, sources.psms), None
+        session = RecordingSession(
+            sources,
             cal,
-            task.name,
-            psms,
+            args.out,
+            duration_s=args.duration,
+            T_cor_right=T_right,
+            pedal_control=args.pedal_control,
+            segments_by=args.segments_by,
             stale_s=args.stale_ms / 1e3,
-            collision=sensor,
-            segment_button=button,
+            collision_port=args.collision_port,
+            record_video=args.video,
+            on_event=_print_event,
         )
-        if args.pedal_control:
-            recorder.mark_segment("start", start)  # the tap that started the recording
-            recorder.segments_marked = 1
-        elif args.segments_by is None:
-            recorder.mark_segment("start", start)
-        end = start + int(args.duration * 1e9)
-        last_report = start
-        try:
-            while robot.clock.now_ns() < end:
-                recorder.step(timeout_s=0.05)
-                if args.pedal_control and recorder.segments_marked >= len(recorder.segment_names):
-                    break  # the end tap
-                now = robot.clock.now_ns()
-                if now - last_report >= 1_000_000_000:
-                    last_report = now
-                    print(f"recorded up to {now} ns ({(now - start) * 1e-9:.1f} s)", flush=True)
-        finally:
-            if args.segments_by is None and args.pedal_control is None:
-                recorder.mark_segment("end", robot.clock.now_ns())
-            timing = robot.timing() if hasattr(robot, "timing") else None
-            if timing:
-                writer.write_json("/dvstear/timing", robot.clock.now_ns(), timing)
-            recorder.close()
-            if sensor is not None:
-                sensor.stop()
-            if emitter is not None:
-                emitter.stop()
-    n = recorder.stats.samples
-    for stream, t in (timing or {}).items():
+        summary = session.run()
+    for stream, t in summary.timing.items():
         print(
             f"  {stream:24s} {t['messages']:6d} messages, {t['missed']} missed, latency "
             f"{t['latency_ms_median']:.1f} ms median, {t['latency_ms_p99']:.1f} ms p99"
         )
+    video_note = f", {summary.video_frames} stereo frames" if args.video else ""
     print(
-        f"wrote {bag}/{bag.name}.mcap: {', '.join(f'{k} {v}' for k, v in n.items())} samples, "
-        f"{len(recorder.stats.gaps)} gaps"
+        f"wrote {summary.mcap}: {', '.join(f'{k} {v}' for k, v in summary.samples.items())} samples"
+        f"{video_note}, {len(summary.gaps)} gaps"
     )
     return 0
+
+
+def _print_event(event) -> None:  # type: ignore[no-untyped-def]
+    if event.kind in ("waiting", "progress", "segment"):
+        print(event.message, flush=True)
+    elif event.kind in ("sensor", "gap") and not event.data.get("connected", False):
+        sys.stderr.write(event.message + "\n")
 
 
 def run_info(args: argparse.Namespace) -> int:
@@ -215,6 +116,15 @@ def run_info(args: argparse.Namespace) -> int:
             "messages": len(st),
             "start_ns": int(st[0]) if len(st) else None,
             "end_ns": int(st[-1]) if len(st) else None,
+            "rate_hz": rate,
+        }
+    for topic, frames in sorted(rec.images.items()):
+        st = [t for t, _ in frames]
+        rate = (len(st) - 1) / ((st[-1] - st[0]) * 1e-9) if len(st) > 1 and st[-1] > st[0] else 0.0
+        streams[topic] = {
+            "messages": len(st),
+            "start_ns": st[0] if st else None,
+            "end_ns": st[-1] if st else None,
             "rate_hz": rate,
         }
     doc = {
@@ -251,7 +161,9 @@ def run_export_csv(args: argparse.Namespace) -> int:
     from dvstear.recording.reader import read_recording
 
     rec = read_recording(args.file)
-    out = args.out or Path(str(_bag_path(args.file)) + "_csv")
+    from dvstear.recording.session import bag_path
+
+    out = args.out or Path(str(bag_path(args.file)) + "_csv")
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for topic, stamps in sorted(rec.stamps.items()):

@@ -23,7 +23,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "sim",
         help="the simulated dVRK twin",
-        description="Tools around the twin; `dvstear sim --ros1` runs it as a ROS 1 node "
+        description="Tools around the twin; `dvstear sim --ros1` (or `--ros2`) runs it as a ROS node "
         "publishing the console's topics.",
     )
     ssub = parser.add_subparsers(dest="sim_command", required=False, metavar="{snapshot,calibration-images,errors}")
@@ -54,7 +54,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     cal.add_argument("--seed", type=int, default=0)
     cal.set_defaults(func=run_calibration_images)
 
-    parser.add_argument("--ros1", action="store_true", help="run the twin as a ROS 1 node (uses ROS_MASTER_URI)")
+    ros = parser.add_mutually_exclusive_group()
+    ros.add_argument("--ros1", action="store_true", help="run the twin as a ROS 1 node (uses ROS_MASTER_URI)")
+    ros.add_argument("--ros2", action="store_true", help="run the twin as a ROS 2 node (uses ROS_DOMAIN_ID)")
     twin_options(parser)
     parser.add_argument("--duration", type=float, help="seconds to publish (default: the whole demonstration)")
     parser.add_argument("--resolution", default="640x360", help="per eye, for the published images")
@@ -213,21 +215,26 @@ def run_errors(args: argparse.Namespace) -> int:
 def run_sim_node(args: argparse.Namespace) -> int:
     from dvstear.cli.common import UsageError
 
-    if not args.ros1:
-        raise UsageError("give a subcommand (snapshot, calibration-images, errors) or --ros1")
+    if not (args.ros1 or args.ros2):
+        raise UsageError("give a subcommand (snapshot, calibration-images, errors), --ros1 or --ros2")
     import subprocess
     import sys
     import time
 
     from dvstear.sim.ros_node import TwinRosNode
+    from dvstear.sources.factory import ros_client
 
+    flag = "--ros2" if args.ros2 else "--ros1"
+    client = ros_client("ros2" if args.ros2 else "ros1", node_name="dvstear_twin")
     w, h = parse_resolution(args.resolution)
     twin = _twin(args, EndoscopeConfig(width=w, height=h))
     if args.video_only:
         import os
 
         os.nice(5)  # on a busy CPU the 100 Hz kinematics process comes first, as on a robot
-        node = TwinRosNode(twin, rig=args.rig_name, video_fps=args.fps, video=True)
+        node = TwinRosNode(
+            twin, client, rig=args.rig_name, video_fps=args.fps, video=True, roles=("video", "camera_info")
+        )
         node.run(args.duration, epoch_ns=args.epoch_ns, kinematics=False)
         return 0
     # Rendering holds the interpreter for tens of ms per frame: the images come from a second
@@ -235,15 +242,16 @@ def run_sim_node(args: argparse.Namespace) -> int:
     epoch = args.epoch_ns if args.epoch_ns is not None else time.time_ns() + 1_500_000_000
     child = None
     if not args.no_video:
-        cmd = [sys.executable, "-m", "dvstear.cli.main", "sim", "--ros1", "--video-only", "--epoch-ns", str(epoch)]
+        cmd = [sys.executable, "-m", "dvstear.cli.main", "sim", flag, "--video-only", "--epoch-ns", str(epoch)]
         cmd += ["--task", args.task, "--setup", args.setup, "--seed", str(args.seed), "--performer", args.performer]
         cmd += ["--resolution", args.resolution, "--fps", str(args.fps), "--rig-name", args.rig_name]
         if args.duration:
             cmd += ["--duration", str(args.duration)]
         child = subprocess.Popen(cmd)
-    node = TwinRosNode(twin, rig=args.rig_name, video_fps=args.fps, video=False)
+    node = TwinRosNode(twin, client, rig=args.rig_name, video_fps=args.fps, video=False, roles=("robot", "button"))
     print(
-        f"twin ({twin.task.name}, setup {twin.setup.name}) publishing the dVRK console's topics at 100 Hz"
+        f"twin ({twin.task.name}, setup {twin.setup.name}) publishing the dVRK console's topics over "
+        f"{client.label} at 100 Hz"
         + ("" if args.no_video else f" and /{args.rig_name}/{{left,right}}/image_raw at up to {args.fps:g} fps"),
         flush=True,
     )

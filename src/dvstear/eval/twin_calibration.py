@@ -17,12 +17,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from dvstear.calibration.api_correction import ApiCorrectionResult, api_correction
+from dvstear.calibration.api_correction import ApiCorrectionResult, api_correction_from_touches
 from dvstear.calibration.collect import collect_fiducial_touches, collect_hand_eye_samples, register_now
-from dvstear.calibration.handeye import HandEyeResult, hand_eye, motion_errors
+from dvstear.calibration.handeye import HandEyeResult, fit_hand_eye
 from dvstear.calibration.intrinsics import Board, BoardView, StereoResult, calibrate_stereo, detect_board
 from dvstear.calibration.rig import Rig
-from dvstear.geometry.transforms import invert, transform_error
+from dvstear.chain import p_c_actual, p_ck_reported
+from dvstear.geometry.transforms import transform_error
 from dvstear.sim.calibration_views import BoardSpec, calibration_views
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.render import EndoscopeRenderer
@@ -32,7 +33,7 @@ from dvstear.sources.base import ManualClock
 
 Array = NDArray[np.float64]
 
-__all__ = ["TwinCalibrationReport", "calibrate_twin"]
+__all__ = ["TwinCalibrationReport", "calibrate_twin", "ecm_tour"]
 
 
 @dataclass
@@ -75,7 +76,7 @@ class TwinCalibrationReport:
         return "\n".join(L)
 
 
-def _ecm_tour(twin: DVRKTwin, n: int, rng: np.random.Generator, start_s: float) -> tuple[EcmMove, ...]:
+def ecm_tour(twin: DVRKTwin, n: int, rng: np.random.Generator, start_s: float) -> tuple[EcmMove, ...]:
     """n still ECM poses reached by moves of 0.6 s every 1.4 s (varied rotations for hand-eye)."""
     moves, current = [], np.zeros(4)
     t = start_s
@@ -142,7 +143,7 @@ def calibrate_twin(
         setup=setup,
         seed=seed,
         endoscope=endoscope,
-        ecm_moves=_ecm_tour(truth_twin, n_poses, rng, 1.0),
+        ecm_moves=ecm_tour(truth_twin, n_poses, rng, 1.0),
     )
     clock = ManualClock(twin.epoch_ns)
     with SimRobotSource(twin, clock=clock) as robot, SimVideoSource(twin, clock=clock) as video:
@@ -161,24 +162,18 @@ def calibrate_twin(
     fit_s, test_s = samples[:n_fit], samples[n_fit:]
     results, heldout, he_truth = {}, {}, {}
     for eye, attr, true_X in (("left", "left", truth.ecm_T_lc), ("right", "right", truth.ecm_T_rc)):
-        hand = np.stack([s.cart_T_ecm for s in fit_s])
-        cam = np.stack([getattr(s, attr).c_T_s for s in fit_s])
-        res = hand_eye(hand, cam)
-        results[eye] = res
-        th = np.stack([s.cart_T_ecm for s in test_s])
-        tc = np.stack([getattr(s, attr).c_T_s for s in test_s])
-        heldout[eye] = motion_errors(
-            res.X, th, tc, [(i, i + 1) for i in range(len(test_s) - 1)] + [(0, len(test_s) - 1)]
+        fitted = fit_hand_eye(
+            np.stack([s.cart_T_ecm for s in fit_s]),
+            np.stack([getattr(s, attr).c_T_s for s in fit_s]),
+            np.stack([s.cart_T_ecm for s in test_s]),
+            np.stack([getattr(s, attr).c_T_s for s in test_s]),
         )
-        d, a = transform_error(res.X, true_X)
+        results[eye] = fitted.result
+        heldout[eye] = (fitted.heldout_mm, fitted.heldout_deg)
+        d, a = transform_error(fitted.hand_T_cam, true_X)
         he_truth[eye] = (float(d) * 1e3, float(np.degrees(a)))
         if rig:
-            rig.save_hand_eye(
-                eye,
-                res.X,
-                f"twin setup {setup}: {len(fit_s)} ECM poses",
-                {"heldout_mm": float(heldout[eye][0].mean()), "heldout_deg": float(heldout[eye][1].mean())},
-            )
+            rig.save_hand_eye(eye, fitted.hand_T_cam, f"twin setup {setup}: {len(fit_s)} ECM poses", fitted.errors())
 
     # 3. API correction (Table IV)
     api: dict[tuple[str, str], ApiCorrectionResult] = {}
@@ -195,19 +190,21 @@ def calibrate_twin(
         with SimRobotSource(touch, clock=clock) as robot, SimVideoSource(touch, clock=clock) as video:
             reg_l, reg_r, _ = register_now(video, touch.task, cams, frames=10)
             touches = collect_fiducial_touches(robot, psm, chosen, until_ns=touch.end_ns + 1_000_000_000)
-        tip = np.array([0.0, 0.0, touch.geometry[psm].dimensions.jaw_length_m, 1.0])
+        tip = touch.geometry[psm].jaw_tip_psm
         p_s = np.array([touch.task.fiducials[t.fiducial] for t in touches])
+        ecm_T_psm = np.stack([t.ecm_T_psm for t in touches])
         ev = touch.evaluation()
         for eye, reg, X, true_eye_T_s in (
-            ("left", reg_l, results["left"].X, ev.lc_T_s),
-            ("right", reg_r, results["right"].X, ev.rc_T_s),
+            ("left", reg_l, results["left"].hand_T_cam, ev.lc_T_s),
+            ("right", reg_r, results["right"].hand_T_cam, ev.rc_T_s),
         ):
-            rep = np.array([(invert(X) @ t.ecm_T_psm @ tip)[:3] for t in touches])
-            act = p_s @ reg.c_T_s[:3, :3].T + reg.c_T_s[:3, 3]
-            r = api_correction(rep, act, fit=range(8), test=range(8, len(touches)))
+            r = api_correction_from_touches(
+                X, reg.c_T_s, ecm_T_psm, p_s, tip, fit=range(8), test=range(8, len(touches))
+            )
+            rep = p_ck_reported(X, ecm_T_psm, tip)
             api[(psm, eye)] = r
             # truth: the corrected held-out tips against where the tips really were
-            true_c = p_s @ true_eye_T_s(touch.epoch_ns)[:3, :3].T + true_eye_T_s(touch.epoch_ns)[:3, 3]
+            true_c = p_c_actual(true_eye_T_s(touch.epoch_ns), p_s)
             corrected = rep @ r.T_cor[:3, :3].T + r.T_cor[:3, 3]
             api_truth[(psm, eye)] = float(np.linalg.norm(corrected[8:] - true_c[8:], axis=1).mean() * 1e3)
             if rig:
@@ -236,7 +233,7 @@ def report_dict(report: TwinCalibrationReport) -> dict[str, Any]:
         "baseline_m": report.stereo.baseline_m,
         "hand_eye": {
             eye: {
-                "ecm_T_c": r.X.tolist(),
+                "ecm_T_c": r.hand_T_cam.tolist(),
                 "heldout_mm": report.hand_eye_heldout[eye][0].tolist(),
                 "heldout_deg": report.hand_eye_heldout[eye][1].tolist(),
                 "vs_truth_mm": report.hand_eye_vs_truth[eye][0],

@@ -32,7 +32,7 @@ from dvstear.kinematics.dh import DHLink
 
 Array = NDArray[np.float64]
 
-__all__ = ["TOOL_DIMENSIONS", "InstrumentGeometry", "ToolDimensions", "instrument_geometry"]
+__all__ = ["TOOL_DIMENSIONS", "InstrumentGeometry", "ToolDimensions", "instrument_geometry", "jaw_tip_psm"]
 
 
 @dataclass(frozen=True)
@@ -115,6 +115,11 @@ class InstrumentGeometry:
         return self.psm_T_w[:3, 3].copy()
 
     @property
+    def jaw_tip_psm(self) -> Array:
+        """Jaw tip (closed jaws) in the reported tool frame ``psm`` (metres): the point that touches."""
+        return (self.psm_T_w @ np.append(self.jaw_tip_w, 1.0))[:3]
+
+    @property
     def jaw_tip_w(self) -> Array:
         """Jaw tip (closed jaws) in the ``w`` frame."""
         return np.array([0.0, 0.0, self.dimensions.jaw_length_m])
@@ -163,3 +168,14 @@ def instrument_geometry(psm: PSMKinematics) -> InstrumentGeometry:
         tooltip_offset=psm.tooltip_offset,
         dimensions=_dimensions(psm.tool.name, psm.tool.model),
     )
+
+
+def jaw_tip_psm(tool_key: str, arm: str = "psm-si") -> Array:
+    """The jaw tip of the instrument ``tool_key`` (``LARGE_NEEDLE_DRIVER:420006[1]``) in its tool frame.
+
+    The instrument's own geometry (its tool file and :data:`TOOL_DIMENSIONS`), never a constant:
+    different tools put the control point at different places.
+    """
+    from dvstear.kinematics.config import load_psm
+
+    return instrument_geometry(load_psm(arm, tool=tool_key)).jaw_tip_psm

@@ -160,6 +160,8 @@ class Player:
         last_frame = time.monotonic()
         while not self.stop_requested and (max_frames is None or n < max_frames):
             if not self.step():
+                if self.video.exhausted:
+                    break  # the end of a recorded video
                 if time.monotonic() - last_frame > idle_timeout_s:
                     log.warning("no video frame for %.0f s: playback stops", idle_timeout_s)
                     self.stats.video_stopped = True

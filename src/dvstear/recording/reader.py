@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from dvstear.geometry.transforms import transform_from_pq_xyzw
 from dvstear.recording.writer import RecordingError, typestore
 
-__all__ = ["Recording", "read_recording"]
+__all__ = ["Recording", "decode_image", "read_recording"]
 
 MAGIC = b"\x89MCAP0\r\n"
 Array = NDArray[np.float64]
@@ -74,6 +74,11 @@ class Recording:
     segments: list[dict[str, Any]] = field(default_factory=list)
     timing: dict[str, Any] = field(default_factory=dict)  # ROS sources: per-stream messages, missed, latency
     truncated: bool = False
+    #: video, where the recording has some: topic -> [(stamp_ns, CDR bytes)] of ``sensor_msgs/Image`` or
+    #: ``CompressedImage`` messages, decoded on demand (:func:`decode_image`); and the cameras' infos
+    images: dict[str, list[tuple[int, bytes]]] = field(default_factory=dict)
+    image_types: dict[str, str] = field(default_factory=dict)
+    camera_infos: dict[str, Any] = field(default_factory=dict)  # topic -> the first CameraInfo message
 
     def s_T_psm(self, psm: str) -> tuple[NDArray[np.int64], Array]:
         topic = f"/{psm}/task_cp"
@@ -139,6 +144,13 @@ def _parse(p: Path, data: bytes) -> Recording:
     rec = Recording(p, {}, {}, truncated=not footer)
     for topic, msgs in raw.items():
         msgtype = types[topic]
+        if msgtype.endswith("/Image") or msgtype.endswith("/CompressedImage"):
+            rec.images[topic], rec.image_types[topic] = msgs, msgtype  # large: decoded frame by frame
+            continue
+        if msgtype.endswith("/CameraInfo"):
+            if msgs:
+                rec.camera_infos[topic] = ts.deserialize_cdr(msgs[0][1], msgtype)
+            continue
         decoded = [(t, ts.deserialize_cdr(b, msgtype)) for t, b in msgs]
         rec.stamps[topic] = np.array([t for t, _ in decoded], dtype=np.int64)
         if msgtype.endswith("PoseStamped"):
@@ -203,3 +215,15 @@ def _parse(p: Path, data: bytes) -> Recording:
     if not rec.metadata:
         raise RecordingError(f"{p}: no dvstear metadata (not a dvstear recording, or cut off before its first second)")
     return rec
+
+
+def decode_image(rec: Recording, topic: str, index: int) -> NDArray[np.uint8]:
+    """Frame ``index`` of an image topic of ``rec`` as RGB uint8 (H, W, 3)."""
+    from dvstear.sources.contract import image_to_rgb
+
+    _stamp, cdr = rec.images[topic][index]
+    try:
+        msg = typestore().deserialize_cdr(cdr, rec.image_types[topic])
+    except Exception as exc:
+        raise RecordingError(f"{rec.path}: frame {index} of {topic} cannot be decoded ({exc})") from exc
+    return image_to_rgb(msg)

@@ -1,21 +1,58 @@
-"""Setting up a recording session: the constants of eq. 1 from a rig folder and a registration now."""
+"""A recording session: the constants of eq. 1 from a rig and a registration now, then the recording.
+
+:func:`session_calibration` registers the task (Algorithm 1, both eyes) and combines it with the
+rig's hand-eye and API correction. :class:`RecordingSession` is the whole session the CLI, the
+evaluation, the study and the UI run: wait for the start pedal (if asked), the collision sensor's
+handshake, the loop, the segment marks, the timing statistics and a clean close, reporting what
+happens as :class:`SessionEvent` objects instead of printing.
+"""
 
 from __future__ import annotations
 
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 
-from dvstear.calibration.api_correction import kabsch_umeyama
 from dvstear.calibration.collect import register_now
 from dvstear.calibration.rig import Rig, RigError
 from dvstear.chain import TaskCalibration
-from dvstear.geometry.transforms import invert
-from dvstear.sources.base import ArmState, RobotSource, SourceError, VideoSource
+from dvstear.errors import DvstearError
+from dvstear.recording.recorder import Recorder, RecorderStats, recording_metadata
+from dvstear.recording.writer import RecordingWriter
+from dvstear.sources.base import ArmState, ButtonEvent, RobotSource, SourceError, VideoSource
+from dvstear.sources.factory import Sources
 from dvstear.tasks.definition import TaskDefinition
 
-__all__ = ["oracle_api_correction", "oracle_calibration", "session_calibration", "write_truth_rig"]
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "RecordingSession",
+    "SessionError",
+    "SessionEvent",
+    "SessionSummary",
+    "bag_path",
+    "latest_ecm",
+    "session_calibration",
+]
 
 
-def _latest_ecm(robot: RobotSource, tries: int = 50) -> ArmState:
+class SessionError(DvstearError):
+    """A recording session could not start or run (no start tap, no robot data...)."""
+
+
+def bag_path(out: str | Path) -> Path:
+    """``run1.mcap`` -> the bag folder ``run1/`` (holding ``run1.mcap``); a folder name stays as it is."""
+    p = Path(out)
+    return p.with_suffix("") if p.suffix == ".mcap" else p
+
+
+def latest_ecm(robot: RobotSource, tries: int = 50) -> ArmState:
+    """The newest valid ECM sample, reading the source for up to ``tries`` short waits."""
     for _ in range(tries):
         robot.read(timeout_s=0.05)
         ecm = robot.latest("ECM")
@@ -30,62 +67,270 @@ def session_calibration(
     """Register the task now (Algorithm 1, both eyes) and combine it with the rig's calibrations.
 
     Returns the calibration (left-camera chain, as recorded) and the right-eye ``T_cor`` per PSM.
+    A PSM without an API correction in the rig gets the identity (and a warning).
     """
     cams = (rig.camera("left"), rig.camera("right"))
     left, right, _ = register_now(video, task, cams)
-    ecm = _latest_ecm(robot)
+    ecm = latest_ecm(robot)
     T_left, T_right = {}, {}
     for psm in psms:
         try:
             T_left[psm], T_right[psm] = rig.T_cor(psm, "left"), rig.T_cor(psm, "right")
         except RigError:
+            log.warning("%s: no API correction for %s in the rig; recording it uncorrected", rig.path, psm)
             T_left[psm] = T_right[psm] = np.eye(4)
-    cal = TaskCalibration(left.c_T_s, right.c_T_s, rig.ecm_T_c("left"), rig.ecm_T_c("right"), ecm.measured_cp, T_left)  # type: ignore[arg-type]
+    assert ecm.measured_cp is not None
+    cal = TaskCalibration(left.c_T_s, right.c_T_s, rig.ecm_T_c("left"), rig.ecm_T_c("right"), ecm.measured_cp, T_left)
     return cal, T_right
 
 
-def oracle_api_correction(twin, psm: str, eye: str = "left") -> np.ndarray:  # type: ignore[no-untyped-def]
-    """The API correction a perfect touch session would give on the twin (Kabsch on true tips).
+@dataclass(frozen=True)
+class SessionEvent:
+    """What a session reports: ``waiting`` (for the start pedal), ``started``, ``progress`` (about
+    once a second), ``segment`` (a mark), ``sensor`` (the collision sensor's state), ``gap`` (a
+    stream went silent or bad), ``closed`` (the recording is complete on disk)."""
 
-    The tips are sampled along a touch of all the task's fiducials by the same cart (same setup,
-    seed and error model), so they span the workspace even for an arm the task leaves idle.
+    kind: str
+    stamp_ns: int
+    message: str
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class SessionSummary:
+    """A closed recording: where it is, what it holds."""
+
+    path: Path
+    start_ns: int
+    end_ns: int
+    samples: dict[str, int]
+    gaps: list[dict[str, Any]]
+    segments: list[str]
+    timing: dict[str, dict[str, float]]
+    video_frames: int = 0
+
+    @property
+    def mcap(self) -> Path:
+        return self.path / f"{self.path.name}.mcap"
+
+
+class RecordingSession:
+    """One recording from opened :class:`~dvstear.sources.factory.Sources`.
+
+    Parameters
+    ----------
+    sources: started sources (the robot is read; the video too with ``record_video``).
+    calibration: eq. 1's constants (:func:`session_calibration`).
+    out: recording name (``run1.mcap`` or a bag folder ``run1``); never overwritten.
+    duration_s: the longest the recording runs (from its start).
+    pedal_control: ``camera`` or ``clutch``: wait for a quick tap of it to start; taps mark
+        ``half_way`` and ``end``, and the end tap stops the recording.
+    segments_by: a pedal whose quick taps mark ``start``, ``half_way``, ``end`` (recording runs anyway).
+    stale_s: a stream silent this long is recorded as a gap.
+    collision_port: the collision sensor's serial port (with the twin: its emulated Arduino by default).
+    record_video: also record the stereo video (JPEG ``CompressedImage``).
+    on_event: called with each :class:`SessionEvent`.
     """
-    import dataclasses
 
-    touch = dataclasses.replace(twin, script=("touch", psm, tuple(twin.task.fiducials)), ecm_moves=())
-    truth = touch.evaluation()
-    ecm_T_c = truth.ecm_T_lc if eye == "left" else truth.ecm_T_rc
-    c_T_s = truth.lc_T_s if eye == "left" else truth.rc_T_s
-    tip = np.array([0.0, 0.0, 0.0102, 1.0])
-    rep, act = [], []
-    for k, frac in enumerate(np.linspace(0.0, 1.0, 48)):
-        stamp = touch.epoch_ns + int(frac * touch.duration_ns)
-        state = touch.reported_arm(psm, stamp, 10_000 + k)
-        rep.append((invert(ecm_T_c) @ state.measured_cp @ tip)[:3])
-        act.append((c_T_s(stamp) @ truth.s_T_psm(psm, stamp) @ tip)[:3])
-    return kabsch_umeyama(np.array(rep), np.array(act))
+    SENSOR_WAIT_S = 3.0
 
+    def __init__(
+        self,
+        sources: Sources,
+        calibration: TaskCalibration,
+        out: str | Path,
+        *,
+        duration_s: float,
+        T_cor_right: dict[str, np.ndarray] | None = None,
+        pedal_control: str | None = None,
+        segments_by: str | None = None,
+        stale_s: float = 0.1,
+        collision_port: str | None = None,
+        record_video: bool = False,
+        on_event: Callable[[SessionEvent], None] | None = None,
+        extra_metadata: dict[str, Any] | None = None,
+    ) -> None:
+        if not duration_s > 0:
+            raise SessionError(f"the duration must be positive, got {duration_s}")
+        for name, value in (("pedal_control", pedal_control), ("segments_by", segments_by)):
+            if value not in (None, "camera", "clutch"):
+                raise SessionError(f"{name} must be camera or clutch, got {value!r}")
+        if sources.task is None:
+            raise SessionError("the sources have no task: give the task being recorded")
+        if record_video and sources.video is None:
+            raise SessionError(f"the {sources.kind} source has no video to record")
+        self.sources, self.cal, self.path = sources, calibration, bag_path(out)
+        self.duration_ns = int(duration_s * 1e9)
+        self.T_cor_right = T_cor_right
+        self.pedal_control, self.segments_by = pedal_control, segments_by
+        self.stale_s, self.collision_port, self.record_video = stale_s, collision_port, record_video
+        self.on_event = on_event or (lambda e: None)
+        self.extra_metadata = extra_metadata or {}
+        self.recorder: Recorder | None = None
+        self.writer: RecordingWriter | None = None
+        self.start_ns = 0
+        self.end_ns = 0
+        self.video_frames = 0
+        self.stop_requested = False
+        self._emitter: Any = None
+        self._sensor: Any = None
+        self._last_report = 0
+        self._gaps_seen = 0
+        self._closed = False
 
-def oracle_calibration(twin, robot: RobotSource, video: VideoSource, psms: tuple[str, ...]) -> TaskCalibration:  # type: ignore[no-untyped-def]
-    """For demos without a rig: the twin's true intrinsics and hand-eye, a registration from its
-    images, and the API correction a perfect touch session would give (Kabsch on true tips)."""
-    truth = twin.evaluation()
-    cams = (truth.stereo.left, truth.stereo.right)
-    left, right, _ = register_now(video, twin.task, cams)
-    ecm = _latest_ecm(robot)
-    T_cor = {psm: oracle_api_correction(twin, psm) for psm in psms}
-    return TaskCalibration(left.c_T_s, right.c_T_s, truth.ecm_T_lc, truth.ecm_T_rc, ecm.measured_cp, T_cor)  # type: ignore[arg-type]
+    @property
+    def robot(self) -> RobotSource:
+        return self.sources.robot
 
+    def _emit(self, kind: str, message: str, **data: Any) -> None:
+        self.on_event(SessionEvent(kind, self.robot.clock.now_ns(), message, data))
 
-def write_truth_rig(twin, path) -> Rig:  # type: ignore[no-untyped-def]
-    """A rig folder holding the twin's true calibrations (to drive a robot-side pipeline, e.g. over ROS)."""
-    truth = twin.evaluation()
-    rig = Rig(path)
-    src = f"the twin's ground truth (setup {twin.setup.name})"
-    for eye, cam, X in (("left", truth.stereo.left, truth.ecm_T_lc), ("right", truth.stereo.right, truth.ecm_T_rc)):
-        rig.save_camera(eye, cam, src, {"rms_px": 0.0})
-        rig.save_hand_eye(eye, X, src, {"heldout_mm": 0.0, "heldout_deg": 0.0})
-        for psm in twin.psm_names:
-            rig.save_api_correction(psm, eye, oracle_api_correction(twin, psm, eye), src, {"heldout_mm": 0.0})
-    rig.save_stereo(truth.stereo.lc_T_rc, src, {"rms_px": 0.0})
-    return rig
+    # --- the steps, for a caller with its own loop (the UI) -----------------------------------
+
+    def wait_for_start(self) -> int:
+        """With ``pedal_control``: wait (up to the duration) for the start tap; returns the start stamp."""
+        now = self.robot.clock.now_ns()
+        if not self.pedal_control:
+            return now
+        self._emit("waiting", f"waiting for a quick tap of the {self.pedal_control} pedal to start recording")
+        deadline = now + self.duration_ns
+        while self.robot.clock.now_ns() < deadline and not self.stop_requested:
+            for m in self.robot.read(timeout_s=0.05):
+                if isinstance(m, ButtonEvent) and m.button == self.pedal_control and m.state == 2:
+                    return m.stamp_ns
+        raise SessionError(f"no tap of the {self.pedal_control} pedal within the duration; nothing recorded")
+
+    def open(self, start_ns: int) -> None:
+        """Create the recording (metadata first), connect the collision sensor, mark the start."""
+        s = self.sources
+        assert s.task is not None
+        self.start_ns = start_ns
+        meta = recording_metadata(self.cal, s.task.raw, s.tools, s.setup_name, start_ns, self.T_cor_right)
+        meta.update(self.extra_metadata)
+        meta["source"] = s.kind
+        video_rig = s.rig_name if self.record_video else None
+        self.writer = RecordingWriter(self.path, s.psms, meta, video_rig=video_rig)
+        self._connect_sensor()
+        button = self.pedal_control or self.segments_by
+        self.recorder = Recorder(
+            self.robot,
+            self.writer,
+            self.cal,
+            s.task.name,
+            s.psms,
+            stale_s=self.stale_s,
+            collision=self._sensor,
+            segment_button=button,
+        )
+        if self.pedal_control:
+            self.recorder.mark_segment("start", start_ns)  # the tap that started the recording
+            self.recorder.segments_marked = 1
+        elif self.segments_by is None:
+            self.recorder.mark_segment("start", start_ns)
+        self._last_report = start_ns
+        self._emit("started", f"recording to {self.path}", path=str(self.path))
+
+    def _connect_sensor(self) -> None:
+        s = self.sources
+        from dvstear.recording.collision_sensor import CollisionSensor
+
+        now_ns = self.robot.clock.now_ns
+        if s.twin is not None and s.twin.task.wire_chaser is not None:  # type: ignore[union-attr]
+            # the twin's circuit on a pseudo-terminal, read by the same code as a real Arduino
+            from dvstear.sim.collision import SerialCollisionEmitter
+
+            twin = s.twin
+            self._emitter = SerialCollisionEmitter(lambda: twin.in_contact(now_ns())).start()
+            self._sensor = CollisionSensor(self.collision_port or self._emitter.port, now_ns=now_ns).start()
+        elif self.collision_port:
+            self._sensor = CollisionSensor(self.collision_port, now_ns=now_ns).start()
+        if self._sensor is None:
+            return
+        deadline = time.monotonic() + self.SENSOR_WAIT_S
+        while not self._sensor.connected and time.monotonic() < deadline:
+            time.sleep(0.02)
+        if self._sensor.connected:
+            self._emit("sensor", "collision sensor connected", connected=True)
+        else:
+            self._emit(
+                "sensor",
+                "the collision sensor is not answering; recording without it (a gap is recorded)",
+                connected=False,
+            )
+
+    @property
+    def done(self) -> bool:
+        """The duration has passed, the end tap came, or a stop was asked for."""
+        if self.stop_requested or self.recorder is None:
+            return True
+        if self.robot.clock.now_ns() >= self.start_ns + self.duration_ns:
+            return True
+        return bool(self.pedal_control and self.recorder.segments_marked >= len(self.recorder.segment_names))
+
+    def step(self, timeout_s: float = 0.05) -> None:
+        """Record what the sources have now."""
+        rec = self.recorder
+        assert rec is not None and self.writer is not None, "open() the session first"
+        marked = rec.segments_marked
+        rec.step(timeout_s=timeout_s)
+        if self.record_video:
+            video = self.sources.require_video()
+            while (frame := video.read(timeout_s=0.0)) is not None:
+                if frame.stamp_ns >= self.start_ns:
+                    self.writer.write_stereo(
+                        frame.stamp_ns, frame.left, frame.right, (frame.left_camera, frame.right_camera)
+                    )
+                    self.video_frames += 1
+        for name in rec.segment_names[marked : rec.segments_marked]:
+            self._emit("segment", f"segment {name}", name=name)
+        for g in rec.stats.gaps[self._gaps_seen :]:
+            self._emit("gap", f"gap in {g['stream']}: {g['reason']}", **g)
+        self._gaps_seen = len(rec.stats.gaps)
+        now = self.robot.clock.now_ns()
+        if now - self._last_report >= 1_000_000_000:
+            self._last_report = now
+            self._emit(
+                "progress",
+                f"recorded {(now - self.start_ns) * 1e-9:.1f} s",
+                elapsed_s=(now - self.start_ns) * 1e-9,
+                samples=dict(rec.stats.samples),
+            )
+
+    def close(self) -> SessionSummary:
+        """Mark the end, write the timing statistics, close the file and the sensor (safe to call twice)."""
+        rec = self.recorder
+        if rec is None or self._closed:
+            raise SessionError("the session is not open")
+        self._closed = True
+        now = self.robot.clock.now_ns()
+        self.end_ns = now
+        timing: dict[str, dict[str, float]] = {}
+        try:
+            if self.segments_by is None and self.pedal_control is None:
+                rec.mark_segment("end", now)
+            timing = self.robot.timing()
+            if timing:
+                rec.writer.write_json("/dvstear/timing", now, timing)
+        finally:
+            rec.close()
+            if self._sensor is not None:
+                self._sensor.stop()
+            if self._emitter is not None:
+                self._emitter.stop()
+        stats: RecorderStats = rec.stats
+        summary = SessionSummary(
+            self.path, self.start_ns, now, dict(stats.samples), list(stats.gaps), [], timing, self.video_frames
+        )
+        self._emit("closed", f"wrote {summary.mcap}", path=str(summary.mcap))
+        return summary
+
+    def run(self) -> SessionSummary:
+        """The whole session: wait for the start, record until done, close (also on an exception)."""
+        start = self.wait_for_start()
+        self.open(start)
+        try:
+            while not self.done:
+                self.step()
+        finally:
+            summary = self.close()
+        return summary

@@ -8,6 +8,8 @@ Per PSM (``PSM1``, ``PSM3``): ``/PSMx/task_cp`` (``s_T_psm``, frame_id ``task/<n
 dvstear's own: ``/dvstear/metadata`` (JSON, first message: constant transforms, task, tools, setup,
 version), ``/dvstear/gaps`` (JSON: stream, start_ns, end_ns, reason, detected_ns), ``/dvstear/segments``
 and, from ROS sources, ``/dvstear/timing`` (per stream: messages, missed samples, latency).
+With video (``record --video``): ``/<rig>/{left,right}/image_raw/compressed`` (JPEG
+``sensor_msgs/CompressedImage``, as ``image_transport`` names it) and ``/<rig>/{left,right}/camera_info``.
 """
 
 from __future__ import annotations
@@ -17,13 +19,24 @@ JOINTS = "sensor_msgs/msg/JointState"
 JOY = "sensor_msgs/msg/Joy"
 BOOL = "std_msgs/msg/Bool"
 STRING = "std_msgs/msg/String"
+COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 
 PSMS = ("PSM1", "PSM3")
 BUTTONS = ("clutch", "camera", "operator_present")
 
 
-def topic_table(psms: tuple[str, ...] = PSMS) -> dict[str, str]:
-    """topic -> message type, in a stable order."""
+def video_topics(rig: str) -> dict[str, str]:
+    """The stereo video topics of a recording with video."""
+    table: dict[str, str] = {}
+    for eye in ("left", "right"):
+        table[f"/{rig}/{eye}/image_raw/compressed"] = COMPRESSED_IMAGE
+        table[f"/{rig}/{eye}/camera_info"] = CAMERA_INFO
+    return table
+
+
+def topic_table(psms: tuple[str, ...] = PSMS, video_rig: str | None = None) -> dict[str, str]:
+    """topic -> message type, in a stable order (with the video topics of ``video_rig`` when given)."""
     table: dict[str, str] = {"/dvstear/metadata": STRING}
     for p in psms:
         table[f"/{p}/task_cp"] = POSE
@@ -38,4 +51,6 @@ def topic_table(psms: tuple[str, ...] = PSMS) -> dict[str, str]:
     table["/dvstear/gaps"] = STRING
     table["/dvstear/segments"] = STRING
     table["/dvstear/timing"] = STRING  # ROS sources: messages, missed samples, latency per stream
+    if video_rig:
+        table.update(video_topics(video_rig))
     return table

@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike
 
 from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import pq_xyzw_from_transform
-from dvstear.recording.topics import BOOL, JOINTS, JOY, POSE, STRING, topic_table
+from dvstear.recording.topics import BOOL, CAMERA_INFO, COMPRESSED_IMAGE, JOINTS, JOY, POSE, STRING, topic_table
 
 __all__ = ["RecordingError", "RecordingWriter", "typestore"]
 
@@ -43,6 +43,8 @@ class RecordingWriter:
         psms: tuple[str, ...],
         metadata: dict[str, Any],
         flush_interval_ns: int = 500_000_000,
+        video_rig: str | None = None,
+        jpeg_quality: int = 90,
     ) -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer
 
@@ -54,8 +56,9 @@ class RecordingWriter:
         self._w.open()
         self._conns = {
             topic: self._w.add_connection(topic, msgtype, typestore=self.ts)
-            for topic, msgtype in topic_table(psms).items()
+            for topic, msgtype in topic_table(psms, video_rig).items()
         }
+        self.video_rig, self.jpeg_quality = video_rig, int(jpeg_quality)
         self._types = self.ts.types
         self.flush_interval_ns = flush_interval_ns
         self._last_flush_ns: int | None = None
@@ -111,6 +114,40 @@ class RecordingWriter:
 
     def write_json(self, topic: str, stamp_ns: int, obj: Any) -> None:
         self._write(topic, stamp_ns, self._types[STRING](data=json.dumps(obj)), STRING)
+
+    def write_stereo(self, stamp_ns: int, left: Any, right: Any, cameras: tuple[Any, Any]) -> None:
+        """A stereo pair (RGB uint8) as JPEG ``CompressedImage`` messages with their ``CameraInfo``."""
+        import cv2
+
+        from dvstear.sources.contract import camera_info_fields
+
+        if self.video_rig is None:
+            raise RecordingError("this recording was opened without video (video_rig=None)")
+        T = self._types
+        for eye, img, cam in (("left", left, cameras[0]), ("right", right, cameras[1])):
+            ok, jpg = cv2.imencode(
+                ".jpg", cv2.cvtColor(np.asarray(img), cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality]
+            )
+            if not ok:
+                raise RecordingError(f"cannot encode the {eye} image of {stamp_ns} as JPEG")
+            frame = f"{self.video_rig}_{eye}"
+            f = camera_info_fields(cam)
+            info = T[CAMERA_INFO](
+                header=self._header(stamp_ns, frame),
+                height=int(f["height"]),
+                width=int(f["width"]),
+                distortion_model=f["distortion_model"],
+                d=np.asarray(f["D"], dtype=np.float64),
+                k=np.asarray(f["K"], dtype=np.float64),
+                r=np.asarray(f["R"], dtype=np.float64),
+                p=np.asarray(f["P"], dtype=np.float64),
+                binning_x=0,
+                binning_y=0,
+                roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+            )
+            self._write(f"/{self.video_rig}/{eye}/camera_info", stamp_ns, info, CAMERA_INFO)
+            msg = T[COMPRESSED_IMAGE](header=self._header(stamp_ns, frame), format="jpeg", data=jpg.ravel())
+            self._write(f"/{self.video_rig}/{eye}/image_raw/compressed", stamp_ns, msg, COMPRESSED_IMAGE)
 
     def flush(self) -> None:
         """Close the pending MCAP chunk and push it to disk (relies on rosbags' McapWriter storage)."""

@@ -1,9 +1,10 @@
-"""The twin as a ROS 1 node: it publishes what a real dVRK console and its stereo cameras publish.
+"""The twin as a ROS 1 or ROS 2 node: it publishes what a real dVRK console and its stereo cameras publish.
 
-Topics, types and ``frame_id`` from :mod:`dvstear.sources.contract` (``ECM`` for PSM poses, ``Cart``
-for the ECM pose), state topics at 100 Hz stamped with ROS time, stamp 0 when a sample is invalid,
-pedals as latched ``sensor_msgs/Joy``, and the stereo images with their camera infos on
-``/<rig>/{left,right}/image_raw`` and ``camera_info``. The twin's clock starts when the node does.
+Topics, types, ``frame_id`` and QoS from :mod:`dvstear.sources.contract` (``ECM`` for PSM poses,
+``Cart`` for the ECM pose), state topics at 100 Hz stamped with ROS time, stamp 0 when a sample is
+invalid, pedals latched (ROS 1) or transient-local (ROS 2) ``sensor_msgs/Joy``, and the stereo images
+with their camera infos on ``/<rig>/{left,right}/image_raw`` and ``camera_info``. The ROS version is
+the :class:`~dvstear.sources.ros_common.RosClient` it is given. The twin's clock starts when the node does.
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from dvstear.sim.twin import DVRKTwin
-from dvstear.sources.contract import camera_info_fields, contract, fill_pose
+from dvstear.sources.contract import camera_info_fields, contract, fill_image, fill_pose
+from dvstear.sources.ros_common import RosClient
 
 __all__ = ["TwinRosNode"]
 
@@ -26,53 +28,51 @@ class TwinRosNode:
     def __init__(
         self,
         twin: DVRKTwin,
+        client: RosClient,
         rig: str = "jhu_daVinci",
         rate_hz: float = 100.0,
         video_fps: float = 10.0,
         video: bool = True,
+        roles: tuple[str, ...] = ("robot", "button", "video", "camera_info"),
     ) -> None:
-        from dvstear.sources.ros1 import init_node, message_class
-
-        self.rospy = init_node("dvstear_twin")
+        """``roles``: which of the contract's topics this node publishes (a video-only process: video, camera_info)."""
+        self.client = client
         self.twin, self.rig, self.rate_hz, self.video_fps, self.video = twin, rig, rate_hz, video_fps, video
         self.topics = contract(twin.psm_names, "ECM", rig)
         self.pubs: dict[str, tuple[Any, Any]] = {}
         for t in self.topics:
-            if t.role in ("robot", "button", "video", "camera_info"):
-                latch = t.role == "button"
-                self.pubs[t.name] = (
-                    self.rospy.Publisher(t.name, message_class(t), queue_size=50, latch=latch),
-                    message_class(t),
-                )
+            if t.role in roles:
+                # deep enough that a subscriber a few samples behind loses none (QoS policy: the contract's)
+                depth = 2 if t.role == "video" else 100
+                self.pubs[t.name] = (client.advertise(t, depth), client.message_class(t))
         self.frame_ids = {t.name: t.frame_id for t in self.topics}
         self.published = 0
         self.frames = 0
         self._stop = threading.Event()
 
-    def _stamp(self, ns: int) -> Any:
-        return self.rospy.Time(ns // 1_000_000_000, ns % 1_000_000_000)
+    def _publish(self, topic: str, msg: Any) -> None:
+        self.client.publish(self.pubs[topic][0], msg)
 
     def _publish_arm(self, arm: str, stamp: int, k: int) -> None:
         st = self.twin.reported_arm(arm, stamp, k)
         valid = st.valid
-        s = self._stamp(st.stamp_ns if valid else 0)
+        s = st.stamp_ns if valid else 0
         topic = f"/{arm}/measured_cp"
-        pub, cls = self.pubs[topic]
-        m = cls()
-        m.header.stamp, m.header.frame_id = s, self.frame_ids[topic] or ""
+        m = self.pubs[topic][1]()
+        self.client.set_stamp(m.header, s)
+        m.header.frame_id = self.frame_ids[topic] or ""
         fill_pose(m, st.measured_cp if valid else np.eye(4))
-        pub.publish(m)
-        pub, cls = self.pubs[f"/{arm}/measured_js"]
-        j = cls()
-        j.header.stamp = s
+        self._publish(topic, m)
+        j = self.pubs[f"/{arm}/measured_js"][1]()
+        self.client.set_stamp(j.header, s)
         j.name = list(st.joint_names)
         j.position = [float(v) for v in st.joint_positions]
-        pub.publish(j)
+        self._publish(f"/{arm}/measured_js", j)
         if st.jaw is not None and f"/{arm}/jaw/measured_js" in self.pubs:
-            pub, cls = self.pubs[f"/{arm}/jaw/measured_js"]
-            jaw = cls()
-            jaw.header.stamp, jaw.name, jaw.position = s, ["jaw"], [float(st.jaw)]
-            pub.publish(jaw)
+            jaw = self.pubs[f"/{arm}/jaw/measured_js"][1]()
+            self.client.set_stamp(jaw.header, s)
+            jaw.name, jaw.position = ["jaw"], [float(st.jaw)]
+            self._publish(f"/{arm}/jaw/measured_js", jaw)
         self.published += 1
 
     def _video_loop(self, end_ns: int | None) -> None:
@@ -82,10 +82,9 @@ class TwinRosNode:
         cams = self.twin.endoscope.stereo()
         infos = {}
         for eye, cam in (("left", cams.left), ("right", cams.right)):
-            pub, cls = self.pubs[f"/{self.rig}/{eye}/camera_info"]
-            info = cls()
+            info = self.pubs[f"/{self.rig}/{eye}/camera_info"][1]()
             for k, v in camera_info_fields(cam).items():
-                setattr(info, k, v)
+                setattr(info, k if hasattr(info, k) else k.lower(), v)  # ROS 2 names the matrices k, d, r, p
             info.header.frame_id = f"{self.rig}_{eye}"
             infos[eye] = info
         period = 1.0 / self.video_fps
@@ -96,17 +95,15 @@ class TwinRosNode:
                 if end_ns is not None and stamp > end_ns:
                     break
                 images = renderer.render(stamp, self.frames)
-                s = self._stamp(stamp)
                 for eye, img in zip(("left", "right"), images, strict=True):
-                    infos[eye].header.stamp = s
-                    self.pubs[f"/{self.rig}/{eye}/camera_info"][0].publish(infos[eye])
-                    pub, cls = self.pubs[f"/{self.rig}/{eye}/image_raw"]
-                    m = cls()
-                    m.header.stamp, m.header.frame_id = s, f"{self.rig}_{eye}"
-                    m.height, m.width = img.shape[:2]
-                    m.encoding, m.is_bigendian, m.step = "rgb8", 0, img.shape[1] * 3
-                    m.data = img.tobytes()
-                    pub.publish(m)
+                    self.client.set_stamp(infos[eye].header, stamp)
+                    self._publish(f"/{self.rig}/{eye}/camera_info", infos[eye])
+                    topic = f"/{self.rig}/{eye}/image_raw"
+                    m = self.pubs[topic][1]()
+                    self.client.set_stamp(m.header, stamp)
+                    m.header.frame_id = f"{self.rig}_{eye}"
+                    fill_image(m, img)
+                    self._publish(topic, m)
                 self.frames += 1
                 nxt += period
                 delay = nxt - time.monotonic()
@@ -141,7 +138,7 @@ class TwinRosNode:
             video.start()
         period = int(1e9 / self.rate_hz)
         k = 0
-        while not self._stop.is_set() and not self.rospy.is_shutdown():
+        while not self._stop.is_set() and self.client.ok():
             stamp = twin.epoch_ns + k * period
             if stamp > end:
                 break
@@ -164,11 +161,10 @@ class TwinRosNode:
             video.join(timeout=5.0)
 
     def _publish_button(self, button: str, stamp: int, state: int) -> None:
-        pub, cls = self.pubs[f"/console/{button}"]
-        m = cls()
-        m.header.stamp = self._stamp(stamp)
+        m = self.pubs[f"/console/{button}"][1]()
+        self.client.set_stamp(m.header, stamp)
         m.buttons = [int(state)]
-        pub.publish(m)
+        self._publish(f"/console/{button}", m)
 
     def stop(self) -> None:
         self._stop.set()

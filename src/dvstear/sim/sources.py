@@ -19,6 +19,7 @@ from dvstear.sources.base import (
     RobotSource,
     SourceError,
     StereoFrame,
+    StreamTiming,
     VideoSource,
 )
 
@@ -38,6 +39,7 @@ class SimRobotSource(RobotSource):
         self._next = 0
         self._buttons_pending: list[tuple[int, int, RobotMessage]] = []
         self._started = False
+        self._timing = StreamTiming()
 
     @property
     def clock(self) -> Clock:
@@ -75,8 +77,13 @@ class SimRobotSource(RobotSource):
                 out.append(heapq.heappop(self._buttons_pending)[2])
             for arm in self.arms:
                 out.append(self.twin.reported_arm(arm, stamp, self._next))
+                self._timing.note(f"/{arm}/measured_cp", stamp, now, self.period_ns)
             self._next += 1
         return out
+
+    def timing(self) -> dict[str, dict[str, float]]:
+        """Per stream: messages, missed samples (none: the twin never drops), latency (simulated: 0 or more)."""
+        return self._timing.summary()
 
 
 class SimVideoSource(VideoSource):

@@ -17,8 +17,10 @@ from __future__ import annotations
 import abc
 import threading
 import time
+from collections import defaultdict, deque
 from dataclasses import dataclass, field
 from types import TracebackType
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,12 +34,14 @@ __all__ = [
     "ArmState",
     "ButtonEvent",
     "Clock",
+    "FrameSink",
     "ManualClock",
     "MonotonicClock",
     "RobotMessage",
     "RobotSource",
     "SourceError",
     "StereoFrame",
+    "StreamTiming",
     "VideoSource",
 ]
 
@@ -95,6 +99,54 @@ class StereoFrame:
     left_camera: CameraModel
     right_camera: CameraModel
     index: int = 0
+
+
+class FrameSink(Protocol):
+    """Where composited stereo frames go: MP4 files, a window, ROS image topics (RGB uint8)."""
+
+    def write(self, stamp_ns: int, left: NDArray[np.uint8], right: NDArray[np.uint8]) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class StreamTiming:
+    """Per stream: messages, samples missed at the nominal rate, latency from stamp to arrival.
+
+    One implementation for every source (the twin, ROS 1, ROS 2, recordings), so the recorder and
+    the UI show the same figures whatever the backend.
+    """
+
+    def __init__(self, keep: int = 2000) -> None:
+        self.latency_ns: dict[str, deque[int]] = defaultdict(lambda: deque(maxlen=keep))
+        self.count: dict[str, int] = defaultdict(int)
+        self.missed: dict[str, int] = defaultdict(int)
+        self.last_stamp: dict[str, int] = {}
+        self.last_arrival_ns: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def note(self, stream: str, stamp: int, arrival_ns: int, period_ns: int | None) -> None:
+        with self._lock:
+            self.count[stream] += 1
+            self.last_arrival_ns[stream] = arrival_ns
+            if stamp:
+                self.latency_ns[stream].append(arrival_ns - stamp)
+                prev = self.last_stamp.get(stream)
+                if prev is not None and period_ns and stamp - prev > 1.5 * period_ns:
+                    self.missed[stream] += round((stamp - prev) / period_ns) - 1
+                self.last_stamp[stream] = stamp
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        out = {}
+        with self._lock:
+            for stream, n in sorted(self.count.items()):
+                lat = np.array(self.latency_ns[stream], dtype=np.float64) * 1e-6
+                out[stream] = {
+                    "messages": n,
+                    "missed": self.missed[stream],
+                    "latency_ms_median": float(np.median(lat)) if lat.size else float("nan"),
+                    "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else float("nan"),
+                }
+        return out
 
 
 class Clock(abc.ABC):
@@ -196,6 +248,11 @@ class RobotSource(_Lifecycle, abc.ABC):
                 self._buttons[msg.button] = msg.state
         return messages
 
+    @abc.abstractmethod
+    def timing(self) -> dict[str, dict[str, float]]:
+        """Per stream (``/PSM1/measured_cp``...): ``messages``, ``missed`` (samples missing at the
+        nominal rate), ``latency_ms_median`` and ``latency_ms_p99`` (stamp to arrival)."""
+
     def latest(self, arm: str) -> ArmState | None:
         """The most recent valid sample of ``arm`` read so far (None before the first)."""
         return self._latest.get(arm)
@@ -220,6 +277,11 @@ class VideoSource(_Lifecycle, abc.ABC):
     @abc.abstractmethod
     def read(self, timeout_s: float = 0.5) -> StereoFrame | None:
         """The next frame, waiting up to ``timeout_s``; None when none came."""
+
+    @property
+    def exhausted(self) -> bool:
+        """No frame will ever come again (the end of a file); live sources never are."""
+        return False
 
     def drop_until(self, stamp_ns: int) -> None:
         """Discard frames stamped before ``stamp_ns`` (a collector that only needs the latest)."""

@@ -144,6 +144,14 @@ def fill_pose(msg: Any, a_T_b: Array) -> None:
     o.x, o.y, o.z, o.w = (float(v) for v in quat)
 
 
+def fill_image(msg: Any, img: NDArray[np.uint8]) -> None:
+    """Write an RGB uint8 image into a ``sensor_msgs/Image`` (rgb8; the header is the caller's)."""
+    img = np.ascontiguousarray(img)
+    msg.height, msg.width = img.shape[:2]
+    msg.encoding, msg.is_bigendian, msg.step = "rgb8", 0, img.shape[1] * 3
+    msg.data = img.tobytes()
+
+
 def camera_from_info(msg: Any, name: str) -> CameraModel:
     """A camera model from a ``sensor_msgs/CameraInfo`` (plumb_bob or rational_polynomial)."""
     K = np.asarray(getattr(msg, "K", None) if hasattr(msg, "K") else msg.k, dtype=np.float64).reshape(3, 3)

@@ -1,25 +1,23 @@
-"""ROS 1 backend (rospy, Debian's ``python3-rospy``): the dVRK console's topics as sources, AR images out.
+"""ROS 1 backend (rospy, Debian's ``python3-rospy``): the client calls, nothing else.
 
-Topics, types and frames come from :mod:`dvstear.sources.contract`; assembly and timing from
-:mod:`dvstear.sources.ros_common`. The node connects to the master named by ``ROS_MASTER_URI``,
-like any ROS node; without a reachable master every entry point says so instead of hanging.
+Everything a ROS backend does is in :mod:`dvstear.sources.ros_common`, written once over
+:class:`~dvstear.sources.ros_common.RosClient`; this module is rospy's side of it. The node connects
+to the master named by ``ROS_MASTER_URI``, like any ROS node; without a reachable master every entry
+point says so instead of hanging.
 """
 
 from __future__ import annotations
 
 import importlib
 import os
+from collections.abc import Callable
 from typing import Any
 
-import numpy as np
-from numpy.typing import NDArray
+from dvstear.sources.base import SourceError
+from dvstear.sources.contract import QOS_LATCHED, Topic
+from dvstear.sources.ros_common import RosClient, RosImagePublisher, RosRobotSource, RosVideoSource
 
-from dvstear.camera.model import CameraModel
-from dvstear.sources.base import RobotMessage, RobotSource, SourceError, StereoFrame, VideoSource
-from dvstear.sources.contract import Topic, contract
-from dvstear.sources.ros_common import RobotAssembler, StereoAssembler, WallClock
-
-__all__ = ["Ros1ImagePublisher", "Ros1RobotSource", "Ros1VideoSource", "init_node", "message_class"]
+__all__ = ["Ros1Client", "Ros1ImagePublisher", "Ros1RobotSource", "Ros1VideoSource", "init_node", "message_class"]
 
 
 def _rospy() -> Any:
@@ -52,121 +50,64 @@ def message_class(topic: Topic) -> Any:
     return getattr(importlib.import_module(module), name)
 
 
-class Ros1RobotSource(RobotSource):
-    """``/PSMx/measured_cp``, ``/PSMx/measured_js``, ``/PSMx/jaw/measured_js``, ``/ECM/...`` and the pedals."""
+class Ros1Client(RosClient):
+    """rospy: one node per process (``init_node``), latched publishers where the contract is transient-local."""
+
+    label = "ROS 1"
+
+    def __init__(self, node_name: str = "dvstear") -> None:
+        self.rospy = init_node(node_name)
+
+    def message_class(self, topic: Topic) -> Any:
+        return message_class(topic)
+
+    def subscribe(self, topic: Topic, callback: Callable[[Any], None], depth: int) -> Any:
+        kw: dict[str, Any] = {"queue_size": depth}
+        if topic.role == "video":
+            kw["buff_size"] = 2**26  # whole 1080p stereo images, not cut into the default 64 KiB
+        return self.rospy.Subscriber(topic.name, message_class(topic), callback, **kw)
+
+    def unsubscribe(self, handle: Any) -> None:
+        handle.unregister()
+
+    def advertise(self, topic: Topic, depth: int) -> Any:
+        return self.rospy.Publisher(topic.name, message_class(topic), queue_size=depth, latch=topic.qos == QOS_LATCHED)
+
+    def unadvertise(self, handle: Any) -> None:
+        handle.unregister()
+
+    def publish(self, handle: Any, msg: Any) -> None:
+        handle.publish(msg)
+
+    def set_stamp(self, header: Any, stamp_ns: int) -> None:
+        header.stamp = self.rospy.Time(stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
+
+    def ok(self) -> bool:
+        return not self.rospy.is_shutdown()
+
+    def topic_info(self) -> dict[str, list[dict[str, Any]]]:
+        import rosgraph
+
+        published = rosgraph.Master("/dvstear").getPublishedTopics("")
+        return {name: [{"type": typ}] for name, typ in published}
+
+
+class Ros1RobotSource(RosRobotSource):
+    """The console's robot topics over ROS 1."""
 
     def __init__(self, psms: tuple[str, ...] = ("PSM1", "PSM3"), ecm: str = "ECM", rate_hz: float = 100.0) -> None:
-        super().__init__()
-        self.psms, self.ecm = psms, ecm
-        self.arms = (ecm, *psms)
-        self._clock = WallClock()
-        self.assembler = RobotAssembler(self._clock, rate_hz)
-        self._subs: list[Any] = []
-
-    @property
-    def clock(self) -> WallClock:
-        return self._clock
-
-    def start(self) -> None:
-        if self._subs:
-            return
-        rospy = init_node()
-        a = self.assembler
-        for t in contract(self.psms, self.ecm):
-            if t.role == "robot":
-                cb = {"measured_cp": a.on_measured_cp, "measured_js": a.on_measured_js, "jaw": a.on_jaw}[t.field]
-                self._subs.append(
-                    rospy.Subscriber(t.name, message_class(t), lambda m, arm=t.arm, f=cb: f(arm, m), queue_size=200)
-                )
-            elif t.role == "button":
-                self._subs.append(
-                    rospy.Subscriber(t.name, message_class(t), lambda m, b=t.field: a.on_button(b, m), queue_size=20)
-                )
-
-    def stop(self) -> None:
-        for s in self._subs:
-            s.unregister()
-        self._subs.clear()
-
-    def _read(self, timeout_s: float) -> list[RobotMessage]:
-        if not self._subs:
-            raise SourceError("the ROS 1 robot source is not started (use start() or a with block)")
-        return self.assembler.drain(timeout_s)
-
-    def timing(self) -> dict[str, dict[str, float]]:
-        """Per stream: messages, samples missed at the nominal rate, latency stamp -> arrival (ms)."""
-        return self.assembler.timing.summary()
+        super().__init__(Ros1Client(), psms, ecm, rate_hz)
 
 
-class Ros1VideoSource(VideoSource):
-    """Stereo frames from ``/<rig>/{left,right}/image_raw`` (or ``.../compressed``) and ``camera_info``."""
+class Ros1VideoSource(RosVideoSource):
+    """The stereo endoscope's image and camera_info topics over ROS 1."""
 
     def __init__(self, rig: str = "jhu_daVinci", compressed: bool = False, wait_info_s: float = 10.0) -> None:
-        self.rig, self.compressed, self.wait_info_s = rig, compressed, wait_info_s
-        self._clock = WallClock()
-        self.assembler = StereoAssembler(self._clock)
-        self._subs: list[Any] = []
-
-    @property
-    def clock(self) -> WallClock:
-        return self._clock
-
-    def start(self) -> None:
-        if self._subs:
-            return
-        rospy = init_node()
-        a = self.assembler
-        for t in contract((), rig=self.rig, compressed=self.compressed):
-            if t.role == "video":
-                self._subs.append(
-                    rospy.Subscriber(
-                        t.name, message_class(t), lambda m, e=t.field: a.on_image(e, m), queue_size=2, buff_size=2**26
-                    )
-                )
-            elif t.role == "camera_info":
-                self._subs.append(rospy.Subscriber(t.name, message_class(t), lambda m, e=t.field: a.on_info(e, m)))
-
-    @property
-    def cameras(self) -> tuple[CameraModel, CameraModel]:
-        return self.assembler.wait_cameras(self.wait_info_s, self.rig)
-
-    def read(self, timeout_s: float = 0.5) -> StereoFrame | None:
-        if not self._subs:
-            raise SourceError("the ROS 1 video source is not started (use start() or a with block)")
-        return self.assembler.read(timeout_s)
-
-    def stop(self) -> None:
-        for s in self._subs:
-            s.unregister()
-        self._subs.clear()
+        super().__init__(Ros1Client(), rig, compressed, wait_info_s)
 
 
-class Ros1ImagePublisher:
-    """AR frames out on ``/<rig>/left/image_ar`` and ``/<rig>/right/image_ar`` (rgb8), stamped as their input."""
+class Ros1ImagePublisher(RosImagePublisher):
+    """AR images out over ROS 1."""
 
     def __init__(self, rig: str = "jhu_daVinci") -> None:
-        rospy = init_node()
-        self._rospy = rospy
-        self._pubs = {}
-        for t in contract((), rig=rig):
-            if t.role == "output":
-                self._pubs[t.field] = (rospy.Publisher(t.name, message_class(t), queue_size=2), message_class(t))
-        self.published = 0
-
-    def _msg(self, cls: Any, stamp_ns: int, img: NDArray[np.uint8]) -> Any:
-        m = cls()
-        m.header.stamp = self._rospy.Time(stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
-        m.height, m.width = img.shape[:2]
-        m.encoding, m.is_bigendian, m.step = "rgb8", 0, img.shape[1] * 3
-        m.data = np.ascontiguousarray(img).tobytes()
-        return m
-
-    def write(self, stamp_ns: int, left: NDArray[np.uint8], right: NDArray[np.uint8]) -> None:
-        for eye, img in (("left", left), ("right", right)):
-            pub, cls = self._pubs[eye]
-            pub.publish(self._msg(cls, stamp_ns, img))
-        self.published += 1
-
-    def close(self) -> None:
-        for pub, _ in self._pubs.values():
-            pub.unregister()
+        super().__init__(Ros1Client(), rig)

@@ -1,29 +1,40 @@
-"""ROS 2 backend (rclpy): the same contract as ROS 1, with the QoS of the dVRK's own ROS 2 nodes.
+"""ROS 2 backend (rclpy): the client calls, with the QoS of the dVRK's own ROS 2 nodes.
 
-rclpy is imported only here, when a ROS 2 source is made; where it is missing (Debian 12 has no
-ROS 2) :func:`require_rclpy` says so clearly. Subscriptions are built from
-:func:`dvstear.sources.contract.contract` and fed to the same assemblers as ROS 1
-(:mod:`dvstear.sources.ros_common`), so names, types, frames and conversions cannot drift.
+Everything a ROS backend does is in :mod:`dvstear.sources.ros_common`, written once over
+:class:`~dvstear.sources.ros_common.RosClient`; this module is rclpy's side of it. rclpy is imported
+only here. ``make setup`` installs ROS 2 Jazzy's rclpy and message packages from their PyPI wheels
+into ``.venv``; a lab with a sourced Jazzy workspace (``source /opt/ros/jazzy/setup.bash``) uses its
+own rclpy instead (see the README).
+
+A process has one rclpy node per ``ROS_DOMAIN_ID`` (each in its own context, spun in a background
+thread): the domain is read from the environment when a source, publisher or the twin's node is
+made, so tests running side by side on different domains never hear each other.
 """
 
 from __future__ import annotations
 
 import importlib
+import os
 import threading
+from collections.abc import Callable
 from typing import Any
 
-import numpy as np
-from numpy.typing import NDArray
+from dvstear.sources.base import SourceError
+from dvstear.sources.contract import QOS_LATCHED, QOS_SENSOR, Topic
+from dvstear.sources.ros_common import RosClient, RosImagePublisher, RosRobotSource, RosVideoSource
 
-from dvstear.camera.model import CameraModel
-from dvstear.sources.base import RobotMessage, RobotSource, SourceError, StereoFrame, VideoSource
-from dvstear.sources.contract import QOS_LATCHED, QOS_SENSOR, Topic, contract
-from dvstear.sources.ros_common import RobotAssembler, StereoAssembler, WallClock
+__all__ = [
+    "Ros2Client",
+    "Ros2ImagePublisher",
+    "Ros2RobotSource",
+    "Ros2VideoSource",
+    "domain_id",
+    "qos_profile",
+    "require_rclpy",
+]
 
-__all__ = ["Ros2ImagePublisher", "Ros2RobotSource", "Ros2VideoSource", "qos_profile", "require_rclpy"]
-
-_node_lock = threading.Lock()
-_node: Any = None
+_lock = threading.Lock()
+_nodes: dict[int, Any] = {}
 
 
 def require_rclpy() -> Any:
@@ -31,39 +42,55 @@ def require_rclpy() -> Any:
         import rclpy
     except ImportError as exc:
         raise SourceError(
-            "ROS 2 is not available (no rclpy in this environment): on Ubuntu 24.04 install ROS 2 Jazzy and "
-            "`source /opt/ros/jazzy/setup.bash` before running dvstear; Debian 12 has no ROS 2 (use --source ros1)"
+            "ROS 2 is not available (no rclpy in this environment): `make setup` installs ROS 2 Jazzy's rclpy "
+            "wheels into .venv; elsewhere `source /opt/ros/jazzy/setup.bash` before running dvstear"
         ) from exc
     return rclpy
 
 
-def qos_profile(qos: str) -> Any:
-    """The rclpy QoS profile for a contract QoS string."""
+def domain_id() -> int:
+    """``ROS_DOMAIN_ID`` from the environment (0 when unset), checked."""
+    text = os.environ.get("ROS_DOMAIN_ID", "").strip() or "0"
+    try:
+        value = int(text)
+    except ValueError:
+        raise SourceError(f"ROS_DOMAIN_ID={text!r} is not a number (0 to 232)") from None
+    if not 0 <= value <= 232:
+        raise SourceError(f"ROS_DOMAIN_ID={value} is outside 0 to 232")
+    return value
+
+
+def qos_profile(qos: str, depth: int = 1) -> Any:
+    """The rclpy QoS profile for a contract QoS string (history keep-last ``depth``)."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
-        depth=1,
+        depth=depth,
         reliability=ReliabilityPolicy.BEST_EFFORT if qos == QOS_SENSOR else ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if qos == QOS_LATCHED else DurabilityPolicy.VOLATILE,
     )
 
 
-def _shared_node() -> Any:
-    """One rclpy node per process, spun in a background thread."""
-    global _node
+def _node(domain: int, name: str) -> Any:
+    """This process's node on ``domain`` (made once, in its own context, spun in a daemon thread)."""
     rclpy = require_rclpy()
-    with _node_lock:
-        if _node is None:
-            if not rclpy.ok():
-                rclpy.init()
+    with _lock:
+        node = _nodes.get(domain)
+        if node is None:
+            from rclpy.context import Context
             from rclpy.executors import MultiThreadedExecutor
+            from rclpy.signals import SignalHandlerOptions
 
-            _node = rclpy.create_node("dvstear")
-            executor = MultiThreadedExecutor()
-            executor.add_node(_node)
-            threading.Thread(target=executor.spin, daemon=True).start()
-        return _node
+            ctx = Context()
+            # dvstear handles SIGINT/SIGTERM itself (recordings are closed cleanly): rclpy must not
+            rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+            node = rclpy.create_node(name, context=ctx)
+            executor = MultiThreadedExecutor(context=ctx)
+            executor.add_node(node)
+            threading.Thread(target=executor.spin, name=f"rclpy-domain-{domain}", daemon=True).start()
+            _nodes[domain] = node
+        return node
 
 
 def _cls(topic: Topic) -> Any:
@@ -71,114 +98,77 @@ def _cls(topic: Topic) -> Any:
     return getattr(importlib.import_module(module), name)
 
 
-class Ros2RobotSource(RobotSource):
+class Ros2Client(RosClient):
+    """rclpy: the process's node on this ``ROS_DOMAIN_ID``, QoS from the contract."""
+
+    label = "ROS 2"
+
+    def __init__(self, node_name: str = "dvstear", domain: int | None = None) -> None:
+        self.domain = domain_id() if domain is None else domain
+        self.node = _node(self.domain, node_name)
+
+    def message_class(self, topic: Topic) -> Any:
+        return _cls(topic)
+
+    def subscribe(self, topic: Topic, callback: Callable[[Any], None], depth: int) -> Any:
+        return self.node.create_subscription(_cls(topic), topic.name, callback, qos_profile(topic.qos, depth))
+
+    def unsubscribe(self, handle: Any) -> None:
+        self.node.destroy_subscription(handle)
+
+    def advertise(self, topic: Topic, depth: int) -> Any:
+        return self.node.create_publisher(_cls(topic), topic.name, qos_profile(topic.qos, depth))
+
+    def unadvertise(self, handle: Any) -> None:
+        self.node.destroy_publisher(handle)
+
+    def publish(self, handle: Any, msg: Any) -> None:
+        handle.publish(msg)
+
+    def set_stamp(self, header: Any, stamp_ns: int) -> None:
+        header.stamp.sec, header.stamp.nanosec = stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000
+
+    def ok(self) -> bool:
+        return bool(self.node.context.ok())
+
+    def topic_info(self) -> dict[str, list[dict[str, Any]]]:
+        from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+        out: dict[str, list[dict[str, Any]]] = {}
+        for name, types in self.node.get_topic_names_and_types():
+            infos = []
+            for info in self.node.get_publishers_info_by_topic(name):
+                q = info.qos_profile
+                infos.append(
+                    {
+                        "type": info.topic_type,
+                        "node": info.node_name,
+                        "reliability": "reliable" if q.reliability == ReliabilityPolicy.RELIABLE else "best_effort",
+                        "durability": "transient_local"
+                        if q.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                        else "volatile",
+                    }
+                )
+            out[name] = infos or [{"type": t} for t in types]
+        return out
+
+
+class Ros2RobotSource(RosRobotSource):
+    """The console's robot topics over ROS 2."""
+
     def __init__(self, psms: tuple[str, ...] = ("PSM1", "PSM3"), ecm: str = "ECM", rate_hz: float = 100.0) -> None:
-        super().__init__()
-        self.psms, self.ecm = psms, ecm
-        self.arms = (ecm, *psms)
-        self._clock = WallClock()
-        self.assembler = RobotAssembler(self._clock, rate_hz)
-        self._subs: list[Any] = []
-
-    @property
-    def clock(self) -> WallClock:
-        return self._clock
-
-    def start(self) -> None:
-        if self._subs:
-            return
-        node = _shared_node()
-        a = self.assembler
-        for t in contract(self.psms, self.ecm):
-            if t.role == "robot":
-                cb = {"measured_cp": a.on_measured_cp, "measured_js": a.on_measured_js, "jaw": a.on_jaw}[t.field]
-                # keep-last 1 would drop samples between our reads: the assembler queues them instead
-                q = qos_profile(t.qos)
-                q.depth = 100
-                self._subs.append(node.create_subscription(_cls(t), t.name, lambda m, arm=t.arm, f=cb: f(arm, m), q))
-            elif t.role == "button":
-                self._subs.append(
-                    node.create_subscription(
-                        _cls(t), t.name, lambda m, b=t.field: a.on_button(b, m), qos_profile(t.qos)
-                    )
-                )
-
-    def stop(self) -> None:
-        node = _node
-        for s in self._subs:
-            node.destroy_subscription(s)
-        self._subs.clear()
-
-    def _read(self, timeout_s: float) -> list[RobotMessage]:
-        if not self._subs:
-            raise SourceError("the ROS 2 robot source is not started (use start() or a with block)")
-        return self.assembler.drain(timeout_s)
-
-    def timing(self) -> dict[str, dict[str, float]]:
-        return self.assembler.timing.summary()
+        super().__init__(Ros2Client(), psms, ecm, rate_hz)
 
 
-class Ros2VideoSource(VideoSource):
+class Ros2VideoSource(RosVideoSource):
+    """The stereo endoscope's image and camera_info topics over ROS 2."""
+
     def __init__(self, rig: str = "jhu_daVinci", compressed: bool = False, wait_info_s: float = 10.0) -> None:
-        self.rig, self.compressed, self.wait_info_s = rig, compressed, wait_info_s
-        self._clock = WallClock()
-        self.assembler = StereoAssembler(self._clock)
-        self._subs: list[Any] = []
-
-    @property
-    def clock(self) -> WallClock:
-        return self._clock
-
-    def start(self) -> None:
-        if self._subs:
-            return
-        node = _shared_node()
-        a = self.assembler
-        for t in contract((), rig=self.rig, compressed=self.compressed):
-            if t.role == "video":
-                self._subs.append(
-                    node.create_subscription(_cls(t), t.name, lambda m, e=t.field: a.on_image(e, m), qos_profile(t.qos))
-                )
-            elif t.role == "camera_info":
-                self._subs.append(
-                    node.create_subscription(_cls(t), t.name, lambda m, e=t.field: a.on_info(e, m), qos_profile(t.qos))
-                )
-
-    @property
-    def cameras(self) -> tuple[CameraModel, CameraModel]:
-        return self.assembler.wait_cameras(self.wait_info_s, self.rig)
-
-    def read(self, timeout_s: float = 0.5) -> StereoFrame | None:
-        if not self._subs:
-            raise SourceError("the ROS 2 video source is not started (use start() or a with block)")
-        return self.assembler.read(timeout_s)
-
-    def stop(self) -> None:
-        for s in self._subs:
-            _node.destroy_subscription(s)
-        self._subs.clear()
+        super().__init__(Ros2Client(), rig, compressed, wait_info_s)
 
 
-class Ros2ImagePublisher:
+class Ros2ImagePublisher(RosImagePublisher):
+    """AR images out over ROS 2."""
+
     def __init__(self, rig: str = "jhu_daVinci") -> None:
-        node = _shared_node()
-        self._pubs = {
-            t.field: (node.create_publisher(_cls(t), t.name, qos_profile(t.qos)), _cls(t))
-            for t in contract((), rig=rig)
-            if t.role == "output"
-        }
-        self.published = 0
-
-    def write(self, stamp_ns: int, left: NDArray[np.uint8], right: NDArray[np.uint8]) -> None:
-        for eye, img in (("left", left), ("right", right)):
-            pub, cls = self._pubs[eye]
-            m = cls()
-            m.header.stamp.sec, m.header.stamp.nanosec = stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000
-            m.height, m.width = img.shape[:2]
-            m.encoding, m.is_bigendian, m.step = "rgb8", 0, img.shape[1] * 3
-            m.data = np.ascontiguousarray(img).tobytes()
-            pub.publish(m)
-        self.published += 1
-
-    def close(self) -> None:
-        pass
+        super().__init__(Ros2Client(), rig)

@@ -1,26 +1,102 @@
-"""What the ROS 1 and ROS 2 backends share: assembling callbacks into the source interfaces.
+"""What the ROS 1 and ROS 2 backends share: everything but the client library calls.
 
-The backends only subscribe and publish (:mod:`~dvstear.sources.ros1`, :mod:`~dvstear.sources.ros2`);
-everything else lives here, once: joining ``measured_cp`` with the latest ``measured_js`` and jaw
-sample, stamp conversion (:func:`~dvstear.sources.contract.stamp_ns`, once, on arrival), pairing left
-and right images by stamp, and the timing statistics (latency from stamp to arrival, missed
-samples at the nominal rate, dropped frames) that the recorder and the UI show.
+A backend is a :class:`RosClient` (:class:`~dvstear.sources.ros1.Ros1Client`,
+:class:`~dvstear.sources.ros2.Ros2Client`): subscribe, advertise, stamp a header. The sources
+(:class:`RosRobotSource`, :class:`RosVideoSource`), the AR image output (:class:`RosImagePublisher`)
+and the twin's ROS node (:mod:`dvstear.sim.ros_node`) are written once on top of it, from the one
+topic table (:func:`~dvstear.sources.contract.contract`): joining ``measured_cp`` with the latest
+``measured_js`` and jaw sample, stamp conversion (once, on arrival), pairing left and right images
+by stamp, and the timing statistics (latency from stamp to arrival, missed samples at the nominal
+rate, dropped frames) that the recorder and the UI show.
 """
 
 from __future__ import annotations
 
+import abc
 import threading
 import time
-from collections import defaultdict, deque
+from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from dvstear.camera.model import CameraModel
-from dvstear.sources.base import ArmState, ButtonEvent, Clock, RobotMessage, SourceError, StereoFrame
-from dvstear.sources.contract import camera_from_info, image_to_rgb, pose_from_msg, stamp_ns
+from dvstear.sources.base import (
+    ArmState,
+    ButtonEvent,
+    Clock,
+    RobotMessage,
+    RobotSource,
+    SourceError,
+    StereoFrame,
+    StreamTiming,
+    VideoSource,
+)
+from dvstear.sources.contract import (
+    Topic,
+    camera_from_info,
+    contract,
+    fill_image,
+    image_to_rgb,
+    pose_from_msg,
+    stamp_ns,
+)
 
-__all__ = ["RobotAssembler", "StereoAssembler", "WallClock"]
+__all__ = [
+    "RobotAssembler",
+    "RosClient",
+    "RosImagePublisher",
+    "RosRobotSource",
+    "RosVideoSource",
+    "StereoAssembler",
+    "WallClock",
+]
+
+
+class RosClient(abc.ABC):
+    """The few calls in which ROS 1 (rospy) and ROS 2 (rclpy) differ.
+
+    ``depth`` is the queue a subscription or publication keeps; QoS (reliability, durability)
+    comes from the topic's contract entry.
+    """
+
+    #: "ROS 1" or "ROS 2", for messages.
+    label: str = "ROS"
+
+    @abc.abstractmethod
+    def message_class(self, topic: Topic) -> Any:
+        """The message class of ``topic`` in this ROS version."""
+
+    @abc.abstractmethod
+    def subscribe(self, topic: Topic, callback: Callable[[Any], None], depth: int) -> Any:
+        """Subscribe ``callback`` to ``topic``; returns a handle for :meth:`unsubscribe`."""
+
+    @abc.abstractmethod
+    def unsubscribe(self, handle: Any) -> None: ...
+
+    @abc.abstractmethod
+    def advertise(self, topic: Topic, depth: int) -> Any:
+        """A publisher of ``topic`` (latched / transient-local where the contract says so)."""
+
+    @abc.abstractmethod
+    def unadvertise(self, handle: Any) -> None: ...
+
+    @abc.abstractmethod
+    def publish(self, handle: Any, msg: Any) -> None: ...
+
+    @abc.abstractmethod
+    def set_stamp(self, header: Any, stamp_ns: int) -> None:
+        """Write ``stamp_ns`` (integer ns) into ``header.stamp``."""
+
+    def ok(self) -> bool:
+        """False once the client library is shutting down."""
+        return True
+
+    def topic_info(self) -> dict[str, list[dict[str, Any]]]:
+        """topic name -> publishers seen on the graph (``type``, and ``reliability``/``durability`` on ROS 2)."""
+        return {}
 
 
 class WallClock(Clock):
@@ -35,37 +111,6 @@ class WallClock(Clock):
             time.sleep(delay)
 
 
-class _Timing:
-    def __init__(self, keep: int = 2000) -> None:
-        self.latency_ns: dict[str, deque[int]] = defaultdict(lambda: deque(maxlen=keep))
-        self.count: dict[str, int] = defaultdict(int)
-        self.missed: dict[str, int] = defaultdict(int)
-        self.last_stamp: dict[str, int] = {}
-        self.last_arrival_ns: dict[str, int] = {}
-
-    def note(self, stream: str, stamp: int, arrival_ns: int, period_ns: int | None) -> None:
-        self.count[stream] += 1
-        self.last_arrival_ns[stream] = arrival_ns
-        if stamp:
-            self.latency_ns[stream].append(arrival_ns - stamp)
-            prev = self.last_stamp.get(stream)
-            if prev is not None and period_ns and stamp - prev > 1.5 * period_ns:
-                self.missed[stream] += round((stamp - prev) / period_ns) - 1
-            self.last_stamp[stream] = stamp
-
-    def summary(self) -> dict[str, dict[str, float]]:
-        out = {}
-        for stream, n in sorted(self.count.items()):
-            lat = np.array(self.latency_ns[stream], dtype=np.float64) * 1e-6
-            out[stream] = {
-                "messages": n,
-                "missed": self.missed[stream],
-                "latency_ms_median": float(np.median(lat)) if lat.size else float("nan"),
-                "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else float("nan"),
-            }
-        return out
-
-
 class RobotAssembler:
     """Callbacks in, :class:`RobotMessage` lists out (thread-safe)."""
 
@@ -76,7 +121,7 @@ class RobotAssembler:
         self._queue: list[RobotMessage] = []
         self._js: dict[str, tuple[tuple[str, ...], np.ndarray]] = {}
         self._jaw: dict[str, float] = {}
-        self.timing = _Timing()
+        self.timing = StreamTiming()
         self.waiting_for_joints = 0
 
     def _push(self, msg: RobotMessage) -> None:
@@ -136,7 +181,7 @@ class StereoAssembler:
         self.cameras: dict[str, CameraModel] = {}
         self.dropped = 0
         self.index = 0
-        self.timing = _Timing()
+        self.timing = StreamTiming()
 
     def on_info(self, eye: str, msg: Any) -> None:
         if eye not in self.cameras:
@@ -202,3 +247,135 @@ class StereoAssembler:
             if not self._frames and timeout_s > 0:
                 self._cv.wait(timeout_s)
             return self._frames.popleft() if self._frames else None
+
+
+# --- the sources and the AR output, written once for both ROS versions --------------------------------
+
+
+class RosRobotSource(RobotSource):
+    """``/PSMx/measured_cp``, ``/PSMx/measured_js``, ``/PSMx/jaw/measured_js``, ``/ECM/...`` and the pedals."""
+
+    def __init__(
+        self,
+        client: RosClient,
+        psms: tuple[str, ...] = ("PSM1", "PSM3"),
+        ecm: str = "ECM",
+        rate_hz: float = 100.0,
+    ) -> None:
+        super().__init__()
+        self.client = client
+        self.psms, self.ecm = tuple(psms), ecm
+        self.arms = (ecm, *self.psms)
+        self._clock = WallClock()
+        self.assembler = RobotAssembler(self._clock, rate_hz)
+        self._subs: list[tuple[Topic, Any]] = []
+
+    @property
+    def clock(self) -> WallClock:
+        return self._clock
+
+    def start(self) -> None:
+        if self._subs:
+            return
+        a = self.assembler
+        callbacks = {"measured_cp": a.on_measured_cp, "measured_js": a.on_measured_js, "jaw": a.on_jaw}
+        for t in contract(self.psms, self.ecm):
+            if t.role == "robot":
+                f = callbacks[t.field]
+                # a queue of 1 would drop samples between our reads: the assembler queues them instead
+                h = self.client.subscribe(t, lambda m, arm=t.arm, f=f: f(arm, m), depth=200)
+            elif t.role == "button":
+                h = self.client.subscribe(t, lambda m, b=t.field: a.on_button(b, m), depth=20)
+            else:
+                continue
+            self._subs.append((t, h))
+
+    def stop(self) -> None:
+        for _, h in self._subs:
+            self.client.unsubscribe(h)
+        self._subs.clear()
+
+    @property
+    def subscribed(self) -> dict[str, Topic]:
+        """topic name -> contract entry, for every subscription this source holds."""
+        return {t.name: t for t, _ in self._subs}
+
+    def _read(self, timeout_s: float) -> list[RobotMessage]:
+        if not self._subs:
+            raise SourceError(f"the {self.client.label} robot source is not started (use start() or a with block)")
+        return self.assembler.drain(timeout_s)
+
+    def timing(self) -> dict[str, dict[str, float]]:
+        return self.assembler.timing.summary()
+
+
+class RosVideoSource(VideoSource):
+    """Stereo frames from ``/<rig>/{left,right}/image_raw`` (or ``.../compressed``) and ``camera_info``."""
+
+    def __init__(
+        self, client: RosClient, rig: str = "jhu_daVinci", compressed: bool = False, wait_info_s: float = 10.0
+    ) -> None:
+        self.client = client
+        self.rig, self.compressed, self.wait_info_s = rig, compressed, wait_info_s
+        self._clock = WallClock()
+        self.assembler = StereoAssembler(self._clock)
+        self._subs: list[tuple[Topic, Any]] = []
+
+    @property
+    def clock(self) -> WallClock:
+        return self._clock
+
+    def start(self) -> None:
+        if self._subs:
+            return
+        a = self.assembler
+        for t in contract((), rig=self.rig, compressed=self.compressed):
+            if t.role == "video":
+                h = self.client.subscribe(t, lambda m, e=t.field: a.on_image(e, m), depth=2)
+            elif t.role == "camera_info":
+                h = self.client.subscribe(t, lambda m, e=t.field: a.on_info(e, m), depth=2)
+            else:
+                continue
+            self._subs.append((t, h))
+
+    @property
+    def subscribed(self) -> dict[str, Topic]:
+        return {t.name: t for t, _ in self._subs}
+
+    @property
+    def cameras(self) -> tuple[CameraModel, CameraModel]:
+        return self.assembler.wait_cameras(self.wait_info_s, self.rig)
+
+    def read(self, timeout_s: float = 0.5) -> StereoFrame | None:
+        if not self._subs:
+            raise SourceError(f"the {self.client.label} video source is not started (use start() or a with block)")
+        return self.assembler.read(timeout_s)
+
+    def stop(self) -> None:
+        for _, h in self._subs:
+            self.client.unsubscribe(h)
+        self._subs.clear()
+
+
+class RosImagePublisher:
+    """AR frames out on ``/<rig>/left/image_ar`` and ``/<rig>/right/image_ar`` (rgb8), stamped as their input."""
+
+    def __init__(self, client: RosClient, rig: str = "jhu_daVinci") -> None:
+        self.client, self.rig = client, rig
+        self._pubs = {t.field: (client.advertise(t, depth=2), t) for t in contract((), rig=rig) if t.role == "output"}
+        self.published = 0
+
+    def write(self, stamp_ns: int, left: NDArray[np.uint8], right: NDArray[np.uint8]) -> None:
+        for eye, img in (("left", left), ("right", right)):
+            pub, t = self._pubs[eye]
+            m = self.client.message_class(t)()
+            self.client.set_stamp(m.header, stamp_ns)
+            m.header.frame_id = f"{self.rig}_{eye}"
+            fill_image(m, img)
+            self.client.publish(pub, m)
+        self.published += 1
+
+    def close(self) -> None:
+        for pub, _ in self._pubs.values():
+            self.client.unadvertise(pub)
+        self._pubs.clear()

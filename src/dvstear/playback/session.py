@@ -1,0 +1,200 @@
+"""A playback session: a recording's ghosts over a source's live video, with its calibration and controls.
+
+What ``dvstear play``, the demo and the UI share: register the task now (with a rig, or the twin's
+truth for a demo), build the compositor, the outputs (MP4 files, a window, the source's AR
+output), the optional live validation overlay, the player and its :class:`PlaybackControls`, and
+summarise the run as one document.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dvstear.calibration.rig import Rig
+from dvstear.errors import DvstearError
+from dvstear.playback.clock import PlaybackClock
+from dvstear.playback.controls import PlaybackControls
+from dvstear.playback.trajectory import GhostTrajectory
+from dvstear.recording.reader import Recording
+from dvstear.sources.base import FrameSink, StereoFrame
+from dvstear.sources.factory import Sources
+
+log = logging.getLogger(__name__)
+
+__all__ = ["PlaybackOptions", "PlaybackSession", "start_of"]
+
+
+@dataclass
+class PlaybackOptions:
+    """How to play: speed, loop, where to start, which ghosts and how they look, where frames go."""
+
+    speed: float = 1.0
+    loop: bool = False
+    start: str | None = None  # a segment name or seconds into the recording
+    psms: tuple[str, ...] | None = None  # the ghosts to show (default: every PSM of the recording)
+    hidden: set[str] = field(default_factory=set)  # PSM1, PSM3/shaft...
+    opacity_scale: float | None = None
+    cad: dict[str, str] = field(default_factory=dict)
+    msaa: int = 4
+    layer_scale: int | str = "auto"
+    validate: bool = False
+    out: Path | None = None
+    fps: float = 15.0
+    window: bool = False
+    publish: bool = True  # the source's AR output (ROS image topics)
+
+
+def start_of(arg: str | None, traj: GhostTrajectory) -> int | None:
+    """``--start``: a segment of the recording or seconds into it, as a recording stamp."""
+    if arg is None:
+        return None
+    for name, stamp in traj.segments:
+        if name == arg:
+            return stamp
+    try:
+        return traj.start_ns + int(float(arg) * 1e9)
+    except ValueError:
+        names = [n for n, _ in traj.segments]
+        raise DvstearError(f"start {arg!r} is neither a segment of this recording ({names}) nor seconds") from None
+
+
+class PlaybackSession:
+    """Plays ``recording`` over ``sources`` (started) with the calibration of ``rig``.
+
+    Without a rig only the twin can play (its true calibration, for demos; the run says so in
+    :attr:`oracle`).
+    """
+
+    def __init__(self, sources: Sources, recording: Recording, rig: Rig | None, options: PlaybackOptions) -> None:
+        from dvstear.playback.compositor import Compositor
+        from dvstear.playback.outputs import StereoMp4Output, WindowOutput
+        from dvstear.playback.player import Player
+        from dvstear.recording.session import session_calibration
+        from dvstear.render.ghost import GhostStyle
+
+        if not options.speed > 0:
+            raise DvstearError("the playback speed must be positive")
+        self.sources, self.options = sources, options
+        self.traj = traj = GhostTrajectory.from_recording(recording)
+        self.psms = tuple(options.psms) if options.psms else traj.psms
+        style = GhostStyle(hidden=set(options.hidden))
+        if options.opacity_scale is not None:
+            style.opacity = {k: min(1.0, v * options.opacity_scale) for k, v in style.opacity.items()}
+        video = sources.require_video()
+        task = sources.task
+        if task is None:
+            raise DvstearError("the playback needs the task (from the source or the recording's metadata)")
+        live_psms = sources.psms
+        self.oracle = rig is None
+        if rig is not None:
+            cal, _ = session_calibration(rig, sources.robot, video, task, live_psms)
+            cams = (rig.camera("left"), rig.camera("right"))
+        else:
+            if sources.twin is None:
+                raise DvstearError(f"--source {sources.kind} needs a rig (its cameras, hand-eye and API correction)")
+            from dvstear.sim.oracle import oracle_calibration
+
+            log.warning("no rig: using the twin's true calibration (demo only)")
+            cal = oracle_calibration(sources.twin, sources.robot, video, live_psms)
+            cams = video.cameras
+        self.calibration = cal
+        live = video.cameras
+        w, h = live[0].size
+        if cams[0].size != (w, h):
+            cams = (cams[0].scaled(w, h), cams[1].scaled(w, h))
+        self.size = (w, h)
+        self.clock = PlaybackClock(
+            traj.start_ns, traj.end_ns, speed=options.speed, loop=options.loop, segments=tuple(traj.segments)
+        )
+        self.compositor = Compositor(
+            traj,
+            cal,
+            cams,
+            style=style,
+            psms=self.psms,
+            cad=options.cad or None,
+            samples=options.msaa,
+            layer_scale=options.layer_scale,
+        )
+        self.outputs: list[FrameSink] = []
+        self.videos: dict[str, str] = {}
+        if options.out:
+            mp4 = StereoMp4Output(options.out, w, h, options.fps)
+            self.outputs.append(mp4)
+            self.videos = {k: str(v) for k, v in mp4.paths.items()}
+        self.controls = PlaybackControls(self.clock)
+        if options.window:
+            self.outputs.append(WindowOutput(on_key=self.controls.key))
+        if options.publish:
+            ar = sources.ar_output()
+            if ar is not None:
+                self.outputs.append(ar)
+        self.validator = None
+        self.validation: list[dict[str, Any]] = []
+        if options.validate:
+            from dvstear.playback.validation import LiveValidator
+
+            geos = {p: traj.tracks[p].geometry for p in live_psms if p in traj.tracks}
+            self.validator = LiveValidator(cal, cams, geos, dict(task.fiducials), ctx=self.compositor.renderer.ctx)
+        self.player = Player(video, sources.robot, self.compositor, self.clock, self.outputs, on_frame=self._on_frame)
+        self.controls.player = self.player
+        start = start_of(options.start, traj)
+        if start is not None:
+            self.clock.cue(start)
+
+    def _on_frame(self, frame: StereoFrame, rec_ns: int, images: Any) -> None:
+        v = self.validator
+        if v is None:
+            return
+        cart_T_ecm = self.player.ecm.at(frame.stamp_ns)
+        states = {p: s for p in v.psms if (s := self.sources.robot.latest(p)) is not None}
+        if cart_T_ecm is not None:
+            v.draw(images[0], images[1], cart_T_ecm, states)
+            if self.sources.twin is not None:
+                self.validation.append(
+                    v.errors_against_truth(cart_T_ecm, states, self.sources.twin.evaluation(), frame.stamp_ns)
+                )
+
+    def run(self, duration_s: float | None = None, progress: Any = None) -> dict[str, Any]:
+        """Play for ``duration_s`` of video (default: to the end of the recording); the run's summary."""
+        frames = int(duration_s * self.options.fps) if duration_s else None
+        if frames is None and self.options.loop and not self.options.window:
+            raise DvstearError("a looping playback needs a duration (or a window, to quit from)")
+        t0 = time.monotonic()
+        try:
+            stats = self.player.run(max_frames=frames, progress=progress)
+        finally:
+            self.close()
+        doc: dict[str, Any] = {
+            "playback": stats.summary(),
+            "wall_s": time.monotonic() - t0,
+            "speed": self.options.speed,
+            "psms": list(self.psms),
+            "oracle_calibration": self.oracle,
+            "source": self.sources.kind,
+        }
+        if self.videos:
+            doc["videos"] = self.videos
+        if self.validation:
+            doc["validation"] = {
+                p: {
+                    "task_mm_mean": float(np.mean([v[p]["task_mm"] for v in self.validation if p in v])),
+                    "px_mean": float(np.mean([np.mean(list(v[p]["px"].values())) for v in self.validation if p in v])),
+                }
+                for p in self.sources.psms
+                if any(p in v for v in self.validation)
+            }
+        doc["robot_timing"] = self.sources.timing()
+        return doc
+
+    def close(self) -> None:
+        try:
+            self.player.close()
+        finally:
+            self.compositor.release()

@@ -1,0 +1,79 @@
+"""The twin's truth as a calibration: for demos and tests only, never for a figure about the method.
+
+A figure made with these helpers measures the pipeline with perfect calibrations; it says nothing
+about how well the calibrations themselves work. Anything made with them must say so.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from dvstear.calibration.api_correction import kabsch_umeyama
+from dvstear.calibration.collect import register_now
+from dvstear.calibration.rig import Rig
+from dvstear.chain import TaskCalibration, p_c_actual, p_ck_reported
+from dvstear.sources.base import RobotSource, VideoSource
+
+if TYPE_CHECKING:
+    from dvstear.sim.twin import DVRKTwin
+
+__all__ = ["oracle_api_correction", "oracle_calibration", "write_truth_rig"]
+
+
+def oracle_api_correction(twin: DVRKTwin, psm: str, eye: str = "left") -> np.ndarray:
+    """The API correction a perfect touch session would give on the twin (Kabsch on true tips).
+
+    The tips are sampled along a touch of all the task's fiducials by the same cart (same setup,
+    seed and error model), so they span the workspace even for an arm the task leaves idle. The
+    touching point is the PSM's own instrument's jaw tip.
+    """
+    touch = dataclasses.replace(twin, script=("touch", psm, tuple(twin.task.fiducials)), ecm_moves=())  # type: ignore[union-attr]
+    truth = touch.evaluation()
+    ecm_T_c = truth.ecm_T_lc if eye == "left" else truth.ecm_T_rc
+    c_T_s = truth.lc_T_s if eye == "left" else truth.rc_T_s
+    tip = touch.geometry[psm].jaw_tip_psm
+    rep, act = [], []
+    for k, frac in enumerate(np.linspace(0.0, 1.0, 48)):
+        stamp = touch.epoch_ns + int(frac * touch.duration_ns)
+        state = touch.reported_arm(psm, stamp, 10_000 + k)
+        rep.append(p_ck_reported(ecm_T_c, state.measured_cp, tip))
+        p_s = (truth.s_T_psm(psm, stamp) @ np.append(tip, 1.0))[:3]
+        act.append(p_c_actual(c_T_s(stamp), p_s[None])[0])
+    return kabsch_umeyama(np.array(rep), np.array(act))
+
+
+def _latest_ecm_pose(robot: RobotSource) -> np.ndarray:
+    from dvstear.recording.session import latest_ecm
+
+    return latest_ecm(robot).measured_cp  # type: ignore[return-value]
+
+
+def oracle_calibration(
+    twin: DVRKTwin, robot: RobotSource, video: VideoSource, psms: tuple[str, ...]
+) -> TaskCalibration:
+    """For demos without a rig: the twin's true intrinsics and hand-eye, a registration from its
+    images, and the API correction a perfect touch session would give (Kabsch on true tips)."""
+    truth = twin.evaluation()
+    cams = (truth.stereo.left, truth.stereo.right)
+    left, right, _ = register_now(video, twin.task, cams)  # type: ignore[arg-type]
+    cart_T_ecm = _latest_ecm_pose(robot)
+    T_cor = {psm: oracle_api_correction(twin, psm) for psm in psms}
+    return TaskCalibration(left.c_T_s, right.c_T_s, truth.ecm_T_lc, truth.ecm_T_rc, cart_T_ecm, T_cor)
+
+
+def write_truth_rig(twin: DVRKTwin, path: str | Path) -> Rig:
+    """A rig folder holding the twin's true calibrations (to drive a robot-side pipeline, e.g. over ROS)."""
+    truth = twin.evaluation()
+    rig = Rig(path)
+    src = f"the twin's ground truth (setup {twin.setup.name})"  # type: ignore[union-attr]
+    for eye, cam, X in (("left", truth.stereo.left, truth.ecm_T_lc), ("right", truth.stereo.right, truth.ecm_T_rc)):
+        rig.save_camera(eye, cam, src, {"rms_px": 0.0})
+        rig.save_hand_eye(eye, X, src, {"heldout_mm": 0.0, "heldout_deg": 0.0})
+        for psm in twin.psm_names:
+            rig.save_api_correction(psm, eye, oracle_api_correction(twin, psm, eye), src, {"heldout_mm": 0.0})
+    rig.save_stereo(truth.stereo.lc_T_rc, src, {"rms_px": 0.0})
+    return rig
