@@ -127,6 +127,7 @@ def test_player_stops_when_the_video_stops(scene):
 
     class Silent:
         clock = ManualClock(0)
+        exhausted = False  # a live camera that went quiet, not the end of a file
 
         def read(self, timeout_s=0.5):
             return None

@@ -108,14 +108,20 @@ def run_play(args: argparse.Namespace) -> int:
             raise UsageError(f"--cad expects PSMx=description.yaml, got {item!r}")
         k, v = item.split("=", 1)
         cad[k] = v
+    from dvstear.errors import DvstearError
+    from dvstear.playback.session import start_of
+    from dvstear.playback.trajectory import GhostTrajectory
+
+    try:
+        start_of(args.start, GhostTrajectory.from_recording(rec))
+    except DvstearError as exc:
+        raise UsageError(f"--{exc}") from None
     kind, cfg = source_config(args)
     if kind != "sim" and not args.rig:
         raise UsageError(f"--source {kind} needs --rig (this robot's cameras, hand-eye and API correction)")
     task = task_from_dict(rec.metadata["task"], source=f"{args.recording} (metadata)")  # the recorded task
     cfg.task = task if kind != "sim" else task.name
     if kind in ("ros1", "ros2") and cfg.psms is None:
-        from dvstear.playback.trajectory import GhostTrajectory
-
         cfg.psms = GhostTrajectory.from_recording(rec).psms
     options = PlaybackOptions(
         speed=args.speed,

@@ -291,7 +291,7 @@ class RecordingSession:
             self._last_report = now
             self._emit(
                 "progress",
-                f"recorded {(now - self.start_ns) * 1e-9:.1f} s",
+                f"recorded up to {now} ns ({(now - self.start_ns) * 1e-9:.1f} s)",
                 elapsed_s=(now - self.start_ns) * 1e-9,
                 samples=dict(rec.stats.samples),
             )

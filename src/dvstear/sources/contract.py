@@ -34,7 +34,9 @@ __all__ = [
 ]
 
 # QoS of the dVRK's own ROS 2 nodes and displays: state streams reliable, keep last 1; the
-# console's pedals transient-local so a late subscriber still learns their current state.
+# console's pedals transient-local so a late subscriber still learns their current state; camera
+# images best effort (sensor data). A publisher keeps a deeper history than 1 where a subscriber
+# must not lose samples between its reads (the depth is not part of QoS matching).
 QOS_STATE = "reliable, keep_last(1)"
 QOS_LATCHED = "reliable, keep_last(1), transient_local"
 QOS_SENSOR = "best_effort, keep_last(1)"
@@ -102,7 +104,9 @@ def contract(
             out.append(_t(f"/{rig}/{eye}/image_raw", "sensor_msgs/Image", None, "video", None, eye, QOS_SENSOR))
         out.append(_t(f"/{rig}/{eye}/camera_info", "sensor_msgs/CameraInfo", None, "camera_info", None, eye))
     for eye in ("left", "right"):
-        out.append(_t(f"/{rig}/{eye}/image_ar", "sensor_msgs/Image", None, "output", None, eye, QOS_SENSOR))
+        # dvstear's own output: reliable, so a subscriber that asks for every frame gets every frame (a
+        # best-effort display still matches a reliable publisher)
+        out.append(_t(f"/{rig}/{eye}/image_ar", "sensor_msgs/Image", None, "output", None, eye, QOS_STATE))
     return out
 
 

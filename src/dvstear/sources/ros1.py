@@ -9,8 +9,11 @@ point says so instead of hanging.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import os
+import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from dvstear.sources.base import SourceError
@@ -20,14 +23,49 @@ from dvstear.sources.ros_common import RosClient, RosImagePublisher, RosRobotSou
 __all__ = ["Ros1Client", "Ros1ImagePublisher", "Ros1RobotSource", "Ros1VideoSource", "init_node", "message_class"]
 
 
+#: ROS 1 message packages whose names ROS 2 uses too (a .venv with the ROS 2 wheels holds both).
+SHARED_PACKAGE_NAMES = ("std_msgs", "sensor_msgs", "geometry_msgs", "rosgraph_msgs")
+
+
 def _rospy() -> Any:
-    try:
-        import rospy
-    except ImportError as exc:
+    """rospy, with the ROS 1 message packages from rospy's own installation.
+
+    ROS 1 and ROS 2 name their message packages alike (``std_msgs``...), and a virtual environment
+    with the ROS 2 wheels finds ROS 2's first; ROS 1's are imported from where rospy lives (Debian's
+    dist-packages, or a sourced Noetic workspace). One process speaks one ROS version: after ROS 2's
+    packages are loaded this refuses, and the other way round (:mod:`dvstear.sources.ros2`).
+    """
+    if "rospy" in sys.modules:
+        return sys.modules["rospy"]
+    spec = importlib.util.find_spec("rospy")
+    if spec is None or not spec.submodule_search_locations:
         raise SourceError(
             "ROS 1 is not available (no rospy): `make setup` installs Debian's python3-rospy and makes it visible "
             "to .venv; elsewhere source /opt/ros/noetic/setup.bash"
+        )
+    ros1_root = str(Path(next(iter(spec.submodule_search_locations))).parent)
+    for name in SHARED_PACKAGE_NAMES:
+        mod = sys.modules.get(name)
+        if mod is not None and not str(getattr(mod, "__file__", "") or "").startswith(ros1_root):
+            raise SourceError(
+                f"this process already uses ROS 2 ({name} from {Path(mod.__file__ or '?').parent}); "
+                "ROS 1 and ROS 2 cannot share a process: run the ROS 1 part in its own"
+            )
+    import numpy  # noqa: F401 - these stay the environment's own, not ROS 1's installation's
+    import yaml  # noqa: F401
+
+    sys.path.insert(0, ros1_root)
+    try:
+        import rospy
+
+        for name in SHARED_PACKAGE_NAMES:
+            importlib.import_module(f"{name}.msg")
+    except ImportError as exc:
+        raise SourceError(
+            f"ROS 1 is incomplete in {ros1_root} ({exc}); install python3-rospy and its messages"
         ) from exc
+    finally:
+        sys.path.remove(ros1_root)
     return rospy
 
 
@@ -46,6 +84,7 @@ def init_node(name: str = "dvstear") -> Any:
 
 
 def message_class(topic: Topic) -> Any:
+    _rospy()  # the ROS 1 message packages, not ROS 2's of the same names
     module, name = topic.ros1_module
     return getattr(importlib.import_module(module), name)
 

@@ -13,8 +13,10 @@ made, so tests running side by side on different domains never hear each other.
 
 from __future__ import annotations
 
+import atexit
 import importlib
 import os
+import sys
 import threading
 from collections.abc import Callable
 from typing import Any
@@ -34,10 +36,22 @@ __all__ = [
 ]
 
 _lock = threading.Lock()
-_nodes: dict[int, Any] = {}
+_nodes: dict[int, tuple[Any, Any]] = {}  # domain -> (node, executor)
+
+
+def _spin(executor: Any) -> None:
+    try:
+        executor.spin()
+    except Exception:  # the context was shut down (process exit): the thread ends
+        return
 
 
 def require_rclpy() -> Any:
+    if "rospy" in sys.modules:
+        raise SourceError(
+            "this process already uses ROS 1 (rospy is loaded); ROS 1 and ROS 2 cannot share a process: "
+            "run the ROS 2 part in its own"
+        )
     try:
         import rclpy
     except ImportError as exc:
@@ -76,21 +90,45 @@ def _node(domain: int, name: str) -> Any:
     """This process's node on ``domain`` (made once, in its own context, spun in a daemon thread)."""
     rclpy = require_rclpy()
     with _lock:
-        node = _nodes.get(domain)
-        if node is None:
-            from rclpy.context import Context
-            from rclpy.executors import MultiThreadedExecutor
-            from rclpy.signals import SignalHandlerOptions
+        entry = _nodes.get(domain)
+        if entry is not None:
+            return entry[0]
+        from rclpy.context import Context
+        from rclpy.signals import SignalHandlerOptions
 
-            ctx = Context()
-            # dvstear handles SIGINT/SIGTERM itself (recordings are closed cleanly): rclpy must not
-            rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
-            node = rclpy.create_node(name, context=ctx)
-            executor = MultiThreadedExecutor(context=ctx)
-            executor.add_node(node)
-            threading.Thread(target=executor.spin, name=f"rclpy-domain-{domain}", daemon=True).start()
-            _nodes[domain] = node
+        ctx = Context()
+        # dvstear handles SIGINT/SIGTERM itself (recordings are closed cleanly): rclpy must not
+        rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+        node = rclpy.create_node(name, context=ctx)
+        executor = _executor(ctx)
+        executor.add_node(node)
+        threading.Thread(target=_spin, args=(executor,), name=f"rclpy-domain-{domain}", daemon=True).start()
+        if not _nodes:
+            atexit.register(_shutdown)
+        _nodes[domain] = (node, executor)
         return node
+
+
+def _executor(ctx: Any) -> Any:
+    # rclpy's MultiThreadedExecutor takes about 15 of the console's 100 messages a second per topic on
+    # this 2-core machine (the rest wait in the reader's history, 2 s late, then are lost); the
+    # single-threaded one takes all of them, 2 ms after their stamp (measured with the twin node).
+    from rclpy.executors import SingleThreadedExecutor
+
+    return SingleThreadedExecutor(context=ctx)
+
+
+def _shutdown() -> None:
+    """Stop every node's executor and context at exit (rclpy aborts the process otherwise)."""
+    with _lock:
+        for node, executor in list(_nodes.values()):
+            try:
+                executor.shutdown(timeout_sec=1.0)
+                node.destroy_node()
+                node.context.try_shutdown()
+            except Exception:  # exiting anyway: nothing to report to
+                pass
+        _nodes.clear()
 
 
 def _cls(topic: Topic) -> Any:

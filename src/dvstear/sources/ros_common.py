@@ -112,43 +112,86 @@ class WallClock(Clock):
 
 
 class RobotAssembler:
-    """Callbacks in, :class:`RobotMessage` lists out (thread-safe)."""
+    """Callbacks in, :class:`RobotMessage` lists out (thread-safe).
 
-    def __init__(self, clock: Clock, rate_hz: float = 100.0) -> None:
+    A sample of an arm is its ``measured_cp``, ``measured_js`` and (PSMs) ``jaw/measured_js`` of the
+    same stamp: the console publishes the three from one control-loop tick, in no guaranteed order
+    of arrival. They are joined by stamp; a sample whose partners do not come within two periods
+    (a console that stamps its topics apart) is joined with the latest joint state instead.
+    """
+
+    def __init__(self, clock: Clock, rate_hz: float = 100.0, jaw_arms: tuple[str, ...] = ()) -> None:
+        """``jaw_arms``: the arms whose samples include a jaw angle (the PSMs)."""
         self.clock = clock
         self.period_ns = int(1e9 / rate_hz)
         self._cv = threading.Condition()
         self._queue: list[RobotMessage] = []
         self._js: dict[str, tuple[tuple[str, ...], np.ndarray]] = {}
         self._jaw: dict[str, float] = {}
+        self._has_jaw: set[str] = set(jaw_arms)
+        self._pending: dict[str, dict[int, dict[str, Any]]] = {}
         self.timing = StreamTiming()
         self.waiting_for_joints = 0
+        self.joined_late = 0  # samples joined with the latest joint state, not their own
 
     def _push(self, msg: RobotMessage) -> None:
         with self._cv:
             self._queue.append(msg)
             self._cv.notify_all()
 
+    def _part(self, arm: str, stamp: int, key: str, value: Any) -> None:
+        """Add one part of the sample of ``arm`` at ``stamp``; emit what is complete or too old."""
+        with self._cv:
+            pending = self._pending.setdefault(arm, {})
+            entry = pending.setdefault(stamp, {})
+            entry[key] = value
+            if "cp" in entry and "js" in entry and ("jaw" in entry or arm not in self._has_jaw):
+                del pending[stamp]
+                self._emit(arm, stamp, entry)
+            for old in [t for t in pending if t < stamp - 2 * self.period_ns]:
+                e = pending.pop(old)
+                if "cp" in e:
+                    self.joined_late += 1
+                    self._emit(arm, old, e)
+
+    def _emit(self, arm: str, stamp: int, entry: dict[str, Any]) -> None:
+        js = entry.get("js") or self._js.get(arm)
+        if js is None:
+            self.waiting_for_joints += 1  # a pose before the arm's first joint state: not usable yet
+            return
+        jaw = entry.get("jaw", self._jaw.get(arm))
+        self._queue.append(ArmState(arm, stamp, entry["cp"], js[0], js[1], jaw))
+        self._cv.notify_all()
+
     def on_measured_cp(self, arm: str, msg: Any) -> None:
         stamp = stamp_ns(msg.header)
         self.timing.note(f"/{arm}/measured_cp", stamp, self.clock.now_ns(), self.period_ns)
-        if arm not in self._js:
-            self.waiting_for_joints += 1  # a pose before the arm's first joint state: not usable yet
-            return
         pose = pose_from_msg(msg) if stamp else None
-        names, q = self._js[arm]
-        self._push(ArmState(arm, stamp if pose is not None else 0, pose, names, q, self._jaw.get(arm)))
+        if pose is None:  # the dVRK's "no data" (stamp 0), or a pose that is not one: a sample without a pose
+            with self._cv:
+                js = self._js.get(arm)
+                if js is None:
+                    self.waiting_for_joints += 1
+                    return
+                self._queue.append(ArmState(arm, 0, None, js[0], js[1], self._jaw.get(arm)))
+                self._cv.notify_all()
+            return
+        self._part(arm, stamp, "cp", pose)
 
     def on_measured_js(self, arm: str, msg: Any) -> None:
         stamp = stamp_ns(msg.header)
         self.timing.note(f"/{arm}/measured_js", stamp, self.clock.now_ns(), self.period_ns)
         if stamp:
-            self._js[arm] = (tuple(msg.name), np.asarray(msg.position, dtype=np.float64))
+            js = (tuple(msg.name), np.asarray(msg.position, dtype=np.float64))
+            self._js[arm] = js
+            self._part(arm, stamp, "js", js)
 
     def on_jaw(self, arm: str, msg: Any) -> None:
         stamp = stamp_ns(msg.header)
         if stamp and len(msg.position):
+            self._has_jaw.add(arm)
             self._jaw[arm] = float(msg.position[0])
+            self._part(arm, stamp, "jaw", float(msg.position[0]))
 
     def on_button(self, name: str, msg: Any) -> None:
         stamp = stamp_ns(msg.header) or self.clock.now_ns()
@@ -267,7 +310,7 @@ class RosRobotSource(RobotSource):
         self.psms, self.ecm = tuple(psms), ecm
         self.arms = (ecm, *self.psms)
         self._clock = WallClock()
-        self.assembler = RobotAssembler(self._clock, rate_hz)
+        self.assembler = RobotAssembler(self._clock, rate_hz, jaw_arms=self.psms)
         self._subs: list[tuple[Topic, Any]] = []
 
     @property
@@ -362,7 +405,7 @@ class RosImagePublisher:
 
     def __init__(self, client: RosClient, rig: str = "jhu_daVinci") -> None:
         self.client, self.rig = client, rig
-        self._pubs = {t.field: (client.advertise(t, depth=2), t) for t in contract((), rig=rig) if t.role == "output"}
+        self._pubs = {t.field: (client.advertise(t, depth=10), t) for t in contract((), rig=rig) if t.role == "output"}
         self.published = 0
 
     def write(self, stamp_ns: int, left: NDArray[np.uint8], right: NDArray[np.uint8]) -> None:

@@ -1,0 +1,286 @@
+"""The ROS backends against real ROS, each test once over ROS 1 (a roscore) and once over ROS 2 (its own domain).
+
+The twin runs as a separate node (``dvstear sim --ros1|--ros2``); dvstear's commands and sources talk
+to it exactly as to a dVRK console. Each test's ROS part runs in a fresh process (``ros.run``): one
+process speaks one ROS version, as in a lab. Nothing here asserts a count reached within a time window or a
+rate: what was received is compared with what was sent, and waits are on events with generous
+timeouts, so the tests hold on a busy machine.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+RES = "640x360"
+
+
+def _twin(epoch_ns=None):
+    from dvstear.sim import DVRKTwin
+    from dvstear.sim.endoscope import EndoscopeConfig
+
+    twin = DVRKTwin(task="wire-chaser", setup="A", seed=0, endoscope=EndoscopeConfig(width=640, height=360))
+    if epoch_ns is not None:
+        twin.epoch_ns = epoch_ns
+    return twin
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    from dvstear.sim.oracle import write_truth_rig
+
+    return write_truth_rig(_twin(), tmp_path_factory.mktemp("rig") / "rig").path
+
+
+def _stop(proc):
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=15)
+    except Exception:
+        proc.kill()
+        proc.wait()
+
+
+def _wait(predicate, timeout_s: float, what: str, poll=None) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
+        if poll is not None:
+            poll()
+        else:
+            time.sleep(0.05)
+
+
+def _sources(kind, **kw):
+    from dvstear.sources.factory import SourceConfig, open_sources
+
+    return open_sources(kind, SourceConfig(task="wire-chaser", **kw))
+
+
+def _start_twin(kind, *args):
+    from tests.sources.conftest import RosEnv
+
+    return RosEnv(kind, dict(__import__("os").environ)).start_twin(*args)
+
+
+def _contract(kind):
+    from dvstear.sources.contract import QOS_LATCHED, QOS_SENSOR, contract, stamp_ns
+
+    node = _start_twin(kind, "--duration", "40", "--resolution", "320x180", "--fps", "4")
+    try:
+        with _sources(kind) as src:
+            frames = []
+            _wait(
+                lambda: frames and src.robot.latest("PSM3") is not None,
+                60,
+                "a stereo frame and a PSM3 sample from the twin node",
+                poll=lambda: (src.robot.read(0.1), frames.append(f) if (f := src.video.read(0.0)) else None),
+            )
+            table = {t.name: t for t in contract()}
+            subscribed = {**src.robot.subscribed, **src.video.subscribed}
+            wanted = {n for n, t in table.items() if t.role in ("robot", "button", "video", "camera_info")}
+            assert set(subscribed) == wanted, set(subscribed) ^ wanted
+            for name, t in subscribed.items():
+                assert table[name] == t
+            client = src.client
+            info: dict = {}
+            _wait(
+                lambda: info.update(client.topic_info()) or all(info.get(n) for n in subscribed),
+                30,
+                "every contract topic on the graph",
+            )
+            for name in subscribed:
+                t = table[name]
+                pubs = [p for p in info[name] if p.get("node", "dvstear_twin") != "dvstear"]  # not our own
+                types = {p["type"] for p in pubs}
+                assert types == {t.ros1_type if kind == "ros1" else t.ros2_type}, (name, types)
+                if kind == "ros2":
+                    for p in pubs:
+                        assert p["reliability"] == ("best_effort" if t.qos == QOS_SENSOR else "reliable"), (name, p)
+                        assert p["durability"] == ("transient_local" if t.qos == QOS_LATCHED else "volatile"), (name, p)
+            # frame_ids as the console sets them: PSM poses in ECM, the ECM pose in Cart; stamps in ns > 0
+            got: dict = {}
+            handles = [
+                client.subscribe(table[n], lambda m, n=n: got.setdefault(n, m), depth=10)
+                for n in ("/PSM1/measured_cp", "/ECM/measured_cp")
+            ]
+            _wait(lambda: len(got) == 2, 20, "raw pose messages")
+            for h in handles:
+                client.unsubscribe(h)
+            f = frames[0]
+            return {
+                "frame_ids": {name: msg.header.frame_id for name, msg in got.items()},
+                "stamps": {name: stamp_ns(msg.header) for name, msg in got.items()},
+                "frame": (f.left.shape, str(f.left.dtype), f.left_camera.size),
+            }
+    finally:
+        _stop(node)
+
+
+def test_contract_topics_types_frames_and_qos(ros):
+    """Every topic the sources and the twin node use, with its type, frame_id and QoS, against the one table."""
+    from dvstear.sources.contract import contract, markdown_table
+
+    doc = ros.run(_contract, ros.kind)
+    table = {t.name: t for t in contract()}
+    for name, frame_id in doc["frame_ids"].items():
+        assert frame_id == table[name].frame_id
+        assert doc["stamps"][name] > 0
+    assert doc["frame"] == ((180, 320, 3), "uint8", (320, 180))
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
+    assert markdown_table() in readme, "the README's topic table is not contract.markdown_table()"
+
+
+def _record(kind, rig, out, epoch):
+    from dvstear.cli.main import main
+
+    node = _start_twin(kind, "--duration", "60", "--resolution", RES, "--fps", "5", "--epoch-ns", str(epoch))
+    try:
+        return main(["record", "--source", kind, "--rig", str(rig), "--duration", "3", "--out", str(out)])
+    finally:
+        _stop(node)
+
+
+def test_record_over_ros_matches_in_process(ros, rig, tmp_path):
+    """`dvstear record --source ros1|ros2` of the twin node: 100 Hz, nothing dropped, the twin's own samples."""
+    from dvstear.recording.reader import read_recording
+
+    epoch = time.time_ns() + 8_000_000_000
+    assert ros.run(_record, ros.kind, rig, tmp_path / "ros.mcap", epoch) == 0
+    rec = read_recording(tmp_path / "ros")
+    assert rec.metadata["source"] == ros.kind
+    twin = _twin(epoch)
+    for arm in ("ECM", "PSM1", "PSM3"):
+        st = rec.stamps[f"/{arm}/measured_cp"]
+        assert len(st) >= 295, (arm, len(st))
+        assert np.all(np.diff(st) == 10_000_000), f"{arm}: samples dropped at 100 Hz"
+        # the raw samples are the twin's, exactly (same epoch, same sample index -> same noise)
+        for i in (0, len(st) // 2, len(st) - 1):
+            k = (int(st[i]) - epoch) // 10_000_000
+            ref = twin.reported_arm(arm, int(st[i]), k).measured_cp
+            np.testing.assert_allclose(rec.poses[f"/{arm}/measured_cp"][i], ref, atol=1e-9)
+    assert not [g for g in rec.gaps if g["stream"] in ("ECM", "PSM1", "PSM3")], rec.gaps
+    assert rec.timing["/PSM1/measured_cp"]["missed"] == 0
+    # task-frame poses against the twin's truth: they differ only by the registration's error
+    truth = twin.evaluation()
+    for psm in ("PSM1", "PSM3"):
+        st, poses = rec.s_T_psm(psm)
+        err = [
+            np.linalg.norm(p[:3, 3] - truth.s_T_psm(psm, int(t))[:3, 3])
+            for t, p in zip(st[::50], poses[::50], strict=True)
+        ]
+        assert max(err) < 1.0e-3, err
+
+
+def _kill_and_resume(kind, out):
+    from dvstear.chain import TaskCalibration
+    from dvstear.recording.recorder import Recorder, recording_metadata
+    from dvstear.recording.writer import RecordingWriter
+
+    twin = _twin()
+    truth = twin.evaluation()
+    t0 = twin.epoch_ns
+    cal = TaskCalibration(truth.lc_T_s(t0), truth.rc_T_s(t0), truth.ecm_T_lc, truth.ecm_T_rc, truth.cart_T_ecm(t0), {})
+    node = _start_twin(kind, "--no-video", "--duration", "60")
+    try:
+        with _sources(kind, video=False) as src:
+            robot = src.robot
+            _wait(lambda: robot.latest("PSM1") is not None, 60, "the twin node's PSM1", poll=lambda: robot.read(0.1))
+            meta = recording_metadata(cal, twin.task.raw, {}, "A", 0)
+            recorder = Recorder(robot, RecordingWriter(out, ("PSM1", "PSM3"), meta), cal, "wire-chaser", stale_s=0.1)
+            _wait(
+                lambda: recorder.stats.samples["PSM1"] > 100,
+                30,
+                "samples before the kill",
+                poll=lambda: recorder.step(0.02),
+            )
+            killed_at = time.time_ns()
+            node.kill()
+            node.wait()
+            end = time.monotonic() + 1.0
+            while time.monotonic() < end:
+                recorder.step(0.02)
+            at_restart = recorder.stats.samples["PSM1"]
+            node = _start_twin(kind, "--no-video", "--duration", "60")
+            _wait(
+                lambda: recorder.stats.samples["PSM1"] > at_restart + 50,
+                60,
+                "recording to resume after the restart",
+                poll=lambda: recorder.step(0.02),
+            )
+            recorder.close()
+    finally:
+        _stop(node)
+    return killed_at
+
+
+def test_killed_publisher_is_a_gap_and_recording_resumes(ros, tmp_path):
+    from dvstear.recording.reader import read_recording
+
+    killed_at = ros.run(_kill_and_resume, ros.kind, tmp_path / "kill")
+    rec = read_recording(tmp_path / "kill")
+    gaps = [g for g in rec.gaps if g["stream"] == "PSM1" and g["start_ns"] <= killed_at + 20_000_000 < g["end_ns"]]
+    assert len(gaps) == 1, rec.gaps  # (a loaded CPU may add short stale gaps elsewhere: they are right too)
+    g = gaps[0]
+    assert "stale" in g["reason"]
+    assert g["detected_ns"] - g["start_ns"] <= 200_000_000, (g["detected_ns"] - g["start_ns"]) / 1e6
+    st = rec.stamps["/PSM1/measured_cp"]
+    assert (st > g["end_ns"] - 1).any() and (st < g["start_ns"] + 1).any()  # samples on both sides
+
+
+def _play(kind, rig, recording):
+    import io
+    from contextlib import redirect_stdout
+
+    from dvstear.cli.main import main
+    from dvstear.sources.contract import contract, stamp_ns
+    from dvstear.sources.factory import ros_client
+
+    client = ros_client(kind, node_name="dvstear_test")
+    table = {t.name: t for t in contract()}
+    lock = threading.Lock()
+    ar = []
+
+    def on_ar(m):
+        with lock:
+            ar.append((stamp_ns(m.header), int(m.width), int(m.height), m.encoding))
+
+    sub = client.subscribe(table["/jhu_daVinci/left/image_ar"], on_ar, depth=50)
+    node = _start_twin(kind, "--duration", "120", "--resolution", RES, "--fps", "5")
+    try:
+        args = ["play", str(recording), "--source", kind, "--rig", str(rig), "--fps", "5", "--duration", "3"]
+        out = io.StringIO()
+        with redirect_stdout(out):
+            rc = main([*args, "--msaa", "0", "--json"])
+        doc = json.loads(out.getvalue().strip().splitlines()[-1])
+        n = doc["playback"]["frames"]
+        _wait(lambda: len(ar) >= n, 30, f"{n} AR images at the subscriber (got {len(ar)})")
+        time.sleep(0.5)  # anything more would be a duplicate
+    finally:
+        _stop(node)
+        client.unsubscribe(sub)
+    return rc, doc, list(ar)
+
+
+def test_play_publishes_ar_images_a_subscriber_receives(ros, rig, tmp_path):
+    """`dvstear play --source ros1|ros2`: every frame reaches a separate subscriber, stamped as its video."""
+    from tests.recording.test_record_twin import record
+
+    record(tmp_path, seconds=6.0, start_s=2.0)
+    rc, doc, ar = ros.run(_play, ros.kind, rig, tmp_path / "rec")
+    assert rc == 0
+    n = doc["playback"]["frames"]  # every frame goes out, with ghosts once the ECM pose is known
+    assert n == 15 and doc["playback"]["composited"] >= n - 2, doc["playback"]
+    assert len(ar) == n  # each frame exactly once
+    assert {(w, h, e) for _, w, h, e in ar} == {(640, 360, "rgb8")}
+    stamps = [s for s, *_ in ar]
+    assert len(set(stamps)) == n and stamps == sorted(stamps), "AR images stamped as their video frames, in order"
+    assert 0 < doc["playback"]["added_latency_ms_median"] < 1000
