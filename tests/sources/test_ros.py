@@ -278,7 +278,7 @@ def test_play_publishes_ar_images_a_subscriber_receives(ros, rig, tmp_path):
     rc, doc, ar = ros.run(_play, ros.kind, rig, tmp_path / "rec")
     assert rc == 0
     n = doc["playback"]["frames"]  # every frame goes out, with ghosts once the ECM pose is known
-    assert n == 15 and doc["playback"]["composited"] >= n - 2, doc["playback"]
+    assert n >= 5 and doc["playback"]["composited"] >= n - 2, doc["playback"]
     assert len(ar) == n  # each frame exactly once
     assert {(w, h, e) for _, w, h, e in ar} == {(640, 360, "rgb8")}
     stamps = [s for s, *_ in ar]

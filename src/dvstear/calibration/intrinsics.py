@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from dvstear.camera.model import CameraModel
 from dvstear.errors import DvstearError
@@ -31,6 +31,7 @@ __all__ = [
     "StereoResult",
     "calibrate_mono",
     "calibrate_stereo",
+    "rectify_stereo",
     "detect_board",
 ]
 
@@ -193,6 +194,34 @@ class StereoResult:
     @property
     def baseline_m(self) -> float:
         return float(np.linalg.norm(self.lc_T_rc[:3, 3]))
+
+
+def rectify_stereo(left: CameraModel, right: CameraModel, lc_T_rc: ArrayLike) -> tuple[CameraModel, CameraModel]:
+    """Both cameras with the rectification ``R`` and rectified projection ``P`` of a stereo pair.
+
+    As ROS's ``camera_calibration`` writes them for a stereo rig (``cv2.stereoRectify`` with zero
+    disparity at infinity and alpha 0): ``R`` rotates each camera's frame into the common rectified
+    frame, ``P = [K' | t]`` with ``t = 0`` for the left eye and ``Tx = -fx' * baseline`` (metres) for
+    the right one, so ``stereo_image_proc`` and the dVRK's video stack can rectify and triangulate.
+    """
+    if left.size != right.size:
+        raise CalibrationError(f"the eyes differ in size ({left.size} and {right.size})")
+    rc_T_lc = np.linalg.inv(np.asarray(lc_T_rc, dtype=np.float64))
+    R1, R2, P1, P2, *_ = cv2.stereoRectify(
+        left.K,
+        left.D,
+        right.K,
+        right.D,
+        left.size,
+        np.ascontiguousarray(rc_T_lc[:3, :3]),
+        np.ascontiguousarray(rc_T_lc[:3, 3]).reshape(3, 1),
+        flags=cv2.CALIB_ZERO_DISPARITY,
+        alpha=0.0,
+    )
+    return (
+        CameraModel(left.width, left.height, left.K, left.D, R1, P1, left.name),
+        CameraModel(right.width, right.height, right.K, right.D, R2, P2, right.name),
+    )
 
 
 def calibrate_stereo(

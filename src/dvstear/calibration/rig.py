@@ -109,8 +109,16 @@ class Rig:
         return read_ros_camera(f)
 
     def save_stereo(self, lc_T_rc: Any, source: str, errors: dict[str, Any]) -> None:
-        self._write("stereo.yaml", {"lc_T_rc": _mat(check_transform(lc_T_rc, name="lc_T_rc"))})
+        """``lc_T_rc``; with both cameras in the rig, their files get the stereo rectification (``R``, ``P``)."""
+        lc_T_rc = check_transform(lc_T_rc, name="lc_T_rc")
+        self._write("stereo.yaml", {"lc_T_rc": _mat(lc_T_rc)})
         self._record("stereo", source, errors)
+        if (self.path / "left.yaml").is_file() and (self.path / "right.yaml").is_file():
+            from dvstear.calibration.intrinsics import rectify_stereo
+
+            left, right = rectify_stereo(self.camera("left"), self.camera("right"), lc_T_rc)
+            write_ros_camera(self.path / "left.yaml", left)
+            write_ros_camera(self.path / "right.yaml", right)
 
     def lc_T_rc(self) -> np.ndarray:
         return check_transform(self._read("stereo.yaml", "stereo calibration")["lc_T_rc"], name="lc_T_rc")

@@ -36,7 +36,7 @@ __all__ = [
 ]
 
 _lock = threading.Lock()
-_nodes: dict[int, tuple[Any, Any]] = {}  # domain -> (node, executor)
+_nodes: dict[int, tuple[Any, Any, threading.Thread]] = {}  # domain -> (node, executor, spin thread)
 
 
 def _spin(executor: Any) -> None:
@@ -102,10 +102,11 @@ def _node(domain: int, name: str) -> Any:
         node = rclpy.create_node(name, context=ctx)
         executor = _executor(ctx)
         executor.add_node(node)
-        threading.Thread(target=_spin, args=(executor,), name=f"rclpy-domain-{domain}", daemon=True).start()
+        thread = threading.Thread(target=_spin, args=(executor,), name=f"rclpy-domain-{domain}", daemon=True)
+        thread.start()
         if not _nodes:
             atexit.register(_shutdown)
-        _nodes[domain] = (node, executor)
+        _nodes[domain] = (node, executor, thread)
         return node
 
 
@@ -119,11 +120,13 @@ def _executor(ctx: Any) -> Any:
 
 
 def _shutdown() -> None:
-    """Stop every node's executor and context at exit (rclpy aborts the process otherwise)."""
+    """Stop every node's executor, its thread and its context at exit (rclpy aborts the process if a
+    spinning thread is still inside its C++ wait when the interpreter finalises)."""
     with _lock:
-        for node, executor in list(_nodes.values()):
+        for node, executor, thread in list(_nodes.values()):
             try:
                 executor.shutdown(timeout_sec=1.0)
+                thread.join(timeout=2.0)
                 node.destroy_node()
                 node.context.try_shutdown()
             except Exception:  # exiting anyway: nothing to report to
