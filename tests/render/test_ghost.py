@@ -7,7 +7,9 @@ import pytest
 
 from dvstear.camera.model import CameraModel
 from dvstear.errors import ConfigError, DvstearError
-from dvstear.render.ghost import GhostPart, GhostRenderer, GhostStyle, composite_layer, project_capped
+from dvstear.render.ghost import GhostPart, GhostRenderer, GhostStyle
+from dvstear.render.layer import composite_layer
+from dvstear.render.lens import project_capped
 from dvstear.render.meshes import box, quad
 
 CAM_D = CameraModel(
@@ -84,7 +86,7 @@ def test_cpu_and_shader_projection_agree_with_opencv_inside_the_image(rng):
     uv = np.column_stack([rng.uniform(0, CAM_D.width, 500), rng.uniform(0, CAM_D.height, 500)])
     xy = CAM_D.undistort_pixels(uv)
     p = np.column_stack([xy * 0.1, np.full(len(xy), 0.1)])
-    from dvstear.render.ghost import distortion_r2_max
+    from dvstear.render.lens import distortion_r2_max
 
     np.testing.assert_allclose(project_capped(CAM_D, p, distortion_r2_max(CAM_D)), CAM_D.project(p), atol=1e-6)
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dvstear.render import native
-from dvstear.render.ghost import GhostLayer, composite_layer
+from dvstear.render.layer import GhostLayer, composite_layer
 
 pytestmark = pytest.mark.skipif(
     not native.available(),

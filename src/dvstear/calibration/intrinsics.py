@@ -31,8 +31,8 @@ __all__ = [
     "StereoResult",
     "calibrate_mono",
     "calibrate_stereo",
-    "rectify_stereo",
     "detect_board",
+    "rectify_stereo",
 ]
 
 

@@ -11,7 +11,6 @@ import cv2
 import numpy as np
 
 from dvstear.cli.common import UsageError, print_json
-from dvstear.geometry.transforms import invert
 from dvstear.sim.endoscope import EndoscopeConfig, parse_resolution
 from dvstear.sim.expert import EXPERT, NOVICE
 from dvstear.sim.setups import SETUP_NAMES
@@ -100,45 +99,9 @@ def run_snapshot(args: argparse.Namespace) -> int:
     for name, img in (("left.png", frame.left), ("right.png", frame.right)):
         if not cv2.imwrite(str(args.out / name), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
             raise UsageError(f"cannot write {args.out / name}")
-    truth = twin.evaluation()
-    cams = {"left": frame.left_camera, "right": frame.right_camera}
-    eye_T_s = {"left": truth.lc_T_s(stamp), "right": truth.rc_T_s(stamp)}
-    markers = {
-        eye: {
-            str(mid): cams[eye].project_from(eye_T_s[eye], m.corners_s).tolist() for mid, m in twin.task.markers.items()
-        }
-        for eye in cams
-    }
-    psms = {}
-    for name in twin.psm_names:
-        q, jaw = truth.psm_joints(name, stamp)
-        psms[name] = {
-            "s_T_psm": truth.s_T_psm(name, stamp).tolist(),
-            "ecm_T_psm_true": truth.ecm_T_psm(name, stamp).tolist(),
-            "ecm_T_psm_reported": twin.reported_arm(name, stamp, 0).measured_cp.tolist(),  # type: ignore[union-attr]
-            "joints": q.tolist(),
-            "jaw": jaw,
-        }
-    doc = {
-        "task": twin.task.name,
-        "setup": twin.setup.name,
-        "seed": twin.seed,
-        "performer": twin.performer.name,
-        "time_s": t_s,
-        "stamp_ns": stamp,
-        "cameras": {
-            eye: {"width": c.width, "height": c.height, "K": c.K.tolist(), "D": c.D.tolist()} for eye, c in cams.items()
-        },
-        "cart_T_s": truth.cart_T_s.tolist(),
-        "cart_T_ecm": truth.cart_T_ecm(stamp).tolist(),
-        "ecm_T_lc": truth.ecm_T_lc.tolist(),
-        "ecm_T_rc": truth.ecm_T_rc.tolist(),
-        "lc_T_s": eye_T_s["left"].tolist(),
-        "rc_T_s": eye_T_s["right"].tolist(),
-        "lc_T_rc": (invert(truth.ecm_T_lc) @ truth.ecm_T_rc).tolist(),
-        "psms": psms,
-        "marker_corners_px": markers,
-    }
+    from dvstear.sim.truth import snapshot_truth
+
+    doc = snapshot_truth(twin, stamp, {"left": frame.left_camera, "right": frame.right_camera})
     (args.out / "truth.json").write_text(json.dumps(doc, indent=1))
     print(
         f"wrote {args.out / 'left.png'}, {args.out / 'right.png'} and {args.out / 'truth.json'} "
@@ -166,20 +129,13 @@ def run_calibration_images(args: argparse.Namespace) -> int:
     for view in calibration_views(renderer, board, args.views, seed=args.seed):
         for eye, img in (("left", view.left), ("right", view.right)):
             cv2.imwrite(str(args.out / f"{eye}_{view.index:02d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-        poses.append(view.lc_T_board.tolist())
+        poses.append(view.lc_T_board)
         print(f"\rview {view.index + 1}/{args.views}", end="", flush=True)
     print()
     renderer.release()
-    stereo = twin.endoscope.stereo()
-    doc = {
-        "board": {"columns": columns, "rows": rows, "square_m": args.square},
-        "cameras": {
-            e: {"width": c.width, "height": c.height, "K": c.K.tolist(), "D": c.D.tolist()}
-            for e, c in (("left", stereo.left), ("right", stereo.right))
-        },
-        "lc_T_rc": stereo.lc_T_rc.tolist(),
-        "lc_T_board": poses,
-    }
+    from dvstear.sim.truth import calibration_truth
+
+    doc = calibration_truth(twin.endoscope.stereo(), (columns, rows, args.square), poses)
     (args.out / "truth.json").write_text(json.dumps(doc, indent=1))
     print(
         f"wrote {len(poses)} stereo views of a {columns}x{rows} board ({args.square * 1e3:g} mm squares) to {args.out}"

@@ -21,8 +21,9 @@ from dvstear.chain import TaskCalibration
 from dvstear.errors import DvstearError
 from dvstear.kinematics.tools import InstrumentGeometry
 from dvstear.playback.trajectory import PART_ORDER, GhostTrajectory
-from dvstear.render.ghost import GhostLayer, GhostPart, GhostRenderer, GhostStyle, composite_layer, composite_scratch
+from dvstear.render.ghost import GhostPart, GhostRenderer, GhostStyle
 from dvstear.render.instrument import instrument_meshes, load_cad_parts
+from dvstear.render.layer import GhostLayer, composite_layer, composite_scratch
 from dvstear.render.meshes import Mesh
 
 Array = NDArray[np.float64]

@@ -25,7 +25,8 @@ from dvstear.geometry.transforms import invert
 from dvstear.kinematics.tools import InstrumentGeometry
 from dvstear.playback.compositor import ghost_parts
 from dvstear.playback.trajectory import PART_ORDER
-from dvstear.render.ghost import GhostRenderer, GhostStyle, composite_layer, composite_scratch
+from dvstear.render.ghost import GhostRenderer, GhostStyle
+from dvstear.render.layer import composite_layer, composite_scratch
 from dvstear.sources.base import ArmState
 
 Array = NDArray[np.float64]

@@ -1,7 +1,7 @@
 """The compiled compositing kernel (``csrc/composite.c``), when it is built; else nothing.
 
 ``scripts/setup.sh`` compiles it into ``render/_composite.so`` where a C compiler exists. Without
-it, :func:`dvstear.render.ghost.composite_layer` uses OpenCV (same results, about half the
+it, :func:`dvstear.render.layer.composite_layer` uses OpenCV (same results, about half the
 speed). ``DVSTEAR_NATIVE=0`` turns the kernel off.
 """
 
