@@ -125,7 +125,7 @@ def _motions(n: int, max_all: int = 60) -> list[tuple[int, int]]:
 
 
 def motion_errors(
-    X: Array, hand: Sequence[Array], cam: Sequence[Array], motions: Sequence[tuple[int, int]]
+    X: Array, hand: Sequence[Array] | Array, cam: Sequence[Array] | Array, motions: Sequence[tuple[int, int]]
 ) -> tuple[Array, Array]:
     """Per motion: translation (mm) and rotation (deg) mismatch between ``A X`` and ``X B``
     (``A`` the hand's motion, ``B`` the camera's, ``X = hand_T_cam``)."""
@@ -150,7 +150,7 @@ def chain_spread(X: Array, hand: Sequence[Array], cam: Sequence[Array]) -> tuple
 
 
 def _refine(
-    X: Array, hand: Sequence[Array], cam: Sequence[Array], scale_mm: float, scale_deg: float
+    X: Array, hand: Sequence[Array] | Array, cam: Sequence[Array] | Array, scale_mm: float, scale_deg: float
 ) -> tuple[Array, Array]:
     """Joint least squares of X and Y = base_T_target: Y = hand_i X cam_i for every pose."""
     chain = np.stack([h @ X @ c for h, c in zip(hand, cam, strict=True)])

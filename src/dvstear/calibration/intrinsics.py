@@ -267,5 +267,5 @@ def calibrate_stereo(
     )
     # OpenCV's (R, T) maps left-camera points into the right camera: rc_T_lc.
     rc_T_lc = transform_from_rotation_translation(R, T.ravel())
-    lc_T_rc = np.linalg.inv(rc_T_lc)
+    lc_T_rc = np.asarray(np.linalg.inv(rc_T_lc), dtype=np.float64)
     return StereoResult(left, right, lc_T_rc, float(rms), [a.name for a, _ in pairs])

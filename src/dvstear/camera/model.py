@@ -98,11 +98,12 @@ class CameraModel:
         # pixel centres: OpenCV's cx refers to pixel centres at integer coordinates
         K[0, 2] = (self.cx + 0.5) * sx - 0.5
         K[1, 2] = (self.cy + 0.5) * sy - 0.5
-        P = self.P.copy()  # the rectified projection, scaled the same way (Tx = -fx' B scales with fx')
+        P0 = np.asarray(self.P)  # the rectified projection, scaled the same way (Tx = -fx' B scales with fx')
+        P = P0.copy()
         P[0, :] *= sx
         P[1, :] *= sy
-        P[0, 2] = (self.P[0, 2] + 0.5) * sx - 0.5
-        P[1, 2] = (self.P[1, 2] + 0.5) * sy - 0.5
+        P[0, 2] = (P0[0, 2] + 0.5) * sx - 0.5
+        P[1, 2] = (P0[1, 2] + 0.5) * sy - 0.5
         return CameraModel(width, height, K, self.D.copy(), self.R.copy(), P, self.name)
 
     def project(self, p_c: ArrayLike) -> Array:

@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
         dist = np.linalg.norm(ecm_T_psm[:3, 3])
         print(
             f"   /{name}/measured_cp (ecm_T_psm) origin: ({', '.join(_mm(v) for v in ecm_T_psm[:3, 3])}),"
-            f" {_mm(dist)} from the endoscope tip"
+            f" {_mm(float(dist))} from the endoscope tip"
         )
     problems = graph.check_consistency(tol_m=1e-9, tol_rad=1e-9)
     print(f"   frame graph over {len(graph.frames)} frames: {problems or 'consistent'}")

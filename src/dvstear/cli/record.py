@@ -119,12 +119,14 @@ def run_info(args: argparse.Namespace) -> int:
             "rate_hz": rate,
         }
     for topic, frames in sorted(rec.images.items()):
-        st = [t for t, _ in frames]
-        rate = (len(st) - 1) / ((st[-1] - st[0]) * 1e-9) if len(st) > 1 and st[-1] > st[0] else 0.0
+        st_img = [t for t, _ in frames]
+        rate = (
+            (len(st_img) - 1) / ((st_img[-1] - st_img[0]) * 1e-9) if len(st_img) > 1 and st_img[-1] > st_img[0] else 0.0
+        )
         streams[topic] = {
-            "messages": len(st),
-            "start_ns": st[0] if st else None,
-            "end_ns": st[-1] if st else None,
+            "messages": len(st_img),
+            "start_ns": st_img[0] if st_img else None,
+            "end_ns": st_img[-1] if st_img else None,
             "rate_hz": rate,
         }
     doc = {

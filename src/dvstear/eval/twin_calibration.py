@@ -84,7 +84,7 @@ def ecm_tour(twin: DVRKTwin, n: int, rng: np.random.Generator, start_s: float) -
         goal = np.array(
             [rng.uniform(-0.10, 0.10), rng.uniform(-0.08, 0.08), rng.uniform(-0.015, 0.015), rng.uniform(-0.35, 0.35)]
         )
-        moves.append(EcmMove(t, 0.6, tuple(goal - current)))  # type: ignore[arg-type]
+        moves.append(EcmMove(t, 0.6, tuple(goal - current)))
         current = goal
         t += 1.4
     return tuple(moves)
@@ -111,7 +111,8 @@ def calibrate_twin(
     spec = BoardSpec(9, 6, 0.003)
     board = Board("checkerboard", 9, 6, spec.square_m)
     renderer = EndoscopeRenderer(truth_twin)
-    left_views, right_views = [], []
+    left_views: list[BoardView] = []
+    right_views: list[BoardView] = []
     import cv2
 
     for view in calibration_views(renderer, spec, board_views, seed=seed):

@@ -134,7 +134,9 @@ class WindowOutput:
     ``on_key`` receives them.
     """
 
-    def __init__(self, title: str = "dvstear", on_key: Callable[[str], None] | None = None, scale: float = 0.5) -> None:
+    def __init__(
+        self, title: str = "dvstear", on_key: Callable[[str], object] | None = None, scale: float = 0.5
+    ) -> None:
         import cv2
 
         if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) and sys.platform.startswith("linux"):

@@ -41,7 +41,8 @@ def _mcap_file(path: Path) -> Path:
 
 def _records(data: bytes, start: int, end: int) -> tuple[list[tuple[int, bytes]], bool]:
     """(opcode, body) records in data[start:end]; the flag says whether the end was clean."""
-    out, pos = [], start
+    out: list[tuple[int, bytes]] = []
+    pos = start
     while pos < end:
         if pos + 9 > end:
             return out, False
@@ -154,14 +155,14 @@ def _parse(p: Path, data: bytes) -> Recording:
         decoded = [(t, ts.deserialize_cdr(b, msgtype)) for t, b in msgs]
         rec.stamps[topic] = np.array([t for t, _ in decoded], dtype=np.int64)
         if msgtype.endswith("PoseStamped"):
-            pos = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in decoded]).reshape(
+            xyz = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in decoded]).reshape(
                 -1, 3
             )
             o = [m.pose.orientation for _, m in decoded]
             quat = np.array([[q.x, q.y, q.z, q.w] for q in o]).reshape(-1, 4)
             # the writer stores unit quaternions and finite positions: anything else is damage
             with np.errstate(all="ignore"):
-                ok = np.isfinite(pos).all(axis=1) & np.isfinite(quat).all(axis=1)
+                ok = np.isfinite(xyz).all(axis=1) & np.isfinite(quat).all(axis=1)
                 ok &= np.abs(np.linalg.norm(np.where(np.isfinite(quat), quat, 0.0), axis=1) - 1.0) < 1e-6
             if not ok.all():
                 bad = rec.stamps[topic][~ok]
@@ -174,8 +175,8 @@ def _parse(p: Path, data: bytes) -> Recording:
                     }
                 )
                 rec.stamps[topic] = rec.stamps[topic][ok]
-                pos, quat = pos[ok], quat[ok]
-            rec.poses[topic] = transform_from_pq_xyzw(pos, quat) if len(pos) else np.zeros((0, 4, 4))
+                xyz, quat = xyz[ok], quat[ok]
+            rec.poses[topic] = transform_from_pq_xyzw(xyz, quat) if len(xyz) else np.zeros((0, 4, 4))
         elif msgtype.endswith("JointState"):
             sizes = [len(m.position) for _, m in decoded]
             if sizes and len(set(sizes)) > 1:

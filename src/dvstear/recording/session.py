@@ -235,7 +235,7 @@ class RecordingSession:
         from dvstear.recording.collision_sensor import CollisionSensor
 
         now_ns = self.robot.clock.now_ns
-        if s.twin is not None and s.twin.task.wire_chaser is not None:  # type: ignore[union-attr]
+        if s.twin is not None and s.twin.task.wire_chaser is not None:
             # the twin's circuit on a pseudo-terminal, read by the same code as a real Arduino
             from dvstear.sim.collision import SerialCollisionEmitter
 

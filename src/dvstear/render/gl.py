@@ -32,7 +32,7 @@ def create_context() -> Any:
         raise RenderError("moderngl is not installed; run `make setup`") from exc
     backend = os.environ.get("DVSTEAR_GL_BACKEND", "egl")
     try:
-        ctx = moderngl.create_context(standalone=True, backend=backend, require=330)
+        ctx = moderngl.create_context(standalone=True, backend=backend, require=330)  # type: ignore[arg-type]
     except Exception as exc:
         raise RenderError(
             f"cannot create a headless OpenGL context with backend '{backend}' ({exc}); "

@@ -85,7 +85,10 @@ def box(size: ArrayLike, max_edge: float | None = None) -> Mesh:
     lens model applied per vertex (the ghost renderer) bends the edges as the lens does.
     """
     half = np.asarray(size, dtype=np.float64).reshape(3) / 2
-    pos, nrm, uv, tri = [], [], [], []
+    pos: list[np.ndarray] = []
+    nrm: list[np.ndarray] = []
+    uv: list[np.ndarray] = []
+    tri: list[list[int]] = []
     for axis in range(3):
         for sign in (1.0, -1.0):
             n = np.zeros(3)

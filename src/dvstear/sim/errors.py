@@ -67,6 +67,7 @@ def compliance_transform(
     tilt = 1.5 * deflection / shaft_length_m
     axis = np.cross(shaft_dir_rcm, g)
     out = rcm_T_psm.copy()
-    out[:3, :3] = Rotation.from_rotvec(tilt * axis / max(np.linalg.norm(axis), 1e-12)).as_matrix() @ rcm_T_psm[:3, :3]
+    turn = Rotation.from_rotvec(tilt * axis / max(float(np.linalg.norm(axis)), 1e-12)).as_matrix()
+    out[:3, :3] = turn @ rcm_T_psm[:3, :3]
     out[:3, 3] = rcm_T_psm[:3, 3] + deflection * g
     return out

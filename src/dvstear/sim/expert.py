@@ -279,7 +279,7 @@ def _pick_and_place(task: TaskDefinition, performer: Performer, rng: np.random.G
         horiz = rest[:3, 2] * np.array([1.0, 1.0, 0.0])
         horiz /= np.linalg.norm(horiz)
 
-        def tool_for(bead_center: Array, rest=rest, horiz=horiz) -> Array:
+        def tool_for(bead_center: Array, rest: Array = rest, horiz: Array = horiz) -> Array:
             pose = rest.copy()
             grasp = bead_center - pp.bead_major_radius_m * horiz
             pose[:3, 3] = grasp - GRIP_DEPTH_M * rest[:3, 2]

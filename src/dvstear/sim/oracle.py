@@ -31,7 +31,7 @@ def oracle_api_correction(twin: DVRKTwin, psm: str, eye: str = "left") -> np.nda
     seed and error model), so they span the workspace even for an arm the task leaves idle. The
     touching point is the PSM's own instrument's jaw tip.
     """
-    touch = dataclasses.replace(twin, script=("touch", psm, tuple(twin.task.fiducials)), ecm_moves=())  # type: ignore[union-attr]
+    touch = dataclasses.replace(twin, script=("touch", psm, tuple(twin.task.fiducials)), ecm_moves=())
     truth = touch.evaluation()
     ecm_T_c = truth.ecm_T_lc if eye == "left" else truth.ecm_T_rc
     c_T_s = truth.lc_T_s if eye == "left" else truth.rc_T_s
@@ -40,6 +40,7 @@ def oracle_api_correction(twin: DVRKTwin, psm: str, eye: str = "left") -> np.nda
     for k, frac in enumerate(np.linspace(0.0, 1.0, 48)):
         stamp = touch.epoch_ns + int(frac * touch.duration_ns)
         state = touch.reported_arm(psm, stamp, 10_000 + k)
+        assert state.measured_cp is not None  # the twin's reported samples always carry a pose
         rep.append(p_ck_reported(ecm_T_c, state.measured_cp, tip))
         p_s = (truth.s_T_psm(psm, stamp) @ np.append(tip, 1.0))[:3]
         act.append(p_c_actual(c_T_s(stamp), p_s[None])[0])
@@ -59,7 +60,7 @@ def oracle_calibration(
     images, and the API correction a perfect touch session would give (Kabsch on true tips)."""
     truth = twin.evaluation()
     cams = (truth.stereo.left, truth.stereo.right)
-    left, right, _ = register_now(video, twin.task, cams)  # type: ignore[arg-type]
+    left, right, _ = register_now(video, twin.task, cams)
     cart_T_ecm = _latest_ecm_pose(robot)
     T_cor = {psm: oracle_api_correction(twin, psm) for psm in psms}
     return TaskCalibration(left.c_T_s, right.c_T_s, truth.ecm_T_lc, truth.ecm_T_rc, cart_T_ecm, T_cor)
@@ -69,7 +70,7 @@ def write_truth_rig(twin: DVRKTwin, path: str | Path) -> Rig:
     """A rig folder holding the twin's true calibrations (to drive a robot-side pipeline, e.g. over ROS)."""
     truth = twin.evaluation()
     rig = Rig(path)
-    src = f"the twin's ground truth (setup {twin.setup.name})"  # type: ignore[union-attr]
+    src = f"the twin's ground truth (setup {twin.setup.name})"
     for eye, cam, X in (("left", truth.stereo.left, truth.ecm_T_lc), ("right", truth.stereo.right, truth.ecm_T_rc)):
         rig.save_camera(eye, cam, src, {"rms_px": 0.0})
         rig.save_hand_eye(eye, X, src, {"heldout_mm": 0.0, "heldout_deg": 0.0})

@@ -61,7 +61,7 @@ class TwinRosNode:
         m = self.pubs[topic][1]()
         self.client.set_stamp(m.header, s)
         m.header.frame_id = self.frame_ids[topic] or ""
-        fill_pose(m, st.measured_cp if valid else np.eye(4))
+        fill_pose(m, st.measured_cp if st.measured_cp is not None else np.eye(4))
         self._publish(topic, m)
         j = self.pubs[f"/{arm}/measured_js"][1]()
         self.client.set_stamp(j.header, s)

@@ -155,12 +155,13 @@ def design_setup(
         axis_goal = rcm_cart - (cart_T_s @ np.r_[0.0, 0.0, 0.015, 1.0])[:3]
         axis_goal /= np.linalg.norm(axis_goal)
 
-        def psm_residual(x: Array, arm=arm, rcm_cart=rcm_cart, axis_goal=axis_goal) -> Array:
+        def psm_residual(x: Array, arm: Any = arm, rcm_cart: Array = rcm_cart, axis_goal: Array = axis_goal) -> Array:
             pose = arm.fk(x)
             return np.concatenate([(pose[:3, 3] - rcm_cart) * 100.0, 0.3 * (pose[:3, 2] - axis_goal)])
 
         best = None
-        for start in (arm.simulated_position, arm.simulated_position + 0.5, arm.simulated_position - 0.5):
+        sp = np.asarray(arm.simulated_position, dtype=np.float64)
+        for start in (sp, sp + 0.5, sp - 0.5):
             n = arm.n_active
             lo_p = np.concatenate([[0.0], -2 * np.pi * np.ones(n - 1)])
             hi_p = np.concatenate([[0.6], 2 * np.pi * np.ones(n - 1)])

@@ -104,7 +104,7 @@ class SimVideoSource(VideoSource):
         return self._clock
 
     @property
-    def cameras(self) -> tuple:  # type: ignore[override]
+    def cameras(self) -> tuple:
         return (self._cams.left, self._cams.right)
 
     def _render(self):  # type: ignore[no-untyped-def]
@@ -122,7 +122,7 @@ class SimVideoSource(VideoSource):
 
     def frame_at(self, stamp_ns: int, index: int = 0) -> StereoFrame:
         """Render the stereo pair at any stamp (for snapshots and offline tools)."""
-        left, right = self._render().render(stamp_ns, index)  # type: ignore[attr-defined]
+        left, right = self._render().render(stamp_ns, index)
         return StereoFrame(stamp_ns, left, right, self._cams.left, self._cams.right, index)
 
     def read(self, timeout_s: float = 0.5) -> StereoFrame | None:

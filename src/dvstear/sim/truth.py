@@ -48,7 +48,7 @@ def snapshot_truth(twin: DVRKTwin, stamp_ns: int, cams: dict[str, CameraModel]) 
         }
     return {
         "task": task.name,
-        "setup": twin.setup.name,  # type: ignore[union-attr]
+        "setup": twin.setup.name,
         "seed": twin.seed,
         "performer": twin.performer.name,
         "time_s": (stamp_ns - twin.epoch_ns) * 1e-9,

@@ -12,7 +12,7 @@ Before the start the arms wait at their first pose; after the end they hold the 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
@@ -70,26 +70,43 @@ def _seed_ints(*parts: object) -> list[int]:
     return [int.from_bytes(digest[i : i + 4], "little") for i in range(0, 16, 4)]
 
 
-@dataclass
+@dataclass(init=False)
 class DVRKTwin:
-    """A simulated Si patient cart (setup joints, ECM, PSM1 and PSM3 with Large Needle Drivers)."""
+    """A simulated Si patient cart (setup joints, ECM, PSM1 and PSM3 with Large Needle Drivers).
 
-    task: TaskDefinition | str = "wire-chaser"
-    setup: Setup | str = "A"
-    seed: int = 0
-    performer: Performer = EXPERT
-    error_model: ErrorModel = field(default_factory=ErrorModel)
-    endoscope: EndoscopeConfig = field(default_factory=EndoscopeConfig)
-    ecm_moves: tuple[EcmMove, ...] = ()
-    epoch_ns: int = 1_000_000_000
+    ``task`` and ``setup`` may be given by name (a built-in task or task file, a setup A, B, C);
+    they are loaded here, so the attributes are always the loaded objects.
+    """
+
+    task: TaskDefinition
+    setup: Setup
+    seed: int
+    performer: Performer
+    error_model: ErrorModel
+    endoscope: EndoscopeConfig
+    ecm_moves: tuple[EcmMove, ...]
+    epoch_ns: int
     #: ``("touch", arm, [fiducial names])`` replaces the task demonstration by fiducial touches
-    script: tuple[str, str, tuple[str, ...]] | None = None
+    script: tuple[str, str, tuple[str, ...]] | None
 
-    def __post_init__(self) -> None:
-        if isinstance(self.task, str):
-            self.task = load_task(self.task)
-        if isinstance(self.setup, str):
-            self.setup = load_setup(self.setup)
+    def __init__(
+        self,
+        task: TaskDefinition | str = "wire-chaser",
+        setup: Setup | str = "A",
+        seed: int = 0,
+        performer: Performer = EXPERT,
+        error_model: ErrorModel | None = None,
+        endoscope: EndoscopeConfig | None = None,
+        ecm_moves: tuple[EcmMove, ...] = (),
+        epoch_ns: int = 1_000_000_000,
+        script: tuple[str, str, tuple[str, ...]] | None = None,
+    ) -> None:
+        self.task = load_task(task) if isinstance(task, str) else task
+        self.setup = load_setup(setup) if isinstance(setup, str) else setup
+        self.seed, self.performer = seed, performer
+        self.error_model = error_model if error_model is not None else ErrorModel()
+        self.endoscope = endoscope if endoscope is not None else EndoscopeConfig()
+        self.ecm_moves, self.epoch_ns, self.script = tuple(ecm_moves), int(epoch_ns), script
         self.cart = PatientCart.si_default(PSM_NAMES)
 
     # --- the script and its joint trajectories ---------------------------------------------

@@ -208,5 +208,5 @@ def camera_info_fields(cam: CameraModel) -> dict[str, Any]:
         "D": [float(v) for v in cam.D],
         "K": [float(v) for v in cam.K.ravel()],
         "R": [float(v) for v in cam.R.ravel()],
-        "P": [float(v) for v in cam.P.ravel()],
+        "P": [float(v) for v in np.asarray(cam.P).ravel()],
     }

@@ -192,7 +192,7 @@ def _sim(cfg: SourceConfig) -> Sources:
     video = SimVideoSource(twin, clock=clock, rate_hz=cfg.video_fps) if cfg.video else None
     psms = twin.psm_names if cfg.psms is None else tuple(cfg.psms)
     tools = {p: twin.cart.psm(p).tool.key for p in twin.psm_names}
-    return Sources("sim", robot, video, psms, tools, twin.setup.name, task=twin.task, twin=twin)  # type: ignore[arg-type]
+    return Sources("sim", robot, video, psms, tools, twin.setup.name, task=twin.task, twin=twin)
 
 
 def _recording(cfg: SourceConfig) -> Sources:

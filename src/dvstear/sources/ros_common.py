@@ -13,6 +13,7 @@ rate, dropped frames) that the recorder and the UI show.
 from __future__ import annotations
 
 import abc
+import functools
 import threading
 import time
 from collections import deque
@@ -326,9 +327,9 @@ class RosRobotSource(RobotSource):
             if t.role == "robot":
                 f = callbacks[t.field]
                 # a queue of 1 would drop samples between our reads: the assembler queues them instead
-                h = self.client.subscribe(t, lambda m, arm=t.arm, f=f: f(arm, m), depth=200)
+                h = self.client.subscribe(t, functools.partial(f, str(t.arm)), depth=200)
             elif t.role == "button":
-                h = self.client.subscribe(t, lambda m, b=t.field: a.on_button(b, m), depth=20)
+                h = self.client.subscribe(t, functools.partial(a.on_button, t.field), depth=20)
             else:
                 continue
             self._subs.append((t, h))
@@ -374,9 +375,9 @@ class RosVideoSource(VideoSource):
         a = self.assembler
         for t in contract((), rig=self.rig, compressed=self.compressed):
             if t.role == "video":
-                h = self.client.subscribe(t, lambda m, e=t.field: a.on_image(e, m), depth=2)
+                h = self.client.subscribe(t, functools.partial(a.on_image, t.field), depth=2)
             elif t.role == "camera_info":
-                h = self.client.subscribe(t, lambda m, e=t.field: a.on_info(e, m), depth=2)
+                h = self.client.subscribe(t, functools.partial(a.on_info, t.field), depth=2)
             else:
                 continue
             self._subs.append((t, h))

@@ -313,7 +313,7 @@ def task_from_dict(data: Any, source: str = "<task>") -> TaskDefinition:
                 params,
                 _pose(g.get("pose"), source, f"{where}.pose"),
                 tuple(color),
-            )  # type: ignore[arg-type]
+            )
         )
     wire = None
     if "wire_chaser" in data:
