@@ -162,3 +162,24 @@ def test_real_eth_robot_arm_with_time_interpolation(capsys):
     cam_T_target = invert(transform_from_pq_xyzw(chosen[keep, 1:4], chosen[keep, 4:8]))
     assert len(base_T_hand) >= 40
     _assert_no_worse_than_opencv(base_T_hand, cam_T_target, False, capsys, "ETH robot arm")
+
+
+def test_fit_hand_eye_with_its_one_definition_of_held_out(rng):
+    """The workflow the CLI, the twin's calibration and the UI call: fit on 31, test on 10 motions."""
+    from dvstear.calibration.handeye import fit_hand_eye, heldout_motions
+
+    assert heldout_motions(10) == [(i, i + 1) for i in range(9)] + [(0, 9)]
+    assert heldout_motions(2) == [(0, 1)] and heldout_motions(1) == []
+    X, hand, cam = _synthetic(rng, 41)
+    cam = np.stack([_perturb(rng, c, 0.2, 0.05) for c in cam])
+    fitted = fit_hand_eye(hand[:31], cam[:31], hand[31:], cam[31:])
+    dist, ang = transform_error(fitted.hand_T_cam, X)
+    assert dist < 1e-3 and np.degrees(ang) < 0.2
+    ref_mm, ref_deg = motion_errors(fitted.hand_T_cam, hand[31:], cam[31:], heldout_motions(10))
+    np.testing.assert_allclose(fitted.heldout_mm, ref_mm)
+    np.testing.assert_allclose(fitted.heldout_deg, ref_deg)
+    doc = fitted.errors()
+    assert doc["fit_poses"] == 31 and doc["heldout_motions"] == 10
+    assert doc["heldout_mm"] == pytest.approx(ref_mm.mean()) and doc["heldout_mm"] < 1.0
+    alone = fit_hand_eye(hand[:31], cam[:31])
+    assert alone.heldout_mm.size == 0 and "heldout_mm" not in alone.errors()

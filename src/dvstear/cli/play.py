@@ -101,6 +101,7 @@ def run_play(args: argparse.Namespace) -> int:
 
     if not args.speed > 0:
         raise UsageError("--speed must be positive")
+    kind, cfg = source_config(args)  # a bad --source is said before anything is read
     rec = read_recording(args.recording)
     cad = {}
     for item in args.cad:
@@ -116,7 +117,6 @@ def run_play(args: argparse.Namespace) -> int:
         start_of(args.start, GhostTrajectory.from_recording(rec))
     except DvstearError as exc:
         raise UsageError(f"--{exc}") from None
-    kind, cfg = source_config(args)
     if kind != "sim" and not args.rig:
         raise UsageError(f"--source {kind} needs --rig (this robot's cameras, hand-eye and API correction)")
     task = task_from_dict(rec.metadata["task"], source=f"{args.recording} (metadata)")  # the recorded task

@@ -32,14 +32,11 @@ from dvstear.playback.outputs import StereoMp4Output
 from dvstear.playback.player import Player
 from dvstear.playback.trajectory import GhostTrajectory
 from dvstear.recording.reader import read_recording
-from dvstear.recording.recorder import Recorder, recording_metadata
-from dvstear.recording.session import session_calibration
-from dvstear.recording.writer import RecordingWriter
+from dvstear.recording.session import RecordingSession, SessionEvent, session_calibration
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.expert import NOVICE
-from dvstear.sim.sources import SimRobotSource, SimVideoSource
 from dvstear.sim.twin import DVRKTwin
-from dvstear.sources.base import ManualClock
+from dvstear.sources.factory import SourceConfig, open_sources
 
 __all__ = ["DemoConfig", "run_demo"]
 
@@ -78,28 +75,30 @@ class DemoConfig:
 def _record(cfg: DemoConfig, rig: Rig, bag: Path, say: Callable[[str], None]) -> tuple[DVRKTwin, dict[str, Any]]:
     endoscope = EndoscopeConfig(width=cfg.resolution[0], height=cfg.resolution[1])
     twin = DVRKTwin(task=cfg.task, setup="A", seed=cfg.seed, endoscope=endoscope)
-    clock = ManualClock(twin.epoch_ns)
-    psms = twin.psm_names
-    with SimRobotSource(twin, clock=clock) as robot, SimVideoSource(twin, clock=clock) as video:
-        cal, T_right = session_calibration(rig, robot, video, twin.task, psms)
-        start = robot.clock.now_ns()
-        meta = recording_metadata(cal, twin.task.raw, {p: twin.cart.psm(p).tool.key for p in psms}, "A", start, T_right)
-        writer = RecordingWriter(bag, psms, meta)
-        # (no collision circuit here: simulated time runs faster than the serial line; `dvstear record` has it)
-        recorder = Recorder(robot, writer, cal, twin.task.name, psms, segment_button="camera")
-        # the expert taps the camera pedal at the start, half way and at the end: the segments
-        end = twin.end_ns
-        last = start
-        try:
-            while robot.clock.now_ns() < end:
-                recorder.step(timeout_s=0.05)
-                now = robot.clock.now_ns()
-                if now - last >= 10_000_000_000:
-                    last = now
-                    say(f"  recorded {(now - start) * 1e-9:4.0f} s of {(end - start) * 1e-9:.0f} s")
-        finally:
-            recorder.close()
-    stats = {"samples": dict(recorder.stats.samples), "gaps": len(recorder.stats.gaps)}
+    last = [0.0]
+
+    def on_event(e: SessionEvent) -> None:
+        if e.kind == "progress" and e.data["elapsed_s"] - last[0] >= 10.0:
+            last[0] = e.data["elapsed_s"]
+            say(f"  recorded {e.data['elapsed_s']:4.0f} s of {twin.duration_ns * 1e-9:.0f} s")
+
+    with open_sources("sim", SourceConfig(twin=twin)) as src:
+        cal, T_right = session_calibration(rig, src.robot, src.require_video(), twin.task, src.psms)
+        start = src.robot.clock.now_ns()
+        session = RecordingSession(
+            src,
+            cal,
+            bag,
+            duration_s=(twin.end_ns - start) * 1e-9,
+            T_cor_right=T_right,
+            # the expert taps the camera pedal at the start, half way and at the end: the segments
+            segments_by="camera",
+            # (no collision circuit here: simulated time runs faster than the serial line; `dvstear record` has it)
+            collision=False,
+            on_event=on_event,
+        )
+        summary = session.run()
+    stats = {"samples": summary.samples, "gaps": len(summary.gaps)}
     return twin, stats
 
 
@@ -250,9 +249,9 @@ def run_demo(cfg: DemoConfig, progress: Callable[[str], None] | None = None) -> 
     t0 = time.monotonic()
     endoscope = EndoscopeConfig(width=cfg.resolution[0], height=cfg.resolution[1])
     novice = DVRKTwin(task=cfg.task, setup="B", seed=cfg.seed + 1, performer=NOVICE, endoscope=endoscope)
-    clock = ManualClock(novice.epoch_ns)
-    robot = SimRobotSource(novice, clock=clock).__enter__()
-    video = SimVideoSource(novice, clock=clock, rate_hz=cfg.fps).__enter__()
+    live = open_sources("sim", SourceConfig(twin=novice, video_fps=cfg.fps))
+    live.start()
+    robot, video = live.robot, live.require_video()
     cal_b, _ = session_calibration(rig, robot, video, novice.task, novice.psm_names)
     timings["registration_b_s"] = time.monotonic() - t0
 
@@ -301,8 +300,7 @@ def run_demo(cfg: DemoConfig, progress: Callable[[str], None] | None = None) -> 
     finally:
         player.close()
         comp.release()
-        video.stop()
-        robot.stop()
+        live.stop()
     timings["playback_s"] = time.monotonic() - t0
 
     # 5. accuracy against truth

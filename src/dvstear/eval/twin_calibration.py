@@ -27,9 +27,8 @@ from dvstear.geometry.transforms import transform_error
 from dvstear.sim.calibration_views import BoardSpec, calibration_views
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.render import EndoscopeRenderer
-from dvstear.sim.sources import SimRobotSource, SimVideoSource
 from dvstear.sim.twin import DVRKTwin, EcmMove
-from dvstear.sources.base import ManualClock
+from dvstear.sources.factory import SourceConfig, open_sources
 
 Array = NDArray[np.float64]
 
@@ -146,8 +145,8 @@ def calibrate_twin(
         endoscope=endoscope,
         ecm_moves=ecm_tour(truth_twin, n_poses, rng, 1.0),
     )
-    clock = ManualClock(twin.epoch_ns)
-    with SimRobotSource(twin, clock=clock) as robot, SimVideoSource(twin, clock=clock) as video:
+    with open_sources("sim", SourceConfig(twin=twin)) as src:
+        robot, video = src.robot, src.require_video()
         samples = collect_hand_eye_samples(
             robot,
             video,
@@ -187,10 +186,9 @@ def calibrate_twin(
         touch = DVRKTwin(
             task="wire-chaser", setup=setup, seed=seed, endoscope=endoscope, script=("touch", psm, tuple(chosen))
         )
-        clock = ManualClock(touch.epoch_ns)
-        with SimRobotSource(touch, clock=clock) as robot, SimVideoSource(touch, clock=clock) as video:
-            reg_l, reg_r, _ = register_now(video, touch.task, cams, frames=10)
-            touches = collect_fiducial_touches(robot, psm, chosen, until_ns=touch.end_ns + 1_000_000_000)
+        with open_sources("sim", SourceConfig(twin=touch)) as src:
+            reg_l, reg_r, _ = register_now(src.require_video(), touch.task, cams, frames=10)
+            touches = collect_fiducial_touches(src.robot, psm, chosen, until_ns=touch.end_ns + 1_000_000_000)
         tip = touch.geometry[psm].jaw_tip_psm
         p_s = np.array([touch.task.fiducials[t.fiducial] for t in touches])
         ecm_T_psm = np.stack([t.ecm_T_psm for t in touches])

@@ -129,6 +129,7 @@ class RecordingSession:
     stale_s: a stream silent this long is recorded as a gap.
     collision_port: the collision sensor's serial port (with the twin: its emulated Arduino by default).
     record_video: also record the stereo video (JPEG ``CompressedImage``).
+    collision: read the collision sensor (the twin's emulated one for a wire chaser, or ``collision_port``).
     on_event: called with each :class:`SessionEvent`.
     """
 
@@ -147,6 +148,7 @@ class RecordingSession:
         stale_s: float = 0.1,
         collision_port: str | None = None,
         record_video: bool = False,
+        collision: bool = True,
         on_event: Callable[[SessionEvent], None] | None = None,
         extra_metadata: dict[str, Any] | None = None,
     ) -> None:
@@ -164,6 +166,7 @@ class RecordingSession:
         self.T_cor_right = T_cor_right
         self.pedal_control, self.segments_by = pedal_control, segments_by
         self.stale_s, self.collision_port, self.record_video = stale_s, collision_port, record_video
+        self.collision = collision
         self.on_event = on_event or (lambda e: None)
         self.extra_metadata = extra_metadata or {}
         self.recorder: Recorder | None = None
@@ -231,6 +234,8 @@ class RecordingSession:
         self._emit("started", f"recording to {self.path}", path=str(self.path))
 
     def _connect_sensor(self) -> None:
+        if not self.collision:
+            return
         s = self.sources
         from dvstear.recording.collision_sensor import CollisionSensor
 

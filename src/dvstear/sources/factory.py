@@ -80,6 +80,8 @@ class SourceConfig:
     video_fps: float = 30.0
     realtime: bool = False
     twin_overrides: dict[str, Any] = field(default_factory=dict)
+    #: a twin made by the caller (an evaluation that needs its truth): used as it is, the options above ignored
+    twin: DVRKTwin | None = None
     # a recording
     recording: str | os.PathLike[str] | None = None
     replay_speed: float | None = None
@@ -176,17 +178,20 @@ def _sim(cfg: SourceConfig) -> Sources:
     from dvstear.sim.endoscope import EndoscopeConfig
     from dvstear.sim.expert import EXPERT, NOVICE
 
-    if cfg.performer not in ("expert", "novice"):
-        raise SourceError(f"unknown performer {cfg.performer!r} (expert or novice)")
-    w, h = cfg.resolution
-    twin = DVRKTwin(
-        task=_task(cfg),
-        setup=cfg.setup,
-        seed=cfg.seed,
-        performer=NOVICE if cfg.performer == "novice" else EXPERT,
-        endoscope=EndoscopeConfig(width=w, height=h),
-        **cfg.twin_overrides,
-    )
+    if cfg.twin is not None:
+        twin = cfg.twin
+    else:
+        if cfg.performer not in ("expert", "novice"):
+            raise SourceError(f"unknown performer {cfg.performer!r} (expert or novice)")
+        w, h = cfg.resolution
+        twin = DVRKTwin(
+            task=_task(cfg),
+            setup=cfg.setup,
+            seed=cfg.seed,
+            performer=NOVICE if cfg.performer == "novice" else EXPERT,
+            endoscope=EndoscopeConfig(width=w, height=h),
+            **cfg.twin_overrides,
+        )
     clock = MonotonicClock() if cfg.realtime else ManualClock(twin.epoch_ns)
     robot = SimRobotSource(twin, clock=clock)
     video = SimVideoSource(twin, clock=clock, rate_hz=cfg.video_fps) if cfg.video else None
