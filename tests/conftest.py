@@ -34,3 +34,38 @@ def random_transform(rng: np.random.Generator, scale_m: float = 0.5) -> np.ndarr
     out[:3, :3] = Rotation.random(random_state=rng).as_matrix()
     out[:3, 3] = rng.uniform(-scale_m, scale_m, 3)
     return out
+
+
+def session_shared_dir(tmp_path_factory: pytest.TempPathFactory, name: str) -> Path:
+    """A folder shared by every worker of this test session (xdist), and by nothing else."""
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    path = root / f"shared-{name}"
+    path.mkdir(exist_ok=True)
+    return path
+
+
+@pytest.fixture(scope="session")
+def twin_calibration_a(tmp_path_factory):
+    """``calibrate_twin("A")`` (paper protocol: 20 board views, 31 + 10 ECM poses, 8 + 8 touches) and its rig.
+
+    Computed once per test session: the first worker that needs it computes it under a file lock,
+    the others wait for it and read it (the run takes minutes on llvmpipe).
+    """
+    import fcntl
+    import pickle
+
+    from dvstear.calibration.rig import Rig
+    from dvstear.eval.twin_calibration import calibrate_twin
+
+    root = session_shared_dir(tmp_path_factory, "twin-calibration-A")
+    with (root / ".lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        done = root / "report.pickle"
+        if not done.exists():
+            report = calibrate_twin("A", n_fit=31, n_test=10, board_views=20, rig=Rig(root / "rig"))
+            tmp = root / "report.pickle.part"
+            tmp.write_bytes(pickle.dumps(report))
+            tmp.rename(done)
+        report = pickle.loads(done.read_bytes())
+    return report, Rig(root / "rig")

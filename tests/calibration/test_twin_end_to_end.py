@@ -5,14 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dvstear.calibration.rig import Rig
-from dvstear.eval.twin_calibration import calibrate_twin
-
 
 @pytest.mark.slow
-def test_calibration_end_to_end_on_the_twin(tmp_path, capsys):
-    rig = Rig(tmp_path / "rig")
-    report = calibrate_twin("A", n_fit=31, n_test=10, board_views=20, rig=rig)
+def test_calibration_end_to_end_on_the_twin(twin_calibration_a, capsys):
+    report, rig = twin_calibration_a
     with capsys.disabled():
         print("\n" + report.tables())
     # Table II: sub-pixel intrinsics, focal length within 0.5 % of the truth

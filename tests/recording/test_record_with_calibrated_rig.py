@@ -5,8 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dvstear.calibration.rig import Rig
-from dvstear.eval.twin_calibration import calibrate_twin
 from dvstear.geometry import rotation_angle_between
 from dvstear.recording.reader import read_recording
 from dvstear.recording.recorder import Recorder, recording_metadata
@@ -18,9 +16,8 @@ from dvstear.sources import ManualClock
 
 
 @pytest.mark.slow
-def test_recording_with_the_estimated_calibration(tmp_path, capsys):
-    rig = Rig(tmp_path / "rig")
-    calibrate_twin("A", rig=rig)
+def test_recording_with_the_estimated_calibration(twin_calibration_a, tmp_path, capsys):
+    _report, rig = twin_calibration_a
     twin = DVRKTwin(task="wire-chaser", setup="A", endoscope=EndoscopeConfig(width=960, height=540))
     clock = ManualClock(twin.epoch_ns + 2_000_000_000)
     with SimRobotSource(twin, clock=clock) as robot, SimVideoSource(twin, clock=clock) as video:

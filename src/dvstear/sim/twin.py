@@ -12,8 +12,13 @@ Before the start the arms wait at their first pose; after the end they hold the 
 from __future__ import annotations
 
 import hashlib
+import json
+import threading
+from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -65,6 +70,26 @@ class _Plan:
     jaw: Array
 
 
+# What a twin plans (the scripted run, the joint trajectories by IK, the setup-joint offsets) depends
+# only on its task, setup, seed, performer, script and error model, and takes seconds: twins that
+# share those (the same cart in a demo, a calibration and its tests) share the results, read-only.
+_SHARED_MAX = 32
+_shared: OrderedDict[str, dict[str, Any]] = OrderedDict()
+_shared_lock = threading.Lock()
+
+
+def _shared_entry(key: str) -> dict[str, Any]:
+    with _shared_lock:
+        entry = _shared.get(key)
+        if entry is None:
+            entry = _shared[key] = {}
+            while len(_shared) > _SHARED_MAX:
+                _shared.popitem(last=False)
+        else:
+            _shared.move_to_end(key)
+        return entry
+
+
 def _seed_ints(*parts: object) -> list[int]:
     digest = hashlib.sha256(repr(parts).encode()).digest()
     return [int.from_bytes(digest[i : i + 4], "little") for i in range(0, 16, 4)]
@@ -112,7 +137,27 @@ class DVRKTwin:
     # --- the script and its joint trajectories ---------------------------------------------
 
     @cached_property
+    def _plan_key(self) -> str:
+        """What the planned run and trajectories depend on (not the epoch, the endoscope, the ECM moves)."""
+        setup = (
+            self.setup.name,
+            {k: np.asarray(v).tolist() for k, v in self.setup.suj.items()},
+            self.setup.cart_T_s.tolist(),
+        )
+        parts = (json.dumps(self.task.raw, sort_keys=True, default=str), setup, self.seed, repr(self.performer))
+        return hashlib.sha256(repr((*parts, repr(self.error_model), self.script)).encode()).hexdigest()
+
+    def _shared(self, name: str, make: Callable[[], Any]) -> Any:
+        entry = _shared_entry(self._plan_key)
+        if name not in entry:
+            entry[name] = make()
+        return entry[name]
+
+    @cached_property
     def run(self) -> ScriptedRun:
+        return self._shared("run", self._make_run)
+
+    def _make_run(self) -> ScriptedRun:
         assert isinstance(self.task, TaskDefinition)
         if self.script is not None:
             kind, arm, names = self.script
@@ -150,6 +195,9 @@ class DVRKTwin:
 
     @cached_property
     def _plans(self) -> dict[str, _Plan]:
+        return self._shared("plans", self._make_plans)
+
+    def _make_plans(self) -> dict[str, _Plan]:
         """IK of the script at PLAN_RATE_HZ, compensating the shaft's sag the way a surgeon's eyes do."""
         assert isinstance(self.setup, Setup)
         run = self.run
@@ -243,6 +291,9 @@ class DVRKTwin:
     @cached_property
     def suj_offsets(self) -> dict[str, Array]:
         """Fixed potentiometer offsets per arm (error model 1), drawn until the error is in range."""
+        return self._shared("suj_offsets", self._make_suj_offsets)
+
+    def _make_suj_offsets(self) -> dict[str, Array]:
         assert isinstance(self.setup, Setup)
         em = self.error_model
         rng = np.random.default_rng(_seed_ints("suj", self.seed, self.setup.name))
