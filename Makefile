@@ -11,11 +11,15 @@ setup:
 demo: setup
 	$(VENV)/bin/dvstear demo
 
+# One worker per core (a third starves the real-time ROS tests' nodes on two cores).
+# loadgroup: tests that share an expensive session fixture (xdist_group) run on one worker.
+PYTEST_WORKERS ?= 2
+
 test: setup
-	$(PY) -m pytest -n 2 $(PYTEST_ARGS)
+	$(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadgroup $(PYTEST_ARGS)
 
 test-quick: setup
-	$(PY) -m pytest -n 2 -m "not slow" $(PYTEST_ARGS)
+	$(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadgroup -m "not slow" $(PYTEST_ARGS)
 
 lint: setup
 	$(VENV)/bin/ruff check src tests benchmarks

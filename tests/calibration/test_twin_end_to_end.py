@@ -7,6 +7,7 @@ import pytest
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("twin-calibration-A")  # one worker computes the calibration for both
 def test_calibration_end_to_end_on_the_twin(twin_calibration_a, capsys):
     report, rig = twin_calibration_a
     with capsys.disabled():

@@ -16,6 +16,7 @@ from dvstear.sources import ManualClock
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("twin-calibration-A")  # one worker computes the calibration for both
 def test_recording_with_the_estimated_calibration(twin_calibration_a, tmp_path, capsys):
     _report, rig = twin_calibration_a
     twin = DVRKTwin(task="wire-chaser", setup="A", endoscope=EndoscopeConfig(width=960, height=540))

@@ -40,18 +40,19 @@ def test_conversions_of_either_ros_version():
         image_to_rgb(Ns(encoding="yuv422", height=2, width=3, step=9, data=b"\x00" * 18))
 
 
-def test_ros2_says_clearly_when_rclpy_is_absent(tmp_path, capsys):
-    try:
-        import rclpy  # noqa: F401
+def test_ros2_says_clearly_when_rclpy_is_absent(tmp_path):
+    """Where rclpy cannot be imported (a lab's venv without the wheels), every entry point says so in one line."""
+    import subprocess
+    import sys
 
-        pytest.skip("rclpy is installed here: the refusal path does not apply")
-    except ImportError:
-        pass
-    from dvstear.cli.main import main
-    from dvstear.sources.base import SourceError
-    from dvstear.sources.ros2 import require_rclpy
-
-    with pytest.raises(SourceError, match="ROS 2 is not available"):
-        require_rclpy()
-    assert main(["record", "--source", "ros2", "--rig", str(tmp_path), "--out", str(tmp_path / "x.mcap")]) == 1
-    assert "ROS 2 is not available" in capsys.readouterr().err
+    code = (
+        "import sys\n"
+        "sys.modules['rclpy'] = None  # as if rclpy were not installed\n"
+        "from dvstear.cli.main import main\n"
+        "sys.exit(main(sys.argv[1:]))\n"
+    )
+    args = ["record", "--source", "ros2", "--rig", str(tmp_path), "--out", str(tmp_path / "x.mcap")]
+    done = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1, done
+    assert "ROS 2 is not available" in done.stderr and "make setup" in done.stderr
+    assert not (tmp_path / "x").exists()

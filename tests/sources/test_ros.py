@@ -59,6 +59,12 @@ def _wait(predicate, timeout_s: float, what: str, poll=None) -> None:
             time.sleep(0.05)
 
 
+def _wait_for_video(kind, timeout_s: float = 120.0) -> None:
+    """Until the twin node's first stereo frame is out (its start takes long on a busy machine)."""
+    with _sources(kind) as src:
+        _wait(lambda: src.video.read(0.2) is not None, timeout_s, "the twin node's first stereo frame")
+
+
 def _sources(kind, **kw):
     from dvstear.sources.factory import SourceConfig, open_sources
 
@@ -144,6 +150,7 @@ def _record(kind, rig, out, epoch):
 
     node = _start_twin(kind, "--duration", "60", "--resolution", RES, "--fps", "5", "--epoch-ns", str(epoch))
     try:
+        _wait_for_video(kind)
         return main(["record", "--source", kind, "--rig", str(rig), "--duration", "3", "--out", str(out)])
     finally:
         _stop(node)
@@ -256,6 +263,7 @@ def _play(kind, rig, recording):
     sub = client.subscribe(table["/jhu_daVinci/left/image_ar"], on_ar, depth=50)
     node = _start_twin(kind, "--duration", "120", "--resolution", RES, "--fps", "5")
     try:
+        _wait_for_video(kind)
         args = ["play", str(recording), "--source", kind, "--rig", str(rig), "--fps", "5", "--duration", "3"]
         out = io.StringIO()
         with redirect_stdout(out):
