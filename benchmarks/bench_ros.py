@@ -103,7 +103,7 @@ def main() -> None:
         streams = {k: v for k, v in t.items() if k.endswith("measured_cp")}
         out[f"{kind}/{executor}"] = {
             "messages": sum(v["messages"] for v in streams.values()),
-            "expected": int(round(100 * args.seconds)) * len(streams),
+            "expected": round(100 * args.seconds) * len(streams),
             "missed": sum(v["missed"] for v in streams.values()),
             "latency_ms_median": max(v["latency_ms_median"] for v in streams.values()),
             "latency_ms_p99": max(v["latency_ms_p99"] for v in streams.values()),
