@@ -36,6 +36,7 @@ bench: setup
 	$(PY) benchmarks/bench_calibration.py
 	$(PY) benchmarks/bench_recording.py
 	$(PY) benchmarks/bench_composite.py
+	$(PY) benchmarks/bench_ros.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache src/*.egg-info
