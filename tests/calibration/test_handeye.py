@@ -183,3 +183,24 @@ def test_fit_hand_eye_with_its_one_definition_of_held_out(rng):
     assert doc["heldout_mm"] == pytest.approx(ref_mm.mean()) and doc["heldout_mm"] < 1.0
     alone = fit_hand_eye(hand[:31], cam[:31])
     assert alone.heldout_mm.size == 0 and "heldout_mm" not in alone.errors()
+
+
+def test_parallel_axes_under_noise_are_refused_with_what_to_add(rng):
+    """Rotations about one axis with 0.5 mm / 0.05 deg of noise: refused (it used to pass, 100 mm off)."""
+    from dvstear.calibration.handeye import check_motion_axes
+
+    X = random_transform(rng, 0.01)
+    cart_T_s = random_transform(rng, 0.3)
+    hand = []
+    for k in range(12):
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_rotvec([0.0, 0.0, 0.08 * k]).as_matrix()  # yaw only
+        T[:3, 3] = [0.01 * np.sin(k), 0.01 * np.cos(k), 0.002 * k]
+        hand.append(T)
+    hand = np.stack(hand)
+    cam = np.stack([_perturb(rng, invert(X) @ invert(h) @ cart_T_s, 0.5, 0.05) for h in hand])
+    with pytest.raises(CalibrationError, match=r"about nearly one axis.*add poses rotated about another axis"):
+        hand_eye(hand, cam)
+    # the synthetic tours of the other tests spread their axes widely
+    _X, hand_ok, _cam = _synthetic(rng, 31)
+    assert check_motion_axes(hand_ok, [(i, i + 1) for i in range(30)]) > 0.3

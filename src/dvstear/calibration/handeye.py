@@ -45,6 +45,7 @@ __all__ = [
     "HandEyeFit",
     "HandEyeResult",
     "chain_spread",
+    "check_motion_axes",
     "fit_hand_eye",
     "hand_eye",
     "heldout_motions",
@@ -149,6 +150,39 @@ def chain_spread(X: Array, hand: Sequence[Array], cam: Sequence[Array]) -> tuple
     return float(np.sqrt(np.mean(d**2))), float(np.sqrt(np.mean(a**2)))
 
 
+#: the motions' rotation axes must spread at least this much (second over first eigenvalue of their
+#: angle-weighted scatter; 0.02 is about 8 degrees between two axes). Below it noise decides the
+#: translation along the common axis: 0.5 mm of noise on parallel axes gave a hand-eye 104 mm off.
+MIN_AXIS_SPREAD = 0.02
+
+
+def check_motion_axes(base_T_hand: Sequence[Array] | Array, pairs: Sequence[tuple[int, int]]) -> float:
+    """Refuse motions whose rotation axes do not span two directions (under noise); returns the spread.
+
+    The spread is the second over the first eigenvalue of ``sum(angle * axis axis^T)`` over the hand's
+    motions (in the hand frame); 0 for rotations about one axis, 1 for axes in a plane or beyond.
+    """
+    M = np.zeros((3, 3))
+    for i, j in pairs:
+        rv = Rotation.from_matrix((invert(base_T_hand[i]) @ base_T_hand[j])[:3, :3]).as_rotvec()
+        angle = float(np.linalg.norm(rv))
+        if angle > np.radians(0.5):
+            axis = rv / angle
+            M += angle * np.outer(axis, axis)
+    w, v = np.linalg.eigh(M)
+    if w[-1] <= 0.0:
+        raise CalibrationError("the hand never rotates: hand-eye needs ECM poses rotated about two different axes")
+    spread = float(w[-2] / w[-1])
+    if spread < MIN_AXIS_SPREAD:
+        axis = v[:, -1] * np.sign(v[np.argmax(np.abs(v[:, -1])), -1])
+        raise CalibrationError(
+            f"the hand's rotations are about nearly one axis ({np.array2string(axis, precision=2)} in the hand "
+            f"frame; spread {spread:.4f} < {MIN_AXIS_SPREAD}): add poses rotated about another axis (pitch the "
+            "ECM if you yawed it, roll it, or both)"
+        )
+    return spread
+
+
 def _refine(
     X: Array, hand: Sequence[Array] | Array, cam: Sequence[Array] | Array, scale_mm: float, scale_deg: float
 ) -> tuple[Array, Array]:
@@ -243,6 +277,7 @@ def hand_eye(
             f"fewer than 3 poses agree within {threshold_mm} mm / {threshold_deg} deg; check the data"
         )
     pairs = list(itertools.combinations(poses, 2)) if len(poses) <= 60 else list(itertools.pairwise(poses))
+    check_motion_axes(hand, pairs)
     X = fit(pairs)
     if refine:
         X, Y = _refine(X, hand[poses], cam[poses], threshold_mm / 5.0, threshold_deg / 5.0 / rotation_weight)
