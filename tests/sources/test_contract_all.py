@@ -38,7 +38,7 @@ def _collect(src, after_ns: int = 0, timeout_s: float = 60.0, invalid_probe=None
     counts = dict.fromkeys(("ECM", "PSM1", "PSM3"), 0)
     while min(counts.values()) < SAMPLES or frame is None:
         if time.monotonic() > deadline:
-            pytest.fail(f"timed out collecting from {src.kind}: {counts}, frame {frame is not None}")
+            raise TimeoutError(f"timed out collecting from {src.kind}: {counts}, frame {frame is not None}")
         for m in src.robot.read(0.05):
             if isinstance(m, ArmState) and m.stamp_ns and m.stamp_ns < after_ns:
                 continue
@@ -198,6 +198,7 @@ def _ros_contract(kind, epoch_ns):
         _stop(node)
 
 
+@pytest.mark.xdist_group("ros-realtime")
 def test_contract_ros(ros):
     epoch = time.time_ns() + 6_000_000_000
     doc = ros.run(_ros_contract, ros.kind, epoch)

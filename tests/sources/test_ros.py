@@ -20,6 +20,10 @@ import pytest
 
 RES = "640x360"
 
+# Real-time ROS nodes on two cores: one such test at a time (the twin's niced video process starves
+# when two of them run beside each other and the other worker's work).
+pytestmark = pytest.mark.xdist_group("ros-realtime")
+
 
 def _twin(epoch_ns=None):
     from dvstear.sim import DVRKTwin
@@ -52,7 +56,8 @@ def _wait(predicate, timeout_s: float, what: str, poll=None) -> None:
     deadline = time.monotonic() + timeout_s
     while not predicate():
         if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
+            # (a plain exception: this runs in a child process, whose exceptions are pickled back)
+            raise TimeoutError(f"timed out after {timeout_s} s waiting for {what}")
         if poll is not None:
             poll()
         else:

@@ -61,15 +61,10 @@ class SimRobotSource(RobotSource):
     def _read(self, timeout_s: float) -> list[RobotMessage]:
         if not self._started:
             raise SourceError("the simulated robot source is not started (use start() or a with block)")
+        # wait (real time) or move simulated time on (manual clock), within the timeout
+        if not self._clock.wait_until(self.twin.epoch_ns + self._next * self.period_ns, timeout_s):
+            return []
         now = self._clock.now_ns()
-        next_stamp = self.twin.epoch_ns + self._next * self.period_ns
-        if next_stamp > now:
-            # wait (real time) or move simulated time on (manual clock), within the timeout
-            if next_stamp - now > timeout_s * 1e9:
-                self._clock.sleep_until(now + int(timeout_s * 1e9))
-                return []
-            self._clock.sleep_until(next_stamp)
-            now = self._clock.now_ns()
         out: list[RobotMessage] = []
         while self.twin.epoch_ns + self._next * self.period_ns <= now:
             stamp = self.twin.epoch_ns + self._next * self.period_ns
@@ -127,12 +122,8 @@ class SimVideoSource(VideoSource):
 
     def read(self, timeout_s: float = 0.5) -> StereoFrame | None:
         stamp = self.twin.epoch_ns + round(self._index * 1e9 / self.rate_hz)
-        now = self._clock.now_ns()
-        if stamp > now:
-            if stamp - now > timeout_s * 1e9:
-                self._clock.sleep_until(now + int(timeout_s * 1e9))
-                return None
-            self._clock.sleep_until(stamp)
+        if not self._clock.wait_until(stamp, timeout_s):
+            return None
         frame = self.frame_at(stamp, self._index)
         self._index += 1
         return frame

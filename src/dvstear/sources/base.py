@@ -158,6 +158,21 @@ class Clock(abc.ABC):
     @abc.abstractmethod
     def sleep_until(self, stamp_ns: int) -> None: ...
 
+    def wait_until(self, stamp_ns: int, timeout_s: float) -> bool:
+        """Sleep until ``stamp_ns`` if it comes within ``timeout_s`` (True), else sleep the timeout (False).
+
+        What a source's ``read`` does while its next sample is due: real time on a live clock,
+        simulated time moved on with a :class:`ManualClock`.
+        """
+        now = self.now_ns()
+        if stamp_ns <= now:
+            return True
+        if stamp_ns - now > timeout_s * 1e9:
+            self.sleep_until(now + int(timeout_s * 1e9))
+            return False
+        self.sleep_until(stamp_ns)
+        return True
+
 
 class MonotonicClock(Clock):
     """``time.monotonic_ns``: the live clock."""

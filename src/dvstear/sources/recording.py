@@ -163,14 +163,9 @@ class RecordingRobotSource(RobotSource):
         if self.finished:
             self._clock.sleep_until(self._clock.now_ns() + int(timeout_s * 1e9))
             return []
+        if not self._clock.wait_until(int(self._stamps[self._next]), timeout_s):
+            return []
         now = self._clock.now_ns()
-        nxt = int(self._stamps[self._next])
-        if nxt > now:
-            if nxt - now > timeout_s * 1e9:
-                self._clock.sleep_until(now + int(timeout_s * 1e9))
-                return []
-            self._clock.sleep_until(nxt)
-            now = self._clock.now_ns()
         end = int(np.searchsorted(self._stamps, now, side="right"))
         out = self._msgs[self._next : end]
         self._next = end
@@ -263,12 +258,8 @@ class RecordingVideoSource(VideoSource):
                 self._clock.sleep_until(self._clock.now_ns() + int(timeout_s * 1e9))
                 return None
             stamp, li, ri = self._pairs[self._next]
-            now = self._clock.now_ns()
-            if stamp > now:
-                if stamp - now > timeout_s * 1e9:
-                    self._clock.sleep_until(now + int(timeout_s * 1e9))
-                    return None
-                self._clock.sleep_until(stamp)
+            if not self._clock.wait_until(stamp, timeout_s):
+                return None
             index = self._next
             self._next += 1
         rec = self.recording

@@ -296,6 +296,29 @@ class StereoAssembler:
 # --- the sources and the AR output, written once for both ROS versions --------------------------------
 
 
+class _Subscriptions:
+    """The subscriptions a ROS source holds, by contract topic (what ``subscribed`` reports)."""
+
+    def __init__(self, client: RosClient) -> None:
+        self.client = client
+        self._held: list[tuple[Topic, Any]] = []
+
+    def add(self, topic: Topic, callback: Any, depth: int) -> None:
+        self._held.append((topic, self.client.subscribe(topic, callback, depth)))
+
+    def clear(self) -> None:
+        for _, h in self._held:
+            self.client.unsubscribe(h)
+        self._held.clear()
+
+    def __bool__(self) -> bool:
+        return bool(self._held)
+
+    @property
+    def topics(self) -> dict[str, Topic]:
+        return {t.name: t for t, _ in self._held}
+
+
 class RosRobotSource(RobotSource):
     """``/PSMx/measured_cp``, ``/PSMx/measured_js``, ``/PSMx/jaw/measured_js``, ``/ECM/...`` and the pedals."""
 
@@ -312,7 +335,7 @@ class RosRobotSource(RobotSource):
         self.arms = (ecm, *self.psms)
         self._clock = WallClock()
         self.assembler = RobotAssembler(self._clock, rate_hz, jaw_arms=self.psms)
-        self._subs: list[tuple[Topic, Any]] = []
+        self._subs = _Subscriptions(client)
 
     @property
     def clock(self) -> WallClock:
@@ -327,22 +350,17 @@ class RosRobotSource(RobotSource):
             if t.role == "robot":
                 f = callbacks[t.field]
                 # a queue of 1 would drop samples between our reads: the assembler queues them instead
-                h = self.client.subscribe(t, functools.partial(f, str(t.arm)), depth=200)
+                self._subs.add(t, functools.partial(f, str(t.arm)), depth=200)
             elif t.role == "button":
-                h = self.client.subscribe(t, functools.partial(a.on_button, t.field), depth=20)
-            else:
-                continue
-            self._subs.append((t, h))
+                self._subs.add(t, functools.partial(a.on_button, t.field), depth=20)
 
     def stop(self) -> None:
-        for _, h in self._subs:
-            self.client.unsubscribe(h)
         self._subs.clear()
 
     @property
     def subscribed(self) -> dict[str, Topic]:
         """topic name -> contract entry, for every subscription this source holds."""
-        return {t.name: t for t, _ in self._subs}
+        return self._subs.topics
 
     def _read(self, timeout_s: float) -> list[RobotMessage]:
         if not self._subs:
@@ -363,7 +381,7 @@ class RosVideoSource(VideoSource):
         self.rig, self.compressed, self.wait_info_s = rig, compressed, wait_info_s
         self._clock = WallClock()
         self.assembler = StereoAssembler(self._clock)
-        self._subs: list[tuple[Topic, Any]] = []
+        self._subs = _Subscriptions(client)
 
     @property
     def clock(self) -> WallClock:
@@ -375,16 +393,13 @@ class RosVideoSource(VideoSource):
         a = self.assembler
         for t in contract((), rig=self.rig, compressed=self.compressed):
             if t.role == "video":
-                h = self.client.subscribe(t, functools.partial(a.on_image, t.field), depth=2)
+                self._subs.add(t, functools.partial(a.on_image, t.field), depth=2)
             elif t.role == "camera_info":
-                h = self.client.subscribe(t, functools.partial(a.on_info, t.field), depth=2)
-            else:
-                continue
-            self._subs.append((t, h))
+                self._subs.add(t, functools.partial(a.on_info, t.field), depth=2)
 
     @property
     def subscribed(self) -> dict[str, Topic]:
-        return {t.name: t for t, _ in self._subs}
+        return self._subs.topics
 
     @property
     def cameras(self) -> tuple[CameraModel, CameraModel]:
@@ -396,8 +411,6 @@ class RosVideoSource(VideoSource):
         return self.assembler.read(timeout_s)
 
     def stop(self) -> None:
-        for _, h in self._subs:
-            self.client.unsubscribe(h)
         self._subs.clear()
 
 
