@@ -113,7 +113,7 @@ def _node(domain: int, name: str) -> Any:
 def _executor(ctx: Any) -> Any:
     # rclpy's MultiThreadedExecutor takes about 19 of the console's 100 messages a second per topic on
     # this 2-core machine (the rest wait in the reader's history, 2 s late, then are lost); the
-    # single-threaded one takes all of them, 2 ms after their stamp (measured with the twin node).
+    # single-threaded one takes all of them, about 3 ms after their stamp (benchmarks/bench_ros.py).
     from rclpy.executors import SingleThreadedExecutor
 
     return SingleThreadedExecutor(context=ctx)
