@@ -121,6 +121,13 @@ class Ros1Client(RosClient):
     def set_stamp(self, header: Any, stamp_ns: int) -> None:
         header.stamp = self.rospy.Time(stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
 
+    def subscriber_counts(self, handle: Any, topic: Topic) -> tuple[int, int]:
+        import rosgraph
+
+        _, subscribers, _ = rosgraph.Master("/dvstear").getSystemState()
+        nodes: list[str] = next((n for name, n in subscribers if name == topic.name), [])
+        return int(handle.get_num_connections()), len(nodes)
+
     def ok(self) -> bool:
         return not self.rospy.is_shutdown()
 

@@ -166,6 +166,9 @@ class Ros2Client(RosClient):
     def publish(self, handle: Any, msg: Any) -> None:
         handle.publish(msg)
 
+    def subscriber_counts(self, handle: Any, topic: Topic) -> tuple[int, int]:
+        return int(handle.get_subscription_count()), int(self.node.count_subscribers(topic.name))
+
     def set_stamp(self, header: Any, stamp_ns: int) -> None:
         header.stamp.sec, header.stamp.nanosec = stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000
 

@@ -91,6 +91,10 @@ class RosClient(abc.ABC):
     def set_stamp(self, header: Any, stamp_ns: int) -> None:
         """Write ``stamp_ns`` (integer ns) into ``header.stamp``."""
 
+    @abc.abstractmethod
+    def subscriber_counts(self, handle: Any, topic: Topic) -> tuple[int, int]:
+        """(subscribers connected to this publisher, subscribers of ``topic`` known on the graph)."""
+
     def ok(self) -> bool:
         """False once the client library is shutting down."""
         return True
@@ -417,12 +421,30 @@ class RosVideoSource(VideoSource):
 class RosImagePublisher:
     """AR frames out on ``/<rig>/left/image_ar`` and ``/<rig>/right/image_ar`` (rgb8), stamped as their input."""
 
+    #: How long the first frame waits for the subscribers already on the graph to connect.
+    CONNECT_TIMEOUT_S = 3.0
+
     def __init__(self, client: RosClient, rig: str = "jhu_daVinci") -> None:
         self.client, self.rig = client, rig
         self._pubs = {t.field: (client.advertise(t, depth=10), t) for t in contract((), rig=rig) if t.role == "output"}
         self.published = 0
 
+    def _await_subscribers(self) -> None:
+        """Before the first frame: let the subscribers that already exist (a console viewer started
+        before playback) finish connecting, so they get every frame. ROS connects a new publisher to
+        its subscribers asynchronously (a master callback and a TCP handshake on ROS 1, discovery on
+        ROS 2); a frame published before that is lost to them. Bounded: a subscriber that never
+        connects costs :attr:`CONNECT_TIMEOUT_S` once, not a frame each."""
+        deadline = time.monotonic() + self.CONNECT_TIMEOUT_S
+        while time.monotonic() < deadline and self.client.ok():
+            counts = [self.client.subscriber_counts(pub, t) for pub, t in self._pubs.values()]
+            if all(connected >= known for connected, known in counts):
+                return
+            time.sleep(0.02)
+
     def write(self, stamp_ns: int, left: NDArray[np.uint8], right: NDArray[np.uint8]) -> None:
+        if self.published == 0:
+            self._await_subscribers()
         for eye, img in (("left", left), ("right", right)):
             pub, t = self._pubs[eye]
             m = self.client.message_class(t)()
