@@ -294,10 +294,13 @@ class RecordingSession:
         now = self.robot.clock.now_ns()
         if now - self._last_report >= 1_000_000_000:
             self._last_report = now
+            # what is on disk, not what the clock says: a reader can rely on it after a crash
+            saved = max(self.writer.flushed_ns, self.start_ns)
             self._emit(
                 "progress",
-                f"recorded up to {now} ns ({(now - self.start_ns) * 1e-9:.1f} s)",
+                f"recorded up to {saved} ns ({(saved - self.start_ns) * 1e-9:.1f} s)",
                 elapsed_s=(now - self.start_ns) * 1e-9,
+                saved_until_ns=saved,
                 samples=dict(rec.stats.samples),
             )
 

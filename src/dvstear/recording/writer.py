@@ -62,6 +62,9 @@ class RecordingWriter:
         self._types = self.ts.types
         self.flush_interval_ns = flush_interval_ns
         self._last_flush_ns: int | None = None
+        self._max_ns = 0
+        #: the latest stamp written before the last flush: everything up to it is on disk
+        self.flushed_ns = 0
         self.counts: dict[str, int] = dict.fromkeys(self._conns, 0)
         self._w.set_custom_data("dvstear", json.dumps({"version": metadata.get("software_version", "")}))
         self.write_json("/dvstear/metadata", int(metadata.get("start_ns", 0)), metadata)
@@ -77,6 +80,7 @@ class RecordingWriter:
     def _write(self, topic: str, stamp_ns: int, msg: Any, msgtype: str) -> None:
         self._w.write(self._conns[topic], int(stamp_ns), self.ts.serialize_cdr(msg, msgtype))
         self.counts[topic] += 1
+        self._max_ns = max(self._max_ns, int(stamp_ns))
         if self._last_flush_ns is None:
             self._last_flush_ns = stamp_ns
         elif stamp_ns - self._last_flush_ns >= self.flush_interval_ns:
@@ -158,6 +162,7 @@ class RecordingWriter:
         if bio is not None:
             bio.flush()
             os.fsync(bio.fileno())
+        self.flushed_ns = self._max_ns
 
     def close(self) -> None:
         self._w.close()
