@@ -22,8 +22,8 @@ def test_setups_are_clearly_different():
 
 
 @pytest.mark.parametrize("setup", ["A", "B", "C"])
-def test_error_model_statistics(setup, capsys):
-    twin = DVRKTwin(task="pick-and-place", setup=setup)
+def test_rigid_error_profile_statistics(setup, capsys):
+    twin = DVRKTwin(task="pick-and-place", setup=setup, error_model=ErrorModel.profile("rigid"))
     for arm in twin.psm_names:
         s = reported_pose_errors(twin, arm, step_s=0.5)
         with capsys.disabled():
@@ -37,6 +37,34 @@ def test_error_model_statistics(setup, capsys):
         assert s.l2_mm_min >= 10.0 and s.l2_mm_max <= 50.0
         assert s.l2_mm_std < 2.0
         assert 0.6 <= s.instrument_mm_mean <= 2.5 and s.instrument_mm_max <= 3.5
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_realistic_profile_is_as_far_from_rigid_as_a_real_dvrk(seed, capsys):
+    """The tracker-study protocol (best rigid fit of both unknown transforms) leaves what a real
+    Classic PSM leaves: mean 2.18 mm (``dvrk-errors.md``); the twin draws 1.8 to 2.6 mm per arm."""
+    from dvstear.sim.stats import rigid_fit_residual
+
+    twin = DVRKTwin(task="wire-chaser", setup="A", seed=seed)
+    assert twin.error_model.name == "realistic"  # the default
+    for arm in twin.psm_names:
+        r = rigid_fit_residual(twin, arm)
+        with capsys.disabled():
+            print(f"\nseed {seed} {arm}: rigid-fit residual mean {r.mean:.2f} p95 {r.p95:.2f} mm over the {r.motion}")
+        assert 1.5 <= r.mean <= 3.0
+        assert r.raw_mm_mean > 5.0  # and the setup joints' rigid error on top
+    rigid = DVRKTwin(task="wire-chaser", setup="A", seed=seed, error_model=ErrorModel.profile("rigid"))
+    assert rigid_fit_residual(rigid, "PSM1").mean < 0.4  # the rigid profile is what it was
+
+
+def test_realistic_video_lags_and_touches_miss():
+    twin = DVRKTwin(task="wire-chaser", setup="A", script=("touch", "PSM1", ("m0_c0", "m0_c1", "m0_c2")))
+    lags = [twin.epoch_ns + k * 33_000_000 - twin.capture_ns(twin.epoch_ns + k * 33_000_000) for k in range(50)]
+    assert 45_000_000 <= min(lags) and max(lags) <= 65_000_000 and len(set(lags)) > 10  # latency with jitter
+    misses = [np.linalg.norm(v) for v in twin.run.outcome["touch_offsets_s"].values()]
+    assert all(0.0001 <= m <= 0.0015 for m in misses)
+    exact = DVRKTwin(task="wire-chaser", setup="A", error_model=ErrorModel.perfect())
+    assert exact.capture_ns(exact.epoch_ns + 5) == exact.epoch_ns + 5
 
 
 def test_perfect_error_model_reports_the_truth():

@@ -92,11 +92,31 @@ def add_source_options(
     t.add_argument("--fps", type=float, default=fps, help="twin video rate")
     t.add_argument("--realtime", action="store_true", help="run the twin on the live clock (like a robot)")
     t.add_argument("--performer", choices=("expert", "novice"), default=performer, help="who moves the twin")
+    add_errors_option(t)
     r = p.add_argument_group("a recording as the source (recording)")
     r.add_argument("--from", dest="from_recording", type=Path, help="the recording to replay as the robot")
     r.add_argument(
         "--replay-speed", type=float, help="replay at this multiple of real time (default: as fast as it is read)"
     )
+
+
+def add_errors_option(p: Any) -> None:
+    """``--errors none|rigid|realistic``: the twin's error profile (``dvstear.sim.errors``)."""
+    from dvstear.sim.errors import PROFILES
+
+    p.add_argument(
+        "--errors",
+        choices=PROFILES,
+        default="realistic",
+        help="the twin's error profile: realistic (default: errors a rigid correction cannot remove, "
+        "video latency, touch error), rigid (setup-joint offsets only), none",
+    )
+
+
+def error_model(args: Any) -> Any:
+    from dvstear.sim.errors import ErrorModel
+
+    return ErrorModel.profile(getattr(args, "errors", "realistic"))
 
 
 def source_config(args: Any, **overrides: Any) -> tuple[str, Any]:
@@ -128,6 +148,7 @@ def source_config(args: Any, **overrides: Any) -> tuple[str, Any]:
         video_fps=args.fps,
         realtime=args.realtime,
         performer=args.performer,
+        errors=getattr(args, "errors", "realistic"),
         recording=args.from_recording,
         replay_speed=args.replay_speed,
     )

@@ -10,7 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from dvstear.cli.common import UsageError, print_json
+from dvstear.cli.common import UsageError, add_errors_option, error_model, print_json
 from dvstear.sim.endoscope import EndoscopeConfig, parse_resolution
 from dvstear.sim.expert import EXPERT, NOVICE
 from dvstear.sim.setups import SETUP_NAMES
@@ -34,6 +34,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         p.add_argument("--setup", default="A", help=f"cart setup ({', '.join(SETUP_NAMES)})")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--performer", choices=("expert", "novice"), default="expert")
+        add_errors_option(p)
 
     snap = ssub.add_parser("snapshot", help="write left.png, right.png and truth.json for one moment")
     twin_options(snap)
@@ -81,6 +82,7 @@ def _twin(args: argparse.Namespace, endoscope: EndoscopeConfig | None = None) ->
         seed=args.seed,
         performer=NOVICE if args.performer == "novice" else EXPERT,
         endoscope=endoscope or EndoscopeConfig(),
+        error_model=error_model(args),
     )
 
 
@@ -144,14 +146,30 @@ def run_calibration_images(args: argparse.Namespace) -> int:
 
 
 def run_errors(args: argparse.Namespace) -> int:
-    from dvstear.sim.stats import reported_pose_errors
+    from dvstear.sim.stats import reported_pose_errors, rigid_fit_residual
 
     twin = _twin(args)
     rows = [reported_pose_errors(twin, arm) for arm in twin.psm_names]
+    residual = {arm: rigid_fit_residual(twin, arm) for arm in twin.psm_names}
     if args.json:
-        print_json({"task": twin.task.name, "setup": twin.setup.name, "arms": [asdict(r) for r in rows]})
+        print_json(
+            {
+                "task": twin.task.name,
+                "setup": twin.setup.name,
+                "seed": twin.seed,
+                "errors": twin.error_model.name,
+                "error_model": twin.error_model.describe(),
+                "nonrigid_level": twin.robot_errors.level,
+                "arms": [asdict(r) for r in rows],
+                "rigid_fit_residual_mm": {arm: r.as_dict() for arm, r in residual.items()},
+                "real_dvrk_rigid_fit_residual_mm": REAL_RESIDUAL_MM,
+            }
+        )
         return 0
-    print(f"reported vs true ecm_T_psm, {twin.task.name}, setup {twin.setup.name}, seed {twin.seed}:")
+    print(
+        f"reported vs true ecm_T_psm, {twin.task.name}, setup {twin.setup.name}, seed {twin.seed}, "
+        f"error profile {twin.error_model.name}:"
+    )
     header = ("arm", "L2 mm: mean +- std (min..max)", "|x|, |y|, |z| mm", "angle deg", "instrument part: mm (max), deg")
     print(f"{header[0]:6s} {header[1]:32s} {header[2]:18s} {header[3]:14s} {header[4]}")
     for r in rows:
@@ -160,12 +178,27 @@ def run_errors(args: argparse.Namespace) -> int:
         angle = f"{r.angle_deg_mean:5.2f} +- {r.angle_deg_std:4.2f}"
         inst = f"{r.instrument_mm_mean:5.2f} ({r.instrument_mm_max:.2f}), {r.instrument_deg_mean:.2f}"
         print(f"{r.arm:6s} {l2:32s} {axes:18s} {angle:14s} {inst}")
+    print("left after the best rigid fit (tracker-study protocol; what no rigid correction removes), mm:")
+    for arm, r in residual.items():
+        print(
+            f"  {arm:6s} mean {r.mean:.2f}, median {r.median:.2f}, p95 {r.p95:.2f}, max {r.max:.2f} "
+            f"over the {r.motion} ({r.samples} samples)"
+        )
+    real = REAL_RESIDUAL_MM
+    print(
+        f"  a real Classic PSM, tracked optically: mean {real['mean']}, median {real['median']}, "
+        f"p95 {real['p95']}, max {real['max']} (shared/reference/dvrk-errors.md)"
+    )
     offsets = twin.evaluation().suj_offsets
     print(
         "setup-joint potentiometer offsets: "
         + "; ".join(f"{k}: {np.array2string(np.round(v, 4))}" for k, v in offsets.items())
     )
     return 0
+
+
+#: the tracker study of ``shared/reference/dvrk-errors.md`` (507 poses over 217 x 105 x 191 mm)
+REAL_RESIDUAL_MM = {"mean": 2.18, "median": 2.12, "p95": 3.87, "max": 4.97}
 
 
 def run_sim_node(args: argparse.Namespace) -> int:

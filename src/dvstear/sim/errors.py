@@ -1,40 +1,90 @@
-"""The twin's error model: how the reported kinematics differ from the truth, like a real dVRK.
+"""The twin's error profiles: how what a dVRK reports differs from what it does, in one file.
 
-Parameters (all in :class:`ErrorModel`, metres and radians):
+A twin kinder than a real dVRK flatters every figure measured on it, so the default profile,
+``realistic``, carries every error source a dVRK lab meets, with magnitudes from published dVRK
+measurements where one exists (``shared/reference/dvrk-errors.md`` gathers them; the citations
+below are from it). Where no dVRK figure was found the magnitude is marked **unverified** and
+chosen conservatively. Every random parameter is drawn per seed (a seed is one physical robot) or
+per setup (what changes when the setup joints are moved).
 
-1. **Setup-joint potentiometer offsets** (``suj_*``): every active setup joint of every arm reads a
-   fixed offset, drawn once per setup and seed (revolute ``suj_revolute_std_rad``, prismatic
-   ``suj_prismatic_std_m``). They are redrawn until the reported ECM-to-PSM position error of every
-   PSM at the setup's nominal pose is inside ``suj_error_range_m`` (default 10 to 50 mm, what dVRK
-   users see). This is the error the API correction removes; it is constant for a setup.
-2. **Instrument compliance** (``compliance_per_m``): the shaft sags under gravity. The true tip is
-   displaced by ``compliance_per_m * L**2`` along gravity perpendicular to the shaft (L: shaft
-   length beyond the RCM, metres) and tilted by ``1.5 * deflection / L`` (a cantilever with an end
-   load): about 0.5 to 1.5 mm over the tasks' workspace (shaft 0.1 to 0.2 m beyond the RCM), varying
-   with the pose. Not in the reported pose.
-3. **Cable stretch** (``cable_gain``, ``cable_bias_rad``): the reported wrist pitch and yaw are
-   ``true * (1 + gain) + bias``; with the 9.1 mm wrist this is a fraction of a millimetre and about
-   1 to 2 degrees at the tool frame.
-4. **Joint noise** (``joint_noise_rad``, ``joint_noise_m``, ``jaw_noise_rad``): white noise on every
-   reported joint and the jaw, every sample.
-5. **Latency** (``latency_ns``): the reported sample stamped ``t`` shows the robot at ``t - latency``.
+Profiles (:data:`PROFILES`, :meth:`ErrorModel.profile`):
+
+``none``
+    Reported equals true, video has no latency, touches land exactly: for tests of the algebra.
+``rigid``
+    What the twin had before: setup-joint offsets (a rigid error per arm, which the paper's rigid
+    ``T_cor`` removes), gravity sag of the shaft, wrist cable stretch, joint noise.
+``realistic`` (the default of every twin command)
+    ``rigid`` plus the errors no rigid correction removes, video latency and operator touch error.
+
+The sources, with the parameter names of :class:`ErrorModel`:
+
+1. **Setup-joint potentiometers** (``suj_*``): a fixed offset on every active setup joint, drawn
+   per setup and seed until the reported ECM-to-PSM error is 10 to 50 mm ("usually reported within
+   50 mm cube", dVRK docs ``calibration/Classic/suj.rst``; "within 5 cm cube", dvrk_camera_registration).
+2. **PSM joint calibration** (``psm_offset_std``, ``psm_scale_std``): offsets and scale errors of the
+   outer yaw, outer pitch and insertion joints, drawn per robot (seed). Insertion offset: "often
+   5-10 mm" uncalibrated, a calibrated PSM keeps RMSE 1.86 mm and a 4 mm offset adds > 45 %
+   (dVRK docs ``pots-depth.rst``): std 2.5 mm, a robot whose depth calibration is a few months old.
+   Yaw and pitch: not quantified in the docs ("make the frame rock about the RCM"): std 0.25 deg
+   (**unverified**, a quarter of the wrist's first-pass potentiometer corrections,
+   ``potentiometers.rst``). Scales: **unverified** (no dVRK figure), 0.5 % and 1 %.
+3. **ECM joint calibration** (``ecm_offset_std``): the same mechanism on the ECM ("no physical
+   marker" for joint 3's zero, sawIntuitiveResearchKit PR #77); magnitude **unverified**: 0.1 deg
+   and 1 mm.
+4. **Wrist cable stretch** (``cable_gain``, ``cable_bias_rad``): reported wrist pitch and yaw are
+   ``true * (1 + gain) + bias``; first-pass potentiometer corrections of -1.48 to +0.07 deg
+   (``potentiometers.rst``).
+5. **Backlash and cable hysteresis** (``backlash_outer_rad``, ``backlash_wrist_rad``): the reported
+   joint leads the true one by half the dead band in the direction of the last motion (a play
+   operator: it stays when the joint stops, flips when it reverses). Whole-PSM tracking error
+   "2.96 mm, 0.65 mm with compensation" (Hwang et al., RA-L 2020) bounds it; half-widths 0.15 deg
+   (outer, capstan drives) and 1.2 deg (wrist cables) are chosen inside that bound (**unverified**
+   split).
+6. **Shaft deflection** (``compliance_per_m``): the shaft sags under gravity, growing with the square
+   of its length beyond the RCM (0.5 to 2 mm over the tasks' workspace). No dVRK figure was found
+   (**unverified**); Barragan's ComplianceProject loads the tool with 50-300 g for this reason.
+7. **RCM** (``rcm_wobble_m``): the mechanical pivot is not where the kinematics put it and moves a
+   little with the outer joints (a parallelogram is never perfect): per radian of yaw and pitch,
+   a drawn 3x2 matrix of std ``rcm_wobble_m`` (**unverified**; RCM-to-incision misalignment of
+   4.2 +- 2.1 mm is estimated in Yang et al. 2025, not the mechanism's own).
+8. **Joint noise** (``joint_noise_*``, ``jaw_noise_rad``): white noise on every reported joint.
+9. **Timing** (``latency_ns``, ``video_latency_ns``, ``video_jitter_ns``): the kinematics sample
+   stamped ``t`` shows the robot at ``t - latency_ns``; the video frame stamped ``t`` shows the scene
+   at ``t - video_latency_ns - jitter`` (uniform in ``[0, video_jitter_ns]``). The da Vinci S's video
+   path takes 62 ms photon to photon and 147 ms through CPU memory (Kibsgaard and Kraus, GRAPP
+   2017); a dVRK capture card's stamp is taken after exposure and readout: 45 +- 10 ms here.
+10. **Operator touch** (``touch_error_m``, ``touch_press_m``): the tip lands off each fiducial by a
+    normal error of ``touch_error_m`` per tangential axis (kept within 1.2 mm) and presses into the
+    pad by 0.1 to ``touch_press_m`` (contact compliance). Touch digitisation on a da Vinci Xi:
+    RMS TRE 2.53 mm (J Endourol 2020); a careful dry-lab operator aiming at a printed cross does
+    better: 0.45 mm per axis (**unverified** for the dVRK).
+
+Errors the twin does not model: temperature drift, tool-to-tool variation of the wrist, load
+from tissue (dry-lab tasks have none), the ECM's own shaft deflection.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from dvstear.errors import DvstearError
+
 Array = NDArray[np.float64]
 
-__all__ = ["ErrorModel", "compliance_transform"]
+__all__ = ["PROFILES", "ErrorModel", "RobotErrors", "compliance_transform", "draw_robot_errors", "play_operator"]
+
+PROFILES = ("none", "rigid", "realistic")
 
 
 @dataclass(frozen=True)
 class ErrorModel:
+    """Magnitudes of the twin's error sources (metres, radians, nanoseconds); see the module docstring."""
+
     suj_revolute_std_rad: float = 0.012
     suj_prismatic_std_m: float = 0.004
     suj_error_range_m: tuple[float, float] = (0.010, 0.050)
@@ -45,11 +95,140 @@ class ErrorModel:
     joint_noise_m: float = 2e-5
     jaw_noise_rad: float = 1e-3
     latency_ns: int = 0
+    # --- what a rigid correction cannot remove (0 in the rigid profile) ---
+    #: outer yaw (rad), outer pitch (rad), insertion (m), roll, wrist pitch, wrist yaw (rad)
+    psm_offset_std: tuple[float, float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    #: outer yaw, outer pitch, insertion (fractions)
+    psm_scale_std: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: ECM yaw, pitch (rad), insertion (m), roll (rad)
+    ecm_offset_std: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    backlash_outer_rad: float = 0.0
+    backlash_wrist_rad: float = 0.0
+    #: the links trail their motors (cable elasticity against friction): reported = true + lag * velocity
+    tracking_lag_s: float = 0.0
+    rcm_wobble_m: float = 0.0
+    #: a bent shaft: the tip runs out by this radius about the roll axis (direction drawn per robot)
+    shaft_runout_m: float = 0.0
+    video_latency_ns: int = 0
+    video_jitter_ns: int = 0
+    touch_error_m: float = 0.0
+    touch_press_m: float = 0.0
+    #: per robot and arm, the level of the non-rigid errors (2, 5, 7 and the runout) is set so that
+    #: the tracker-study protocol on the twin (``sim.stats.rigid_fit_residual``) gives a mean drawn
+    #: in this range (mm); None: the magnitudes as given
+    nonrigid_mm_range: tuple[float, float] | None = None
+    #: the profile this came from ("custom" when edited)
+    name: str = "rigid"
 
     @classmethod
     def perfect(cls) -> ErrorModel:
         """No error at all: reported equals true (for tests of the pipeline's algebra)."""
-        return cls(0.0, 0.0, (0.0, np.inf), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
+        return cls.profile("none")
+
+    @classmethod
+    def profile(cls, name: str) -> ErrorModel:
+        """``none``, ``rigid`` or ``realistic`` (see the module docstring)."""
+        if name == "none":
+            return cls(0.0, 0.0, (0.0, np.inf), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, name="none")
+        if name == "rigid":
+            return cls(name="rigid")
+        if name == "realistic":
+            return cls(
+                compliance_per_m=0.10,
+                psm_offset_std=(np.deg2rad(0.25), np.deg2rad(0.25), 0.0025, *np.deg2rad([0.5, 1.0, 1.0])),
+                psm_scale_std=(0.03, 0.03, 0.02),
+                ecm_offset_std=(np.deg2rad(0.1), np.deg2rad(0.1), 0.001, np.deg2rad(0.1)),
+                backlash_outer_rad=np.deg2rad(0.8),
+                backlash_wrist_rad=np.deg2rad(2.0),
+                tracking_lag_s=0.02,
+                rcm_wobble_m=0.002,
+                shaft_runout_m=0.001,
+                video_latency_ns=45_000_000,
+                video_jitter_ns=20_000_000,
+                touch_error_m=0.00045,
+                touch_press_m=0.0005,
+                nonrigid_mm_range=(1.7, 2.4),
+                name="realistic",
+            )
+        raise DvstearError(f'unknown error profile "{name}" (known: {", ".join(PROFILES)})')
+
+    def with_(self, **changes: object) -> ErrorModel:
+        """A copy with some magnitudes changed (named ``custom``), e.g. for an ablation."""
+        return replace(self, **changes, name="custom")  # type: ignore[arg-type]
+
+    def describe(self) -> dict[str, object]:
+        """The magnitudes, JSON-ready (for reports and recording metadata)."""
+        out: dict[str, object] = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = [float(x) for x in v] if isinstance(v, tuple) else v
+        if out["suj_error_range_m"] == [0.0, float("inf")]:
+            out["suj_error_range_m"] = None  # (JSON has no infinity)
+        return out
+
+
+@dataclass(frozen=True)
+class RobotErrors:
+    """The calibration errors of one physical robot (drawn once per seed from an :class:`ErrorModel`)."""
+
+    #: per PSM: offsets of the six joints (rad, insertion m) and scales of the first three
+    psm_offset: dict[str, Array]
+    psm_scale: dict[str, Array]
+    #: per PSM: (3, 2) pivot displacement (m) per radian of outer yaw and pitch, in the RCM frame
+    rcm_wobble: dict[str, Array]
+    ecm_offset: Array
+    #: per PSM: direction (rad) of the bent shaft's runout in the plane across the shaft, after roll
+    runout_angle: dict[str, float]
+    #: per PSM: the factor applied to every non-rigid magnitude of the model (1: as given); the
+    #: offsets, scales and wobble above include it, backlash, tracking lag and runout are multiplied by it
+    level: dict[str, float] = field(default_factory=dict)
+
+    def scaled(self, level: dict[str, float]) -> RobotErrors:
+        """The same robot with the non-rigid errors of each PSM multiplied by ``level[psm]``."""
+        return RobotErrors(
+            {p: v * level[p] for p, v in self.psm_offset.items()},
+            {p: v * level[p] for p, v in self.psm_scale.items()},
+            {p: v * level[p] for p, v in self.rcm_wobble.items()},
+            self.ecm_offset,
+            self.runout_angle,
+            {p: self.level.get(p, 1.0) * level[p] for p in self.psm_offset},
+        )
+
+
+def draw_robot_errors(model: ErrorModel, rng: np.random.Generator, psms: tuple[str, ...]) -> RobotErrors:
+    """Draw a robot's joint calibration errors: each of magnitude 0.6 to 1.4 times its ``*_std``, of random sign.
+
+    (Not a normal draw: one seed with every error near zero would be a kind robot, and figures
+    over a few seeds would swing with the luck of the draw.)
+    """
+
+    def normal(std: Array) -> Array:
+        return rng.choice([-1.0, 1.0], std.shape) * rng.uniform(0.6, 1.4, std.shape) * std
+
+    off = {p: normal(np.asarray(model.psm_offset_std, dtype=np.float64)) for p in psms}
+    scale = {p: normal(np.asarray(model.psm_scale_std, dtype=np.float64)) for p in psms}
+    wobble = {p: normal(np.full((3, 2), model.rcm_wobble_m)) for p in psms}
+    ecm = normal(np.asarray(model.ecm_offset_std, dtype=np.float64))
+    runout = {p: float(rng.uniform(0.0, 2.0 * np.pi)) for p in psms}
+    return RobotErrors(off, scale, wobble, ecm, runout, dict.fromkeys(psms, 1.0))
+
+
+def play_operator(x: Array, half_width: float) -> Array:
+    """Backlash: the lead of the driving side over ``x`` (N, J) for a dead band of ``half_width``.
+
+    The classic play (hysteresis) operator: the follower stays put until the driver has crossed
+    the dead band, so the returned lead is +half_width while moving up, -half_width while moving
+    down, and keeps its last value while still. A sequential recurrence: no vectorised library
+    routine computes it.
+    """
+    out = np.zeros_like(x)
+    if half_width <= 0.0 or x.shape[0] == 0:
+        return out
+    follower = x[0].copy()
+    for k in range(x.shape[0]):
+        follower = np.clip(follower, x[k] - half_width, x[k] + half_width)
+        out[k] = x[k] - follower
+    return out
 
 
 def compliance_transform(

@@ -367,11 +367,22 @@ def _translation(p: Array) -> Array:
 
 
 def touch_script(
-    task: TaskDefinition, arm: str, fiducials: list[str], seed: int = 0, jaw_length_m: float = 0.0102
+    task: TaskDefinition,
+    arm: str,
+    fiducials: list[str],
+    seed: int = 0,
+    jaw_length_m: float = 0.0102,
+    touch_error_m: float = 0.0,
+    touch_press_m: float = 0.0,
 ) -> ScriptedRun:
     """The operator touches ``fiducials`` (task fiducial names) in turn with ``arm``'s closed jaw tips,
     tapping the camera pedal while each touch is held (the API-correction collection, paper s. II-D).
-    The other arm waits at rest."""
+    The other arm waits at rest.
+
+    An operator's touch is never exact: the tip lands off the fiducial by a normal error of
+    ``touch_error_m`` per axis across the tool (kept within 1.2 mm) and presses into the pad by
+    0.1 mm to ``touch_press_m`` along the tool (``outcome["touch_offsets_s"]`` keeps each offset).
+    """
     unknown = [f for f in fiducials if f not in task.fiducials]
     if unknown:
         raise DvstearError(f"task {task.name} has no fiducials {', '.join(unknown)}")
@@ -379,11 +390,22 @@ def touch_script(
     rest = _rest_pose(arm)
     keys = [Key(0.0, rest, 0.0)]
     taps, segments = [], {"start": 0.0}
+    offsets: dict[str, list[float]] = {}
+    touch_rng = np.random.default_rng([seed, 17])
     t = 1.0
     keys.append(Key(t, rest, 0.0))
     for name in fiducials:
         touch = rest.copy()
-        touch[:3, 3] = task.fiducials[name] - jaw_length_m * rest[:3, 2]
+        miss = np.zeros(3)
+        if touch_error_m > 0.0 or touch_press_m > 0.0:
+            across = touch_rng.normal(0.0, touch_error_m, 2)
+            norm = float(np.linalg.norm(across))
+            if norm > 0.0012:
+                across *= 0.0012 / norm
+            press = touch_rng.uniform(min(0.0001, touch_press_m), touch_press_m) if touch_press_m > 0 else 0.0
+            miss = across[0] * rest[:3, 0] + across[1] * rest[:3, 1] + press * rest[:3, 2]
+        offsets[name] = miss.tolist()
+        touch[:3, 3] = task.fiducials[name] + miss - jaw_length_m * rest[:3, 2]
         above = touch.copy()
         above[:3, 3] -= 0.008 * rest[:3, 2]
         t += 1.0
@@ -412,7 +434,7 @@ def touch_script(
         clutch=[],
         segments=segments,
         objects={},
-        outcome={"touched": list(fiducials)},
+        outcome={"touched": list(fiducials), "touch_offsets_s": offsets},
         camera_taps=taps,
     )
 

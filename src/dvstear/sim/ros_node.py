@@ -94,7 +94,7 @@ class TwinRosNode:
                 stamp = time.time_ns()
                 if end_ns is not None and stamp > end_ns:
                     break
-                images = renderer.render(stamp, self.frames)
+                images = renderer.render(self.twin.capture_ns(stamp), self.frames)
                 for eye, img in zip(("left", "right"), images, strict=True):
                     self.client.set_stamp(infos[eye].header, stamp)
                     self._publish(f"/{self.rig}/{eye}/camera_info", infos[eye])

@@ -116,8 +116,8 @@ class SimVideoSource(VideoSource):
         self._index = max(0, int(-(-(now - self.twin.epoch_ns) // period)))
 
     def frame_at(self, stamp_ns: int, index: int = 0) -> StereoFrame:
-        """Render the stereo pair at any stamp (for snapshots and offline tools)."""
-        left, right = self._render().render(stamp_ns, index)
+        """The stereo pair stamped ``stamp_ns``: the scene as it was ``capture_ns(stamp)`` (the video's latency)."""
+        left, right = self._render().render(self.twin.capture_ns(stamp_ns), index)
         return StereoFrame(stamp_ns, left, right, self._cams.left, self._cams.right, index)
 
     def read(self, timeout_s: float = 0.5) -> StereoFrame | None:

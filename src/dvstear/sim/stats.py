@@ -9,7 +9,7 @@ import numpy as np
 from dvstear.geometry.transforms import rotation_angle_between
 from dvstear.sim.twin import DVRKTwin
 
-__all__ = ["PoseErrorStats", "reported_pose_errors"]
+__all__ = ["PoseErrorStats", "RigidFitResidual", "reported_pose_errors", "rigid_fit_residual"]
 
 
 @dataclass(frozen=True)
@@ -64,4 +64,90 @@ def reported_pose_errors(twin: DVRKTwin, arm: str, step_s: float = 0.25) -> Pose
         instrument_mm_mean=float(inst.mean()),
         instrument_mm_max=float(inst.max()),
         instrument_deg_mean=float(np.degrees(inst_ang.mean())),
+    )
+
+
+@dataclass(frozen=True)
+class RigidFitResidual:
+    """What no rigid correction removes: true vs reported tool positions after the best rigid fit (mm)."""
+
+    arm: str
+    #: "expert run" or, for an arm the task leaves idle, "fiducial tour" (see rigid_fit_residual)
+    motion: str
+    samples: int
+    raw_mm_mean: float
+    mean: float
+    median: float
+    p95: float
+    max: float
+
+    def as_dict(self) -> dict[str, float | int]:
+        return {
+            "motion": self.motion,
+            "samples": self.samples,
+            "raw_mm_mean": self.raw_mm_mean,
+            "mean": self.mean,
+            "median": self.median,
+            "p95": self.p95,
+            "max": self.max,
+        }
+
+
+def rigid_fit_residual(twin: DVRKTwin, arm: str, step_s: float = 0.1) -> RigidFitResidual:
+    """The protocol of the optical-tracker study of ``dvrk-errors.md`` on the twin's run.
+
+    A tracked point on the tool (here its jaw tip, where the truth is known) against the reported
+    ``measured_cp`` (in the ECM frame, as the console publishes it), after the best rigid fit of
+    both unknowns: the tracker-to-base transform (6 parameters) and the tracked point in the tool
+    frame (3). Least squares on all samples (scipy's ``least_squares``), started from the nominal
+    tip and a Kabsch fit.
+
+    An arm that stays still over the run (less than 5 mm of travel: PSM3 in the wire-chaser) has a
+    constant error that any rigid fit removes; the statistic would say nothing about the robot. Such
+    an arm is measured over the twin's touch of every fiducial of the task instead
+    (``motion = "fiducial tour"``), as a tracker study would move it.
+    """
+    import dataclasses
+
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    from dvstear.calibration.api_correction import kabsch_umeyama
+
+    motion = "expert run"
+    travel = np.ptp(twin.run.s_T_psm[arm][:, :3, 3], axis=0)
+    if float(np.linalg.norm(travel)) < 0.005:
+        twin = dataclasses.replace(twin, script=("touch", arm, tuple(twin.task.fiducials)), ecm_moves=())
+        motion = "fiducial tour"
+    truth = twin.evaluation()
+    tip = twin.geometry[arm].jaw_tip_psm
+    stamps = twin.epoch_ns + np.arange(0, twin.duration_ns, int(step_s * 1e9), dtype=np.int64)
+    rep = np.empty((stamps.size, 4, 4))
+    true_tip = np.empty((stamps.size, 3))
+    for i, stamp in enumerate(stamps):
+        state = twin.reported_arm(arm, int(stamp), i)
+        assert state.measured_cp is not None
+        rep[i] = state.measured_cp
+        true_tip[i] = (truth.ecm_T_psm(arm, int(stamp)) @ np.append(tip, 1.0))[:3]
+    rep_tip = rep[:, :3, :3] @ tip + rep[:, :3, 3]
+    raw = np.linalg.norm(rep_tip - true_tip, axis=1) * 1e3
+    T0 = kabsch_umeyama(rep_tip, true_tip)
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        R = Rotation.from_rotvec(x[:3]).as_matrix()
+        p = rep[:, :3, :3] @ x[6:9] + rep[:, :3, 3]
+        return (p @ R.T + x[3:6] - true_tip).ravel()
+
+    x0 = np.concatenate([Rotation.from_matrix(T0[:3, :3]).as_rotvec(), T0[:3, 3], tip])
+    sol = least_squares(residual, x0, x_scale=np.r_[[0.01] * 3, [0.001] * 6])
+    d = np.linalg.norm(sol.fun.reshape(-1, 3), axis=1) * 1e3
+    return RigidFitResidual(
+        arm,
+        motion,
+        int(stamps.size),
+        float(raw.mean()),
+        float(d.mean()),
+        float(np.median(d)),
+        float(np.percentile(d, 95)),
+        float(d.max()),
     )

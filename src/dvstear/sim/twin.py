@@ -11,6 +11,7 @@ Before the start the arms wait at their first pose; after the end they hold the 
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import threading
@@ -32,7 +33,7 @@ from dvstear.kinematics.ik import psm_ik, psm_ik_near
 from dvstear.kinematics.tools import InstrumentGeometry, instrument_geometry
 from dvstear.sim.collision import ring_wire_clearance
 from dvstear.sim.endoscope import EndoscopeConfig
-from dvstear.sim.errors import ErrorModel, compliance_transform
+from dvstear.sim.errors import ErrorModel, RobotErrors, compliance_transform, draw_robot_errors, play_operator
 from dvstear.sim.expert import EXPERT, Performer, ScriptedRun, script_run, touch_script
 from dvstear.sim.motion import min_jerk
 from dvstear.sim.setups import PSM_NAMES, Setup, load_setup
@@ -48,6 +49,8 @@ ECM_JOINTS = ("yaw", "pitch", "insertion", "roll")
 #: Inverse kinematics nodes per second when turning the script into joint trajectories.
 PLAN_RATE_HZ = 20.0
 GRAVITY_CART = np.array([0.0, 0.0, -1.0])
+#: where the joint scale errors of a PSM's yaw, pitch and insertion are zero (rad, rad, m)
+SCALE_CENTRE = np.array([0.0, 0.0, 0.12])
 
 
 @dataclass(frozen=True)
@@ -90,6 +93,32 @@ def _shared_entry(key: str) -> dict[str, Any]:
         return entry
 
 
+_levels: dict[tuple[int, str], dict[str, float]] = {}
+
+
+def _nonrigid_levels(robot_seed: int, model: ErrorModel) -> dict[str, float]:
+    """Per PSM, the factor that puts the robot's rigid-fit residual on the reference motion in range."""
+    from dvstear.sim.stats import rigid_fit_residual
+
+    key = (robot_seed, repr(model))
+    with _shared_lock:
+        if key in _levels:
+            return _levels[key]
+    assert model.nonrigid_mm_range is not None
+    lo, hi = model.nonrigid_mm_range
+    unit = dataclasses.replace(model, nonrigid_mm_range=None)
+    reference = DVRKTwin(task="wire-chaser", setup="A", seed=0, error_model=unit, robot_seed=robot_seed)
+    rng = np.random.default_rng(_seed_ints("nonrigid", robot_seed))
+    levels = {}
+    for name in PSM_NAMES:
+        target = float(rng.uniform(lo, hi))
+        got = rigid_fit_residual(reference, name, step_s=0.2).mean
+        levels[name] = target / got if got > 1e-6 else 1.0
+    with _shared_lock:
+        _levels[key] = levels
+    return levels
+
+
 def _seed_ints(*parts: object) -> list[int]:
     digest = hashlib.sha256(repr(parts).encode()).digest()
     return [int.from_bytes(digest[i : i + 4], "little") for i in range(0, 16, 4)]
@@ -113,6 +142,8 @@ class DVRKTwin:
     epoch_ns: int
     #: ``("touch", arm, [fiducial names])`` replaces the task demonstration by fiducial touches
     script: tuple[str, str, tuple[str, ...]] | None
+    #: which physical robot (its joint calibration errors); defaults to ``seed``
+    robot_seed: int
 
     def __init__(
         self,
@@ -125,11 +156,13 @@ class DVRKTwin:
         ecm_moves: tuple[EcmMove, ...] = (),
         epoch_ns: int = 1_000_000_000,
         script: tuple[str, str, tuple[str, ...]] | None = None,
+        robot_seed: int | None = None,
     ) -> None:
         self.task = load_task(task) if isinstance(task, str) else task
         self.setup = load_setup(setup) if isinstance(setup, str) else setup
         self.seed, self.performer = seed, performer
-        self.error_model = error_model if error_model is not None else ErrorModel()
+        self.error_model = error_model if error_model is not None else ErrorModel.profile("realistic")
+        self.robot_seed = seed if robot_seed is None else int(robot_seed)
         self.endoscope = endoscope if endoscope is not None else EndoscopeConfig()
         self.ecm_moves, self.epoch_ns, self.script = tuple(ecm_moves), int(epoch_ns), script
         self.cart = PatientCart.si_default(PSM_NAMES)
@@ -144,7 +177,13 @@ class DVRKTwin:
             {k: np.asarray(v).tolist() for k, v in self.setup.suj.items()},
             self.setup.cart_T_s.tolist(),
         )
-        parts = (json.dumps(self.task.raw, sort_keys=True, default=str), setup, self.seed, repr(self.performer))
+        parts = (
+            json.dumps(self.task.raw, sort_keys=True, default=str),
+            setup,
+            self.seed,
+            self.robot_seed,
+            repr(self.performer),
+        )
         return hashlib.sha256(repr((*parts, repr(self.error_model), self.script)).encode()).hexdigest()
 
     def _shared(self, name: str, make: Callable[[], Any]) -> Any:
@@ -163,7 +202,10 @@ class DVRKTwin:
             kind, arm, names = self.script
             if kind != "touch":
                 raise DvstearError(f"unknown twin script {kind!r} (known: touch)")
-            return touch_script(self.task, arm, list(names), self.seed)
+            em = self.error_model
+            return touch_script(
+                self.task, arm, list(names), self.seed, touch_error_m=em.touch_error_m, touch_press_m=em.touch_press_m
+            )
         return script_run(self.task, self.performer, self.seed)
 
     @property
@@ -234,13 +276,82 @@ class DVRKTwin:
         return plans
 
     def _complied(self, name: str, psm: PSMKinematics, q: Array) -> Array:
-        """True tool pose in the RCM frame: the rigid model plus the shaft's sag (error model 2)."""
+        """True tool pose in the RCM frame: the rigid model, the shaft's sag and the pivot's wobble."""
         frames = psm.chain.frames(q)
         rigid = frames[-1] @ psm.tooltip_offset
         shaft = frames[2][:3, 2]
         length = float(np.linalg.norm(frames[3][:3, 3]))
         g = self.cart_T_rcm_true[name][:3, :3].T @ GRAVITY_CART
-        return compliance_transform(rigid, shaft, g, length, self.error_model.compliance_per_m)
+        out = compliance_transform(rigid, shaft, g, length, self.error_model.compliance_per_m)
+        errs = self.robot_errors
+        wobble = errs.rcm_wobble[name]
+        runout = self.error_model.shaft_runout_m * errs.level.get(name, 1.0)
+        if wobble.any() or runout > 0.0:
+            out = out.copy()
+            out[:3, 3] += wobble @ q[:2]
+            phi = errs.runout_angle[name]
+            out[:3, 3] += runout * (np.cos(phi) * frames[3][:3, 0] + np.sin(phi) * frames[3][:3, 1])
+        return out
+
+    @cached_property
+    def robot_errors(self) -> RobotErrors:
+        """This robot's joint calibration errors (error model 2, 3, 5, 7), drawn per ``robot_seed``.
+
+        With ``nonrigid_mm_range`` the drawn errors are scaled per PSM so that the tracker-study
+        protocol on the reference motion (the scripted expert's wire-chaser run in setup A; an arm
+        it leaves idle touches every fiducial) gives a residual drawn in that range: the twin's
+        robots are as far from rigid as the real one measured with a tracker, whatever the luck
+        of the draw. The residual is linear in the level, so one measurement at level 1 sets it.
+        """
+        em = self.error_model
+        rng = np.random.default_rng(_seed_ints("robot", self.robot_seed))
+        base = draw_robot_errors(em, rng, PSM_NAMES)
+        if em.nonrigid_mm_range is None:
+            return base
+        return base.scaled(_nonrigid_levels(self.robot_seed, em))
+
+    @cached_property
+    def _backlash(self) -> dict[str, tuple[Array, Array]]:
+        return self._shared("backlash", self._make_backlash)
+
+    def _make_backlash(self) -> dict[str, tuple[Array, Array]]:
+        """Per PSM: (times s, (N, 6) lead of the reported joints) at 200 Hz over the run (error model 5)."""
+        em = self.error_model
+        t = np.arange(0.0, self.run.duration_s + 0.005, 0.005)
+        out = {}
+        for name in PSM_NAMES:
+            q = np.asarray(self._plans[name].spline(t))
+            lead = np.zeros_like(q)
+            level = self.robot_errors.level.get(name, 1.0)
+            lead[:, :2] = play_operator(q[:, :2], em.backlash_outer_rad * level)
+            lead[:, 4:6] = play_operator(q[:, 4:6], em.backlash_wrist_rad * level)
+            out[name] = (t, lead)
+        return out
+
+    def _velocity(self, name: str, stamp_ns: int) -> Array:
+        """True joint velocities (per second) from the planned trajectory (0 before and after the run)."""
+        t = (stamp_ns - self.epoch_ns) * 1e-9
+        if t <= 0.0 or t >= self.run.duration_s:
+            return np.zeros(6)
+        return np.asarray(self._plans[name].spline(t, 1))
+
+    def _backlash_at(self, name: str, stamp_ns: int) -> Array:
+        em = self.error_model
+        if em.backlash_outer_rad <= 0.0 and em.backlash_wrist_rad <= 0.0:
+            return np.zeros(6)
+        t, lead = self._backlash[name]
+        k = int(np.clip(np.searchsorted(t, self._t_s(stamp_ns)), 0, t.size - 1))
+        return lead[k]
+
+    def capture_ns(self, stamp_ns: int) -> int:
+        """When the scene of the video frame stamped ``stamp_ns`` was imaged (error model 9)."""
+        em = self.error_model
+        if em.video_latency_ns == 0 and em.video_jitter_ns == 0:
+            return int(stamp_ns)
+        jitter = 0
+        if em.video_jitter_ns > 0:
+            jitter = int(np.random.default_rng(_seed_ints("video", self.seed, int(stamp_ns))).integers(em.video_jitter_ns))
+        return int(stamp_ns) - em.video_latency_ns - jitter
 
     # --- true state ------------------------------------------------------------------------
 
@@ -344,7 +455,7 @@ class DVRKTwin:
         noise = self._noise("ECM", sample).normal(0.0, 1.0, 4) * np.array(
             [em.joint_noise_rad, em.joint_noise_rad, em.joint_noise_m, em.joint_noise_rad]
         )
-        return q + noise
+        return q + self.robot_errors.ecm_offset + noise
 
     def reported_cart_T_ecm(self, q_ecm_reported: Array) -> Array:
         return self.cart.cart_T_ecm(q_ecm_reported, self._suj_true("ECM") + self.suj_offsets["ECM"])
@@ -369,10 +480,17 @@ class DVRKTwin:
         q, jaw = self.true_psm_joints(arm, stamp_ns - em.latency_ns)
         rng = self._noise(arm, sample)
         noise = rng.normal(0.0, 1.0, 7)
-        q_rep = q + noise[:6] * np.array(
+        q_rep = q + self._backlash_at(arm, stamp_ns - em.latency_ns)
+        if em.tracking_lag_s > 0.0:
+            lag = em.tracking_lag_s * self.robot_errors.level.get(arm, 1.0)
+            q_rep[:3] += lag * self._velocity(arm, stamp_ns - em.latency_ns)[:3]
+        # scale errors about where the potentiometers were calibrated (outer joints at zero, 12 cm in)
+        q_rep[:3] += self.robot_errors.psm_scale[arm] * (q_rep[:3] - SCALE_CENTRE)
+        q_rep += self.robot_errors.psm_offset[arm]
+        q_rep[4:6] = q_rep[4:6] * (1.0 + em.cable_gain) + em.cable_bias_rad
+        q_rep += noise[:6] * np.array(
             [em.joint_noise_rad, em.joint_noise_rad, em.joint_noise_m, *([em.joint_noise_rad] * 3)]
         )
-        q_rep[4:6] = q[4:6] * (1.0 + em.cable_gain) + em.cable_bias_rad + noise[4:6] * em.joint_noise_rad
         jaw_rep = jaw + noise[6] * em.jaw_noise_rad
         ecm_T_psm = invert(cart_T_ecm) @ self._cart_T_rcm_reported[arm] @ self.cart.psm(arm).fk(q_rep)
         return ArmState(arm, stamp_ns, ecm_T_psm, PSM_JOINTS, q_rep, float(jaw_rep))
@@ -416,6 +534,12 @@ class TwinTruth:
         self.ecm_T_rc = twin.endoscope.ecm_T_rc()
         self.stereo = twin.endoscope.stereo()
         self.suj_offsets = {k: v.copy() for k, v in twin.suj_offsets.items()}
+        self.robot_errors = twin.robot_errors
+        self.error_model = twin.error_model
+
+    def capture_ns(self, video_stamp_ns: int) -> int:
+        """When the scene of a video frame was imaged (its stamp minus the video latency)."""
+        return self._twin.capture_ns(video_stamp_ns)
 
     def cart_T_ecm(self, stamp_ns: int) -> Array:
         return self._twin.true_cart_T_ecm(stamp_ns)

@@ -58,7 +58,8 @@ class SourceConfig:
     """What a source needs; each kind uses its part and ignores the rest.
 
     ROS (``ros1``, ``ros2``): ``psms``, ``ecm``, ``rig_name``, ``compressed``. The twin (``sim``):
-    ``task``, ``setup``, ``seed``, ``performer`` (``expert`` or ``novice``), ``resolution`` (per eye),
+    ``task``, ``setup``, ``seed``, ``performer`` (``expert`` or ``novice``), ``errors`` (the error
+    profile), ``resolution`` (per eye),
     ``video_fps``, ``realtime`` (the live clock instead of simulated time) and ``twin_overrides``
     (``script``, ``ecm_moves``... of :class:`~dvstear.sim.twin.DVRKTwin`). A recording:
     ``recording`` (path) and ``replay_speed`` (None: as fast as read; 1.0: real time).
@@ -76,6 +77,8 @@ class SourceConfig:
     setup: str = "A"
     seed: int = 0
     performer: str = "expert"
+    #: the twin's error profile (none, rigid, realistic: ``dvstear.sim.errors``)
+    errors: str = "realistic"
     resolution: tuple[int, int] = (960, 540)
     video_fps: float = 30.0
     realtime: bool = False
@@ -176,6 +179,7 @@ def _task(cfg: SourceConfig) -> TaskDefinition:
 def _sim(cfg: SourceConfig) -> Sources:
     from dvstear.sim import DVRKTwin, SimRobotSource, SimVideoSource
     from dvstear.sim.endoscope import EndoscopeConfig
+    from dvstear.sim.errors import ErrorModel
     from dvstear.sim.expert import EXPERT, NOVICE
 
     if cfg.twin is not None:
@@ -190,6 +194,7 @@ def _sim(cfg: SourceConfig) -> Sources:
             seed=cfg.seed,
             performer=NOVICE if cfg.performer == "novice" else EXPERT,
             endoscope=EndoscopeConfig(width=w, height=h),
+            error_model=ErrorModel.profile(cfg.errors),
             **cfg.twin_overrides,
         )
     clock = MonotonicClock() if cfg.realtime else ManualClock(twin.epoch_ns)
