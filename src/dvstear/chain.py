@@ -16,22 +16,37 @@ put it in the camera frame, and where the registration says the touched fiducial
     p_c  = c_T_s @ p_s                             (actual)
     T_cor = c_T_ck                                 (fitted so that p_c = T_cor @ p_ck)
 
+The correction holds at the ECM pose where it was fitted (``cart_T_ecmf``); at another (the
+registration's, ``cart_T_ecmi``) it is the same correction seen from the moved camera
+(:func:`carry_T_cor`)::
+
+    cf_T_ci   = inv(ecm_T_c) @ inv(cart_T_ecmf) @ cart_T_ecmi @ ecm_T_c
+    T_cor(i)  = inv(cf_T_ci) @ T_cor(f) @ cf_T_ci
+
+A pose-dependent correction first redoes the arm's part of ``ecm_T_psm`` from corrected joints
+(:class:`~dvstear.kinematics.correction.JointCorrection`), then applies ``T_cor`` as above.
+
 ``i`` marks the moment of scene registration. Recording, playback, calibration, evaluation and the
 UI all call these functions; nobody else multiplies these matrices.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import check_transform, invert
+
+if TYPE_CHECKING:
+    from dvstear.kinematics.correction import JointCorrection
 
 Array = NDArray[np.float64]
 
-__all__ = ["TaskCalibration", "ecmi_T_ecm", "eye_T_s", "p_c_actual", "p_ck_reported", "s_T_psm"]
+__all__ = ["TaskCalibration", "carry_T_cor", "ecmi_T_ecm", "eye_T_s", "p_c_actual", "p_ck_reported", "s_T_psm"]
 
 
 def ecmi_T_ecm(cart_T_ecmi: ArrayLike, cart_T_ecm: ArrayLike) -> Array:
@@ -60,6 +75,27 @@ def eye_T_s(ecm_T_eye: ArrayLike, ecmi_T_ecm_: ArrayLike, eyei_T_s: ArrayLike) -
         @ ecm_T_c
         @ np.asarray(eyei_T_s, dtype=np.float64)
     )
+
+
+def carry_T_cor(
+    T_cor: ArrayLike,
+    ecm_T_c: ArrayLike,
+    cart_T_ecmf: ArrayLike,
+    cart_T_ecmi: ArrayLike,
+    ecm_T_c_now: ArrayLike | None = None,
+) -> Array:
+    """An API correction fitted with the ECM at ``cart_T_ecmf`` (and hand-eye ``ecm_T_c``), for the
+    camera with the ECM at ``cart_T_ecmi`` (and hand-eye ``ecm_T_c_now``, default the same).
+
+    The robot's error lives in the cart (setup joints, arms), not in the camera, so the camera-frame
+    ``T_cor`` turns with the camera: the correction in the cart frame,
+    ``K = cart_T_ecmf @ ecm_T_c @ T_cor @ inv(ecm_T_c) @ inv(cart_T_ecmf)``, seen from the camera now.
+    """
+    Xf = np.asarray(ecm_T_c, dtype=np.float64)
+    Xi = Xf if ecm_T_c_now is None else np.asarray(ecm_T_c_now, dtype=np.float64)
+    Ef, Ei = np.asarray(cart_T_ecmf, dtype=np.float64), np.asarray(cart_T_ecmi, dtype=np.float64)
+    K = Ef @ Xf @ np.asarray(T_cor, dtype=np.float64) @ invert(Xf) @ invert(Ef)
+    return invert(Xi) @ invert(Ei) @ K @ Ei @ Xi
 
 
 def p_ck_reported(ecm_T_c: ArrayLike, ecm_T_psm: ArrayLike, p_psm: ArrayLike) -> Array:
@@ -91,6 +127,8 @@ class TaskCalibration:
     ecm_T_rc: Array
     cart_T_ecmi: Array
     T_cor_left: dict[str, Array]  # per PSM
+    #: per PSM with a pose-dependent correction: its joint correction (applied before ``T_cor``)
+    joint: dict[str, JointCorrection] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("lci_T_s", "rci_T_s", "ecm_T_lc", "ecm_T_rc", "cart_T_ecmi"):
@@ -99,10 +137,26 @@ class TaskCalibration:
             self, "T_cor_left", {k: check_transform(v, tol=1e-5, name=f"T_cor {k}") for k, v in self.T_cor_left.items()}
         )
 
-    def s_T_psm(self, psm: str, cart_T_ecm: ArrayLike, ecm_T_psm: ArrayLike) -> Array:
-        """Eq. 1 for ``psm`` (the left camera's chain, as the paper records)."""
+    def s_T_psm(
+        self, psm: str, cart_T_ecm: ArrayLike, ecm_T_psm: ArrayLike, joints: ArrayLike | None = None
+    ) -> Array:
+        """Eq. 1 for ``psm`` (the left camera's chain, as the paper records); stacks are fine.
+
+        ``joints`` (``measured_js``, matching ``ecm_T_psm``) are needed when ``psm`` has a
+        pose-dependent correction.
+        """
         T_cor = self.T_cor_left.get(psm, np.eye(4))
-        return s_T_psm(self.lci_T_s, T_cor, self.ecm_T_lc, ecmi_T_ecm(self.cart_T_ecmi, cart_T_ecm), ecm_T_psm)
+        pose = np.asarray(ecm_T_psm, dtype=np.float64)
+        joint = self.joint.get(psm)
+        if joint is not None:
+            if joints is None:
+                raise DvstearError(f"{psm} has a pose-dependent correction: its measured_js are needed")
+            pose = (
+                joint.ecm_T_psm(pose, joints, cart_T_ecm)
+                if pose.ndim == 2
+                else joint.ecm_T_psm_many(pose, joints, cart_T_ecm)
+            )
+        return s_T_psm(self.lci_T_s, T_cor, self.ecm_T_lc, ecmi_T_ecm(self.cart_T_ecmi, cart_T_ecm), pose)
 
     def lc_T_s(self, cart_T_ecm: ArrayLike) -> Array:
         return eye_T_s(self.ecm_T_lc, ecmi_T_ecm(self.cart_T_ecmi, cart_T_ecm), self.lci_T_s)

@@ -106,6 +106,18 @@ def api_correction(
         raise CalibrationError(f"fewer than 3 touched points agree within {threshold_mm} mm; re-touch the fiducials")
     inl = np.flatnonzero(np.linalg.norm(_apply(best, a) - b, axis=1) < thr)
     T_cor = kabsch_umeyama(a[inl], b[inl])
+    # A real robot's error is not rigid: over the touches the best rigid fit can leave millimetres,
+    # and a threshold below that would keep a handful of "inliers" and fit those alone. The
+    # threshold grows to 3 robust standard deviations (1.4826 x the median residual) of the fit,
+    # so only a touch far off the others' consensus (a slip, a wrong fiducial) is rejected.
+    for _ in range(3):
+        res = np.linalg.norm(_apply(T_cor, a) - b, axis=1)
+        grown = max(thr, 3.0 * 1.4826 * float(np.median(res)))
+        wider = np.flatnonzero(res < grown)
+        if wider.size < 3 or np.array_equal(wider, inl):
+            break
+        inl = wider
+        T_cor = kabsch_umeyama(a[inl], b[inl])
     fit_res = np.linalg.norm(_apply(T_cor, a) - b, axis=1) * 1e3
     held = np.linalg.norm(_apply(T_cor, rep[test_idx]) - act[test_idx], axis=1) * 1e3
     raw = np.linalg.norm(rep[test_idx] - act[test_idx], axis=1) * 1e3

@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,6 +24,9 @@ from dvstear.registration.aruco import Detection, MarkerDetector, RegistrationEr
 from dvstear.registration.scene import N_DETECT, N_FRAME, RegistrationResult, register_scene
 from dvstear.sources.base import ArmState, ButtonEvent, RobotSource, VideoSource
 from dvstear.tasks.definition import TaskDefinition
+
+if TYPE_CHECKING:
+    from dvstear.calibration.kinematic_correction import Touches
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +40,7 @@ __all__ = [
     "collect_fiducial_touches",
     "collect_hand_eye_samples",
     "register_now",
+    "touches_from_samples",
 ]
 
 
@@ -147,6 +152,8 @@ class TouchSample:
     fiducial: str
     stamp_ns: int
     ecm_T_psm: Array  # as reported by /PSMx/measured_cp when the touch was accepted
+    joints: Array | None = None  # /PSMx/measured_js of the same sample
+    cart_T_ecm: Array | None = None  # /ECM/measured_cp at the touch
 
 
 @dataclass
@@ -159,6 +166,7 @@ class TouchCollector:
     accept_buttons: tuple[str, ...] = ("camera",)
     samples: list[TouchSample] = field(default_factory=list)
     _latest: ArmState | None = None
+    _ecm: ArmState | None = None
 
     def __post_init__(self) -> None:
         self._announce()
@@ -179,6 +187,8 @@ class TouchCollector:
         for m in messages:
             if isinstance(m, ArmState) and m.arm == self.arm and m.valid:
                 self._latest = m
+            elif isinstance(m, ArmState) and m.arm == "ECM" and m.valid:
+                self._ecm = m
             elif isinstance(m, ButtonEvent) and m.button in self.accept_buttons and m.state == 1:
                 self.accept()
 
@@ -189,8 +199,15 @@ class TouchCollector:
         if self._latest is None or self._latest.measured_cp is None:
             log.warning("touch not accepted: no valid /%s/measured_cp yet", self.arm)
             return
+        m, ecm = self._latest, self._ecm
         self.samples.append(
-            TouchSample(self.fiducials[len(self.samples)], self._latest.stamp_ns, self._latest.measured_cp.copy())
+            TouchSample(
+                self.fiducials[len(self.samples)],
+                m.stamp_ns,
+                m.measured_cp.copy(),
+                None if m.joint_positions is None else np.array(m.joint_positions, dtype=np.float64),
+                None if ecm is None or ecm.measured_cp is None else ecm.measured_cp.copy(),
+            )
         )
         self._announce()
 
@@ -209,6 +226,24 @@ def collect_fiducial_touches(
         if until_ns is not None and robot.clock.now_ns() > until_ns:
             break
     return collector.samples
+
+
+def touches_from_samples(samples: Sequence[TouchSample], task: TaskDefinition) -> Touches:
+    """The accepted touches as the corrections' input (fiducials from the task definition)."""
+    from dvstear.calibration.kinematic_correction import Touches
+
+    missing = [t.fiducial for t in samples if t.joints is None or t.cart_T_ecm is None]
+    if missing:
+        raise CalibrationError(
+            f"touches of {', '.join(missing)} came without measured_js or /ECM/measured_cp; "
+            "the corrections need both (is the console publishing them?)"
+        )
+    return Touches(
+        np.array([task.fiducials[t.fiducial] for t in samples], dtype=np.float64).reshape(-1, 3),
+        np.stack([t.ecm_T_psm for t in samples]),
+        np.stack([np.asarray(t.joints, dtype=np.float64) for t in samples]),
+        np.stack([np.asarray(t.cart_T_ecm, dtype=np.float64) for t in samples]),
+    )
 
 
 def collect_board_views(

@@ -8,7 +8,10 @@ Layout (all YAML, human-readable)::
       right.yaml        the right eye
       stereo.yaml       lc_T_rc
       hand_eye.yaml     ecm_T_lc, ecm_T_rc (the cameras in the ECM tip frame)
-      api_correction.yaml   T_cor per PSM and eye (camera coordinates)
+      api_correction.yaml   per PSM and eye: the paper's rigid T_cor (camera coordinates), the
+                        pose-dependent correction (T_cor with joint offsets, scales and sag),
+                        the ECM pose and hand-eye they were fitted with; ``model`` says which
+                        one recordings use (``pose`` when fitted)
 
 Writing one calibration never touches the others; a missing one reads as a clear error.
 """
@@ -17,6 +20,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +33,7 @@ from dvstear.camera.model import CameraModel
 from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import check_transform
 
-__all__ = ["Rig", "RigError"]
+__all__ = ["Rig", "RigCorrection", "RigError"]
 
 EYES = ("left", "right")
 
@@ -140,17 +144,92 @@ class Rig:
 
     # --- API correction -------------------------------------------------------------------
 
-    def save_api_correction(self, psm: str, eye: str, T_cor: Any, source: str, errors: dict[str, Any]) -> None:
+    def save_api_correction(
+        self,
+        psm: str,
+        eye: str,
+        T_cor: Any,
+        source: str,
+        errors: dict[str, Any],
+        cart_T_ecm: Any | None = None,
+        ecm_T_c: Any | None = None,
+        pose: dict[str, Any] | None = None,
+    ) -> None:
+        """Store the API correction of ``psm`` for ``eye``.
+
+        ``cart_T_ecm`` (the reported ECM pose of the touches) and ``ecm_T_c`` (the hand-eye used)
+        let a later registration at another ECM pose carry it over; ``pose`` is the pose-dependent
+        correction: ``{"T_cor": 4x4, "joint": JointCorrection.to_dict()}``. Recordings then use it.
+        """
         data = (
             self._read("api_correction.yaml", "API correction") if (self.path / "api_correction.yaml").is_file() else {}
         )
-        data.setdefault(psm, {})[eye] = _mat(check_transform(T_cor, tol=1e-5, name="T_cor"))
+        entry: dict[str, Any] = {"T_cor": _mat(check_transform(T_cor, tol=1e-5, name="T_cor"))}
+        if cart_T_ecm is not None:
+            entry["cart_T_ecm"] = _mat(check_transform(cart_T_ecm, tol=1e-5, name="cart_T_ecm"))
+        if ecm_T_c is not None:
+            entry["ecm_T_c"] = _mat(check_transform(ecm_T_c, tol=1e-5, name="ecm_T_c"))
+        if pose is not None:
+            entry["pose"] = {
+                "T_cor": _mat(check_transform(pose["T_cor"], tol=1e-5, name="pose T_cor")),
+                "joint": dict(pose["joint"]),
+            }
+        data.setdefault(psm, {})[eye] = entry
+        data["model"] = "pose" if pose is not None else data.get("model", "rigid")
         self._write("api_correction.yaml", data)
         self._record(f"api_correction_{psm}_{eye}", source, errors)
 
-    def T_cor(self, psm: str, eye: str) -> np.ndarray:
+    def correction_model(self) -> str:
+        """Which correction recordings use: ``pose`` (when fitted) or ``rigid`` (the paper's)."""
         data = self._read("api_correction.yaml", "API correction")
+        model = str(data.get("model", "rigid"))
+        if model not in ("rigid", "pose"):
+            raise RigError(f"{self.path}/api_correction.yaml: model must be rigid or pose, not {model!r}")
+        return model
+
+    def correction(self, psm: str, eye: str, model: str | None = None) -> RigCorrection:
+        """The stored correction of ``psm`` / ``eye``, as ``model`` (default: the rig's choice)."""
+        data = self._read("api_correction.yaml", "API correction")
+        where = f"{self.path}/api_correction.yaml"
         try:
-            return check_transform(data[psm][eye], tol=1e-5, name=f"T_cor {psm} {eye}")
-        except KeyError:
-            raise RigError(f"{self.path}/api_correction.yaml: no correction for {psm} / {eye} camera") from None
+            entry = data[psm][eye]
+        except (KeyError, TypeError):
+            raise RigError(f"{where}: no correction for {psm} / {eye} camera") from None
+        if isinstance(entry, list):  # written by dvstear 0.1 before the pose correction: a plain matrix
+            entry = {"T_cor": entry}
+        chosen = model or self.correction_model()
+        try:
+            if chosen == "pose":
+                if "pose" not in entry:
+                    raise RigError(
+                        f"{where}: {psm} / {eye} has no pose-dependent correction; refit it "
+                        "(dvstear calibrate api) or use --correction rigid"
+                    )
+                T = check_transform(entry["pose"]["T_cor"], tol=1e-5, name=f"pose T_cor {psm} {eye}")
+                joint = dict(entry["pose"]["joint"])
+            elif chosen == "rigid":
+                T, joint = check_transform(entry["T_cor"], tol=1e-5, name=f"T_cor {psm} {eye}"), None
+            else:
+                raise RigError(f"unknown correction model {chosen!r} (rigid or pose)")
+            cart = check_transform(entry["cart_T_ecm"], tol=1e-5, name="cart_T_ecm") if "cart_T_ecm" in entry else None
+            X = check_transform(entry["ecm_T_c"], tol=1e-5, name="ecm_T_c") if "ecm_T_c" in entry else None
+        except (KeyError, TypeError, ValueError, DvstearError) as exc:
+            if isinstance(exc, RigError):
+                raise
+            raise RigError(f"{where}: {psm} / {eye} is malformed ({exc})") from exc
+        return RigCorrection(chosen, T, cart, X, joint)
+
+    def T_cor(self, psm: str, eye: str) -> np.ndarray:
+        """The paper's rigid ``T_cor`` of ``psm`` / ``eye`` as fitted (at its ECM pose)."""
+        return self.correction(psm, eye, "rigid").T_cor
+
+
+@dataclass(frozen=True)
+class RigCorrection:
+    """One stored correction: ``model``, ``T_cor`` at the fit, where it was fitted, the joint part."""
+
+    model: str
+    T_cor: np.ndarray
+    cart_T_ecm: np.ndarray | None  # the reported ECM pose of the touches (None: an older rig)
+    ecm_T_c: np.ndarray | None
+    joint: dict[str, Any] | None  # JointCorrection.to_dict() for the pose model

@@ -66,7 +66,7 @@ def run_record(args: argparse.Namespace) -> int:
         video = sources.require_video()
         assert sources.task is not None
         if args.rig:
-            cal, T_right = session_calibration(Rig(args.rig), sources.robot, video, sources.task, sources.psms)
+            cal, T_right = session_calibration(Rig(args.rig), sources.robot, video, sources.task, sources.psms, sources.tools)
         else:
             sys.stderr.write("no --rig: using the twin's true hand-eye and an ideal API correction (demo only)\n")
             assert sources.twin is not None

@@ -83,7 +83,7 @@ def _record(cfg: DemoConfig, rig: Rig, bag: Path, say: Callable[[str], None]) ->
             say(f"  recorded {e.data['elapsed_s']:4.0f} s of {twin.duration_ns * 1e-9:.0f} s")
 
     with open_sources("sim", SourceConfig(twin=twin)) as src:
-        cal, T_right = session_calibration(rig, src.robot, src.require_video(), twin.task, src.psms)
+        cal, T_right = session_calibration(rig, src.robot, src.require_video(), twin.task, src.psms, src.tools)
         start = src.robot.clock.now_ns()
         session = RecordingSession(
             src,
@@ -252,7 +252,7 @@ def run_demo(cfg: DemoConfig, progress: Callable[[str], None] | None = None) -> 
     live = open_sources("sim", SourceConfig(twin=novice, video_fps=cfg.fps))
     live.start()
     robot, video = live.robot, live.require_video()
-    cal_b, _ = session_calibration(rig, robot, video, novice.task, novice.psm_names)
+    cal_b, _ = session_calibration(rig, robot, video, novice.task, novice.psm_names, live.tools)
     timings["registration_b_s"] = time.monotonic() - t0
 
     # 4. play over setup B's live video

@@ -17,15 +17,23 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from dvstear.calibration.api_correction import ApiCorrectionResult, api_correction_from_touches
-from dvstear.calibration.collect import collect_fiducial_touches, collect_hand_eye_samples, register_now
+from dvstear.calibration.api_correction import ApiCorrectionResult
+from dvstear.calibration.collect import (
+    collect_fiducial_touches,
+    collect_hand_eye_samples,
+    register_now,
+    touches_from_samples,
+)
 from dvstear.calibration.handeye import HandEyeResult, fit_hand_eye
 from dvstear.calibration.intrinsics import Board, BoardView, StereoResult, calibrate_stereo, detect_board
 from dvstear.calibration.rig import Rig
-from dvstear.chain import p_c_actual, p_ck_reported
+from dvstear.calibration.kinematic_correction import PoseCorrectionResult, fit_corrections, save_corrections
+from dvstear.chain import p_ck_reported
 from dvstear.geometry.transforms import transform_error
+from dvstear.kinematics.tools import jaw_tip_psm, psm_for_tool
 from dvstear.sim.calibration_views import BoardSpec, calibration_views
 from dvstear.sim.endoscope import EndoscopeConfig
+from dvstear.sim.errors import ErrorModel
 from dvstear.sim.render import EndoscopeRenderer
 from dvstear.sim.twin import DVRKTwin, EcmMove
 from dvstear.sources.factory import SourceConfig, open_sources
@@ -43,8 +51,11 @@ class TwinCalibrationReport:
     hand_eye: dict[str, HandEyeResult]
     hand_eye_heldout: dict[str, tuple[Array, Array]]  # eye -> (mm, deg) per held-out motion
     hand_eye_vs_truth: dict[str, tuple[float, float]]  # eye -> (mm, deg)
-    api: dict[tuple[str, str], ApiCorrectionResult]  # (psm, eye)
+    api: dict[tuple[str, str], ApiCorrectionResult]  # (psm, eye): the paper's rigid T_cor
     api_vs_truth_mm: dict[tuple[str, str], float] = field(default_factory=dict)
+    api_pose: dict[tuple[str, str], PoseCorrectionResult] = field(default_factory=dict)
+    api_pose_vs_truth_mm: dict[tuple[str, str], float] = field(default_factory=dict)
+    errors: str = "realistic"
 
     def tables(self) -> str:
         L = []
@@ -63,15 +74,26 @@ class TwinCalibrationReport:
                 f"  {eye:5s} {mm.mean():.3f} +- {mm.std():.3f} mm, {deg.mean():.3f} +- {deg.std():.3f} deg "
                 f"({len(self.hand_eye[eye].inlier_poses)} fit poses); ecm_T_c vs truth {tm:.3f} mm, {td:.3f} deg"
             )
-        L.append("Table IV  API correction on 8 held-out points (mm)")
-        allv = []
+        L.append("Table IV  API correction on 8 held-out points (mm): rigid (paper) | pose-dependent")
+        allv, allp = [], []
         for (psm, eye), r in sorted(self.api.items()):
             allv += list(r.heldout_residual_mm)
+            pr = self.api_pose.get((psm, eye))
+            pose = ""
+            if pr is not None:
+                allp += list(pr.heldout_residual_mm)
+                pose = (
+                    f" | {pr.heldout_mean_mm:.3f} mm, vs truth "
+                    f"{self.api_pose_vs_truth_mm.get((psm, eye), float('nan')):.3f} mm"
+                )
             L.append(
-                f"  {psm} {eye:5s} {r.heldout_mean_mm:.3f} mm (uncorrected {r.uncorrected_heldout_mm.mean():.1f} mm); "
-                f"corrected tip vs truth {self.api_vs_truth_mm.get((psm, eye), float('nan')):.3f} mm"
+                f"  {psm} {eye:5s} {r.heldout_mean_mm:.3f} mm (uncorrected {r.uncorrected_heldout_mm.mean():.1f} mm), "
+                f"vs truth {self.api_vs_truth_mm.get((psm, eye), float('nan')):.3f} mm{pose}"
             )
-        L.append(f"  mean {np.mean(allv):.3f} +- {np.std(allv):.3f} mm   (paper: 0.55 +- 0.62 mm)")
+        L.append(f"  rigid mean {np.mean(allv):.3f} +- {np.std(allv):.3f} mm   (paper: 0.55 +- 0.62 mm)")
+        if allp:
+            L.append(f"  pose  mean {np.mean(allp):.3f} +- {np.std(allp):.3f} mm")
+        L.append(f"  (twin error profile: {self.errors}; touches made by the twin's operator, not placed on the truth)")
         return "\n".join(L)
 
 
@@ -99,10 +121,12 @@ def calibrate_twin(
     frames_per_pose: int = 3,
     rig: Rig | None = None,
     progress: Callable[[str], None] | None = None,
+    error_model: ErrorModel | None = None,
 ) -> TwinCalibrationReport:
     say = progress or (lambda _msg: None)
+    error_model = error_model or ErrorModel.profile("realistic")
     endoscope = EndoscopeConfig(width=resolution[0], height=resolution[1])
-    truth_twin = DVRKTwin(task="wire-chaser", setup=setup, seed=seed, endoscope=endoscope)
+    truth_twin = DVRKTwin(task="wire-chaser", setup=setup, seed=seed, endoscope=endoscope, error_model=error_model)
     truth = truth_twin.evaluation()
 
     # 1. intrinsics (Table II)
@@ -144,6 +168,7 @@ def calibrate_twin(
         seed=seed,
         endoscope=endoscope,
         ecm_moves=ecm_tour(truth_twin, n_poses, rng, 1.0),
+        error_model=error_model,
     )
     with open_sources("sim", SourceConfig(twin=twin)) as src:
         robot, video = src.robot, src.require_video()
@@ -175,46 +200,65 @@ def calibrate_twin(
         if rig:
             rig.save_hand_eye(eye, fitted.hand_T_cam, f"twin setup {setup}: {len(fit_s)} ECM poses", fitted.errors())
 
-    # 3. API correction (Table IV)
+    # 3. API correction (Table IV): the paper's rigid T_cor and the pose-dependent correction
     api: dict[tuple[str, str], ApiCorrectionResult] = {}
+    api_pose: dict[tuple[str, str], PoseCorrectionResult] = {}
     api_truth: dict[tuple[str, str], float] = {}
+    api_pose_truth: dict[tuple[str, str], float] = {}
     names = list(truth_twin.task.fiducials)
     order = list(np.random.default_rng([seed, 13]).permutation(len(names)))[:16]
     chosen = [names[i] for i in order]
     for psm in ("PSM1", "PSM3"):
         say(f"API correction: {psm} touches {len(chosen)} fiducials")
         touch = DVRKTwin(
-            task="wire-chaser", setup=setup, seed=seed, endoscope=endoscope, script=("touch", psm, tuple(chosen))
+            task="wire-chaser",
+            setup=setup,
+            seed=seed,
+            endoscope=endoscope,
+            script=("touch", psm, tuple(chosen)),
+            error_model=error_model,
         )
         with open_sources("sim", SourceConfig(twin=touch)) as src:
             reg_l, reg_r, _ = register_now(src.require_video(), touch.task, cams, frames=10)
-            touches = collect_fiducial_touches(src.robot, psm, chosen, until_ns=touch.end_ns + 1_000_000_000)
-        tip = touch.geometry[psm].jaw_tip_psm
-        p_s = np.array([touch.task.fiducials[t.fiducial] for t in touches])
-        ecm_T_psm = np.stack([t.ecm_T_psm for t in touches])
+            samples = collect_fiducial_touches(src.robot, psm, chosen, until_ns=touch.end_ns + 1_000_000_000)
+            tool = src.tools[psm]
+        touches = touches_from_samples(samples, touch.task)
+        tip = jaw_tip_psm(tool)
+        fit = fit_corrections(
+            psm,
+            tool,
+            touches,
+            {"left": reg_l.c_T_s, "right": reg_r.c_T_s},
+            {"left": results["left"].hand_T_cam, "right": results["right"].hand_T_cam},
+            tip,
+            psm_for_tool(tool),
+            fit=range(8),
+            test=range(8, len(touches)),
+        )
         ev = touch.evaluation()
-        for eye, reg, X, true_eye_T_s in (
-            ("left", reg_l, results["left"].hand_T_cam, ev.lc_T_s),
-            ("right", reg_r, results["right"].hand_T_cam, ev.rc_T_s),
-        ):
-            r = api_correction_from_touches(
-                X, reg.c_T_s, ecm_T_psm, p_s, tip, fit=range(8), test=range(8, len(touches))
+        # truth: the corrected held-out tips against where the tips really were
+        true_tips = {
+            eye: np.array(
+                [(f(s.stamp_ns) @ ev.s_T_psm(psm, s.stamp_ns) @ np.append(tip, 1.0))[:3] for s in samples]
             )
-            rep = p_ck_reported(X, ecm_T_psm, tip)
-            api[(psm, eye)] = r
-            # truth: the corrected held-out tips against where the tips really were
-            true_c = p_c_actual(true_eye_T_s(touch.epoch_ns), p_s)
+            for eye, f in (("left", ev.lc_T_s), ("right", ev.rc_T_s))
+        }
+        for eye in ("left", "right"):
+            X = fit.ecm_T_c[eye]
+            r, pr = fit.rigid[eye], fit.pose[eye]
+            api[(psm, eye)], api_pose[(psm, eye)] = r, pr
+            rep = p_ck_reported(X, touches.ecm_T_psm, tip)
             corrected = rep @ r.T_cor[:3, :3].T + r.T_cor[:3, 3]
-            api_truth[(psm, eye)] = float(np.linalg.norm(corrected[8:] - true_c[8:], axis=1).mean() * 1e3)
-            if rig:
-                rig.save_api_correction(
-                    psm,
-                    eye,
-                    r.T_cor,
-                    f"twin setup {setup}: {len(touches)} touches",
-                    {"heldout_mm": r.heldout_mean_mm, "inliers": len(r.inliers)},
-                )
-    return TwinCalibrationReport(setup, stereo, vs_truth, results, heldout, he_truth, api, api_truth)
+            api_truth[(psm, eye)] = float(np.linalg.norm(corrected[8:] - true_tips[eye][8:], axis=1).mean() * 1e3)
+            poses = pr.joint.ecm_T_psm_many(touches.ecm_T_psm[8:], touches.joints[8:], touches.cart_T_ecm[8:])
+            rep_p = p_ck_reported(X, poses, tip)
+            corr_p = rep_p @ pr.T_cor[:3, :3].T + pr.T_cor[:3, 3]
+            api_pose_truth[(psm, eye)] = float(np.linalg.norm(corr_p - true_tips[eye][8:], axis=1).mean() * 1e3)
+        if rig:
+            save_corrections(rig, fit, f"twin setup {setup}: {len(touches)} touches, tool {tool}")
+    return TwinCalibrationReport(
+        setup, stereo, vs_truth, results, heldout, he_truth, api, api_truth, api_pose, api_pose_truth, error_model.name
+    )
 
 
 def report_dict(report: TwinCalibrationReport) -> dict[str, Any]:
@@ -240,12 +284,22 @@ def report_dict(report: TwinCalibrationReport) -> dict[str, Any]:
             }
             for eye, r in report.hand_eye.items()
         },
+        "errors": report.errors,
         "api_correction": {
             f"{psm}/{eye}": {
                 "T_cor": r.T_cor.tolist(),
                 "heldout_mm": r.heldout_residual_mm.tolist(),
                 "uncorrected_mm": r.uncorrected_heldout_mm.tolist(),
                 "vs_truth_mm": report.api_vs_truth_mm[(psm, eye)],
+                **(
+                    {
+                        "pose_heldout_mm": report.api_pose[(psm, eye)].heldout_residual_mm.tolist(),
+                        "pose_vs_truth_mm": report.api_pose_vs_truth_mm[(psm, eye)],
+                        "pose_joint": report.api_pose[(psm, eye)].joint.to_dict(),
+                    }
+                    if (psm, eye) in report.api_pose
+                    else {}
+                ),
             }
             for (psm, eye), r in report.api.items()
         },

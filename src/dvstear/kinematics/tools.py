@@ -170,6 +170,14 @@ def instrument_geometry(psm: PSMKinematics) -> InstrumentGeometry:
     )
 
 
+def psm_for_tool(tool_key: str) -> PSMKinematics:
+    """The PSM kinematics for an instrument's tool key (Si tools have 6-digit numbers from 420000 up)."""
+    from dvstear.kinematics.config import load_psm
+
+    digits = "".join(ch for ch in tool_key.split(":")[-1] if ch.isdigit())[:6]
+    return load_psm("psm-si" if digits.startswith("42") else "psm-classic", tool=tool_key)
+
+
 def jaw_tip_psm(tool_key: str, arm: str = "psm-si") -> Array:
     """The jaw tip of the instrument ``tool_key`` (``LARGE_NEEDLE_DRIVER:420006[1]``) in its tool frame.
 

@@ -93,7 +93,7 @@ class PlaybackSession:
         live_psms = sources.psms
         self.oracle = rig is None
         if rig is not None:
-            cal, _ = session_calibration(rig, sources.robot, video, task, live_psms)
+            cal, _ = session_calibration(rig, sources.robot, video, task, live_psms, sources.tools)
             cams = (rig.camera("left"), rig.camera("right"))
         else:
             if sources.twin is None:

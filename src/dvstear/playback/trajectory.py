@@ -9,7 +9,9 @@ PSM has no pose: its ghost is hidden rather than drawn somewhere interpolated ac
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -17,24 +19,34 @@ from numpy.typing import NDArray
 from dvstear.chain import TaskCalibration
 from dvstear.errors import DvstearError
 from dvstear.geometry.interpolation import PoseSeries, interpolate_vectors
-from dvstear.kinematics.config import load_psm
-from dvstear.kinematics.tools import InstrumentGeometry, instrument_geometry
+from dvstear.kinematics.tools import InstrumentGeometry, instrument_geometry, psm_for_tool
 from dvstear.recording.reader import Recording
 
 Array = NDArray[np.float64]
 
-__all__ = ["GhostTrajectory", "PsmTrack", "calibration_from_metadata"]
+if TYPE_CHECKING:
+    from dvstear.calibration.rig import Rig
+
+__all__ = ["GhostTrajectory", "PsmTrack", "calibration_from_metadata", "calibration_from_rig"]
+
+DEFAULT_TOOL = "LARGE_NEEDLE_DRIVER:420006[1]"
 
 PART_ORDER = ("shaft", "body", "jaw_left", "jaw_right")
 
 
 def calibration_from_metadata(rec: Recording, api_correction: bool = True) -> TaskCalibration:
     """The constants of eq. 1 the recording was made with (optionally without its API correction)."""
+    from dvstear.kinematics.correction import JointCorrection
+
     md = rec.metadata
     try:
         T_cor = {p: np.asarray(v["left"]) for p, v in md.get("T_cor", {}).items()}
+        joint = {}
+        tools = md.get("tools", {})
+        for psm, data in (md.get("joint_correction") or {}).items():
+            joint[psm] = JointCorrection.from_dict(psm_for_tool(tools.get(psm, DEFAULT_TOOL)), data)
         if not api_correction:
-            T_cor = {p: np.eye(4) for p in T_cor}
+            T_cor, joint = {p: np.eye(4) for p in T_cor}, {}
         return TaskCalibration(
             np.asarray(md["lci_T_s"]),
             np.asarray(md["rci_T_s"]),
@@ -42,9 +54,26 @@ def calibration_from_metadata(rec: Recording, api_correction: bool = True) -> Ta
             np.asarray(md["ecm_T_rc"]),
             np.asarray(md["cart_T_ecmi"]),
             T_cor,
+            joint,
         )
     except KeyError as exc:
         raise DvstearError(f"{rec.path}: recording metadata lacks {exc}") from exc
+    except ValueError as exc:
+        raise DvstearError(f"{rec.path}: recording metadata: {exc}") from exc
+
+
+def calibration_from_rig(rec: Recording, rig: Rig, model: str | None = None) -> TaskCalibration:
+    """The recording's registration with the rig's corrections (``model``: rigid, pose, or the rig's
+    choice), carried to the recording's ECM pose: to replay one recording with another correction."""
+    from dvstear.calibration.kinematic_correction import rig_corrections_at
+
+    base = calibration_from_metadata(rec, api_correction=False)
+    tools = rec.metadata.get("tools", {})
+    psms = tuple(sorted(t.split("/")[1] for t in rec.poses if t.endswith("/task_cp")))
+    T_left, _, joint, _ = rig_corrections_at(
+        rig, psms, {p: tools.get(p, DEFAULT_TOOL) for p in psms}, base.cart_T_ecmi, model
+    )
+    return dataclasses.replace(base, T_cor_left=T_left, joint=joint)
 
 
 @dataclass
@@ -81,18 +110,25 @@ class GhostTrajectory:
 
     @classmethod
     def from_recording(
-        cls, rec: Recording, psms: tuple[str, ...] | None = None, api_correction: bool = True
+        cls,
+        rec: Recording,
+        psms: tuple[str, ...] | None = None,
+        api_correction: bool = True,
+        calibration: TaskCalibration | None = None,
     ) -> GhostTrajectory:
         """Tracks of the PSMs in ``rec`` (all, or ``psms``).
 
         ``api_correction=False`` recomputes ``s_T_psm`` from the raw ``/PSMx/measured_cp`` and
-        ``/ECM/measured_cp`` with the recording's constants but no API correction (for comparison).
+        ``/ECM/measured_cp`` with the recording's constants but no API correction (for comparison);
+        ``calibration`` recomputes them with other constants (another correction model, say).
         """
         tools = rec.metadata.get("tools", {})
         recorded = sorted(t.split("/")[1] for t in rec.poses if t.endswith("/task_cp"))
         names = psms or tuple(recorded)
         tracks: dict[str, PsmTrack] = {}
-        cal = None if api_correction else calibration_from_metadata(rec, api_correction=False)
+        cal = calibration if calibration is not None else (
+            None if api_correction else calibration_from_metadata(rec, api_correction=False)
+        )
         for psm in names:
             topic = f"/{psm}/task_cp"
             if topic not in rec.poses or len(rec.stamps[topic]) < 2:
@@ -104,7 +140,7 @@ class GhostTrajectory:
             jaw = f"/{psm}/jaw/measured_js"
             if js not in rec.joints or len(rec.joints[js]) < 1:
                 raise DvstearError(f"{rec.path}: no {js}: the wrist of the ghost cannot be posed")
-            geometry = _geometry(tools.get(psm, "LARGE_NEEDLE_DRIVER:420006[1]"))
+            geometry = _geometry(tools.get(psm, DEFAULT_TOOL))
             holes = [
                 (int(g["start_ns"]), int(g["end_ns"]))
                 for g in rec.gaps
@@ -155,22 +191,26 @@ class GhostTrajectory:
 
 
 def _geometry(tool_key: str) -> InstrumentGeometry:
-    """The instrument's geometry from its tool key (Si tools have 6-digit numbers from 420000 up)."""
-    digits = "".join(ch for ch in tool_key.split(":")[-1] if ch.isdigit())[:6]
-    arm = "psm-si" if digits.startswith("42") else "psm-classic"
+    """The instrument's geometry from its tool key."""
     try:
-        return instrument_geometry(load_psm(arm, tool=tool_key))
+        return instrument_geometry(psm_for_tool(tool_key))
     except DvstearError as exc:
         raise DvstearError(f"cannot build the ghost of tool {tool_key!r}: {exc}") from exc
 
 
 def _recompute(rec: Recording, psm: str, cal: TaskCalibration) -> tuple[NDArray[np.int64], Array]:
-    cp = f"/{psm}/measured_cp"
+    cp, js = f"/{psm}/measured_cp", f"/{psm}/measured_js"
     if cp not in rec.poses or "/ECM/measured_cp" not in rec.poses:
         raise DvstearError(f"{rec.path}: raw {cp} and /ECM/measured_cp are needed to recompute the task poses")
     ecm = PoseSeries(rec.stamps["/ECM/measured_cp"], rec.poses["/ECM/measured_cp"])
     stamps = rec.stamps[f"/{psm}/task_cp"]  # the samples the recorder accepted
     ok = np.isin(rec.stamps[cp], stamps)
+    joints = None
+    if psm in cal.joint:  # a pose-dependent correction: the joints of the same ticks
+        if js not in rec.joints:
+            raise DvstearError(f"{rec.path}: no {js}: the pose-dependent correction needs the joints")
+        ok &= np.isin(rec.stamps[cp], rec.stamps[js])
+        joints = rec.joints[js][np.searchsorted(rec.stamps[js], rec.stamps[cp][ok])]
     st = rec.stamps[cp][ok]
     cart_T_ecm = ecm.at(st, extrapolate="clamp")
-    return st, cal.s_T_psm(psm, cart_T_ecm, rec.poses[cp][ok])
+    return st, cal.s_T_psm(psm, cart_T_ecm, rec.poses[cp][ok], joints)

@@ -76,7 +76,8 @@ class LiveValidator:
     def s_T_psm(self, psm: str, cart_T_ecm: Array, state: ArmState) -> Array | None:
         if not state.valid or state.measured_cp is None:
             return None
-        return self.calibration.s_T_psm(psm, cart_T_ecm, state.measured_cp)
+        joints = state.joint_positions if psm in self.calibration.joint else None
+        return self.calibration.s_T_psm(psm, cart_T_ecm, state.measured_cp, joints)
 
     def parts_s(self, cart_T_ecm: Array, states: dict[str, ArmState]) -> Array:
         out = np.full((4 * len(self.psms), 4, 4), np.nan)

@@ -188,7 +188,13 @@ class Recorder:
             if ecm is None or ecm.measured_cp is None or abs(ecm.stamp_ns - m.stamp_ns) > 20_000_000:
                 self._bad(m.arm, m.stamp_ns, "no ECM pose at this time")
                 return
-            s_T_psm = self.cal.s_T_psm(m.arm, ecm.measured_cp, m.measured_cp)
+            joints = None
+            if m.arm in self.cal.joint:  # a pose-dependent correction needs this tick's joints
+                joints = m.joint_positions
+                if joints is None or len(joints) < 6 or not np.isfinite(joints).all():
+                    self._bad(m.arm, m.stamp_ns, "no valid measured_js for the pose-dependent correction")
+                    return
+            s_T_psm = self.cal.s_T_psm(m.arm, ecm.measured_cp, m.measured_cp, joints)
             w.write_pose(f"/{m.arm}/task_cp", m.stamp_ns, s_T_psm, self.task_frame)
         self.stats.samples[m.arm] += 1
 
@@ -232,4 +238,7 @@ def recording_metadata(
             psm: {"left": m(T), **({"right": m(T_cor_right[psm])} if T_cor_right and psm in T_cor_right else {})}
             for psm, T in cal.T_cor_left.items()
         },
+        # the pose-dependent correction per PSM (absent: the paper's rigid T_cor alone)
+        "joint_correction": {psm: jc.to_dict() for psm, jc in cal.joint.items()},
+        "correction_model": "pose" if cal.joint else "rigid",
     }

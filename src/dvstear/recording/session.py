@@ -62,25 +62,32 @@ def latest_ecm(robot: RobotSource, tries: int = 50) -> ArmState:
 
 
 def session_calibration(
-    rig: Rig, robot: RobotSource, video: VideoSource, task: TaskDefinition, psms: tuple[str, ...]
+    rig: Rig,
+    robot: RobotSource,
+    video: VideoSource,
+    task: TaskDefinition,
+    psms: tuple[str, ...],
+    tools: dict[str, str] | None = None,
+    model: str | None = None,
 ) -> tuple[TaskCalibration, dict[str, np.ndarray]]:
     """Register the task now (Algorithm 1, both eyes) and combine it with the rig's calibrations.
 
-    Returns the calibration (left-camera chain, as recorded) and the right-eye ``T_cor`` per PSM.
-    A PSM without an API correction in the rig gets the identity (and a warning).
+    The rig's API corrections (``model``: ``rigid``, ``pose`` or the rig's choice) are carried from
+    the ECM pose of their touches to the ECM pose now. Returns the calibration (left-camera chain,
+    as recorded) and the right-eye ``T_cor`` per PSM. A PSM without an API correction in the rig
+    gets the identity (and a warning).
     """
+    from dvstear.calibration.kinematic_correction import rig_corrections_at
+
     cams = (rig.camera("left"), rig.camera("right"))
     left, right, _ = register_now(video, task, cams)
     ecm = latest_ecm(robot)
-    T_left, T_right = {}, {}
-    for psm in psms:
-        try:
-            T_left[psm], T_right[psm] = rig.T_cor(psm, "left"), rig.T_cor(psm, "right")
-        except RigError:
-            log.warning("%s: no API correction for %s in the rig; recording it uncorrected", rig.path, psm)
-            T_left[psm] = T_right[psm] = np.eye(4)
     assert ecm.measured_cp is not None
-    cal = TaskCalibration(left.c_T_s, right.c_T_s, rig.ecm_T_c("left"), rig.ecm_T_c("right"), ecm.measured_cp, T_left)
+    tool_of = {p: (tools or {}).get(p, "LARGE_NEEDLE_DRIVER:420006[1]") for p in psms}
+    T_left, T_right, joints, _ = rig_corrections_at(rig, psms, tool_of, ecm.measured_cp, model)
+    cal = TaskCalibration(
+        left.c_T_s, right.c_T_s, rig.ecm_T_c("left"), rig.ecm_T_c("right"), ecm.measured_cp, T_left, joints
+    )
     return cal, T_right
 
 

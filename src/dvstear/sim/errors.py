@@ -70,13 +70,27 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
-
 from dvstear.errors import DvstearError
+from dvstear.kinematics.arms import PSMKinematics
+from dvstear.kinematics.compliance import compliance_transform, sagged_pose
 
 Array = NDArray[np.float64]
 
-__all__ = ["PROFILES", "ErrorModel", "RobotErrors", "compliance_transform", "draw_robot_errors", "play_operator"]
+__all__ = [
+    "PROFILES",
+    "SCALE_CENTRE",
+    "ErrorModel",
+    "RobotErrors",
+    "compliance_transform",
+    "draw_robot_errors",
+    "play_operator",
+    "backlash_lead",
+    "reported_psm_joints",
+    "true_tool_pose",
+]
+
+#: where the joint scale errors of a PSM's yaw, pitch and insertion are zero (rad, rad, m)
+SCALE_CENTRE = np.array([0.0, 0.0, 0.12])
 
 PROFILES = ("none", "rigid", "realistic")
 
@@ -109,6 +123,11 @@ class ErrorModel:
     rcm_wobble_m: float = 0.0
     #: a bent shaft: the tip runs out by this radius about the roll axis (direction drawn per robot)
     shaft_runout_m: float = 0.0
+    #: the instrument's control point is not where its tool file says (per axis, drawn per robot)
+    tip_offset_std_m: float = 0.0
+    #: the operator's wrist at each touch: tilt (rad, at most) and roll (rad, at most) of the tool
+    touch_tilt_rad: float = 0.0
+    touch_roll_rad: float = 0.0
     video_latency_ns: int = 0
     video_jitter_ns: int = 0
     touch_error_m: float = 0.0
@@ -138,15 +157,18 @@ class ErrorModel:
                 psm_offset_std=(np.deg2rad(0.25), np.deg2rad(0.25), 0.0025, *np.deg2rad([0.5, 1.0, 1.0])),
                 psm_scale_std=(0.03, 0.03, 0.02),
                 ecm_offset_std=(np.deg2rad(0.1), np.deg2rad(0.1), 0.001, np.deg2rad(0.1)),
-                backlash_outer_rad=np.deg2rad(0.8),
-                backlash_wrist_rad=np.deg2rad(2.0),
+                backlash_outer_rad=np.deg2rad(0.3),
+                backlash_wrist_rad=np.deg2rad(1.5),
                 tracking_lag_s=0.02,
                 rcm_wobble_m=0.002,
-                shaft_runout_m=0.001,
+                shaft_runout_m=0.0005,
+                tip_offset_std_m=0.0005,
                 video_latency_ns=45_000_000,
                 video_jitter_ns=20_000_000,
                 touch_error_m=0.00045,
                 touch_press_m=0.0005,
+                touch_tilt_rad=np.deg2rad(10.0),
+                touch_roll_rad=np.deg2rad(30.0),
                 nonrigid_mm_range=(1.7, 2.4),
                 name="realistic",
             )
@@ -179,6 +201,8 @@ class RobotErrors:
     ecm_offset: Array
     #: per PSM: direction (rad) of the bent shaft's runout in the plane across the shaft, after roll
     runout_angle: dict[str, float]
+    #: per PSM: the control point's offset in the tool frame (m)
+    tip_offset: dict[str, Array] = field(default_factory=dict)
     #: per PSM: the factor applied to every non-rigid magnitude of the model (1: as given); the
     #: offsets, scales and wobble above include it, backlash, tracking lag and runout are multiplied by it
     level: dict[str, float] = field(default_factory=dict)
@@ -191,6 +215,7 @@ class RobotErrors:
             {p: v * level[p] for p, v in self.rcm_wobble.items()},
             self.ecm_offset,
             self.runout_angle,
+            {p: v * level[p] for p, v in self.tip_offset.items()},
             {p: self.level.get(p, 1.0) * level[p] for p in self.psm_offset},
         )
 
@@ -210,7 +235,8 @@ def draw_robot_errors(model: ErrorModel, rng: np.random.Generator, psms: tuple[s
     wobble = {p: normal(np.full((3, 2), model.rcm_wobble_m)) for p in psms}
     ecm = normal(np.asarray(model.ecm_offset_std, dtype=np.float64))
     runout = {p: float(rng.uniform(0.0, 2.0 * np.pi)) for p in psms}
-    return RobotErrors(off, scale, wobble, ecm, runout, dict.fromkeys(psms, 1.0))
+    tip = {p: normal(np.full(3, model.tip_offset_std_m)) for p in psms}
+    return RobotErrors(off, scale, wobble, ecm, runout, tip, dict.fromkeys(psms, 1.0))
 
 
 def play_operator(x: Array, half_width: float) -> Array:
@@ -231,22 +257,41 @@ def play_operator(x: Array, half_width: float) -> Array:
     return out
 
 
-def compliance_transform(
-    rcm_T_psm: Array, shaft_dir_rcm: Array, gravity_rcm: Array, shaft_length_m: float, k: float
-) -> Array:
-    """True tool pose in the RCM frame given the rigid-model pose: sag along gravity, tilt at the tip."""
-    if k == 0.0 or shaft_length_m <= 0.0:
-        return rcm_T_psm
-    g = gravity_rcm - (gravity_rcm @ shaft_dir_rcm) * shaft_dir_rcm
-    norm = float(np.linalg.norm(g))
-    if norm < 1e-9:
-        return rcm_T_psm
-    g /= norm
-    deflection = k * shaft_length_m**2
-    tilt = 1.5 * deflection / shaft_length_m
-    axis = np.cross(shaft_dir_rcm, g)
-    out = rcm_T_psm.copy()
-    turn = Rotation.from_rotvec(tilt * axis / max(float(np.linalg.norm(axis)), 1e-12)).as_matrix()
-    out[:3, :3] = turn @ rcm_T_psm[:3, :3]
-    out[:3, 3] = rcm_T_psm[:3, 3] + deflection * g
+def true_tool_pose(psm: PSMKinematics, q: Array, gravity_rcm: Array, model: ErrorModel, errs: RobotErrors, arm: str) -> Array:
+    """Where the tool really is (RCM frame) at true joints ``q``: sag (6), the pivot's wobble (7),
+    the bent shaft's runout and the control point's offset."""
+    out, frames = sagged_pose(psm, q, gravity_rcm, model.compliance_per_m)
+    wobble = errs.rcm_wobble[arm]
+    runout = model.shaft_runout_m * errs.level.get(arm, 1.0)
+    tip = errs.tip_offset.get(arm)
+    if wobble.any() or runout > 0.0 or (tip is not None and tip.any()):
+        out = out.copy()
+        out[:3, 3] += wobble @ q[:2]
+        phi = errs.runout_angle[arm]
+        out[:3, 3] += runout * (np.cos(phi) * frames[3][:3, 0] + np.sin(phi) * frames[3][:3, 1])
+        if tip is not None:
+            out[:3, 3] += out[:3, :3] @ tip
     return out
+
+
+def reported_psm_joints(
+    q: Array, velocity: Array, lead: Array, model: ErrorModel, errs: RobotErrors, arm: str
+) -> Array:
+    """What the console reports for true joints ``q`` (noise aside): backlash ``lead`` (5), the
+    links' lag behind their motors (``velocity``), scales and offsets (2), wrist cable stretch (4)."""
+    q_rep = np.asarray(q, dtype=np.float64) + lead
+    if model.tracking_lag_s > 0.0:
+        q_rep[:3] += model.tracking_lag_s * errs.level.get(arm, 1.0) * velocity[:3]
+    # scale errors about where the potentiometers were calibrated (outer joints at zero, 12 cm in)
+    q_rep[:3] += errs.psm_scale[arm] * (q_rep[:3] - SCALE_CENTRE)
+    q_rep += errs.psm_offset[arm]
+    q_rep[4:6] = q_rep[4:6] * (1.0 + model.cable_gain) + model.cable_bias_rad
+    return q_rep
+
+
+def backlash_lead(q: Array, model: ErrorModel, level: float = 1.0) -> Array:
+    """(N, 6) backlash leads along a joint trajectory ``q`` (N, 6) sampled densely in time."""
+    lead = np.zeros_like(q)
+    lead[:, :2] = play_operator(q[:, :2], model.backlash_outer_rad * level)
+    lead[:, 4:6] = play_operator(q[:, 4:6], model.backlash_wrist_rad * level)
+    return lead

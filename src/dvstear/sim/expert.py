@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 from numpy.typing import NDArray
 
 from dvstear.errors import DvstearError
@@ -374,6 +375,8 @@ def touch_script(
     jaw_length_m: float = 0.0102,
     touch_error_m: float = 0.0,
     touch_press_m: float = 0.0,
+    tilt_rad: float = 0.0,
+    roll_rad: float = 0.0,
 ) -> ScriptedRun:
     """The operator touches ``fiducials`` (task fiducial names) in turn with ``arm``'s closed jaw tips,
     tapping the camera pedal while each touch is held (the API-correction collection, paper s. II-D).
@@ -382,6 +385,8 @@ def touch_script(
     An operator's touch is never exact: the tip lands off the fiducial by a normal error of
     ``touch_error_m`` per axis across the tool (kept within 1.2 mm) and presses into the pad by
     0.1 mm to ``touch_press_m`` along the tool (``outcome["touch_offsets_s"]`` keeps each offset).
+    Nor does the operator hold one orientation: each touch tilts the tool by up to ``tilt_rad`` and
+    rolls it by up to ``roll_rad`` from the rest orientation.
     """
     unknown = [f for f in fiducials if f not in task.fiducials]
     if unknown:
@@ -396,6 +401,12 @@ def touch_script(
     keys.append(Key(t, rest, 0.0))
     for name in fiducials:
         touch = rest.copy()
+        if tilt_rad > 0.0 or roll_rad > 0.0:
+            axis = touch_rng.normal(0.0, 1.0, 2)
+            axis = axis / max(float(np.linalg.norm(axis)), 1e-12)
+            tilt = touch_rng.uniform(0.0, tilt_rad) * (axis[0] * rest[:3, 0] + axis[1] * rest[:3, 1])
+            roll = touch_rng.uniform(-roll_rad, roll_rad) * rest[:3, 2]
+            touch[:3, :3] = Rotation.from_rotvec(tilt).as_matrix() @ Rotation.from_rotvec(roll).as_matrix() @ rest[:3, :3]
         miss = np.zeros(3)
         if touch_error_m > 0.0 or touch_press_m > 0.0:
             across = touch_rng.normal(0.0, touch_error_m, 2)
@@ -403,11 +414,11 @@ def touch_script(
             if norm > 0.0012:
                 across *= 0.0012 / norm
             press = touch_rng.uniform(min(0.0001, touch_press_m), touch_press_m) if touch_press_m > 0 else 0.0
-            miss = across[0] * rest[:3, 0] + across[1] * rest[:3, 1] + press * rest[:3, 2]
+            miss = across[0] * touch[:3, 0] + across[1] * touch[:3, 1] + press * touch[:3, 2]
         offsets[name] = miss.tolist()
-        touch[:3, 3] = task.fiducials[name] + miss - jaw_length_m * rest[:3, 2]
+        touch[:3, 3] = task.fiducials[name] + miss - jaw_length_m * touch[:3, 2]
         above = touch.copy()
-        above[:3, 3] -= 0.008 * rest[:3, 2]
+        above[:3, 3] -= 0.008 * touch[:3, 2]
         t += 1.0
         keys.append(Key(t, above, 0.0))
         t += 0.7

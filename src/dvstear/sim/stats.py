@@ -9,7 +9,7 @@ import numpy as np
 from dvstear.geometry.transforms import rotation_angle_between
 from dvstear.sim.twin import DVRKTwin
 
-__all__ = ["PoseErrorStats", "RigidFitResidual", "reported_pose_errors", "rigid_fit_residual"]
+__all__ = ["PoseErrorStats", "RigidFitResidual", "reported_pose_errors", "rigid_fit_of_tool", "rigid_fit_residual"]
 
 
 @dataclass(frozen=True)
@@ -109,11 +109,6 @@ def rigid_fit_residual(twin: DVRKTwin, arm: str, step_s: float = 0.1) -> RigidFi
     """
     import dataclasses
 
-    from scipy.optimize import least_squares
-    from scipy.spatial.transform import Rotation
-
-    from dvstear.calibration.api_correction import kabsch_umeyama
-
     motion = "expert run"
     travel = np.ptp(twin.run.s_T_psm[arm][:, :3, 3], axis=0)
     if float(np.linalg.norm(travel)) < 0.005:
@@ -129,6 +124,18 @@ def rigid_fit_residual(twin: DVRKTwin, arm: str, step_s: float = 0.1) -> RigidFi
         assert state.measured_cp is not None
         rep[i] = state.measured_cp
         true_tip[i] = (truth.ecm_T_psm(arm, int(stamp)) @ np.append(tip, 1.0))[:3]
+    fit = rigid_fit_of_tool(rep, true_tip, tip)
+    return RigidFitResidual(arm, motion, int(stamps.size), fit.raw_mm_mean, fit.mean, fit.median, fit.p95, fit.max)
+
+
+def rigid_fit_of_tool(rep: np.ndarray, true_tip: np.ndarray, tip: np.ndarray) -> RigidFitResidual:
+    """The best rigid fit of reported tool poses ``rep`` (N, 4, 4) onto tracked points ``true_tip``
+    (N, 3), with the tracked point in the tool frame unknown (started at ``tip``): residuals in mm."""
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    from dvstear.calibration.api_correction import kabsch_umeyama
+
     rep_tip = rep[:, :3, :3] @ tip + rep[:, :3, 3]
     raw = np.linalg.norm(rep_tip - true_tip, axis=1) * 1e3
     T0 = kabsch_umeyama(rep_tip, true_tip)
@@ -142,12 +149,5 @@ def rigid_fit_residual(twin: DVRKTwin, arm: str, step_s: float = 0.1) -> RigidFi
     sol = least_squares(residual, x0, x_scale=np.r_[[0.01] * 3, [0.001] * 6])
     d = np.linalg.norm(sol.fun.reshape(-1, 3), axis=1) * 1e3
     return RigidFitResidual(
-        arm,
-        motion,
-        int(stamps.size),
-        float(raw.mean()),
-        float(d.mean()),
-        float(np.median(d)),
-        float(np.percentile(d, 95)),
-        float(d.max()),
+        "", "", len(d), float(raw.mean()), float(d.mean()), float(np.median(d)), float(np.percentile(d, 95)), float(d.max())
     )

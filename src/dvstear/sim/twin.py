@@ -33,7 +33,14 @@ from dvstear.kinematics.ik import psm_ik, psm_ik_near
 from dvstear.kinematics.tools import InstrumentGeometry, instrument_geometry
 from dvstear.sim.collision import ring_wire_clearance
 from dvstear.sim.endoscope import EndoscopeConfig
-from dvstear.sim.errors import ErrorModel, RobotErrors, compliance_transform, draw_robot_errors, play_operator
+from dvstear.sim.errors import (
+    ErrorModel,
+    RobotErrors,
+    backlash_lead,
+    draw_robot_errors,
+    reported_psm_joints,
+    true_tool_pose,
+)
 from dvstear.sim.expert import EXPERT, Performer, ScriptedRun, script_run, touch_script
 from dvstear.sim.motion import min_jerk
 from dvstear.sim.setups import PSM_NAMES, Setup, load_setup
@@ -49,8 +56,6 @@ ECM_JOINTS = ("yaw", "pitch", "insertion", "roll")
 #: Inverse kinematics nodes per second when turning the script into joint trajectories.
 PLAN_RATE_HZ = 20.0
 GRAVITY_CART = np.array([0.0, 0.0, -1.0])
-#: where the joint scale errors of a PSM's yaw, pitch and insertion are zero (rad, rad, m)
-SCALE_CENTRE = np.array([0.0, 0.0, 0.12])
 
 
 @dataclass(frozen=True)
@@ -93,30 +98,65 @@ def _shared_entry(key: str) -> dict[str, Any]:
         return entry
 
 
-_levels: dict[tuple[int, str], dict[str, float]] = {}
+_draws: dict[tuple[int, str], tuple[int, dict[str, float]]] = {}
+#: the level a robot's drawn non-rigid errors may be scaled by; outside it the robot is drawn again
+LEVEL_RANGE = (0.6, 1.6)
 
 
-def _nonrigid_levels(robot_seed: int, model: ErrorModel) -> dict[str, float]:
-    """Per PSM, the factor that puts the robot's rigid-fit residual on the reference motion in range."""
-    from dvstear.sim.stats import rigid_fit_residual
+def _robot_draw(robot_seed: int, model: ErrorModel) -> tuple[int, dict[str, float]]:
+    """Which draw of the robot's errors, and the per-PSM level, for the realistic profile.
+
+    The tracker-study protocol (:func:`dvstear.sim.stats.rigid_fit_residual`) on a reference motion
+    (the scripted expert's wire-chaser run in setup A; PSM3, which that task leaves idle, touching
+    every fiducial) must give a residual drawn in ``model.nonrigid_mm_range``, as the real robot
+    does (2.18 mm). The robot's errors are drawn, the residual they give at level 1 is measured on
+    the reference joint trajectories (computed once, without any robot error), and the level that
+    reaches the target is taken if it lies within :data:`LEVEL_RANGE`; otherwise the robot is drawn
+    again (a draw whose errors happen to cancel on this motion would need implausible magnitudes).
+    The residual is linear in the level, so one measurement per draw sets it.
+    """
+    from dvstear.sim.stats import rigid_fit_of_tool
 
     key = (robot_seed, repr(model))
     with _shared_lock:
-        if key in _levels:
-            return _levels[key]
+        if key in _draws:
+            return _draws[key]
     assert model.nonrigid_mm_range is not None
     lo, hi = model.nonrigid_mm_range
-    unit = dataclasses.replace(model, nonrigid_mm_range=None)
-    reference = DVRKTwin(task="wire-chaser", setup="A", seed=0, error_model=unit, robot_seed=robot_seed)
-    rng = np.random.default_rng(_seed_ints("nonrigid", robot_seed))
-    levels = {}
+    bare = ErrorModel.profile("none").with_(compliance_per_m=model.compliance_per_m)
+    base = DVRKTwin(task="wire-chaser", setup="A", seed=0, error_model=bare)
+    refs = {}
     for name in PSM_NAMES:
-        target = float(rng.uniform(lo, hi))
-        got = rigid_fit_residual(reference, name, step_s=0.2).mean
-        levels[name] = target / got if got > 1e-6 else 1.0
+        twin = base
+        if float(np.linalg.norm(np.ptp(base.run.s_T_psm[name][:, :3, 3], axis=0))) < 0.005:
+            twin = dataclasses.replace(base, script=("touch", name, tuple(base.task.fiducials)))
+        t = np.arange(0.0, twin.run.duration_s, 0.005)
+        q = np.asarray(twin._plans[name].spline(t))
+        qd = np.asarray(twin._plans[name].spline(t, 1))
+        g = twin.cart_T_rcm_true[name][:3, :3].T @ GRAVITY_CART
+        refs[name] = (q[::40], qd[::40], q, g, twin.cart.psm(name), twin.geometry[name].jaw_tip_psm)
+    rng = np.random.default_rng(_seed_ints("nonrigid", robot_seed))
+    targets = {name: float(rng.uniform(lo, hi)) for name in PSM_NAMES}
+    best: tuple[float, int, dict[str, float]] | None = None
+    for draw in range(40):
+        errs = draw_robot_errors(model, np.random.default_rng(_seed_ints("robot", robot_seed, draw)), PSM_NAMES)
+        levels = {}
+        for name, (q, qd, q_dense, g, psm, tip) in refs.items():
+            lead = backlash_lead(q_dense, model)[::40]
+            rep = np.stack([psm.fk(reported_psm_joints(q[i], qd[i], lead[i], model, errs, name)) for i in range(len(q))])
+            true = np.stack([true_tool_pose(psm, q[i], g, model, errs, name) for i in range(len(q))])
+            got = rigid_fit_of_tool(rep, (true[:, :3, :3] @ tip + true[:, :3, 3]), tip).mean
+            levels[name] = targets[name] / got if got > 1e-6 else np.inf
+        worst = max(abs(np.log(v)) for v in levels.values())
+        if best is None or worst < best[0]:
+            best = (worst, draw, levels)
+        if all(LEVEL_RANGE[0] <= v <= LEVEL_RANGE[1] for v in levels.values()):
+            break
+    assert best is not None
+    out = (best[1], best[2])
     with _shared_lock:
-        _levels[key] = levels
-    return levels
+        _draws[key] = out
+    return out
 
 
 def _seed_ints(*parts: object) -> list[int]:
@@ -204,7 +244,14 @@ class DVRKTwin:
                 raise DvstearError(f"unknown twin script {kind!r} (known: touch)")
             em = self.error_model
             return touch_script(
-                self.task, arm, list(names), self.seed, touch_error_m=em.touch_error_m, touch_press_m=em.touch_press_m
+                self.task,
+                arm,
+                list(names),
+                self.seed,
+                touch_error_m=em.touch_error_m,
+                touch_press_m=em.touch_press_m,
+                tilt_rad=em.touch_tilt_rad,
+                roll_rad=em.touch_roll_rad,
             )
         return script_run(self.task, self.performer, self.seed)
 
@@ -276,39 +323,24 @@ class DVRKTwin:
         return plans
 
     def _complied(self, name: str, psm: PSMKinematics, q: Array) -> Array:
-        """True tool pose in the RCM frame: the rigid model, the shaft's sag and the pivot's wobble."""
-        frames = psm.chain.frames(q)
-        rigid = frames[-1] @ psm.tooltip_offset
-        shaft = frames[2][:3, 2]
-        length = float(np.linalg.norm(frames[3][:3, 3]))
+        """True tool pose in the RCM frame (:func:`dvstear.sim.errors.true_tool_pose`)."""
         g = self.cart_T_rcm_true[name][:3, :3].T @ GRAVITY_CART
-        out = compliance_transform(rigid, shaft, g, length, self.error_model.compliance_per_m)
-        errs = self.robot_errors
-        wobble = errs.rcm_wobble[name]
-        runout = self.error_model.shaft_runout_m * errs.level.get(name, 1.0)
-        if wobble.any() or runout > 0.0:
-            out = out.copy()
-            out[:3, 3] += wobble @ q[:2]
-            phi = errs.runout_angle[name]
-            out[:3, 3] += runout * (np.cos(phi) * frames[3][:3, 0] + np.sin(phi) * frames[3][:3, 1])
-        return out
+        return true_tool_pose(psm, q, g, self.error_model, self.robot_errors, name)
 
     @cached_property
     def robot_errors(self) -> RobotErrors:
         """This robot's joint calibration errors (error model 2, 3, 5, 7), drawn per ``robot_seed``.
 
-        With ``nonrigid_mm_range`` the drawn errors are scaled per PSM so that the tracker-study
-        protocol on the reference motion (the scripted expert's wire-chaser run in setup A; an arm
-        it leaves idle touches every fiducial) gives a residual drawn in that range: the twin's
-        robots are as far from rigid as the real one measured with a tracker, whatever the luck
-        of the draw. The residual is linear in the level, so one measurement at level 1 sets it.
+        With ``nonrigid_mm_range`` (the realistic profile), see :func:`_robot_draw`: the robot's
+        non-rigid errors are as large as a real one's, measured the same way.
         """
         em = self.error_model
-        rng = np.random.default_rng(_seed_ints("robot", self.robot_seed))
-        base = draw_robot_errors(em, rng, PSM_NAMES)
         if em.nonrigid_mm_range is None:
-            return base
-        return base.scaled(_nonrigid_levels(self.robot_seed, em))
+            return draw_robot_errors(em, np.random.default_rng(_seed_ints("robot", self.robot_seed)), PSM_NAMES)
+        draw, levels = _robot_draw(self.robot_seed, em)
+        return draw_robot_errors(em, np.random.default_rng(_seed_ints("robot", self.robot_seed, draw)), PSM_NAMES).scaled(
+            levels
+        )
 
     @cached_property
     def _backlash(self) -> dict[str, tuple[Array, Array]]:
@@ -316,17 +348,11 @@ class DVRKTwin:
 
     def _make_backlash(self) -> dict[str, tuple[Array, Array]]:
         """Per PSM: (times s, (N, 6) lead of the reported joints) at 200 Hz over the run (error model 5)."""
-        em = self.error_model
         t = np.arange(0.0, self.run.duration_s + 0.005, 0.005)
-        out = {}
-        for name in PSM_NAMES:
-            q = np.asarray(self._plans[name].spline(t))
-            lead = np.zeros_like(q)
-            level = self.robot_errors.level.get(name, 1.0)
-            lead[:, :2] = play_operator(q[:, :2], em.backlash_outer_rad * level)
-            lead[:, 4:6] = play_operator(q[:, 4:6], em.backlash_wrist_rad * level)
-            out[name] = (t, lead)
-        return out
+        return {
+            name: (t, backlash_lead(np.asarray(self._plans[name].spline(t)), self.error_model, self.robot_errors.level.get(name, 1.0)))
+            for name in PSM_NAMES
+        }
 
     def _velocity(self, name: str, stamp_ns: int) -> Array:
         """True joint velocities (per second) from the planned trajectory (0 before and after the run)."""
@@ -480,14 +506,10 @@ class DVRKTwin:
         q, jaw = self.true_psm_joints(arm, stamp_ns - em.latency_ns)
         rng = self._noise(arm, sample)
         noise = rng.normal(0.0, 1.0, 7)
-        q_rep = q + self._backlash_at(arm, stamp_ns - em.latency_ns)
-        if em.tracking_lag_s > 0.0:
-            lag = em.tracking_lag_s * self.robot_errors.level.get(arm, 1.0)
-            q_rep[:3] += lag * self._velocity(arm, stamp_ns - em.latency_ns)[:3]
-        # scale errors about where the potentiometers were calibrated (outer joints at zero, 12 cm in)
-        q_rep[:3] += self.robot_errors.psm_scale[arm] * (q_rep[:3] - SCALE_CENTRE)
-        q_rep += self.robot_errors.psm_offset[arm]
-        q_rep[4:6] = q_rep[4:6] * (1.0 + em.cable_gain) + em.cable_bias_rad
+        t_rep = stamp_ns - em.latency_ns
+        q_rep = reported_psm_joints(
+            q, self._velocity(arm, t_rep), self._backlash_at(arm, t_rep), em, self.robot_errors, arm
+        )
         q_rep += noise[:6] * np.array(
             [em.joint_noise_rad, em.joint_noise_rad, em.joint_noise_m, *([em.joint_noise_rad] * 3)]
         )

@@ -1,0 +1,288 @@
+"""Kinematic corrections from fiducial touches: the paper's rigid ``T_cor`` and a pose-dependent one.
+
+Both are fitted from the same touches (the jaw tip held on known fiducials of the registered task,
+paper s. II-D). The **rigid** correction is the paper's: ``T_cor`` (``c_T_ck``) by Kabsch/Umeyama in
+RANSAC (:mod:`dvstear.calibration.api_correction`). The **pose** correction adds a
+:class:`~dvstear.kinematics.correction.JointCorrection` (offsets and scales of the outer yaw, pitch
+and insertion, the shaft's sag) and fits it together with ``T_cor``, by regularised least squares
+(scipy's ``least_squares``; the priors are the magnitudes a dVRK lab meets, so that 8 touches do
+not have to pin 13 parameters alone):
+
+    p_c = T_cor @ inv(ecm_T_c) @ J(ecm_T_psm, q, cart_T_ecm) @ tip     =   c_T_s @ p_s
+
+A correction holds for the ECM pose it was fitted at: it is stored with that pose (the reported
+``cart_T_ecm``) and the hand-eye it used, and :func:`dvstear.chain.carry_T_cor` moves it to the
+ECM pose of a later registration.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import logging
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from dvstear.calibration.api_correction import ApiCorrectionResult, api_correction, kabsch_umeyama
+from dvstear.calibration.intrinsics import CalibrationError
+from dvstear.calibration.rig import Rig, RigError
+from dvstear.chain import carry_T_cor, p_c_actual, p_ck_reported
+from dvstear.kinematics.arms import PSMKinematics
+from dvstear.kinematics.correction import JointCorrection
+
+Array = NDArray[np.float64]
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "CORRECTION_MODELS",
+    "CorrectionFit",
+    "PoseCorrectionResult",
+    "Touches",
+    "fit_corrections",
+    "fit_pose_correction",
+    "rig_corrections_at",
+    "save_corrections",
+]
+
+CORRECTION_MODELS = ("rigid", "pose")
+
+#: prior standard deviations of the joint correction: offsets (yaw rad, pitch rad, insertion m),
+#: scales, sag (1/m). The dVRK docs: insertion offsets "often 5-10 mm", joint offsets of about a
+#: degree; scales of a few percent; a sag of about 1 mm at 15 cm of shaft.
+PRIOR_STD = np.r_[np.deg2rad([1.0, 1.0]), 0.008, 0.05, 0.05, 0.05, 0.1]
+#: what one touch is worth: the operator's touch error and the registration's (m)
+TOUCH_STD_M = 0.0006
+
+
+@dataclass(frozen=True)
+class Touches:
+    """Accepted touches of one PSM: fiducials in the task frame and what the console reported."""
+
+    p_s: Array  # (N, 3)
+    ecm_T_psm: Array  # (N, 4, 4) measured_cp
+    joints: Array  # (N, 6) measured_js
+    cart_T_ecm: Array  # (N, 4, 4) /ECM/measured_cp at each touch
+
+    def __post_init__(self) -> None:
+        n = len(self.p_s)
+        if not (self.ecm_T_psm.shape == (n, 4, 4) and self.joints.shape[0] == n and self.cart_T_ecm.shape == (n, 4, 4)):
+            raise CalibrationError("touches: positions, poses, joints and ECM poses do not match in number")
+        for name in ("p_s", "ecm_T_psm", "joints", "cart_T_ecm"):
+            if not np.isfinite(getattr(self, name)).all():
+                raise CalibrationError(f"touches: {name} holds NaN or infinite values")
+
+    def __len__(self) -> int:
+        return len(self.p_s)
+
+
+@dataclass(frozen=True)
+class PoseCorrectionResult:
+    """The pose-dependent correction of one camera: ``T_cor`` with the joint correction (mm errors)."""
+
+    T_cor: Array
+    joint: JointCorrection
+    fit_residual_mm: Array
+    heldout_residual_mm: Array
+    uncorrected_heldout_mm: Array
+
+    @property
+    def heldout_mean_mm(self) -> float:
+        return float(np.mean(self.heldout_residual_mm)) if self.heldout_residual_mm.size else float("nan")
+
+
+def _apply(T: Array, p: Array) -> Array:
+    return p @ T[:3, :3].T + T[:3, 3]
+
+
+def fit_pose_correction(
+    ecm_T_c: ArrayLike,
+    c_T_s: ArrayLike,
+    touches: Touches,
+    tip_psm: ArrayLike,
+    kinematics: PSMKinematics,
+    fit: Sequence[int] | None = None,
+    test: Sequence[int] | None = None,
+    start_T_cor: ArrayLike | None = None,
+) -> PoseCorrectionResult:
+    """Fit ``T_cor`` and the joint correction on the ``fit`` touches; residuals on ``test``."""
+    X = np.asarray(ecm_T_c, dtype=np.float64)
+    tip = np.asarray(tip_psm, dtype=np.float64).reshape(3)
+    act = p_c_actual(c_T_s, touches.p_s)
+    fit_idx = np.arange(len(touches)) if fit is None else np.asarray(list(fit), dtype=int)
+    test_idx = np.zeros(0, dtype=int) if test is None else np.asarray(list(test), dtype=int)
+    if fit_idx.size < 4:
+        raise CalibrationError(f"the pose correction needs at least 4 touches to fit, got {fit_idx.size}")
+
+    def predicted(x: Array, idx: Array) -> Array:
+        joint = JointCorrection.from_vector(kinematics, x[6:])
+        poses = joint.ecm_T_psm_many(touches.ecm_T_psm[idx], touches.joints[idx], touches.cart_T_ecm[idx])
+        ck = p_ck_reported(X, poses, tip).reshape(-1, 3)
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_rotvec(x[:3]).as_matrix()
+        T[:3, 3] = x[3:6]
+        return _apply(T, ck)
+
+    def residual(x: Array) -> Array:
+        data = (predicted(x, fit_idx) - act[fit_idx]).ravel() / TOUCH_STD_M
+        return np.r_[data, x[6:] / PRIOR_STD]
+
+    rep = p_ck_reported(X, touches.ecm_T_psm, tip).reshape(-1, 3)
+    T0 = np.asarray(start_T_cor, dtype=np.float64) if start_T_cor is not None else kabsch_umeyama(rep[fit_idx], act[fit_idx])
+    x0 = np.r_[Rotation.from_matrix(T0[:3, :3]).as_rotvec(), T0[:3, 3], np.zeros(7)]
+    sol = least_squares(residual, x0, x_scale=np.r_[[0.01] * 3, [0.001] * 3, PRIOR_STD], method="trf")
+    x = sol.x
+    T_cor = np.eye(4)
+    T_cor[:3, :3] = Rotation.from_rotvec(x[:3]).as_matrix()
+    T_cor[:3, 3] = x[3:6]
+    joint = JointCorrection.from_vector(kinematics, x[6:])
+    fit_res = np.linalg.norm(predicted(x, fit_idx) - act[fit_idx], axis=1) * 1e3
+    held = (
+        np.linalg.norm(predicted(x, test_idx) - act[test_idx], axis=1) * 1e3 if test_idx.size else np.zeros(0)
+    )
+    raw = np.linalg.norm(rep[test_idx] - act[test_idx], axis=1) * 1e3
+    return PoseCorrectionResult(T_cor, joint, fit_res, held, raw)
+
+
+@dataclass
+class CorrectionFit:
+    """Both corrections of one PSM for both eyes, with where they were fitted."""
+
+    psm: str
+    tool: str
+    cart_T_ecm: Array  # the reported ECM pose of the touches (their mean; the ECM is still)
+    ecm_T_c: dict[str, Array]  # eye -> the hand-eye used
+    rigid: dict[str, ApiCorrectionResult] = field(default_factory=dict)
+    pose: dict[str, PoseCorrectionResult] = field(default_factory=dict)
+    #: fitted on every touch (what a rig keeps); ``rigid``/``pose`` hold the fit/test split's results
+    rigid_all: dict[str, ApiCorrectionResult] = field(default_factory=dict)
+    pose_all: dict[str, PoseCorrectionResult] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for eye in self.rigid:
+            r, p = self.rigid[eye], self.pose[eye]
+            out[eye] = {
+                "rigid_heldout_mm": r.heldout_mean_mm,
+                "pose_heldout_mm": p.heldout_mean_mm,
+                "uncorrected_mm": float(np.mean(r.uncorrected_heldout_mm)) if r.uncorrected_heldout_mm.size else None,
+                "joint": p.joint.to_dict(),
+            }
+        return out
+
+
+def fit_corrections(
+    psm: str,
+    tool: str,
+    touches: Touches,
+    registrations: dict[str, Array],
+    hand_eye: dict[str, Array],
+    tip_psm: ArrayLike,
+    kinematics: PSMKinematics,
+    fit: Sequence[int] | None = None,
+    test: Sequence[int] | None = None,
+) -> CorrectionFit:
+    """Both models for each eye (``registrations[eye]`` = ``c_T_s`` at the touches, ``hand_eye[eye]`` = ``ecm_T_c``).
+
+    With a ``fit``/``test`` split, the held-out errors of each model are measured on ``test``, and
+    each model is fitted again on every touch for the rig (``rigid_all``, ``pose_all``).
+    """
+    motion = np.linalg.norm(touches.cart_T_ecm[:, :3, 3] - touches.cart_T_ecm[0, :3, 3], axis=1)
+    if float(motion.max()) > 0.002:
+        raise CalibrationError(
+            f"the ECM moved by {motion.max() * 1e3:.1f} mm during the touches; keep the endoscope still "
+            "from the registration to the last touch"
+        )
+    out = CorrectionFit(psm, tool, touches.cart_T_ecm[0].copy(), {e: np.asarray(X) for e, X in hand_eye.items()})
+    for eye, c_T_s in registrations.items():
+        X = hand_eye[eye]
+        rep = p_ck_reported(X, touches.ecm_T_psm, tip_psm).reshape(-1, 3)
+        act = p_c_actual(c_T_s, touches.p_s)
+        out.rigid[eye] = api_correction(rep, act, fit, test)
+        out.pose[eye] = fit_pose_correction(X, c_T_s, touches, tip_psm, kinematics, fit, test, out.rigid[eye].T_cor)
+        if test is not None and len(list(test)):
+            out.rigid_all[eye] = api_correction(rep, act)
+            out.pose_all[eye] = fit_pose_correction(X, c_T_s, touches, tip_psm, kinematics, None, None, out.rigid_all[eye].T_cor)
+        else:
+            out.rigid_all[eye], out.pose_all[eye] = out.rigid[eye], out.pose[eye]
+    return out
+
+
+def save_corrections(rig: Rig, fit: CorrectionFit, source: str) -> None:
+    """Write both models of ``fit`` (fitted on every touch) into the rig, with where they were fitted."""
+    for eye in fit.rigid_all:
+        r, p = fit.rigid_all[eye], fit.pose_all[eye]
+        errors = {
+            "heldout_mm": fit.rigid[eye].heldout_mean_mm,
+            "pose_heldout_mm": fit.pose[eye].heldout_mean_mm,
+            "inliers": len(r.inliers),
+        }
+        rig.save_api_correction(
+            fit.psm,
+            eye,
+            r.T_cor,
+            source,
+            {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in errors.items()},
+            cart_T_ecm=fit.cart_T_ecm,
+            ecm_T_c=fit.ecm_T_c[eye],
+            pose={"T_cor": p.T_cor, "joint": p.joint.to_dict()},
+        )
+
+
+def rig_corrections_at(
+    rig: Rig,
+    psms: Sequence[str],
+    tools: dict[str, str],
+    cart_T_ecmi: ArrayLike,
+    model: str | None = None,
+) -> tuple[dict[str, Array], dict[str, Array], dict[str, JointCorrection], str]:
+    """The rig's corrections for a registration with the ECM at ``cart_T_ecmi``.
+
+    Returns (left ``T_cor`` per PSM, right ``T_cor`` per PSM, joint corrections per PSM, the model
+    used). Each ``T_cor`` is carried from the ECM pose of its touches to ``cart_T_ecmi`` with the
+    rig's hand-eye now. A PSM without a correction gets the identity and a warning; an older rig
+    without the ECM pose of its touches is used as it is, with a warning that it holds only if the
+    endoscope has not moved since.
+    """
+    from dvstear.kinematics.tools import psm_for_tool
+
+    chosen = model
+    if chosen is None:
+        try:
+            chosen = rig.correction_model()
+        except RigError:
+            chosen = "rigid"
+    T_left: dict[str, Array] = {}
+    T_right: dict[str, Array] = {}
+    joints: dict[str, JointCorrection] = {}
+    for psm in psms:
+        for eye, out in (("left", T_left), ("right", T_right)):
+            try:
+                corr = rig.correction(psm, eye, chosen)
+            except RigError as exc:
+                if model is not None and "no pose-dependent" in str(exc):
+                    raise
+                log.warning("%s; recording %s uncorrected", exc, psm)
+                out[psm] = np.eye(4)
+                continue
+            X_now = rig.ecm_T_c(eye)
+            if corr.cart_T_ecm is None:
+                log.warning(
+                    "%s: the %s correction of %s does not say at which ECM pose it was fitted; it is right "
+                    "only if the endoscope has not moved since the touches (refit to carry it over)",
+                    rig.path,
+                    eye,
+                    psm,
+                )
+                out[psm] = corr.T_cor
+            else:
+                X_fit = corr.ecm_T_c if corr.ecm_T_c is not None else X_now
+                out[psm] = carry_T_cor(corr.T_cor, X_fit, corr.cart_T_ecm, cart_T_ecmi, X_now)
+            if eye == "left" and corr.joint is not None:
+                joints[psm] = JointCorrection.from_dict(psm_for_tool(tools[psm]), corr.joint)
+    return T_left, T_right, joints, chosen
