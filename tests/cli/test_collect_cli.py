@@ -19,16 +19,28 @@ def rig(tmp_path):
 
 
 def test_collect_api_correction_saves_into_the_rig(rig, capsys):
+    """Both corrections from the twin operator's touches (realistic profile: it misses, it varies its
+    wrist); the pose-dependent one puts the held-out tips closer to the truth than the paper's."""
+    from dvstear.calibration.rig import Rig
+    from dvstear.chain import carry_T_cor
+
     twin, r = rig
-    truth = r.T_cor("PSM3", "left")
     assert main(["calibrate", "collect", "api", "--rig", str(r.path), "--psm", "PSM3"]) == 0
     out = capsys.readouterr().out
-    assert "held-out error" in out
-    # the corrections agree where they act: on the task's points seen from the left camera
-    lc_T_s = twin.evaluation().lc_T_s(twin.epoch_ns)
-    p = np.array([[*v, 1.0] for v in twin.task.fiducials.values()]) @ lc_T_s.T
-    diff = np.linalg.norm((p @ r.T_cor("PSM3", "left").T - p @ truth.T)[:, :3], axis=1)
-    assert diff.max() < 1.0e-3, diff.max()
+    assert "held-out error" in out and "pose-dependent" in out
+    rig2 = Rig(r.path)
+    assert rig2.correction_model() == "pose"
+    rigid, pose = rig2.correction("PSM3", "left", "rigid"), rig2.correction("PSM3", "left", "pose")
+    assert rigid.cart_T_ecm is not None and pose.joint is not None
+    # carrying to the ECM pose it was fitted at changes nothing
+    np.testing.assert_allclose(carry_T_cor(rigid.T_cor, rigid.ecm_T_c, rigid.cart_T_ecm, rigid.cart_T_ecm), rigid.T_cor, atol=1e-12)
+    import re
+
+    for eye in ("left", "right"):
+        m = re.search(rf"PSM3 {eye}: held-out error ([0-9.]+) mm rigid .*, ([0-9.]+) mm pose-dependent", out)
+        assert m, out
+        rigid_mm, pose_mm = float(m.group(1)), float(m.group(2))
+        assert pose_mm < rigid_mm and pose_mm < 2.0, (rigid_mm, pose_mm)
 
 
 @pytest.mark.slow

@@ -12,12 +12,12 @@ from dvstear.cli.main import main
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
     out = tmp_path_factory.mktemp("rec") / "run.mcap"
-    assert main(["record", "--source", "sim", "--duration", "3", "--resolution", "640x360", "--out", str(out)]) == 0
+    assert main(["record", "--source", "sim", "--oracle", "--errors", "rigid", "--duration", "3", "--resolution", "640x360", "--out", str(out)]) == 0
     return out
 
 
 def test_play_writes_videos_and_reports(recording, tmp_path, capsys):
-    args = ["play", str(recording), "--resolution", "320x180", "--fps", "5", "--duration", "1", "--msaa", "0"]
+    args = ["play", str(recording), "--oracle", "--errors", "rigid", "--resolution", "320x180", "--fps", "5", "--duration", "1", "--msaa", "0"]
     assert main([*args, "--out", str(tmp_path), "--json", "--validate", "--setup", "A", "--performer", "expert"]) == 0
     doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert doc["playback"]["frames"] == 5 and doc["playback"]["composited"] == 5
@@ -29,14 +29,14 @@ def test_play_writes_videos_and_reports(recording, tmp_path, capsys):
 
 
 def test_play_options_and_errors(recording, tmp_path, capsys):
-    base = ["play", str(recording), "--resolution", "320x180", "--fps", "5", "--duration", "0.4", "--json"]
+    base = ["play", str(recording), "--oracle", "--resolution", "320x180", "--fps", "5", "--duration", "0.4", "--json"]
     assert main([*base, "--psm", "PSM3", "--speed", "2", "--start", "1.0", "--hide", "PSM3/shaft"]) == 0
     doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert doc["psms"] == ["PSM3"] and doc["speed"] == 2.0
     with pytest.raises(SystemExit):
         main([*base, "--start", "nowhere"])
     assert "neither a segment" in capsys.readouterr().err
-    assert main(["play", str(tmp_path / "missing.mcap")]) == 1
+    assert main(["play", str(tmp_path / "missing.mcap"), "--oracle"]) == 1
     assert "missing" in capsys.readouterr().err
 
 

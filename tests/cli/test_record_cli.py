@@ -12,7 +12,7 @@ from dvstear.cli.main import main
 
 def test_record_info_export(tmp_path, capsys):
     out = tmp_path / "run1.mcap"
-    assert main(["record", "--source", "sim", "--task", "wire-chaser", "--duration", "1.5", "--out", str(out)]) == 0
+    assert main(["record", "--source", "sim", "--oracle", "--task", "wire-chaser", "--duration", "1.5", "--out", str(out)]) == 0
     assert "wrote" in capsys.readouterr().out
     assert (tmp_path / "run1" / "run1.mcap").is_file() and (tmp_path / "run1" / "metadata.yaml").is_file()
     assert main(["info", str(out), "--json"]) == 0
@@ -33,17 +33,17 @@ def test_record_info_export(tmp_path, capsys):
 def test_record_refuses_to_overwrite(tmp_path, capsys):
     out = tmp_path / "r.mcap"
     (tmp_path / "r").mkdir()
-    assert main(["record", "--duration", "0.5", "--out", str(out)]) == 1
+    assert main(["record", "--oracle", "--duration", "0.5", "--out", str(out)]) == 1
     assert "exists already" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        main(["record", "--duration", "-1", "--out", str(tmp_path / "x.mcap")])
+        main(["record", "--oracle", "--duration", "-1", "--out", str(tmp_path / "x.mcap")])
 
 
 def test_pedal_controlled_wire_chaser_run(tmp_path, capsys):
     out = tmp_path / "run.mcap"
     # the twin's expert taps the camera pedal at the start, half-way and end marks of its 47 s run
     assert (
-        main(["record", "--task", "wire-chaser", "--pedal-control", "camera", "--duration", "60", "--out", str(out)])
+        main(["record", "--oracle", "--task", "wire-chaser", "--pedal-control", "camera", "--duration", "60", "--out", str(out)])
         == 0
     )
     assert main(["info", str(out), "--json"]) == 0

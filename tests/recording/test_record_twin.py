@@ -9,14 +9,23 @@ from dvstear.geometry import PoseSeries, rotation_angle_between
 from dvstear.recording.reader import read_recording
 from dvstear.recording.recorder import Recorder, recording_metadata
 from dvstear.recording.writer import RecordingWriter
-from dvstear.sim import DVRKTwin, EcmMove, SimRobotSource, SimVideoSource
+from dvstear.sim import ErrorModel, DVRKTwin, EcmMove, SimRobotSource, SimVideoSource
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.oracle import oracle_calibration
 from dvstear.sources import ManualClock
 
 
-def record(tmp_path, task="wire-chaser", setup="A", seconds=4.0, start_s=8.0, ecm_moves=(), name="rec"):
-    twin = DVRKTwin(task=task, setup=setup, endoscope=EndoscopeConfig(width=960, height=540), ecm_moves=ecm_moves)
+def record(tmp_path, task="wire-chaser", setup="A", seconds=4.0, start_s=8.0, ecm_moves=(), name="rec", errors="rigid"):
+    """A recording made with the oracle calibration: tests of the recording pipeline's algebra use the
+    rigid error profile, which the oracle's rigid correction removes (the realistic profile's figures
+    are the evaluation's, with estimated calibrations: tests/eval)."""
+    twin = DVRKTwin(
+        task=task,
+        setup=setup,
+        endoscope=EndoscopeConfig(width=960, height=540),
+        ecm_moves=ecm_moves,
+        error_model=ErrorModel.profile(errors),
+    )
     clock = ManualClock(twin.epoch_ns + int(start_s * 1e9))
     with SimRobotSource(twin, clock=clock) as robot, SimVideoSource(twin, clock=clock) as video:
         cal = oracle_calibration(twin, robot, video, twin.psm_names)

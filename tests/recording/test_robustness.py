@@ -101,6 +101,7 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path):
             "record",
             "--source",
             "sim",
+            "--oracle",
             "--duration",
             "30",
             "--realtime",

@@ -54,7 +54,27 @@ def test_ros_sources_refuse_without_a_rig(tmp_path, capsys):
     for kind in ("ros1", "ros2"):
         with pytest.raises(SystemExit):
             main(["record", "--source", kind, "--out", str(tmp_path / "x.mcap")])
-        assert f"--source {kind} needs --rig" in capsys.readouterr().err
+        assert "--rig DIR is needed" in capsys.readouterr().err
+        with pytest.raises(SystemExit):
+            main(["record", "--source", kind, "--oracle", "--out", str(tmp_path / "x.mcap")])
+        assert "--oracle is the twin's truth: only with --source sim" in capsys.readouterr().err
+
+
+def test_the_twin_without_a_rig_needs_the_oracle_said_out_loud(tmp_path, capsys):
+    """A figure made with the twin's truth as its calibration would be circular: no silent fallback."""
+    from dvstear.cli.main import main
+    from dvstear.recording.reader import read_recording
+
+    for command in (["record", "--out", str(tmp_path / "x.mcap")], ["play", str(tmp_path / "x.mcap")]):
+        with pytest.raises(SystemExit):
+            main(command)
+        err = capsys.readouterr().err
+        assert "--rig DIR is needed" in err and "--oracle" in err
+    assert not (tmp_path / "x").exists()
+    out = tmp_path / "o.mcap"
+    assert main(["record", "--oracle", "--duration", "0.5", "--resolution", "320x180", "--out", str(out)]) == 0
+    md = read_recording(out).metadata
+    assert md["oracle_calibration"] is True and md["twin"]["errors"] == "realistic"
 
 
 def test_sim_sources_carry_what_the_commands_need():

@@ -48,6 +48,7 @@ __all__ = [
     "fit_pose_correction",
     "rig_corrections_at",
     "save_corrections",
+    "spread_order",
 ]
 
 CORRECTION_MODELS = ("rigid", "pose")
@@ -98,6 +99,23 @@ class PoseCorrectionResult:
 
 def _apply(T: Array, p: Array) -> Array:
     return p @ T[:3, :3].T + T[:3, 3]
+
+
+def spread_order(fiducials: dict[str, ArrayLike]) -> list[str]:
+    """Fiducial names in farthest-point order: any first k of them span the task as widely as k can
+    (the fit touches first, the held-out ones after, both over the whole workspace)."""
+    names = list(fiducials)
+    if not names:
+        return []
+    pts = np.array([np.asarray(fiducials[n], dtype=np.float64) for n in names])
+    centre = pts.mean(axis=0)
+    order = [int(np.argmax(np.linalg.norm(pts - centre, axis=1)))]
+    dist = np.linalg.norm(pts - pts[order[0]], axis=1)
+    while len(order) < len(names):
+        k = int(np.argmax(dist))
+        order.append(k)
+        dist = np.minimum(dist, np.linalg.norm(pts - pts[k], axis=1))
+    return [names[i] for i in order]
 
 
 def fit_pose_correction(

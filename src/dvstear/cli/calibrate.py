@@ -454,16 +454,16 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
 
 
 def run_collect_api(args: argparse.Namespace) -> int:
-    from dvstear.calibration.api_correction import api_correction_from_touches
-    from dvstear.calibration.collect import collect_fiducial_touches, register_now
-    from dvstear.kinematics.tools import jaw_tip_psm
+    from dvstear.calibration.collect import collect_fiducial_touches, register_now, touches_from_samples
+    from dvstear.calibration.kinematic_correction import fit_corrections, save_corrections, spread_order
+    from dvstear.kinematics.tools import jaw_tip_psm, psm_for_tool
     from dvstear.tasks.definition import load_task
 
     if not args.psm or len(args.psm) != 1:
         raise UsageError("give the one PSM that touches: --psm PSM1")
     psm = args.psm[0]
     task = load_task(args.task)
-    names = args.fiducials.split(",") if args.fiducials else list(task.fiducials)
+    names = args.fiducials.split(",") if args.fiducials else spread_order(task.fiducials)
     unknown = [n for n in names if n not in task.fiducials]
     if unknown:
         raise UsageError(f"the task has no fiducials {unknown} (it has {sorted(task.fiducials)})")
@@ -474,8 +474,9 @@ def run_collect_api(args: argparse.Namespace) -> int:
     with sources:
         reg_l, reg_r, _ = register_now(sources.require_video(), task, cams)
         print(f"touch {len(names)} fiducials with the {psm} jaw tip; a quick camera-pedal tap on each", flush=True)
+        print("  (vary the instrument's orientation from touch to touch: the pose correction learns from it)")
         until = sources.robot.clock.now_ns() + int(args.timeout * 1e9)
-        touches = collect_fiducial_touches(
+        samples = collect_fiducial_touches(
             sources.robot,
             psm,
             names,
@@ -483,24 +484,26 @@ def run_collect_api(args: argparse.Namespace) -> int:
             until_ns=until,
         )
         tool = sources.tools.get(psm, args.tool)
-    if len(touches) < args.fit + 2:
-        raise DvstearError(f"only {len(touches)} fiducials were touched before the timeout")
-    tip = jaw_tip_psm(tool)  # the touching point of the instrument this PSM holds
-    p_s = np.array([task.fiducials[t.fiducial] for t in touches])
-    ecm_T_psm = np.stack([t.ecm_T_psm for t in touches])
-    for eye, reg in (("left", reg_l), ("right", reg_r)):
-        r = api_correction_from_touches(
-            rig.ecm_T_c(eye), reg.c_T_s, ecm_T_psm, p_s, tip, fit=range(args.fit), test=range(args.fit, len(touches))
-        )
-        rig.save_api_correction(
-            psm,
-            eye,
-            r.T_cor,
-            f"live touches ({args.source}), {len(touches)} fiducials, tool {tool}",
-            {"heldout_mm": r.heldout_mean_mm, "inliers": len(r.inliers)},
-        )
+    if len(samples) < args.fit + 2:
+        raise DvstearError(f"only {len(samples)} fiducials were touched before the timeout")
+    touches = touches_from_samples(samples, task)
+    fit = fit_corrections(
+        psm,
+        tool,
+        touches,
+        {"left": reg_l.c_T_s, "right": reg_r.c_T_s},
+        {"left": rig.ecm_T_c("left"), "right": rig.ecm_T_c("right")},
+        jaw_tip_psm(tool),  # the touching point of the instrument this PSM holds
+        psm_for_tool(tool),
+        fit=range(args.fit),
+        test=range(args.fit, len(samples)),
+    )
+    save_corrections(rig, fit, f"live touches ({args.source}), {len(samples)} fiducials, tool {tool}")
+    for eye in ("left", "right"):
+        r, pose = fit.rigid[eye], fit.pose[eye]
         print(
-            f"{psm} {eye}: held-out error {r.heldout_mean_mm:.3f} mm "
-            f"(uncorrected {r.uncorrected_heldout_mm.mean():.1f} mm); saved"
+            f"{psm} {eye}: held-out error {r.heldout_mean_mm:.3f} mm rigid (the paper's), "
+            f"{pose.heldout_mean_mm:.3f} mm pose-dependent (uncorrected {r.uncorrected_heldout_mm.mean():.1f} mm)"
         )
+    print(f"saved both, fitted on all {len(samples)} touches, into {rig.path}; recordings use the pose-dependent one")
     return 0

@@ -20,6 +20,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     add_source_options(p, twin_setup="B", twin_seed=1, fps=15.0, performer="novice")
     p.add_argument("--no-publish", action="store_true", help="ROS: do not publish /<rig>/{left,right}/image_ar")
     p.add_argument("--rig", type=Path, help="rig folder (cameras, hand-eye, API correction) for the registration")
+    p.add_argument(
+        "--oracle",
+        action="store_true",
+        help="twin only, no rig: register with the twin's true calibration (said in the report)",
+    )
     p.add_argument("--speed", type=float, default=1.0, help="playback speed (0.25x to 2x typical; any positive value)")
     p.add_argument("--start", help="start at a segment name (start, half_way, ...) or a time in seconds")
     p.add_argument("--duration", type=float, help="seconds of video to play (default: to the end)")
@@ -102,6 +107,9 @@ def run_play(args: argparse.Namespace) -> int:
     if not args.speed > 0:
         raise UsageError("--speed must be positive")
     kind, cfg = source_config(args)  # a bad --source is said before anything is read
+    from dvstear.cli.record import check_rig_or_oracle
+
+    check_rig_or_oracle(args, kind)
     rec = read_recording(args.recording)
     cad = {}
     for item in args.cad:
@@ -117,8 +125,6 @@ def run_play(args: argparse.Namespace) -> int:
         start_of(args.start, GhostTrajectory.from_recording(rec))
     except DvstearError as exc:
         raise UsageError(f"--{exc}") from None
-    if kind != "sim" and not args.rig:
-        raise UsageError(f"--source {kind} needs --rig (this robot's cameras, hand-eye and API correction)")
     task = task_from_dict(rec.metadata["task"], source=f"{args.recording} (metadata)")  # the recorded task
     cfg.task = task if kind != "sim" else task.name
     if kind in ("ros1", "ros2") and cfg.psms is None:
@@ -142,8 +148,8 @@ def run_play(args: argparse.Namespace) -> int:
     if options.loop and not args.duration and not args.window:
         raise UsageError("--loop needs --duration (or --window, to quit from)")
     with open_sources(kind, cfg) as sources:
-        if not args.rig:
-            sys.stderr.write("no --rig: using the twin's true calibration (demo only)\n")
+        if args.oracle:
+            sys.stderr.write("--oracle: registering with the twin's true calibration (said in the report)\n")
         session = PlaybackSession(sources, rec, Rig(args.rig) if args.rig else None, options)
 
         def progress(i: int, n: int) -> None:

@@ -22,6 +22,15 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "--out", type=Path, required=True, help="recording name, e.g. run1.mcap (a bag folder run1/ holding run1.mcap)"
     )
     rec.add_argument("--rig", type=Path, help="rig folder with the calibrations (see `dvstear calibrate`)")
+    rec.add_argument(
+        "--oracle",
+        action="store_true",
+        help="twin only, no rig: use the twin's true calibration (marked in the recording; no figure about "
+        "calibration can come from it)",
+    )
+    rec.add_argument(
+        "--correction", choices=("rigid", "pose"), help="the rig's API correction to use (default: the rig's choice)"
+    )
     rec.add_argument("--video", action="store_true", help="also record the stereo video (JPEG, image_raw/compressed)")
     rec.add_argument(
         "--collision-port", help="serial port of the collision sensor (default with the twin: its emulated Arduino)"
@@ -50,6 +59,23 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     c.set_defaults(func=run_export_csv)
 
 
+def check_rig_or_oracle(args: argparse.Namespace, kind: str) -> bool:
+    """True for the oracle (``--oracle`` on the twin); a clear error without a rig otherwise."""
+    if args.rig and args.oracle:
+        raise UsageError("--rig and --oracle exclude each other")
+    if args.oracle and kind != "sim":
+        raise UsageError("--oracle is the twin's truth: only with --source sim")
+    if not args.rig and not args.oracle:
+        hint = (
+            "; on the twin, `dvstear calibrate twin --rig DIR` makes one, or --oracle uses the twin's true "
+            "calibration (for demos: nothing measured that way says anything about calibration)"
+            if kind == "sim"
+            else ""
+        )
+        raise UsageError(f"--rig DIR is needed (the cameras, hand-eye and API correction of this robot){hint}")
+    return bool(args.oracle)
+
+
 def run_record(args: argparse.Namespace) -> int:
     from dvstear.calibration.rig import Rig
     from dvstear.recording.session import RecordingSession, session_calibration
@@ -59,16 +85,19 @@ def run_record(args: argparse.Namespace) -> int:
     if not args.duration > 0:
         raise UsageError("--duration must be positive")
     kind, cfg = source_config(args, task=args.task)
-    if kind != "sim" and not args.rig:
-        raise UsageError(f"--source {kind} needs --rig (the cameras, hand-eye and API correction of this robot)")
+    oracle = check_rig_or_oracle(args, kind)
     sources = open_sources(kind, cfg)
     with sources:
         video = sources.require_video()
         assert sources.task is not None
-        if args.rig:
-            cal, T_right = session_calibration(Rig(args.rig), sources.robot, video, sources.task, sources.psms, sources.tools)
+        if not oracle:
+            cal, T_right = session_calibration(
+                Rig(args.rig), sources.robot, video, sources.task, sources.psms, sources.tools, args.correction
+            )
         else:
-            sys.stderr.write("no --rig: using the twin's true hand-eye and an ideal API correction (demo only)\n")
+            sys.stderr.write(
+                "--oracle: the twin's true hand-eye and an ideal API correction (marked in the recording)\n"
+            )
             assert sources.twin is not None
             cal, T_right = oracle_calibration(sources.twin, sources.robot, video, sources.psms), None
         session = RecordingSession(
@@ -83,6 +112,7 @@ def run_record(args: argparse.Namespace) -> int:
             collision_port=args.collision_port,
             record_video=args.video,
             on_event=_print_event,
+            extra_metadata={"oracle_calibration": oracle},
         )
         summary = session.run()
     for stream, t in summary.timing.items():

@@ -27,7 +27,12 @@ from dvstear.calibration.collect import (
 from dvstear.calibration.handeye import HandEyeResult, fit_hand_eye
 from dvstear.calibration.intrinsics import Board, BoardView, StereoResult, calibrate_stereo, detect_board
 from dvstear.calibration.rig import Rig
-from dvstear.calibration.kinematic_correction import PoseCorrectionResult, fit_corrections, save_corrections
+from dvstear.calibration.kinematic_correction import (
+    PoseCorrectionResult,
+    fit_corrections,
+    save_corrections,
+    spread_order,
+)
 from dvstear.chain import p_ck_reported
 from dvstear.geometry.transforms import transform_error
 from dvstear.kinematics.tools import jaw_tip_psm, psm_for_tool
@@ -205,9 +210,8 @@ def calibrate_twin(
     api_pose: dict[tuple[str, str], PoseCorrectionResult] = {}
     api_truth: dict[tuple[str, str], float] = {}
     api_pose_truth: dict[tuple[str, str], float] = {}
-    names = list(truth_twin.task.fiducials)
-    order = list(np.random.default_rng([seed, 13]).permutation(len(names)))[:16]
-    chosen = [names[i] for i in order]
+    # 16 fiducials spread over the task: the first 8 fit, the 8 between them are held out
+    chosen = spread_order(truth_twin.task.fiducials)[:16]
     for psm in ("PSM1", "PSM3"):
         say(f"API correction: {psm} touches {len(chosen)} fiducials")
         touch = DVRKTwin(

@@ -217,8 +217,13 @@ def recording_metadata(
     setup: str,
     start_ns: int,
     T_cor_right: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The constants a recording carries (so it can be re-processed or replayed anywhere)."""
+    """The constants a recording carries (so it can be re-processed or replayed anywhere).
+
+    ``extra`` adds keys: ``oracle_calibration`` (True: made with the twin's truth as calibration,
+    no figure about calibration may come from it), ``twin`` (the twin's setup, seed, error profile).
+    """
 
     def m(T: Any) -> list[list[float]]:
         return np.asarray(T, dtype=np.float64).tolist()
@@ -241,4 +246,6 @@ def recording_metadata(
         # the pose-dependent correction per PSM (absent: the paper's rigid T_cor alone)
         "joint_correction": {psm: jc.to_dict() for psm, jc in cal.joint.items()},
         "correction_model": "pose" if cal.joint else "rigid",
+        "oracle_calibration": False,
+        **(extra or {}),
     }
