@@ -12,6 +12,7 @@ Layout (all YAML, human-readable)::
                         pose-dependent correction (T_cor with joint offsets, scales and sag),
                         the ECM pose and hand-eye they were fitted with; ``model`` says which
                         one recordings use (``pose`` when fitted)
+      timing.yaml       video_latency_ns: how late the video's stamps are against the kinematics
 
 Writing one calibration never touches the others; a missing one reads as a clear error.
 """
@@ -222,6 +223,26 @@ class Rig:
     def T_cor(self, psm: str, eye: str) -> np.ndarray:
         """The paper's rigid ``T_cor`` of ``psm`` / ``eye`` as fitted (at its ECM pose)."""
         return self.correction(psm, eye, "rigid").T_cor
+
+
+    # --- temporal calibration ------------------------------------------------------------
+
+    def save_video_latency(self, latency_ns: int, source: str, errors: dict[str, Any]) -> None:
+        """How much later a video frame is stamped than the moment it shows (ns; kinematics as the clock)."""
+        if not -1_000_000_000 < int(latency_ns) < 2_000_000_000:
+            raise RigError(f"a video latency of {latency_ns * 1e-6:.0f} ms is not plausible; recalibrate")
+        self._write("timing.yaml", {"video_latency_ns": int(latency_ns)})
+        self._record("video_latency", source, errors)
+
+    def has_video_latency(self) -> bool:
+        return (self.path / "timing.yaml").is_file()
+
+    def video_latency_ns(self) -> int:
+        data = self._read("timing.yaml", "temporal calibration")
+        try:
+            return int(data["video_latency_ns"])
+        except (KeyError, TypeError, ValueError):
+            raise RigError(f"{self.path}/timing.yaml: no video_latency_ns") from None
 
 
 @dataclass(frozen=True)

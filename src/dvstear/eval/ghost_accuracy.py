@@ -3,8 +3,9 @@
 At each played frame (video stamp ``t``, recording time ``r``), in the *true* task frame:
 
 * the ghost is drawn at ``lc_T_s_est(t) @ s_T_psm_rec(r)`` in the estimated left-camera frame
-  (eq. 3 with the novice side's registration); the true camera sees that point of the task at
-  ``s_T_ghost = inv(lc_T_s_true(t)) @ lc_T_s_est(t) @ s_T_psm_rec(r)``;
+  (eq. 3 with the novice side's registration); the image it is drawn on was taken at ``c(t)``
+  (``t`` minus the video's latency), when the true camera saw that point of the task at
+  ``s_T_ghost = inv(lc_T_s_true(c(t))) @ lc_T_s_est(t) @ s_T_psm_rec(r)``;
 * the expert's instrument really was at ``s_T_psm_true(r)`` (the expert twin's truth);
 * tip error (mm) = distance between the jaw tips of the two; orientation error (deg) = angle of
   ``inv(R_true) @ R_ghost``; image error (px), per eye = where the ghost's tip is drawn (estimated
@@ -75,8 +76,10 @@ def ghost_errors(
                 continue
             lc_T_s_est = calibration.lc_T_s(cart_T_ecm)
             rc_T_s_est = calibration.rc_T_s(cart_T_ecm)
-            lc_T_s_true = novice_truth.lc_T_s(video_ns)
-            rc_T_s_true = novice_truth.rc_T_s(video_ns)
+            # the image stamped video_ns shows the scene as it was when it was taken (the video's latency)
+            seen_ns = novice_truth.capture_ns(video_ns)
+            lc_T_s_true = novice_truth.lc_T_s(seen_ns)
+            rc_T_s_true = novice_truth.rc_T_s(seen_ns)
             s_T_ghost = invert(lc_T_s_true) @ lc_T_s_est @ s_T_rec
             s_T_true = expert_truth.s_T_psm(psm, rec_ns)
             g_tip, t_tip = (s_T_ghost @ tip_psm)[:3], (s_T_true @ tip_psm)[:3]

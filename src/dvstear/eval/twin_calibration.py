@@ -27,6 +27,7 @@ from dvstear.calibration.collect import (
 from dvstear.calibration.handeye import HandEyeResult, fit_hand_eye
 from dvstear.calibration.intrinsics import Board, BoardView, StereoResult, calibrate_stereo, detect_board
 from dvstear.calibration.rig import Rig
+from dvstear.calibration.temporal import LatencyEstimate, estimate_video_latency, frame_registrations
 from dvstear.calibration.kinematic_correction import (
     PoseCorrectionResult,
     fit_corrections,
@@ -61,6 +62,8 @@ class TwinCalibrationReport:
     api_pose: dict[tuple[str, str], PoseCorrectionResult] = field(default_factory=dict)
     api_pose_vs_truth_mm: dict[tuple[str, str], float] = field(default_factory=dict)
     errors: str = "realistic"
+    latency: LatencyEstimate | None = None
+    true_latency_ms: float = 0.0
 
     def tables(self) -> str:
         L = []
@@ -99,6 +102,13 @@ class TwinCalibrationReport:
         if allp:
             L.append(f"  pose  mean {np.mean(allp):.3f} +- {np.std(allp):.3f} mm")
         L.append(f"  (twin error profile: {self.errors}; touches made by the twin's operator, not placed on the truth)")
+        if self.latency is not None:
+            la = self.latency
+            L.append(
+                f"Temporal  video latency {la.latency_ns * 1e-6:.1f} ms (the twin's: {self.true_latency_ms:.1f} ms mean); "
+                f"camera rotations agree to {la.rms_deg:.3f} deg rms ({la.rms_deg_at_zero:.3f} deg at 0 ms), "
+                f"{la.frames} frames, {la.motion_deg:.0f} deg sweep"
+            )
         return "\n".join(L)
 
 
@@ -205,6 +215,17 @@ def calibrate_twin(
         if rig:
             rig.save_hand_eye(eye, fitted.hand_T_cam, f"twin setup {setup}: {len(fit_s)} ECM poses", fitted.errors())
 
+    # 2b. temporal calibration: the endoscope swept with the markers in view
+    say("temporal: sweeping the endoscope, registering every frame")
+    latency = _temporal(setup, seed, endoscope, error_model, cams, results["left"].hand_T_cam)
+    true_latency_ms = (error_model.video_latency_ns + 0.5 * error_model.video_jitter_ns) * 1e-6
+    if rig:
+        rig.save_video_latency(
+            latency.latency_ns,
+            f"twin setup {setup}: {latency.frames} frames over a {latency.motion_deg:.0f} deg endoscope sweep",
+            {"rms_deg": latency.rms_deg, "rms_deg_without": latency.rms_deg_at_zero},
+        )
+
     # 3. API correction (Table IV): the paper's rigid T_cor and the pose-dependent correction
     api: dict[tuple[str, str], ApiCorrectionResult] = {}
     api_pose: dict[tuple[str, str], PoseCorrectionResult] = {}
@@ -261,8 +282,47 @@ def calibrate_twin(
         if rig:
             save_corrections(rig, fit, f"twin setup {setup}: {len(touches)} touches, tool {tool}")
     return TwinCalibrationReport(
-        setup, stereo, vs_truth, results, heldout, he_truth, api, api_truth, api_pose, api_pose_truth, error_model.name
+        setup,
+        stereo,
+        vs_truth,
+        results,
+        heldout,
+        he_truth,
+        api,
+        api_truth,
+        api_pose,
+        api_pose_truth,
+        error_model.name,
+        latency,
+        true_latency_ms,
     )
+
+
+def _temporal(
+    setup: str, seed: int, endoscope: EndoscopeConfig, error_model: ErrorModel, cams: tuple, ecm_T_lc: Array
+) -> LatencyEstimate:
+    """Sweep the endoscope for 2 s (roll and yaw) and estimate the video's latency from the frames."""
+    from dvstear.geometry.interpolation import PoseSeries
+    from dvstear.registration.aruco import MarkerDetector
+    from dvstear.sources.base import ArmState
+
+    sweep = (EcmMove(1.0, 2.0, (0.06, -0.03, 0.0, 0.35)),)
+    twin = DVRKTwin(task="wire-chaser", setup=setup, seed=seed, endoscope=endoscope, ecm_moves=sweep, error_model=error_model)
+    detector = MarkerDetector(twin.task.aruco_dictionary)
+    frames, stamps, poses = [], [], []
+    with open_sources("sim", SourceConfig(twin=twin, video_fps=15.0)) as src:
+        video = src.require_video()
+        video.drop_until(twin.epoch_ns + 700_000_000)
+        while (frame := video.read(timeout_s=1.0)) is not None and frame.stamp_ns < twin.epoch_ns + 3_300_000_000:
+            frames.append(frame)
+        while src.robot.clock.now_ns() < twin.epoch_ns + 3_500_000_000:
+            for m in src.robot.read(timeout_s=0.5):
+                if isinstance(m, ArmState) and m.arm == "ECM" and m.measured_cp is not None:
+                    stamps.append(m.stamp_ns)
+                    poses.append(m.measured_cp)
+    st, c_T_s = frame_registrations(frames, twin.task, cams[0], detector)
+    ecm = PoseSeries(np.asarray(stamps, dtype=np.int64), np.stack(poses))
+    return estimate_video_latency(st, c_T_s, ecm, ecm_T_lc)
 
 
 def report_dict(report: TwinCalibrationReport) -> dict[str, Any]:

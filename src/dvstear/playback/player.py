@@ -101,8 +101,12 @@ class Player:
         clock: PlaybackClock,
         outputs: list[FrameOutput],
         on_frame: Callable[[StereoFrame, int, tuple[NDArray[np.uint8], NDArray[np.uint8]]], None] | None = None,
+        video_latency_ns: int = 0,
     ) -> None:
         self.video, self.robot, self.compositor, self.clock = video, robot, compositor, clock
+        #: how much later a frame is stamped than what it shows (the rig's temporal calibration):
+        #: eq. 3 takes the ECM pose of the moment the image was taken
+        self.video_latency_ns = int(video_latency_ns)
         self.outputs = outputs
         self.on_frame = on_frame
         self.ecm = EcmTrack()
@@ -131,7 +135,7 @@ class Player:
         self.last_stamp_ns = frame.stamp_ns
         self.stats.frames += 1
         rec_ns = self.clock.position(frame.stamp_ns)
-        cart_T_ecm = self.ecm.at(frame.stamp_ns)
+        cart_T_ecm = self.ecm.at(frame.stamp_ns - self.video_latency_ns)
         if cart_T_ecm is None:
             self.stats.without_ecm += 1
             out = (frame.left, frame.right)

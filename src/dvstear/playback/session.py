@@ -142,7 +142,10 @@ class PlaybackSession:
 
             geos = {p: traj.tracks[p].geometry for p in live_psms if p in traj.tracks}
             self.validator = LiveValidator(cal, cams, geos, dict(task.fiducials), ctx=self.compositor.renderer.ctx)
-        self.player = Player(video, sources.robot, self.compositor, self.clock, self.outputs, on_frame=self._on_frame)
+        latency = rig.video_latency_ns() if rig is not None and rig.has_video_latency() else 0
+        self.player = Player(
+            video, sources.robot, self.compositor, self.clock, self.outputs, on_frame=self._on_frame, video_latency_ns=latency
+        )
         self.controls.player = self.player
         start = start_of(options.start, traj)
         if start is not None:

@@ -219,13 +219,7 @@ class RecordingSession:
         meta.update(self.extra_metadata)
         meta["source"] = s.kind
         if s.twin is not None:  # what a figure made from this recording was measured on
-            meta["twin"] = {
-                "setup": s.twin.setup.name,
-                "seed": s.twin.seed,
-                "robot_seed": s.twin.robot_seed,
-                "errors": s.twin.error_model.name,
-                "ecm_moves": len(s.twin.ecm_moves),
-            }
+            meta["twin"] = s.twin.describe()
         video_rig = s.rig_name if self.record_video else None
         self.writer = RecordingWriter(self.path, s.psms, meta, video_rig=video_rig)
         self._connect_sensor()

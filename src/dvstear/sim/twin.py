@@ -540,6 +540,45 @@ class DVRKTwin:
         events.append(ButtonEvent("operator_present", self.end_ns, 0))
         return sorted(events, key=lambda e: e.stamp_ns)
 
+    def describe(self) -> dict[str, Any]:
+        """What rebuilds this twin (:meth:`from_description`): kept in recordings made on it, so that
+        an evaluation can compare them with the truth of the very run they recorded."""
+        assert isinstance(self.setup, Setup) and isinstance(self.task, TaskDefinition)
+        return {
+            "task": self.task.name,
+            "setup": self.setup.name,
+            "seed": self.seed,
+            "robot_seed": self.robot_seed,
+            "performer": self.performer.name,
+            "errors": self.error_model.name,
+            "epoch_ns": self.epoch_ns,
+            "ecm_moves": [[m.t_s, m.duration_s, list(m.delta)] for m in self.ecm_moves],
+            "script": list(self.script) if self.script else None,
+            "resolution": [self.endoscope.width, self.endoscope.height],
+        }
+
+    @staticmethod
+    def from_description(doc: dict[str, Any], task: TaskDefinition | None = None) -> DVRKTwin:
+        """The twin :meth:`describe` described (``task``: the recorded task, if not a built-in one)."""
+        from dvstear.sim.expert import NOVICE
+
+        try:
+            script = doc.get("script")
+            return DVRKTwin(
+                task=task if task is not None else str(doc["task"]),
+                setup=str(doc["setup"]),
+                seed=int(doc["seed"]),
+                performer=NOVICE if doc.get("performer") == "novice" else EXPERT,
+                error_model=ErrorModel.profile(str(doc["errors"])),
+                endoscope=EndoscopeConfig(width=int(doc["resolution"][0]), height=int(doc["resolution"][1])),
+                ecm_moves=tuple(EcmMove(float(t), float(d), tuple(float(x) for x in dq)) for t, d, dq in doc["ecm_moves"]),  # type: ignore[arg-type]
+                epoch_ns=int(doc["epoch_ns"]),
+                script=(str(script[0]), str(script[1]), tuple(script[2])) if script else None,
+                robot_seed=int(doc["robot_seed"]),
+            )
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise DvstearError(f"the twin's description is incomplete or malformed ({exc})") from exc
+
     def evaluation(self) -> TwinTruth:
         """Ground truth, for accuracy evaluation only (never for the pipeline)."""
         return TwinTruth(self)

@@ -1,0 +1,168 @@
+"""``dvstear eval ghost``: how well a recording's ghosts sit on the twin, with the endoscope moving.
+
+A recording made on the twin (its metadata says which twin: setup, seed, robot, error profile,
+ECM moves) is replayed over another setup of the same robot: the novice side registers the task
+from rendered images with the rig's cameras and hand-eye, then the operator moves the endoscope
+during the playback (clutch and camera pedal, tens of degrees, :func:`camera_moves`), and eq. 3
+follows it from the reported ECM kinematics. At every played frame the ghost's jaw tip is compared
+with where the expert's really was (:mod:`dvstear.eval.ghost_accuracy`): the images the ghost is
+drawn on are late by the video's latency, which the rig's temporal calibration compensates when it
+has one.
+
+Only the registration frames are rendered: the geometry of a ghost does not depend on drawing it
+(``dvstear demo`` draws them). The recording's own corrections are used, or (``correction``) the
+rig's ``rigid`` or ``pose`` correction carried to the recording's registration.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dvstear.calibration.rig import Rig
+from dvstear.errors import DvstearError
+from dvstear.eval.ghost_accuracy import GhostErrors, ghost_errors, summary
+from dvstear.geometry.interpolation import PoseSeries
+from dvstear.geometry.transforms import rotation_angle_between
+from dvstear.playback.trajectory import GhostTrajectory, calibration_from_rig
+from dvstear.recording.reader import Recording, read_recording
+from dvstear.recording.session import session_calibration
+from dvstear.sim.endoscope import EndoscopeConfig
+from dvstear.sim.errors import ErrorModel
+from dvstear.sim.expert import NOVICE
+from dvstear.sim.twin import DVRKTwin, EcmMove
+from dvstear.sources.base import ArmState
+from dvstear.sources.factory import SourceConfig, open_sources
+from dvstear.tasks.definition import task_from_dict
+
+__all__ = ["GhostEvalConfig", "camera_moves", "eval_ghost", "expert_twin"]
+
+
+@dataclass(frozen=True)
+class GhostEvalConfig:
+    setup: str = "B"
+    seed: int = 1
+    errors: str = "realistic"
+    correction: str | None = None  # None: as recorded
+    fps: float = 10.0
+    speed: float = 1.0
+    quick: bool = False
+    ecm_moves: bool = True
+    #: seconds of the recording to play (None: all; --quick: 12 s)
+    play_s: float | None = None
+
+
+def camera_moves(duration_s: float, rng: np.random.Generator, before: bool = True) -> tuple[EcmMove, ...]:
+    """How a surgeon moves the endoscope in a session: once before the start (so the registration is
+    at another pose than anything before it), then twice during the run, 1.5 s each, the camera
+    pedal held. Joint changes (yaw, pitch, insertion, roll) of up to about 0.1 rad, 0.07 rad, 1 cm
+    and 0.4 rad: together about 30 to 40 degrees from the registration pose, the task kept in view.
+    """
+
+    def sign() -> float:
+        return float(rng.choice([-1.0, 1.0]))
+
+    moves = []
+    if before:
+        moves.append(EcmMove(-4.0, 1.5, (0.05 * sign(), 0.03 * sign(), 0.004 * sign(), 0.15 * sign())))
+    first = (rng.uniform(0.06, 0.1) * sign(), rng.uniform(0.03, 0.06) * sign(), 0.008 * sign(), 0.38 * sign())
+    second = (-0.8 * first[0], rng.uniform(0.03, 0.07) * sign(), -first[2], rng.uniform(0.18, 0.25) * np.sign(first[3]))
+    moves.append(EcmMove(0.25 * duration_s, 1.5, tuple(float(v) for v in first)))  # type: ignore[arg-type]
+    moves.append(EcmMove(0.6 * duration_s, 1.5, tuple(float(v) for v in second)))  # type: ignore[arg-type]
+    return tuple(moves)
+
+
+def expert_twin(rec: Recording) -> DVRKTwin:
+    """The twin a recording was made on (its truth is the reference), refusing what would be circular."""
+    md = rec.metadata
+    if md.get("oracle_calibration"):
+        raise DvstearError(
+            f"{rec.path} was recorded with --oracle (the twin's truth as its calibration): a figure from it "
+            "would say nothing about the method; record with --rig"
+        )
+    if "twin" not in md:
+        raise DvstearError(f"{rec.path} was not recorded on the twin: there is no truth to compare it with")
+    task = task_from_dict(md["task"], source=f"{rec.path} (metadata)")
+    return DVRKTwin.from_description(md["twin"], task)
+
+
+def eval_ghost(
+    rig: Rig, recording: str | Path, cfg: GhostEvalConfig, progress: Callable[[str], None] | None = None
+) -> dict[str, Any]:
+    """Replay ``recording`` over the twin in ``cfg.setup`` with the ECM moving; ghost errors against truth."""
+    say = progress or (lambda _m: None)
+    rec = read_recording(recording)
+    expert = expert_twin(rec)
+    calibration = calibration_from_rig(rec, rig, cfg.correction) if cfg.correction else None
+    traj = GhostTrajectory.from_recording(rec, calibration=calibration)
+    model = cfg.correction or str(rec.metadata.get("correction_model", "rigid"))
+    play_s = cfg.play_s if cfg.play_s is not None else (12.0 if cfg.quick else None)
+    duration_ns = traj.duration_ns if play_s is None else min(traj.duration_ns, int(play_s * 1e9 * cfg.speed))
+    wall_s = duration_ns * 1e-9 / cfg.speed
+    rng = np.random.default_rng([cfg.seed, 29])
+    moves = camera_moves(wall_s, rng) if cfg.ecm_moves else ()
+    width, height = rig.camera("left").size
+    if cfg.quick:
+        width, height = min(width, 640), min(height, 360)
+    novice = DVRKTwin(
+        task=expert.task,
+        setup=cfg.setup,
+        seed=cfg.seed,
+        performer=NOVICE,
+        error_model=ErrorModel.profile(cfg.errors),
+        endoscope=EndoscopeConfig(width=width, height=height),
+        ecm_moves=moves,
+        robot_seed=expert.robot_seed,  # the same dVRK (the rig is its calibration)
+    )
+    say(f"setup {cfg.setup}: registering the task ({width}x{height}), then {wall_s:.0f} s of playback at {cfg.fps:g} fps")
+    cams = (rig.camera("left"), rig.camera("right"))
+    if cams[0].size != (width, height):
+        cams = (cams[0].scaled(width, height), cams[1].scaled(width, height))
+    latency_ns = rig.video_latency_ns() if rig.has_video_latency() else 0
+    with open_sources("sim", SourceConfig(twin=novice, video_fps=cfg.fps)) as src:
+        cal, _ = session_calibration(rig, src.robot, src.require_video(), novice.task, src.psms, src.tools)
+        reg_ns = src.robot.clock.now_ns()
+        # the reported ECM poses over the playback, as the player reads them
+        stamps, poses = [], []
+        end = reg_ns + int(wall_s * 1e9) + 200_000_000
+        while src.robot.clock.now_ns() < end:
+            for m in src.robot.read(timeout_s=0.5):
+                if isinstance(m, ArmState) and m.arm == "ECM" and m.measured_cp is not None:
+                    stamps.append(m.stamp_ns)
+                    poses.append(m.measured_cp)
+    ecm = PoseSeries(np.asarray(stamps, dtype=np.int64), np.stack(poses))
+    n = int(wall_s * cfg.fps)
+    frames = []
+    truth = novice.evaluation()
+    reg_true = truth.cart_T_ecm(truth.capture_ns(reg_ns))
+    rotation = 0.0
+    for k in range(n):
+        video_ns = reg_ns + int(round(k * 1e9 / cfg.fps))
+        rec_ns = traj.start_ns + int((video_ns - reg_ns) * cfg.speed)
+        frames.append((video_ns, rec_ns, ecm.at(video_ns - latency_ns, extrapolate="clamp")))
+        seen = truth.cart_T_ecm(truth.capture_ns(video_ns))
+        rotation = max(rotation, float(np.degrees(rotation_angle_between(reg_true[:3, :3], seen[:3, :3]))))
+    errs: GhostErrors = ghost_errors(traj, cal, cams, expert.evaluation(), truth, frames)
+    doc: dict[str, Any] = summary(errs)
+    doc.update(
+        {
+            "ecm_rotation_deg": rotation,
+            "ecm_moved": bool(moves),
+            "errors": cfg.errors,
+            "correction": model,
+            "setup": cfg.setup,
+            "seed": cfg.seed,
+            "frames": n,
+            "played_s": wall_s,
+            "video_latency_compensated_ms": latency_ns * 1e-6,
+            "expert": {k: v for k, v in rec.metadata["twin"].items() if k != "ecm_moves"}
+            | {"ecm_moves": len(rec.metadata["twin"].get("ecm_moves", []))},
+            "recording": str(rec.path),
+            "rig": str(rig.path),
+        }
+    )
+    return doc
