@@ -138,12 +138,18 @@ class TaskCalibration:
         )
 
     def s_T_psm(
-        self, psm: str, cart_T_ecm: ArrayLike, ecm_T_psm: ArrayLike, joints: ArrayLike | None = None
+        self,
+        psm: str,
+        cart_T_ecm: ArrayLike,
+        ecm_T_psm: ArrayLike,
+        joints: ArrayLike | None = None,
+        leads: ArrayLike | None = None,
     ) -> Array:
         """Eq. 1 for ``psm`` (the left camera's chain, as the paper records); stacks are fine.
 
         ``joints`` (``measured_js``, matching ``ecm_T_psm``) are needed when ``psm`` has a
-        pose-dependent correction.
+        pose-dependent correction; ``leads`` (its backlash leads, from
+        :meth:`~dvstear.kinematics.correction.JointCorrection.tracker`) for its backlash term.
         """
         T_cor = self.T_cor_left.get(psm, np.eye(4))
         pose = np.asarray(ecm_T_psm, dtype=np.float64)
@@ -152,9 +158,9 @@ class TaskCalibration:
             if joints is None:
                 raise DvstearError(f"{psm} has a pose-dependent correction: its measured_js are needed")
             pose = (
-                joint.ecm_T_psm(pose, joints, cart_T_ecm)
+                joint.ecm_T_psm(pose, joints, cart_T_ecm, leads)
                 if pose.ndim == 2
-                else joint.ecm_T_psm_many(pose, joints, cart_T_ecm)
+                else joint.ecm_T_psm_many(pose, joints, cart_T_ecm, leads)
             )
         return s_T_psm(self.lci_T_s, T_cor, self.ecm_T_lc, ecmi_T_ecm(self.cart_T_ecmi, cart_T_ecm), pose)
 

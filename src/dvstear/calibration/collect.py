@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,6 +39,7 @@ __all__ = [
     "collect_board_views",
     "collect_fiducial_touches",
     "collect_hand_eye_samples",
+    "collect_touches",
     "register_now",
     "touches_from_samples",
 ]
@@ -154,6 +155,7 @@ class TouchSample:
     ecm_T_psm: Array  # as reported by /PSMx/measured_cp when the touch was accepted
     joints: Array | None = None  # /PSMx/measured_js of the same sample
     cart_T_ecm: Array | None = None  # /ECM/measured_cp at the touch
+    stream_index: int | None = None  # where in the collector's joint stream this touch is
 
 
 @dataclass
@@ -167,6 +169,8 @@ class TouchCollector:
     samples: list[TouchSample] = field(default_factory=list)
     _latest: ArmState | None = None
     _ecm: ArmState | None = None
+    #: every reported joint vector of the arm since the start, in order (the backlash's history)
+    joint_stream: list[Array] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self._announce()
@@ -187,6 +191,8 @@ class TouchCollector:
         for m in messages:
             if isinstance(m, ArmState) and m.arm == self.arm and m.valid:
                 self._latest = m
+                if m.joint_positions is not None and len(m.joint_positions) >= 6:
+                    self.joint_stream.append(np.array(m.joint_positions, dtype=np.float64))
             elif isinstance(m, ArmState) and m.arm == "ECM" and m.valid:
                 self._ecm = m
             elif isinstance(m, ButtonEvent) and m.button in self.accept_buttons and m.state == 1:
@@ -207,6 +213,7 @@ class TouchCollector:
                 m.measured_cp.copy(),
                 None if m.joint_positions is None else np.array(m.joint_positions, dtype=np.float64),
                 None if ecm is None or ecm.measured_cp is None else ecm.measured_cp.copy(),
+                len(self.joint_stream) - 1 if self.joint_stream else None,
             )
         )
         self._announce()
@@ -220,18 +227,39 @@ def collect_fiducial_touches(
     until_ns: int | None = None,
 ) -> list[TouchSample]:
     """Run a :class:`TouchCollector` on ``robot`` until every fiducial is touched (or ``until_ns``)."""
+    collector = collect_touches(robot, arm, fiducials, prompt, until_ns)
+    return collector.samples
+
+
+def collect_touches(
+    robot: RobotSource,
+    arm: str,
+    fiducials: Sequence[str],
+    prompt: Callable[[str, int, int], None] | None = None,
+    until_ns: int | None = None,
+) -> TouchCollector:
+    """:func:`collect_fiducial_touches`, returning the collector (its touches and joint history)."""
     collector = TouchCollector(arm, fiducials, prompt)
     while not collector.done:
         collector.feed(robot.read(timeout_s=0.1))
         if until_ns is not None and robot.clock.now_ns() > until_ns:
             break
-    return collector.samples
+    return collector
 
 
-def touches_from_samples(samples: Sequence[TouchSample], task: TaskDefinition) -> Touches:
-    """The accepted touches as the corrections' input (fiducials from the task definition)."""
+def touches_from_samples(
+    samples: Sequence[TouchSample], task: TaskDefinition, joint_stream: Sequence[Array] | None = None
+) -> Touches:
+    """The accepted touches as the corrections' input (fiducials from the task definition).
+
+    ``joint_stream``: the collector's :attr:`TouchCollector.joint_stream` (the joints' history, for
+    the backlash); without it the correction has no backlash term.
+    """
     from dvstear.calibration.kinematic_correction import Touches
 
+    stream = None if not joint_stream else np.stack([np.asarray(q, dtype=np.float64) for q in joint_stream])
+    if stream is not None and any(t.stream_index is None for t in samples):
+        stream = None
     missing = [t.fiducial for t in samples if t.joints is None or t.cart_T_ecm is None]
     if missing:
         raise CalibrationError(
@@ -243,6 +271,8 @@ def touches_from_samples(samples: Sequence[TouchSample], task: TaskDefinition) -
         np.stack([t.ecm_T_psm for t in samples]),
         np.stack([np.asarray(t.joints, dtype=np.float64) for t in samples]),
         np.stack([np.asarray(t.cart_T_ecm, dtype=np.float64) for t in samples]),
+        stream,
+        None if stream is None else np.array([t.stream_index for t in samples], dtype=np.int64),
     )
 
 

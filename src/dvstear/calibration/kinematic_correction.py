@@ -54,9 +54,10 @@ __all__ = [
 CORRECTION_MODELS = ("rigid", "pose")
 
 #: prior standard deviations of the joint correction: offsets (yaw rad, pitch rad, insertion m),
-#: scales, sag (1/m). The dVRK docs: insertion offsets "often 5-10 mm", joint offsets of about a
-#: degree; scales of a few percent; a sag of about 1 mm at 15 cm of shaft.
-PRIOR_STD = np.r_[np.deg2rad([1.0, 1.0]), 0.008, 0.05, 0.05, 0.05, 0.1]
+#: scales, sag (1/m), control point (m). The dVRK docs: insertion offsets "often 5-10 mm", joint
+#: offsets of about a degree; scales of a few percent; a sag of about 1 mm at 15 cm of shaft; a
+#: control point within a millimetre or two of the tool file's; backlash of half a degree.
+PRIOR_STD = np.r_[np.deg2rad([1.0, 1.0]), 0.008, 0.05, 0.05, 0.05, 0.1, 0.0015, 0.0015, 0.0015, *np.deg2rad([0.5, 0.5])]
 #: what one touch is worth: the operator's touch error and the registration's (m)
 TOUCH_STD_M = 0.0006
 
@@ -69,6 +70,10 @@ class Touches:
     ecm_T_psm: Array  # (N, 4, 4) measured_cp
     joints: Array  # (N, 6) measured_js
     cart_T_ecm: Array  # (N, 4, 4) /ECM/measured_cp at each touch
+    #: (M, 6) the reported joints of the arm over the whole collection, in order (backlash), and
+    #: (N,) where each touch is in it; None: no history, no backlash term
+    joint_stream: Array | None = None
+    stream_index: Array | None = None
 
     def __post_init__(self) -> None:
         n = len(self.p_s)
@@ -128,7 +133,11 @@ def fit_pose_correction(
     test: Sequence[int] | None = None,
     start_T_cor: ArrayLike | None = None,
 ) -> PoseCorrectionResult:
-    """Fit ``T_cor`` and the joint correction on the ``fit`` touches; residuals on ``test``."""
+    """Fit ``T_cor`` and the joint correction on the ``fit`` touches; residuals on ``test``.
+
+    18 parameters (6 of ``T_cor``, 12 of the joint correction) with their priors: a few touches
+    give the prior back where they say nothing (a control point seen from one orientation only).
+    """
     X = np.asarray(ecm_T_c, dtype=np.float64)
     tip = np.asarray(tip_psm, dtype=np.float64).reshape(3)
     act = p_c_actual(c_T_s, touches.p_s)
@@ -137,9 +146,19 @@ def fit_pose_correction(
     if fit_idx.size < 4:
         raise CalibrationError(f"the pose correction needs at least 4 touches to fit, got {fit_idx.size}")
 
+    # the joints' history for the backlash, thinned to 10 Hz (smooth hand motion; every touch kept)
+    sub_stream = sub_index = None
+    if touches.joint_stream is not None and touches.stream_index is not None:
+        keep = np.union1d(np.arange(0, len(touches.joint_stream), 25), touches.stream_index)
+        sub_stream = touches.joint_stream[keep]
+        sub_index = np.searchsorted(keep, touches.stream_index)
+
     def predicted(x: Array, idx: Array) -> Array:
         joint = JointCorrection.from_vector(kinematics, x[6:])
-        poses = joint.ecm_T_psm_many(touches.ecm_T_psm[idx], touches.joints[idx], touches.cart_T_ecm[idx])
+        leads = None
+        if sub_stream is not None:
+            leads = joint.leads(sub_stream)[sub_index[idx]]
+        poses = joint.ecm_T_psm_many(touches.ecm_T_psm[idx], touches.joints[idx], touches.cart_T_ecm[idx], leads)
         ck = p_ck_reported(X, poses, tip).reshape(-1, 3)
         T = np.eye(4)
         T[:3, :3] = Rotation.from_rotvec(x[:3]).as_matrix()
@@ -152,7 +171,7 @@ def fit_pose_correction(
 
     rep = p_ck_reported(X, touches.ecm_T_psm, tip).reshape(-1, 3)
     T0 = np.asarray(start_T_cor, dtype=np.float64) if start_T_cor is not None else kabsch_umeyama(rep[fit_idx], act[fit_idx])
-    x0 = np.r_[Rotation.from_matrix(T0[:3, :3]).as_rotvec(), T0[:3, 3], np.zeros(7)]
+    x0 = np.r_[Rotation.from_matrix(T0[:3, :3]).as_rotvec(), T0[:3, 3], np.zeros(JointCorrection.SIZE)]
     sol = least_squares(residual, x0, x_scale=np.r_[[0.01] * 3, [0.001] * 3, PRIOR_STD], method="trf")
     x = sol.x
     T_cor = np.eye(4)

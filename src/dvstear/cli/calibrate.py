@@ -454,7 +454,7 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
 
 
 def run_collect_api(args: argparse.Namespace) -> int:
-    from dvstear.calibration.collect import collect_fiducial_touches, register_now, touches_from_samples
+    from dvstear.calibration.collect import collect_touches, register_now, touches_from_samples
     from dvstear.calibration.kinematic_correction import fit_corrections, save_corrections, spread_order
     from dvstear.kinematics.tools import jaw_tip_psm, psm_for_tool
     from dvstear.tasks.definition import load_task
@@ -476,17 +476,18 @@ def run_collect_api(args: argparse.Namespace) -> int:
         print(f"touch {len(names)} fiducials with the {psm} jaw tip; a quick camera-pedal tap on each", flush=True)
         print("  (vary the instrument's orientation from touch to touch: the pose correction learns from it)")
         until = sources.robot.clock.now_ns() + int(args.timeout * 1e9)
-        samples = collect_fiducial_touches(
+        collector = collect_touches(
             sources.robot,
             psm,
             names,
             prompt=lambda name, i, k: print(f"  {i}/{k}: touch {name}", flush=True),
             until_ns=until,
         )
+        samples = collector.samples
         tool = sources.tools.get(psm, args.tool)
     if len(samples) < args.fit + 2:
         raise DvstearError(f"only {len(samples)} fiducials were touched before the timeout")
-    touches = touches_from_samples(samples, task)
+    touches = touches_from_samples(samples, task, collector.joint_stream)
     fit = fit_corrections(
         psm,
         tool,

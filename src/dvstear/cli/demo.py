@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dvstear.cli.common import add_errors_option
 from dvstear.geometry import FrameGraph, invert, transform_error
 from dvstear.kinematics import PatientCart, instrument_geometry
 
@@ -31,6 +32,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--fps", type=float, default=None, help="video rate of the twin (default 15; --quick 5)")
     parser.add_argument("--play-seconds", type=float, default=None, help="play only this much of the recording")
     parser.add_argument("--quick", action="store_true", help="small and short (for tests): about a minute")
+    add_errors_option(parser)
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument("--walkthrough", action="store_true", help="the tour of the foundations instead")
     parser.add_argument("--samples", type=int, default=1000, help="walkthrough: random joint vectors for the IK check")
@@ -46,7 +48,7 @@ def run_demo_command(args: argparse.Namespace) -> int:
     from dvstear.eval.end_to_end import DemoConfig, run_demo
     from dvstear.sim.endoscope import parse_resolution
 
-    kw: dict = {"task": args.task, "seed": args.seed, "speed": args.speed}
+    kw: dict = {"task": args.task, "seed": args.seed, "speed": args.speed, "errors": args.errors}
     if args.resolution:
         kw["resolution"] = parse_resolution(args.resolution)
     if args.fps:
@@ -59,7 +61,17 @@ def run_demo_command(args: argparse.Namespace) -> int:
     if args.json:
         from dvstear.cli.common import print_json
 
-        keys = ("tip_error_mm", "angle_error_deg", "image_error_px", "tip_error_mm_without_api_correction")
+        keys = (
+            "tip_error_mm",
+            "angle_error_deg",
+            "image_error_px",
+            "tip_error_mm_without_api_correction",
+            "tip_error_mm_rigid_correction",
+            "ecm_rotation_deg",
+            "errors",
+            "correction",
+            "video_latency_compensated_ms",
+        )
         print_json(
             {
                 **{k: doc[k] for k in keys},
@@ -73,11 +85,17 @@ def run_demo_command(args: argparse.Namespace) -> int:
     for psm in sorted(doc["tip_error_mm"]):
         t, a, p = doc["tip_error_mm"][psm], doc["angle_error_deg"][psm], doc["image_error_px"][psm]
         r = doc["tip_error_mm_without_api_correction"][psm]
+        g = doc["tip_error_mm_rigid_correction"][psm]
         print(
-            f"  {psm}: tip {t['mean']:.2f} / {t['p95']:.2f} mm, orientation {a['mean']:.2f} / {a['p95']:.2f} deg, "
-            f"image {p['mean']:.1f} / {p['p95']:.1f} px; without API correction tip {r['mean']:.1f} mm"
+            f"  {psm}: tip {t['mean']:.2f} / {t['p95']:.2f} mm ({doc['correction']} correction), "
+            f"orientation {a['mean']:.2f} / {a['p95']:.2f} deg, image {p['mean']:.1f} / {p['p95']:.1f} px; "
+            f"the paper's rigid correction {g['mean']:.2f} / {g['p95']:.2f} mm; none {r['mean']:.1f} mm"
         )
-    print(f"  (paper, real dVRK: 3.86 mm)\nreport: {doc['outputs']['report']}")
+    print(
+        f"  (twin error profile {doc['errors']}, endoscope moved up to {doc['ecm_rotation_deg']:.0f} deg, "
+        f"video latency compensated {doc['video_latency_compensated_ms']:.0f} ms; paper, real dVRK: 3.86 mm)"
+        f"\nreport: {doc['outputs']['report']}"
+    )
     print(f"videos: {', '.join(doc['outputs']['videos'].values())}")
     print(f"total {doc['timings_s']['total_s']:.0f} s")
     return 0

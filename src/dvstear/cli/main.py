@@ -9,7 +9,7 @@ import sys
 from collections.abc import Sequence
 
 from dvstear import __version__
-from dvstear.cli import calibrate, demo, kinematics, play, record, sim
+from dvstear.cli import calibrate, demo, evaluate, kinematics, play, record, sim
 from dvstear.cli.common import UsageError
 from dvstear.errors import DvstearError
 
@@ -44,6 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_parsers(sub)
     play.add_parsers(sub)
     demo.add_parser(sub)
+    evaluate.add_parser(sub)
     return parser
 
 

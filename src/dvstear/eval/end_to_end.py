@@ -14,6 +14,7 @@ The pipeline sees only images and reported kinematics; the twins' truth is used 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Callable
@@ -33,8 +34,11 @@ from dvstear.playback.player import Player
 from dvstear.playback.trajectory import GhostTrajectory
 from dvstear.recording.reader import read_recording
 from dvstear.recording.session import RecordingSession, SessionEvent, session_calibration
+from dvstear.eval.ghost_eval import GhostEvalConfig, camera_moves, novice_twin
+from dvstear.geometry.transforms import rotation_angle_between
+from dvstear.playback.trajectory import calibration_from_rig
 from dvstear.sim.endoscope import EndoscopeConfig
-from dvstear.sim.expert import NOVICE
+from dvstear.sim.errors import ErrorModel
 from dvstear.sim.twin import DVRKTwin
 from dvstear.sources.factory import SourceConfig, open_sources
 
@@ -55,6 +59,7 @@ class DemoConfig:
     n_test: int = 6
     frames_per_pose: int = 2
     stills: int = 4
+    errors: str = "realistic"
 
     @staticmethod
     def quick(out: Path, **kw: Any) -> DemoConfig:
@@ -74,7 +79,11 @@ class DemoConfig:
 
 def _record(cfg: DemoConfig, rig: Rig, bag: Path, say: Callable[[str], None]) -> tuple[DVRKTwin, dict[str, Any]]:
     endoscope = EndoscopeConfig(width=cfg.resolution[0], height=cfg.resolution[1])
-    twin = DVRKTwin(task=cfg.task, setup="A", seed=cfg.seed, endoscope=endoscope)
+    base = DVRKTwin(task=cfg.task, setup="A", seed=cfg.seed, endoscope=endoscope, error_model=ErrorModel.profile(cfg.errors))
+    # the surgeon moves the endoscope before the registration (so neither it nor the recording is at
+    # the touches' ECM pose) and twice while demonstrating
+    moves = camera_moves(base.run.duration_s, np.random.default_rng([cfg.seed, 31]))
+    twin = dataclasses.replace(base, ecm_moves=moves)
     last = [0.0]
 
     def on_event(e: SessionEvent) -> None:
@@ -110,7 +119,7 @@ def _plots(errors: dict[str, GhostErrors], out: Path) -> dict[str, str]:
     import matplotlib.pyplot as plt
 
     files = {}
-    corrected, raw = errors["with_api_correction"], errors["without_api_correction"]
+    corrected, raw, rigid = errors["with_api_correction"], errors["without_api_correction"], errors["rigid_correction"]
     psms = sorted(corrected.tip_mm)
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
     log_bins = np.logspace(-2, 2, 81)  # 0.01 to 100 mm: with and without correction on one axis
@@ -119,6 +128,8 @@ def _plots(errors: dict[str, GhostErrors], out: Path) -> dict[str, str]:
         color = f"C{k}"
         axes[0].hist(a["tip_mm"], bins=log_bins, alpha=0.6, color=color, label=f"{psm}")
         axes[0].hist(b["tip_mm"], bins=log_bins, histtype="step", color=color, label=f"{psm}, no API correction")
+        r = rigid.arrays(psm)
+        axes[0].hist(r["tip_mm"], bins=log_bins, histtype="step", ls="--", color=color, label=f"{psm}, rigid (paper)")
         axes[1].hist(a["angle_deg"], bins=30, alpha=0.6, color=color, label=f"{psm}")
         axes[2].hist(np.concatenate([a["px_left"], a["px_right"]]), bins=30, alpha=0.6, color=color, label=f"{psm}")
     axes[0].axvline(3.86, ls="--", color="k", lw=0.8, label="paper (real dVRK), mean")
@@ -147,7 +158,8 @@ def _plots(errors: dict[str, GhostErrors], out: Path) -> dict[str, str]:
         ax.set_title(f"{psm} jaw tip, top view of the task")
         ax.legend(fontsize=8)
         ax = axes[row][1]
-        ax.plot(a["rec_s"], a["tip_mm"], label="with API correction")
+        ax.plot(a["rec_s"], a["tip_mm"], label="the rig's correction")
+        ax.plot(rigid.arrays(psm)["rec_s"], rigid.arrays(psm)["tip_mm"], "--", label="rigid (paper)")
         ax.plot(b["rec_s"], b["tip_mm"], label="without")
         ax.set_yscale("log")
         ax.set_xlabel("recording time (s)")
@@ -164,7 +176,11 @@ def _plots(errors: dict[str, GhostErrors], out: Path) -> dict[str, str]:
 def _html(out: Path, summary_doc: dict[str, Any], figures: dict[str, str], stills: list[str]) -> Path:
     def table(key: str, unit: str) -> str:
         rows = []
-        for label, doc in (("with API correction", summary_doc), ("without", summary_doc["without_api_correction"])):
+        for label, doc in (
+            (f"{summary_doc['correction']} correction (the rig's)", summary_doc),
+            ("rigid correction (the paper's)", summary_doc["rigid_correction"]),
+            ("without API correction", summary_doc["without_api_correction"]),
+        ):
             for psm, s in doc[key].items():
                 rows.append(
                     f"<tr><td>{psm}</td><td>{label}</td><td>{s['mean']:.3f}</td><td>{s['p95']:.3f}</td>"
@@ -186,6 +202,11 @@ endoscope pose and task placement changed) at {summary_doc["playback"]["speed"]}
 {summary_doc["playback"]["frames"]} stereo frames ({summary_doc["resolution"][0]}x{summary_doc["resolution"][1]}).
 Errors compare where the ghost is drawn with where the expert's instrument really was (the twin's ground truth).
 For reference, the paper reports a mean ghost-to-instrument error of 3.86 mm on a real dVRK.</p>
+<p><b>Twin error profile: {summary_doc["errors"]}</b> (<code>dvstear sim errors --errors {summary_doc["errors"]}</code>).
+The endoscope moved: {summary_doc["expert_ecm_moves"]} times around the expert's recording (before its registration and
+during it) and during the playback, up to {summary_doc["ecm_rotation_deg"]:.0f} deg from the playback's registration
+pose. Every calibration was estimated from rendered images and reported kinematics (none is the twin's truth); the
+video's latency, estimated by the temporal calibration, was compensated by {summary_doc["video_latency_compensated_ms"]:.1f} ms.</p>
 <h2>Tip position in the task frame</h2>{table("tip_error_mm", "mm")}
 <h2>Orientation</h2>{table("angle_error_deg", "deg")}
 <h2>In the image (both eyes)</h2>{table("image_error_px", "px")}
@@ -226,6 +247,7 @@ def run_demo(cfg: DemoConfig, progress: Callable[[str], None] | None = None) -> 
         frames_per_pose=cfg.frames_per_pose,
         rig=rig,
         progress=lambda m: say("  " + m.strip()),
+        error_model=ErrorModel.profile(cfg.errors),
     )
     timings["calibration_s"] = time.monotonic() - t0
     for line in report.tables().splitlines():
@@ -247,19 +269,23 @@ def run_demo(cfg: DemoConfig, progress: Callable[[str], None] | None = None) -> 
     # 3. setup B: register again
     say("[3/5] setup B (setup joints, endoscope and task placement changed): registering the task")
     t0 = time.monotonic()
-    endoscope = EndoscopeConfig(width=cfg.resolution[0], height=cfg.resolution[1])
-    novice = DVRKTwin(task=cfg.task, setup="B", seed=cfg.seed + 1, performer=NOVICE, endoscope=endoscope)
+    traj = GhostTrajectory.from_recording(rec)
+    duration_ns = traj.duration_ns if cfg.play_s is None else min(traj.duration_ns, int(cfg.play_s * 1e9 * cfg.speed))
+    wall_s = duration_ns * 1e-9 / cfg.speed
+    novice = novice_twin(
+        expert, GhostEvalConfig(setup="B", seed=cfg.seed + 1, errors=cfg.errors, fps=cfg.fps), wall_s, cfg.resolution
+    )
     live = open_sources("sim", SourceConfig(twin=novice, video_fps=cfg.fps))
     live.start()
     robot, video = live.robot, live.require_video()
     cal_b, _ = session_calibration(rig, robot, video, novice.task, novice.psm_names, live.tools)
+    reg_ns = robot.clock.now_ns()
     timings["registration_b_s"] = time.monotonic() - t0
 
     # 4. play over setup B's live video
-    traj = GhostTrajectory.from_recording(rec)
     traj_raw = GhostTrajectory.from_recording(rec, api_correction=False)
+    traj_rigid = GhostTrajectory.from_recording(rec, calibration=calibration_from_rig(rec, rig, "rigid"))
     cams = (rig.camera("left"), rig.camera("right"))
-    duration_ns = traj.duration_ns if cfg.play_s is None else min(traj.duration_ns, int(cfg.play_s * 1e9 * cfg.speed))
     pclock = PlaybackClock(traj.start_ns, traj.start_ns + duration_ns, speed=cfg.speed, segments=tuple(traj.segments))
     n_frames = int(np.ceil(duration_ns / cfg.speed * 1e-9 * cfg.fps))
     say(
@@ -275,7 +301,7 @@ def run_demo(cfg: DemoConfig, progress: Callable[[str], None] | None = None) -> 
     (out / "stills").mkdir(exist_ok=True)
 
     def on_frame(frame, rec_ns, images):  # type: ignore[no-untyped-def]
-        cart_T_ecm = player.ecm.at(frame.stamp_ns)
+        cart_T_ecm = player.ecm.at(frame.stamp_ns - player.video_latency_ns)  # what eq. 3 used
         if cart_T_ecm is not None:
             played.append((frame.stamp_ns, rec_ns, cart_T_ecm))
         k = player.stats.frames - 1
@@ -287,7 +313,8 @@ def run_demo(cfg: DemoConfig, progress: Callable[[str], None] | None = None) -> 
             cv2.imwrite(str(out / f"stills/frame_{k:04d}_raw.png"), cv2.cvtColor(raw, cv2.COLOR_RGB2BGR))
             stills.append(name)
 
-    player = Player(video, robot, comp, pclock, [videos], on_frame=on_frame)
+    latency_ns = rig.video_latency_ns() if rig.has_video_latency() else 0
+    player = Player(video, robot, comp, pclock, [videos], on_frame=on_frame, video_latency_ns=latency_ns)
     last = [time.monotonic()]
 
     def tick(i: int, n: int) -> None:
@@ -309,11 +336,27 @@ def run_demo(cfg: DemoConfig, progress: Callable[[str], None] | None = None) -> 
     errs = {
         "with_api_correction": ghost_errors(traj, cal_b, cams, expert_truth, novice_truth, played),
         "without_api_correction": ghost_errors(traj_raw, cal_b, cams, expert_truth, novice_truth, played),
+        "rigid_correction": ghost_errors(traj_rigid, cal_b, cams, expert_truth, novice_truth, played),
     }
     doc: dict[str, Any] = summary(errs["with_api_correction"])
     raw_doc = summary(errs["without_api_correction"])
+    rigid_doc = summary(errs["rigid_correction"])
     doc["tip_error_mm_without_api_correction"] = raw_doc["tip_error_mm"]
     doc["without_api_correction"] = raw_doc
+    doc["tip_error_mm_rigid_correction"] = rigid_doc["tip_error_mm"]
+    doc["rigid_correction"] = rigid_doc
+    reg_true = novice_truth.cart_T_ecm(novice_truth.capture_ns(reg_ns))
+    doc["ecm_rotation_deg"] = max(
+        (
+            float(np.degrees(rotation_angle_between(reg_true[:3, :3], novice_truth.cart_T_ecm(novice_truth.capture_ns(v))[:3, :3])))
+            for v, _, _ in played
+        ),
+        default=0.0,
+    )
+    doc["errors"] = cfg.errors
+    doc["correction"] = str(rec.metadata.get("correction_model", "rigid"))
+    doc["video_latency_compensated_ms"] = latency_ns * 1e-6
+    doc["expert_ecm_moves"] = len(expert.ecm_moves)
     doc.update(
         {
             "task": cfg.task,

@@ -31,6 +31,7 @@ from dvstear.geometry.transforms import rotation_angle_between
 from dvstear.playback.trajectory import GhostTrajectory, calibration_from_rig
 from dvstear.recording.reader import Recording, read_recording
 from dvstear.recording.session import session_calibration
+from dvstear.registration.scene import N_FRAME
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.errors import ErrorModel
 from dvstear.sim.expert import NOVICE
@@ -39,7 +40,7 @@ from dvstear.sources.base import ArmState
 from dvstear.sources.factory import SourceConfig, open_sources
 from dvstear.tasks.definition import task_from_dict
 
-__all__ = ["GhostEvalConfig", "camera_moves", "eval_ghost", "expert_twin"]
+__all__ = ["GhostEvalConfig", "camera_moves", "eval_ghost", "expert_twin", "novice_twin"]
 
 
 @dataclass(frozen=True)
@@ -56,11 +57,14 @@ class GhostEvalConfig:
     play_s: float | None = None
 
 
-def camera_moves(duration_s: float, rng: np.random.Generator, before: bool = True) -> tuple[EcmMove, ...]:
+def camera_moves(
+    duration_s: float, rng: np.random.Generator, before: bool = True, start_s: float = 0.0
+) -> tuple[EcmMove, ...]:
     """How a surgeon moves the endoscope in a session: once before the start (so the registration is
     at another pose than anything before it), then twice during the run, 1.5 s each, the camera
     pedal held. Joint changes (yaw, pitch, insertion, roll) of up to about 0.1 rad, 0.07 rad, 1 cm
     and 0.4 rad: together about 30 to 40 degrees from the registration pose, the task kept in view.
+    The moves during the run are at a quarter and 60 % of ``duration_s`` after ``start_s``.
     """
 
     def sign() -> float:
@@ -69,11 +73,28 @@ def camera_moves(duration_s: float, rng: np.random.Generator, before: bool = Tru
     moves = []
     if before:
         moves.append(EcmMove(-4.0, 1.5, (0.05 * sign(), 0.03 * sign(), 0.004 * sign(), 0.15 * sign())))
-    first = (rng.uniform(0.06, 0.1) * sign(), rng.uniform(0.03, 0.06) * sign(), 0.008 * sign(), 0.38 * sign())
+    first = (rng.uniform(0.06, 0.1) * sign(), rng.uniform(0.03, 0.06) * sign(), 0.008 * sign(), 0.42 * sign())
     second = (-0.8 * first[0], rng.uniform(0.03, 0.07) * sign(), -first[2], rng.uniform(0.18, 0.25) * np.sign(first[3]))
-    moves.append(EcmMove(0.25 * duration_s, 1.5, tuple(float(v) for v in first)))  # type: ignore[arg-type]
-    moves.append(EcmMove(0.6 * duration_s, 1.5, tuple(float(v) for v in second)))  # type: ignore[arg-type]
+    moves.append(EcmMove(start_s + 0.25 * duration_s, 1.5, tuple(float(v) for v in first)))  # type: ignore[arg-type]
+    moves.append(EcmMove(start_s + 0.6 * duration_s, 1.5, tuple(float(v) for v in second)))  # type: ignore[arg-type]
     return tuple(moves)
+
+
+def novice_twin(expert: DVRKTwin, cfg: GhostEvalConfig, wall_s: float, resolution: tuple[int, int]) -> DVRKTwin:
+    """The novice's session on the expert's robot in ``cfg.setup``, the endoscope moved as a surgeon does."""
+    # the playback starts once the task is registered (N_FRAME frames): the moves come after
+    start_s = (N_FRAME + 2) / cfg.fps + 0.3
+    moves = camera_moves(wall_s, np.random.default_rng([cfg.seed, 29]), start_s=start_s) if cfg.ecm_moves else ()
+    return DVRKTwin(
+        task=expert.task,
+        setup=cfg.setup,
+        seed=cfg.seed,
+        performer=NOVICE,
+        error_model=ErrorModel.profile(cfg.errors),
+        endoscope=EndoscopeConfig(width=resolution[0], height=resolution[1]),
+        ecm_moves=moves,
+        robot_seed=expert.robot_seed,  # the same dVRK (the rig is its calibration)
+    )
 
 
 def expert_twin(rec: Recording) -> DVRKTwin:
@@ -103,21 +124,11 @@ def eval_ghost(
     play_s = cfg.play_s if cfg.play_s is not None else (12.0 if cfg.quick else None)
     duration_ns = traj.duration_ns if play_s is None else min(traj.duration_ns, int(play_s * 1e9 * cfg.speed))
     wall_s = duration_ns * 1e-9 / cfg.speed
-    rng = np.random.default_rng([cfg.seed, 29])
-    moves = camera_moves(wall_s, rng) if cfg.ecm_moves else ()
     width, height = rig.camera("left").size
     if cfg.quick:
         width, height = min(width, 640), min(height, 360)
-    novice = DVRKTwin(
-        task=expert.task,
-        setup=cfg.setup,
-        seed=cfg.seed,
-        performer=NOVICE,
-        error_model=ErrorModel.profile(cfg.errors),
-        endoscope=EndoscopeConfig(width=width, height=height),
-        ecm_moves=moves,
-        robot_seed=expert.robot_seed,  # the same dVRK (the rig is its calibration)
-    )
+    novice = novice_twin(expert, cfg, wall_s, (width, height))
+    moves = novice.ecm_moves
     say(f"setup {cfg.setup}: registering the task ({width}x{height}), then {wall_s:.0f} s of playback at {cfg.fps:g} fps")
     cams = (rig.camera("left"), rig.camera("right"))
     if cams[0].size != (width, height):

@@ -19,8 +19,8 @@ from numpy.typing import NDArray
 
 from dvstear.calibration.api_correction import ApiCorrectionResult
 from dvstear.calibration.collect import (
-    collect_fiducial_touches,
     collect_hand_eye_samples,
+    collect_touches,
     register_now,
     touches_from_samples,
 )
@@ -245,9 +245,10 @@ def calibrate_twin(
         )
         with open_sources("sim", SourceConfig(twin=touch)) as src:
             reg_l, reg_r, _ = register_now(src.require_video(), touch.task, cams, frames=10)
-            samples = collect_fiducial_touches(src.robot, psm, chosen, until_ns=touch.end_ns + 1_000_000_000)
+            collector = collect_touches(src.robot, psm, chosen, until_ns=touch.end_ns + 1_000_000_000)
+            samples = collector.samples
             tool = src.tools[psm]
-        touches = touches_from_samples(samples, touch.task)
+        touches = touches_from_samples(samples, touch.task, collector.joint_stream)
         tip = jaw_tip_psm(tool)
         fit = fit_corrections(
             psm,
@@ -275,7 +276,10 @@ def calibrate_twin(
             rep = p_ck_reported(X, touches.ecm_T_psm, tip)
             corrected = rep @ r.T_cor[:3, :3].T + r.T_cor[:3, 3]
             api_truth[(psm, eye)] = float(np.linalg.norm(corrected[8:] - true_tips[eye][8:], axis=1).mean() * 1e3)
-            poses = pr.joint.ecm_T_psm_many(touches.ecm_T_psm[8:], touches.joints[8:], touches.cart_T_ecm[8:])
+            leads = None
+            if touches.joint_stream is not None and touches.stream_index is not None:
+                leads = pr.joint.leads(touches.joint_stream)[touches.stream_index[8:]]
+            poses = pr.joint.ecm_T_psm_many(touches.ecm_T_psm[8:], touches.joints[8:], touches.cart_T_ecm[8:], leads)
             rep_p = p_ck_reported(X, poses, tip)
             corr_p = rep_p @ pr.T_cor[:3, :3].T + pr.T_cor[:3, 3]
             api_pose_truth[(psm, eye)] = float(np.linalg.norm(corr_p - true_tips[eye][8:], axis=1).mean() * 1e3)

@@ -205,12 +205,14 @@ def _recompute(rec: Recording, psm: str, cal: TaskCalibration) -> tuple[NDArray[
     ecm = PoseSeries(rec.stamps["/ECM/measured_cp"], rec.poses["/ECM/measured_cp"])
     stamps = rec.stamps[f"/{psm}/task_cp"]  # the samples the recorder accepted
     ok = np.isin(rec.stamps[cp], stamps)
-    joints = None
+    joints = dirs = None
     if psm in cal.joint:  # a pose-dependent correction: the joints of the same ticks
         if js not in rec.joints:
             raise DvstearError(f"{rec.path}: no {js}: the pose-dependent correction needs the joints")
         ok &= np.isin(rec.stamps[cp], rec.stamps[js])
-        joints = rec.joints[js][np.searchsorted(rec.stamps[js], rec.stamps[cp][ok])]
+        at = np.searchsorted(rec.stamps[js], rec.stamps[cp][ok])
+        joints = rec.joints[js][at]
+        dirs = cal.joint[psm].leads(rec.joints[js])[at]  # backlash: the play operator over the whole stream
     st = rec.stamps[cp][ok]
     cart_T_ecm = ecm.at(st, extrapolate="clamp")
-    return st, cal.s_T_psm(psm, cart_T_ecm, rec.poses[cp][ok], joints)
+    return st, cal.s_T_psm(psm, cart_T_ecm, rec.poses[cp][ok], joints, dirs)

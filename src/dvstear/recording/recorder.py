@@ -17,6 +17,7 @@ import numpy as np
 from dvstear import __version__
 from dvstear.chain import TaskCalibration
 from dvstear.geometry.transforms import is_rigid
+from dvstear.kinematics.correction import BacklashTracker
 from dvstear.recording.collision_sensor import CollisionSensor
 from dvstear.recording.writer import RecordingWriter
 from dvstear.sources.base import ArmState, ButtonEvent, RobotSource
@@ -65,6 +66,7 @@ class Recorder:
         self.segment_button = segment_button
         self.segment_names = segment_names
         self.segments_marked = 0
+        self._backlash: dict[str, BacklashTracker] = {}  # the play operator's state per PSM
         self._tracks = {arm: _ArmTrack() for arm in ("ECM", *psms)}
         # the ECM sample the session's registration last saw: the first PSM samples pair with it
         self._ecm: ArmState | None = source.latest("ECM")
@@ -188,13 +190,17 @@ class Recorder:
             if ecm is None or ecm.measured_cp is None or abs(ecm.stamp_ns - m.stamp_ns) > 20_000_000:
                 self._bad(m.arm, m.stamp_ns, "no ECM pose at this time")
                 return
-            joints = None
+            joints = lead = None
             if m.arm in self.cal.joint:  # a pose-dependent correction needs this tick's joints
                 joints = m.joint_positions
                 if joints is None or len(joints) < 6 or not np.isfinite(joints).all():
                     self._bad(m.arm, m.stamp_ns, "no valid measured_js for the pose-dependent correction")
                     return
-            s_T_psm = self.cal.s_T_psm(m.arm, ecm.measured_cp, m.measured_cp, joints)
+                tracker = self._backlash.get(m.arm)
+                if tracker is None:
+                    tracker = self._backlash[m.arm] = self.cal.joint[m.arm].tracker()
+                lead = tracker.update(joints)
+            s_T_psm = self.cal.s_T_psm(m.arm, ecm.measured_cp, m.measured_cp, joints, lead)
             w.write_pose(f"/{m.arm}/task_cp", m.stamp_ns, s_T_psm, self.task_frame)
         self.stats.samples[m.arm] += 1
 

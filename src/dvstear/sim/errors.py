@@ -73,6 +73,7 @@ from numpy.typing import NDArray
 from dvstear.errors import DvstearError
 from dvstear.kinematics.arms import PSMKinematics
 from dvstear.kinematics.compliance import compliance_transform, sagged_pose
+from dvstear.kinematics.correction import play_operator
 
 Array = NDArray[np.float64]
 
@@ -237,24 +238,6 @@ def draw_robot_errors(model: ErrorModel, rng: np.random.Generator, psms: tuple[s
     runout = {p: float(rng.uniform(0.0, 2.0 * np.pi)) for p in psms}
     tip = {p: normal(np.full(3, model.tip_offset_std_m)) for p in psms}
     return RobotErrors(off, scale, wobble, ecm, runout, tip, dict.fromkeys(psms, 1.0))
-
-
-def play_operator(x: Array, half_width: float) -> Array:
-    """Backlash: the lead of the driving side over ``x`` (N, J) for a dead band of ``half_width``.
-
-    The classic play (hysteresis) operator: the follower stays put until the driver has crossed
-    the dead band, so the returned lead is +half_width while moving up, -half_width while moving
-    down, and keeps its last value while still. A sequential recurrence: no vectorised library
-    routine computes it.
-    """
-    out = np.zeros_like(x)
-    if half_width <= 0.0 or x.shape[0] == 0:
-        return out
-    follower = x[0].copy()
-    for k in range(x.shape[0]):
-        follower = np.clip(follower, x[k] - half_width, x[k] + half_width)
-        out[k] = x[k] - follower
-    return out
 
 
 def true_tool_pose(psm: PSMKinematics, q: Array, gravity_rcm: Array, model: ErrorModel, errs: RobotErrors, arm: str) -> Array:

@@ -1,0 +1,81 @@
+"""``dvstear eval``: the accuracy of the method measured on the twin against its ground truth."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from dvstear.cli.common import UsageError, add_errors_option, print_json
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "eval",
+        help="accuracy on the twin against ground truth (ghost errors with the endoscope moving)",
+        description="Measure the method on the simulated dVRK against its ground truth. Every figure states the "
+        "twin's error profile and whether the endoscope moved; none uses the twin's truth as a calibration.",
+    )
+    esub = parser.add_subparsers(dest="eval_command", required=True, metavar="{ghost}")
+    g = esub.add_parser(
+        "ghost",
+        help="replay a twin recording over another setup with the endoscope moving; ghost tip errors",
+        description="Replays a recording made on the twin (with a rig, not --oracle) over a setup of the same "
+        "robot: the task is registered with the rig, the endoscope is moved during the playback (two clutch-and-"
+        "camera-pedal moves, tens of degrees) and the ghost's jaw tips are compared with the expert's true ones.",
+    )
+    g.add_argument("--rig", type=Path, required=True, help="the rig the recording was made with")
+    g.add_argument("--recording", type=Path, required=True, help="a recording made on the twin (dvstear record/demo)")
+    g.add_argument("--setup", default="B", help="the novice's setup (A, B, C; default B)")
+    g.add_argument("--seed", type=int, default=1, help="the novice session's seed (the endoscope's moves)")
+    add_errors_option(g)
+    g.add_argument(
+        "--correction",
+        choices=("rigid", "pose"),
+        help="recompute the ghosts with the rig's rigid (the paper's) or pose-dependent correction "
+        "(default: as recorded)",
+    )
+    g.add_argument("--fps", type=float, default=10.0, help="played frames per second")
+    g.add_argument("--speed", type=float, default=1.0, help="playback speed")
+    g.add_argument("--play-seconds", type=float, help="play only this much (default: all; --quick 12 s)")
+    g.add_argument("--still", action="store_true", help="keep the endoscope still (for comparison)")
+    g.add_argument("--quick", action="store_true", help="640x360 registration, 12 s of playback")
+    g.add_argument("--json", action="store_true")
+    g.set_defaults(func=run_ghost)
+
+
+def run_ghost(args: argparse.Namespace) -> int:
+    from dvstear.calibration.rig import Rig
+    from dvstear.eval.ghost_eval import GhostEvalConfig, eval_ghost
+
+    if not args.fps > 0 or not args.speed > 0:
+        raise UsageError("--fps and --speed must be positive")
+    if not args.rig.is_dir():
+        raise UsageError(f"--rig {args.rig}: no such rig folder")
+    cfg = GhostEvalConfig(
+        setup=args.setup,
+        seed=args.seed,
+        errors=args.errors,
+        correction=args.correction,
+        fps=args.fps,
+        speed=args.speed,
+        quick=args.quick,
+        ecm_moves=not args.still,
+        play_s=args.play_seconds,
+    )
+    say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
+    doc = eval_ghost(Rig(args.rig), args.recording, cfg, progress=say)
+    if args.json:
+        print_json(doc)
+        return 0
+    print(
+        f"ghost against the expert's true instruments, setup {doc['setup']}, error profile {doc['errors']}, "
+        f"{doc['correction']} correction, endoscope moved up to {doc['ecm_rotation_deg']:.0f} deg, {doc['frames']} frames:"
+    )
+    for psm in sorted(doc["tip_error_mm"]):
+        t, a, p = doc["tip_error_mm"][psm], doc["angle_error_deg"][psm], doc["image_error_px"][psm]
+        print(
+            f"  {psm}: tip {t['mean']:.2f} mm mean, {t['p95']:.2f} p95; orientation {a['mean']:.2f} deg; "
+            f"image {p['mean']:.1f} px mean"
+        )
+    return 0
