@@ -69,3 +69,31 @@ def twin_calibration_a(tmp_path_factory):
             tmp.rename(done)
         report = pickle.loads(done.read_bytes())
     return report, Rig(root / "rig")
+
+
+@pytest.fixture(scope="session")
+def demo_quick(tmp_path_factory):
+    """``dvstear demo --quick --out DIR`` (realistic profile, estimated calibrations, the endoscope
+    moving): its JSON summary and DIR (with DIR/rig and DIR/expert). Once per test session, under a
+    file lock shared by the workers, like :func:`twin_calibration_a`."""
+    import fcntl
+    import json
+    import subprocess
+    import sys
+
+    root = session_shared_dir(tmp_path_factory, "demo-quick")
+    with (root / ".lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        done = root / "summary.stdout.json"
+        if not done.exists():
+            out = subprocess.run(
+                [sys.executable, "-m", "dvstear.cli.main", "demo", "--quick", "--out", str(root / "demo"), "--json"],
+                capture_output=True,
+                text=True,
+                timeout=900,
+            )
+            assert out.returncode == 0, out.stderr[-3000:]
+            (root / "summary.stdout.part").write_text(out.stdout)
+            (root / "summary.stdout.part").rename(done)
+        doc = json.loads(done.read_text())
+    return doc, root / "demo"

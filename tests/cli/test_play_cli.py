@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 import pytest
 
 from dvstear.cli.main import main
@@ -49,18 +51,22 @@ def test_bench_composite_json(capsys):
     assert set(doc["latency_ms"]) == {"median", "p99"}
 
 
-@pytest.mark.slow
-def test_demo_quick_end_to_end(tmp_path, capsys):
-    """The README's main job, small: ghost vs the expert's true instruments in setup B."""
-    assert main(["demo", "--quick", "--out", str(tmp_path), "--json"]) == 0
-    doc = json.loads(capsys.readouterr().out)
+@pytest.mark.xdist_group("demo-quick")
+def test_demo_quick_end_to_end(demo_quick):
+    """The README's main job, small, under the realistic profile with the endoscope moving: the ghosts
+    against the expert's true instruments in setup B, with estimated calibrations only."""
+    doc, out = demo_quick
+    assert doc["errors"] == "realistic" and doc["correction"] == "pose"
+    assert doc["ecm_rotation_deg"] > 15.0  # the endoscope moved during the (4 s) playback
+    assert 30.0 < doc["video_latency_compensated_ms"] < 90.0  # the temporal calibration found the lag
+    pooled = {k: np.mean([doc[k][p]["mean"] for p in ("PSM1", "PSM3")]) for k in ("tip_error_mm", "tip_error_mm_rigid_correction", "tip_error_mm_without_api_correction")}
+    # the paper measured 3.86 mm on a real dVRK; the twin is no kinder
+    assert 1.5 <= pooled["tip_error_mm_rigid_correction"] <= 6.0, pooled
+    assert pooled["tip_error_mm"] < 0.6 * pooled["tip_error_mm_rigid_correction"], pooled
+    assert pooled["tip_error_mm_without_api_correction"] > 3 * pooled["tip_error_mm"], pooled
     for psm in ("PSM1", "PSM3"):
-        tip = doc["tip_error_mm"][psm]
-        raw = doc["tip_error_mm_without_api_correction"][psm]
-        assert tip["mean"] < 1.5 and tip["p95"] < 2.5, tip  # paper: 3.86 mm on a real dVRK
-        assert raw["mean"] > 10 * tip["mean"], (raw, tip)  # the API correction matters
-        assert doc["angle_error_deg"][psm]["mean"] < 3.0
-        assert doc["image_error_px"][psm]["p95"] < 6.0
+        assert doc["tip_error_mm"][psm]["p95"] < 3.0, doc["tip_error_mm"]
+        assert doc["angle_error_deg"][psm]["mean"] < 5.0
     for f in ("report.html", "summary.json", "ar/left.mp4", "ar/right.mp4", "ar/side_by_side.mp4", "rig/rig.yaml"):
-        assert (tmp_path / f).is_file(), f
-    assert list((tmp_path / "stills").glob("*.png"))
+        assert (out / f).is_file(), f
+    assert list((out / "stills").glob("*.png"))

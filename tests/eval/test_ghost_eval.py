@@ -1,0 +1,74 @@
+"""`dvstear eval ghost` on the rig and recording `dvstear demo --quick` leaves: what the issue asks the
+accuracy evaluation to show (realistic profile, the endoscope moving, estimated calibrations)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import yaml
+
+from dvstear.cli.main import main
+
+pytestmark = pytest.mark.xdist_group("demo-quick")
+
+
+def _eval(capsys, rig, recording, *extra):
+    assert main(["eval", "ghost", "--rig", str(rig), "--recording", str(recording), "--quick", "--json", *extra]) == 0
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def _pooled_mean(doc):
+    return float(np.mean([doc["tip_error_mm"][p]["mean"] for p in doc["tip_error_mm"]]))
+
+
+def test_a_bad_hand_eye_shows(demo_quick, tmp_path, capsys):
+    """Moving both cameras' hand-eye by 5 mm raises the mean tip error by at least 1 mm: with the
+    endoscope moving, the headline figure can see a bad hand-eye (it could not when it stood still)."""
+    _doc, out = demo_quick
+    base = _eval(capsys, out / "rig", out / "expert")
+    assert base["ecm_rotation_deg"] >= 30.0 and base["ecm_moved"] and base["errors"] == "realistic"
+    assert set(base["tip_error_mm"]) == {"PSM1", "PSM3"} and base["correction"] == "pose"
+    bad = tmp_path / "rig"
+    shutil.copytree(out / "rig", bad)
+    data = yaml.safe_load((bad / "hand_eye.yaml").read_text())
+    for key in ("ecm_T_lc", "ecm_T_rc"):
+        T = np.asarray(data[key])
+        T[:3, 3] += T[:3, :3] @ np.array([0.005, 0.0, 0.0])  # 5 mm along the camera's x
+        data[key] = T.tolist()
+    (bad / "hand_eye.yaml").write_text(yaml.safe_dump(data))
+    worse = _eval(capsys, bad, out / "expert")
+    assert _pooled_mean(worse) >= _pooled_mean(base) + 1.0, (base["tip_error_mm"], worse["tip_error_mm"])
+
+
+def test_the_pose_correction_beats_the_papers(demo_quick, capsys):
+    """The paper's rigid correction leaves 1.5 to 6 mm on the twin (real dVRK: 3.86 mm); the
+    pose-dependent one less than half of that."""
+    _doc, out = demo_quick
+    rigid = _eval(capsys, out / "rig", out / "expert", "--correction", "rigid")
+    pose = _eval(capsys, out / "rig", out / "expert", "--correction", "pose")
+    r, p = _pooled_mean(rigid), _pooled_mean(pose)
+    assert 1.5 <= r <= 6.0, rigid["tip_error_mm"]
+    assert p < 0.5 * r, (rigid["tip_error_mm"], pose["tip_error_mm"])
+    assert rigid["correction"] == "rigid" and pose["correction"] == "pose"
+
+
+def test_eval_refuses_what_would_be_circular(tmp_path, capsys):
+    out = tmp_path / "o.mcap"
+    assert main(["record", "--oracle", "--duration", "0.5", "--resolution", "320x180", "--out", str(out)]) == 0
+    capsys.readouterr()
+    (tmp_path / "rig").mkdir()
+    assert main(["eval", "ghost", "--rig", str(tmp_path / "rig"), "--recording", str(out)]) == 1
+    assert "--oracle" in capsys.readouterr().err
+
+
+def test_sim_errors_json_reports_the_rigid_fit_residual(capsys):
+    assert main(["sim", "errors", "--errors", "realistic", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    for psm in ("PSM1", "PSM3"):
+        r = doc["rigid_fit_residual_mm"][psm]
+        assert {"mean", "p95", "max"} <= set(r)
+        assert 1.5 <= r["mean"] <= 3.0, r  # a real Classic PSM: 2.18 mm
+    assert doc["real_dvrk_rigid_fit_residual_mm"]["mean"] == 2.18
