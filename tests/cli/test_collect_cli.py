@@ -24,7 +24,7 @@ def test_collect_api_correction_saves_into_the_rig(rig, capsys):
     from dvstear.calibration.rig import Rig
     from dvstear.chain import carry_T_cor
 
-    twin, r = rig
+    _twin, r = rig
     assert main(["calibrate", "collect", "api", "--rig", str(r.path), "--psm", "PSM3"]) == 0
     out = capsys.readouterr().out
     assert "held-out error" in out and "pose-dependent" in out
@@ -33,7 +33,9 @@ def test_collect_api_correction_saves_into_the_rig(rig, capsys):
     rigid, pose = rig2.correction("PSM3", "left", "rigid"), rig2.correction("PSM3", "left", "pose")
     assert rigid.cart_T_ecm is not None and pose.joint is not None
     # carrying to the ECM pose it was fitted at changes nothing
-    np.testing.assert_allclose(carry_T_cor(rigid.T_cor, rigid.ecm_T_c, rigid.cart_T_ecm, rigid.cart_T_ecm), rigid.T_cor, atol=1e-12)
+    np.testing.assert_allclose(
+        carry_T_cor(rigid.T_cor, rigid.ecm_T_c, rigid.cart_T_ecm, rigid.cart_T_ecm), rigid.T_cor, atol=1e-12
+    )
     import re
 
     for eye in ("left", "right"):

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-
 import pytest
 
 from dvstear.cli.main import main
@@ -14,12 +13,44 @@ from dvstear.cli.main import main
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
     out = tmp_path_factory.mktemp("rec") / "run.mcap"
-    assert main(["record", "--source", "sim", "--oracle", "--errors", "rigid", "--duration", "3", "--resolution", "640x360", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "record",
+                "--source",
+                "sim",
+                "--oracle",
+                "--errors",
+                "rigid",
+                "--duration",
+                "3",
+                "--resolution",
+                "640x360",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     return out
 
 
 def test_play_writes_videos_and_reports(recording, tmp_path, capsys):
-    args = ["play", str(recording), "--oracle", "--errors", "rigid", "--resolution", "320x180", "--fps", "5", "--duration", "1", "--msaa", "0"]
+    args = [
+        "play",
+        str(recording),
+        "--oracle",
+        "--errors",
+        "rigid",
+        "--resolution",
+        "320x180",
+        "--fps",
+        "5",
+        "--duration",
+        "1",
+        "--msaa",
+        "0",
+    ]
     assert main([*args, "--out", str(tmp_path), "--json", "--validate", "--setup", "A", "--performer", "expert"]) == 0
     doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert doc["playback"]["frames"] == 5 and doc["playback"]["composited"] == 5
@@ -59,7 +90,10 @@ def test_demo_quick_end_to_end(demo_quick):
     assert doc["errors"] == "realistic" and doc["correction"] == "pose"
     assert doc["ecm_rotation_deg"] > 15.0  # the endoscope moved during the (4 s) playback
     assert 30.0 < doc["video_latency_compensated_ms"] < 90.0  # the temporal calibration found the lag
-    pooled = {k: np.mean([doc[k][p]["mean"] for p in ("PSM1", "PSM3")]) for k in ("tip_error_mm", "tip_error_mm_rigid_correction", "tip_error_mm_without_api_correction")}
+    pooled = {
+        k: np.mean([doc[k][p]["mean"] for p in ("PSM1", "PSM3")])
+        for k in ("tip_error_mm", "tip_error_mm_rigid_correction", "tip_error_mm_without_api_correction")
+    }
     # the paper measured 3.86 mm on a real dVRK; the twin is no kinder
     assert 1.5 <= pooled["tip_error_mm_rigid_correction"] <= 6.0, pooled
     assert pooled["tip_error_mm"] < 0.6 * pooled["tip_error_mm_rigid_correction"], pooled

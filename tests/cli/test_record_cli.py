@@ -12,7 +12,10 @@ from dvstear.cli.main import main
 
 def test_record_info_export(tmp_path, capsys):
     out = tmp_path / "run1.mcap"
-    assert main(["record", "--source", "sim", "--oracle", "--task", "wire-chaser", "--duration", "1.5", "--out", str(out)]) == 0
+    assert (
+        main(["record", "--source", "sim", "--oracle", "--task", "wire-chaser", "--duration", "1.5", "--out", str(out)])
+        == 0
+    )
     assert "wrote" in capsys.readouterr().out
     assert (tmp_path / "run1" / "run1.mcap").is_file() and (tmp_path / "run1" / "metadata.yaml").is_file()
     assert main(["info", str(out), "--json"]) == 0
@@ -43,7 +46,20 @@ def test_pedal_controlled_wire_chaser_run(tmp_path, capsys):
     out = tmp_path / "run.mcap"
     # the twin's expert taps the camera pedal at the start, half-way and end marks of its 47 s run
     assert (
-        main(["record", "--oracle", "--task", "wire-chaser", "--pedal-control", "camera", "--duration", "60", "--out", str(out)])
+        main(
+            [
+                "record",
+                "--oracle",
+                "--task",
+                "wire-chaser",
+                "--pedal-control",
+                "camera",
+                "--duration",
+                "60",
+                "--out",
+                str(out),
+            ]
+        )
         == 0
     )
     assert main(["info", str(out), "--json"]) == 0

@@ -9,7 +9,7 @@ from dvstear.geometry import PoseSeries, rotation_angle_between
 from dvstear.recording.reader import read_recording
 from dvstear.recording.recorder import Recorder, recording_metadata
 from dvstear.recording.writer import RecordingWriter
-from dvstear.sim import ErrorModel, DVRKTwin, EcmMove, SimRobotSource, SimVideoSource
+from dvstear.sim import DVRKTwin, EcmMove, ErrorModel, SimRobotSource, SimVideoSource
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.oracle import oracle_calibration
 from dvstear.sources import ManualClock

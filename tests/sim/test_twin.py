@@ -60,7 +60,7 @@ def test_realistic_profile_is_as_far_from_rigid_as_a_real_dvrk(seed, capsys):
 def test_realistic_video_lags_and_touches_miss():
     twin = DVRKTwin(task="wire-chaser", setup="A", script=("touch", "PSM1", ("m0_c0", "m0_c1", "m0_c2")))
     lags = [twin.epoch_ns + k * 33_000_000 - twin.capture_ns(twin.epoch_ns + k * 33_000_000) for k in range(50)]
-    assert 45_000_000 <= min(lags) and max(lags) <= 65_000_000 and len(set(lags)) > 10  # latency with jitter
+    assert min(lags) >= 45_000_000 and max(lags) <= 65_000_000 and len(set(lags)) > 10  # latency with jitter
     misses = [np.linalg.norm(v) for v in twin.run.outcome["touch_offsets_s"].values()]
     assert all(0.0001 <= m <= 0.0015 for m in misses)
     exact = DVRKTwin(task="wire-chaser", setup="A", error_model=ErrorModel.perfect())

@@ -118,7 +118,21 @@ def test_contract_recording(tmp_path):
 
     out = tmp_path / "rec.mcap"
     assert (
-        main(["record", "--source", "sim", "--oracle", "--duration", "2", "--resolution", "320x180", "--video", "--out", str(out)])
+        main(
+            [
+                "record",
+                "--source",
+                "sim",
+                "--oracle",
+                "--duration",
+                "2",
+                "--resolution",
+                "320x180",
+                "--video",
+                "--out",
+                str(out),
+            ]
+        )
         == 0
     )
     with open_sources("recording", SourceConfig(recording=tmp_path / "rec")) as src:
@@ -135,7 +149,10 @@ def test_recording_without_video_has_no_video_source(tmp_path):
     from dvstear.sources.recording import RecordingVideoSource
 
     out = tmp_path / "novideo.mcap"
-    assert main(["record", "--source", "sim", "--oracle", "--duration", "1", "--resolution", "320x180", "--out", str(out)]) == 0
+    assert (
+        main(["record", "--source", "sim", "--oracle", "--duration", "1", "--resolution", "320x180", "--out", str(out)])
+        == 0
+    )
     src = open_sources("recording", SourceConfig(recording=tmp_path / "novideo"))
     assert src.video is None
     with pytest.raises(SourceError, match="no video"):
@@ -150,7 +167,10 @@ def test_recording_replays_in_real_time_when_asked(tmp_path):
     from dvstear.sources.factory import SourceConfig, open_sources
 
     out = tmp_path / "rt.mcap"
-    assert main(["record", "--source", "sim", "--oracle", "--duration", "1", "--resolution", "320x180", "--out", str(out)]) == 0
+    assert (
+        main(["record", "--source", "sim", "--oracle", "--duration", "1", "--resolution", "320x180", "--out", str(out)])
+        == 0
+    )
     with open_sources("recording", SourceConfig(recording=tmp_path / "rt", replay_speed=2.0, video=False)) as src:
         t0 = time.monotonic()
         n = 0

@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -206,11 +206,12 @@ class TouchCollector:
             log.warning("touch not accepted: no valid /%s/measured_cp yet", self.arm)
             return
         m, ecm = self._latest, self._ecm
+        cp = self._latest.measured_cp
         self.samples.append(
             TouchSample(
                 self.fiducials[len(self.samples)],
                 m.stamp_ns,
-                m.measured_cp.copy(),
+                cp.copy(),
                 None if m.joint_positions is None else np.array(m.joint_positions, dtype=np.float64),
                 None if ecm is None or ecm.measured_cp is None else ecm.measured_cp.copy(),
                 len(self.joint_stream) - 1 if self.joint_stream else None,

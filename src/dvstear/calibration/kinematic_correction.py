@@ -17,11 +17,10 @@ ECM pose of a later registration.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import logging
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
-
-import logging
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -57,7 +56,9 @@ CORRECTION_MODELS = ("rigid", "pose")
 #: scales, sag (1/m), control point (m). The dVRK docs: insertion offsets "often 5-10 mm", joint
 #: offsets of about a degree; scales of a few percent; a sag of about 1 mm at 15 cm of shaft; a
 #: control point within a millimetre or two of the tool file's; backlash of half a degree.
-PRIOR_STD = np.r_[np.deg2rad([1.0, 1.0]), 0.008, 0.05, 0.05, 0.05, 0.1, 0.0015, 0.0015, 0.0015, *np.deg2rad([0.5, 0.5])]
+PRIOR_STD = np.concatenate(
+    [np.deg2rad([1.0, 1.0]), [0.008, 0.05, 0.05, 0.05, 0.1, 0.0015, 0.0015, 0.0015], np.deg2rad([0.5, 0.5])]
+)
 #: what one touch is worth: the operator's touch error and the registration's (m)
 TOUCH_STD_M = 0.0006
 
@@ -106,7 +107,7 @@ def _apply(T: Array, p: Array) -> Array:
     return p @ T[:3, :3].T + T[:3, 3]
 
 
-def spread_order(fiducials: dict[str, ArrayLike]) -> list[str]:
+def spread_order(fiducials: Mapping[str, ArrayLike]) -> list[str]:
     """Fiducial names in farthest-point order: any first k of them span the task as widely as k can
     (the fit touches first, the held-out ones after, both over the whole workspace)."""
     names = list(fiducials)
@@ -153,10 +154,10 @@ def fit_pose_correction(
         sub_stream = touches.joint_stream[keep]
         sub_index = np.searchsorted(keep, touches.stream_index)
 
-    def predicted(x: Array, idx: Array) -> Array:
+    def predicted(x: Array, idx: NDArray[np.int64]) -> Array:
         joint = JointCorrection.from_vector(kinematics, x[6:])
         leads = None
-        if sub_stream is not None:
+        if sub_stream is not None and sub_index is not None:
             leads = joint.leads(sub_stream)[sub_index[idx]]
         poses = joint.ecm_T_psm_many(touches.ecm_T_psm[idx], touches.joints[idx], touches.cart_T_ecm[idx], leads)
         ck = p_ck_reported(X, poses, tip).reshape(-1, 3)
@@ -170,7 +171,11 @@ def fit_pose_correction(
         return np.r_[data, x[6:] / PRIOR_STD]
 
     rep = p_ck_reported(X, touches.ecm_T_psm, tip).reshape(-1, 3)
-    T0 = np.asarray(start_T_cor, dtype=np.float64) if start_T_cor is not None else kabsch_umeyama(rep[fit_idx], act[fit_idx])
+    T0 = (
+        np.asarray(start_T_cor, dtype=np.float64)
+        if start_T_cor is not None
+        else kabsch_umeyama(rep[fit_idx], act[fit_idx])
+    )
     x0 = np.r_[Rotation.from_matrix(T0[:3, :3]).as_rotvec(), T0[:3, 3], np.zeros(JointCorrection.SIZE)]
     sol = least_squares(residual, x0, x_scale=np.r_[[0.01] * 3, [0.001] * 3, PRIOR_STD], method="trf")
     x = sol.x
@@ -179,9 +184,7 @@ def fit_pose_correction(
     T_cor[:3, 3] = x[3:6]
     joint = JointCorrection.from_vector(kinematics, x[6:])
     fit_res = np.linalg.norm(predicted(x, fit_idx) - act[fit_idx], axis=1) * 1e3
-    held = (
-        np.linalg.norm(predicted(x, test_idx) - act[test_idx], axis=1) * 1e3 if test_idx.size else np.zeros(0)
-    )
+    held = np.linalg.norm(predicted(x, test_idx) - act[test_idx], axis=1) * 1e3 if test_idx.size else np.zeros(0)
     raw = np.linalg.norm(rep[test_idx] - act[test_idx], axis=1) * 1e3
     return PoseCorrectionResult(T_cor, joint, fit_res, held, raw)
 
@@ -244,7 +247,9 @@ def fit_corrections(
         out.pose[eye] = fit_pose_correction(X, c_T_s, touches, tip_psm, kinematics, fit, test, out.rigid[eye].T_cor)
         if test is not None and len(list(test)):
             out.rigid_all[eye] = api_correction(rep, act)
-            out.pose_all[eye] = fit_pose_correction(X, c_T_s, touches, tip_psm, kinematics, None, None, out.rigid_all[eye].T_cor)
+            out.pose_all[eye] = fit_pose_correction(
+                X, c_T_s, touches, tip_psm, kinematics, None, None, out.rigid_all[eye].T_cor
+            )
         else:
             out.rigid_all[eye], out.pose_all[eye] = out.rigid[eye], out.pose[eye]
     return out

@@ -224,7 +224,6 @@ class Rig:
         """The paper's rigid ``T_cor`` of ``psm`` / ``eye`` as fitted (at its ECM pose)."""
         return self.correction(psm, eye, "rigid").T_cor
 
-
     # --- temporal calibration ------------------------------------------------------------
 
     def save_video_latency(self, latency_ns: int, source: str, errors: dict[str, Any]) -> None:

@@ -73,7 +73,7 @@ def estimate_video_latency(
         )
 
     def spread(latency_ms: float) -> float:
-        cart_T_c = ecm.at(t - int(round(latency_ms * 1e6)), extrapolate="clamp") @ X
+        cart_T_c = ecm.at(t - round(latency_ms * 1e6), extrapolate="clamp") @ X
         R = Rotation.from_matrix((cart_T_c @ seen)[:, :3, :3])
         mean = R.mean()
         value = float(np.sqrt(np.mean((R * mean.inv()).magnitude() ** 2)))
@@ -88,10 +88,10 @@ def estimate_video_latency(
     best = minimize_scalar(spread, bounds=(lo, hi), method="bounded", options={"xatol": 0.2})
     latency_ms = float(best.x)
     return LatencyEstimate(
-        int(round(latency_ms * 1e6)),
+        round(latency_ms * 1e6),
         float(np.degrees(spread(latency_ms))),
         float(np.degrees(spread(0.0))),
-        int(len(t)),
+        len(t),
         motion,
     )
 
@@ -110,4 +110,3 @@ def frame_registrations(frames, task, camera, detector) -> tuple[Array, Array]: 
         stamps.append(frame.stamp_ns)
         poses.append(reg.c_T_s)
     return np.asarray(stamps, dtype=np.int64), (np.stack(poses) if poses else np.zeros((0, 4, 4)))
-

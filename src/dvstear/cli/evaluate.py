@@ -70,7 +70,8 @@ def run_ghost(args: argparse.Namespace) -> int:
         return 0
     print(
         f"ghost against the expert's true instruments, setup {doc['setup']}, error profile {doc['errors']}, "
-        f"{doc['correction']} correction, endoscope moved up to {doc['ecm_rotation_deg']:.0f} deg, {doc['frames']} frames:"
+        f"{doc['correction']} correction, endoscope moved up to {doc['ecm_rotation_deg']:.0f} deg, "
+        f"{doc['frames']} frames:"
     )
     for psm in sorted(doc["tip_error_mm"]):
         t, a, p = doc["tip_error_mm"][psm], doc["angle_error_deg"][psm], doc["image_error_px"][psm]

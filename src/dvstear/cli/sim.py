@@ -179,10 +179,10 @@ def run_errors(args: argparse.Namespace) -> int:
         inst = f"{r.instrument_mm_mean:5.2f} ({r.instrument_mm_max:.2f}), {r.instrument_deg_mean:.2f}"
         print(f"{r.arm:6s} {l2:32s} {axes:18s} {angle:14s} {inst}")
     print("left after the best rigid fit (tracker-study protocol; what no rigid correction removes), mm:")
-    for arm, r in residual.items():
+    for arm, res in residual.items():
         print(
-            f"  {arm:6s} mean {r.mean:.2f}, median {r.median:.2f}, p95 {r.p95:.2f}, max {r.max:.2f} "
-            f"over the {r.motion} ({r.samples} samples)"
+            f"  {arm:6s} mean {res.mean:.2f}, median {res.median:.2f}, p95 {res.p95:.2f}, max {res.max:.2f} "
+            f"over the {res.motion} ({res.samples} samples)"
         )
     real = REAL_RESIDUAL_MM
     print(

@@ -26,17 +26,16 @@ import numpy as np
 
 from dvstear.calibration.rig import Rig
 from dvstear.eval.ghost_accuracy import GhostErrors, ghost_errors, summary
+from dvstear.eval.ghost_eval import GhostEvalConfig, camera_moves, novice_twin
 from dvstear.eval.twin_calibration import calibrate_twin, report_dict
+from dvstear.geometry.transforms import rotation_angle_between
 from dvstear.playback.clock import PlaybackClock
 from dvstear.playback.compositor import Compositor
 from dvstear.playback.outputs import StereoMp4Output
 from dvstear.playback.player import Player
-from dvstear.playback.trajectory import GhostTrajectory
+from dvstear.playback.trajectory import GhostTrajectory, calibration_from_rig
 from dvstear.recording.reader import read_recording
 from dvstear.recording.session import RecordingSession, SessionEvent, session_calibration
-from dvstear.eval.ghost_eval import GhostEvalConfig, camera_moves, novice_twin
-from dvstear.geometry.transforms import rotation_angle_between
-from dvstear.playback.trajectory import calibration_from_rig
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.errors import ErrorModel
 from dvstear.sim.twin import DVRKTwin
@@ -79,7 +78,9 @@ class DemoConfig:
 
 def _record(cfg: DemoConfig, rig: Rig, bag: Path, say: Callable[[str], None]) -> tuple[DVRKTwin, dict[str, Any]]:
     endoscope = EndoscopeConfig(width=cfg.resolution[0], height=cfg.resolution[1])
-    base = DVRKTwin(task=cfg.task, setup="A", seed=cfg.seed, endoscope=endoscope, error_model=ErrorModel.profile(cfg.errors))
+    base = DVRKTwin(
+        task=cfg.task, setup="A", seed=cfg.seed, endoscope=endoscope, error_model=ErrorModel.profile(cfg.errors)
+    )
     # the surgeon moves the endoscope before the registration (so neither it nor the recording is at
     # the touches' ECM pose) and twice while demonstrating
     moves = camera_moves(base.run.duration_s, np.random.default_rng([cfg.seed, 31]))
@@ -202,11 +203,13 @@ endoscope pose and task placement changed) at {summary_doc["playback"]["speed"]}
 {summary_doc["playback"]["frames"]} stereo frames ({summary_doc["resolution"][0]}x{summary_doc["resolution"][1]}).
 Errors compare where the ghost is drawn with where the expert's instrument really was (the twin's ground truth).
 For reference, the paper reports a mean ghost-to-instrument error of 3.86 mm on a real dVRK.</p>
-<p><b>Twin error profile: {summary_doc["errors"]}</b> (<code>dvstear sim errors --errors {summary_doc["errors"]}</code>).
+<p><b>Twin error profile: {summary_doc["errors"]}</b>
+(<code>dvstear sim errors --errors {summary_doc["errors"]}</code>).
 The endoscope moved: {summary_doc["expert_ecm_moves"]} times around the expert's recording (before its registration and
 during it) and during the playback, up to {summary_doc["ecm_rotation_deg"]:.0f} deg from the playback's registration
 pose. Every calibration was estimated from rendered images and reported kinematics (none is the twin's truth); the
-video's latency, estimated by the temporal calibration, was compensated by {summary_doc["video_latency_compensated_ms"]:.1f} ms.</p>
+video's latency, estimated by the temporal calibration, was compensated by
+{summary_doc["video_latency_compensated_ms"]:.1f} ms.</p>
 <h2>Tip position in the task frame</h2>{table("tip_error_mm", "mm")}
 <h2>Orientation</h2>{table("angle_error_deg", "deg")}
 <h2>In the image (both eyes)</h2>{table("image_error_px", "px")}
@@ -348,7 +351,13 @@ def run_demo(cfg: DemoConfig, progress: Callable[[str], None] | None = None) -> 
     reg_true = novice_truth.cart_T_ecm(novice_truth.capture_ns(reg_ns))
     doc["ecm_rotation_deg"] = max(
         (
-            float(np.degrees(rotation_angle_between(reg_true[:3, :3], novice_truth.cart_T_ecm(novice_truth.capture_ns(v))[:3, :3])))
+            float(
+                np.degrees(
+                    rotation_angle_between(
+                        reg_true[:3, :3], novice_truth.cart_T_ecm(novice_truth.capture_ns(v))[:3, :3]
+                    )
+                )
+            )
             for v, _, _ in played
         ),
         default=0.0,

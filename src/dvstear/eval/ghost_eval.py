@@ -129,7 +129,10 @@ def eval_ghost(
         width, height = min(width, 640), min(height, 360)
     novice = novice_twin(expert, cfg, wall_s, (width, height))
     moves = novice.ecm_moves
-    say(f"setup {cfg.setup}: registering the task ({width}x{height}), then {wall_s:.0f} s of playback at {cfg.fps:g} fps")
+    say(
+        f"setup {cfg.setup}: registering the task ({width}x{height}), "
+        f"then {wall_s:.0f} s of playback at {cfg.fps:g} fps"
+    )
     cams = (rig.camera("left"), rig.camera("right"))
     if cams[0].size != (width, height):
         cams = (cams[0].scaled(width, height), cams[1].scaled(width, height))
@@ -152,7 +155,7 @@ def eval_ghost(
     reg_true = truth.cart_T_ecm(truth.capture_ns(reg_ns))
     rotation = 0.0
     for k in range(n):
-        video_ns = reg_ns + int(round(k * 1e9 / cfg.fps))
+        video_ns = reg_ns + round(k * 1e9 / cfg.fps)
         rec_ns = traj.start_ns + int((video_ns - reg_ns) * cfg.speed)
         frames.append((video_ns, rec_ns, ecm.at(video_ns - latency_ns, extrapolate="clamp")))
         seen = truth.cart_T_ecm(truth.capture_ns(video_ns))

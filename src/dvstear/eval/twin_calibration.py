@@ -26,14 +26,14 @@ from dvstear.calibration.collect import (
 )
 from dvstear.calibration.handeye import HandEyeResult, fit_hand_eye
 from dvstear.calibration.intrinsics import Board, BoardView, StereoResult, calibrate_stereo, detect_board
-from dvstear.calibration.rig import Rig
-from dvstear.calibration.temporal import LatencyEstimate, estimate_video_latency, frame_registrations
 from dvstear.calibration.kinematic_correction import (
     PoseCorrectionResult,
     fit_corrections,
     save_corrections,
     spread_order,
 )
+from dvstear.calibration.rig import Rig
+from dvstear.calibration.temporal import LatencyEstimate, estimate_video_latency, frame_registrations
 from dvstear.chain import p_ck_reported
 from dvstear.geometry.transforms import transform_error
 from dvstear.kinematics.tools import jaw_tip_psm, psm_for_tool
@@ -105,7 +105,8 @@ class TwinCalibrationReport:
         if self.latency is not None:
             la = self.latency
             L.append(
-                f"Temporal  video latency {la.latency_ns * 1e-6:.1f} ms (the twin's: {self.true_latency_ms:.1f} ms mean); "
+                f"Temporal  video latency {la.latency_ns * 1e-6:.1f} ms "
+                f"(the twin's: {self.true_latency_ms:.1f} ms mean); "
                 f"camera rotations agree to {la.rms_deg:.3f} deg rms ({la.rms_deg_at_zero:.3f} deg at 0 ms), "
                 f"{la.frames} frames, {la.motion_deg:.0f} deg sweep"
             )
@@ -246,9 +247,9 @@ def calibrate_twin(
         with open_sources("sim", SourceConfig(twin=touch)) as src:
             reg_l, reg_r, _ = register_now(src.require_video(), touch.task, cams, frames=10)
             collector = collect_touches(src.robot, psm, chosen, until_ns=touch.end_ns + 1_000_000_000)
-            samples = collector.samples
+            touch_samples = collector.samples
             tool = src.tools[psm]
-        touches = touches_from_samples(samples, touch.task, collector.joint_stream)
+        touches = touches_from_samples(touch_samples, touch.task, collector.joint_stream)
         tip = jaw_tip_psm(tool)
         fit = fit_corrections(
             psm,
@@ -265,7 +266,7 @@ def calibrate_twin(
         # truth: the corrected held-out tips against where the tips really were
         true_tips = {
             eye: np.array(
-                [(f(s.stamp_ns) @ ev.s_T_psm(psm, s.stamp_ns) @ np.append(tip, 1.0))[:3] for s in samples]
+                [(f(s.stamp_ns) @ ev.s_T_psm(psm, s.stamp_ns) @ np.append(tip, 1.0))[:3] for s in touch_samples]
             )
             for eye, f in (("left", ev.lc_T_s), ("right", ev.rc_T_s))
         }
@@ -311,7 +312,9 @@ def _temporal(
     from dvstear.sources.base import ArmState
 
     sweep = (EcmMove(1.0, 2.0, (0.06, -0.03, 0.0, 0.35)),)
-    twin = DVRKTwin(task="wire-chaser", setup=setup, seed=seed, endoscope=endoscope, ecm_moves=sweep, error_model=error_model)
+    twin = DVRKTwin(
+        task="wire-chaser", setup=setup, seed=seed, endoscope=endoscope, ecm_moves=sweep, error_model=error_model
+    )
     detector = MarkerDetector(twin.task.aruco_dictionary)
     frames, stamps, poses = [], [], []
     with open_sources("sim", SourceConfig(twin=twin, video_fps=15.0)) as src:

@@ -80,7 +80,9 @@ class BacklashTracker:
 
     def update(self, q_reported: ArrayLike) -> Array:
         q = np.asarray(q_reported, dtype=np.float64)[:2]
-        self.follower = q.copy() if self.follower is None else np.clip(self.follower, q - self.backlash, q + self.backlash)
+        self.follower = (
+            q.copy() if self.follower is None else np.clip(self.follower, q - self.backlash, q + self.backlash)
+        )
         return q - self.follower
 
 

@@ -144,7 +144,13 @@ class PlaybackSession:
             self.validator = LiveValidator(cal, cams, geos, dict(task.fiducials), ctx=self.compositor.renderer.ctx)
         latency = rig.video_latency_ns() if rig is not None and rig.has_video_latency() else 0
         self.player = Player(
-            video, sources.robot, self.compositor, self.clock, self.outputs, on_frame=self._on_frame, video_latency_ns=latency
+            video,
+            sources.robot,
+            self.compositor,
+            self.clock,
+            self.outputs,
+            on_frame=self._on_frame,
+            video_latency_ns=latency,
         )
         self.controls.player = self.player
         start = start_of(options.start, traj)

@@ -126,8 +126,10 @@ class GhostTrajectory:
         recorded = sorted(t.split("/")[1] for t in rec.poses if t.endswith("/task_cp"))
         names = psms or tuple(recorded)
         tracks: dict[str, PsmTrack] = {}
-        cal = calibration if calibration is not None else (
-            None if api_correction else calibration_from_metadata(rec, api_correction=False)
+        cal = (
+            calibration
+            if calibration is not None
+            else (None if api_correction else calibration_from_metadata(rec, api_correction=False))
         )
         for psm in names:
             topic = f"/{psm}/task_cp"

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from dvstear.calibration.collect import register_now
-from dvstear.calibration.rig import Rig, RigError
+from dvstear.calibration.rig import Rig
 from dvstear.chain import TaskCalibration
 from dvstear.errors import DvstearError
 from dvstear.recording.recorder import Recorder, RecorderStats, recording_metadata

@@ -70,6 +70,7 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 from numpy.typing import NDArray
+
 from dvstear.errors import DvstearError
 from dvstear.kinematics.arms import PSMKinematics
 from dvstear.kinematics.compliance import compliance_transform, sagged_pose
@@ -82,10 +83,10 @@ __all__ = [
     "SCALE_CENTRE",
     "ErrorModel",
     "RobotErrors",
+    "backlash_lead",
     "compliance_transform",
     "draw_robot_errors",
     "play_operator",
-    "backlash_lead",
     "reported_psm_joints",
     "true_tool_pose",
 ]
@@ -240,7 +241,9 @@ def draw_robot_errors(model: ErrorModel, rng: np.random.Generator, psms: tuple[s
     return RobotErrors(off, scale, wobble, ecm, runout, tip, dict.fromkeys(psms, 1.0))
 
 
-def true_tool_pose(psm: PSMKinematics, q: Array, gravity_rcm: Array, model: ErrorModel, errs: RobotErrors, arm: str) -> Array:
+def true_tool_pose(
+    psm: PSMKinematics, q: Array, gravity_rcm: Array, model: ErrorModel, errs: RobotErrors, arm: str
+) -> Array:
     """Where the tool really is (RCM frame) at true joints ``q``: sag (6), the pivot's wobble (7),
     the bent shaft's runout and the control point's offset."""
     out, frames = sagged_pose(psm, q, gravity_rcm, model.compliance_per_m)

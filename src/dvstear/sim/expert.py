@@ -16,8 +16,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
 
 from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import invert
@@ -406,7 +406,9 @@ def touch_script(
             axis = axis / max(float(np.linalg.norm(axis)), 1e-12)
             tilt = touch_rng.uniform(0.0, tilt_rad) * (axis[0] * rest[:3, 0] + axis[1] * rest[:3, 1])
             roll = touch_rng.uniform(-roll_rad, roll_rad) * rest[:3, 2]
-            touch[:3, :3] = Rotation.from_rotvec(tilt).as_matrix() @ Rotation.from_rotvec(roll).as_matrix() @ rest[:3, :3]
+            touch[:3, :3] = (
+                Rotation.from_rotvec(tilt).as_matrix() @ Rotation.from_rotvec(roll).as_matrix() @ rest[:3, :3]
+            )
         miss = np.zeros(3)
         if touch_error_m > 0.0 or touch_press_m > 0.0:
             across = touch_rng.normal(0.0, touch_error_m, 2)

@@ -81,7 +81,7 @@ class RigidFitResidual:
     p95: float
     max: float
 
-    def as_dict(self) -> dict[str, float | int]:
+    def as_dict(self) -> dict[str, float | int | str]:
         return {
             "motion": self.motion,
             "samples": self.samples,
@@ -149,5 +149,12 @@ def rigid_fit_of_tool(rep: np.ndarray, true_tip: np.ndarray, tip: np.ndarray) ->
     sol = least_squares(residual, x0, x_scale=np.r_[[0.01] * 3, [0.001] * 6])
     d = np.linalg.norm(sol.fun.reshape(-1, 3), axis=1) * 1e3
     return RigidFitResidual(
-        "", "", len(d), float(raw.mean()), float(d.mean()), float(np.median(d)), float(np.percentile(d, 95)), float(d.max())
+        "",
+        "",
+        len(d),
+        float(raw.mean()),
+        float(d.mean()),
+        float(np.median(d)),
+        float(np.percentile(d, 95)),
+        float(d.max()),
     )

@@ -143,7 +143,9 @@ def _robot_draw(robot_seed: int, model: ErrorModel) -> tuple[int, dict[str, floa
         levels = {}
         for name, (q, qd, q_dense, g, psm, tip) in refs.items():
             lead = backlash_lead(q_dense, model)[::40]
-            rep = np.stack([psm.fk(reported_psm_joints(q[i], qd[i], lead[i], model, errs, name)) for i in range(len(q))])
+            rep = np.stack(
+                [psm.fk(reported_psm_joints(q[i], qd[i], lead[i], model, errs, name)) for i in range(len(q))]
+            )
             true = np.stack([true_tool_pose(psm, q[i], g, model, errs, name) for i in range(len(q))])
             got = rigid_fit_of_tool(rep, (true[:, :3, :3] @ tip + true[:, :3, 3]), tip).mean
             levels[name] = targets[name] / got if got > 1e-6 else np.inf
@@ -338,9 +340,9 @@ class DVRKTwin:
         if em.nonrigid_mm_range is None:
             return draw_robot_errors(em, np.random.default_rng(_seed_ints("robot", self.robot_seed)), PSM_NAMES)
         draw, levels = _robot_draw(self.robot_seed, em)
-        return draw_robot_errors(em, np.random.default_rng(_seed_ints("robot", self.robot_seed, draw)), PSM_NAMES).scaled(
-            levels
-        )
+        return draw_robot_errors(
+            em, np.random.default_rng(_seed_ints("robot", self.robot_seed, draw)), PSM_NAMES
+        ).scaled(levels)
 
     @cached_property
     def _backlash(self) -> dict[str, tuple[Array, Array]]:
@@ -350,7 +352,12 @@ class DVRKTwin:
         """Per PSM: (times s, (N, 6) lead of the reported joints) at 200 Hz over the run (error model 5)."""
         t = np.arange(0.0, self.run.duration_s + 0.005, 0.005)
         return {
-            name: (t, backlash_lead(np.asarray(self._plans[name].spline(t)), self.error_model, self.robot_errors.level.get(name, 1.0)))
+            name: (
+                t,
+                backlash_lead(
+                    np.asarray(self._plans[name].spline(t)), self.error_model, self.robot_errors.level.get(name, 1.0)
+                ),
+            )
             for name in PSM_NAMES
         }
 
@@ -376,7 +383,9 @@ class DVRKTwin:
             return int(stamp_ns)
         jitter = 0
         if em.video_jitter_ns > 0:
-            jitter = int(np.random.default_rng(_seed_ints("video", self.seed, int(stamp_ns))).integers(em.video_jitter_ns))
+            jitter = int(
+                np.random.default_rng(_seed_ints("video", self.seed, int(stamp_ns))).integers(em.video_jitter_ns)
+            )
         return int(stamp_ns) - em.video_latency_ns - jitter
 
     # --- true state ------------------------------------------------------------------------
@@ -571,7 +580,10 @@ class DVRKTwin:
                 performer=NOVICE if doc.get("performer") == "novice" else EXPERT,
                 error_model=ErrorModel.profile(str(doc["errors"])),
                 endoscope=EndoscopeConfig(width=int(doc["resolution"][0]), height=int(doc["resolution"][1])),
-                ecm_moves=tuple(EcmMove(float(t), float(d), tuple(float(x) for x in dq)) for t, d, dq in doc["ecm_moves"]),  # type: ignore[arg-type]
+                ecm_moves=tuple(
+                    EcmMove(float(t), float(d), (float(dq[0]), float(dq[1]), float(dq[2]), float(dq[3])))
+                    for t, d, dq in doc["ecm_moves"]
+                ),
                 epoch_ns=int(doc["epoch_ns"]),
                 script=(str(script[0]), str(script[1]), tuple(script[2])) if script else None,
                 robot_seed=int(doc["robot_seed"]),
