@@ -21,11 +21,18 @@ def test_calibration_end_to_end_on_the_twin(twin_calibration_a, capsys):
         mm, deg = report.hand_eye_heldout[eye]
         assert len(mm) == 10 and mm.mean() < 1.5 and deg.mean() < 0.5
         assert report.hand_eye_vs_truth[eye][0] < 1.0 and report.hand_eye_vs_truth[eye][1] < 1.0
-    # Table IV: 8 points fitted, 8 held out; well under the paper's 0.55 mm
+    # Table IV: 8 touches fitted, 8 held out. The realistic twin's operator misses each fiducial and
+    # varies the wrist, and its robot is no more rigid than a real one: the paper's rigid correction
+    # holds to a few mm on held-out touches (the paper: 0.55 mm), the pose-dependent one to less
+    # than 60 % of that
+    assert report.errors == "realistic"
     held = np.concatenate([r.heldout_residual_mm for r in report.api.values()])
-    assert held.size == 4 * 8
-    assert held.mean() < 0.5
+    pose = np.concatenate([r.heldout_residual_mm for r in report.api_pose.values()])
+    assert held.size == pose.size == 4 * 8
+    assert 0.5 < held.mean() < 6.0 and pose.mean() < 0.6 * held.mean(), (held.mean(), pose.mean())
     assert all(r.uncorrected_heldout_mm.mean() > 5.0 for r in report.api.values())
+    # the temporal calibration finds the video's latency
+    assert report.latency is not None and abs(report.latency.latency_ns * 1e-6 - report.true_latency_ms) < 10.0
     # everything is in the rig folder, with its errors
     meta = rig.metadata()["calibrations"]
     for key in (
@@ -36,6 +43,7 @@ def test_calibration_end_to_end_on_the_twin(twin_calibration_a, capsys):
         "hand_eye_right",
         "api_correction_PSM1_left",
         "api_correction_PSM3_right",
+        "video_latency",
     ):
         assert key in meta and "errors" in meta[key] and "when" in meta[key]
     np.testing.assert_allclose(rig.ecm_T_c("left"), report.hand_eye["left"].hand_T_cam)

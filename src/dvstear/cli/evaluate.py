@@ -16,7 +16,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Measure the method on the simulated dVRK against its ground truth. Every figure states the "
         "twin's error profile and whether the endoscope moved; none uses the twin's truth as a calibration.",
     )
-    esub = parser.add_subparsers(dest="eval_command", required=True, metavar="{ghost}")
+    esub = parser.add_subparsers(dest="eval_command", required=True, metavar="{ghost,paper}")
+    pp = esub.add_parser(
+        "paper",
+        help="every measurement of the paper (Tables I-V), the ghosts over setups B and C, an HTML report",
+        description="Calibrates the twin with the paper's protocol (40 board views, 31 + 10 ECM motions, 8 + 8 "
+        "touches), records the expert with the endoscope moving, and measures Tables I-V and the ghosts of both "
+        "corrections beside the paper's figures. Writes DIR/paper.html, DIR/paper.json, DIR/rig, DIR/expert.",
+    )
+    pp.add_argument("--out", type=Path, default=Path("out/eval"), help="output folder")
+    pp.add_argument("--setup", default="A", help="the expert's setup (default A)")
+    pp.add_argument("--seed", type=int, default=0, help="the robot and session seed")
+    add_errors_option(pp)
+    pp.add_argument("--quick", action="store_true", help="a small protocol (10 views, 14 motions, 8 tracker poses)")
+    pp.add_argument("--json", action="store_true")
+    pp.set_defaults(func=run_paper_command)
     g = esub.add_parser(
         "ghost",
         help="replay a twin recording over another setup with the endoscope moving; ghost tip errors",
@@ -79,4 +93,28 @@ def run_ghost(args: argparse.Namespace) -> int:
             f"  {psm}: tip {t['mean']:.2f} mm mean, {t['p95']:.2f} p95; orientation {a['mean']:.2f} deg; "
             f"image {p['mean']:.1f} px mean"
         )
+    return 0
+
+
+def run_paper_command(args: argparse.Namespace) -> int:
+    from dvstear.eval.paper import PaperConfig, run_paper
+
+    say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
+    doc = run_paper(PaperConfig(args.out, args.setup, args.seed, args.errors, args.quick), progress=say)
+    if args.json:
+        print_json({k: v for k, v in doc.items() if k != "calibration_tables"})
+        return 0
+    t1 = doc["table_i"]
+    print(f"\nTable I (L2 mm, mean): paper PSM1 3.06, PSM3 4.66; twin ({doc['errors']} errors, endoscope moving):")
+    for model in ("rigid", "pose"):
+        print(f"  {model:5s} PSM1 {t1[model]['PSM1']['l2']['mean']:.2f}, PSM3 {t1[model]['PSM3']['l2']['mean']:.2f}")
+    print(doc["calibration_tables"])
+    for eye in ("left", "right"):
+        print(f"Table V {eye}: L2 {doc['table_v'][eye]['l2']['mean']:.2f} mm, {doc['table_v'][eye]['angle']['mean']:.2f} deg")
+    for key, g in doc["ghosts"].items():
+        print(
+            f"ghosts {key}: PSM1 {g['tip_error_mm']['PSM1']['mean']:.2f} mm, PSM3 {g['tip_error_mm']['PSM3']['mean']:.2f} mm "
+            f"(endoscope up to {g['ecm_rotation_deg']:.0f} deg)"
+        )
+    print(f"report: {doc['report']}")
     return 0

@@ -1,0 +1,311 @@
+"""``dvstear eval paper``: every measurement of the paper, reproduced on the twin with its protocol.
+
+Table I   pose estimation: the expert's recorded tool (eq. 1) against where it really was, seen
+          from the left camera, N = 26 poses per PSM (the paper: an ArUco object in the jaws);
+Table II  camera calibration from 40 checkerboard views;
+Table III hand-eye, 31 ECM motions to fit, 10 to test;
+Table IV  API correction, 8 touches to fit, 8 to test;
+Table V   scene registration against a simulated optical tracker, N = 29 poses relative to the first;
+then the ghosts (eq. 3) over setups B and C with the endoscope moving, for the paper's rigid
+correction and the pose-dependent one, and the temporal calibration.
+
+Everything is estimated from rendered images and reported kinematics; the twin's truth is only
+the reference the estimates are compared with (the optical tracker of Table V adds its own noise:
+0.25 mm and 0.1 deg RMS, an NDI Polaris' specification). The paper's figures sit beside the twin's.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dvstear.calibration.rig import Rig
+from dvstear.eval.ghost_eval import GhostEvalConfig, eval_ghost, expert_twin
+from dvstear.eval.twin_calibration import calibrate_twin, ecm_tour, report_dict
+from dvstear.geometry.transforms import invert, rotation_angle_between
+from dvstear.playback.trajectory import GhostTrajectory, calibration_from_rig
+from dvstear.recording.reader import read_recording
+from dvstear.sim.endoscope import EndoscopeConfig
+from dvstear.sim.errors import ErrorModel
+from dvstear.sim.twin import DVRKTwin
+
+__all__ = ["PAPER", "PaperConfig", "run_paper", "table_i", "table_v"]
+
+#: the paper's figures (mean, std), Tables I-V and the headline
+PAPER: dict[str, Any] = {
+    "table_i": {
+        "PSM1": {"x": (1.33, 0.93), "y": (1.79, 1.57), "z": (1.52, 1.24), "l2": (3.06, 1.65), "angle": (6.53, 5.71)},
+        "PSM3": {"x": (1.04, 0.85), "y": (2.97, 1.70), "z": (2.96, 1.93), "l2": (4.66, 2.04), "angle": (3.44, 2.30)},
+        "combined_l2": (3.86, 2.01),
+    },
+    "table_ii": {"left": (0.027, 0.003), "right": (0.032, 0.004)},
+    "table_iii": {"left": {"l2": (11.95, 5.58), "angle": (2.75, 1.37)}, "right": {"l2": (6.78, 3.69), "angle": (1.83, 0.87)}},
+    "table_iv": {"PSM1": {"left": (0.15, 0.08), "right": (0.21, 0.10)}, "PSM3": {"left": (0.92, 0.71), "right": (0.92, 0.73)}},
+    "table_v": {
+        "left": {"x": (4.34, 3.51), "y": (0.99, 0.95), "z": (3.73, 3.08), "l2": (6.56, 3.61), "angle": (2.84, 1.80)},
+        "right": {"x": (4.39, 3.62), "y": (1.07, 1.05), "z": (7.96, 4.65), "l2": (9.94, 4.50), "angle": (7.40, 2.53)},
+    },
+}
+
+#: a simulated NDI Polaris: position and orientation noise (RMS)
+TRACKER_NOISE_M = 0.00025
+TRACKER_NOISE_RAD = np.deg2rad(0.1)
+
+
+@dataclass(frozen=True)
+class PaperConfig:
+    out: Path
+    setup: str = "A"
+    seed: int = 0
+    errors: str = "realistic"
+    quick: bool = False
+    ghost_setups: tuple[str, ...] = ("B", "C")
+
+
+def _ms(values: Any) -> dict[str, float]:
+    v = np.asarray(values, dtype=np.float64)
+    return {"mean": float(v.mean()), "std": float(v.std()), "n": int(v.size)} if v.size else {"mean": float("nan"), "std": float("nan"), "n": 0}
+
+
+def table_i(rig: Rig, recording: str | Path, n: int = 26) -> dict[str, Any]:
+    """The recorded tool against the truth, in the left camera at each moment, for both corrections."""
+    rec = read_recording(recording)
+    expert = expert_twin(rec)
+    truth = expert.evaluation()
+    out: dict[str, Any] = {}
+    for model in ("rigid", "pose"):
+        traj = GhostTrajectory.from_recording(rec, calibration=calibration_from_rig(rec, rig, model))
+        doc = {}
+        for psm in traj.psms:
+            stamps = traj.tracks[psm].poses.stamps_ns
+            pick = stamps[np.linspace(0, len(stamps) - 1, n).round().astype(int)]
+            axes, l2, ang = [], [], []
+            for s in pick:
+                est = traj.s_T_psm(psm, int(s))
+                if est is None:
+                    continue
+                c_T_s = truth.lc_T_s(int(s))  # seen from where the left camera really was
+                a, b = c_T_s @ est, c_T_s @ truth.s_T_psm(psm, int(s))
+                d = np.abs(a[:3, 3] - b[:3, 3]) * 1e3
+                axes.append(d)
+                l2.append(float(np.linalg.norm(d)))
+                ang.append(float(np.degrees(rotation_angle_between(a[:3, :3], b[:3, :3]))))
+            ax = np.asarray(axes)
+            doc[psm] = {"x": _ms(ax[:, 0]), "y": _ms(ax[:, 1]), "z": _ms(ax[:, 2]), "l2": _ms(l2), "angle": _ms(ang)}
+        doc["combined_l2"] = _ms([doc[p]["l2"]["mean"] for p in traj.psms])
+        out[model] = doc
+    return out
+
+
+def table_v(
+    rig: Rig, setup: str, seed: int, errors: str, resolution: tuple[int, int], n: int = 29, progress: Callable[[str], None] | None = None
+) -> dict[str, Any]:
+    """Registration motion relative to the first pose against a tracker's, ``n`` poses, both eyes."""
+    from dvstear.calibration.collect import collect_hand_eye_samples
+    from dvstear.sources.factory import SourceConfig, open_sources
+
+    rng = np.random.default_rng([seed, 37])
+    base = DVRKTwin(task="wire-chaser", setup=setup, seed=seed, error_model=ErrorModel.profile(errors))
+    twin = DVRKTwin(
+        task="wire-chaser",
+        setup=setup,
+        seed=seed,
+        endoscope=EndoscopeConfig(width=resolution[0], height=resolution[1]),
+        ecm_moves=ecm_tour(base, n, rng, 1.0),
+        error_model=ErrorModel.profile(errors),
+    )
+    cams = (rig.camera("left"), rig.camera("right"))
+    with open_sources("sim", SourceConfig(twin=twin)) as src:
+        samples = collect_hand_eye_samples(
+            src.robot, src.require_video(), twin.task, cams, n, frames_per_pose=3,
+            until_ns=twin.epoch_ns + int((1.0 + 1.4 * n + 2.0) * 1e9),
+            progress=(lambda i, k: progress(f"  table V: pose {i}/{k}")) if progress else None,
+        )
+    truth = twin.evaluation()
+    noise = np.random.default_rng([seed, 41])
+    out: dict[str, Any] = {"n": len(samples)}
+    for eye in ("left", "right"):
+        true_of = truth.lc_T_s if eye == "left" else truth.rc_T_s
+        seen = [getattr(s, eye).c_T_s for s in samples]
+        real = []
+        for s in samples:
+            T = true_of(s.stamp_ns).copy()
+            T[:3, 3] += noise.normal(0.0, TRACKER_NOISE_M / np.sqrt(3), 3)
+            from scipy.spatial.transform import Rotation
+
+            T[:3, :3] = Rotation.from_rotvec(noise.normal(0.0, TRACKER_NOISE_RAD / np.sqrt(3), 3)).as_matrix() @ T[:3, :3]
+            real.append(T)
+        axes, l2, ang = [], [], []
+        for k in range(1, len(samples)):
+            a = invert(seen[0]) @ seen[k]  # the task's motion relative to the base pose, as registered
+            b = invert(real[0]) @ real[k]  # and as the tracker saw it
+            d = np.abs(a[:3, 3] - b[:3, 3]) * 1e3
+            axes.append(d)
+            l2.append(float(np.linalg.norm(d)))
+            ang.append(float(np.degrees(rotation_angle_between(a[:3, :3], b[:3, :3]))))
+        ax = np.asarray(axes)
+        out[eye] = {"x": _ms(ax[:, 0]), "y": _ms(ax[:, 1]), "z": _ms(ax[:, 2]), "l2": _ms(l2), "angle": _ms(ang)}
+    return out
+
+
+def run_paper(cfg: PaperConfig, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Tables I-V, the ghosts over other setups with the endoscope moving, and an HTML report."""
+    from dvstear.eval.end_to_end import DemoConfig, _record
+
+    say = progress or (lambda _m: None)
+    out = cfg.out
+    out.mkdir(parents=True, exist_ok=True)
+    resolution = (640, 360) if cfg.quick else (960, 540)
+    rig = Rig(out / "rig")
+    say(f"Tables II-IV: calibrating the twin (setup {cfg.setup}, {cfg.errors} errors, paper protocol)")
+    protocol = (
+        {"board_views": 10, "n_fit": 10, "n_test": 4, "frames_per_pose": 1}
+        if cfg.quick
+        else {"board_views": 40, "n_fit": 31, "n_test": 10, "frames_per_pose": 3}
+    )
+    report = calibrate_twin(
+        setup=cfg.setup,
+        seed=cfg.seed,
+        resolution=resolution,
+        rig=rig,
+        progress=lambda m: say("  " + m.strip()),
+        error_model=ErrorModel.profile(cfg.errors),
+        **protocol,
+    )
+    cal = report_dict(report)
+    say("Table I: recording the expert (the endoscope moved before and during it)")
+    demo = DemoConfig.quick(out, seed=cfg.seed, errors=cfg.errors) if cfg.quick else DemoConfig(out=out, seed=cfg.seed, errors=cfg.errors)
+    bag = out / "expert"
+    if bag.exists():
+        import shutil
+
+        shutil.rmtree(bag)
+    _record(demo, rig, bag, say)
+    t1 = table_i(rig, bag)
+    say("Table V: registration against a simulated optical tracker")
+    t5 = table_v(rig, cfg.setup, cfg.seed, cfg.errors, resolution, n=8 if cfg.quick else 29, progress=say)
+    ghosts: dict[str, Any] = {}
+    for setup in cfg.ghost_setups:
+        for model in ("rigid", "pose"):
+            say(f"ghosts over setup {setup}, {model} correction")
+            g = eval_ghost(
+                rig, bag, GhostEvalConfig(setup=setup, seed=cfg.seed + 1, errors=cfg.errors, correction=model, quick=cfg.quick)
+            )
+            ghosts[f"{setup}/{model}"] = {k: g[k] for k in ("tip_error_mm", "angle_error_deg", "image_error_px", "ecm_rotation_deg")}
+    doc = {
+        "errors": cfg.errors,
+        "error_model": ErrorModel.profile(cfg.errors).describe(),
+        "setup": cfg.setup,
+        "seed": cfg.seed,
+        "quick": cfg.quick,
+        "endoscope_moved": True,
+        "table_i": t1,
+        "table_ii": {eye: cal["intrinsics"][eye]["rms_px"] for eye in ("left", "right")},
+        "table_iii": {
+            eye: {"l2": _ms(cal["hand_eye"][eye]["heldout_mm"]), "angle": _ms(cal["hand_eye"][eye]["heldout_deg"])}
+            for eye in ("left", "right")
+        },
+        "table_iv": {
+            key: {"rigid": _ms(v["heldout_mm"]), "pose": _ms(v.get("pose_heldout_mm", []))}
+            for key, v in cal["api_correction"].items()
+        },
+        "table_v": t5,
+        "temporal": {
+            "latency_ms": report.latency.latency_ns * 1e-6 if report.latency else None,
+            "true_mean_ms": report.true_latency_ms,
+        },
+        "ghosts": ghosts,
+        "paper": PAPER,
+        "calibration_tables": report.tables(),
+    }
+    (out / "paper.json").write_text(json.dumps(doc, indent=2, default=float), encoding="utf-8")
+    doc["report"] = str(_html(out, doc))
+    return doc
+
+
+def _f(m: dict[str, float]) -> str:
+    return f"{m['mean']:.2f} &plusmn; {m['std']:.2f}"
+
+
+def _p(t: tuple[float, float]) -> str:
+    return f"{t[0]:.2f} &plusmn; {t[1]:.2f}"
+
+
+def _html(out: Path, doc: dict[str, Any]) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    P = doc["paper"]
+    rows = []
+    for psm in ("PSM1", "PSM3"):
+        for k, label in (("x", "|X| mm"), ("y", "|Y| mm"), ("z", "|Z| mm"), ("l2", "L2 mm"), ("angle", "angle deg")):
+            rows.append(
+                f"<tr><td>{psm}</td><td>{label}</td><td>{_p(P['table_i'][psm][k])}</td>"
+                f"<td>{_f(doc['table_i']['rigid'][psm][k])}</td><td>{_f(doc['table_i']['pose'][psm][k])}</td></tr>"
+            )
+    t1 = "".join(rows)
+    t5 = "".join(
+        f"<tr><td>{eye}</td><td>{k}</td><td>{_p(P['table_v'][eye][k])}</td><td>{_f(doc['table_v'][eye][k])}</td></tr>"
+        for eye in ("left", "right")
+        for k in ("x", "y", "z", "l2", "angle")
+    )
+    t4 = "".join(
+        f"<tr><td>{key}</td><td>{_p(P['table_iv'][key.split('/')[0]][key.split('/')[1]])}</td>"
+        f"<td>{_f(v['rigid'])}</td><td>{_f(v['pose'])}</td></tr>"
+        for key, v in sorted(doc["table_iv"].items())
+    )
+    t3 = "".join(
+        f"<tr><td>{eye}</td><td>{_p(P['table_iii'][eye]['l2'])}</td><td>{_f(doc['table_iii'][eye]['l2'])}</td>"
+        f"<td>{_p(P['table_iii'][eye]['angle'])}</td><td>{_f(doc['table_iii'][eye]['angle'])}</td></tr>"
+        for eye in ("left", "right")
+    )
+    t2 = "".join(
+        f"<tr><td>{eye}</td><td>{_p(P['table_ii'][eye])}</td><td>{doc['table_ii'][eye]:.3f}</td></tr>" for eye in ("left", "right")
+    )
+    g = "".join(
+        f"<tr><td>{key}</td>"
+        + "".join(f"<td>{v['tip_error_mm'][p]['mean']:.2f} / {v['tip_error_mm'][p]['p95']:.2f}</td>" for p in ("PSM1", "PSM3"))
+        + f"<td>{v['ecm_rotation_deg']:.0f}</td></tr>"
+        for key, v in doc["ghosts"].items()
+    )
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    labels = list(doc["ghosts"])
+    for k, psm in enumerate(("PSM1", "PSM3")):
+        ax.bar(np.arange(len(labels)) + 0.38 * k, [doc["ghosts"][lb]["tip_error_mm"][psm]["mean"] for lb in labels], 0.38, label=psm)
+    ax.axhline(3.86, ls="--", color="k", lw=0.8, label="paper, real dVRK (3.86 mm)")
+    ax.set_xticks(np.arange(len(labels)) + 0.19, labels)
+    ax.set_ylabel("ghost tip error, mean (mm)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "ghosts.png", dpi=110)
+    plt.close(fig)
+    temporal = doc["temporal"]
+    html = f"""<!doctype html><html><head><meta charset="utf-8"><title>dvstear: the paper's measurements on the twin</title>
+<style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto}}table{{border-collapse:collapse;margin:.5em 0 1.5em}}
+td,th{{border:1px solid #bbb;padding:3px 8px;text-align:right}}</style></head><body>
+<h1>The paper's measurements, reproduced on the twin</h1>
+<p>Twin error profile <b>{doc["errors"]}</b>, setup {doc["setup"]}, seed {doc["seed"]}{" (quick protocol)" if doc["quick"] else ""};
+the endoscope moved before and during the recording and during the playbacks. Every calibration is estimated from
+rendered images and reported kinematics; the twin's truth is only the reference. Paper: real dVRK.</p>
+<h2>Table I: pose estimation (left camera)</h2><table><tr><th>PSM</th><th></th><th>paper</th><th>twin, rigid (paper's)</th>
+<th>twin, pose-dependent</th></tr>{t1}</table>
+<h2>Table II: camera calibration, reprojection error (px)</h2><table><tr><th>eye</th><th>paper</th><th>twin</th></tr>{t2}</table>
+<h2>Table III: hand-eye on held-out motions</h2><table><tr><th>eye</th><th>paper mm</th><th>twin mm</th><th>paper deg</th>
+<th>twin deg</th></tr>{t3}</table>
+<h2>Table IV: API correction on held-out touches (mm)</h2><table><tr><th>PSM / eye</th><th>paper</th><th>twin, rigid</th>
+<th>twin, pose-dependent</th></tr>{t4}</table>
+<h2>Table V: scene registration against an optical tracker</h2><table><tr><th>eye</th><th></th><th>paper</th><th>twin</th></tr>{t5}</table>
+<h2>Temporal calibration</h2><p>video latency estimated {temporal["latency_ms"]:.1f} ms (the twin's mean {temporal["true_mean_ms"]:.1f} ms).</p>
+<h2>Ghosts over other setups, the endoscope moving (tip error mean / p95, mm)</h2>
+<table><tr><th>setup / correction</th><th>PSM1</th><th>PSM3</th><th>ECM rotation deg</th></tr>{g}</table>
+<img src="ghosts.png"><pre>{doc["calibration_tables"]}</pre></body></html>"""
+    path = out / "paper.html"
+    path.write_text(html, encoding="utf-8")
+    return path
