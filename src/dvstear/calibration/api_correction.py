@@ -92,18 +92,27 @@ def api_correction(
     thr = threshold_mm * 1e-3
     best: Array | None = None
     best_count, best_err = -1, np.inf
-    for _ in range(iterations if fit_idx.size > 3 else 1):
-        sample = rng.choice(fit_idx.size, 3, replace=False)
-        try:
-            T = kabsch_umeyama(a[sample], b[sample])
-        except CalibrationError:
-            continue
-        err = np.linalg.norm(_apply(T, a) - b, axis=1)
-        count = int(np.sum(err < thr))
-        if count > best_count or (count == best_count and err[err < thr].sum() < best_err):
-            best, best_count, best_err = T, count, float(err[err < thr].sum())
+    samples = [rng.choice(fit_idx.size, 3, replace=False) for _ in range(iterations if fit_idx.size > 3 else 1)]
+    # three touches of a robot that is not rigid need not agree within the threshold even with no
+    # mistouch among them: the threshold doubles (to 4 times, at most) until a consensus appears
+    for thr_try in (thr, 2 * thr, 4 * thr):
+        for sample in samples:
+            try:
+                T = kabsch_umeyama(a[sample], b[sample])
+            except CalibrationError:
+                continue
+            err = np.linalg.norm(_apply(T, a) - b, axis=1)
+            count = int(np.sum(err < thr_try))
+            if count > best_count or (count == best_count and err[err < thr_try].sum() < best_err):
+                best, best_count, best_err = T, count, float(err[err < thr_try].sum())
+        if best is not None and best_count >= min(fit_idx.size, max(3, fit_idx.size // 2)):
+            thr = thr_try
+            break
     if best is None or best_count < 3:
-        raise CalibrationError(f"fewer than 3 touched points agree within {threshold_mm} mm; re-touch the fiducials")
+        raise CalibrationError(
+            f"fewer than 3 touched points agree within {4 * threshold_mm:g} mm; re-touch the fiducials "
+            "(is the tool's tip the touching point, and the ECM still?)"
+        )
     inl = np.flatnonzero(np.linalg.norm(_apply(best, a) - b, axis=1) < thr)
     T_cor = kabsch_umeyama(a[inl], b[inl])
     # A real robot's error is not rigid: over the touches the best rigid fit can leave millimetres,

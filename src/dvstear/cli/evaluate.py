@@ -16,7 +16,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Measure the method on the simulated dVRK against its ground truth. Every figure states the "
         "twin's error profile and whether the endoscope moved; none uses the twin's truth as a calibration.",
     )
-    esub = parser.add_subparsers(dest="eval_command", required=True, metavar="{ghost,paper}")
+    esub = parser.add_subparsers(dest="eval_command", required=True, metavar="{ghost,paper,montecarlo}")
+    mc = esub.add_parser(
+        "montecarlo",
+        help="ghost errors of both corrections over seeds (robots, sessions) x setups, with the spread",
+    )
+    mc.add_argument("--out", type=Path, default=Path("out/montecarlo"))
+    mc.add_argument("--seeds", type=int, default=3, help="how many seeds (0, 1, ...)")
+    mc.add_argument("--setups", default="B,C", help="the novice's setups, comma-separated")
+    add_errors_option(mc)
+    mc.add_argument("--full", action="store_true", help="the full demo protocol instead of the quick one")
+    mc.add_argument("--json", action="store_true")
+    mc.set_defaults(func=run_montecarlo_command)
     pp = esub.add_parser(
         "paper",
         help="every measurement of the paper (Tables I-V), the ghosts over setups B and C, an HTML report",
@@ -45,7 +56,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_errors_option(g)
     g.add_argument(
         "--correction",
-        choices=("rigid", "pose"),
+        choices=("rigid", "pose", "none"),
         help="recompute the ghosts with the rig's rigid (the paper's) or pose-dependent correction "
         "(default: as recorded)",
     )
@@ -53,6 +64,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--speed", type=float, default=1.0, help="playback speed")
     g.add_argument("--play-seconds", type=float, help="play only this much (default: all; --quick 12 s)")
     g.add_argument("--still", action="store_true", help="keep the endoscope still (for comparison)")
+    g.add_argument("--no-temporal", action="store_true", help="ignore the rig's video latency (for comparison)")
+    g.add_argument(
+        "--ablation", action="store_true", help="every correction turned off in turn (a table, or --json)"
+    )
     g.add_argument("--quick", action="store_true", help="640x360 registration, 12 s of playback")
     g.add_argument("--json", action="store_true")
     g.set_defaults(func=run_ghost)
@@ -76,8 +91,21 @@ def run_ghost(args: argparse.Namespace) -> int:
         quick=args.quick,
         ecm_moves=not args.still,
         play_s=args.play_seconds,
+        temporal=not args.no_temporal,
     )
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
+    if args.ablation:
+        from dvstear.eval.ghost_eval import ablation
+
+        table = ablation(Rig(args.rig), args.recording, cfg, progress=say)
+        if args.json:
+            print_json({"errors": args.errors, "setup": args.setup, "ablation": table})
+            return 0
+        print(f"ghost tip error (mm, mean / p95), setup {args.setup}, error profile {args.errors}:")
+        for name, d in table.items():
+            cells = ", ".join(f"{p} {v['mean']:.2f} / {v['p95']:.2f}" for p, v in sorted(d["tip_error_mm"].items()))
+            print(f"  {name:48s} {cells}  (endoscope up to {d['ecm_rotation_deg']:.0f} deg)")
+        return 0
     doc = eval_ghost(Rig(args.rig), args.recording, cfg, progress=say)
     if args.json:
         print_json(doc)
@@ -117,4 +145,23 @@ def run_paper_command(args: argparse.Namespace) -> int:
             f"(endoscope up to {g['ecm_rotation_deg']:.0f} deg)"
         )
     print(f"report: {doc['report']}")
+    return 0
+
+
+def run_montecarlo_command(args: argparse.Namespace) -> int:
+    from dvstear.eval.paper import run_montecarlo
+
+    if args.seeds < 1:
+        raise UsageError("--seeds must be at least 1")
+    say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
+    setups = tuple(s.strip() for s in args.setups.split(",") if s.strip())
+    doc = run_montecarlo(args.out, tuple(range(args.seeds)), setups, args.errors, not args.full, progress=say)
+    if args.json:
+        print_json(doc)
+        return 0
+    for model, s in doc["summary"].items():
+        print(
+            f"{model:5s}: mean tip error {s['mean_of_means']:.2f} +- {s['std_of_means']:.2f} mm over {s['runs']} runs "
+            f"({s['min_mean']:.2f} to {s['max_mean']:.2f}); worst p95 {s['max_p95']:.2f} mm"
+        )
     return 0

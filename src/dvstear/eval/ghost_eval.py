@@ -28,7 +28,7 @@ from dvstear.errors import DvstearError
 from dvstear.eval.ghost_accuracy import GhostErrors, ghost_errors, summary
 from dvstear.geometry.interpolation import PoseSeries
 from dvstear.geometry.transforms import rotation_angle_between
-from dvstear.playback.trajectory import GhostTrajectory, calibration_from_rig
+from dvstear.playback.trajectory import GhostTrajectory, calibration_from_metadata, calibration_from_rig
 from dvstear.recording.reader import Recording, read_recording
 from dvstear.recording.session import session_calibration
 from dvstear.registration.scene import N_FRAME
@@ -40,7 +40,17 @@ from dvstear.sources.base import ArmState
 from dvstear.sources.factory import SourceConfig, open_sources
 from dvstear.tasks.definition import task_from_dict
 
-__all__ = ["GhostEvalConfig", "camera_moves", "eval_ghost", "expert_twin", "novice_twin"]
+__all__ = ["ABLATIONS", "GhostEvalConfig", "ablation", "camera_moves", "eval_ghost", "expert_twin", "novice_twin"]
+
+#: the corrections turned off one at a time (name -> GhostEvalConfig changes)
+ABLATIONS: dict[str, dict[str, Any]] = {
+    "pose correction, temporal calibration (default)": {"correction": "pose"},
+    "pose correction, no temporal calibration": {"correction": "pose", "temporal": False},
+    "rigid correction (the paper's)": {"correction": "rigid"},
+    "rigid correction, no temporal calibration": {"correction": "rigid", "temporal": False},
+    "no API correction": {"correction": "none"},
+    "pose correction, endoscope still": {"correction": "pose", "ecm_moves": False},
+}
 
 
 @dataclass(frozen=True)
@@ -48,7 +58,9 @@ class GhostEvalConfig:
     setup: str = "B"
     seed: int = 1
     errors: str = "realistic"
-    correction: str | None = None  # None: as recorded
+    correction: str | None = None  # None: as recorded; "none": no API correction at all
+    #: use the rig's temporal calibration (the video's latency) for eq. 3
+    temporal: bool = True
     fps: float = 10.0
     speed: float = 1.0
     quick: bool = False
@@ -118,7 +130,10 @@ def eval_ghost(
     say = progress or (lambda _m: None)
     rec = read_recording(recording)
     expert = expert_twin(rec)
-    calibration = calibration_from_rig(rec, rig, cfg.correction) if cfg.correction else None
+    if cfg.correction == "none":
+        calibration = calibration_from_metadata(rec, api_correction=False)
+    else:
+        calibration = calibration_from_rig(rec, rig, cfg.correction) if cfg.correction else None
     traj = GhostTrajectory.from_recording(rec, calibration=calibration)
     model = cfg.correction or str(rec.metadata.get("correction_model", "rigid"))
     play_s = cfg.play_s if cfg.play_s is not None else (12.0 if cfg.quick else None)
@@ -136,7 +151,7 @@ def eval_ghost(
     cams = (rig.camera("left"), rig.camera("right"))
     if cams[0].size != (width, height):
         cams = (cams[0].scaled(width, height), cams[1].scaled(width, height))
-    latency_ns = rig.video_latency_ns() if rig.has_video_latency() else 0
+    latency_ns = rig.video_latency_ns() if cfg.temporal and rig.has_video_latency() else 0
     with open_sources("sim", SourceConfig(twin=novice, video_fps=cfg.fps)) as src:
         cal, _ = session_calibration(rig, src.robot, src.require_video(), novice.task, src.psms, src.tools)
         reg_ns = src.robot.clock.now_ns()
@@ -180,3 +195,19 @@ def eval_ghost(
         }
     )
     return doc
+
+
+def ablation(
+    rig: Rig, recording: str | Path, base: GhostEvalConfig, progress: Callable[[str], None] | None = None
+) -> dict[str, Any]:
+    """:func:`eval_ghost` with each correction turned off in turn (:data:`ABLATIONS`)."""
+    import dataclasses
+
+    out: dict[str, Any] = {}
+    for name, change in ABLATIONS.items():
+        if progress:
+            progress(name)
+        doc = eval_ghost(rig, recording, dataclasses.replace(base, **change))
+        out[name] = {k: doc[k] for k in ("tip_error_mm", "angle_error_deg", "ecm_rotation_deg", "correction")}
+        out[name]["video_latency_compensated_ms"] = doc["video_latency_compensated_ms"]
+    return out

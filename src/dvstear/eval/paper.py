@@ -309,3 +309,67 @@ rendered images and reported kinematics; the twin's truth is only the reference.
     path = out / "paper.html"
     path.write_text(html, encoding="utf-8")
     return path
+
+
+def run_montecarlo(
+    out: Path,
+    seeds: tuple[int, ...],
+    setups: tuple[str, ...] = ("B", "C"),
+    errors: str = "realistic",
+    quick: bool = True,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Per seed (a robot, an expert session): calibrate, record, and replay over each setup with both
+    corrections; the ghost tip errors with their spread over seeds x setups."""
+    from dvstear.eval.end_to_end import DemoConfig, _record
+
+    say = progress or (lambda _m: None)
+    rows: list[dict[str, Any]] = []
+    for seed in seeds:
+        d = out / f"seed{seed}"
+        d.mkdir(parents=True, exist_ok=True)
+        demo = DemoConfig.quick(d, seed=seed, errors=errors) if quick else DemoConfig(out=d, seed=seed, errors=errors)
+        say(f"seed {seed}: calibrating")
+        rig = Rig(d / "rig")
+        calibrate_twin(
+            setup="A",
+            seed=seed,
+            resolution=demo.resolution,
+            board_views=demo.board_views,
+            n_fit=demo.n_fit,
+            n_test=demo.n_test,
+            frames_per_pose=demo.frames_per_pose,
+            rig=rig,
+            error_model=ErrorModel.profile(errors),
+        )
+        bag = d / "expert"
+        if bag.exists():
+            import shutil
+
+            shutil.rmtree(bag)
+        say(f"seed {seed}: recording the expert")
+        _record(demo, rig, bag, lambda _m: None)
+        for setup in setups:
+            for model in ("rigid", "pose"):
+                g = eval_ghost(rig, bag, GhostEvalConfig(setup=setup, seed=seed + 1, errors=errors, correction=model, quick=quick))
+                row = {"seed": seed, "setup": setup, "correction": model, "ecm_rotation_deg": g["ecm_rotation_deg"]}
+                for psm, v in g["tip_error_mm"].items():
+                    row[f"{psm}_mean"], row[f"{psm}_p95"] = v["mean"], v["p95"]
+                row["mean"] = float(np.mean([v["mean"] for v in g["tip_error_mm"].values()]))
+                row["p95"] = float(np.max([v["p95"] for v in g["tip_error_mm"].values()]))
+                rows.append(row)
+                say(f"  setup {setup} {model}: mean {row['mean']:.2f} mm, p95 (worse PSM) {row['p95']:.2f} mm")
+    summary = {}
+    for model in ("rigid", "pose"):
+        sel = [r for r in rows if r["correction"] == model]
+        summary[model] = {
+            "mean_of_means": float(np.mean([r["mean"] for r in sel])),
+            "std_of_means": float(np.std([r["mean"] for r in sel])),
+            "min_mean": float(np.min([r["mean"] for r in sel])),
+            "max_mean": float(np.max([r["mean"] for r in sel])),
+            "max_p95": float(np.max([r["p95"] for r in sel])),
+            "runs": len(sel),
+        }
+    doc = {"errors": errors, "quick": quick, "seeds": list(seeds), "setups": list(setups), "runs": rows, "summary": summary}
+    (out / "montecarlo.json").write_text(json.dumps(doc, indent=2), encoding="utf-8")
+    return doc
