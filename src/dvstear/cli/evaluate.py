@@ -65,9 +65,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--play-seconds", type=float, help="play only this much (default: all; --quick 12 s)")
     g.add_argument("--still", action="store_true", help="keep the endoscope still (for comparison)")
     g.add_argument("--no-temporal", action="store_true", help="ignore the rig's video latency (for comparison)")
-    g.add_argument(
-        "--ablation", action="store_true", help="every correction turned off in turn (a table, or --json)"
-    )
+    g.add_argument("--ablation", action="store_true", help="every correction turned off in turn (a table, or --json)")
     g.add_argument("--quick", action="store_true", help="640x360 registration, 12 s of playback")
     g.add_argument("--json", action="store_true")
     g.set_defaults(func=run_ghost)
@@ -138,10 +136,12 @@ def run_paper_command(args: argparse.Namespace) -> int:
         print(f"  {model:5s} PSM1 {t1[model]['PSM1']['l2']['mean']:.2f}, PSM3 {t1[model]['PSM3']['l2']['mean']:.2f}")
     print(doc["calibration_tables"])
     for eye in ("left", "right"):
-        print(f"Table V {eye}: L2 {doc['table_v'][eye]['l2']['mean']:.2f} mm, {doc['table_v'][eye]['angle']['mean']:.2f} deg")
+        t5 = doc["table_v"][eye]
+        print(f"Table V {eye}: L2 {t5['l2']['mean']:.2f} mm, {t5['angle']['mean']:.2f} deg")
     for key, g in doc["ghosts"].items():
         print(
-            f"ghosts {key}: PSM1 {g['tip_error_mm']['PSM1']['mean']:.2f} mm, PSM3 {g['tip_error_mm']['PSM3']['mean']:.2f} mm "
+            f"ghosts {key}: PSM1 {g['tip_error_mm']['PSM1']['mean']:.2f} mm, "
+            f"PSM3 {g['tip_error_mm']['PSM3']['mean']:.2f} mm "
             f"(endoscope up to {g['ecm_rotation_deg']:.0f} deg)"
         )
     print(f"report: {doc['report']}")

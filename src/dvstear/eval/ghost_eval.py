@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from dvstear.calibration.rig import Rig
+from dvstear.chain import TaskCalibration
 from dvstear.errors import DvstearError
 from dvstear.eval.ghost_accuracy import GhostErrors, ghost_errors, summary
 from dvstear.geometry.interpolation import PoseSeries
@@ -130,6 +131,7 @@ def eval_ghost(
     say = progress or (lambda _m: None)
     rec = read_recording(recording)
     expert = expert_twin(rec)
+    calibration: TaskCalibration | None = None
     if cfg.correction == "none":
         calibration = calibration_from_metadata(rec, api_correction=False)
     else:

@@ -44,8 +44,14 @@ PAPER: dict[str, Any] = {
         "combined_l2": (3.86, 2.01),
     },
     "table_ii": {"left": (0.027, 0.003), "right": (0.032, 0.004)},
-    "table_iii": {"left": {"l2": (11.95, 5.58), "angle": (2.75, 1.37)}, "right": {"l2": (6.78, 3.69), "angle": (1.83, 0.87)}},
-    "table_iv": {"PSM1": {"left": (0.15, 0.08), "right": (0.21, 0.10)}, "PSM3": {"left": (0.92, 0.71), "right": (0.92, 0.73)}},
+    "table_iii": {
+        "left": {"l2": (11.95, 5.58), "angle": (2.75, 1.37)},
+        "right": {"l2": (6.78, 3.69), "angle": (1.83, 0.87)},
+    },
+    "table_iv": {
+        "PSM1": {"left": (0.15, 0.08), "right": (0.21, 0.10)},
+        "PSM3": {"left": (0.92, 0.71), "right": (0.92, 0.73)},
+    },
     "table_v": {
         "left": {"x": (4.34, 3.51), "y": (0.99, 0.95), "z": (3.73, 3.08), "l2": (6.56, 3.61), "angle": (2.84, 1.80)},
         "right": {"x": (4.39, 3.62), "y": (1.07, 1.05), "z": (7.96, 4.65), "l2": (9.94, 4.50), "angle": (7.40, 2.53)},
@@ -69,7 +75,11 @@ class PaperConfig:
 
 def _ms(values: Any) -> dict[str, float]:
     v = np.asarray(values, dtype=np.float64)
-    return {"mean": float(v.mean()), "std": float(v.std()), "n": int(v.size)} if v.size else {"mean": float("nan"), "std": float("nan"), "n": 0}
+    return (
+        {"mean": float(v.mean()), "std": float(v.std()), "n": int(v.size)}
+        if v.size
+        else {"mean": float("nan"), "std": float("nan"), "n": 0}
+    )
 
 
 def table_i(rig: Rig, recording: str | Path, n: int = 26) -> dict[str, Any]:
@@ -80,7 +90,7 @@ def table_i(rig: Rig, recording: str | Path, n: int = 26) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for model in ("rigid", "pose"):
         traj = GhostTrajectory.from_recording(rec, calibration=calibration_from_rig(rec, rig, model))
-        doc = {}
+        doc: dict[str, Any] = {}
         for psm in traj.psms:
             stamps = traj.tracks[psm].poses.stamps_ns
             pick = stamps[np.linspace(0, len(stamps) - 1, n).round().astype(int)]
@@ -103,7 +113,13 @@ def table_i(rig: Rig, recording: str | Path, n: int = 26) -> dict[str, Any]:
 
 
 def table_v(
-    rig: Rig, setup: str, seed: int, errors: str, resolution: tuple[int, int], n: int = 29, progress: Callable[[str], None] | None = None
+    rig: Rig,
+    setup: str,
+    seed: int,
+    errors: str,
+    resolution: tuple[int, int],
+    n: int = 29,
+    progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Registration motion relative to the first pose against a tracker's, ``n`` poses, both eyes."""
     from dvstear.calibration.collect import collect_hand_eye_samples
@@ -122,7 +138,12 @@ def table_v(
     cams = (rig.camera("left"), rig.camera("right"))
     with open_sources("sim", SourceConfig(twin=twin)) as src:
         samples = collect_hand_eye_samples(
-            src.robot, src.require_video(), twin.task, cams, n, frames_per_pose=3,
+            src.robot,
+            src.require_video(),
+            twin.task,
+            cams,
+            n,
+            frames_per_pose=3,
             until_ns=twin.epoch_ns + int((1.0 + 1.4 * n + 2.0) * 1e9),
             progress=(lambda i, k: progress(f"  table V: pose {i}/{k}")) if progress else None,
         )
@@ -138,7 +159,9 @@ def table_v(
             T[:3, 3] += noise.normal(0.0, TRACKER_NOISE_M / np.sqrt(3), 3)
             from scipy.spatial.transform import Rotation
 
-            T[:3, :3] = Rotation.from_rotvec(noise.normal(0.0, TRACKER_NOISE_RAD / np.sqrt(3), 3)).as_matrix() @ T[:3, :3]
+            T[:3, :3] = (
+                Rotation.from_rotvec(noise.normal(0.0, TRACKER_NOISE_RAD / np.sqrt(3), 3)).as_matrix() @ T[:3, :3]
+            )
             real.append(T)
         axes, l2, ang = [], [], []
         for k in range(1, len(samples)):
@@ -179,7 +202,11 @@ def run_paper(cfg: PaperConfig, progress: Callable[[str], None] | None = None) -
     )
     cal = report_dict(report)
     say("Table I: recording the expert (the endoscope moved before and during it)")
-    demo = DemoConfig.quick(out, seed=cfg.seed, errors=cfg.errors) if cfg.quick else DemoConfig(out=out, seed=cfg.seed, errors=cfg.errors)
+    demo = (
+        DemoConfig.quick(out, seed=cfg.seed, errors=cfg.errors)
+        if cfg.quick
+        else DemoConfig(out=out, seed=cfg.seed, errors=cfg.errors)
+    )
     bag = out / "expert"
     if bag.exists():
         import shutil
@@ -194,9 +221,13 @@ def run_paper(cfg: PaperConfig, progress: Callable[[str], None] | None = None) -
         for model in ("rigid", "pose"):
             say(f"ghosts over setup {setup}, {model} correction")
             g = eval_ghost(
-                rig, bag, GhostEvalConfig(setup=setup, seed=cfg.seed + 1, errors=cfg.errors, correction=model, quick=cfg.quick)
+                rig,
+                bag,
+                GhostEvalConfig(setup=setup, seed=cfg.seed + 1, errors=cfg.errors, correction=model, quick=cfg.quick),
             )
-            ghosts[f"{setup}/{model}"] = {k: g[k] for k in ("tip_error_mm", "angle_error_deg", "image_error_px", "ecm_rotation_deg")}
+            ghosts[f"{setup}/{model}"] = {
+                k: g[k] for k in ("tip_error_mm", "angle_error_deg", "image_error_px", "ecm_rotation_deg")
+            }
     doc = {
         "errors": cfg.errors,
         "error_model": ErrorModel.profile(cfg.errors).describe(),
@@ -267,18 +298,26 @@ def _html(out: Path, doc: dict[str, Any]) -> Path:
         for eye in ("left", "right")
     )
     t2 = "".join(
-        f"<tr><td>{eye}</td><td>{_p(P['table_ii'][eye])}</td><td>{doc['table_ii'][eye]:.3f}</td></tr>" for eye in ("left", "right")
+        f"<tr><td>{eye}</td><td>{_p(P['table_ii'][eye])}</td><td>{doc['table_ii'][eye]:.3f}</td></tr>"
+        for eye in ("left", "right")
     )
     g = "".join(
         f"<tr><td>{key}</td>"
-        + "".join(f"<td>{v['tip_error_mm'][p]['mean']:.2f} / {v['tip_error_mm'][p]['p95']:.2f}</td>" for p in ("PSM1", "PSM3"))
+        + "".join(
+            f"<td>{v['tip_error_mm'][p]['mean']:.2f} / {v['tip_error_mm'][p]['p95']:.2f}</td>" for p in ("PSM1", "PSM3")
+        )
         + f"<td>{v['ecm_rotation_deg']:.0f}</td></tr>"
         for key, v in doc["ghosts"].items()
     )
     fig, ax = plt.subplots(figsize=(8, 3.5))
     labels = list(doc["ghosts"])
-    for k, psm in enumerate(("PSM1", "PSM3")):
-        ax.bar(np.arange(len(labels)) + 0.38 * k, [doc["ghosts"][lb]["tip_error_mm"][psm]["mean"] for lb in labels], 0.38, label=psm)
+    for i, arm in enumerate(("PSM1", "PSM3")):
+        ax.bar(
+            np.arange(len(labels)) + 0.38 * i,
+            [doc["ghosts"][lb]["tip_error_mm"][arm]["mean"] for lb in labels],
+            0.38,
+            label=arm,
+        )
     ax.axhline(3.86, ls="--", color="k", lw=0.8, label="paper, real dVRK (3.86 mm)")
     ax.set_xticks(np.arange(len(labels)) + 0.19, labels)
     ax.set_ylabel("ghost tip error, mean (mm)")
@@ -287,22 +326,30 @@ def _html(out: Path, doc: dict[str, Any]) -> Path:
     fig.savefig(out / "ghosts.png", dpi=110)
     plt.close(fig)
     temporal = doc["temporal"]
-    html = f"""<!doctype html><html><head><meta charset="utf-8"><title>dvstear: the paper's measurements on the twin</title>
-<style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto}}table{{border-collapse:collapse;margin:.5em 0 1.5em}}
-td,th{{border:1px solid #bbb;padding:3px 8px;text-align:right}}</style></head><body>
+    style = (
+        "body{font-family:sans-serif;max-width:1100px;margin:2em auto}"
+        "table{border-collapse:collapse;margin:.5em 0 1.5em}"
+        "td,th{border:1px solid #bbb;padding:3px 8px;text-align:right}"
+    )
+    quick = " (quick protocol)" if doc["quick"] else ""
+    html = f"""<!doctype html><html><head><meta charset="utf-8">
+<title>dvstear: the paper's measurements on the twin</title><style>{style}</style></head><body>
 <h1>The paper's measurements, reproduced on the twin</h1>
-<p>Twin error profile <b>{doc["errors"]}</b>, setup {doc["setup"]}, seed {doc["seed"]}{" (quick protocol)" if doc["quick"] else ""};
+<p>Twin error profile <b>{doc["errors"]}</b>, setup {doc["setup"]}, seed {doc["seed"]}{quick};
 the endoscope moved before and during the recording and during the playbacks. Every calibration is estimated from
 rendered images and reported kinematics; the twin's truth is only the reference. Paper: real dVRK.</p>
-<h2>Table I: pose estimation (left camera)</h2><table><tr><th>PSM</th><th></th><th>paper</th><th>twin, rigid (paper's)</th>
-<th>twin, pose-dependent</th></tr>{t1}</table>
-<h2>Table II: camera calibration, reprojection error (px)</h2><table><tr><th>eye</th><th>paper</th><th>twin</th></tr>{t2}</table>
+<h2>Table I: pose estimation (left camera)</h2><table><tr><th>PSM</th><th></th><th>paper</th>
+<th>twin, rigid (paper's)</th><th>twin, pose-dependent</th></tr>{t1}</table>
+<h2>Table II: camera calibration, reprojection error (px)</h2>
+<table><tr><th>eye</th><th>paper</th><th>twin</th></tr>{t2}</table>
 <h2>Table III: hand-eye on held-out motions</h2><table><tr><th>eye</th><th>paper mm</th><th>twin mm</th><th>paper deg</th>
 <th>twin deg</th></tr>{t3}</table>
-<h2>Table IV: API correction on held-out touches (mm)</h2><table><tr><th>PSM / eye</th><th>paper</th><th>twin, rigid</th>
-<th>twin, pose-dependent</th></tr>{t4}</table>
-<h2>Table V: scene registration against an optical tracker</h2><table><tr><th>eye</th><th></th><th>paper</th><th>twin</th></tr>{t5}</table>
-<h2>Temporal calibration</h2><p>video latency estimated {temporal["latency_ms"]:.1f} ms (the twin's mean {temporal["true_mean_ms"]:.1f} ms).</p>
+<h2>Table IV: API correction on held-out touches (mm)</h2>
+<table><tr><th>PSM / eye</th><th>paper</th><th>twin, rigid</th><th>twin, pose-dependent</th></tr>{t4}</table>
+<h2>Table V: scene registration against an optical tracker</h2>
+<table><tr><th>eye</th><th></th><th>paper</th><th>twin</th></tr>{t5}</table>
+<h2>Temporal calibration</h2><p>video latency estimated {temporal["latency_ms"]:.1f} ms
+(the twin's mean {temporal["true_mean_ms"]:.1f} ms).</p>
 <h2>Ghosts over other setups, the endoscope moving (tip error mean / p95, mm)</h2>
 <table><tr><th>setup / correction</th><th>PSM1</th><th>PSM3</th><th>ECM rotation deg</th></tr>{g}</table>
 <img src="ghosts.png"><pre>{doc["calibration_tables"]}</pre></body></html>"""
@@ -351,7 +398,9 @@ def run_montecarlo(
         _record(demo, rig, bag, lambda _m: None)
         for setup in setups:
             for model in ("rigid", "pose"):
-                g = eval_ghost(rig, bag, GhostEvalConfig(setup=setup, seed=seed + 1, errors=errors, correction=model, quick=quick))
+                g = eval_ghost(
+                    rig, bag, GhostEvalConfig(setup=setup, seed=seed + 1, errors=errors, correction=model, quick=quick)
+                )
                 row = {"seed": seed, "setup": setup, "correction": model, "ecm_rotation_deg": g["ecm_rotation_deg"]}
                 for psm, v in g["tip_error_mm"].items():
                     row[f"{psm}_mean"], row[f"{psm}_p95"] = v["mean"], v["p95"]
@@ -370,6 +419,13 @@ def run_montecarlo(
             "max_p95": float(np.max([r["p95"] for r in sel])),
             "runs": len(sel),
         }
-    doc = {"errors": errors, "quick": quick, "seeds": list(seeds), "setups": list(setups), "runs": rows, "summary": summary}
+    doc = {
+        "errors": errors,
+        "quick": quick,
+        "seeds": list(seeds),
+        "setups": list(setups),
+        "runs": rows,
+        "summary": summary,
+    }
     (out / "montecarlo.json").write_text(json.dumps(doc, indent=2), encoding="utf-8")
     return doc

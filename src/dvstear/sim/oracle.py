@@ -78,7 +78,13 @@ def write_truth_rig(twin: DVRKTwin, path: str | Path) -> Rig:
         cart_T_ecm = dataclasses.replace(twin, ecm_moves=()).reported_arm("ECM", twin.epoch_ns, 0).measured_cp
         for psm in twin.psm_names:
             rig.save_api_correction(
-                psm, eye, oracle_api_correction(twin, psm, eye), src, {"heldout_mm": 0.0}, cart_T_ecm=cart_T_ecm, ecm_T_c=X
+                psm,
+                eye,
+                oracle_api_correction(twin, psm, eye),
+                src,
+                {"heldout_mm": 0.0},
+                cart_T_ecm=cart_T_ecm,
+                ecm_T_c=X,
             )
     rig.save_stereo(truth.stereo.lc_T_rc, src, {"rms_px": 0.0})
     return rig
