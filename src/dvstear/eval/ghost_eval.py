@@ -179,8 +179,15 @@ def eval_ghost(
         rotation = max(rotation, float(np.degrees(rotation_angle_between(reg_true[:3, :3], seen[:3, :3]))))
     errs: GhostErrors = ghost_errors(traj, cal, cams, expert.evaluation(), truth, frames)
     doc: dict[str, Any] = summary(errs)
+    pooled = np.concatenate([errs.arrays(p)["tip_mm"] for p in errs.tip_mm]) if errs.tip_mm else np.zeros(0)
     doc.update(
         {
+            # every PSM's frames together (what "the ghost error" of a session is)
+            "tip_error_mm_pooled": {
+                "mean": float(pooled.mean()) if pooled.size else float("nan"),
+                "p95": float(np.percentile(pooled, 95)) if pooled.size else float("nan"),
+                "n": int(pooled.size),
+            },
             "ecm_rotation_deg": rotation,
             "ecm_moved": bool(moves),
             "errors": cfg.errors,

@@ -404,10 +404,10 @@ def run_montecarlo(
                 row = {"seed": seed, "setup": setup, "correction": model, "ecm_rotation_deg": g["ecm_rotation_deg"]}
                 for psm, v in g["tip_error_mm"].items():
                     row[f"{psm}_mean"], row[f"{psm}_p95"] = v["mean"], v["p95"]
-                row["mean"] = float(np.mean([v["mean"] for v in g["tip_error_mm"].values()]))
-                row["p95"] = float(np.max([v["p95"] for v in g["tip_error_mm"].values()]))
+                row["mean"] = g["tip_error_mm_pooled"]["mean"]
+                row["p95"] = g["tip_error_mm_pooled"]["p95"]
                 rows.append(row)
-                say(f"  setup {setup} {model}: mean {row['mean']:.2f} mm, p95 (worse PSM) {row['p95']:.2f} mm")
+                say(f"  setup {setup} {model}: mean {row['mean']:.2f} mm, p95 {row['p95']:.2f} mm (both PSMs' frames)")
     summary = {}
     for model in ("rigid", "pose"):
         sel = [r for r in rows if r["correction"] == model]
