@@ -342,8 +342,8 @@ rendered images and reported kinematics; the twin's truth is only the reference.
 <th>twin, rigid (paper's)</th><th>twin, pose-dependent</th></tr>{t1}</table>
 <h2>Table II: camera calibration, reprojection error (px)</h2>
 <table><tr><th>eye</th><th>paper</th><th>twin</th></tr>{t2}</table>
-<h2>Table III: hand-eye on held-out motions</h2><table><tr><th>eye</th><th>paper mm</th><th>twin mm</th><th>paper deg</th>
-<th>twin deg</th></tr>{t3}</table>
+<h2>Table III: hand-eye on held-out motions</h2>
+<table><tr><th>eye</th><th>paper mm</th><th>twin mm</th><th>paper deg</th><th>twin deg</th></tr>{t3}</table>
 <h2>Table IV: API correction on held-out touches (mm)</h2>
 <table><tr><th>PSM / eye</th><th>paper</th><th>twin, rigid</th><th>twin, pose-dependent</th></tr>{t4}</table>
 <h2>Table V: scene registration against an optical tracker</h2>
