@@ -16,7 +16,9 @@ pytestmark = pytest.mark.xdist_group("demo-quick")
 
 
 def _eval(capsys, rig, recording, *extra):
-    assert main(["eval", "ghost", "--rig", str(rig), "--recording", str(recording), "--quick", "--json", *extra]) == 0
+    # 12 s of playback (--quick) at 5 fps: both of the endoscope's moves, fewer frames to score
+    args = ["eval", "ghost", "--rig", str(rig), "--recording", str(recording), "--quick", "--json"]
+    assert main([*args, "--fps", "5", *extra]) == 0
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
 
 
