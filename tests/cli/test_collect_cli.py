@@ -29,7 +29,7 @@ def test_collect_api_correction_saves_into_the_rig(rig, capsys):
     out = capsys.readouterr().out
     assert "held-out error" in out and "pose-dependent" in out
     rig2 = Rig(r.path)
-    assert rig2.correction_model() == "pose"
+    assert rig2.correction_model("PSM3") == "pose"
     rigid, pose = rig2.correction("PSM3", "left", "rigid"), rig2.correction("PSM3", "left", "pose")
     assert rigid.cart_T_ecm is not None and pose.joint is not None
     # carrying to the ECM pose it was fitted at changes nothing

@@ -255,8 +255,19 @@ def fit_corrections(
     return out
 
 
-def save_corrections(rig: Rig, fit: CorrectionFit, source: str) -> None:
-    """Write both models of ``fit`` (fitted on every touch) into the rig, with where they were fitted."""
+def chosen_model(fit: CorrectionFit) -> str:
+    """``pose`` unless the paper's rigid correction did better on the held-out touches (both eyes)."""
+    rigid = [fit.rigid[e].heldout_mean_mm for e in fit.rigid]
+    pose = [fit.pose[e].heldout_mean_mm for e in fit.pose]
+    if not (np.isfinite(rigid).all() and np.isfinite(pose).all()) or not rigid:
+        return "pose"  # nothing held out: the richer model
+    return "pose" if float(np.mean(pose)) <= float(np.mean(rigid)) else "rigid"
+
+
+def save_corrections(rig: Rig, fit: CorrectionFit, source: str) -> str:
+    """Write both models of ``fit`` (fitted on every touch) into the rig, with where they were fitted,
+    and choose for recordings the one with the smaller held-out error (returned)."""
+    model = chosen_model(fit)
     for eye in fit.rigid_all:
         r, p = fit.rigid_all[eye], fit.pose_all[eye]
         errors = {
@@ -273,7 +284,9 @@ def save_corrections(rig: Rig, fit: CorrectionFit, source: str) -> None:
             cart_T_ecm=fit.cart_T_ecm,
             ecm_T_c=fit.ecm_T_c[eye],
             pose={"T_cor": p.T_cor, "joint": p.joint.to_dict()},
+            model=model,
         )
+    return model
 
 
 def rig_corrections_at(
@@ -293,16 +306,18 @@ def rig_corrections_at(
     """
     from dvstear.kinematics.tools import psm_for_tool
 
-    chosen = model
-    if chosen is None:
-        try:
-            chosen = rig.correction_model()
-        except RigError:
-            chosen = "rigid"
     T_left: dict[str, Array] = {}
     T_right: dict[str, Array] = {}
     joints: dict[str, JointCorrection] = {}
+    used: dict[str, str] = {}
     for psm in psms:
+        chosen = model
+        if chosen is None:
+            try:
+                chosen = rig.correction_model(psm)
+            except RigError:
+                chosen = "rigid"
+        used[psm] = chosen
         for eye, out in (("left", T_left), ("right", T_right)):
             try:
                 corr = rig.correction(psm, eye, chosen)
@@ -327,4 +342,5 @@ def rig_corrections_at(
                 out[psm] = carry_T_cor(corr.T_cor, X_fit, corr.cart_T_ecm, cart_T_ecmi, X_now)
             if eye == "left" and corr.joint is not None:
                 joints[psm] = JointCorrection.from_dict(psm_for_tool(tools[psm]), corr.joint)
-    return T_left, T_right, joints, chosen
+    names = set(used.values())
+    return T_left, T_right, joints, names.pop() if len(names) == 1 else ", ".join(f"{p} {m}" for p, m in used.items())

@@ -155,8 +155,12 @@ class Rig:
         cart_T_ecm: Any | None = None,
         ecm_T_c: Any | None = None,
         pose: dict[str, Any] | None = None,
+        model: str | None = None,
     ) -> None:
         """Store the API correction of ``psm`` for ``eye``.
+
+        ``model``: which of the two recordings of ``psm`` use (``rigid`` or ``pose``; default: ``pose``
+        when it is given).
 
         ``cart_T_ecm`` (the reported ECM pose of the touches) and ``ecm_T_c`` (the hand-eye used)
         let a later registration at another ECM pose carry it over; ``pose`` is the pose-dependent
@@ -176,14 +180,20 @@ class Rig:
                 "joint": dict(pose["joint"]),
             }
         data.setdefault(psm, {})[eye] = entry
+        chosen = model or ("pose" if pose is not None else "rigid")
+        if chosen not in ("rigid", "pose") or (chosen == "pose" and pose is None):
+            raise RigError(f"the model of {psm} must be rigid or pose (with a pose correction given), not {chosen!r}")
         data["model"] = "pose" if pose is not None else data.get("model", "rigid")
+        data.setdefault("models", {})[psm] = chosen
         self._write("api_correction.yaml", data)
         self._record(f"api_correction_{psm}_{eye}", source, errors)
 
-    def correction_model(self) -> str:
-        """Which correction recordings use: ``pose`` (when fitted) or ``rigid`` (the paper's)."""
+    def correction_model(self, psm: str | None = None) -> str:
+        """Which correction recordings of ``psm`` use: ``pose`` or ``rigid`` (the paper's), as chosen
+        when the corrections were fitted (the one with the smaller held-out error)."""
         data = self._read("api_correction.yaml", "API correction")
-        model = str(data.get("model", "rigid"))
+        models = data.get("models") or {}
+        model = str(models.get(psm, data.get("model", "rigid")) if psm is not None else data.get("model", "rigid"))
         if model not in ("rigid", "pose"):
             raise RigError(f"{self.path}/api_correction.yaml: model must be rigid or pose, not {model!r}")
         return model
@@ -198,7 +208,7 @@ class Rig:
             raise RigError(f"{where}: no correction for {psm} / {eye} camera") from None
         if isinstance(entry, list):  # written by dvstear 0.1 before the pose correction: a plain matrix
             entry = {"T_cor": entry}
-        chosen = model or self.correction_model()
+        chosen = model or self.correction_model(psm)
         try:
             if chosen == "pose":
                 if "pose" not in entry:

@@ -499,12 +499,13 @@ def run_collect_api(args: argparse.Namespace) -> int:
         fit=range(args.fit),
         test=range(args.fit, len(samples)),
     )
-    save_corrections(rig, fit, f"live touches ({args.source}), {len(samples)} fiducials, tool {tool}")
+    model = save_corrections(rig, fit, f"live touches ({args.source}), {len(samples)} fiducials, tool {tool}")
     for eye in ("left", "right"):
         r, pose = fit.rigid[eye], fit.pose[eye]
         print(
             f"{psm} {eye}: held-out error {r.heldout_mean_mm:.3f} mm rigid (the paper's), "
             f"{pose.heldout_mean_mm:.3f} mm pose-dependent (uncorrected {r.uncorrected_heldout_mm.mean():.1f} mm)"
         )
-    print(f"saved both, fitted on all {len(samples)} touches, into {rig.path}; recordings use the pose-dependent one")
+    which = "the pose-dependent one" if model == "pose" else "the rigid one (it held out better)"
+    print(f"saved both, fitted on all {len(samples)} touches, into {rig.path}; recordings of {psm} use {which}")
     return 0

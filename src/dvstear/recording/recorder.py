@@ -251,7 +251,13 @@ def recording_metadata(
         },
         # the pose-dependent correction per PSM (absent: the paper's rigid T_cor alone)
         "joint_correction": {psm: jc.to_dict() for psm, jc in cal.joint.items()},
-        "correction_model": "pose" if cal.joint else "rigid",
+        "correction_model": (
+            "pose"
+            if cal.joint and set(cal.joint) >= set(cal.T_cor_left)
+            else ", ".join(f"{p} {'pose' if p in cal.joint else 'rigid'}" for p in cal.T_cor_left)
+            if cal.joint
+            else "rigid"
+        ),
         "oracle_calibration": False,
         **(extra or {}),
     }
