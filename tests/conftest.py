@@ -63,7 +63,10 @@ def twin_calibration_a(tmp_path_factory):
         fcntl.flock(lock, fcntl.LOCK_EX)
         done = root / "report.pickle"
         if not done.exists():
-            report = calibrate_twin("A", n_fit=31, n_test=10, board_views=20, rig=Rig(root / "rig"))
+            # the paper's counts; 640x360 per eye keeps the render time of the test suite in bounds
+            report = calibrate_twin(
+                "A", n_fit=31, n_test=10, board_views=20, resolution=(640, 360), rig=Rig(root / "rig")
+            )
             tmp = root / "report.pickle.part"
             tmp.write_bytes(pickle.dumps(report))
             tmp.rename(done)

@@ -47,4 +47,4 @@ def test_calibration_end_to_end_on_the_twin(twin_calibration_a, capsys):
     ):
         assert key in meta and "errors" in meta[key] and "when" in meta[key]
     np.testing.assert_allclose(rig.ecm_T_c("left"), report.hand_eye["left"].hand_T_cam)
-    assert rig.camera("right").width == 960
+    assert rig.camera("right").width == 640

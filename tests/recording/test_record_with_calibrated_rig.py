@@ -19,7 +19,7 @@ from dvstear.sources import ManualClock
 @pytest.mark.xdist_group("twin-calibration-A")  # one worker computes the calibration for both
 def test_recording_with_the_estimated_calibration(twin_calibration_a, tmp_path, capsys):
     _report, rig = twin_calibration_a
-    twin = DVRKTwin(task="wire-chaser", setup="A", endoscope=EndoscopeConfig(width=960, height=540))
+    twin = DVRKTwin(task="wire-chaser", setup="A", endoscope=EndoscopeConfig(width=640, height=360))
     clock = ManualClock(twin.epoch_ns + 2_000_000_000)
     with SimRobotSource(twin, clock=clock) as robot, SimVideoSource(twin, clock=clock) as video:
         cal, T_right = session_calibration(rig, robot, video, twin.task, twin.psm_names)

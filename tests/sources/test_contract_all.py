@@ -210,7 +210,9 @@ def _ros_contract(kind, epoch_ns):
         return None
 
     res = f"{RES[0]}x{RES[1]}"
-    node = _start_twin(kind, "--duration", "60", "--resolution", res, "--fps", "5", "--epoch-ns", str(epoch_ns))
+    node = _start_twin(
+        kind, "--duration", "60", "--resolution", res, "--fps", "5", "--epoch-ns", str(epoch_ns), errors="realistic"
+    )
     try:
         with open_sources(kind, SourceConfig(task="wire-chaser")) as src:
             return _collect(src, after_ns=epoch_ns, timeout_s=90, invalid_probe=probe)

@@ -26,10 +26,18 @@ pytestmark = pytest.mark.xdist_group("ros-realtime")
 
 
 def _twin(epoch_ns=None):
-    from dvstear.sim import DVRKTwin
+    from dvstear.sim import DVRKTwin, ErrorModel
     from dvstear.sim.endoscope import EndoscopeConfig
 
-    twin = DVRKTwin(task="wire-chaser", setup="A", seed=0, endoscope=EndoscopeConfig(width=640, height=360))
+    # the rigid error profile: these tests check the transport against the twin, with the truth rig
+    # (whose rigid correction removes the rigid profile's errors exactly)
+    twin = DVRKTwin(
+        task="wire-chaser",
+        setup="A",
+        seed=0,
+        endoscope=EndoscopeConfig(width=640, height=360),
+        error_model=ErrorModel.profile("rigid"),
+    )
     if epoch_ns is not None:
         twin.epoch_ns = epoch_ns
     return twin
@@ -76,10 +84,10 @@ def _sources(kind, **kw):
     return open_sources(kind, SourceConfig(task="wire-chaser", **kw))
 
 
-def _start_twin(kind, *args):
+def _start_twin(kind, *args, errors="rigid"):
     from tests.sources.conftest import RosEnv
 
-    return RosEnv(kind, dict(__import__("os").environ)).start_twin(*args)
+    return RosEnv(kind, dict(__import__("os").environ)).start_twin(*args, "--errors", errors)
 
 
 def _contract(kind):
