@@ -113,6 +113,17 @@ class Ros1Client(RosClient):
         return self.rospy.Publisher(topic.name, message_class(topic), queue_size=depth, latch=topic.qos == QOS_LATCHED)
 
     def unadvertise(self, handle: Any) -> None:
+        # rospy sends from a queue per subscriber and drops what is still queued on unregister: the
+        # last AR frames of a playback would never arrive. Wait (bounded) until the queues are empty.
+        import time
+
+        deadline = time.monotonic() + 2.0
+        impl = getattr(handle, "impl", None)
+        while impl is not None and time.monotonic() < deadline:
+            if not any(getattr(c, "_queue", None) for c in list(getattr(impl, "connections", []))):
+                time.sleep(0.05)  # the message just taken from a queue is being written
+                break
+            time.sleep(0.01)
         handle.unregister()
 
     def publish(self, handle: Any, msg: Any) -> None:

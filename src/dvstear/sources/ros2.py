@@ -161,6 +161,14 @@ class Ros2Client(RosClient):
         return self.node.create_publisher(_cls(topic), topic.name, qos_profile(topic.qos, depth))
 
     def unadvertise(self, handle: Any) -> None:
+        # a reliable publisher destroyed at once may take its last messages with it: wait (bounded)
+        # until every subscriber has acknowledged them
+        import contextlib
+
+        from rclpy.duration import Duration
+
+        with contextlib.suppress(Exception):  # best effort (a best-effort QoS publisher has nothing to wait for)
+            handle.wait_for_all_acked(Duration(seconds=2))
         self.node.destroy_publisher(handle)
 
     def publish(self, handle: Any, msg: Any) -> None:
