@@ -65,7 +65,13 @@ def twin_calibration_a(tmp_path_factory):
         if not done.exists():
             # the paper's counts; 640x360 per eye keeps the render time of the test suite in bounds
             report = calibrate_twin(
-                "A", n_fit=31, n_test=10, board_views=20, resolution=(640, 360), rig=Rig(root / "rig")
+                "A",
+                n_fit=31,
+                n_test=10,
+                board_views=20,
+                resolution=(640, 360),
+                frames_per_pose=2,
+                rig=Rig(root / "rig"),
             )
             tmp = root / "report.pickle.part"
             tmp.write_bytes(pickle.dumps(report))

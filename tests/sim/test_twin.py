@@ -39,7 +39,7 @@ def test_rigid_error_profile_statistics(setup, capsys):
         assert 0.6 <= s.instrument_mm_mean <= 2.5 and s.instrument_mm_max <= 3.5
 
 
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [1])  # (seed 0: `sim errors --json` in tests/eval)
 def test_realistic_profile_is_as_far_from_rigid_as_a_real_dvrk(seed, capsys):
     """The tracker-study protocol (best rigid fit of both unknown transforms) leaves what a real
     Classic PSM leaves: mean 2.18 mm (``dvrk-errors.md``); the twin draws 1.8 to 2.6 mm per arm."""
