@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from dvstear.calibration.api_correction import ApiCorrectionResult, api_correction, kabsch_umeyama
+from dvstear.calibration.api_correction import ApiCorrectionResult, api_correction_from_touches, kabsch_umeyama
 from dvstear.calibration.intrinsics import CalibrationError
 from dvstear.calibration.rig import Rig, RigError
 from dvstear.chain import carry_T_cor, p_c_actual, p_ck_reported
@@ -241,12 +241,11 @@ def fit_corrections(
     out = CorrectionFit(psm, tool, touches.cart_T_ecm[0].copy(), {e: np.asarray(X) for e, X in hand_eye.items()})
     for eye, c_T_s in registrations.items():
         X = hand_eye[eye]
-        rep = p_ck_reported(X, touches.ecm_T_psm, tip_psm).reshape(-1, 3)
-        act = p_c_actual(c_T_s, touches.p_s)
-        out.rigid[eye] = api_correction(rep, act, fit, test)
+        # the paper's rigid fit, in its one place
+        out.rigid[eye] = api_correction_from_touches(X, c_T_s, touches.ecm_T_psm, touches.p_s, tip_psm, fit, test)
         out.pose[eye] = fit_pose_correction(X, c_T_s, touches, tip_psm, kinematics, fit, test, out.rigid[eye].T_cor)
         if test is not None and len(list(test)):
-            out.rigid_all[eye] = api_correction(rep, act)
+            out.rigid_all[eye] = api_correction_from_touches(X, c_T_s, touches.ecm_T_psm, touches.p_s, tip_psm)
             out.pose_all[eye] = fit_pose_correction(
                 X, c_T_s, touches, tip_psm, kinematics, None, None, out.rigid_all[eye].T_cor
             )

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from dvstear.calibration.kinematic_correction import CORRECTION_MODELS
 from dvstear.cli.common import UsageError, add_errors_option, print_json
 
 
@@ -56,7 +57,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_errors_option(g)
     g.add_argument(
         "--correction",
-        choices=("rigid", "pose", "none"),
+        choices=(*CORRECTION_MODELS, "none"),
         help="recompute the ghosts with the rig's rigid (the paper's) or pose-dependent correction "
         "(default: as recorded)",
     )

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dvstear.calibration.kinematic_correction import CORRECTION_MODELS
 from dvstear.cli.common import UsageError, add_source_options, print_json, source_config
 from dvstear.geometry.transforms import pq_xyzw_from_transform
 
@@ -29,7 +30,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "calibration can come from it)",
     )
     rec.add_argument(
-        "--correction", choices=("rigid", "pose"), help="the rig's API correction to use (default: the rig's choice)"
+        "--correction", choices=CORRECTION_MODELS, help="the rig's API correction to use (default: the rig's choice)"
     )
     rec.add_argument("--video", action="store_true", help="also record the stereo video (JPEG, image_raw/compressed)")
     rec.add_argument(
