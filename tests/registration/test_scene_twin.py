@@ -1,4 +1,8 @@
-"""Scene registration (Algorithm 1) on the twin's rendered frames, against the true camera pose."""
+"""Scene registration (Algorithm 1) on the twin's rendered frames, against the true camera pose.
+
+The algorithm is measured on a task built exactly as its file says (the ``rigid`` profile); the
+registration of a task built with a lab's tolerances (markers glued 0.3 mm and 0.5 deg off, a
+printer's scale) is measured separately, against the same truth."""
 
 from __future__ import annotations
 
@@ -10,11 +14,17 @@ from dvstear.registration.aruco import Detection, MarkerDetector, RegistrationEr
 from dvstear.registration.scene import register_scene
 from dvstear.sim import DVRKTwin, SimVideoSource
 from dvstear.sim.endoscope import EndoscopeConfig
+from dvstear.sim.errors import ErrorModel
 
 
-@pytest.fixture(scope="module")
-def frames():
-    twin = DVRKTwin(task="pick-and-place", setup="C", endoscope=EndoscopeConfig(width=960, height=540))
+def _frames(errors: str, robot_seed: int = 0):
+    twin = DVRKTwin(
+        task="pick-and-place",
+        setup="C",
+        endoscope=EndoscopeConfig(width=960, height=540),
+        error_model=ErrorModel.profile(errors),
+        robot_seed=robot_seed,
+    )
     video = SimVideoSource(twin)
     detector = MarkerDetector(twin.task.aruco_dictionary)
     dets = []
@@ -23,6 +33,26 @@ def frames():
         dets.append((detector.detect(f.left), detector.detect(f.right)))
     video.stop()
     return twin, dets, video.cameras
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return _frames("rigid")
+
+
+def test_a_task_built_with_a_labs_tolerances_registers_within_a_millimetre():
+    """Markers off their file positions by the realistic profile's build tolerances: the registration
+    is off by what they add (measured 0.36 to 0.98 mm, 0.4 to 1.0 deg over robot seeds 0-2), not more."""
+    twin, dets, (left, _) = _frames("realistic", robot_seed=1)
+    moved = [
+        np.abs(twin.physical_task.markers[m].corners_s - twin.task.markers[m].corners_s).max()
+        for m in twin.task.markers
+    ]
+    assert max(moved) > 2e-4  # the build really is off
+    result = register_scene([d[0] for d in dets], twin.task, left)
+    dist, ang = transform_error(result.c_T_s, twin.evaluation().lc_T_s(twin.epoch_ns))
+    assert dist < 1.5e-3 and np.degrees(ang) < 1.5
+    assert result.rms_px < 2.5
 
 
 def test_register_both_cameras_accurately(frames):

@@ -39,7 +39,7 @@ def _check(task: str, setup: str, fractions=(0.0, 0.5, 0.95)) -> dict:
             assert ids is not None, f"{task} {setup}: no marker found at t={frac}"
             for c, mid in zip(corners, ids.ravel(), strict=True):
                 assert int(mid) in twin.task.markers, f"detected id {mid} is not in the task"
-                expected = cam.project_from(eye_T_s, twin.task.markers[int(mid)].corners_s)
+                expected = cam.project_from(eye_T_s, twin.physical_task.markers[int(mid)].corners_s)  # as built
                 for got, exp in zip(c.reshape(4, 2), expected, strict=True):
                     u, v = round(exp[0]), round(exp[1])
                     if 0 <= v < mask.shape[0] and 0 <= u < mask.shape[1] and mask[v, u]:

@@ -100,16 +100,33 @@ def add_source_options(
     )
 
 
-def add_errors_option(p: Any) -> None:
-    """``--errors none|rigid|realistic``: the twin's error profile (``dvstear.sim.errors``)."""
-    from dvstear.sim.errors import PROFILES
+def error_profile_name(value: str) -> str:
+    """An argparse type: a profile :meth:`dvstear.sim.errors.ErrorModel.profile` knows, else a clear error."""
+    import argparse
 
+    from dvstear.errors import DvstearError
+    from dvstear.sim.errors import ErrorModel
+
+    try:
+        ErrorModel.profile(value)
+    except DvstearError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+    return value
+
+
+def add_errors_option(p: Any) -> None:
+    """``--errors none|rigid|realistic|only:SOURCE|without:SOURCE``: the twin's error profile
+    (``dvstear.sim.errors``)."""
     p.add_argument(
         "--errors",
-        choices=PROFILES,
+        type=error_profile_name,
         default="realistic",
+        metavar="PROFILE",
         help="the twin's error profile: realistic (default: errors a rigid correction cannot remove, "
-        "video latency, touch error), rigid (setup-joint offsets only), none",
+        "video latency, touch error), rigid (setup-joint offsets only), none; or only:SOURCE / "
+        "without:SOURCE, one error source of the realistic profile alone or removed (SOURCE: setup-joints, "
+        "joint-calibration, ecm-calibration, cable-stretch, backlash, tracking-lag, shaft-sag, rcm, "
+        "instrument, joint-noise, video-latency, touch)",
     )
 
 

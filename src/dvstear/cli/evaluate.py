@@ -17,7 +17,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Measure the method on the simulated dVRK against its ground truth. Every figure states the "
         "twin's error profile and whether the endoscope moved; none uses the twin's truth as a calibration.",
     )
-    esub = parser.add_subparsers(dest="eval_command", required=True, metavar="{ghost,paper,montecarlo}")
+    esub = parser.add_subparsers(dest="eval_command", required=True, metavar="{ghost,paper,montecarlo,sources}")
+    sa = esub.add_parser(
+        "sources",
+        help="the error budget: the whole pipeline with each error source of the realistic profile alone (or removed)",
+        description="Calibrates one robot, records its expert and replays it (quick protocol) once with the full "
+        "realistic profile and once per error source with only that source on (--mode only) or only that source "
+        "off (--mode without), the robot's draw kept; the ghost tip error of each correction per profile.",
+    )
+    sa.add_argument("--out", type=Path, default=Path("out/sources"))
+    sa.add_argument("--seed", type=int, default=0, help="the robot and session seed")
+    sa.add_argument("--setups", default="B", help="the novice's setups, comma-separated")
+    sa.add_argument("--mode", choices=("only", "without"), default="only")
+    sa.add_argument("--sources", help="comma-separated sources (default: all of dvstear.sim.errors.SOURCES)")
+    sa.add_argument("--json", action="store_true")
+    sa.set_defaults(func=run_sources_command)
     mc = esub.add_parser(
         "montecarlo",
         help="ghost errors of both corrections over seeds (robots, sessions) x setups, with the spread",
@@ -161,8 +175,41 @@ def run_montecarlo_command(args: argparse.Namespace) -> int:
         print_json(doc)
         return 0
     for model, s in doc["summary"].items():
+        ratio = s.get("ratio_to_rigid")
+        extra = (
+            f"; {ratio['mean']:.2f} of the rigid error on average, "
+            f"below half in {ratio['runs_below_half']} of {s['runs']}"
+            if ratio
+            else ""
+        )
         print(
             f"{model:5s}: mean tip error {s['mean_of_means']:.2f} +- {s['std_of_means']:.2f} mm over {s['runs']} runs "
-            f"({s['min_mean']:.2f} to {s['max_mean']:.2f}); worst p95 {s['max_p95']:.2f} mm"
+            f"({s['min_mean']:.2f} to {s['max_mean']:.2f}); p95 {s['mean_p95']:.2f} mm on average, worst "
+            f"{s['max_p95']:.2f} mm{extra}"
         )
+    return 0
+
+
+def run_sources_command(args: argparse.Namespace) -> int:
+    from dvstear.eval.paper import run_source_ablation
+    from dvstear.sim.errors import SOURCES
+
+    sources = None
+    if args.sources:
+        sources = tuple(s.strip() for s in args.sources.split(",") if s.strip())
+        unknown = [s for s in sources if s not in SOURCES]
+        if unknown:
+            raise UsageError(f"unknown error source(s) {', '.join(unknown)} (known: {', '.join(SOURCES)})")
+    say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
+    setups = tuple(s.strip() for s in args.setups.split(",") if s.strip())
+    doc = run_source_ablation(args.out, args.seed, setups, args.mode, sources, progress=say)
+    if args.json:
+        print_json(doc)
+        return 0
+    models = list(next(iter(doc["profiles"].values())))
+    print(f"ghost tip error, mean (p95) mm, seed {args.seed}, setups {', '.join(setups)}, endoscope moving")
+    print(f"{'profile':28s}" + "".join(f"{m:>16s}" for m in models))
+    for profile, summ in doc["profiles"].items():
+        cells = "".join(f"{summ[m]['mean_of_means']:8.2f} ({summ[m]['mean_p95']:5.2f})" for m in models)
+        print(f"{profile:28s}{cells}")
     return 0

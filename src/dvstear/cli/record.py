@@ -1,4 +1,4 @@
-"""``dvstear record``, ``dvstear info``, ``dvstear export csv``: task-frame recordings."""
+"""``dvstear record``, ``dvstear info``, ``dvstear export csv``, ``dvstear repair``: task-frame recordings."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import numpy as np
 
 from dvstear.calibration.kinematic_correction import CORRECTION_MODELS
 from dvstear.cli.common import UsageError, add_source_options, print_json, source_config
+from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import pq_xyzw_from_transform
 
 
@@ -58,6 +59,17 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     c.add_argument("file", type=Path)
     c.add_argument("--out", type=Path, help="output folder (default: <recording>_csv)")
     c.set_defaults(func=run_export_csv)
+
+    rp = sub.add_parser(
+        "repair",
+        help="write the readable part of a damaged or truncated recording as a clean one, its losses recorded as gaps",
+        description="Reads IN as `dvstear info` does (every complete, undamaged chunk; chunk CRCs checked) and "
+        "writes every readable message to OUT, a new recording closed properly, with each damaged or missing "
+        "span recorded on /dvstear/gaps and in its metadata (repaired_from). IN is never changed.",
+    )
+    rp.add_argument("input", type=Path, help="the damaged recording (bag folder or .mcap)")
+    rp.add_argument("output", type=Path, help="the repaired recording to write (must not exist)")
+    rp.set_defaults(func=run_repair)
 
 
 def check_rig_or_oracle(args: argparse.Namespace, kind: str) -> bool:
@@ -136,13 +148,33 @@ def _print_event(event) -> None:  # type: ignore[no-untyped-def]
         sys.stderr.write(event.message + "\n")
 
 
+def _rate_hz(stamps: np.ndarray) -> float | None:
+    """Messages per second over a stream, or None where that means nothing (events: pedal taps, a
+    single message, everything within 50 ms)."""
+    if len(stamps) < 3 or (stamps[-1] - stamps[0]) < 50_000_000:
+        return None
+    return float((len(stamps) - 1) / ((stamps[-1] - stamps[0]) * 1e-9))
+
+
+def _grouped_gaps(gaps: list[dict]) -> list[str]:
+    """One line per gap, or per span and reason shared by several streams (damage hits them all)."""
+    groups: dict[tuple, list[str]] = {}
+    for g in gaps:
+        groups.setdefault((g["start_ns"], g["end_ns"], g["reason"]), []).append(str(g["stream"]))
+    lines = []
+    for (start, end, reason), names in groups.items():
+        who = names[0] if len(names) == 1 else f"{len(names)} streams"
+        lines.append(f"{who}: {(end - start) * 1e-9:.3f} s, {reason}")
+    return lines
+
+
 def run_info(args: argparse.Namespace) -> int:
     from dvstear.recording.reader import read_recording
 
     rec = read_recording(args.file)
     streams = {}
     for topic, st in sorted(rec.stamps.items()):
-        rate = (len(st) - 1) / ((st[-1] - st[0]) * 1e-9) if len(st) > 1 and st[-1] > st[0] else 0.0
+        rate = _rate_hz(st)
         streams[topic] = {
             "messages": len(st),
             "start_ns": int(st[0]) if len(st) else None,
@@ -151,9 +183,7 @@ def run_info(args: argparse.Namespace) -> int:
         }
     for topic, frames in sorted(rec.images.items()):
         st_img = [t for t, _ in frames]
-        rate = (
-            (len(st_img) - 1) / ((st_img[-1] - st_img[0]) * 1e-9) if len(st_img) > 1 and st_img[-1] > st_img[0] else 0.0
-        )
+        rate = _rate_hz(np.asarray(st_img, dtype=np.int64))
         streams[topic] = {
             "messages": len(st_img),
             "start_ns": st_img[0] if st_img else None,
@@ -163,6 +193,7 @@ def run_info(args: argparse.Namespace) -> int:
     doc = {
         "file": str(args.file),
         "truncated": rec.truncated,
+        "damaged": rec.damaged,
         "task": rec.metadata.get("task", {}).get("name"),
         "setup": rec.metadata.get("setup"),
         "tools": rec.metadata.get("tools"),
@@ -178,15 +209,28 @@ def run_info(args: argparse.Namespace) -> int:
         f"{args.file}: task {doc['task']}, setup {doc['setup']}, dvstear {doc['software_version']}"
         + (" (TRUNCATED: read up to the last complete chunk)" if rec.truncated else "")
     )
+    for d in rec.damaged:
+        where = f"{d['bytes']} bytes at offset {d['offset']}" if d["offset"] is not None else "single messages"
+        print(f"  DAMAGED: {where}, {(d['end_ns'] - d['start_ns']) * 1e-9:.3f} s of data: {d['reason']}")
     for topic, s in streams.items():
         dur = ((s["end_ns"] or 0) - (s["start_ns"] or 0)) * 1e-9
-        print(f"  {topic:28s} {s['messages']:7d} messages  {dur:7.2f} s  {s['rate_hz']:6.1f} Hz")
-    print(
-        f"  gaps: {len(rec.gaps)}"
-        + "".join(f"\n    {g['stream']}: {(g['end_ns'] - g['start_ns']) * 1e-9:.3f} s, {g['reason']}" for g in rec.gaps)
-    )
+        hz = f"{s['rate_hz']:6.1f} Hz" if s["rate_hz"] is not None else "  (events)"
+        print(f"  {topic:28s} {s['messages']:7d} messages  {dur:7.2f} s  {hz}")
+    print(f"  gaps: {len(rec.gaps)}" + "".join(f"\n    {line}" for line in _grouped_gaps(rec.gaps)))
     if rec.segments:
         print("  segments: " + ", ".join(f"{s['name']} @ {s['stamp_ns']}" for s in rec.segments))
+    return 0
+
+
+def run_repair(args: argparse.Namespace) -> int:
+    from dvstear.recording.repair import repair_recording
+
+    report = repair_recording(args.input, args.output)
+    print(
+        f"wrote {report['output']}: {report['messages']} messages of {report['streams']} streams kept, "
+        f"{len(report['damaged'])} damaged part(s) recorded as gaps"
+        + (", the input was truncated" if report["truncated"] else "")
+    )
     return 0
 
 
@@ -226,6 +270,11 @@ def run_export_csv(args: argparse.Namespace) -> int:
             for g in rec.gaps:
                 w.writerow([g["stream"], g["start_ns"], g["end_ns"], g["reason"]])
         written.append("gaps.csv")
+    if not any(n != "gaps.csv" for n in written):
+        raise DvstearError(
+            f"{args.file}: no stream holds any sample, nothing was exported"
+            + (f" ({rec.loss()})" if rec.loss() else "")
+        )
     print(
         f"wrote {len(written)} CSV files to {out}/ "
         "(columns: stamp_ns, then metres and quaternion xyzw, joint names, or value)"

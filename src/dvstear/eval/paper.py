@@ -34,7 +34,16 @@ from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.errors import ErrorModel
 from dvstear.sim.twin import DVRKTwin
 
-__all__ = ["PAPER", "PaperConfig", "run_paper", "table_i", "table_v"]
+__all__ = [
+    "MC_MODELS",
+    "PAPER",
+    "PaperConfig",
+    "run_montecarlo",
+    "run_paper",
+    "run_source_ablation",
+    "table_i",
+    "table_v",
+]
 
 #: the paper's figures (mean, std), Tables I-V and the headline
 PAPER: dict[str, Any] = {
@@ -358,6 +367,105 @@ rendered images and reported kinematics; the twin's truth is only the reference.
     return path
 
 
+#: the corrections a Monte Carlo run compares: the rig's own choice per PSM (by the touches' held-out
+#: error: what a recording uses), the paper's rigid one and the pose-dependent one
+MC_MODELS = ("rig", "rigid", "pose")
+
+
+def _seed_runs(
+    out: Path,
+    seed: int,
+    setups: tuple[str, ...],
+    errors: str,
+    quick: bool,
+    models: tuple[str, ...],
+    say: Callable[[str], None],
+) -> list[dict[str, Any]]:
+    """One robot and expert session: calibrate with the quick (or demo) protocol, record the expert,
+    replay over each setup with each correction; one row per (setup, correction)."""
+    from dvstear.eval.end_to_end import DemoConfig, _record
+
+    out.mkdir(parents=True, exist_ok=True)
+    demo = DemoConfig.quick(out, seed=seed, errors=errors) if quick else DemoConfig(out=out, seed=seed, errors=errors)
+    say(f"seed {seed} ({errors}): calibrating")
+    rig = Rig(out / "rig")
+    calibrate_twin(
+        setup="A",
+        seed=seed,
+        resolution=demo.resolution,
+        board_views=demo.board_views,
+        n_fit=demo.n_fit,
+        n_test=demo.n_test,
+        frames_per_pose=demo.frames_per_pose,
+        rig=rig,
+        error_model=ErrorModel.profile(errors),
+    )
+    bag = out / "expert"
+    if bag.exists():
+        import shutil
+
+        shutil.rmtree(bag)
+    say(f"seed {seed} ({errors}): recording the expert")
+    _record(demo, rig, bag, lambda _m: None)
+    rows: list[dict[str, Any]] = []
+    for setup in setups:
+        for model in models:
+            g = eval_ghost(
+                rig,
+                bag,
+                GhostEvalConfig(
+                    setup=setup, seed=seed + 1, errors=errors, correction=None if model == "rig" else model, quick=quick
+                ),
+            )
+            row = {
+                "seed": seed,
+                "setup": setup,
+                "errors": errors,
+                "correction": model,
+                "used": g["correction"],
+                "ecm_rotation_deg": g["ecm_rotation_deg"],
+            }
+            for psm, v in g["tip_error_mm"].items():
+                row[f"{psm}_mean"], row[f"{psm}_p95"] = v["mean"], v["p95"]
+            row["mean"] = g["tip_error_mm_pooled"]["mean"]
+            row["p95"] = g["tip_error_mm_pooled"]["p95"]
+            rows.append(row)
+            say(
+                f"  setup {setup} {model} ({g['correction']}): mean {row['mean']:.2f} mm, p95 {row['p95']:.2f} mm "
+                "(both PSMs' frames)"
+            )
+    return rows
+
+
+def _summary(rows: list[dict[str, Any]], models: tuple[str, ...]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for model in models:
+        sel = [r for r in rows if r["correction"] == model]
+        if not sel:
+            continue
+        out[model] = {
+            "mean_of_means": float(np.mean([r["mean"] for r in sel])),
+            "std_of_means": float(np.std([r["mean"] for r in sel])),
+            "min_mean": float(np.min([r["mean"] for r in sel])),
+            "max_mean": float(np.max([r["mean"] for r in sel])),
+            "mean_p95": float(np.mean([r["p95"] for r in sel])),
+            "max_p95": float(np.max([r["p95"] for r in sel])),
+            "runs": len(sel),
+        }
+    if "rigid" in models:
+        rigid = {(r["seed"], r["setup"], r["errors"]): r["mean"] for r in rows if r["correction"] == "rigid"}
+        for model in models:
+            if model == "rigid" or model not in out:
+                continue
+            ratios = [r["mean"] / rigid[(r["seed"], r["setup"], r["errors"])] for r in rows if r["correction"] == model]
+            out[model]["ratio_to_rigid"] = {
+                "mean": float(np.mean(ratios)),
+                "max": float(np.max(ratios)),
+                "runs_below_half": int(sum(v < 0.5 for v in ratios)),
+            }
+    return out
+
+
 def run_montecarlo(
     out: Path,
     seeds: tuple[int, ...],
@@ -365,67 +473,60 @@ def run_montecarlo(
     errors: str = "realistic",
     quick: bool = True,
     progress: Callable[[str], None] | None = None,
+    models: tuple[str, ...] = MC_MODELS,
 ) -> dict[str, Any]:
-    """Per seed (a robot, an expert session): calibrate, record, and replay over each setup with both
-    corrections; the ghost tip errors with their spread over seeds x setups."""
-    from dvstear.eval.end_to_end import DemoConfig, _record
-
+    """Per seed (a robot, an expert session): calibrate, record, and replay over each setup with each
+    correction; the ghost tip errors with their spread over seeds x setups."""
     say = progress or (lambda _m: None)
     rows: list[dict[str, Any]] = []
     for seed in seeds:
-        d = out / f"seed{seed}"
-        d.mkdir(parents=True, exist_ok=True)
-        demo = DemoConfig.quick(d, seed=seed, errors=errors) if quick else DemoConfig(out=d, seed=seed, errors=errors)
-        say(f"seed {seed}: calibrating")
-        rig = Rig(d / "rig")
-        calibrate_twin(
-            setup="A",
-            seed=seed,
-            resolution=demo.resolution,
-            board_views=demo.board_views,
-            n_fit=demo.n_fit,
-            n_test=demo.n_test,
-            frames_per_pose=demo.frames_per_pose,
-            rig=rig,
-            error_model=ErrorModel.profile(errors),
-        )
-        bag = d / "expert"
-        if bag.exists():
-            import shutil
-
-            shutil.rmtree(bag)
-        say(f"seed {seed}: recording the expert")
-        _record(demo, rig, bag, lambda _m: None)
-        for setup in setups:
-            for model in ("rigid", "pose"):
-                g = eval_ghost(
-                    rig, bag, GhostEvalConfig(setup=setup, seed=seed + 1, errors=errors, correction=model, quick=quick)
-                )
-                row = {"seed": seed, "setup": setup, "correction": model, "ecm_rotation_deg": g["ecm_rotation_deg"]}
-                for psm, v in g["tip_error_mm"].items():
-                    row[f"{psm}_mean"], row[f"{psm}_p95"] = v["mean"], v["p95"]
-                row["mean"] = g["tip_error_mm_pooled"]["mean"]
-                row["p95"] = g["tip_error_mm_pooled"]["p95"]
-                rows.append(row)
-                say(f"  setup {setup} {model}: mean {row['mean']:.2f} mm, p95 {row['p95']:.2f} mm (both PSMs' frames)")
-    summary = {}
-    for model in ("rigid", "pose"):
-        sel = [r for r in rows if r["correction"] == model]
-        summary[model] = {
-            "mean_of_means": float(np.mean([r["mean"] for r in sel])),
-            "std_of_means": float(np.std([r["mean"] for r in sel])),
-            "min_mean": float(np.min([r["mean"] for r in sel])),
-            "max_mean": float(np.max([r["mean"] for r in sel])),
-            "max_p95": float(np.max([r["p95"] for r in sel])),
-            "runs": len(sel),
-        }
+        rows += _seed_runs(out / f"seed{seed}", seed, setups, errors, quick, models, say)
     doc = {
         "errors": errors,
         "quick": quick,
         "seeds": list(seeds),
         "setups": list(setups),
         "runs": rows,
-        "summary": summary,
+        "summary": _summary(rows, models),
     }
     (out / "montecarlo.json").write_text(json.dumps(doc, indent=2), encoding="utf-8")
+    return doc
+
+
+def run_source_ablation(
+    out: Path,
+    seed: int = 0,
+    setups: tuple[str, ...] = ("B",),
+    mode: str = "only",
+    sources: tuple[str, ...] | None = None,
+    quick: bool = True,
+    progress: Callable[[str], None] | None = None,
+    models: tuple[str, ...] = MC_MODELS,
+) -> dict[str, Any]:
+    """The error budget: the whole pipeline (calibration, recording, ghosts) on one robot with each
+    error source of the realistic profile alone (``mode="only"``) or each one removed
+    (``"without"``), beside the full profile; the robot's draw is the same throughout
+    (:meth:`ErrorModel.ablated`)."""
+    from dvstear.sim.errors import SOURCES
+
+    if mode not in ("only", "without"):
+        raise ValueError(f"mode must be only or without, not {mode!r}")
+    say = progress or (lambda _m: None)
+    names = list(sources or SOURCES)
+    profiles = ["realistic", *(f"{mode}:{n}" for n in names)]
+    table: dict[str, Any] = {}
+    rows: list[dict[str, Any]] = []
+    for profile in profiles:
+        got = _seed_runs(out / profile.replace(":", "-"), seed, setups, profile, quick, models, say)
+        rows += got
+        table[profile] = _summary(got, models)
+    doc = {
+        "mode": mode,
+        "seed": seed,
+        "setups": list(setups),
+        "quick": quick,
+        "profiles": table,
+        "runs": rows,
+    }
+    (out / f"sources_{mode}.json").write_text(json.dumps(doc, indent=2), encoding="utf-8")
     return doc

@@ -1,16 +1,23 @@
-"""Reading recordings into numpy arrays, tolerant of truncated files.
+"""Reading recordings into numpy arrays, saying what could not be read.
 
 MCAP is read record by record (written by hand: neither rosbags nor the mcap package read a file
-cut off in the middle, which is what a crash leaves). Reading stops at the first incomplete
-record; every complete chunk before it is returned. Messages are decoded with rosbags' CDR
-deserializer. Any malformed input raises :class:`RecordingError`, never anything else.
+cut off in the middle, which is what a crash leaves, nor go on past a damaged chunk). A file cut
+off is read up to its last complete chunk (``truncated``). A damaged part (a chunk whose CRC or
+structure fails, bytes that are no record) is skipped up to the next well-formed chunk and kept in
+``damaged`` with its offset, size, time span and reason, and every stream gets a gap across it;
+one message that cannot be decoded is skipped the same way. Nothing is dropped without a word.
+Messages are decoded with rosbags' CDR deserializer. Any malformed input raises
+:class:`RecordingError`, never anything else.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
+import re
 import struct
+import zlib
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +32,7 @@ from dvstear.recording.writer import RecordingError, typestore
 __all__ = ["Recording", "decode_image", "read_recording"]
 
 MAGIC = b"\x89MCAP0\r\n"
+log = logging.getLogger(__name__)
 Array = NDArray[np.float64]
 
 
@@ -37,6 +45,14 @@ def _mcap_file(path: Path) -> Path:
             raise RecordingError(f"{path}: no .mcap file in this bag folder")
         return files[0]
     return path
+
+
+#: MCAP record opcodes (https://mcap.dev/spec): anything else at a record boundary is damage
+_OPCODES = frozenset(range(0x01, 0x11))
+_CHUNK, _MESSAGE, _SCHEMA, _CHANNEL, _FOOTER, _DATA_END = 0x06, 0x05, 0x03, 0x04, 0x02, 0x0F
+_COMPRESSIONS = ("", "zstd", "lz4")
+#: a ROS topic or message type name: a damaged definition is not taken for one
+_NAME = re.compile(r"/?[A-Za-z][A-Za-z0-9_]*(/[A-Za-z0-9_]+)*")
 
 
 def _records(data: bytes, start: int, end: int) -> tuple[list[tuple[int, bytes]], bool]:
@@ -53,6 +69,53 @@ def _records(data: bytes, start: int, end: int) -> tuple[list[tuple[int, bytes]]
         out.append((op, data[pos + 9 : pos + 9 + length]))
         pos += 9 + length
     return out, True
+
+
+@dataclass
+class _Chunk:
+    offset: int
+    size: int  # bytes of the whole record
+    start_ns: int
+    end_ns: int
+    crc: int
+    compression: str
+    payload: bytes
+
+
+def _chunk_at(data: bytes, pos: int) -> _Chunk | None:
+    """The chunk record at ``pos`` if its structure holds together (its sizes agree), else None."""
+    n = len(data)
+    if pos + 9 + 40 > n or data[pos] != _CHUNK:
+        return None
+    (length,) = struct.unpack_from("<Q", data, pos + 1)
+    if pos + 9 + length > n or length < 40:
+        return None
+    body = pos + 9
+    start_ns, end_ns, size, crc, clen = struct.unpack_from("<QQQII", data, body)
+    if clen > 8 or body + 32 + clen + 8 > n:
+        return None
+    try:
+        comp = data[body + 32 : body + 32 + clen].decode("ascii")
+    except UnicodeDecodeError:
+        return None
+    if comp not in _COMPRESSIONS:
+        return None
+    (psize,) = struct.unpack_from("<Q", data, body + 32 + clen)
+    if 40 + clen + psize != length or end_ns < start_ns or (not comp and psize != size):
+        return None
+    payload = data[body + 40 + clen : body + 40 + clen + psize]
+    return _Chunk(pos, 9 + length, start_ns, end_ns, crc, comp, payload)
+
+
+def _next_chunk(data: bytes, pos: int) -> int | None:
+    """The offset of the next well-formed chunk at or after ``pos`` (resynchronising after damage)."""
+    while True:
+        pos = data.find(b"\x06", pos)
+        if pos < 0:
+            return None
+        if _chunk_at(data, pos) is not None:
+            return pos
+        pos += 1
 
 
 def _string(body: bytes, pos: int) -> tuple[str, int]:
@@ -75,11 +138,34 @@ class Recording:
     segments: list[dict[str, Any]] = field(default_factory=list)
     timing: dict[str, Any] = field(default_factory=dict)  # ROS sources: per-stream messages, missed, latency
     truncated: bool = False
+    #: parts of the file that could not be read: offset and bytes (None for single messages),
+    #: the time span they covered and why (every stream also has a ``damaged`` gap across it)
+    damaged: list[dict[str, Any]] = field(default_factory=list)
     #: video, where the recording has some: topic -> [(stamp_ns, CDR bytes)] of ``sensor_msgs/Image`` or
     #: ``CompressedImage`` messages, decoded on demand (:func:`decode_image`); and the cameras' infos
     images: dict[str, list[tuple[int, bytes]]] = field(default_factory=dict)
     image_types: dict[str, str] = field(default_factory=dict)
     camera_infos: dict[str, Any] = field(default_factory=dict)  # topic -> the first CameraInfo message
+
+    def loss(self) -> str | None:
+        """One line saying what is missing from this recording (None: nothing), for every reader's warning."""
+        parts = []
+        if self.damaged:
+            span = sum(max(0, d["end_ns"] - d["start_ns"]) for d in self.damaged) * 1e-9
+            nbytes = sum(d["bytes"] or 0 for d in self.damaged)
+            parts.append(
+                f"{len(self.damaged)} damaged part(s) skipped ({nbytes} bytes, about {span:.2f} s of data; "
+                "every stream has a gap there)"
+            )
+        if self.truncated:
+            ends = [int(st[-1]) for st in self.stamps.values() if len(st)]
+            start = int(self.metadata.get("start_ns", 0) or 0)
+            upto = f" after {(max(ends) - start) * 1e-9:.2f} s" if ends and start else ""
+            parts.append(
+                f"truncated{upto}: the file ends without being closed (the recorder was stopped hard), "
+                "read up to its last complete chunk"
+            )
+        return f"{self.path}: " + "; ".join(parts) if parts else None
 
     def s_T_psm(self, psm: str) -> tuple[NDArray[np.int64], Array]:
         topic = f"/{psm}/task_cp"
@@ -88,8 +174,9 @@ class Recording:
         return self.stamps[topic], self.poses[topic]
 
 
-def read_recording(path: str | os.PathLike[str]) -> Recording:
-    """Read a recording (bag folder or .mcap file)."""
+def read_recording(path: str | os.PathLike[str], warn: bool = True) -> Recording:
+    """Read a recording (bag folder or .mcap file); with ``warn``, what is missing from it
+    (:meth:`Recording.loss`) is logged as a warning, so that every command that reads one says so."""
     p = Path(path)
     f = _mcap_file(p)
     try:
@@ -99,123 +186,373 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
     if not data.startswith(MAGIC):
         raise RecordingError(f"{f}: not an MCAP file")
     try:
-        return _parse(p, data)
+        rec = _parse(p, data)
     except RecordingError:
         raise
     except Exception as exc:  # corrupted content: report, never crash with a random error
         raise RecordingError(f"{f}: corrupted recording ({type(exc).__name__}: {exc})") from exc
+    loss = rec.loss() if warn else None
+    if loss:
+        log.warning("%s", loss)
+    return rec
+
+
+@dataclass
+class _Scan:
+    """What the bytes of a file hold: good chunks, damaged regions, records outside chunks."""
+
+    chunks: list[_Chunk] = field(default_factory=list)
+    #: damaged regions in file order: offset, bytes, reason, and the chunk's own stamps if it had a header
+    damaged: list[dict[str, Any]] = field(default_factory=list)
+    loose: list[tuple[int, bytes]] = field(default_factory=list)  # schema and channel records outside chunks
+    data_end: bool = False
+    truncated: bool = False
+
+
+def _scan(data: bytes) -> _Scan:
+    """Walk the records of an MCAP file, resynchronising on the next well-formed chunk after damage.
+
+    A record boundary that does not hold (an unknown opcode, a length beyond the file, a chunk whose
+    sizes disagree, a record that would swallow a well-formed chunk) starts a damaged region that
+    ends at the next well-formed chunk; one that runs to the end of the file is a cut-off file.
+    """
+    out = _Scan()
+    n = len(data)
+    pos = len(MAGIC)
+    next_chunk: int | None = -1  # cached offset of the next well-formed chunk after pos (-1: unknown)
+
+    def following(at: int) -> int | None:
+        nonlocal next_chunk
+        if next_chunk is None or next_chunk == -1 or next_chunk <= at:
+            next_chunk = _next_chunk(data, at + 1)
+        return next_chunk
+
+    while pos < n:
+        if out.data_end:
+            # the summary section: schemas and channels are worth having, the rest is an index
+            if pos + 9 > n:
+                break
+            op = data[pos]
+            (length,) = struct.unpack_from("<Q", data, pos + 1)
+            if op not in _OPCODES or pos + 9 + length > n:
+                break  # a damaged summary loses no data
+            if op in (_SCHEMA, _CHANNEL):
+                out.loose.append((op, data[pos + 9 : pos + 9 + length]))
+            if op == _FOOTER:
+                break
+            pos += 9 + length
+            continue
+        if pos + 9 <= n:
+            op = data[pos]
+            (length,) = struct.unpack_from("<Q", data, pos + 1)
+            if op == _CHUNK:
+                chunk = _chunk_at(data, pos)
+                if chunk is not None:
+                    out.chunks.append(chunk)
+                    pos += chunk.size
+                    continue
+            elif op in _OPCODES and pos + 9 + length <= n:
+                nxt = following(pos)
+                if nxt is None or nxt >= pos + 9 + length:  # it swallows no chunk: a record
+                    if op in (_SCHEMA, _CHANNEL):
+                        out.loose.append((op, data[pos + 9 : pos + 9 + length]))
+                    elif op in (_DATA_END, _FOOTER):
+                        out.data_end = True
+                    pos += 9 + length
+                    continue
+        nxt = following(pos)
+        cut = pos + 9 > n or (data[pos] in _OPCODES and pos + 9 + struct.unpack_from("<Q", data, pos + 1)[0] > n)
+        if nxt is None:
+            if cut:
+                out.truncated = True  # the last record was being written when the file ended
+            else:
+                out.damaged.append({"offset": pos, "bytes": n - pos, "reason": "unreadable to the end of the file"})
+                out.truncated = True
+            break
+        out.damaged.append({"offset": pos, "bytes": nxt - pos, "reason": "unreadable bytes between records"})
+        pos = nxt
+    if not out.data_end and not out.truncated:
+        out.truncated = True  # ended on a record boundary, but was never closed
+    return out
+
+
+def _chunk_records(chunk: _Chunk) -> tuple[list[tuple[int, bytes]], str | None]:
+    """The records of a chunk, or the reason it is damaged (CRC, decompression, structure)."""
+    payload = chunk.payload
+    if chunk.compression == "zstd":
+        from backports import zstd
+
+        try:
+            payload = zstd.decompress(payload)
+        except Exception:
+            return [], "its compressed data cannot be decompressed"
+    elif chunk.compression == "lz4":
+        try:
+            import lz4.frame  # type: ignore[import-not-found,import-untyped,unused-ignore]
+
+            payload = lz4.frame.decompress(payload)
+        except Exception:
+            return [], "its lz4 data cannot be decompressed (is the lz4 package installed?)"
+    if chunk.crc and (zlib.crc32(payload) & 0xFFFFFFFF) != chunk.crc:
+        return [], "its CRC does not match"
+    records, clean = _records(payload, 0, len(payload))
+    return records, None if clean else "its last records are cut"
+
+
+@dataclass
+class RawRecording:
+    """A recording's messages as stored (CDR bytes per topic, in time order) with what was lost."""
+
+    types: dict[str, str]  # topic -> message type
+    messages: dict[str, list[tuple[int, bytes]]]
+    damaged: list[dict[str, Any]]
+    good_spans: list[tuple[int, int, int]]  # (offset, first, last stamp) of each good chunk
+    bad_msgs: dict[str, list[int]]
+    truncated: bool
+
+    @property
+    def streams(self) -> list[str]:
+        return sorted(t for t in self.types if not t.startswith("/dvstear/"))
+
+
+def _raw(data: bytes) -> RawRecording:
+    """Every readable message of an MCAP file, and every loss (see :func:`_scan`)."""
+    scan = _scan(data)
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    damaged = list(scan.damaged)
+
+    def learn(op: int, body: bytes) -> None:
+        try:
+            if op == _SCHEMA:
+                (sid,) = struct.unpack_from("<H", body, 0)
+                name = _string(body, 2)[0]
+                if _NAME.fullmatch(name):
+                    schemas.setdefault(sid, name)
+            elif op == _CHANNEL:
+                cid, sid = struct.unpack_from("<HH", body, 0)
+                topic = _string(body, 4)[0]
+                if _NAME.fullmatch(topic) and sid in schemas:
+                    channels.setdefault(cid, (topic, schemas[sid]))
+        except (struct.error, UnicodeDecodeError):
+            pass  # a damaged definition: the summary's copy may still hold it
+
+    # per chunk, in file order: its messages (channel id, log time, CDR) or why it is damaged
+    raw_chunks: list[tuple[_Chunk, list[tuple[int, int, bytes]]]] = []
+    for chunk in scan.chunks:
+        records, reason = _chunk_records(chunk)
+        msgs: list[tuple[int, int, bytes]] = []
+        for op, body in records:
+            if op in (_SCHEMA, _CHANNEL):
+                learn(op, body)
+            elif op == _MESSAGE and len(body) >= 22:
+                cid, _seq, log_time, _pub = struct.unpack_from("<HIQQ", body, 0)
+                msgs.append((cid, log_time, body[22:]))
+        if reason is not None:
+            damaged.append(
+                {
+                    "offset": chunk.offset,
+                    "bytes": chunk.size,
+                    "reason": f"a chunk {reason}",
+                    "chunk_ns": (chunk.start_ns, chunk.end_ns),
+                    "kept": len(msgs) if records else 0,
+                }
+            )
+            if chunk.crc or not records:
+                continue  # a failed CRC or decompression: nothing in it can be trusted
+        raw_chunks.append((chunk, msgs))
+    # definitions outside chunks (the summary, no CRC) only fill in what no chunk defined
+    for wanted in (_SCHEMA, _CHANNEL):
+        for op, body in scan.loose:
+            if op == wanted:
+                learn(op, body)
+    # sort by offset so the neighbours of each damaged region bound its time span
+    good_spans = sorted(
+        (c.offset, min((t for _, t, _ in m), default=c.start_ns), max((t for _, t, _ in m), default=c.end_ns))
+        for c, m in raw_chunks
+    )
+    raw: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
+    bad_msgs: dict[str, list[int]] = defaultdict(list)
+    for chunk, msgs in raw_chunks:
+        lo, hi = chunk.start_ns, chunk.end_ns
+        for cid, log_time, cdr in msgs:
+            if cid not in channels or not (lo <= log_time <= hi):
+                bad_msgs[channels[cid][0] if cid in channels else "?"].append(log_time)
+                continue
+            raw[channels[cid][0]].append((log_time, cdr))
+    for stream in raw.values():
+        stream.sort(key=lambda m: m[0])  # chunks out of order lose nothing
+    types = {topic: msgtype for topic, msgtype in channels.values()}
+    return RawRecording(types, dict(raw), damaged, good_spans, bad_msgs, scan.truncated)
 
 
 def _parse(p: Path, data: bytes) -> Recording:
     ts = typestore()
-    top, _clean = _records(data, len(MAGIC), len(data))
-    channels: dict[int, tuple[str, str]] = {}
-    schemas: dict[int, str] = {}
-    raw: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
-    footer = False
-    for op, body in top:
-        if op == 0x06:  # chunk
-            comp, pos = _string(body, 28)
-            (size,) = struct.unpack_from("<Q", body, pos)
-            payload = body[pos + 8 : pos + 8 + size]
-            if comp == "zstd":
-                from backports import zstd
-
-                payload = zstd.decompress(payload)
-            elif comp:
-                raise RecordingError(f"unsupported chunk compression {comp!r}")
-            inner, _ok = _records(payload, 0, len(payload))
-            for iop, ibody in inner:
-                if iop == 0x03:
-                    (sid,) = struct.unpack_from("<H", ibody, 0)
-                    name, _ = _string(ibody, 2)
-                    schemas[sid] = name
-                elif iop == 0x04:
-                    cid, sid = struct.unpack_from("<HH", ibody, 0)
-                    topic, _ = _string(ibody, 4)
-                    channels[cid] = (topic, schemas.get(sid, ""))
-                elif iop == 0x05:
-                    cid, _seq, log_time, _pub = struct.unpack_from("<HIQQ", ibody, 0)
-                    if cid in channels:
-                        raw[channels[cid][0]].append((log_time, ibody[22:]))
-        elif op in (0x02, 0x0F):  # footer or data end: the file was closed cleanly
-            footer = True
-            break
-    types = {topic: msgtype for topic, msgtype in channels.values()}
-    rec = Recording(p, {}, {}, truncated=not footer)
-    for topic, msgs in raw.items():
+    raw_rec = _raw(data)
+    types, damaged, bad_msgs = raw_rec.types, raw_rec.damaged, raw_rec.bad_msgs
+    rec = Recording(p, {}, {}, truncated=raw_rec.truncated)
+    for topic, msgs in raw_rec.messages.items():
         msgtype = types[topic]
         if msgtype.endswith("/Image") or msgtype.endswith("/CompressedImage"):
             rec.images[topic], rec.image_types[topic] = msgs, msgtype  # large: decoded frame by frame
             continue
+        decoded = []
+        for t, b in msgs:
+            try:
+                decoded.append((t, ts.deserialize_cdr(b, msgtype)))
+            except Exception:
+                bad_msgs[topic].append(t)
         if msgtype.endswith("/CameraInfo"):
-            if msgs:
-                rec.camera_infos[topic] = ts.deserialize_cdr(msgs[0][1], msgtype)
+            if decoded:
+                rec.camera_infos[topic] = decoded[0][1]
             continue
-        decoded = [(t, ts.deserialize_cdr(b, msgtype)) for t, b in msgs]
-        rec.stamps[topic] = np.array([t for t, _ in decoded], dtype=np.int64)
-        if msgtype.endswith("PoseStamped"):
-            xyz = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in decoded]).reshape(
-                -1, 3
-            )
-            o = [m.pose.orientation for _, m in decoded]
-            quat = np.array([[q.x, q.y, q.z, q.w] for q in o]).reshape(-1, 4)
-            # the writer stores unit quaternions and finite positions: anything else is damage
-            with np.errstate(all="ignore"):
-                ok = np.isfinite(xyz).all(axis=1) & np.isfinite(quat).all(axis=1)
-                ok &= np.abs(np.linalg.norm(np.where(np.isfinite(quat), quat, 0.0), axis=1) - 1.0) < 1e-6
-            if not ok.all():
-                bad = rec.stamps[topic][~ok]
-                rec.gaps.append(
-                    {
-                        "stream": topic,
-                        "start_ns": int(bad.min()),
-                        "end_ns": int(bad.max()),
-                        "reason": f"{int((~ok).sum())} corrupted samples in the file",
-                    }
-                )
-                rec.stamps[topic] = rec.stamps[topic][ok]
-                xyz, quat = xyz[ok], quat[ok]
-            rec.poses[topic] = transform_from_pq_xyzw(xyz, quat) if len(xyz) else np.zeros((0, 4, 4))
-        elif msgtype.endswith("JointState"):
-            sizes = [len(m.position) for _, m in decoded]
-            if sizes and len(set(sizes)) > 1:
-                # e.g. a sample taken before the arm's first joint state: keep the usual length only
-                usual = max(set(sizes), key=sizes.count)
-                keep = np.array([n == usual for n in sizes])
-                bad = rec.stamps[topic][~keep]
-                rec.gaps.append(
-                    {
-                        "stream": topic,
-                        "start_ns": int(bad.min()),
-                        "end_ns": int(bad.max()),
-                        "reason": f"{int((~keep).sum())} joint states with {sorted(set(sizes) - {usual})} joints "
-                        f"instead of {usual}",
-                    }
-                )
-                decoded = [d for d, k in zip(decoded, keep, strict=True) if k]
-                rec.stamps[topic] = rec.stamps[topic][keep]
-            rec.joints[topic] = np.array([np.asarray(m.position, dtype=np.float64) for _, m in decoded]).reshape(
-                len(decoded), -1
-            )
-            rec.joint_names[topic] = list(decoded[0][1].name) if decoded else []
-        elif msgtype.endswith("Joy"):
-            rec.values[topic] = np.array([float(m.buttons[0]) if len(m.buttons) else 0.0 for _, m in decoded])
-        elif msgtype.endswith("Bool"):
-            rec.values[topic] = np.array([float(m.data) for _, m in decoded])
-        elif msgtype.endswith("String"):
-            docs = [json.loads(m.data) for _, m in decoded]
-            if topic == "/dvstear/metadata" and docs:
-                rec.metadata = docs[0]
-            elif topic == "/dvstear/gaps":
-                rec.gaps = docs + rec.gaps
-            elif topic == "/dvstear/segments":
-                rec.segments = docs
-            elif topic == "/dvstear/timing" and docs:
-                rec.timing = docs[-1]
+        _decode_topic(rec, topic, msgtype, decoded, bad_msgs)
+    _report_damage(rec, damaged, raw_rec.good_spans, bad_msgs, raw_rec.streams)
     if not rec.metadata:
+        if damaged:
+            raise RecordingError(
+                f"{p}: its dvstear metadata is in a damaged part of the file ({len(damaged)} damaged region(s)); "
+                "nothing can be trusted without it"
+            )
         raise RecordingError(f"{p}: no dvstear metadata (not a dvstear recording, or cut off before its first second)")
     return rec
+
+
+def _report_damage(
+    rec: Recording,
+    damaged: list[dict[str, Any]],
+    good_spans: list[tuple[int, int, int]],
+    bad_msgs: dict[str, list[int]],
+    streams: list[str],
+) -> None:
+    """Every damaged region and message as ``rec.damaged`` (and a gap of every stream across it)."""
+    import bisect
+
+    offsets = [o for o, _, _ in good_spans]
+
+    for d in sorted(damaged, key=lambda d: d["offset"]):
+        k = bisect.bisect_left(offsets, d["offset"])
+        before = good_spans[k - 1][2] if k > 0 else None
+        after = good_spans[k][1] if k < len(good_spans) else None
+        lo, hi = before, after
+        own = d.pop("chunk_ns", None)
+        if own is not None and (before is None or own[0] >= before) and (after is None or own[1] <= after):
+            lo, hi = own  # the chunk's own header is consistent with its neighbours
+        if lo is None:
+            lo = hi if hi is not None else 0
+        if hi is None:
+            hi = lo
+        # bytes between records whose neighbours follow each other closely held an index, not data
+        lost = own is not None or before is None or after is None or int(hi) - int(lo) > 50_000_000
+        entry = {
+            "offset": int(d["offset"]),
+            "bytes": int(d["bytes"]),
+            "start_ns": int(lo),
+            "end_ns": int(hi),
+            "reason": d["reason"] + ("" if lost else " (no data lost: the samples on either side are continuous)"),
+        }
+        rec.damaged.append(entry)
+        for topic in streams if lost else ():
+            rec.gaps.append(
+                {
+                    "stream": topic,
+                    "start_ns": int(lo),
+                    "end_ns": int(hi),
+                    "reason": f"damaged: {d['reason']} ({d['bytes']} bytes at offset {d['offset']})",
+                }
+            )
+    for topic, stamps in sorted(bad_msgs.items()):
+        if not stamps:
+            continue
+        rec.damaged.append(
+            {
+                "offset": None,
+                "bytes": None,
+                "start_ns": int(min(stamps)),
+                "end_ns": int(max(stamps)),
+                "reason": f"{len(stamps)} message(s) of {topic} cannot be decoded",
+            }
+        )
+        if topic != "?" and not topic.startswith("/dvstear/"):
+            rec.gaps.append(
+                {
+                    "stream": topic,
+                    "start_ns": int(min(stamps)),
+                    "end_ns": int(max(stamps)),
+                    "reason": f"damaged: {len(stamps)} message(s) cannot be decoded",
+                }
+            )
+
+
+def _decode_topic(
+    rec: Recording, topic: str, msgtype: str, decoded: list[tuple[int, Any]], bad_msgs: dict[str, list[int]]
+) -> None:
+    """The arrays of one topic from its decoded messages (samples that fail their checks become gaps)."""
+    rec.stamps[topic] = np.array([t for t, _ in decoded], dtype=np.int64)
+    if msgtype.endswith("PoseStamped"):
+        xyz = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in decoded]).reshape(-1, 3)
+        o = [m.pose.orientation for _, m in decoded]
+        quat = np.array([[q.x, q.y, q.z, q.w] for q in o]).reshape(-1, 4)
+        # the writer stores unit quaternions and finite positions: anything else is damage
+        with np.errstate(all="ignore"):
+            ok = np.isfinite(xyz).all(axis=1) & np.isfinite(quat).all(axis=1)
+            ok &= np.abs(np.linalg.norm(np.where(np.isfinite(quat), quat, 0.0), axis=1) - 1.0) < 1e-6
+        if not ok.all():
+            bad = rec.stamps[topic][~ok]
+            rec.gaps.append(
+                {
+                    "stream": topic,
+                    "start_ns": int(bad.min()),
+                    "end_ns": int(bad.max()),
+                    "reason": f"{int((~ok).sum())} corrupted samples in the file",
+                }
+            )
+            rec.stamps[topic] = rec.stamps[topic][ok]
+            xyz, quat = xyz[ok], quat[ok]
+        rec.poses[topic] = transform_from_pq_xyzw(xyz, quat) if len(xyz) else np.zeros((0, 4, 4))
+    elif msgtype.endswith("JointState"):
+        sizes = [len(m.position) for _, m in decoded]
+        if sizes and len(set(sizes)) > 1:
+            # e.g. a sample taken before the arm's first joint state: keep the usual length only
+            usual = max(set(sizes), key=sizes.count)
+            keep = np.array([n == usual for n in sizes])
+            bad = rec.stamps[topic][~keep]
+            rec.gaps.append(
+                {
+                    "stream": topic,
+                    "start_ns": int(bad.min()),
+                    "end_ns": int(bad.max()),
+                    "reason": f"{int((~keep).sum())} joint states with {sorted(set(sizes) - {usual})} joints "
+                    f"instead of {usual}",
+                }
+            )
+            decoded = [d for d, k in zip(decoded, keep, strict=True) if k]
+            rec.stamps[topic] = rec.stamps[topic][keep]
+        rec.joints[topic] = np.array([np.asarray(m.position, dtype=np.float64) for _, m in decoded]).reshape(
+            len(decoded), -1
+        )
+        rec.joint_names[topic] = list(decoded[0][1].name) if decoded else []
+    elif msgtype.endswith("Joy"):
+        rec.values[topic] = np.array([float(m.buttons[0]) if len(m.buttons) else 0.0 for _, m in decoded])
+    elif msgtype.endswith("Bool"):
+        rec.values[topic] = np.array([float(m.data) for _, m in decoded])
+    elif msgtype.endswith("String"):
+        docs = []
+        for t, m in decoded:
+            try:
+                docs.append(json.loads(m.data))
+            except ValueError:
+                bad_msgs[topic].append(t)
+        if topic == "/dvstear/metadata" and docs:
+            rec.metadata = next((d for d in docs if isinstance(d, dict)), {})
+        elif topic == "/dvstear/gaps":
+            rec.gaps = [
+                g for g in docs if isinstance(g, dict) and {"stream", "start_ns", "end_ns"} <= set(g)
+            ] + rec.gaps
+        elif topic == "/dvstear/segments":
+            rec.segments = [g for g in docs if isinstance(g, dict)]
+        elif topic == "/dvstear/timing" and docs:
+            rec.timing = docs[-1]
 
 
 def decode_image(rec: Recording, topic: str, index: int) -> NDArray[np.uint8]:

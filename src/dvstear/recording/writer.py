@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +35,34 @@ def typestore():  # type: ignore[no-untyped-def]
     return get_typestore(Stores.ROS2_JAZZY)
 
 
+def _checksum_chunks(storage: Any) -> None:
+    """Make rosbags' MCAP storage write each chunk's CRC (it writes 0, "not computed").
+
+    The reader checks the CRC of every chunk, so a damaged one is reported, never read as data.
+    rosbags has no option for it: its ``close_chunk`` is wrapped to patch the 4-byte
+    ``uncompressed_crc`` field (MCAP spec: opcode, record length, two stamps and the size before
+    it) once the chunk is written.
+    """
+    if storage is None or not hasattr(storage, "close_chunk") or not hasattr(storage, "bio"):
+        return
+    original = storage.close_chunk
+
+    def close_chunk() -> None:
+        import zlib
+
+        content = storage.chunk.bio.getvalue()
+        start = storage.bio.tell()
+        original()
+        if not content:
+            return
+        end = storage.bio.tell()
+        storage.bio.seek(start + 9 + 24)
+        storage.bio.write(struct.pack("<I", zlib.crc32(content) & 0xFFFFFFFF))
+        storage.bio.seek(end)
+
+    storage.close_chunk = close_chunk
+
+
 class RecordingWriter:
     """Writes the topics of :func:`topic_table` to ``path`` (a bag folder holding ``<name>.mcap``)."""
 
@@ -54,6 +83,7 @@ class RecordingWriter:
         self.ts = typestore()
         self._w = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
         self._w.open()
+        _checksum_chunks(self._w.storage)
         self._conns = {
             topic: self._w.add_connection(topic, msgtype, typestore=self.ts)
             for topic, msgtype in topic_table(psms, video_rig).items()
@@ -67,6 +97,7 @@ class RecordingWriter:
         self.flushed_ns = 0
         self.counts: dict[str, int] = dict.fromkeys(self._conns, 0)
         self._w.set_custom_data("dvstear", json.dumps({"version": metadata.get("software_version", "")}))
+        self._metadata = metadata
         self.write_json("/dvstear/metadata", int(metadata.get("start_ns", 0)), metadata)
         self.flush()
 
@@ -86,6 +117,14 @@ class RecordingWriter:
         elif stamp_ns - self._last_flush_ns >= self.flush_interval_ns:
             self.flush()
             self._last_flush_ns = stamp_ns
+
+    def write_raw(self, topic: str, stamp_ns: int, cdr: bytes) -> None:
+        """A message already serialised (CDR) on one of this recording's topics (``dvstear repair``)."""
+        if topic not in self._conns:
+            raise RecordingError(f"{self.path}: no topic {topic} in this recording")
+        self._w.write(self._conns[topic], int(stamp_ns), bytes(cdr))
+        self.counts[topic] += 1
+        self._max_ns = max(self._max_ns, int(stamp_ns))
 
     def write_pose(self, topic: str, stamp_ns: int, a_T_b: ArrayLike, frame_id: str) -> None:
         T = self._types
@@ -165,4 +204,10 @@ class RecordingWriter:
         self.flushed_ns = self._max_ns
 
     def close(self) -> None:
+        """Close the file. The metadata is written once more in the last chunk: a recording whose first
+        chunk is damaged still says what it is."""
+        if self._w.storage is not None:
+            self.write_json(
+                "/dvstear/metadata", max(self._max_ns, int(self._metadata.get("start_ns", 0))), self._metadata
+            )
         self._w.close()

@@ -60,30 +60,43 @@ The sources, with the parameter names of :class:`ErrorModel`:
     RMS TRE 2.53 mm (J Endourol 2020); a careful dry-lab operator aiming at a printed cross does
     better: 0.45 mm per axis (**unverified** for the dVRK).
 
+11. **The task as built** (``marker_placement_m``, ``marker_rotation_rad``, ``marker_scale_std``,
+    ``fiducial_placement_m``): the markers are printed and glued on by hand and the fiducials are
+    3D-printed, so neither sits exactly where the task file says: per marker an in-plane shift
+    (0.3 mm per axis) and a turn (0.5 deg) about its normal, one print scale for all of them (a
+    printer's 0.3 %), per fiducial 0.2 mm (an FDM printer's tolerance). Drawn per robot seed (one
+    lab's build); the pipeline only ever sees the task file. **Unverified** (no dvrk figure):
+    a careful build.
+
 Errors the twin does not model: temperature drift, tool-to-tool variation of the wrist, load
 from tissue (dry-lab tasks have none), the ECM's own shaft deflection.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
 
 from dvstear.errors import DvstearError
 from dvstear.kinematics.arms import PSMKinematics
 from dvstear.kinematics.compliance import compliance_transform, sagged_pose
 from dvstear.kinematics.correction import play_operator
+from dvstear.tasks.definition import Marker, TaskDefinition
 
 Array = NDArray[np.float64]
 
 __all__ = [
     "PROFILES",
     "SCALE_CENTRE",
+    "SOURCES",
     "ErrorModel",
     "RobotErrors",
     "backlash_lead",
+    "built_task",
     "compliance_transform",
     "draw_robot_errors",
     "play_operator",
@@ -95,6 +108,24 @@ __all__ = [
 SCALE_CENTRE = np.array([0.0, 0.0, 0.12])
 
 PROFILES = ("none", "rigid", "realistic")
+
+#: the error sources of the realistic profile, by the names an ablation uses, with the
+#: :class:`ErrorModel` fields each one sets (the numbered list of the module docstring)
+SOURCES: dict[str, tuple[str, ...]] = {
+    "setup-joints": ("suj_revolute_std_rad", "suj_prismatic_std_m", "suj_error_range_m"),  # 1
+    "joint-calibration": ("psm_offset_std", "psm_scale_std"),  # 2
+    "ecm-calibration": ("ecm_offset_std",),  # 3
+    "cable-stretch": ("cable_gain", "cable_bias_rad"),  # 4
+    "backlash": ("backlash_outer_rad", "backlash_wrist_rad"),  # 5
+    "tracking-lag": ("tracking_lag_s",),  # 5 (the links trailing their motors)
+    "shaft-sag": ("compliance_per_m",),  # 6
+    "rcm": ("rcm_wobble_m",),  # 7
+    "instrument": ("shaft_runout_m", "tip_offset_std_m"),  # 7 (a bent shaft, the control point)
+    "joint-noise": ("joint_noise_rad", "joint_noise_m", "jaw_noise_rad"),  # 8
+    "video-latency": ("video_latency_ns", "video_jitter_ns"),  # 9
+    "touch": ("touch_error_m", "touch_press_m"),  # 10
+    "task-build": ("marker_placement_m", "marker_rotation_rad", "marker_scale_std", "fiducial_placement_m"),  # 11
+}
 
 
 @dataclass(frozen=True)
@@ -134,12 +165,21 @@ class ErrorModel:
     video_jitter_ns: int = 0
     touch_error_m: float = 0.0
     touch_press_m: float = 0.0
+    #: the task as built (11): marker shift per in-plane axis (m), turn (rad), print scale (fraction),
+    #: fiducial shift per axis (m)
+    marker_placement_m: float = 0.0
+    marker_rotation_rad: float = 0.0
+    marker_scale_std: float = 0.0
+    fiducial_placement_m: float = 0.0
     #: per robot and arm, the level of the non-rigid errors (2, 5, 7 and the runout) is set so that
     #: the tracker-study protocol on the twin (``sim.stats.rigid_fit_residual``) gives a mean drawn
     #: in this range (mm); None: the magnitudes as given
     nonrigid_mm_range: tuple[float, float] | None = None
     #: the profile this came from ("custom" when edited)
     name: str = "rigid"
+    #: the profile whose robot draw (and per-PSM level) this one keeps: an ablation switches error
+    #: sources off on the very robot the full profile draws (None: its own draw)
+    draw_profile: str | None = None
 
     @classmethod
     def perfect(cls) -> ErrorModel:
@@ -148,7 +188,12 @@ class ErrorModel:
 
     @classmethod
     def profile(cls, name: str) -> ErrorModel:
-        """``none``, ``rigid`` or ``realistic`` (see the module docstring)."""
+        """``none``, ``rigid`` or ``realistic`` (see the module docstring), or an ablation of the
+        realistic profile: ``only:SOURCE`` (that source alone, every other one off) or
+        ``without:SOURCE`` (every source but that one), SOURCE one of :data:`SOURCES`; the robot is
+        the one the realistic profile draws for the same seed, its errors switched off or kept."""
+        if ":" in name:
+            return cls.ablated(name)
         if name == "none":
             return cls(0.0, 0.0, (0.0, np.inf), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, name="none")
         if name == "rigid":
@@ -171,10 +216,29 @@ class ErrorModel:
                 touch_press_m=0.0005,
                 touch_tilt_rad=np.deg2rad(10.0),
                 touch_roll_rad=np.deg2rad(30.0),
+                marker_placement_m=0.0003,
+                marker_rotation_rad=np.deg2rad(0.5),
+                marker_scale_std=0.003,
+                fiducial_placement_m=0.0002,
                 nonrigid_mm_range=(1.7, 2.4),
                 name="realistic",
             )
         raise DvstearError(f'unknown error profile "{name}" (known: {", ".join(PROFILES)})')
+
+    @classmethod
+    def ablated(cls, name: str) -> ErrorModel:
+        """``only:SOURCE`` or ``without:SOURCE`` (see :meth:`profile`)."""
+        mode, _, source = name.partition(":")
+        if mode not in ("only", "without") or source not in SOURCES:
+            raise DvstearError(
+                f'unknown error profile "{name}" (known: {", ".join(PROFILES)}, only:SOURCE, without:SOURCE '
+                f"with SOURCE one of {', '.join(SOURCES)})"
+            )
+        full = cls.profile("realistic")
+        off = cls.profile("none")
+        keep = set(SOURCES[source]) if mode == "only" else {f for k, v in SOURCES.items() if k != source for f in v}
+        changes = {f: getattr(full if f in keep else off, f) for fs in SOURCES.values() for f in fs}
+        return replace(full, **changes, name=name, draw_profile="realistic")
 
     def with_(self, **changes: object) -> ErrorModel:
         """A copy with some magnitudes changed (named ``custom``), e.g. for an ablation."""
@@ -239,6 +303,45 @@ def draw_robot_errors(model: ErrorModel, rng: np.random.Generator, psms: tuple[s
     runout = {p: float(rng.uniform(0.0, 2.0 * np.pi)) for p in psms}
     tip = {p: normal(np.full(3, model.tip_offset_std_m)) for p in psms}
     return RobotErrors(off, scale, wobble, ecm, runout, tip, dict.fromkeys(psms, 1.0))
+
+
+def built_task(task: TaskDefinition, model: ErrorModel, rng: np.random.Generator) -> TaskDefinition:
+    """The task as it stands on the table (error model 11): markers and fiducials off the task file's
+    positions by the build's tolerances. The task frame stays the file's (the wire and the board
+    define it); the same ``rng`` state gives the same build."""
+    if not (
+        model.marker_placement_m or model.marker_rotation_rad or model.marker_scale_std or model.fiducial_placement_m
+    ):
+        return task
+    scale = 1.0 + float(rng.normal(0.0, model.marker_scale_std))
+    markers = {}
+    for mid in sorted(task.markers):
+        m = task.markers[mid]
+        c = m.corners_s
+        centre = c.mean(axis=0)
+        n = m.normal_s
+        u = c[1] - c[0]
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        shift = rng.normal(0.0, model.marker_placement_m, 2)
+        turn = float(rng.normal(0.0, model.marker_rotation_rad))
+        R = Rotation.from_rotvec(turn * n).as_matrix()
+        corners = centre + scale * (c - centre) @ R.T + shift[0] * u + shift[1] * v
+        markers[mid] = Marker(m.id, corners)
+    fiducials = {}
+    for name in sorted(task.fiducials):
+        p = np.asarray(task.fiducials[name], dtype=np.float64)
+        d = rng.normal(0.0, model.fiducial_placement_m, 3)
+        corner = [
+            (mid, k) for mid, m in task.markers.items() for k in range(4) if np.linalg.norm(m.corners_s[k] - p) < 1e-9
+        ]
+        if corner:  # a marker's corner (the paper's fiducials) is where that marker was glued
+            mid, k = corner[0]
+            fiducials[name] = markers[mid].corners_s[k].copy()
+            continue
+        d[2] = 0.0  # in the board's plane
+        fiducials[name] = p + d
+    return dataclasses.replace(task, markers=markers, fiducials=fiducials)
 
 
 def true_tool_pose(

@@ -182,7 +182,7 @@ class EndoscopeRenderer:
         for p in task.geometry:
             self._add(f"task/{p.name}", _primitive_mesh(p), color=p.color, world_T_obj=cart_T_s @ p.s_T_part)
         dictionary = task.aruco_dictionary_object()
-        for mid, marker in task.markers.items():
+        for mid, marker in twin.physical_task.markers.items():  # where they are glued, not the file's
             side = marker.size_m * (1.0 + 2.0 * MARKER_MARGIN)
             self._add(
                 f"marker/{mid}",

@@ -32,7 +32,10 @@ def snapshot_truth(twin: DVRKTwin, stamp_ns: int, cams: dict[str, CameraModel]) 
     truth = twin.evaluation()
     eye_T_s = {"left": truth.lc_T_s(stamp_ns), "right": truth.rc_T_s(stamp_ns)}
     markers = {
-        eye: {str(mid): cams[eye].project_from(eye_T_s[eye], m.corners_s).tolist() for mid, m in task.markers.items()}
+        eye: {
+            str(mid): cams[eye].project_from(eye_T_s[eye], m.corners_s).tolist()
+            for mid, m in twin.physical_task.markers.items()
+        }
         for eye in cams
     }
     psms = {}

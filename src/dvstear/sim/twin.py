@@ -37,6 +37,7 @@ from dvstear.sim.errors import (
     ErrorModel,
     RobotErrors,
     backlash_lead,
+    built_task,
     draw_robot_errors,
     reported_psm_joints,
     true_tool_pose,
@@ -246,7 +247,7 @@ class DVRKTwin:
                 raise DvstearError(f"unknown twin script {kind!r} (known: touch)")
             em = self.error_model
             return touch_script(
-                self.task,
+                self.physical_task,  # the operator aims at the fiducials where they really are
                 arm,
                 list(names),
                 self.seed,
@@ -330,16 +331,26 @@ class DVRKTwin:
         return true_tool_pose(psm, q, g, self.error_model, self.robot_errors, name)
 
     @cached_property
+    def physical_task(self) -> TaskDefinition:
+        """The task as it stands on the table (error model 11): what the camera sees and the operator
+        touches. The pipeline gets :attr:`task`, the task file."""
+        assert isinstance(self.task, TaskDefinition)
+        return built_task(self.task, self.error_model, np.random.default_rng(_seed_ints("build", self.robot_seed)))
+
+    @cached_property
     def robot_errors(self) -> RobotErrors:
         """This robot's joint calibration errors (error model 2, 3, 5, 7), drawn per ``robot_seed``.
 
         With ``nonrigid_mm_range`` (the realistic profile), see :func:`_robot_draw`: the robot's
-        non-rigid errors are as large as a real one's, measured the same way.
+        non-rigid errors are as large as a real one's, measured the same way. An ablation
+        (``draw_profile``) keeps the draw and levels of its full profile: the same robot, with some
+        of its errors switched off (a draw consumes its random numbers whatever the magnitudes).
         """
         em = self.error_model
-        if em.nonrigid_mm_range is None:
+        ref = ErrorModel.profile(em.draw_profile) if em.draw_profile else em
+        if ref.nonrigid_mm_range is None:
             return draw_robot_errors(em, np.random.default_rng(_seed_ints("robot", self.robot_seed)), PSM_NAMES)
-        draw, levels = _robot_draw(self.robot_seed, em)
+        draw, levels = _robot_draw(self.robot_seed, ref)
         return draw_robot_errors(
             em, np.random.default_rng(_seed_ints("robot", self.robot_seed, draw)), PSM_NAMES
         ).scaled(levels)
