@@ -29,6 +29,7 @@ def test_round_trip(tmp_path, rng):
 
 def test_missing_calibrations_say_what_to_run(tmp_path):
     rig = Rig(tmp_path / "empty")
+    (tmp_path / "empty").mkdir()
     with pytest.raises(RigError, match="dvstear calibrate camera"):
         rig.camera("left")
     with pytest.raises(RigError, match="no hand-eye"):

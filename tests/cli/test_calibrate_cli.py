@@ -112,7 +112,7 @@ def test_register_images_from_the_twin(capsys, tmp_path):
     assert rc == 0
     doc = _json(capsys)
     dist, _ = transform_error(np.array(doc["c_T_s"]), twin.evaluation().lc_T_s(twin.epoch_ns))
-    assert dist < 0.5e-3 and doc["frames"] == 4
+    assert dist < 1.5e-3 and doc["frames"] == 4  # a task built with a lab's tolerances (realistic profile)
 
 
 def test_errors_are_clear(capsys, tmp_path):

@@ -88,6 +88,13 @@ def api_correction(
     if fit_idx.size < 3:
         raise CalibrationError(f"API correction needs at least 3 touched points to fit, got {fit_idx.size}")
     a, b = rep[fit_idx], act[fit_idx]
+    spread = np.linalg.svd(b - b.mean(axis=0), compute_uv=False) / np.sqrt(len(b))
+    if spread[1] < 1e-3:  # under a millimetre across the line through them
+        raise CalibrationError(
+            f"the {fit_idx.size} fit points lie on a line (spread {spread[0] * 1e3:.1f} mm along it, "
+            f"{spread[1] * 1e3:.2f} mm across): the rotation of T_cor is not determined. Touch fiducials "
+            "spread over the task, not along one edge"
+        )
     rng = np.random.default_rng(seed)
     thr = threshold_mm * 1e-3
     best: Array | None = None

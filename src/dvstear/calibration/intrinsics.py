@@ -60,10 +60,26 @@ class Board:
     def __post_init__(self) -> None:
         if self.kind not in ("checkerboard", "charuco"):
             raise CalibrationError(f"board kind must be checkerboard or charuco, got {self.kind}")
+        if not (np.isfinite(self.square_m) and np.isfinite(self.marker_m)):
+            raise CalibrationError(f"the board's square and marker sizes must be numbers (got {self.square_m}, {self.marker_m})")
         if self.columns < 2 or self.rows < 2 or self.square_m <= 0:
             raise CalibrationError("a board needs at least 2x2 corners and a positive square size")
-        if self.kind == "charuco" and not 0 < self.marker_m < self.square_m:
-            raise CalibrationError("a ChArUco board's marker must be smaller than its squares")
+        if self.square_m > 0.3:
+            raise CalibrationError(
+                f"a square of {self.square_m:g} m is larger than any endoscope calibration target: sizes are in "
+                f"metres (a {self.square_m:g} mm square is {self.square_m / 1000:g})"
+            )
+        if self.kind == "charuco" and self.marker_m <= 0:
+            raise CalibrationError("a ChArUco board needs its marker size: give --marker (the marker's side, metres)")
+        if self.kind == "charuco" and self.marker_m > 0.3:
+            raise CalibrationError(
+                f"a marker of {self.marker_m:g} m: sizes are in metres (a {self.marker_m:g} mm marker is "
+                f"{self.marker_m / 1000:g})"
+            )
+        if self.kind == "charuco" and not self.marker_m < self.square_m:
+            raise CalibrationError(
+                f"a ChArUco board's marker ({self.marker_m:g} m) must be smaller than its squares ({self.square_m:g} m)"
+            )
 
     @classmethod
     def parse(

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,39 @@ from dvstear.geometry.transforms import check_transform
 __all__ = ["Rig", "RigCorrection", "RigError"]
 
 EYES = ("left", "right")
+
+
+#: the keys each rig file may hold (a hand edit with a typo is an error naming the nearest key)
+_RIG_KEYS: dict[str, tuple[str, ...]] = {
+    "hand_eye.yaml": ("ecm_T_lc", "ecm_T_rc"),
+    "stereo.yaml": ("lc_T_rc",),
+    "timing.yaml": ("video_latency_ns",),
+}
+_CORRECTION_KEYS = ("T_cor", "cart_T_ecm", "ecm_T_c", "pose")
+
+
+def _check_rig_keys(f: Path, name: str, data: dict[str, Any]) -> None:
+    from dvstear.validate import unknown_keys
+
+    problem = None
+    if name in _RIG_KEYS:
+        problem = unknown_keys(data, _RIG_KEYS[name])
+    elif name == "api_correction.yaml":
+        psms = [k for k in data if re.fullmatch(r"PSM\d", str(k))]
+        problem = unknown_keys(data, [*psms, "model", "models"]) if not problem else problem
+        for psm in psms:
+            entry = data[psm]
+            if not isinstance(entry, dict):
+                continue
+            problem = problem or unknown_keys(entry, ("left", "right"), psm)
+            for eye in ("left", "right"):
+                if isinstance(entry.get(eye), dict):
+                    problem = problem or unknown_keys(entry[eye], _CORRECTION_KEYS, f"{psm}.{eye}")
+                    pose = entry[eye].get("pose")
+                    if isinstance(pose, dict):
+                        problem = problem or unknown_keys(pose, ("T_cor", "joint"), f"{psm}.{eye}.pose")
+    if problem:
+        raise RigError(f"{f}: {problem}")
 
 
 class RigError(DvstearError):
@@ -84,6 +118,11 @@ class Rig:
 
     def _read(self, name: str, what: str) -> dict[str, Any]:
         f = self.path / name
+        if not self.path.is_dir():
+            raise RigError(
+                f"{self.path}: no such rig folder (a typo? a rig is made by `dvstear calibrate ... --rig "
+                f"{self.path}` or `dvstear calibrate twin --rig {self.path}`)"
+            )
         if not f.is_file():
             raise RigError(f"{self.path}: no {what} yet ({name} missing); run the matching `dvstear calibrate` command")
         try:
@@ -92,6 +131,7 @@ class Rig:
             raise RigError(f"{f}: not valid YAML ({exc})") from exc
         if not isinstance(data, dict):
             raise RigError(f"{f}: malformed")
+        _check_rig_keys(f, name, data)
         return data
 
     # --- cameras --------------------------------------------------------------------------

@@ -223,11 +223,40 @@ def run_hand_eye(args: argparse.Namespace) -> int:
     from dvstear.calibration.handeye import hand_eye
 
     data, _ = _read_csv(args.pairs, HAND_EYE_COLUMNS)
-    robot = transform_from_pq_xyzw(data[:, 0:3], data[:, 3:7])
-    target = transform_from_pq_xyzw(data[:, 7:10], data[:, 10:14])
-    result = hand_eye(
-        robot, target, eye_to_hand=args.eye_to_hand, threshold_mm=args.threshold_mm, threshold_deg=args.threshold_deg
-    )
+    for name, cols in (("robot", slice(0, 3)), ("target", slice(7, 10))):
+        far = float(np.abs(data[:, cols]).max())
+        if far > 3.0:
+            raise DvstearError(
+                f"{args.pairs}: {name} translations reach {far:g}, more than a dVRK's 3 m: poses are in metres "
+                f"(in millimetres this would be {far / 1000:g} m)"
+            )
+    for name, cols in (("robot", slice(3, 7)), ("target", slice(10, 14))):
+        norms = np.linalg.norm(data[:, cols], axis=1)
+        if np.any(np.abs(norms - 1.0) > 1e-3):
+            k = int(np.argmax(np.abs(norms - 1.0)))
+            raise DvstearError(f"{args.pairs}: row {k + 1}: the {name} quaternion has norm {norms[k]:.4f}, not 1")
+
+    def fit(order: str):  # type: ignore[no-untyped-def]
+        q = [3, 4, 5, 6] if order == "xyzw" else [4, 5, 6, 3]  # wxyz columns read as x, y, z, w
+        robot = transform_from_pq_xyzw(data[:, 0:3], data[:, q])
+        target = transform_from_pq_xyzw(data[:, 7:10], data[:, [i + 7 for i in q]])
+        return robot, target, hand_eye(
+            robot, target, eye_to_hand=args.eye_to_hand, threshold_mm=args.threshold_mm, threshold_deg=args.threshold_deg
+        )
+
+    robot, target, result = fit("xyzw")
+    if result.rms_mm > 10.0 or len(result.inlier_poses) < 0.8 * len(robot):
+        # implausible for a dVRK: try the other quaternion order before fitting garbage
+        try:
+            _, _, other = fit("wxyz")
+        except DvstearError:
+            other = None
+        if other is not None and other.rms_mm < 0.2 * result.rms_mm and len(other.inlier_poses) >= len(result.inlier_poses):
+            raise DvstearError(
+                f"{args.pairs}: the quaternions look like w, x, y, z order: read as the columns say "
+                f"(qx, qy, qz, qw) the fit leaves {result.rms_mm:.1f} mm RMS, read as w, x, y, z "
+                f"{other.rms_mm:.2f} mm. Write them as qx, qy, qz, qw (ROS's order) and run again"
+            )
     name = "cart_T_c" if args.eye_to_hand else "ecm_T_c"
     doc = {
         name: result.hand_T_cam.tolist(),
@@ -252,7 +281,16 @@ def run_api(args: argparse.Namespace) -> int:
     from dvstear.calibration.api_correction import api_correction
 
     data, rows = _read_csv(args.points, API_COLUMNS)
-    sets = [r.get("set", "fit").strip().lower() or "fit" for r in rows]
+    sets = [(r.get("set") or "fit").strip().lower() or "fit" for r in rows]
+    from dvstear.validate import nearest
+
+    for k, value in enumerate(sets):
+        if value not in ("fit", "test"):
+            guess = nearest(value, ("fit", "test"))
+            raise DvstearError(
+                f"{args.points}: row {k + 1}: set {value!r} is neither fit nor test"
+                + (f" (did you mean {guess!r}?)" if guess else "")
+            )
     fit = [i for i, s in enumerate(sets) if s == "fit"]
     test = [i for i, s in enumerate(sets) if s == "test"]
     result = api_correction(data[:, :3], data[:, 3:], fit, test, threshold_mm=args.threshold_mm)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from dvstear.cli.common import UsageError, format_pose, parse_numbers, parse_pose, pose_dict, print_json
-from dvstear.errors import ConfigError
+from dvstear.errors import ConfigError, KinematicsError
 from dvstear.kinematics.arms import ECMKinematics, PSMKinematics, SUJArm
 from dvstear.kinematics.config import ARM_ALIASES, load_arm, load_psm, load_suj, packaged_arm_names
 
@@ -35,6 +35,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     group = fk.add_mutually_exclusive_group(required=True)
     group.add_argument("--joints", help="comma-separated joint values (rad, m), in the file's joint order")
     group.add_argument("--joints-file", type=Path, help="CSV with header q1..qN or the dVRK joint names")
+    fk.add_argument(
+        "--outside-limits",
+        action="store_true",
+        help="compute poses for joints outside the arm file's limits too (flagged in the output) instead of refusing",
+    )
     fk.set_defaults(func=run_fk)
 
     ik = ksub.add_parser("ik", help="PSM joint values for a tool pose in the RCM frame")
@@ -106,14 +111,29 @@ def run_fk(args: argparse.Namespace) -> int:
             )
     else:
         configs = _read_joint_rows(args.joints_file, model)
-    for q in configs:
+    chain = model.chain
+    active = [i for i, lk in enumerate(chain.links) if lk.mode != "passive"] if isinstance(model, SUJArm) else None
+    for k, q in enumerate(configs):
+        full = q
+        if active is not None:
+            full = np.zeros(len(chain.links))
+            full[active] = q
+        outside = chain.limit_violations(full)
+        if outside and not args.outside_limits:
+            where = f"row {k + 1}: " if len(configs) > 1 else ""
+            raise KinematicsError(
+                f"{where}{model.name}: {'; '.join(outside)} (the arm file's joint limits; radians and metres). "
+                "Give --outside-limits to compute the pose anyway"
+            )
         pose = model.fk(q)
         if args.json:
-            print_json(pose_dict(pose))
+            print_json(pose_dict(pose) | ({"outside_limits": outside} if outside else {}))
         else:
             joints = ", ".join(f"{name}={v:.6g}" for name, v in zip(_names(model), q, strict=True))
             frame = "cart_T_rcm" if isinstance(model, SUJArm) else "base_T_tool"
             print(format_pose(pose, f"{model.name} [{joints}]: {frame}"))
+            if outside:
+                print("  OUTSIDE THE JOINT LIMITS: " + "; ".join(outside))
     return 0
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -55,6 +56,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
     )
+    for key, value in vars(args).items():
+        # every number given on the command line is a number we can use (float() accepts "nan" and "inf")
+        if isinstance(value, float) and not math.isfinite(value):
+            sys.stderr.write(f"dvstear: error: --{key.replace('_', '-')}: {value} is not a usable number\n")
+            return 2
     try:
         return int(args.func(args))
     except UsageError as exc:

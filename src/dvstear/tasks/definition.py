@@ -43,6 +43,8 @@ from typing import Any
 import numpy as np
 import yaml
 from numpy.typing import NDArray
+
+from dvstear.validate import unknown_keys
 from scipy.spatial.transform import Rotation
 
 from dvstear.errors import DvstearError
@@ -231,12 +233,93 @@ def _check_marker(corners: Array, source: str, where: str) -> None:
         raise _err(source, where, "corners do not form a square (unequal diagonals: order TL, TR, BR, BL?)")
 
 
+#: the keys each part of a task file may hold (a typo is an error naming the nearest one)
+_KEYS: dict[str, tuple[str, ...]] = {
+    "": ("name", "description", "aruco", "fiducials", "geometry", "wire_chaser", "pick_and_place"),
+    "aruco": ("dictionary", "markers"),
+    "marker": ("id", "corners"),
+    "fiducial": ("name", "position"),
+    "part": ("name", "shape", "size", "radius", "length", "major_radius", "minor_radius", "points", "pose", "color"),
+    "pose": ("translation", "rpy_deg"),
+    "wire_chaser": ("wire", "ring", "marks"),
+    "wire": ("points", "radius"),
+    "ring": ("major_radius", "minor_radius", "stem_length"),
+    "marks": ("start", "half_way", "end"),
+    "pick_and_place": ("posts", "beads", "basket"),
+    "post": ("name", "row", "base", "height", "radius"),
+    "beads": ("count", "major_radius", "minor_radius"),
+    "basket": ("center", "size"),
+}
+#: a dry-lab task fits in a 1 m cube and its markers are 2 mm to 15 cm wide (metres)
+_TASK_REACH_M = 1.0
+_MARKER_SIDE_M = (0.002, 0.15)
+
+
+def _keys(value: Any, kind: str, source: str, where: str) -> None:
+    if isinstance(value, Mapping):
+        problem = unknown_keys(value, _KEYS[kind])
+        if problem:
+            raise _err(source, where or "(top level)", problem)
+
+
+def _check_task_keys(data: Mapping[str, Any], source: str) -> None:
+    _keys(data, "", source, "")
+    aruco = data.get("aruco")
+    _keys(aruco, "aruco", source, "aruco")
+    if isinstance(aruco, Mapping) and isinstance(aruco.get("markers"), list):
+        for i, m in enumerate(aruco["markers"]):
+            _keys(m, "marker", source, f"aruco.markers[{i}]")
+    for i, f in enumerate(data.get("fiducials") or []):
+        _keys(f, "fiducial", source, f"fiducials[{i}]")
+    for i, g in enumerate(data.get("geometry") or []):
+        _keys(g, "part", source, f"geometry[{i}]")
+        if isinstance(g, Mapping):
+            _keys(g.get("pose"), "pose", source, f"geometry[{i}].pose")
+    wc = data.get("wire_chaser")
+    _keys(wc, "wire_chaser", source, "wire_chaser")
+    if isinstance(wc, Mapping):
+        for k in ("wire", "ring", "marks"):
+            _keys(wc.get(k), k, source, f"wire_chaser.{k}")
+    pp = data.get("pick_and_place")
+    _keys(pp, "pick_and_place", source, "pick_and_place")
+    if isinstance(pp, Mapping):
+        for i, p in enumerate(pp.get("posts") or []):
+            _keys(p, "post", source, f"pick_and_place.posts[{i}]")
+        for k in ("beads", "basket"):
+            _keys(pp.get(k), k, source, f"pick_and_place.{k}")
+
+
+def _check_units(markers: Mapping[int, Marker], fiducials: Mapping[str, Array], source: str) -> None:
+    """Magnitudes that say the file is not in metres (the schema's unit)."""
+    for mid, m in markers.items():
+        side = m.size_m
+        far = float(np.abs(m.corners_s).max())
+        if side > _MARKER_SIDE_M[1] or far > _TASK_REACH_M:
+            raise _err(
+                source,
+                f"aruco.markers (id {mid})",
+                f"a marker {side:g} wide, {far:g} from the task origin: the task frame is in metres; "
+                f"in millimetres this marker would be {side * 1e3:g} mm = {side / 1000:g} m wide. Write the file in metres",
+            )
+        if side < _MARKER_SIDE_M[0]:
+            raise _err(
+                source,
+                f"aruco.markers (id {mid})",
+                f"a marker {side:g} m wide is too small to be detected: the task frame is in metres "
+                f"(is this file in kilometres or scaled?)",
+            )
+    for name, p in fiducials.items():
+        if float(np.abs(p).max()) > _TASK_REACH_M:
+            raise _err(source, f"fiducials ({name})", f"{np.round(p, 4).tolist()} is more than 1 m away: metres, not mm?")
+
+
 def task_from_dict(data: Any, source: str = "<task>") -> TaskDefinition:
     """Validate a parsed task document and build the :class:`TaskDefinition`."""
     import cv2
 
     if not isinstance(data, Mapping):
         raise TaskError(f"{source}: a task file must be a YAML mapping")
+    _check_task_keys(data, source)
     name = data.get("name")
     if not isinstance(name, str) or not name:
         raise _err(source, "name", "required, a non-empty string")
@@ -381,6 +464,7 @@ def task_from_dict(data: Any, source: str = "<task>") -> TaskDefinition:
         hole = pnp.bead_major_radius_m - pnp.bead_minor_radius_m
         if any(p.radius_m >= hole for p in posts):
             raise _err(source, f"{where}.beads", "the beads' hole must be wider than the posts")
+    _check_units(markers, fiducials, source)
     task = TaskDefinition(
         name=name,
         description=str(data.get("description", "")),
