@@ -62,7 +62,7 @@ def test_a_task_in_millimetres_names_the_unit():
     doc = _task_doc()
     for m in doc["aruco"]["markers"]:
         m["corners"] = [[c * 1000.0 for c in p] for p in m["corners"]]
-    with pytest.raises(TaskError, match="metres.*millimetres|millimetres"):
+    with pytest.raises(TaskError, match=r"millimetres"):
         task_from_dict(doc, "mm.yaml")
 
 
@@ -73,7 +73,7 @@ def test_typo_keys_in_a_task_file_name_the_nearest_key():
         task_from_dict(doc, "typo.yaml")
     doc = _task_doc()
     doc["wire_chaser"]["ring"]["major_radus"] = doc["wire_chaser"]["ring"].pop("major_radius")
-    with pytest.raises(TaskError, match="wire_chaser.ring.*major_radius"):
+    with pytest.raises(TaskError, match=r"wire_chaser\.ring.*major_radius"):
         task_from_dict(doc, "typo.yaml")
 
 

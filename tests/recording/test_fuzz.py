@@ -135,7 +135,13 @@ def test_chunks_swapped(original, tmp_path, pair):
     a, b = sorted((chunks[pair[0] % len(chunks)], chunks[pair[1] % len(chunks)]))
     if a == b:
         return
-    m = data[: a[0]] + data[b[0] : b[0] + b[1]] + data[a[0] + a[1] : b[0]] + data[a[0] : a[0] + a[1]] + data[b[0] + b[1] :]
+    m = (
+        data[: a[0]]
+        + data[b[0] : b[0] + b[1]]
+        + data[a[0] + a[1] : b[0]]
+        + data[a[0] : a[0] + a[1]]
+        + data[b[0] + b[1] :]
+    )
     # a swap moves data, it loses none
     assert _check(m, good, tmp_path) == "complete"
 
@@ -181,7 +187,7 @@ def test_one_undecodable_message_never_refuses_the_recording(tmp_path):
 
 
 def test_info_export_and_repair_say_what_is_missing(original, tmp_path, capsys):
-    data, good = original
+    data, _good = original
     chunks = _chunks(data)
     m = bytearray(data)
     mid = chunks[len(chunks) // 2]

@@ -61,7 +61,9 @@ class Board:
         if self.kind not in ("checkerboard", "charuco"):
             raise CalibrationError(f"board kind must be checkerboard or charuco, got {self.kind}")
         if not (np.isfinite(self.square_m) and np.isfinite(self.marker_m)):
-            raise CalibrationError(f"the board's square and marker sizes must be numbers (got {self.square_m}, {self.marker_m})")
+            raise CalibrationError(
+                f"the board's square and marker sizes must be numbers (got {self.square_m}, {self.marker_m})"
+            )
         if self.columns < 2 or self.rows < 2 or self.square_m <= 0:
             raise CalibrationError("a board needs at least 2x2 corners and a positive square size")
         if self.square_m > 0.3:

@@ -57,7 +57,7 @@ def _check_rig_keys(f: Path, name: str, data: dict[str, Any]) -> None:
         problem = unknown_keys(data, _RIG_KEYS[name])
     elif name == "api_correction.yaml":
         psms = [k for k in data if re.fullmatch(r"PSM\d", str(k))]
-        problem = unknown_keys(data, [*psms, "model", "models"]) if not problem else problem
+        problem = unknown_keys(data, [*psms, "model", "models"])
         for psm in psms:
             entry = data[psm]
             if not isinstance(entry, dict):

@@ -240,18 +240,30 @@ def run_hand_eye(args: argparse.Namespace) -> int:
         q = [3, 4, 5, 6] if order == "xyzw" else [4, 5, 6, 3]  # wxyz columns read as x, y, z, w
         robot = transform_from_pq_xyzw(data[:, 0:3], data[:, q])
         target = transform_from_pq_xyzw(data[:, 7:10], data[:, [i + 7 for i in q]])
-        return robot, target, hand_eye(
-            robot, target, eye_to_hand=args.eye_to_hand, threshold_mm=args.threshold_mm, threshold_deg=args.threshold_deg
+        return (
+            robot,
+            target,
+            hand_eye(
+                robot,
+                target,
+                eye_to_hand=args.eye_to_hand,
+                threshold_mm=args.threshold_mm,
+                threshold_deg=args.threshold_deg,
+            ),
         )
 
-    robot, target, result = fit("xyzw")
+    robot, _target, result = fit("xyzw")
     if result.rms_mm > 10.0 or len(result.inlier_poses) < 0.8 * len(robot):
         # implausible for a dVRK: try the other quaternion order before fitting garbage
         try:
             _, _, other = fit("wxyz")
         except DvstearError:
             other = None
-        if other is not None and other.rms_mm < 0.2 * result.rms_mm and len(other.inlier_poses) >= len(result.inlier_poses):
+        if (
+            other is not None
+            and other.rms_mm < 0.2 * result.rms_mm
+            and len(other.inlier_poses) >= len(result.inlier_poses)
+        ):
             raise DvstearError(
                 f"{args.pairs}: the quaternions look like w, x, y, z order: read as the columns say "
                 f"(qx, qy, qz, qw) the fit leaves {result.rms_mm:.1f} mm RMS, read as w, x, y, z "

@@ -156,7 +156,20 @@ def run_play(args: argparse.Namespace) -> int:
             if i % 30 == 0 and not args.json:
                 print(f"frame {i}" + (f"/{n}" if n else ""), flush=True)
 
-        doc = session.run(args.duration, progress=progress)
+        from dvstear.signals import stop_on_signals
+
+        def stop() -> None:
+            session.player.stop_requested = True
+
+        with stop_on_signals(stop) as interrupted:
+            doc = session.run(args.duration, progress=progress)
+    if interrupted.requested:
+        doc["stopped_by"] = interrupted.signal_name
+        sys.stderr.write(
+            f"stopped by {interrupted.signal_name}: "
+            + (", ".join(f"wrote {v}" for v in doc.get("videos", {}).values()) or "no video was being written")
+            + "\n"
+        )
     if args.json:
         print_json(doc)
     else:
@@ -170,4 +183,4 @@ def run_play(args: argparse.Namespace) -> int:
             print(f"live {p} against the twin's truth: {v['task_mm_mean']:.2f} mm, {v['px_mean']:.2f} px")
         for v in doc.get("videos", {}).values():
             print(f"wrote {v}")
-    return 0
+    return 130 if interrupted.signal_name == "SIGINT" else 143 if interrupted.requested else 0

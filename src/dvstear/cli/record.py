@@ -127,18 +127,31 @@ def run_record(args: argparse.Namespace) -> int:
             on_event=_print_event,
             extra_metadata={"oracle_calibration": oracle},
         )
-        summary = session.run()
+        from dvstear.signals import stop_on_signals
+
+        def stop() -> None:
+            session.stop_requested = True
+
+        with stop_on_signals(stop) as interrupted:
+            summary = session.run()
     for stream, t in summary.timing.items():
         print(
             f"  {stream:24s} {t['messages']:6d} messages, {t['missed']} missed, latency "
             f"{t['latency_ms_median']:.1f} ms median, {t['latency_ms_p99']:.1f} ms p99"
         )
     video_note = f", {summary.video_frames} stereo frames" if args.video else ""
+    stopped = (
+        f" (stopped by {interrupted.signal_name} after {(summary.end_ns - summary.start_ns) * 1e-9:.1f} s; "
+        "the file is closed and complete up to there)"
+        if interrupted.requested
+        else ""
+    )
     print(
         f"wrote {summary.mcap}: {', '.join(f'{k} {v}' for k, v in summary.samples.items())} samples"
-        f"{video_note}, {len(summary.gaps)} gaps"
+        f"{video_note}, {len(summary.gaps)} gaps{stopped}",
+        flush=True,
     )
-    return 0
+    return 130 if interrupted.signal_name == "SIGINT" else 143 if interrupted.requested else 0
 
 
 def _print_event(event) -> None:  # type: ignore[no-untyped-def]

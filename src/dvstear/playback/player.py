@@ -70,6 +70,8 @@ class PlayerStats:
     frames: int = 0
     composited: int = 0
     without_ecm: int = 0
+    #: live video only: older frames skipped for a newer one already waiting (the console shows the latest)
+    dropped: int = 0
     compose_s: list[float] = field(default_factory=list)
     added_s: list[float] = field(default_factory=list)  # frame read -> handed to every output
     age_s: list[float] = field(default_factory=list)  # frame stamp -> handed to every output (source clock)
@@ -81,6 +83,7 @@ class PlayerStats:
             "frames": self.frames,
             "composited": self.composited,
             "frames_without_ecm_pose": self.without_ecm,
+            "frames_dropped": self.dropped,
             "video_stopped": self.video_stopped,
             "compose_ms_median": float(np.median(c)),
             "compose_ms_p99": float(np.percentile(c, 99)),
@@ -130,6 +133,12 @@ class Player:
         frame = self.video.read(timeout_s=timeout_s)
         if frame is None:
             return False
+        if self.video.clock.live:
+            # live video queued while we were busy (the registration, a slow frame): the latest
+            # one only, as a console shows it; the rest are stale and would only add latency
+            while (newer := self.video.read(timeout_s=0.0)) is not None:
+                frame = newer
+                self.stats.dropped += 1
         t_read = time.perf_counter()
         self._pump_robot(frame.stamp_ns)
         self.last_stamp_ns = frame.stamp_ns

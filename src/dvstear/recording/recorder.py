@@ -56,7 +56,10 @@ class Recorder:
         collision: CollisionSensor | None = None,
         segment_button: str | None = None,
         segment_names: tuple[str, ...] = ("start", "half_way", "end"),
+        start_ns: int | None = None,
     ) -> None:
+        """``start_ns``: the recording's start; what the source still holds from before it (queued
+        while the task was being registered) is not part of the recording and is skipped."""
         self.source, self.writer, self.cal = source, writer, calibration
         self.psms = psms
         self.task_frame = f"task/{task_name}"
@@ -66,6 +69,8 @@ class Recorder:
         self.segment_button = segment_button
         self.segment_names = segment_names
         self.segments_marked = 0
+        self.start_ns = start_ns
+        self.skipped_before_start = 0
         self._backlash: dict[str, BacklashTracker] = {}  # the play operator's state per PSM
         self._tracks = {arm: _ArmTrack() for arm in ("ECM", *psms)}
         # the ECM sample the session's registration last saw: the first PSM samples pair with it
@@ -96,7 +101,10 @@ class Recorder:
     def _good(self, arm: str, stamp: int) -> None:
         tr = self._tracks[arm]
         if tr.gap_start is not None:
-            self._gap(arm, tr.gap_start, stamp, tr.gap_reason, tr.gap_detected)
+            if tr.gap_reason.startswith("stale") and stamp - tr.last_ns <= self.stale_ns:
+                pass  # the samples were continuous, only the reading was late (a busy machine): no gap
+            else:
+                self._gap(arm, tr.gap_start, stamp, tr.gap_reason, tr.gap_detected)
             tr.gap_start = tr.gap_detected = None
         tr.last_ns = stamp
 
@@ -119,6 +127,11 @@ class Recorder:
         msgs = self.source.read(timeout_s)
         now = self.source.clock.now_ns()
         for m in msgs:
+            if self.start_ns is not None and m.stamp_ns < self.start_ns and m.stamp_ns != 0:
+                if isinstance(m, ArmState) and m.arm == "ECM" and m.measured_cp is not None:
+                    self._ecm = m  # the first PSM samples pair with the latest ECM pose
+                self.skipped_before_start += 1
+                continue
             if isinstance(m, ButtonEvent):
                 self.writer.write_joy(f"/console/{m.button}", m.stamp_ns, m.state)
                 if m.button == self.segment_button and m.state == 2 and self.segments_marked < len(self.segment_names):
@@ -159,6 +172,10 @@ class Recorder:
             kind, stamp, detail = sensor.events.get()
             if kind == "disconnected" and self._collision_gap is None:
                 self._collision_gap = (stamp, detail)
+            elif kind == "continuous":
+                self._collision_gap = None  # late lines, none missing: no gap
+            elif kind == "hole":  # samples missing between two that came (detail: the later stamp)
+                self._gap("collision", stamp, int(detail), "collision sensor: samples missing")
             elif kind == "connected" and self._collision_gap is not None:
                 self._gap(
                     "collision",
@@ -169,7 +186,7 @@ class Recorder:
                 self._collision_gap = None
         last = self._collision_last
         for s in sensor.drain():
-            if s.stamp_ns > last:  # one monotonic clock: never out of order
+            if s.stamp_ns > last and (self.start_ns is None or s.stamp_ns >= self.start_ns):  # never out of order
                 self.writer.write_bool("/collision", s.stamp_ns, s.contact)
                 last = s.stamp_ns
         self._collision_last = last
@@ -206,6 +223,10 @@ class Recorder:
 
     def close(self) -> None:
         now = self.source.clock.now_ns()
+        if self.collision is not None:
+            self._collision(now)  # what the sensor still had
+            if self._collision_gap is None and self._collision_last and now - self._collision_last > self.stale_ns:
+                self._gap("collision", self._collision_last, now, "collision sensor: no samples at the end")
         if self._collision_gap is not None:
             self._gap(
                 "collision", self._collision_gap[0], now, f"collision sensor disconnected ({self._collision_gap[1]})"

@@ -233,6 +233,7 @@ class RecordingSession:
             stale_s=self.stale_s,
             collision=self._sensor,
             segment_button=button,
+            start_ns=start_ns,
         )
         if self.pedal_control:
             self.recorder.mark_segment("start", start_ns)  # the tap that started the recording
@@ -254,8 +255,11 @@ class RecordingSession:
             from dvstear.sim.collision import SerialCollisionEmitter
 
             twin = s.twin
-            self._emitter = SerialCollisionEmitter(lambda: twin.in_contact(now_ns())).start()
-            self._sensor = CollisionSensor(self.collision_port or self._emitter.port, now_ns=now_ns).start()
+            # the emulated Arduino lives in the twin's time (100 Hz of it, however fast the twin runs)
+            self._emitter = SerialCollisionEmitter(twin.in_contact, clock=now_ns).start()
+            self._sensor = CollisionSensor(
+                self.collision_port or self._emitter.port, now_ns=now_ns, millis_on_clock=not self.collision_port
+            ).start()
         elif self.collision_port:
             self._sensor = CollisionSensor(self.collision_port, now_ns=now_ns).start()
         if self._sensor is None:
@@ -322,6 +326,12 @@ class RecordingSession:
         now = self.robot.clock.now_ns()
         self.end_ns = now
         timing: dict[str, dict[str, float]] = {}
+        if self._sensor is not None and self._sensor.millis_on_clock:
+            # the twin's emulated sensor may trail a twin that runs faster than real time: let it
+            # catch up with the end (bounded), so /collision covers the whole recording
+            deadline = time.monotonic() + 5.0
+            while self._sensor.connected and self._sensor.last_ns < now - 10_000_000 and time.monotonic() < deadline:
+                time.sleep(0.01)
         try:
             if self.segments_by is None and self.pedal_control is None:
                 rec.mark_segment("end", now)

@@ -45,6 +45,12 @@ def ring_wire_clearance(s_T_ring: Array, wire: WireChaser) -> float:
     a = wire.wire_points_s[:-1]
     b = wire.wire_points_s[1:]
     ab = b - a
+    # only the segments within reach of the ring matter (the collision sensor asks 100 times a second)
+    c = s_T_ring[:3, 3]
+    tc = np.clip(np.einsum("jk,jk->j", c - a, ab) / np.maximum(np.einsum("jk,jk->j", ab, ab), 1e-18), 0.0, 1.0)
+    near = np.linalg.norm(a + tc[:, None] * ab - c, axis=1) <= 1.5 * wire.ring_major_radius_m + 0.005
+    if near.any():
+        a, ab = a[near], ab[near]
     # distance from every ring point to every wire segment
     ap = pts[:, None, :] - a[None, :, :]
     t = np.clip(np.einsum("ijk,jk->ij", ap, ab) / np.maximum(np.einsum("jk,jk->j", ab, ab), 1e-18), 0.0, 1.0)
@@ -63,10 +69,18 @@ class SerialCollisionEmitter:
     ``contact()`` is called every 10 ms; the lines go to the pty's master side, and
     :attr:`port` (``/dev/pts/N``) is what a serial reader opens, exactly like ``/dev/ttyACM0``.
     ``unplug()`` and ``replug()`` simulate a cable pulled out and put back (the device disappears).
+
+    With ``clock`` (the twin's clock, ns), the Arduino lives in the twin's time: one line per 10 ms
+    *of that clock*, ``contact(stamp_ns)`` asked at each of them and ``millis`` counted on it, so a
+    twin running faster than real time still gives a 100 Hz ``/collision`` in its own time (written
+    in bursts, which the reader spreads by ``millis`` as it does for a real USB serial port).
     """
 
-    def __init__(self, contact: Callable[[], bool]) -> None:
+    def __init__(self, contact: Callable[..., bool], clock: Callable[[], int] | None = None) -> None:
         self._contact = contact
+        self._clock = clock
+        self._next_ns: int | None = None
+        self._last_line = b""
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
@@ -100,8 +114,29 @@ class SerialCollisionEmitter:
                     if self._banner_due:
                         data += (BANNER + "\r\n").encode("ascii")
                         self._banner_due = False
-                    millis = int((time.monotonic() - self._t0) * 1000.0)
-                    data += format_line(millis, bool(self._contact()))
+                    if self._clock is None:
+                        millis = int((time.monotonic() - self._t0) * 1000.0)
+                        data += format_line(millis, bool(self._contact()))
+                    else:
+                        now = int(self._clock())
+                        if self._next_ns is None:
+                            self._next_ns = now
+                        # every 10 ms tick of the twin's clock up to now (at most 2 s of them at once)
+                        ticks = 0
+                        while self._next_ns <= now and ticks < 200:
+                            self._last_line = format_line(
+                                self._next_ns // 1_000_000, bool(self._contact(self._next_ns))
+                            )
+                            data += self._last_line
+                            self._next_ns += int(PERIOD_S * 1e9)
+                            ticks += 1
+                        if self._next_ns <= now:  # the twin ran ahead by more than 2 s: a real gap
+                            self._next_ns = now
+                        if not ticks:
+                            # the twin's clock stands still (it waits for something): the last line
+                            # again, so a reader opened now still hears the device (it is the same
+                            # sample: the same millis, the same stamp, recorded once)
+                            data += self._last_line
                     # nobody reading / buffer full: a real Arduino drops bytes too
                     with contextlib.suppress(OSError):
                         os.write(self._master, data)

@@ -92,6 +92,8 @@ class SimVideoSource(VideoSource):
         self.rate_hz = float(rate_hz)
         self._renderer = renderer
         self._index = 0
+        #: live clock only: frames that came while nobody read (never rendered)
+        self.skipped = 0
         self._cams = twin.endoscope.stereo()
 
     @property
@@ -121,6 +123,13 @@ class SimVideoSource(VideoSource):
         return StereoFrame(stamp_ns, left, right, self._cams.left, self._cams.right, index)
 
     def read(self, timeout_s: float = 0.5) -> StereoFrame | None:
+        if self._clock.live:
+            # a live camera behind a reader that fell behind: the newest frame, as a ROS image
+            # subscription (queue of one) hands it over; the frames in between are never rendered
+            due = int((self._clock.now_ns() - self.twin.epoch_ns) * self.rate_hz // 1_000_000_000)
+            if due > self._index:
+                self.skipped += due - self._index
+                self._index = due
         stamp = self.twin.epoch_ns + round(self._index * 1e9 / self.rate_hz)
         if not self._clock.wait_until(stamp, timeout_s):
             return None

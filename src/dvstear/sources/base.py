@@ -152,6 +152,9 @@ class StreamTiming:
 class Clock(abc.ABC):
     """The one monotonic clock a session stamps everything with (integer nanoseconds)."""
 
+    #: time runs by itself (a robot, a camera): whoever falls behind must skip, not queue up
+    live: bool = False
+
     @abc.abstractmethod
     def now_ns(self) -> int: ...
 
@@ -176,6 +179,8 @@ class Clock(abc.ABC):
 
 class MonotonicClock(Clock):
     """``time.monotonic_ns``: the live clock."""
+
+    live = True
 
     def now_ns(self) -> int:
         return time.monotonic_ns()

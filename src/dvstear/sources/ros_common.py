@@ -105,6 +105,8 @@ class RosClient(abc.ABC):
 
 
 class WallClock(Clock):
+    live = True
+
     """ROS time on a live system (wall clock, integer ns): the clock of the ROS backends' stamps."""
 
     def now_ns(self) -> int:

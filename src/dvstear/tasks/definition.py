@@ -43,11 +43,10 @@ from typing import Any
 import numpy as np
 import yaml
 from numpy.typing import NDArray
-
-from dvstear.validate import unknown_keys
 from scipy.spatial.transform import Rotation
 
 from dvstear.errors import DvstearError
+from dvstear.validate import unknown_keys
 
 Array = NDArray[np.float64]
 
@@ -299,7 +298,8 @@ def _check_units(markers: Mapping[int, Marker], fiducials: Mapping[str, Array], 
                 source,
                 f"aruco.markers (id {mid})",
                 f"a marker {side:g} wide, {far:g} from the task origin: the task frame is in metres; "
-                f"in millimetres this marker would be {side * 1e3:g} mm = {side / 1000:g} m wide. Write the file in metres",
+                f"if these are millimetres, the marker is {side:g} mm = {side / 1000:g} m wide. "
+                "Write the file in metres",
             )
         if side < _MARKER_SIDE_M[0]:
             raise _err(
@@ -310,7 +310,9 @@ def _check_units(markers: Mapping[int, Marker], fiducials: Mapping[str, Array], 
             )
     for name, p in fiducials.items():
         if float(np.abs(p).max()) > _TASK_REACH_M:
-            raise _err(source, f"fiducials ({name})", f"{np.round(p, 4).tolist()} is more than 1 m away: metres, not mm?")
+            raise _err(
+                source, f"fiducials ({name})", f"{np.round(p, 4).tolist()} is more than 1 m away: metres, not mm?"
+            )
 
 
 def task_from_dict(data: Any, source: str = "<task>") -> TaskDefinition:
