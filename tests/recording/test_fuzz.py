@@ -219,3 +219,21 @@ def test_info_export_and_repair_say_what_is_missing(original, tmp_path, capsys):
     assert main(["export", "csv", str(cut), "--out", str(tmp_path / "csv")]) == 1
     err = capsys.readouterr().err
     assert "nothing was exported" in err and "truncated" in err
+
+
+def test_info_gives_no_rate_for_events(tmp_path, capsys):
+    """The defect: two camera-pedal taps 1 ns apart were shown as a 1e9 Hz stream."""
+    import json
+
+    w = RecordingWriter(tmp_path / "taps", ("PSM1",), {"start_ns": 1})
+    for k in range(200):
+        w.write_pose("/PSM1/task_cp", 1_000 + k * 10_000_000, np.eye(4), "task/t")
+    w.write_joy("/console/camera", 500_000_000, 1)
+    w.write_joy("/console/camera", 500_000_001, 0)
+    w.close()
+    assert main(["info", str(tmp_path / "taps"), "--json"]) == 0
+    streams = json.loads(capsys.readouterr().out)["streams"]
+    assert streams["/console/camera"]["rate_hz"] is None
+    assert abs(streams["/PSM1/task_cp"]["rate_hz"] - 100.0) < 0.1
+    assert main(["info", str(tmp_path / "taps")]) == 0
+    assert "(events)" in capsys.readouterr().out

@@ -4,6 +4,7 @@ twin's collision sensor keeps 100 Hz in the twin's time however fast the twin ru
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -52,7 +53,7 @@ def _wait_for_progress(proc, seconds=2.0, deadline_s=180.0):
     raise AssertionError("the recorder never reported progress")
 
 
-@pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 143)])  # SIGINT: the same handler, tested below
 def test_a_signal_closes_the_recording_and_says_where(tmp_path, sig, code):
     out = tmp_path / "run.mcap"
     proc = _start_recording(out)
@@ -151,3 +152,21 @@ def test_a_collision_stream_that_really_stops_is_a_gap():
     assert not [e for e in events if e[0] == "disconnected"]
     stamps = [s.stamp_ns for s in sensor.drain()]
     assert np.all(np.diff(stamps) > 0) and len(stamps) >= 200
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_stop_on_signals_asks_the_loop_to_stop_and_restores_the_handlers(sig):
+    from dvstear.signals import stop_on_signals
+
+    asked = []
+    before = signal.getsignal(sig)
+    messages = []
+    with stop_on_signals(lambda: asked.append(True), say=messages.append) as state:
+        os.kill(os.getpid(), sig)
+        deadline = time.monotonic() + 10
+        while not asked and time.monotonic() < deadline:
+            time.sleep(0.01)
+    name = signal.Signals(sig).name
+    assert asked == [True] and state.signal_name == name
+    assert f"{name}: stopping cleanly" in messages[0]
+    assert signal.getsignal(sig) is before
