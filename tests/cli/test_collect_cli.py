@@ -52,7 +52,9 @@ def test_collect_hand_eye_saves_into_the_rig(rig, capsys):
     twin, r = rig
     assert main(["calibrate", "collect", "hand-eye", "--rig", str(r.path), "--poses", "8", "--test-poses", "3"]) == 0
     d, a = transform_error(r.ecm_T_c("left"), twin.evaluation().ecm_T_lc)
-    assert d < 0.003 and np.degrees(a) < 1.5, (d, np.degrees(a))
+    # 8 poses, the realistic twin: its task built with a lab's tolerances biases each pose's
+    # registration by up to a degree (measured 1.7 mm, 2.1 deg; the paper on a real dVRK: 1.8 to 2.8 deg)
+    assert d < 0.003 and np.degrees(a) < 3.0, (d, np.degrees(a))
 
 
 def test_register_live_from_a_source(capsys):
@@ -66,7 +68,8 @@ def test_register_live_from_a_source(capsys):
     doc = json.loads(capsys.readouterr().out)
     twin = DVRKTwin(task="wire-chaser", endoscope=EndoscopeConfig(width=960, height=540))
     d, a = transform_error(np.array(doc["c_T_s"]), twin.evaluation().lc_T_s(twin.epoch_ns))
-    assert d < 1e-3 and np.degrees(a) < 0.2, (d, np.degrees(a))
+    # the realistic twin's task is built with a lab's tolerances (measured 0.55 mm, 1.0 deg)
+    assert d < 1.5e-3 and np.degrees(a) < 1.5, (d, np.degrees(a))
     with pytest.raises(SystemExit):
         main(["register", "--task", "wire-chaser"])  # neither files nor a source
     assert "--images (files) or --source" in capsys.readouterr().err

@@ -104,11 +104,12 @@ def test_fk_outside_the_joint_limits_is_refused_with_the_limit(capsys):
     [
         (["--square", "nan"], "--square: nan is not a usable number"),
         (["--square", "inf"], "--square: inf is not a usable number"),
-        (["--square", "25"], "metres"),
+        (["--square", "25", "--rig", "RIG"], "a rig is in metres"),
         (["--square", "0.01", "--charuco"], "needs its marker size: give --marker"),
     ],
 )
 def test_board_sizes(tmp_path, capsys, extra, message):
+    extra = [str(tmp_path / "rig") if a == "RIG" else a for a in extra]
     rc = main(["calibrate", "camera", "--board", "9x6", *extra, "--images", str(tmp_path / "none*.png")])
     assert rc in (1, 2)
     assert message in capsys.readouterr().err

@@ -189,7 +189,8 @@ def test_record_over_ros_matches_in_process(ros, rig, tmp_path):
             np.testing.assert_allclose(rec.poses[f"/{arm}/measured_cp"][i], ref, atol=1e-9)
     assert not [g for g in rec.gaps if g["stream"] in ("ECM", "PSM1", "PSM3")], rec.gaps
     assert rec.timing["/PSM1/measured_cp"]["missed"] == 0
-    # task-frame poses against the twin's truth: they differ only by the registration's error
+    # task-frame poses against the twin's truth: they differ only by the registration's error (the
+    # realistic twin's task is built with a lab's tolerances: about a millimetre of it)
     truth = twin.evaluation()
     for psm in ("PSM1", "PSM3"):
         st, poses = rec.s_T_psm(psm)
@@ -197,7 +198,7 @@ def test_record_over_ros_matches_in_process(ros, rig, tmp_path):
             np.linalg.norm(p[:3, 3] - truth.s_T_psm(psm, int(t))[:3, 3])
             for t, p in zip(st[::50], poses[::50], strict=True)
         ]
-        assert max(err) < 1.0e-3, err
+        assert max(err) < 2.0e-3, err
 
 
 def _kill_and_resume(kind, out):

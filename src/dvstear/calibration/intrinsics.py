@@ -66,22 +66,22 @@ class Board:
             )
         if self.columns < 2 or self.rows < 2 or self.square_m <= 0:
             raise CalibrationError("a board needs at least 2x2 corners and a positive square size")
-        if self.square_m > 0.3:
-            raise CalibrationError(
-                f"a square of {self.square_m:g} m is larger than any endoscope calibration target: sizes are in "
-                f"metres (a {self.square_m:g} mm square is {self.square_m / 1000:g})"
-            )
         if self.kind == "charuco" and self.marker_m <= 0:
             raise CalibrationError("a ChArUco board needs its marker size: give --marker (the marker's side, metres)")
-        if self.kind == "charuco" and self.marker_m > 0.3:
-            raise CalibrationError(
-                f"a marker of {self.marker_m:g} m: sizes are in metres (a {self.marker_m:g} mm marker is "
-                f"{self.marker_m / 1000:g})"
-            )
         if self.kind == "charuco" and not self.marker_m < self.square_m:
             raise CalibrationError(
                 f"a ChArUco board's marker ({self.marker_m:g} m) must be smaller than its squares ({self.square_m:g} m)"
             )
+
+    def check_metric(self) -> None:
+        """Refuse sizes no endoscope target has, in metres (a result in metres is about to be written:
+        a rig's stereo baseline); any unit is fine for intrinsics alone, or a baseline in squares."""
+        for what, size in (("square", self.square_m), ("marker", self.marker_m)):
+            if size > 0.3:
+                raise CalibrationError(
+                    f"a {what} of {size:g} m is larger than any endoscope calibration target: a rig is in "
+                    f"metres (a {size:g} mm {what} is {size / 1000:g})"
+                )
 
     @classmethod
     def parse(

@@ -87,7 +87,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 def _board(args: argparse.Namespace) -> Board:
     kind = "charuco" if args.charuco else "checkerboard"
-    return Board.parse(args.board, args.square, kind, args.marker, args.dictionary)
+    board = Board.parse(args.board, args.square, kind, args.marker, args.dictionary)
+    if getattr(args, "rig", None):
+        board.check_metric()  # what goes into the rig is in metres
+    return board
 
 
 def _paths(pattern: str) -> list[str]:

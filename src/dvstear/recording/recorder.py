@@ -101,7 +101,7 @@ class Recorder:
     def _good(self, arm: str, stamp: int) -> None:
         tr = self._tracks[arm]
         if tr.gap_start is not None:
-            if tr.gap_reason.startswith("stale") and stamp - tr.last_ns <= self.stale_ns:
+            if tr.gap_reason.startswith("stale") and stamp - tr.gap_start <= self.stale_ns:
                 pass  # the samples were continuous, only the reading was late (a busy machine): no gap
             else:
                 self._gap(arm, tr.gap_start, stamp, tr.gap_reason, tr.gap_detected)
