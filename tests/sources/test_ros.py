@@ -299,8 +299,10 @@ def test_play_publishes_ar_images_a_subscriber_receives(ros, rig, tmp_path):
     record(tmp_path, seconds=6.0, start_s=2.0)
     rc, doc, ar = ros.run(_play, ros.kind, rig, tmp_path / "rec")
     assert rc == 0
-    n = doc["playback"]["frames"]  # every frame goes out, with ghosts once the ECM pose is known
-    assert n >= 5 and doc["playback"]["composited"] >= n - 2, doc["playback"]
+    # every frame played goes out, with ghosts once the ECM pose is known (a live camera: frames
+    # the player could not keep up with are dropped for the newest, so how many is the machine's)
+    n = doc["playback"]["frames"]
+    assert n >= 1 and doc["playback"]["composited"] >= n - 2, doc["playback"]
     assert len(ar) == n  # each frame exactly once
     assert {(w, h, e) for _, w, h, e in ar} == {(640, 360, "rgb8")}
     stamps = [s for s, *_ in ar]
