@@ -86,7 +86,10 @@ def _watch(cmd: list[str], seconds: float, every: float, label: str) -> tuple[li
             proc.kill()
             break
         time.sleep(0.5)
-    rest = proc.stdout.read() if proc.stdout else ""  # type: ignore[union-attr]
+    try:
+        rest = proc.stdout.read() if proc.stdout else ""  # type: ignore[union-attr]
+    except (OSError, TypeError):  # non-blocking and empty
+        rest = ""
     if rest:
         tail = (tail + rest.splitlines())[-20:]
     return samples, proc.wait(), "\n".join(tail)

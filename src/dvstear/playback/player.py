@@ -164,12 +164,16 @@ class Player:
     def run(
         self,
         max_frames: int | None = None,
+        max_video_s: float | None = None,
         progress: Callable[[int, int], None] | None = None,
         idle_timeout_s: float = 10.0,
     ) -> PlayerStats:
         """Until the (non-looping) recording ends, ``max_frames``, :attr:`stop_requested`, or no video
-        frame for ``idle_timeout_s`` (the camera stopped: ``stats.video_stopped`` is set)."""
+        frame for ``idle_timeout_s`` (the camera stopped: ``stats.video_stopped`` is set).
+        ``max_video_s``: stop once that much video time has passed since the first frame (a live
+        camera's dropped frames count: they were due)."""
         n = 0
+        first_ns: int | None = None
         last_frame = time.monotonic()
         while not self.stop_requested and (max_frames is None or n < max_frames):
             if not self.step():
@@ -182,6 +186,10 @@ class Player:
                 continue
             last_frame = time.monotonic()
             n += 1
+            if first_ns is None:
+                first_ns = self.last_stamp_ns
+            if max_video_s is not None and self.last_stamp_ns - first_ns >= max_video_s * 1e9 - 1:
+                break
             if progress is not None:
                 progress(n, max_frames or 0)
             if self.clock.finished(self.last_stamp_ns):

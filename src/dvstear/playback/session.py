@@ -172,12 +172,16 @@ class PlaybackSession:
 
     def run(self, duration_s: float | None = None, progress: Any = None) -> dict[str, Any]:
         """Play for ``duration_s`` of video (default: to the end of the recording); the run's summary."""
-        frames = int(duration_s * self.options.fps) if duration_s else None
+        # a live camera may drop frames the player cannot keep up with: count its time, not frames
+        live = self.sources.require_video().clock.live
+        frames = int(duration_s * self.options.fps) if duration_s and not live else None
         if frames is None and self.options.loop and not self.options.window:
             raise DvstearError("a looping playback needs a duration (or a window, to quit from)")
         t0 = time.monotonic()
         try:
-            stats = self.player.run(max_frames=frames, progress=progress)
+            stats = self.player.run(
+                max_frames=frames, max_video_s=duration_s if duration_s and live else None, progress=progress
+            )
         finally:
             self.close()
         doc: dict[str, Any] = {
