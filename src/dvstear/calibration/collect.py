@@ -21,7 +21,8 @@ from numpy.typing import NDArray
 from dvstear.calibration.intrinsics import Board, BoardView, CalibrationError, detect_board
 from dvstear.camera.model import CameraModel
 from dvstear.registration.aruco import Detection, MarkerDetector, RegistrationError
-from dvstear.registration.scene import N_DETECT, N_FRAME, RegistrationResult, register_scene
+from dvstear.registration.scene import N_DETECT, N_FRAME, RegistrationResult, register_scene, register_stereo
+from dvstear.registration.survey import SurveyResult, SurveyView, survey_markers
 from dvstear.sources.base import ArmState, ButtonEvent, RobotSource, VideoSource
 from dvstear.tasks.definition import TaskDefinition
 
@@ -36,11 +37,14 @@ __all__ = [
     "HandEyeSample",
     "TouchCollector",
     "TouchSample",
+    "capture_view",
     "collect_board_views",
     "collect_fiducial_touches",
     "collect_hand_eye_samples",
     "collect_touches",
     "register_now",
+    "register_view",
+    "survey_hand_eye_samples",
     "touches_from_samples",
 ]
 
@@ -51,6 +55,8 @@ class HandEyeSample:
     cart_T_ecm: Array  # as reported by /ECM/measured_cp
     left: RegistrationResult
     right: RegistrationResult
+    #: the frames' detections (both eyes) and the cameras: what a marker survey needs
+    view: SurveyView | None = None
 
 
 def register_now(
@@ -60,8 +66,38 @@ def register_now(
     frames: int = N_FRAME,
     n_detect: int = N_DETECT,
     wait_s: float = 15.0,
+    lc_T_rc: Array | None = None,
 ) -> tuple[RegistrationResult, RegistrationResult, int]:
-    """Register the scene in both cameras from the next ``frames`` frames; returns (left, right, last stamp)."""
+    """Register the scene in both cameras from the next ``frames`` frames; returns (left, right, last stamp).
+
+    With the stereo calibration ``lc_T_rc``, one pose from both eyes' corners
+    (:func:`~dvstear.registration.scene.register_stereo`); without it, each eye on its own (Algorithm 1).
+    """
+    view, stamp = capture_view(video, task, cameras, frames, wait_s)
+    left, right = register_view(view, task, n_detect, lc_T_rc)
+    return left, right, stamp
+
+
+def register_view(
+    view: SurveyView, task: TaskDefinition, n_detect: int = N_DETECT, lc_T_rc: Array | None = None
+) -> tuple[RegistrationResult, RegistrationResult]:
+    """:func:`register_now` on detections already made."""
+    if lc_T_rc is not None:
+        return register_stereo(view.left, view.right, task, view.cameras, lc_T_rc, n_detect=n_detect)
+    return (
+        register_scene(view.left, task, view.cameras[0], n_detect=n_detect),
+        register_scene(view.right, task, view.cameras[1], n_detect=n_detect),
+    )
+
+
+def capture_view(
+    video: VideoSource,
+    task: TaskDefinition,
+    cameras: tuple[CameraModel, CameraModel],
+    frames: int = N_FRAME,
+    wait_s: float = 15.0,
+) -> tuple[SurveyView, int]:
+    """The task's markers detected in both eyes of the next ``frames`` frames; (view, last stamp)."""
     detector = MarkerDetector(task.aruco_dictionary)
     dl: list[Detection] = []
     dr: list[Detection] = []
@@ -83,11 +119,7 @@ def register_now(
         dl.append(detector.detect(frame.left))
         dr.append(detector.detect(frame.right))
         stamp = frame.stamp_ns
-    return (
-        register_scene(dl, task, cameras[0], n_detect=n_detect),
-        register_scene(dr, task, cameras[1], n_detect=n_detect),
-        stamp,
-    )
+    return SurveyView(dl, dr, cameras), stamp
 
 
 def collect_hand_eye_samples(
@@ -101,8 +133,12 @@ def collect_hand_eye_samples(
     still_rad: float = 2e-3,
     until_ns: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    lc_T_rc: Array | None = None,
 ) -> list[HandEyeSample]:
-    """One sample per still ECM pose, ``poses`` of them (fewer if the sources end or ``until_ns`` passes)."""
+    """One sample per still ECM pose, ``poses`` of them (fewer if the sources end or ``until_ns`` passes).
+
+    With the stereo calibration ``lc_T_rc``, each pose's registration uses both eyes (:func:`register_now`).
+    """
     samples: list[HandEyeSample] = []
     still_since: int | None = None
     last_q: Array | None = None
@@ -129,9 +165,8 @@ def collect_hand_eye_samples(
             continue
         video.drop_until(now)
         try:
-            left, right, stamp = register_now(
-                video, task, cameras, frames_per_pose, n_detect=min(N_DETECT, 2 * frames_per_pose)
-            )
+            view, stamp = capture_view(video, task, cameras, frames_per_pose)
+            left, right = register_view(view, task, min(N_DETECT, 2 * frames_per_pose), lc_T_rc)
         except RegistrationError as exc:
             log.warning("no registration at this ECM pose (%s); move the endoscope on", exc)
             taken_here = True
@@ -141,11 +176,38 @@ def collect_hand_eye_samples(
         ecm = robot.latest("ECM") or ecm
         if ecm is None or ecm.measured_cp is None:
             raise CalibrationError("no valid /ECM/measured_cp received")
-        samples.append(HandEyeSample(stamp, ecm.measured_cp.copy(), left, right))
+        samples.append(HandEyeSample(stamp, ecm.measured_cp.copy(), left, right, view))
         taken_here = True
         if progress:
             progress(len(samples), poses)
     return samples
+
+
+def survey_hand_eye_samples(
+    samples: Sequence[HandEyeSample], task: TaskDefinition, lc_T_rc: Array, n_fit: int | None = None
+) -> tuple[SurveyResult, TaskDefinition, list[HandEyeSample]]:
+    """Survey the task's markers from the hand-eye views (:func:`~dvstear.registration.survey.survey_markers`),
+    then register every view again against the surveyed map.
+
+    Only the first ``n_fit`` samples (default all) take part in the survey, so held-out samples stay
+    held out. A sample that no longer registers is dropped (with a warning).
+    """
+    fit = list(samples if n_fit is None else samples[:n_fit])
+    views = [s.view for s in fit if s.view is not None]
+    if len(views) < len(fit):
+        raise CalibrationError("the hand-eye samples carry no detections to survey the markers with")
+    survey = survey_markers(views, task, lc_T_rc)
+    built = survey.apply(task)
+    out = []
+    for s in samples:
+        assert s.view is not None
+        try:
+            left, right = register_view(s.view, built, n_detect=2, lc_T_rc=lc_T_rc)
+        except RegistrationError as exc:
+            log.warning("a hand-eye view does not register against the surveyed markers (%s); left out", exc)
+            continue
+        out.append(HandEyeSample(s.stamp_ns, s.cart_T_ecm, left, right, s.view))
+    return survey, built, out
 
 
 @dataclass(frozen=True)

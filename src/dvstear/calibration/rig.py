@@ -13,6 +13,9 @@ Layout (all YAML, human-readable)::
                         the ECM pose and hand-eye they were fitted with; ``model`` says which
                         one recordings use (``pose`` when fitted)
       timing.yaml       video_latency_ns: how late the video's stamps are against the kinematics
+      survey_<task>.yaml   the task's markers and fiducials as built (a marker survey from the
+                        hand-eye views, :mod:`dvstear.registration.survey`); every registration
+                        with this rig uses them in place of the task file's
 
 Writing one calibration never touches the others; a missing one reads as a clear error.
 """
@@ -167,6 +170,44 @@ class Rig:
 
     def lc_T_rc(self) -> np.ndarray:
         return check_transform(self._read("stereo.yaml", "stereo calibration")["lc_T_rc"], name="lc_T_rc")
+
+    # --- the task as built ----------------------------------------------------------------
+
+    @staticmethod
+    def _survey_name(task_name: str) -> str:
+        return "survey_" + re.sub(r"[^A-Za-z0-9_.-]+", "_", task_name) + ".yaml"
+
+    def save_survey(self, survey: Any, source: str) -> None:
+        """Store a :class:`~dvstear.registration.survey.SurveyResult` (one per task)."""
+        name = self._survey_name(survey.task_name)
+        self._write(name, survey.to_dict())
+        moved = max(survey.moved_mm.values()) if survey.moved_mm else 0.0
+        self._record(
+            f"survey_{survey.task_name}",
+            source,
+            {"views": survey.views, "rms_px": survey.rms_px, "rms_px_file": survey.rms_px_file, "max_moved_mm": moved},
+        )
+
+    def survey(self, task_name: str) -> Any:
+        """The task's marker survey, or None when the rig has none."""
+        from dvstear.registration.survey import SurveyResult
+
+        name = self._survey_name(task_name)
+        if not (self.path / name).is_file():
+            return None
+        return SurveyResult.from_dict(self._read(name, "marker survey"), source=str(self.path / name))
+
+    def as_built(self, task: Any) -> Any:
+        """``task`` with its markers where this rig's survey found them (the task itself without a survey)."""
+        survey = self.survey(task.name)
+        return task if survey is None else survey.apply(task, f"in {self.path}")
+
+    def has_stereo(self) -> bool:
+        return (self.path / "stereo.yaml").is_file()
+
+    def stereo_or_none(self) -> np.ndarray | None:
+        """``lc_T_rc`` when the rig has a stereo calibration (the stereo registration uses it), else None."""
+        return self.lc_T_rc() if self.has_stereo() else None
 
     # --- hand-eye -------------------------------------------------------------------------
 

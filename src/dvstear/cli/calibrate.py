@@ -341,9 +341,11 @@ def _register_live(args: argparse.Namespace, task):  # type: ignore[no-untyped-d
 
     if args.source is None:
         raise UsageError("give --images (files) or --source (live video)")
+    stereo = None
     if args.rig:
         rig = Rig(args.rig)
         cams = (rig.camera("left"), rig.camera("right"))
+        stereo = rig.stereo_or_none()
     elif args.camera:
         cams = (read_camera(args.camera),) * 2
     else:
@@ -354,7 +356,9 @@ def _register_live(args: argparse.Namespace, task):  # type: ignore[no-untyped-d
     with open_sources(kind, cfg) as sources:
         video = sources.require_video()
         cams = cams or video.cameras  # the camera_info topics (or the twin's), when no calibration is given
-        left, _right, _ = register_now(video, task, cams, frames=args.frames, n_detect=args.min_detections)
+        left, _right, _ = register_now(
+            video, task, cams, frames=args.frames, n_detect=args.min_detections, lc_T_rc=stereo
+        )
     return left
 
 
@@ -486,6 +490,7 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
             n,
             until_ns=until,
             progress=lambda i, k: print(f"  pose {i}/{k}", flush=True),
+            lc_T_rc=rig.stereo_or_none(),
         )
     if len(samples) < args.poses:
         raise DvstearError(f"only {len(samples)} still ECM poses were registered (needed {args.poses})")
@@ -525,7 +530,7 @@ def run_collect_api(args: argparse.Namespace) -> int:
     overrides: dict = {"script": ("touch", psm, tuple(names))} if args.source == "sim" else {}
     rig, cams, sources = _live_sources(args, overrides)
     with sources:
-        reg_l, reg_r, _ = register_now(sources.require_video(), task, cams)
+        reg_l, reg_r, _ = register_now(sources.require_video(), task, cams, lc_T_rc=rig.stereo_or_none())
         print(f"touch {len(names)} fiducials with the {psm} jaw tip; a quick camera-pedal tap on each", flush=True)
         print("  (vary the instrument's orientation from touch to touch: the pose correction learns from it)")
         until = sources.robot.clock.now_ns() + int(args.timeout * 1e9)

@@ -10,6 +10,13 @@ At each played frame (video stamp ``t``, recording time ``r``), in the *true* ta
 * tip error (mm) = distance between the jaw tips of the two; orientation error (deg) = angle of
   ``inv(R_true) @ R_ghost``; image error (px), per eye = where the ghost's tip is drawn (estimated
   camera model) against where the true tip would appear (true camera model).
+
+The tip error splits in two (each a distance in mm, their vector sum is the tip error):
+
+* the recording's part, ``s_T_psm_rec(r)`` against ``s_T_psm_true(r)``: what the expert side's
+  calibration (its registration, hand-eye, API correction and ECM kinematics) got wrong;
+* the playback's part, ``s_T_ghost`` against ``s_T_psm_rec(r)``: what the novice side's
+  registration, hand-eye and ECM kinematics add where it is drawn.
 """
 
 from __future__ import annotations
@@ -42,6 +49,8 @@ class GhostErrors:
     px: dict[str, dict[str, list[float]]] = field(default_factory=dict)
     ghost_tip_s: dict[str, list[Array]] = field(default_factory=dict)
     true_tip_s: dict[str, list[Array]] = field(default_factory=dict)
+    recording_mm: dict[str, list[float]] = field(default_factory=dict)
+    playback_mm: dict[str, list[float]] = field(default_factory=dict)
 
     def arrays(self, psm: str) -> dict[str, Array]:
         return {
@@ -51,6 +60,8 @@ class GhostErrors:
             "px_right": np.asarray(self.px.get(psm, {}).get("right", [])),
             "ghost_tip_s": np.asarray(self.ghost_tip_s.get(psm, [])).reshape(-1, 3),
             "true_tip_s": np.asarray(self.true_tip_s.get(psm, [])).reshape(-1, 3),
+            "recording_mm": np.asarray(self.recording_mm.get(psm, [])),
+            "playback_mm": np.asarray(self.playback_mm.get(psm, [])),
             "rec_s": (np.asarray(self.rec_ns.get(psm, []), dtype=np.float64) - min(self.rec_ns.get(psm, [0]) or [0]))
             * 1e-9,
         }
@@ -88,6 +99,9 @@ def ghost_errors(
             res.tip_mm.setdefault(psm, []).append(float(np.linalg.norm(g_tip - t_tip) * 1e3))
             ang = rotation_angle_between(s_T_ghost[:3, :3], s_T_true[:3, :3])
             res.angle_deg.setdefault(psm, []).append(float(np.degrees(ang)))
+            r_tip = (s_T_rec @ tip_psm)[:3]
+            res.recording_mm.setdefault(psm, []).append(float(np.linalg.norm(r_tip - t_tip) * 1e3))
+            res.playback_mm.setdefault(psm, []).append(float(np.linalg.norm(g_tip - r_tip) * 1e3))
             res.ghost_tip_s.setdefault(psm, []).append(g_tip)
             res.true_tip_s.setdefault(psm, []).append(t_tip)
             eyes = res.px.setdefault(psm, {"left": [], "right": []})
@@ -114,10 +128,12 @@ def _stats(values: Array) -> dict[str, float]:
 
 def summary(errors: GhostErrors) -> dict[str, Any]:
     """``{"tip_error_mm": {psm: {mean, p95, max, n}}, "angle_error_deg": ..., "image_error_px": ...}``."""
-    out: dict[str, Any] = {"tip_error_mm": {}, "angle_error_deg": {}, "image_error_px": {}}
+    out: dict[str, Any] = {"tip_error_mm": {}, "angle_error_deg": {}, "image_error_px": {}, "tip_error_split_mm": {}}
     for psm in sorted(errors.tip_mm):
         a = errors.arrays(psm)
         out["tip_error_mm"][psm] = _stats(a["tip_mm"])
+        # where the error comes from (module docstring): the expert side's or the novice side's
+        out["tip_error_split_mm"][psm] = {"recording": _stats(a["recording_mm"]), "playback": _stats(a["playback_mm"])}
         out["angle_error_deg"][psm] = _stats(a["angle_deg"])
         both = np.concatenate([a["px_left"], a["px_right"]])
         out["image_error_px"][psm] = {**_stats(both), "left": _stats(a["px_left"]), "right": _stats(a["px_right"])}

@@ -51,6 +51,7 @@ ABLATIONS: dict[str, dict[str, Any]] = {
     "rigid correction, no temporal calibration": {"correction": "rigid", "temporal": False},
     "no API correction": {"correction": "none"},
     "pose correction, endoscope still": {"correction": "pose", "ecm_moves": False},
+    "pose correction, one-eye registration in playback (the paper's)": {"correction": "pose", "stereo": False},
 }
 
 
@@ -66,6 +67,8 @@ class GhostEvalConfig:
     speed: float = 1.0
     quick: bool = False
     ecm_moves: bool = True
+    #: register the novice's task with both eyes (the rig's stereo calibration); False: each eye alone
+    stereo: bool = True
     #: seconds of the recording to play (None: all; --quick: 12 s)
     play_s: float | None = None
 
@@ -155,7 +158,9 @@ def eval_ghost(
         cams = (cams[0].scaled(width, height), cams[1].scaled(width, height))
     latency_ns = rig.video_latency_ns() if cfg.temporal and rig.has_video_latency() else 0
     with open_sources("sim", SourceConfig(twin=novice, video_fps=cfg.fps)) as src:
-        cal, _ = session_calibration(rig, src.robot, src.require_video(), novice.task, src.psms, src.tools)
+        cal, _ = session_calibration(
+            rig, src.robot, src.require_video(), novice.task, src.psms, src.tools, stereo=cfg.stereo
+        )
         reg_ns = src.robot.clock.now_ns()
         # the reported ECM poses over the playback, as the player reads them
         stamps, poses = [], []

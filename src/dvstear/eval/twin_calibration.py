@@ -22,6 +22,7 @@ from dvstear.calibration.collect import (
     collect_hand_eye_samples,
     collect_touches,
     register_now,
+    survey_hand_eye_samples,
     touches_from_samples,
 )
 from dvstear.calibration.handeye import HandEyeResult, fit_hand_eye
@@ -64,6 +65,8 @@ class TwinCalibrationReport:
     errors: str = "realistic"
     latency: LatencyEstimate | None = None
     true_latency_ms: float = 0.0
+    #: the marker survey from the hand-eye views, against the task as the twin built it
+    survey: dict[str, Any] | None = None
 
     def tables(self) -> str:
         L = []
@@ -102,6 +105,13 @@ class TwinCalibrationReport:
         if allp:
             L.append(f"  pose  mean {np.mean(allp):.3f} +- {np.std(allp):.3f} mm")
         L.append(f"  (twin error profile: {self.errors}; touches made by the twin's operator, not placed on the truth)")
+        if self.survey is not None:
+            sv = self.survey
+            L.append(
+                f"Survey    {sv['views']} views: markers {sv['corner_error_mm']:.3f} mm from where they are "
+                f"(the task file: {sv['file_error_mm']:.3f} mm); corners {sv['rms_px']:.2f} px rms "
+                f"({sv['rms_px_file']:.2f} px with the file's layout)"
+            )
         if self.latency is not None:
             la = self.latency
             L.append(
@@ -197,9 +207,32 @@ def calibrate_twin(
             frames_per_pose=frames_per_pose,
             until_ns=twin.epoch_ns + int((1.0 + 1.4 * n_poses + 2.0) * 1e9),
             progress=lambda i, n: say(f"  pose {i}/{n}") if i % 10 == 0 else None,
+            lc_T_rc=stereo.lc_T_rc,
         )
     if len(samples) < n_fit + 2:
         raise RuntimeError(f"only {len(samples)} ECM poses were registered")
+    # 2a. the task's markers as built, surveyed from the fit poses' views; every view registered again
+    say(f"survey: the task's markers as built, from {n_fit} hand-eye views")
+    survey, built, samples = survey_hand_eye_samples(samples, twin.task, stereo.lc_T_rc, n_fit=n_fit)
+    physical = twin.physical_task
+
+    def _corner_mm(markers: Any) -> float:
+        return float(
+            np.mean(
+                [np.linalg.norm(markers[m] - physical.markers[m].corners_s, axis=1).mean() for m in survey.observed]
+            )
+            * 1e3
+        )
+
+    survey_truth = {
+        "views": survey.views,
+        "rms_px": survey.rms_px,
+        "rms_px_file": survey.rms_px_file,
+        "corner_error_mm": _corner_mm(survey.markers),
+        "file_error_mm": _corner_mm({m: twin.task.markers[m].corners_s for m in survey.observed}),
+    }
+    if rig:
+        rig.save_survey(survey, f"twin setup {setup}: {survey.views} hand-eye views")
     fit_s, test_s = samples[:n_fit], samples[n_fit:]
     results, heldout, he_truth = {}, {}, {}
     for eye, attr, true_X in (("left", "left", truth.ecm_T_lc), ("right", "right", truth.ecm_T_rc)):
@@ -218,7 +251,7 @@ def calibrate_twin(
 
     # 2b. temporal calibration: the endoscope swept with the markers in view
     say("temporal: sweeping the endoscope, registering every frame")
-    latency = _temporal(setup, seed, endoscope, error_model, cams, results["left"].hand_T_cam)
+    latency = _temporal(setup, seed, endoscope, error_model, cams, results["left"].hand_T_cam, built)
     true_latency_ms = (error_model.video_latency_ns + 0.5 * error_model.video_jitter_ns) * 1e-6
     if rig:
         rig.save_video_latency(
@@ -245,11 +278,11 @@ def calibrate_twin(
             error_model=error_model,
         )
         with open_sources("sim", SourceConfig(twin=touch)) as src:
-            reg_l, reg_r, _ = register_now(src.require_video(), touch.task, cams, frames=10)
+            reg_l, reg_r, _ = register_now(src.require_video(), built, cams, frames=10, lc_T_rc=stereo.lc_T_rc)
             collector = collect_touches(src.robot, psm, chosen, until_ns=touch.end_ns + 1_000_000_000)
             touch_samples = collector.samples
             tool = src.tools[psm]
-        touches = touches_from_samples(touch_samples, touch.task, collector.joint_stream)
+        touches = touches_from_samples(touch_samples, built, collector.joint_stream)
         tip = jaw_tip_psm(tool)
         fit = fit_corrections(
             psm,
@@ -300,11 +333,18 @@ def calibrate_twin(
         error_model.name,
         latency,
         true_latency_ms,
+        survey_truth,
     )
 
 
 def _temporal(
-    setup: str, seed: int, endoscope: EndoscopeConfig, error_model: ErrorModel, cams: tuple, ecm_T_lc: Array
+    setup: str,
+    seed: int,
+    endoscope: EndoscopeConfig,
+    error_model: ErrorModel,
+    cams: tuple,
+    ecm_T_lc: Array,
+    task: Any = None,
 ) -> LatencyEstimate:
     """Sweep the endoscope for 2 s (roll and yaw) and estimate the video's latency from the frames."""
     from dvstear.geometry.interpolation import PoseSeries
@@ -327,7 +367,7 @@ def _temporal(
                 if isinstance(m, ArmState) and m.arm == "ECM" and m.measured_cp is not None:
                     stamps.append(m.stamp_ns)
                     poses.append(m.measured_cp)
-    st, c_T_s = frame_registrations(frames, twin.task, cams[0], detector)
+    st, c_T_s = frame_registrations(frames, task or twin.task, cams[0], detector)
     ecm = PoseSeries(np.asarray(stamps, dtype=np.int64), np.stack(poses))
     return estimate_video_latency(st, c_T_s, ecm, ecm_T_lc)
 
@@ -374,4 +414,5 @@ def report_dict(report: TwinCalibrationReport) -> dict[str, Any]:
             }
             for (psm, eye), r in report.api.items()
         },
+        "survey": report.survey,
     }

@@ -69,8 +69,13 @@ def session_calibration(
     psms: tuple[str, ...],
     tools: dict[str, str] | None = None,
     model: str | None = None,
+    stereo: bool = True,
 ) -> tuple[TaskCalibration, dict[str, np.ndarray]]:
-    """Register the task now (Algorithm 1, both eyes) and combine it with the rig's calibrations.
+    """Register the task now and combine it with the rig's calibrations.
+
+    The registration is stereo (one pose from both eyes, :func:`~dvstear.registration.scene.register_stereo`)
+    when the rig has a stereo calibration and ``stereo``, else Algorithm 1 per eye; against the
+    rig's survey of the task's markers when it has one (:meth:`~dvstear.calibration.rig.Rig.as_built`).
 
     The rig's API corrections (``model``: ``rigid``, ``pose`` or the rig's choice) are carried from
     the ECM pose of their touches to the ECM pose now. Returns the calibration (left-camera chain,
@@ -80,7 +85,8 @@ def session_calibration(
     from dvstear.calibration.kinematic_correction import rig_corrections_at
 
     cams = (rig.camera("left"), rig.camera("right"))
-    left, right, _ = register_now(video, task, cams)
+    task = rig.as_built(task)  # the markers where the rig's survey found them, when it has one
+    left, right, _ = register_now(video, task, cams, lc_T_rc=rig.stereo_or_none() if stereo else None)
     ecm = latest_ecm(robot)
     assert ecm.measured_cp is not None
     tool_of = {p: (tools or {}).get(p, "LARGE_NEEDLE_DRIVER:420006[1]") for p in psms}

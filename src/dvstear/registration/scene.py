@@ -12,6 +12,12 @@ and checked:
   ambiguity are compared and the pose is refused when they fit about equally well.
 
 One marker seen over the frames suffices when its perspective tells the two poses apart.
+
+:func:`register_stereo` goes beyond the paper: Algorithm 1 in each eye, then one pose refined on
+both eyes' corners through the stereo calibration. One eye often sees only a few markers at the edge
+of its view (three markers seen by the left eye gave 2.4 mm / 4.3 deg on the twin where the joint
+fit with the right eye's five gave 0.33 mm / 0.9 deg), and two views of the same corners pin the
+depth and the tilt that one view leaves loose.
 """
 
 from __future__ import annotations
@@ -33,7 +39,7 @@ log = logging.getLogger(__name__)
 
 Array = NDArray[np.float64]
 
-__all__ = ["N_DETECT", "N_FRAME", "RegistrationResult", "register_scene"]
+__all__ = ["N_DETECT", "N_FRAME", "RegistrationResult", "register_scene", "register_stereo"]
 
 #: The paper's defaults (Algorithm 1).
 N_FRAME = 10
@@ -53,6 +59,8 @@ class RegistrationResult:
     marker_ids: list[int]
     per_frame_median_px: list[float] = field(default_factory=list)  # median corner error per frame
     ambiguity_ratio: float | None = None  # planar case: error of the other pose / error of this one
+    #: refined on both eyes' corners (:func:`register_stereo`); False: this eye's own (Algorithm 1)
+    stereo: bool = False
 
 
 def _pose(rvec: Array, tvec: Array) -> Array:
@@ -171,3 +179,143 @@ def _planar_second_solution_px(obj: Array, img: Array, camera: CameraModel) -> f
     if n < 2:
         return float("inf")
     return max(_rms(flat, img, r, t, camera) for r, t in zip(rvecs, tvecs, strict=True))
+
+
+def _corners(detections: Sequence[Detection], task: TaskDefinition) -> tuple[Array, Array, Array, Array]:
+    """Pooled (task points, image points, frame index, marker id) of the known markers' corners."""
+    obj, img, frame, marker = [], [], [], []
+    for f, det in enumerate(detections):
+        for mid, corners in det.as_dict().items():
+            if mid in task.markers:
+                obj.append(task.markers[mid].corners_s)
+                img.append(corners)
+                frame += [f] * 4
+                marker += [mid] * 4
+    if not obj:
+        return np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0, dtype=int), np.zeros(0, dtype=int)
+    return (
+        np.concatenate(obj).astype(np.float64),
+        np.concatenate(img).astype(np.float64),
+        np.array(frame),
+        np.array(marker),
+    )
+
+
+def _project(camera: CameraModel, c_T_s: Array, obj: Array) -> Array:
+    rvec = cv2.Rodrigues(np.ascontiguousarray(c_T_s[:3, :3]))[0]
+    proj, _ = cv2.projectPoints(obj, rvec, np.ascontiguousarray(c_T_s[:3, 3]), camera.K, camera.D)
+    return proj.reshape(-1, 2)
+
+
+def register_stereo(
+    left: Sequence[Detection],
+    right: Sequence[Detection],
+    task: TaskDefinition,
+    cameras: tuple[CameraModel, CameraModel],
+    lc_T_rc: Array,
+    n_detect: int = N_DETECT,
+    threshold_px: float = 3.0,
+    max_rms_px: float = 2.0,
+    max_frame_rms_px: float = 4.0,
+) -> tuple[RegistrationResult, RegistrationResult]:
+    """One task pose for both eyes: Algorithm 1 in each, then refined on both eyes' corners.
+
+    ``left`` and ``right`` are the detections of the same frames; ``lc_T_rc`` the stereo calibration.
+    An eye whose own registration fails (too few markers, ambiguous) still lends its corners to the
+    other's pose; both failing raises the left eye's error. The refinement is a robust
+    (soft-L1, 1 px) least-squares fit of the six pose parameters (scipy's ``least_squares``:
+    OpenCV has no PnP over several cameras), then the corners within ``threshold_px`` in either
+    eye are the inliers of a last plain fit. Returns (left, right) results with
+    ``right.c_T_s = rc_T_lc @ left.c_T_s``.
+    """
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    rc_T_lc = np.linalg.inv(np.asarray(lc_T_rc, dtype=np.float64))
+    results: list[RegistrationResult | None] = []
+    errors: list[RegistrationError] = []
+    for dets, cam in ((left, cameras[0]), (right, cameras[1])):
+        try:
+            results.append(register_scene(dets, task, cam, n_detect, threshold_px, max_rms_px, max_frame_rms_px))
+        except RegistrationError as exc:
+            results.append(None)
+            errors.append(exc)
+    if results[0] is None and results[1] is None:
+        raise errors[0]
+    # start from the eye that saw more of the task
+    start_l = [r.c_T_s if i == 0 else _left_of(r.c_T_s, rc_T_lc) for i, r in enumerate(results) if r is not None]
+    counts = [r.inliers for r in results if r is not None]
+    T0 = start_l[int(np.argmax(counts))]
+    data = [_corners(left, task), _corners(right, task)]
+    eyes = ((cameras[0], np.eye(4)), (cameras[1], rc_T_lc))
+
+    def pose(x: Array) -> Array:
+        return transform_from_rotation_translation(Rotation.from_rotvec(x[:3]).as_matrix(), x[3:])
+
+    def fit(x0: Array, keep: list[Array], loss: str) -> Array:
+        def residuals(x: Array) -> Array:
+            T = pose(x)
+            parts = [
+                (_project(cam, e_T_l @ T, d[0][k]) - d[1][k]).ravel()
+                for (cam, e_T_l), d, k in zip(eyes, data, keep, strict=True)
+                if k.any()
+            ]
+            return np.concatenate(parts)
+
+        return np.asarray(least_squares(residuals, x0, loss=loss, f_scale=1.0, x_scale="jac").x)
+
+    x = np.r_[Rotation.from_matrix(T0[:3, :3]).as_rotvec(), T0[:3, 3]]
+    x = fit(x, [np.ones(len(d[0]), dtype=bool) for d in data], "soft_l1")
+    errs = [
+        np.linalg.norm(_project(cam, e_T_l @ pose(x), d[0]) - d[1], axis=1)
+        for (cam, e_T_l), d in zip(eyes, data, strict=True)
+    ]
+    keep = [e < threshold_px for e in errs]
+    if sum(int(k.sum()) for k in keep) < 4:
+        raise RegistrationError("the two eyes' corners agree on no pose (fewer than 4 within the threshold)")
+    x = fit(x, keep, "linear")
+    l_T_s = pose(x)
+    out = []
+    for i, ((cam, e_T_l), d, k) in enumerate(zip(eyes, data, keep, strict=True)):
+        c_T_s = e_T_l @ l_T_s
+        obj, img, frames, markers = d
+        err = np.linalg.norm(_project(cam, c_T_s, obj) - img, axis=1) if len(obj) else np.zeros(0)
+        rms = float(np.sqrt(np.mean(err[k] ** 2))) if k.any() else 0.0
+        if rms > max_rms_px:
+            eye = ("left", "right")[i]
+            raise RegistrationError(
+                f"stereo registration: the {eye} eye's reprojection error {rms:.2f} px exceeds {max_rms_px} px"
+            )
+        per_frame = [float(np.median(err[frames == f])) for f in range(len((left, right)[i])) if np.any(frames == f)]
+        if per_frame and max(per_frame) > max_frame_rms_px:
+            raise RegistrationError(
+                f"frames disagree: one frame's median error with the stereo pose is {max(per_frame):.2f} px "
+                f"(> {max_frame_rms_px} px); the camera or the task moved during registration?"
+            )
+        ids = sorted({int(m) for m in markers[k]})
+        for mid in ids:
+            marker = task.markers[mid]
+            n_c = c_T_s[:3, :3] @ marker.normal_s
+            if n_c @ (c_T_s[:3, :3] @ marker.center_s + c_T_s[:3, 3]) >= 0.0:
+                raise RegistrationError(f"marker {mid} would face away from the camera: not using this pose")
+        own = results[i]
+        out.append(
+            RegistrationResult(
+                c_T_s=c_T_s,
+                inliers=int(k.sum()),
+                correspondences=len(obj),
+                n_detect=len(obj) // 4,
+                frames=len((left, right)[i]),
+                rms_px=rms,
+                marker_ids=ids,
+                per_frame_median_px=per_frame,
+                ambiguity_ratio=None if own is None else own.ambiguity_ratio,
+                stereo=True,
+            )
+        )
+    return out[0], out[1]
+
+
+def _left_of(rc_T_s: Array, rc_T_lc: Array) -> Array:
+    """The left camera's ``lc_T_s`` from the right camera's ``rc_T_s``."""
+    return np.asarray(np.linalg.inv(rc_T_lc) @ rc_T_s, dtype=np.float64)
