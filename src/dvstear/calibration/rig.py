@@ -174,12 +174,13 @@ class Rig:
     # --- the task as built ----------------------------------------------------------------
 
     @staticmethod
-    def _survey_name(task_name: str) -> str:
+    def survey_file(task_name: str) -> str:
+        """The survey's file name in the rig folder."""
         return "survey_" + re.sub(r"[^A-Za-z0-9_.-]+", "_", task_name) + ".yaml"
 
     def save_survey(self, survey: Any, source: str) -> None:
         """Store a :class:`~dvstear.registration.survey.SurveyResult` (one per task)."""
-        name = self._survey_name(survey.task_name)
+        name = self.survey_file(survey.task_name)
         self._write(name, survey.to_dict())
         moved = max(survey.moved_mm.values()) if survey.moved_mm else 0.0
         self._record(
@@ -192,7 +193,7 @@ class Rig:
         """The task's marker survey, or None when the rig has none."""
         from dvstear.registration.survey import SurveyResult
 
-        name = self._survey_name(task_name)
+        name = self.survey_file(task_name)
         if not (self.path / name).is_file():
             return None
         return SurveyResult.from_dict(self._read(name, "marker survey"), source=str(self.path / name))

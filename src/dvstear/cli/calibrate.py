@@ -346,6 +346,7 @@ def _register_live(args: argparse.Namespace, task):  # type: ignore[no-untyped-d
         rig = Rig(args.rig)
         cams = (rig.camera("left"), rig.camera("right"))
         stereo = rig.stereo_or_none()
+        task = rig.as_built(task)
     elif args.camera:
         cams = (read_camera(args.camera),) * 2
     else:
@@ -434,9 +435,11 @@ def add_live_parsers(sub: argparse._SubParsersAction) -> None:
     live = sub.add_parser(
         "collect",
         help="collect a calibration live from a robot (hand-eye or API correction) into a rig",
-        description="Hand-eye: move the ECM through still poses; each is registered from the video (Algorithm 1) and "
-        "paired with /ECM/measured_cp. API correction: touch the task's fiducials with the jaw tip, a quick tap of "
-        "the camera pedal per fiducial. Results are saved into the rig folder.",
+        description="Hand-eye: move the ECM through still poses; each is registered from the video (both eyes with "
+        "the rig's stereo calibration, else Algorithm 1 per eye) and paired with /ECM/measured_cp; the same views "
+        "survey the task's markers as built (saved as survey_<task>.yaml, used by every later registration with "
+        "the rig; --no-survey keeps the task file's). API correction: touch the task's fiducials with the jaw "
+        "tip, a quick tap of the camera pedal per fiducial. Results are saved into the rig folder.",
     )
     lsub = live.add_subparsers(dest="collect_kind", required=True, metavar="{hand-eye,api}")
     he = lsub.add_parser("hand-eye", help="hand-eye of both eyes from still ECM poses")
@@ -448,6 +451,9 @@ def add_live_parsers(sub: argparse._SubParsersAction) -> None:
         p.add_argument("--timeout", type=float, default=600.0, help="give up after this many seconds")
     he.add_argument("--poses", type=int, default=31, help="still ECM poses to fit")
     he.add_argument("--test-poses", type=int, default=10, help="more poses, held out to report the error")
+    he.add_argument(
+        "--no-survey", action="store_true", help="do not survey the markers (register against the task file)"
+    )
     he.set_defaults(func=run_collect_hand_eye)
     api.add_argument("--fiducials", help="comma-separated fiducial names (default: all of the task's)")
     api.add_argument("--fit", type=int, default=8, help="touches used to fit; the rest are held out")
@@ -494,6 +500,23 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
         )
     if len(samples) < args.poses:
         raise DvstearError(f"only {len(samples)} still ECM poses were registered (needed {args.poses})")
+    lc_T_rc = rig.stereo_or_none()
+    if not args.no_survey:
+        if lc_T_rc is None:
+            print("no stereo calibration in the rig: the markers are not surveyed (run `calibrate stereo` first)")
+        else:
+            from dvstear.calibration.collect import survey_hand_eye_samples
+
+            survey, _built, samples = survey_hand_eye_samples(samples, sources.task, lc_T_rc, n_fit=args.poses)
+            rig.save_survey(survey, f"live collection ({args.source}), {survey.views} hand-eye views")
+            moved = max(survey.moved_mm.values())
+            print(
+                f"markers surveyed from {survey.views} views: corners {survey.rms_px:.2f} px rms "
+                f"({survey.rms_px_file:.2f} px against the task file), up to {moved:.2f} mm from the file; "
+                f"saved {rig.path}/{rig.survey_file(survey.task_name)}"
+            )
+            if len(samples) < args.poses:
+                raise DvstearError(f"only {len(samples)} ECM poses register against the surveyed markers")
     fit, test = samples[: args.poses], samples[args.poses :]
     for eye in ("left", "right"):
         res = fit_hand_eye(
@@ -529,6 +552,7 @@ def run_collect_api(args: argparse.Namespace) -> int:
         raise UsageError(f"{len(names)} fiducials: need at least --fit + 2 = {args.fit + 2}")
     overrides: dict = {"script": ("touch", psm, tuple(names))} if args.source == "sim" else {}
     rig, cams, sources = _live_sources(args, overrides)
+    task = rig.as_built(task)  # the markers and fiducials where the rig's survey found them
     with sources:
         reg_l, reg_r, _ = register_now(sources.require_video(), task, cams, lc_T_rc=rig.stereo_or_none())
         print(f"touch {len(names)} fiducials with the {psm} jaw tip; a quick camera-pedal tap on each", flush=True)

@@ -202,6 +202,8 @@ def _corners(detections: Sequence[Detection], task: TaskDefinition) -> tuple[Arr
 
 
 def _project(camera: CameraModel, c_T_s: Array, obj: Array) -> Array:
+    if len(obj) == 0:
+        return np.zeros((0, 2))
     rvec = cv2.Rodrigues(np.ascontiguousarray(c_T_s[:3, :3]))[0]
     proj, _ = cv2.projectPoints(obj, rvec, np.ascontiguousarray(c_T_s[:3, 3]), camera.K, camera.D)
     return proj.reshape(-1, 2)

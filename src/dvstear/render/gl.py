@@ -56,13 +56,18 @@ def shared_context() -> Any:
 
 @lru_cache(maxsize=32)
 def load_shader(name: str) -> str:
-    """Source of ``render/shaders/<name>``."""
+    """Source of ``render/shaders/<name>``, its ``#include "file"`` lines replaced by that file's source.
+
+    (GLSL 3.30 has no include; the lens model is written once, in ``lens.glsl``.)
+    """
+    import re
     from importlib.resources import files
 
     try:
-        return (files("dvstear.render") / "shaders" / name).read_text(encoding="utf-8")
+        text = (files("dvstear.render") / "shaders" / name).read_text(encoding="utf-8")
     except FileNotFoundError as exc:
         raise RenderError(f"shader {name} not found in the package") from exc
+    return re.sub(r'^#include "([^"]+)"[ \t]*$', lambda m: load_shader(m.group(1)), text, flags=re.M)
 
 
 @lru_cache(maxsize=1)

@@ -56,6 +56,60 @@ class Mesh:
         """(N, 8) float32: position, normal, uv, as the shaders read them."""
         return np.hstack([self.positions, self.normals, self.uvs]).astype(np.float32)
 
+    def subdivided(self, max_edge: float) -> Mesh:
+        """This mesh with every edge longer than ``max_edge`` (metres) split at its midpoint.
+
+        For a lens model applied per vertex: straight edges between vertices must stay within a
+        fraction of a pixel of the curves the lens makes of them. Midpoints are shared by the two
+        triangles of an edge (no cracks); a triangle with one, two or three long edges becomes two,
+        three or four. Normals and texture coordinates are interpolated. Written by hand: the mesh
+        libraries on PyPI (trimesh, open3d) subdivide uniformly or not at all by edge length.
+        """
+        pos = self.positions.astype(np.float64)
+        nrm = self.normals.astype(np.float64)
+        uv = self.uvs.astype(np.float64)
+        tri = self.triangles.astype(np.int64)
+        for _ in range(32):
+            if not len(tri):
+                break
+            e = np.stack([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]], axis=1)  # (M, 3, 2)
+            length = np.linalg.norm(pos[e[..., 0]] - pos[e[..., 1]], axis=2)
+            long_ = length > max_edge
+            if not long_.any():
+                break
+            keys = np.sort(e[long_], axis=1)
+            uniq, inverse = np.unique(keys, axis=0, return_inverse=True)
+            mid = len(pos) + np.arange(len(uniq))
+            pos = np.vstack([pos, 0.5 * (pos[uniq[:, 0]] + pos[uniq[:, 1]])])
+            n = nrm[uniq[:, 0]] + nrm[uniq[:, 1]]
+            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+            nrm = np.vstack([nrm, n])
+            uv = np.vstack([uv, 0.5 * (uv[uniq[:, 0]] + uv[uniq[:, 1]])])
+            m = np.full((len(tri), 3), -1, dtype=np.int64)  # the midpoint of edge k of each triangle
+            m[long_] = mid[inverse.ravel()]
+            out = []
+            for t, mk in zip(tri, m, strict=True):
+                a, b, c = t
+                ab, bc, ca = mk
+                if ab < 0 and bc < 0 and ca < 0:
+                    out.append((a, b, c))
+                elif ab >= 0 and bc >= 0 and ca >= 0:
+                    out += [(a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca)]
+                else:
+                    # rotate so that the split edges come first, then fan
+                    for _r in range(3):
+                        if mk[0] >= 0 and (mk[2] < 0 or mk[1] >= 0):
+                            break
+                        a, b, c = b, c, a
+                        mk = np.roll(mk, -1)
+                        ab, bc, ca = mk
+                    if bc < 0:  # one edge (a-b) split
+                        out += [(a, ab, c), (ab, b, c)]
+                    else:  # a-b and b-c split
+                        out += [(a, ab, c), (ab, b, bc), (ab, bc, c)]
+            tri = np.asarray(out, dtype=np.int64)
+        return Mesh(pos.astype(np.float32), nrm.astype(np.float32), uv.astype(np.float32), tri.astype(np.uint32))
+
     @property
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return self.positions.min(axis=0), self.positions.max(axis=0)

@@ -15,7 +15,8 @@ Defaults (documented so that calibration accuracy can be judged against them):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import os
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -53,7 +54,22 @@ class EndoscopeConfig:
     baseline_m: float = 0.005
     noise_sigma: float = 2.0  # sensor noise, grey levels (0..255)
     vignetting: float = 0.35  # brightness lost at the image corners
-    samples: int = 4  # MSAA samples
+    #: MSAA samples; None: the renderer's own (canvas 4; fast 0, its marker edges are texture edges)
+    samples: int | None = None
+    #: ``fast``: lens distortion per vertex, the static scene cached (:mod:`dvstear.sim.render`);
+    #: ``canvas``: the pinhole canvas warped by ``cv2.remap`` (the first renderer, for comparison).
+    #: ``DVSTEAR_TWIN_RENDERER`` sets the default.
+    renderer: str = field(default_factory=lambda: os.environ.get("DVSTEAR_TWIN_RENDERER", "fast"))
+
+    def __post_init__(self) -> None:
+        if self.renderer not in ("fast", "canvas"):
+            raise DvstearError(f"the twin's renderer is fast or canvas, got {self.renderer!r}")
+
+    @property
+    def msaa_samples(self) -> int:
+        if self.samples is not None:
+            return int(self.samples)
+        return 4 if self.renderer == "canvas" else 0
 
     def stereo(self) -> StereoCamera:
         """True intrinsics of both eyes at the configured resolution, and the true ``lc_T_rc``."""

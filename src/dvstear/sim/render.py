@@ -1,9 +1,18 @@
 """The twin's endoscope images: the task, its markers and the instruments, rendered headless.
 
-Each eye is rendered as an ideal pinhole image (ModernGL on EGL, multisampled), on a canvas large
-enough to hold the whole field of view, then warped through the eye's lens distortion with
-``cv2.remap`` so that the output is what a real endoscope delivers: distorted, vignetted, noisy.
-Marker corners detected in these images land where the true camera model projects them.
+What a real endoscope delivers: distorted by the eye's lens, vignetted, noisy; marker corners
+detected in these images land where the true camera model projects them. Two renderers
+(``EndoscopeConfig.renderer``):
+
+* ``fast`` (the default): every vertex projected through the lens model in the vertex shader
+  (``lit_lens.vert``, the ghost renderer's lens code), straight into an image of the output size;
+  the meshes tessellated so that edges bend as the lens bends them; no multisampling (the markers'
+  edges are texture edges, filtered by the texture's mipmaps, so they stay sub-pixel accurate);
+  vignetting in the fragment shader; the static scene (table, task, markers, wire) drawn once per
+  endoscope pose and reused while the ECM is still, the instruments drawn over it;
+* ``canvas``: an ideal pinhole image (multisampled) on a canvas large enough for the whole field
+  of view, warped through the lens with ``cv2.remap`` and vignetted on the CPU. The first renderer,
+  kept for comparison (``dvstear bench sim`` measures both).
 """
 
 from __future__ import annotations
@@ -138,6 +147,37 @@ def _table_texture(seed: int = 7) -> U8:
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
+class _FastEye:
+    """One camera drawn through its own lens (no canvas, no remap); noise from a bank, as views."""
+
+    #: how far the noise bank's window moves between frames (px)
+    SHIFT = 97
+
+    def __init__(
+        self, camera: CameraModel, ctx: Any, noise_sigma: float, vignetting: float, seed: int, samples: int = 0
+    ) -> None:
+        self.camera = camera
+        self.scene = SceneRenderer(
+            camera.width, camera.height, samples=samples, ctx=ctx, lens=camera, vignetting=vignetting
+        )
+        rng = np.random.default_rng(seed)
+        n = rng.normal(0.0, noise_sigma, size=(camera.height + self.SHIFT, camera.width + self.SHIFT, 3))
+        self.noise = (np.clip(n, 0, 255).astype(np.uint8), np.clip(-n, 0, 255).astype(np.uint8))
+
+    def finish(self, img: U8, frame_index: int) -> U8:
+        """Sensor noise, in place: a window of the bank that moves from frame to frame (no copies)."""
+        h, w = self.camera.height, self.camera.width
+        dy, dx = (frame_index * 7919) % self.SHIFT, (frame_index * 104729) % self.SHIFT
+        pos, neg = self.noise
+        cv2.add(img, pos[dy : dy + h, dx : dx + w], dst=img)
+        cv2.subtract(img, neg[self.SHIFT - 1 - dy : self.SHIFT - 1 - dy + h, dx : dx + w], dst=img)
+        return img
+
+
+#: the largest edge (m) of the fast renderer's meshes near the task, and of the table around it
+_EDGE_M, _TABLE_EDGE_M = 0.003, 0.012
+
+
 class EndoscopeRenderer:
     """Renders the twin's stereo endoscope images at any stamp (the truth: what the camera sees)."""
 
@@ -150,15 +190,37 @@ class EndoscopeRenderer:
         self.ecm_T_lc = cfg.ecm_T_lc()
         self.ecm_T_rc = cfg.ecm_T_rc()
         self.ctx = ctx or shared_context()
-        self.eyes = [
-            _Eye(cam, self.ctx, cfg.samples, cfg.noise_sigma, cfg.vignetting, seed=twin.seed * 2 + i)
-            for i, cam in enumerate((self.stereo.left, self.stereo.right))
-        ]
+        self.fast = cfg.renderer == "fast"
+        cams = (self.stereo.left, self.stereo.right)
+        self.eyes: list[Any]
+        if self.fast:
+            self.eyes = [
+                _FastEye(cam, self.ctx, cfg.noise_sigma, cfg.vignetting, twin.seed * 2 + i, cfg.msaa_samples)
+                for i, cam in enumerate(cams)
+            ]
+        else:
+            self.eyes = [
+                _Eye(cam, self.ctx, cfg.msaa_samples, cfg.noise_sigma, cfg.vignetting, seed=twin.seed * 2 + i)
+                for i, cam in enumerate(cams)
+            ]
         self._build()
 
-    def _add(self, name: str, mesh: Mesh, **kw: Any) -> None:
+    def _add(self, name: str, mesh: Mesh, edge_m: float | None = _EDGE_M, **kw: Any) -> None:
+        """Add to both eyes; the fast renderer's copy tessellated to ``edge_m`` (None: as it is)."""
+        if self.fast and edge_m:
+            mesh = mesh.subdivided(edge_m)
+        else:
+            kw.pop("polygon_offset", None)
         for eye in self.eyes:
             eye.scene.add(name, mesh, **kw)
+
+    def _view(self, eye: Any, c_T_cart: Array, background: tuple[float, ...], **kw: Any) -> U8:
+        """One eye's image from ``c_T_cart`` (the fast eyes through their lens, the canvas eyes warped)."""
+        if self.fast:
+            img = eye.scene.render(None, c_T_cart, NEAR_M, FAR_M, background=background, **kw)
+            return img
+        canvas = eye.scene.render(eye.K_canvas, c_T_cart, NEAR_M, FAR_M, background=background, **kw)
+        return canvas
 
     def _pose(self, name: str, cart_T_obj: Array) -> None:
         for eye in self.eyes:
@@ -178,9 +240,13 @@ class EndoscopeRenderer:
             texture_rgb=_table_texture(),
             world_T_obj=cart_T_s @ table,
             specular=0.05,
+            edge_m=_TABLE_EDGE_M,
+            static=True,
         )
         for p in task.geometry:
-            self._add(f"task/{p.name}", _primitive_mesh(p), color=p.color, world_T_obj=cart_T_s @ p.s_T_part)
+            self._add(
+                f"task/{p.name}", _primitive_mesh(p), color=p.color, world_T_obj=cart_T_s @ p.s_T_part, static=True
+            )
         dictionary = task.aruco_dictionary_object()
         for mid, marker in twin.physical_task.markers.items():  # where they are glued, not the file's
             side = marker.size_m * (1.0 + 2.0 * MARKER_MARGIN)
@@ -191,6 +257,9 @@ class EndoscopeRenderer:
                 texture_rgb=marker_texture(dictionary, mid),
                 world_T_obj=cart_T_s @ _marker_pose(marker),
                 specular=0.1,
+                edge_m=side / 8.0,
+                static=True,
+                polygon_offset=-4.0,  # over its block without moving (per-vertex lens: depth is approximate)
             )
         self._objects: list[str] = []
         wc = task.wire_chaser
@@ -202,6 +271,7 @@ class EndoscopeRenderer:
                 world_T_obj=cart_T_s,
                 specular=0.6,
                 shininess=40.0,
+                static=True,
             )
             colors = {"start": (0.1, 0.75, 0.2), "half_way": (0.95, 0.8, 0.1), "end": (0.85, 0.15, 0.1)}
             arc = wc.arc_length_m
@@ -216,6 +286,8 @@ class EndoscopeRenderer:
                     tube(pts, wc.wire_radius_m * 1.9),
                     color=colors.get(mark, (1, 1, 1)),
                     world_T_obj=cart_T_s,
+                    static=True,
+                    polygon_offset=-2.0,
                 )
         if wc is not None and "ring" in twin.run.objects:
             held = twin.run.objects["ring"][0].pose  # psm_T_ring while held
@@ -244,8 +316,10 @@ class EndoscopeRenderer:
             "jaw_right": {"color": (0.70, 0.71, 0.74), "specular": 0.6, "shininess": 40.0},
         }
         for arm in twin.psm_names:
-            for part, mesh in instrument_meshes(twin.geometry[arm]).items():
-                self._add(f"{arm}/{part}", mesh, **looks[part])
+            # the fast renderer bends the shaft's and the jaws' edges per vertex: bands of 3 mm
+            edge = _EDGE_M if self.fast else None
+            for part, mesh in instrument_meshes(twin.geometry[arm], max_edge_m=edge).items():
+                self._add(f"{arm}/{part}", mesh, edge_m=None, **looks[part])
 
     def _update(self, stamp_ns: int) -> Array:
         twin = self.twin
@@ -264,8 +338,8 @@ class EndoscopeRenderer:
         out = []
         for eye, ecm_T_c in zip(self.eyes, (self.ecm_T_lc, self.ecm_T_rc), strict=True):
             c_T_cart = invert(cart_T_ecm @ ecm_T_c)
-            canvas = eye.scene.render(eye.K_canvas, c_T_cart, NEAR_M, FAR_M, background=(0.02, 0.02, 0.02))
-            out.append(eye.finish(canvas, frame_index))
+            img = self._view(eye, c_T_cart, (0.02, 0.02, 0.02), **({"cache": True} if self.fast else {}))
+            out.append(eye.finish(img, frame_index))
         return out[0], out[1]
 
     def occluder_masks(self, stamp_ns: int, dilate_px: int = 3) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
@@ -278,17 +352,10 @@ class EndoscopeRenderer:
         movers = [n for n in self.eyes[0].scene._objects if n.startswith(("PSM", "object/"))]
         masks = []
         for eye, ecm_T_c in zip(self.eyes, (self.ecm_T_lc, self.ecm_T_rc), strict=True):
-            saved = {n: o.visible for n, o in eye.scene._objects.items()}
-            for n in saved:
-                eye.scene.set_visible(n, n in movers)
-            try:
-                canvas = eye.scene.render(
-                    eye.K_canvas, invert(cart_T_ecm @ ecm_T_c), NEAR_M, FAR_M, background=(0, 0, 0), ambient=1.0
-                )
-            finally:
-                for n, v in saved.items():
-                    eye.scene.set_visible(n, v)
-            img = cv2.remap(canvas, eye.map1, eye.map2, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT)
+            shown = [n for n in movers if eye.scene._objects[n].visible]
+            img = self._view(eye, invert(cart_T_ecm @ ecm_T_c), (0, 0, 0), ambient=1.0, only=shown)
+            if not self.fast:
+                img = cv2.remap(img, eye.map1, eye.map2, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT)
             mask = (img.max(axis=2) > 0).astype(np.uint8)
             if dilate_px > 0:
                 mask = cv2.dilate(mask, np.ones((2 * dilate_px + 1, 2 * dilate_px + 1), np.uint8))
@@ -307,26 +374,17 @@ class EndoscopeRenderer:
         for eye in self.eyes:
             if name in eye.scene:
                 eye.scene.remove(name)
-            eye.scene.add(name, quad(*size_m), color=(1, 1, 1), texture_rgb=texture, specular=0.05)
-        hidden = {}
-        for eye in self.eyes:
-            for obj_name in list(eye.scene._objects):
-                if obj_name != name:
-                    hidden[obj_name] = eye.scene._objects[obj_name].visible
-                    eye.scene.set_visible(obj_name, False)
+        edge = min(size_m) / 16.0
+        self._add(name, quad(*size_m), color=(1, 1, 1), texture_rgb=texture, specular=0.05, edge_m=edge)
         try:
             out = []
             lc_T_rc = self.stereo.lc_T_rc
             for eye, c_T_lc in zip(self.eyes, (np.eye(4), invert(lc_T_rc)), strict=True):
                 eye.scene.set_pose(name, np.eye(4))
-                canvas = eye.scene.render(
-                    eye.K_canvas, c_T_lc @ lc_T_target, NEAR_M, FAR_M, background=(0.25, 0.25, 0.25)
-                )
-                out.append(eye.finish(canvas, frame_index))
+                img = self._view(eye, c_T_lc @ lc_T_target, (0.25, 0.25, 0.25), only=[name])
+                out.append(eye.finish(img, frame_index))
         finally:
             for eye in self.eyes:
-                for obj_name, visible in hidden.items():
-                    eye.scene.set_visible(obj_name, visible)
                 eye.scene.remove(name)
         return out[0], out[1]
 

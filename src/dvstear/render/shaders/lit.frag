@@ -7,6 +7,10 @@ uniform float u_ambient;
 uniform float u_specular;
 uniform float u_shininess;
 uniform float u_falloff_m;
+// vignetting drawn in (lit_lens.vert's images): brightness lost towards the image's edge, by the
+// pixel's distance from the principal point (u_vignette.xy) over the half width (1 / u_vignette.z)
+uniform float u_vignetting;  // 0: none (the canvas path vignettes on the CPU)
+uniform vec3 u_vignette;
 in vec3 v_eye_pos;
 in vec3 v_normal;
 in vec2 v_uv;
@@ -25,5 +29,9 @@ void main() {
     float dist = length(v_eye_pos);
     float atten = 1.0 / (1.0 + pow(dist / u_falloff_m, 2.0));
     vec3 rgb = base * (u_ambient + (1.0 - u_ambient) * diffuse * atten) + vec3(spec * atten);
+    if (u_vignetting > 0.0) {
+        float r = clamp(length(gl_FragCoord.xy - vec2(0.5) - u_vignette.xy) * u_vignette.z, 0.0, 1.0);
+        rgb *= 1.0 - u_vignetting * pow(r, 2.2);
+    }
     f_color = vec4(clamp(rgb, 0.0, 1.0), 1.0);
 }
