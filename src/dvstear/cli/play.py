@@ -41,7 +41,16 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_play)
 
     b = sub.add_parser("bench", help="measure speed")
-    bsub = b.add_subparsers(dest="bench", required=True, metavar="{composite}")
+    bsub = b.add_subparsers(dest="bench", required=True, metavar="{composite,sim}")
+    sm = bsub.add_parser(
+        "sim", help="the twin's stereo video: the fast renderer and the canvas one, ECM still and moving"
+    )
+    sm.add_argument("--resolutions", default="960x540,1920x1080", help="comma-separated sizes per eye")
+    sm.add_argument("--frames", type=int, default=20, help="frames per timed batch (fast renderer)")
+    sm.add_argument("--old-frames", type=int, default=4, help="frames per timed batch (canvas renderer)")
+    sm.add_argument("--no-old", action="store_true", help="skip the canvas renderer")
+    sm.add_argument("--json", action="store_true")
+    sm.set_defaults(func=run_bench_sim)
     c = bsub.add_parser("composite", help="compositing both ghosts onto stereo frames: ours, a baseline, a copy")
     c.add_argument("--frames", type=int, default=300)
     c.add_argument("--baseline-frames", type=int, default=30)
@@ -68,6 +77,32 @@ def _add_layer_scale(p: argparse.ArgumentParser) -> None:
         default="auto",
         help="ghost layer at full (1) or half (2) resolution; auto: half above 1280 px wide",
     )
+
+
+def run_bench_sim(args: argparse.Namespace) -> int:
+    import sys
+
+    from dvstear.sim.bench import bench_sim
+    from dvstear.sim.endoscope import parse_resolution
+
+    sizes = tuple(parse_resolution(r) for r in args.resolutions.split(","))
+    doc = bench_sim(
+        sizes,
+        frames=args.frames,
+        old_frames=args.old_frames,
+        old=not args.no_old,
+        progress=lambda m: print(m, file=sys.stderr, flush=True),
+    )
+    if args.json:
+        print_json(doc)
+        return 0
+    print(f"twin stereo video, {doc['gl_renderer']} ({doc['machine']}); stereo frames/s")
+    for label, d in (("endoscope still ", doc), ("endoscope moving", doc["moving"])):
+        for size, fps in d["stereo_fps"].items():
+            old = d.get("old_stereo_fps", {}).get(size)
+            extra = f"   canvas {old:6.1f}   x{fps / old:.1f}" if old else ""
+            print(f"  {label} {size:>10s}: fast {fps:6.1f}{extra}")
+    return 0
 
 
 def run_bench_composite(args: argparse.Namespace) -> int:
