@@ -150,7 +150,8 @@ class Player:
             out = (frame.left, frame.right)
         else:
             t0 = time.perf_counter()
-            out = self.compositor.composite(frame.left, frame.right, cart_T_ecm, rec_ns)
+            # on the source's own images when it no longer needs them (no copy per eye)
+            out = self.compositor.composite(frame.left, frame.right, cart_T_ecm, rec_ns, in_place=frame.owned)
             self.stats.compose_s.append(time.perf_counter() - t0)
             self.stats.composited += 1
         if self.on_frame is not None:  # may draw more (the live validation overlay) before the outputs

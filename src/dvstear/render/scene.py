@@ -47,6 +47,7 @@ class _Object:
     shininess: float
     static: bool = False
     polygon_offset: float = 0.0
+    last: bool = False
 
 
 class SceneRenderer:
@@ -117,11 +118,16 @@ class SceneRenderer:
         shininess: float = 24.0,
         static: bool = False,
         polygon_offset: float = 0.0,
+        anisotropy: float = 8.0,
+        last: bool = False,
     ) -> None:
         """Add (or replace) an object; ``texture_rgb`` is an (H, W, 3) uint8 image, top row first.
 
         ``static``: part of the cached layer (see the module docstring). ``polygon_offset`` (depth
         units, negative = nearer) draws a decal over a face it lies on without moving it.
+        ``anisotropy``: the texture's anisotropic filtering (1 for textures without fine detail:
+        it costs per pixel). ``last``: drawn after the others (a background: what they cover is
+        then rejected by the depth test before it is shaded).
         """
         if name in self._objects:
             self.remove(name)
@@ -139,7 +145,7 @@ class SceneRenderer:
             texture = self.ctx.texture((img.shape[1], img.shape[0]), 3, img.tobytes())
             texture.build_mipmaps()
             texture.filter = (self._mgl.LINEAR_MIPMAP_LINEAR, self._mgl.LINEAR)
-            texture.anisotropy = 8.0
+            texture.anisotropy = float(anisotropy)
         r, g, b = (float(v) for v in np.asarray(color, dtype=np.float64).reshape(3))
         pose = np.eye(4) if world_T_obj is None else np.asarray(world_T_obj, dtype=np.float64)
         self._objects[name] = _Object(
@@ -153,6 +159,7 @@ class SceneRenderer:
             shininess,
             static,
             polygon_offset,
+            last,
         )
         if static:
             self._static_key = None
@@ -254,7 +261,8 @@ class SceneRenderer:
     def _draw(self, view: NDArray[np.float64], which: Any, force: bool = False) -> None:
         prog = self.program
         lens = self.lens is not None
-        for obj in self._objects.values():
+        ordered = [o for o in self._objects.values() if not o.last] + [o for o in self._objects.values() if o.last]
+        for obj in ordered:
             if not (obj.visible or force) or not which(obj):
                 continue
             view_model = view @ obj.world_T_obj

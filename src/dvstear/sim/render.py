@@ -175,7 +175,7 @@ class _FastEye:
 
 
 #: the largest edge (m) of the fast renderer's meshes near the task, and of the table around it
-_EDGE_M, _TABLE_EDGE_M = 0.003, 0.012
+_EDGE_M, _TABLE_EDGE_M = 0.003, 0.025
 
 
 class EndoscopeRenderer:
@@ -242,10 +242,18 @@ class EndoscopeRenderer:
             specular=0.05,
             edge_m=_TABLE_EDGE_M,
             static=True,
+            anisotropy=1.0,  # a smooth texture: anisotropic filtering would cost per pixel for nothing
+            last=True,  # behind everything: what the task covers is not shaded
         )
         for p in task.geometry:
+            mesh = _primitive_mesh(p)
+            lo, hi = mesh.bounds
+            # large faces (the base) in cells of an eighth of their size: each cell costs llvmpipe a
+            # triangle set-up; their edges bend within a pixel, and what lies on them is drawn with
+            # a slope-scaled depth offset
+            edge = max(_EDGE_M, float(np.max(hi - lo)) / 8.0)
             self._add(
-                f"task/{p.name}", _primitive_mesh(p), color=p.color, world_T_obj=cart_T_s @ p.s_T_part, static=True
+                f"task/{p.name}", mesh, color=p.color, world_T_obj=cart_T_s @ p.s_T_part, static=True, edge_m=edge
             )
         dictionary = task.aruco_dictionary_object()
         for mid, marker in twin.physical_task.markers.items():  # where they are glued, not the file's

@@ -120,7 +120,8 @@ class SimVideoSource(VideoSource):
     def frame_at(self, stamp_ns: int, index: int = 0) -> StereoFrame:
         """The stereo pair stamped ``stamp_ns``: the scene as it was ``capture_ns(stamp)`` (the video's latency)."""
         left, right = self._render().render(self.twin.capture_ns(stamp_ns), index)
-        return StereoFrame(stamp_ns, left, right, self._cams.left, self._cams.right, index)
+        # the renderer returns new images every frame: the consumer owns them
+        return StereoFrame(stamp_ns, left, right, self._cams.left, self._cams.right, index, owned=True)
 
     def read(self, timeout_s: float = 0.5) -> StereoFrame | None:
         if self._clock.live:

@@ -99,6 +99,9 @@ class StereoFrame:
     left_camera: CameraModel
     right_camera: CameraModel
     index: int = 0
+    #: the source keeps no reference to the images: a consumer may draw on them (the player
+    #: composites in place then, saving a copy of each eye per frame)
+    owned: bool = False
 
 
 class FrameSink(Protocol):

@@ -265,7 +265,7 @@ class RecordingVideoSource(VideoSource):
         rec = self.recording
         left = decode_image(rec, self._topics["left"], li)
         right = decode_image(rec, self._topics["right"], ri)
-        return StereoFrame(stamp, left, right, self._cams[0], self._cams[1], index)
+        return StereoFrame(stamp, left, right, self._cams[0], self._cams[1], index, owned=True)  # decoded anew
 
     def drop_until(self, stamp_ns: int) -> None:
         with self._lock:

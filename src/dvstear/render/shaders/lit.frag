@@ -27,7 +27,8 @@ void main() {
     vec3 h = normalize(to_light + to_light);
     float spec = pow(max(dot(n, h), 0.0), u_shininess) * u_specular;
     float dist = length(v_eye_pos);
-    float atten = 1.0 / (1.0 + pow(dist / u_falloff_m, 2.0));
+    float q = dist / u_falloff_m;
+    float atten = 1.0 / (1.0 + q * q);
     vec3 rgb = base * (u_ambient + (1.0 - u_ambient) * diffuse * atten) + vec3(spec * atten);
     if (u_vignetting > 0.0) {
         float r = clamp(length(gl_FragCoord.xy - vec2(0.5) - u_vignette.xy) * u_vignette.z, 0.0, 1.0);
