@@ -325,8 +325,8 @@ class EndoscopeRenderer:
         }
         for arm in twin.psm_names:
             # the fast renderer bends the shaft's and the jaws' edges per vertex: bands of 3 mm
-            edge = _EDGE_M if self.fast else None
-            for part, mesh in instrument_meshes(twin.geometry[arm], max_edge_m=edge).items():
+            tool_edge = _EDGE_M if self.fast else None
+            for part, mesh in instrument_meshes(twin.geometry[arm], max_edge_m=tool_edge).items():
                 self._add(f"{arm}/{part}", mesh, edge_m=None, **looks[part])
 
     def _update(self, stamp_ns: int) -> Array:
