@@ -1,6 +1,7 @@
 """Simulator throughput: stereo endoscope frames per second, and robot samples per second.
 
-Run: .venv/bin/python benchmarks/bench_sim.py [--frames N]. Prints one line per figure.
+Run: .venv/bin/python benchmarks/bench_sim.py [--frames N]. Prints one line per figure. The fast
+renderer against the canvas renderer in the same run; ``dvstear bench sim`` adds the moving endoscope.
 """
 
 from __future__ import annotations
@@ -15,8 +16,10 @@ from dvstear.sim.render import EndoscopeRenderer
 from dvstear.sources import ManualClock
 
 
-def bench_video(width: int, height: int, frames: int) -> None:
-    twin = DVRKTwin(task="pick-and-place", setup="A", endoscope=EndoscopeConfig(width=width, height=height))
+def bench_video(width: int, height: int, frames: int, renderer: str = "fast") -> None:
+    twin = DVRKTwin(
+        task="pick-and-place", setup="A", endoscope=EndoscopeConfig(width=width, height=height, renderer=renderer)
+    )
     renderer = EndoscopeRenderer(twin)
     info = renderer.ctx.info
     renderer.render(twin.epoch_ns)  # warm up (shader compile, caches)
@@ -26,7 +29,9 @@ def bench_video(width: int, height: int, frames: int) -> None:
     elapsed = time.perf_counter() - start
     rate = frames / elapsed
     gl = info["GL_RENDERER"]
-    print(f"stereo frames at {width}x{height} per eye: {rate:6.2f} /s ({1e3 / rate:.0f} ms per pair)  [{gl}]")
+    print(
+        f"{renderer:6s} stereo frames at {width}x{height} per eye: {rate:6.2f} /s ({1e3 / rate:.0f} ms per pair)  [{gl}]"
+    )
     renderer.release()
 
 
@@ -52,7 +57,9 @@ def main() -> None:
     print(f"machine: {platform.machine()}, python {platform.python_version()}")
     bench_robot(10.0)
     for w, h in ((1280, 720), (1920, 1080)):
-        bench_video(w, h, args.frames)
+        for renderer in ("fast", "canvas"):  # the canvas renderer is the baseline, in the same run
+            bench_video(w, h, args.frames, renderer)
+    print("(the endoscope still; `dvstear bench sim` measures it moving too)")
 
 
 if __name__ == "__main__":

@@ -41,7 +41,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_play)
 
     b = sub.add_parser("bench", help="measure speed")
-    bsub = b.add_subparsers(dest="bench", required=True, metavar="{composite,sim}")
+    bsub = b.add_subparsers(dest="bench", required=True, metavar="{composite,sim,play}")
+    bp = bsub.add_parser("play", help="the playback loop, video source to AR output, per stage")
+    bp.add_argument("--resolutions", default="960x540,1920x1080", help="comma-separated sizes per eye")
+    bp.add_argument("--frames", type=int, default=60)
+    bp.add_argument("--output", choices=["mp4", "none"], default="mp4")
+    bp.add_argument("--json", action="store_true")
+    bp.set_defaults(func=run_bench_play)
     sm = bsub.add_parser(
         "sim", help="the twin's stereo video: the fast renderer and the canvas one, ECM still and moving"
     )
@@ -77,6 +83,24 @@ def _add_layer_scale(p: argparse.ArgumentParser) -> None:
         default="auto",
         help="ghost layer at full (1) or half (2) resolution; auto: half above 1280 px wide",
     )
+
+
+def run_bench_play(args: argparse.Namespace) -> int:
+    from dvstear.playback.bench import bench_play
+    from dvstear.sim.endoscope import parse_resolution
+
+    docs = {}
+    for r in args.resolutions.split(","):
+        w, h = parse_resolution(r)
+        docs[f"{w}x{h}"] = bench_play(frames=args.frames, width=w, height=h, output=args.output)
+    if args.json:
+        print_json(docs)
+        return 0
+    for size, d in docs.items():
+        lat = d["latency_ms"]
+        stages = ", ".join(f"{k} {v['median']:.1f} (p99 {v['p99']:.1f})" for k, v in lat.items())
+        print(f"{size}: {d['stereo_fps']:.1f} stereo frames/s; ms per frame: {stages}  [{d['gl_renderer']}]")
+    return 0
 
 
 def run_bench_sim(args: argparse.Namespace) -> int:

@@ -59,8 +59,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     ros.add_argument("--ros2", action="store_true", help="run the twin as a ROS 2 node (uses ROS_DOMAIN_ID)")
     twin_options(parser)
     parser.add_argument("--duration", type=float, help="seconds to publish (default: the whole demonstration)")
-    parser.add_argument("--resolution", default="640x360", help="per eye, for the published images")
-    parser.add_argument("--fps", type=float, default=10.0, help="image rate (rendering on llvmpipe limits it)")
+    parser.add_argument("--resolution", default="960x540", help="per eye, for the published images")
+    parser.add_argument(
+        "--fps",
+        type=float,
+        default=15.0,
+        help="image rate (the fast renderer keeps 960x540 at 30 Hz on 2 cores without a GPU: BENCHMARKS.md)",
+    )
     parser.add_argument("--rig-name", default="jhu_daVinci", help="stereo rig name in the image topics")
     parser.add_argument("--no-video", action="store_true", help="publish the kinematics only")
     parser.add_argument(

@@ -131,3 +131,80 @@ def bench_composite(
         "max_abs_difference_to_baseline": max(int(d.max()) for d in diffs),
         "mean_abs_difference_to_baseline": float(np.mean([d.mean() for d in diffs])),
     }
+
+
+def bench_play(
+    frames: int = 60, width: int = 960, height: int = 540, samples: int = 0, output: str = "mp4"
+) -> dict[str, Any]:
+    """The playback loop from the video source to the AR output, stage by stage, one frame at a time.
+
+    ``read``: the twin's stereo frame at the next stamp (its fast renderer: what a live camera's
+    decoding costs a real source); ``composite``: both ghosts onto it, in place (the source owns
+    no reference to its frames); ``output``: ``mp4`` (left and right files, libx264 through
+    PyAV, as ``dvstear play --out`` writes them) or ``none``. The endoscope still, the ghosts
+    following the expert's run. Per stage: median and p99 ms; ``stereo_fps`` over the whole loop.
+    """
+    import tempfile
+
+    from dvstear.chain import TaskCalibration
+    from dvstear.geometry.interpolation import PoseSeries
+    from dvstear.playback.compositor import Compositor
+    from dvstear.playback.outputs import StereoMp4Output
+    from dvstear.playback.trajectory import GhostTrajectory, PsmTrack
+    from dvstear.sim import DVRKTwin
+    from dvstear.sim.endoscope import EndoscopeConfig
+    from dvstear.sim.sources import SimVideoSource
+
+    twin = DVRKTwin(task="wire-chaser", setup="A", seed=0, endoscope=EndoscopeConfig(width=width, height=height))
+    truth = twin.evaluation()
+    stamps = twin.epoch_ns + np.linspace(0, twin.duration_ns, 400).astype(np.int64)
+    tracks = {}
+    for psm in twin.psm_names:
+        poses = np.stack([truth.s_T_psm(psm, int(t)) for t in stamps])
+        joints = np.stack([truth.psm_joints(psm, int(t))[0] for t in stamps])
+        jaw = np.array([truth.psm_joints(psm, int(t))[1] for t in stamps])
+        tracks[psm] = PsmTrack(
+            psm, PoseSeries(stamps, poses), stamps, joints[:, 4:6], stamps, jaw, twin.geometry[psm], []
+        )
+    traj = GhostTrajectory(tracks, [], max_gap_ns=200_000_000)
+    t0 = twin.epoch_ns
+    cal = TaskCalibration(truth.lc_T_s(t0), truth.rc_T_s(t0), truth.ecm_T_lc, truth.ecm_T_rc, truth.cart_T_ecm(t0), {})
+    video = SimVideoSource(twin)
+    first = video.frame_at(t0)
+    comp = Compositor(traj, cal, (first.left_camera, first.right_camera), samples=samples)
+    gl = comp.renderer.ctx.info["GL_RENDERER"]
+    stages: dict[str, list[float]] = {"read": [], "composite": [], "output": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        out = StereoMp4Output(tmp, width, height, 15.0, eyes=("left", "right")) if output == "mp4" else None
+        start = t0 + 2_000_000_000
+        total = []
+        for i in range(frames + 5):
+            stamp = start + i * 66_666_667
+            a = time.perf_counter()
+            frame = video.frame_at(stamp, i)
+            b = time.perf_counter()
+            left, right = comp.composite(frame.left, frame.right, truth.cart_T_ecm(stamp), stamp, in_place=frame.owned)
+            c = time.perf_counter()
+            if out is not None:
+                out.write(stamp, left, right)
+            d = time.perf_counter()
+            if i >= 5:  # after the warm-up (shaders, the encoder's first frames)
+                stages["read"].append(b - a)
+                stages["composite"].append(c - b)
+                stages["output"].append(d - c)
+                total.append(d - a)
+        if out is not None:
+            out.close()
+    video.stop()
+    comp.release()
+    return {
+        "resolution": [width, height],
+        "frames": frames,
+        "output": output,
+        "gl_renderer": gl,
+        "stereo_fps": float(1.0 / np.mean(total)),
+        "latency_ms": {
+            k: {"median": float(np.median(v) * 1e3), "p99": float(np.percentile(v, 99) * 1e3)}
+            for k, v in {**stages, "total": total}.items()
+        },
+    }
