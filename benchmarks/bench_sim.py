@@ -30,7 +30,7 @@ def bench_video(width: int, height: int, frames: int, renderer: str = "fast") ->
     rate = frames / elapsed
     gl = info["GL_RENDERER"]
     print(
-        f"{renderer:6s} stereo frames at {width}x{height} per eye: {rate:6.2f} /s ({1e3 / rate:.0f} ms per pair)  [{gl}]"
+        f"{renderer:6s} stereo frames at {width}x{height} per eye: {rate:6.2f} /s ({1e3 / rate:.0f} ms per pair) [{gl}]"
     )
     renderer.release()
 
