@@ -16,9 +16,9 @@ from dvstear.sim.render import EndoscopeRenderer
 from dvstear.sources import ManualClock
 
 
-def bench_video(width: int, height: int, frames: int, renderer: str = "fast") -> None:
+def bench_video(width: int, height: int, frames: int, kind: str = "fast") -> None:
     twin = DVRKTwin(
-        task="pick-and-place", setup="A", endoscope=EndoscopeConfig(width=width, height=height, renderer=renderer)
+        task="pick-and-place", setup="A", endoscope=EndoscopeConfig(width=width, height=height, renderer=kind)
     )
     renderer = EndoscopeRenderer(twin)
     info = renderer.ctx.info
@@ -30,7 +30,7 @@ def bench_video(width: int, height: int, frames: int, renderer: str = "fast") ->
     rate = frames / elapsed
     gl = info["GL_RENDERER"]
     print(
-        f"{renderer:6s} stereo frames at {width}x{height} per eye: {rate:6.2f} /s ({1e3 / rate:.0f} ms per pair) [{gl}]"
+        f"{kind:6s} stereo frames at {width}x{height} per eye: {rate:6.2f} /s ({1e3 / rate:.0f} ms per pair) [{gl}]"
     )
     renderer.release()
 
