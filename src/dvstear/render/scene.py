@@ -125,8 +125,8 @@ class SceneRenderer:
 
         ``static``: part of the cached layer (see the module docstring). ``polygon_offset`` (depth
         units, negative = nearer) draws a decal over a face it lies on without moving it.
-        ``anisotropy``: the texture's anisotropic filtering (1 for textures without fine detail:
-        it costs per pixel). ``last``: drawn after the others (a background: what they cover is
+        ``anisotropy``: the texture's anisotropic filtering over its mipmaps (1: plain bilinear
+        filtering, for textures without fine detail: filtering costs per pixel). ``last``: drawn after the others (a background: what they cover is
         then rejected by the depth test before it is shaded).
         """
         if name in self._objects:
@@ -143,9 +143,12 @@ class SceneRenderer:
         if texture_rgb is not None:
             img = np.ascontiguousarray(texture_rgb, dtype=np.uint8)
             texture = self.ctx.texture((img.shape[1], img.shape[0]), 3, img.tobytes())
-            texture.build_mipmaps()
-            texture.filter = (self._mgl.LINEAR_MIPMAP_LINEAR, self._mgl.LINEAR)
-            texture.anisotropy = float(anisotropy)
+            if anisotropy > 1.0:
+                texture.build_mipmaps()
+                texture.filter = (self._mgl.LINEAR_MIPMAP_LINEAR, self._mgl.LINEAR)
+                texture.anisotropy = float(anisotropy)
+            else:  # bilinear only: a texture without fine detail, seen without strong minification
+                texture.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
         r, g, b = (float(v) for v in np.asarray(color, dtype=np.float64).reshape(3))
         pose = np.eye(4) if world_T_obj is None else np.asarray(world_T_obj, dtype=np.float64)
         self._objects[name] = _Object(

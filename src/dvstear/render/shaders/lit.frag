@@ -25,7 +25,8 @@ void main() {
     if (dot(n, to_light) < 0.0) n = -n;  // two-sided
     float diffuse = max(dot(n, to_light), 0.0);
     vec3 h = normalize(to_light + to_light);
-    float spec = pow(max(dot(n, h), 0.0), u_shininess) * u_specular;
+    float spec = 0.0;
+    if (u_specular > 0.0) spec = pow(max(dot(n, h), 0.0), u_shininess) * u_specular;  // uniform: no divergence
     float dist = length(v_eye_pos);
     float q = dist / u_falloff_m;
     float atten = 1.0 / (1.0 + q * q);
