@@ -126,8 +126,9 @@ class SceneRenderer:
         ``static``: part of the cached layer (see the module docstring). ``polygon_offset`` (depth
         units, negative = nearer) draws a decal over a face it lies on without moving it.
         ``anisotropy``: the texture's anisotropic filtering over its mipmaps (1: plain bilinear
-        filtering, for textures without fine detail: filtering costs per pixel). ``last``: drawn after the others (a background: what they cover is
-        then rejected by the depth test before it is shaded).
+        filtering, for textures without fine detail: filtering costs per pixel). ``last``: drawn
+        after the others (a background: what they cover is then rejected by the depth test before
+        it is shaded).
         """
         if name in self._objects:
             self.remove(name)

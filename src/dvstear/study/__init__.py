@@ -1,0 +1,1 @@
+"""The training study (the paper's user study): protocol, metrics and statistics."""
