@@ -29,9 +29,7 @@ def bench_video(width: int, height: int, frames: int, kind: str = "fast") -> Non
     elapsed = time.perf_counter() - start
     rate = frames / elapsed
     gl = info["GL_RENDERER"]
-    print(
-        f"{kind:6s} stereo frames at {width}x{height} per eye: {rate:6.2f} /s ({1e3 / rate:.0f} ms per pair) [{gl}]"
-    )
+    print(f"{kind:6s} stereo frames at {width}x{height} per eye: {rate:6.2f} /s ({1e3 / rate:.0f} ms per pair) [{gl}]")
     renderer.release()
 
 
