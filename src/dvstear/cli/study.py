@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 from dvstear.cli.common import UsageError, print_json
 
@@ -15,7 +16,27 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="The paper's user-study analysis: per metric, Shapiro-Wilk per group, then a variance test and "
         "Student's or Welch's t-test, or the Wilcoxon rank-sum test; effect sizes and confidence intervals.",
     )
-    ssub = parser.add_subparsers(dest="study_command", required=True, metavar="{stats}")
+    ssub = parser.add_subparsers(dest="study_command", required=True, metavar="{init,status,stats}")
+    init = ssub.add_parser(
+        "init",
+        help="create a study folder: protocol, participants assigned to groups (seeded, balanced)",
+        description="Creates DIR with the protocol (the paper's by default), participants.csv with each "
+        "participant's group (balanced random assignment with --seed; --stratify FIELD balances within each value "
+        "of a roster column, e.g. handedness), an append-only log and the trials/ folder. Never overwrites a study.",
+    )
+    init.add_argument("dir", type=Path)
+    who = init.add_mutually_exclusive_group(required=True)
+    who.add_argument("--participants", type=int, help="this many participants, P01, P02, ...")
+    who.add_argument("--roster", type=Path, help="CSV with a participant column and demographic fields")
+    init.add_argument("--protocol", type=Path, help="protocol YAML (default: the paper's)")
+    init.add_argument("--seed", type=int, default=0)
+    init.add_argument("--stratify", help="a roster column to balance the groups within (e.g. handedness)")
+    init.set_defaults(func=run_init)
+    status = ssub.add_parser("status", help="where each participant stands, and the trials recorded")
+    status.add_argument("dir", type=Path)
+    status.add_argument("--participant", help="one participant: the whole schedule")
+    status.add_argument("--json", action="store_true")
+    status.set_defaults(func=run_status)
     st = ssub.add_parser(
         "stats",
         help="compare two groups on every metric of a per-participant CSV",
@@ -34,6 +55,76 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--alpha", type=float, default=0.05)
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=run_stats)
+
+
+def run_init(args: argparse.Namespace) -> int:
+    import csv
+
+    import yaml
+
+    from dvstear.study.folder import Study
+
+    if args.roster:
+        if not args.roster.is_file():
+            raise UsageError(f"{args.roster}: no such roster file")
+        with args.roster.open(newline="", encoding="utf-8") as f:
+            people = [dict(r) for r in csv.DictReader(f)]
+        if not people or "participant" not in people[0]:
+            raise UsageError(f"{args.roster}: a CSV with a participant column (and one row per participant)")
+    else:
+        if args.participants < 2:
+            raise UsageError("--participants: at least 2")
+        width = max(2, len(str(args.participants)))
+        people = [{"participant": f"P{i:0{width}d}"} for i in range(1, args.participants + 1)]
+    protocol = None
+    if args.protocol:
+        try:
+            protocol = yaml.safe_load(args.protocol.read_text())
+        except (OSError, yaml.YAMLError) as exc:
+            raise UsageError(f"{args.protocol}: cannot read the protocol ({exc})") from exc
+    study = Study.create(args.dir, people, protocol, seed=args.seed, stratify=args.stratify)
+    counts = {g: sum(1 for p in study.participants.values() if p["group"] == g) for g in study.protocol.groups}
+    print(
+        f"created {study.path}: {len(study.participants)} participants, "
+        + ", ".join(f"{g} {n}" for g, n in counts.items())
+    )
+    print(f"protocol: {study.protocol.name}; {len(study.schedule(next(iter(study.participants))))} steps per session")
+    return 0
+
+
+def run_status(args: argparse.Namespace) -> int:
+    from dvstear.study.folder import Study
+
+    study = Study(args.dir)
+    people = [args.participant] if args.participant else list(study.participants)
+    doc: dict[str, Any] = {}
+    for p in people:
+        nxt = study.next_step(p)
+        trials = study.trials(p)
+        doc[p] = {
+            "group": study.group(p),
+            "next": None
+            if nxt is None
+            else {"step": nxt[0].key, "kind": nxt[0].kind, "ar": nxt[0].ar, "attempt": nxt[1]},
+            "done": sorted(study.done_steps(p)),
+            "trials": [t.__dict__ for t in trials],
+        }
+    if args.json:
+        print_json(doc)
+        return 0
+    for p, d in doc.items():
+        n = d["next"]
+        nxt_text = "finished" if n is None else f"next {n['step']} ({n['kind']}{', AR' if n['ar'] else ''})"
+        bad = [t for t in d["trials"] if t["status"] == "interrupted"]
+        print(
+            f"{p} ({d['group']}): {len(d['done'])} steps done, {nxt_text}"
+            + (f"; {len(bad)} interrupted" if bad else "")
+        )
+        if args.participant:
+            for step in study.schedule(p):
+                mark = "x" if step.key in d["done"] else " "
+                print(f"  [{mark}] {step.key:32s} {step.kind}{' (AR)' if step.ar else ''}")
+    return 0
 
 
 def run_stats(args: argparse.Namespace) -> int:
