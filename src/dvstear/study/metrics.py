@@ -204,10 +204,9 @@ def trial_metrics(
     out["hand_use_threshold_mps"] = moving_mps
     out["hand_use_window_s"] = window_s
     if "/console/clutch" in rec.values:
-        st, v = rec.stamps["/console/clutch"], rec.values["/console/clutch"] > 0.5
-        prev = np.r_[False, v[:-1]]
-        press = v & ~prev
-        out["clutch_presses"] = int((press & (st >= t0) & (st <= t1)).sum())
+        cst, down = rec.stamps["/console/clutch"], rec.values["/console/clutch"] > 0.5
+        press = down & ~np.r_[False, down[:-1]]
+        out["clutch_presses"] = int((press & (cst >= t0) & (cst <= t1)).sum())
     else:
         out["clutch_presses"] = 0
         out["notes"].append("no /console/clutch in the recording: no presses counted")
