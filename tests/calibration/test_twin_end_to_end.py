@@ -23,7 +23,15 @@ def test_calibration_end_to_end_on_the_twin(twin_calibration_a, capsys):
     for eye in ("left", "right"):
         mm, deg = report.hand_eye_heldout[eye]
         assert len(mm) == 10 and mm.mean() < 3.0 and deg.mean() < 0.8
-        assert report.hand_eye_vs_truth[eye][0] < 4.0 and report.hand_eye_vs_truth[eye][1] < 4.0
+        # with the stereo registration and the marker survey (measured at 640x360: 1.08 / 1.05 mm,
+        # 0.39 / 0.35 deg against the truth; 2.7 mm / 2.5 deg before both)
+        assert report.hand_eye_vs_truth[eye][0] < 2.5 and report.hand_eye_vs_truth[eye][1] < 1.2
+    # the survey finds the markers closer to where they were glued than the task file says
+    # (measured: 0.28 mm mean corner error against the file's 0.43; 0.39 px rms against 1.02)
+    sv = report.survey
+    assert sv is not None and sv["views"] == 31
+    assert sv["corner_error_mm"] < 0.85 * sv["file_error_mm"] and sv["rms_px"] < 0.6 * sv["rms_px_file"]
+    assert (rig.path / "survey_wire-chaser.yaml").is_file()
     # Table IV: 8 touches fitted, 8 held out. The realistic twin's operator misses each fiducial and
     # varies the wrist, and its robot is no more rigid than a real one: the paper's rigid correction
     # holds to a few mm on held-out touches (the paper: 0.55 mm), the pose-dependent one to less
