@@ -188,3 +188,40 @@ def test_bad_tables_say_what_is_wrong(tmp_path):
         timeout=60,
     )
     assert out.returncode != 0 and "name the two to compare with --groups" in out.stderr
+
+
+def test_the_report_has_a_figure_and_its_data_per_metric(tmp_path):
+    rng = np.random.default_rng(10)
+    rows = ["participant,group,duration_s,collisions"]
+    for i in range(20):
+        g = "AR" if i < 10 else "NoAR"
+        rows.append(
+            f"P{i:02d},{g},{rng.normal(100 if g == 'AR' else 125, 12):.1f},{rng.poisson(4 if g == 'AR' else 7)}"
+        )
+    f = _csv(tmp_path, "\n".join(rows) + "\n")
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "dvstear.cli.main",
+            "study",
+            "report",
+            "--metrics",
+            str(f),
+            "--composite",
+            "duration_s,collisions",
+            "--out",
+            str(tmp_path / "rep"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0, out.stderr
+    page = (tmp_path / "rep" / "report.html").read_text()
+    for name in ("duration_s", "collisions", "composite_z"):
+        assert (tmp_path / "rep" / "figures" / f"{name}.png").stat().st_size > 5000
+        assert f"figures/{name}.csv" in page
+        data = (tmp_path / "rep" / "figures" / f"{name}.csv").read_text().splitlines()
+        assert data[0] == f"participant,group,{name}" and len(data) == 21
+    assert "welch" in page or "student" in page or "ranksum" in page

@@ -16,7 +16,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="The paper's user-study analysis: per metric, Shapiro-Wilk per group, then a variance test and "
         "Student's or Welch's t-test, or the Wilcoxon rank-sum test; effect sizes and confidence intervals.",
     )
-    ssub = parser.add_subparsers(dest="study_command", required=True, metavar="{init,status,stats}")
+    ssub = parser.add_subparsers(dest="study_command", required=True, metavar="{init,status,stats,report}")
     init = ssub.add_parser(
         "init",
         help="create a study folder: protocol, participants assigned to groups (seeded, balanced)",
@@ -45,16 +45,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "Shapiro-Wilk per group at --alpha; both normal: the F-test of variances (MATLAB's vartest2, as the paper; "
         "--variance-test levene for Levene's), then Student's or Welch's t-test; else the rank-sum test.",
     )
-    st.add_argument("--metrics", type=Path, required=True, help="CSV: participant,group,<metric>,...")
-    st.add_argument("--groups", help="the two groups to compare, e.g. AR,NoAR (default: the two in the file)")
-    st.add_argument(
+    _analysis_options(st)
+    st.add_argument("--json", action="store_true")
+    st.set_defaults(func=run_stats)
+    rp = ssub.add_parser(
+        "report",
+        help="HTML report: a box plot per metric with every participant and the test's p-value, the table",
+        description="The statistics of `study stats` as the paper's Figures 8 and 9 (box plots, points, p-values), "
+        "a table with the tests and effect sizes, HTML in --out with the CSV behind every figure.",
+    )
+    _analysis_options(rp)
+    rp.add_argument("--out", type=Path, default=Path("out/study-report"))
+    rp.add_argument("--title", default="Training study: AR against No AR")
+    rp.set_defaults(func=run_report)
+
+
+def _analysis_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--metrics", type=Path, required=True, help="CSV: participant,group,<metric>,...")
+    p.add_argument("--groups", help="the two groups to compare, e.g. AR,NoAR (default: the two in the file)")
+    p.add_argument(
         "--composite",
         help="metrics of the composite z-score, comma-separated; -name for one where higher is better",
     )
-    st.add_argument("--variance-test", choices=["f", "levene"], default="f")
-    st.add_argument("--alpha", type=float, default=0.05)
-    st.add_argument("--json", action="store_true")
-    st.set_defaults(func=run_stats)
+    p.add_argument("--variance-test", choices=["f", "levene"], default="f")
+    p.add_argument("--alpha", type=float, default=0.05)
 
 
 def run_init(args: argparse.Namespace) -> int:
@@ -127,7 +141,18 @@ def run_status(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_stats(args: argparse.Namespace) -> int:
+def run_report(args: argparse.Namespace) -> int:
+    from dvstear.study.report import write_report
+    from dvstear.study.stats import composite_z
+
+    table, groups, composite, doc = _analyse(args)
+    extra = {"composite_z": composite_z(table.metrics, composite)} if composite else None
+    path = write_report(table, groups, doc, args.out, title=args.title, composite=extra)
+    print(f"wrote {path} ({len(doc)} metrics, figures and their data in {path.parent / 'figures'})")
+    return 0
+
+
+def _analyse(args: argparse.Namespace) -> tuple[Any, list[str], list[str] | None, dict[str, Any]]:
     from dvstear.study.stats import study_stats
     from dvstear.study.table import read_metrics
 
@@ -148,6 +173,11 @@ def run_stats(args: argparse.Namespace) -> int:
         raise UsageError(f"--alpha must be between 0 and 0.5, got {args.alpha}")
     composite = [c.strip() for c in args.composite.split(",") if c.strip()] if args.composite else None
     doc = study_stats(groups, table.groups, table.metrics, composite, args.variance_test, args.alpha)
+    return table, groups, composite, doc
+
+
+def run_stats(args: argparse.Namespace) -> int:
+    table, groups, _composite, doc = _analyse(args)
     if args.json:
         print_json(doc)
         return 0
