@@ -134,8 +134,9 @@ figcaption{{font-size:12px;text-align:center}}</style></head><body>
 <h1>{html.escape(title)}</h1>
 <p>{len(table.participants)} participants from <code>{html.escape(table.source)}</code>:
 {html.escape(groups[0])} against {html.escape(groups[1])}. Per metric, Shapiro-Wilk per group at 0.05;
-both normal: a test of equal variances, then Student's or Welch's t-test; otherwise the Wilcoxon rank-sum test (the paper's procedure). Each point is a
-participant; the boxes span the quartiles with the median.</p>
+both normal: a test of equal variances, then Student's or Welch's t-test; otherwise the Wilcoxon
+rank-sum test (the paper's procedure). Each point is a participant; the boxes span the quartiles with
+the median.</p>
 <table><tr>{head}</tr>{"".join(rows)}</table>
 <h2>Figures</h2>{imgs}
 </body></html>"""
