@@ -114,3 +114,24 @@ def test_the_cli_creates_a_study_and_reports_where_everyone_stands(tmp_path):
     assert "pick-and-place/nasa-tlx" in text and "(AR)" in text
     again = run("init", str(d), "--participants", "24")
     assert again.returncode != 0 and "never overwritten" in again.stderr
+
+
+def test_nasa_tlx_raw_and_weighted_and_stored_once(tmp_path):
+    from dvstear.study.tlx import PAIRS, TlxError, tlx_scores
+
+    ratings = {"mental": 70, "physical": 20, "temporal": 50, "performance": 30, "effort": 60, "frustration": 40}
+    # the participant always picks the first of each pair: weights 5, 4, 3, 2, 1, 0
+    choices = [a for a, _b in PAIRS]
+    s = tlx_scores(ratings, choices)
+    assert s["raw"] == pytest.approx(270 / 6)
+    assert s["weights"] == {"mental": 5, "physical": 4, "temporal": 3, "performance": 2, "effort": 1, "frustration": 0}
+    assert s["weighted"] == pytest.approx((5 * 70 + 4 * 20 + 3 * 50 + 2 * 30 + 1 * 60) / 15)
+    with pytest.raises(TlxError, match="0 to 100"):
+        tlx_scores({**ratings, "effort": 120})
+    with pytest.raises(TlxError, match="answered 'effort'"):
+        tlx_scores(ratings, ["effort", *choices[1:]])
+    study = Study.create(tmp_path / "s", [{"participant": "P1"}, {"participant": "P2"}], seed=0)
+    study.record_tlx("P1", "wire-chaser", ratings, choices)
+    assert "wire-chaser/nasa-tlx" in study.done_steps("P1")
+    with pytest.raises(StudyError, match="never overwritten"):
+        study.record_tlx("P1", "wire-chaser", ratings, choices)

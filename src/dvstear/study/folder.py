@@ -212,6 +212,31 @@ class Study:
                 return step, attempts.get(step.key, 0) + 1
         return None
 
+    def record_tlx(
+        self, participant: str, task: str, ratings: dict[str, float], choices: Sequence[str] | None = None
+    ) -> dict[str, Any]:
+        """Store a NASA-TLX (raw and weighted, :mod:`dvstear.study.tlx`) for the task's questionnaire step."""
+        from dvstear.study.tlx import tlx_scores
+
+        step = next((s for s in self.schedule(participant) if s.kind == "questionnaire" and s.task == task), None)
+        if step is None:
+            raise StudyError(f"the protocol has no questionnaire for task {task!r}")
+        scores = tlx_scores(ratings, choices)
+        path = self.path / "questionnaires" / f"{participant}_{task}_nasa-tlx.json"
+        if path.exists():
+            raise StudyError(f"{path} exists already: answers are never overwritten")
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps({"participant": participant, "task": task, **scores}, indent=1))
+        os.replace(tmp, path)
+        self.log("questionnaire_done", participant, step=step.key, file=str(path.relative_to(self.path)))
+        return scores
+
+    def record_success(self, participant: str, recording: str, posts: dict[str, bool]) -> None:
+        """The coordinator's per-post success of a pick-and-place trial (one attempt per post)."""
+        if not any(t.name == recording for t in self.trials(participant)):
+            raise StudyError(f"{participant} has no trial {recording!r}")
+        self.log("success_entered", participant, recording=recording, posts={k: bool(v) for k, v in posts.items()})
+
     def recording_path(self, participant: str, step: Step, attempt: int) -> Path:
         path = self.path / "trials" / step.trial_name(participant, attempt)
         if path.exists():
