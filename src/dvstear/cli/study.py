@@ -16,7 +16,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="The paper's user-study analysis: per metric, Shapiro-Wilk per group, then a variance test and "
         "Student's or Welch's t-test, or the Wilcoxon rank-sum test; effect sizes and confidence intervals.",
     )
-    ssub = parser.add_subparsers(dest="study_command", required=True, metavar="{init,status,stats,report}")
+    ssub = parser.add_subparsers(dest="study_command", required=True, metavar="{init,status,table,stats,report}")
     init = ssub.add_parser(
         "init",
         help="create a study folder: protocol, participants assigned to groups (seeded, balanced)",
@@ -37,6 +37,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     status.add_argument("--participant", help="one participant: the whole schedule")
     status.add_argument("--json", action="store_true")
     status.set_defaults(func=run_status)
+    tb = ssub.add_parser(
+        "table",
+        help="the per-trial table from the recordings, and the per-participant metrics for `study stats`",
+        description="Computes every trial's metrics from its recording (duration from the marks, collisions from "
+        "the sensor with its gaps excluded, hand use, clutch presses; the coordinator's per-post success) into "
+        "trials.csv (one row per trial attempt, with its recording), and per participant the mean over the "
+        "finished trials of --phase, with the NASA-TLX scores, into metrics.csv.",
+    )
+    tb.add_argument("dir", type=Path)
+    tb.add_argument("--phase", default="evaluation", help="the phase the participant table averages")
+    tb.add_argument("--trials", type=Path, help="default: DIR/trials.csv")
+    tb.add_argument("--participants-out", type=Path, help="default: DIR/metrics.csv")
+    tb.set_defaults(func=run_table)
     st = ssub.add_parser(
         "stats",
         help="compare two groups on every metric of a per-participant CSV",
@@ -174,6 +187,32 @@ def _analyse(args: argparse.Namespace) -> tuple[Any, list[str], list[str] | None
     composite = [c.strip() for c in args.composite.split(",") if c.strip()] if args.composite else None
     doc = study_stats(groups, table.groups, table.metrics, composite, args.variance_test, args.alpha)
     return table, groups, composite, doc
+
+
+def run_table(args: argparse.Namespace) -> int:
+    from dvstear.study.folder import Study
+    from dvstear.study.tables import participant_rows, trial_rows, write_csv
+
+    study = Study(args.dir)
+    rows = trial_rows(study)
+    trials = write_csv(rows, args.trials or study.path / "trials.csv")
+    people = write_csv(participant_rows(study, rows, args.phase), args.participants_out or study.path / "metrics.csv")
+    bad = [r for r in rows if r["error"]]
+    print(
+        f"wrote {trials} ({len(rows)} trial attempts"
+        + (f", {len(bad)} unreadable: see its error column" if bad else "")
+        + ")"
+    )
+    print(f"wrote {people} ({len(study.participants)} participants, the {args.phase} trials averaged)")
+    try:
+        import pyarrow as pa  # type: ignore[import-not-found]
+        import pyarrow.parquet as pq  # type: ignore[import-not-found]
+    except ImportError:
+        print("no Parquet copy: pyarrow is not installed (pip install pyarrow)")
+        return 0
+    pq.write_table(pa.Table.from_pylist(rows), trials.with_suffix(".parquet"))
+    print(f"wrote {trials.with_suffix('.parquet')}")
+    return 0
 
 
 def run_stats(args: argparse.Namespace) -> int:

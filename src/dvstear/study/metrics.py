@@ -2,8 +2,8 @@
 
 * **duration**: from the ``start`` mark to the ``end`` mark (the pedal taps, ``/dvstear/segments``);
   where a mark is missing, from the first moment a tool enters the task's region to the last moment
-  one leaves it (the region: the task's markers, wire and posts, 1 cm around them), and said so
-  (``duration_source``);
+  one leaves it (:func:`task_region`: the task's bounding box, 2 cm around it and 6 cm above), and
+  said so (``duration_source``);
 * **collisions** (the wire-chaser's sensor, ``/collision``): contacts are the runs of closed
   samples; two contacts less than ``debounce_s`` apart are one (a ring sliding along the wire
   chatters on the contact), then the count, the total time in contact and the mean duration of a
@@ -39,14 +39,18 @@ __all__ = ["contacts", "task_region", "trial_metrics"]
 Array = NDArray[np.float64]
 
 
-def task_region(task: TaskDefinition, margin_m: float = 0.01) -> tuple[Array, Array]:
-    """The task's bounding box (task frame) from its markers, fiducials and wire, ``margin_m`` around."""
+def task_region(task: TaskDefinition, margin_m: float = 0.02, above_m: float = 0.06) -> tuple[Array, Array]:
+    """Where the tools work on the task (task frame): the bounding box of its markers, fiducials and
+    wire, ``margin_m`` around it and ``above_m`` above its highest point (the instruments work over
+    the task, their control point a centimetre or more behind the jaw tips)."""
     pts = [task.marker_corners_s()] if task.markers else []
     pts += [np.asarray(list(task.fiducials.values()), dtype=np.float64).reshape(-1, 3)] if task.fiducials else []
     if task.wire_chaser is not None:
         pts.append(np.asarray(task.wire_chaser.wire_points_s, dtype=np.float64))
     allp = np.concatenate(pts)
-    return allp.min(axis=0) - margin_m, allp.max(axis=0) + margin_m
+    lo, hi = allp.min(axis=0) - margin_m, allp.max(axis=0) + margin_m
+    hi[2] = allp[:, 2].max() + above_m
+    return lo, hi
 
 
 def _intervals(stamps: NDArray[np.int64], closed: NDArray[np.bool_]) -> list[tuple[int, int]]:
