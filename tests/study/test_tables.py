@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import os
+import shutil
 import subprocess
 import sys
 
@@ -38,6 +39,10 @@ def _record(path, seed: int, seconds: float = 3.0) -> None:
 def study(tmp_path_factory):
     root = tmp_path_factory.mktemp("tables") / "study"
     s = Study.create(root, [{"participant": "P1"}, {"participant": "P2"}], seed=2)
+    # two twin recordings stand for the four evaluation trials (the tables read each trial's own file)
+    made = [tmp_path_factory.mktemp("runs") / f"run{k}" for k in (1, 2)]
+    for k, path in enumerate(made):
+        _record(path, k + 1)
     for pid, seed in (("P1", 1), ("P2", 2)):
         # walk the schedule to the evaluation trials; two of them recorded, one killed half-way
         for step in s.schedule(pid):
@@ -47,7 +52,7 @@ def study(tmp_path_factory):
             if step.phase == "evaluation" and step.index <= 2 and step.task == "wire-chaser":
                 name = step.trial_name(pid)
                 s.log("trial_started", pid, step=step.key, attempt=1, recording=name, ar=step.ar, pid=os.getpid())
-                _record(s.path / "trials" / name, seed + step.index)
+                shutil.copytree(made[(seed + step.index) % 2], s.path / "trials" / name)
                 s.log("trial_done", pid, step=step.key, attempt=1, recording=name)
                 if step.index == 2:
                     break
