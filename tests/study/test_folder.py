@@ -135,3 +135,35 @@ def test_nasa_tlx_raw_and_weighted_and_stored_once(tmp_path):
     assert "wire-chaser/nasa-tlx" in study.done_steps("P1")
     with pytest.raises(StudyError, match="never overwritten"):
         study.record_tlx("P1", "wire-chaser", ratings, choices)
+
+
+def test_the_coordinators_entries_through_the_cli(tmp_path):
+    from dvstear.study.tlx import PAIRS
+
+    d = tmp_path / "s"
+    Study.create(d, [{"participant": "P1"}, {"participant": "P2"}], seed=0)
+
+    def run(*args):
+        return subprocess.run(
+            [sys.executable, "-m", "dvstear.cli.main", "study", *args], capture_output=True, text=True, timeout=60
+        )
+
+    ratings = "mental=70,physical=20,temporal=50,performance=30,effort=60,frustration=40"
+    out = run(
+        "tlx",
+        str(d),
+        "--participant",
+        "P1",
+        "--task",
+        "wire-chaser",
+        "--ratings",
+        ratings,
+        "--choices",
+        ",".join(a for a, _b in PAIRS),
+    )
+    assert out.returncode == 0, out.stderr
+    assert "raw 45.0, weighted 46.7" in out.stdout
+    bad = run("tlx", str(d), "--participant", "P2", "--task", "wire-chaser", "--ratings", "mental=70")
+    assert bad.returncode != 0 and "missing" in bad.stderr
+    nope = run("success", str(d), "--participant", "P1", "--trial", "P1_x", "--posts", "F1=1")
+    assert nope.returncode != 0 and "no trial 'P1_x'" in nope.stderr

@@ -16,7 +16,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="The paper's user-study analysis: per metric, Shapiro-Wilk per group, then a variance test and "
         "Student's or Welch's t-test, or the Wilcoxon rank-sum test; effect sizes and confidence intervals.",
     )
-    ssub = parser.add_subparsers(dest="study_command", required=True, metavar="{init,status,table,stats,report}")
+    ssub = parser.add_subparsers(
+        dest="study_command", required=True, metavar="{init,status,tlx,success,table,stats,report}"
+    )
     init = ssub.add_parser(
         "init",
         help="create a study folder: protocol, participants assigned to groups (seeded, balanced)",
@@ -37,6 +39,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     status.add_argument("--participant", help="one participant: the whole schedule")
     status.add_argument("--json", action="store_true")
     status.set_defaults(func=run_status)
+    tl = ssub.add_parser(
+        "tlx",
+        help="enter a participant's NASA-TLX for a task (raw and weighted)",
+        description="The six ratings (0-100) and, for the weighted score, the 15 pairwise choices in the form's "
+        "order (mental/physical, mental/temporal, ..., effort/frustration): the subscale chosen in each pair.",
+    )
+    tl.add_argument("dir", type=Path)
+    tl.add_argument("--participant", required=True)
+    tl.add_argument("--task", required=True)
+    tl.add_argument("--ratings", required=True, help="mental=70,physical=20,temporal=50,performance=30,effort=60,...")
+    tl.add_argument("--choices", help="15 subscale names, comma-separated, one per pair in the form's order")
+    tl.set_defaults(func=run_tlx)
+    sc = ssub.add_parser("success", help="enter the per-post success of a pick-and-place trial")
+    sc.add_argument("dir", type=Path)
+    sc.add_argument("--participant", required=True)
+    sc.add_argument("--trial", required=True, help="the trial's recording name (see `study status`)")
+    sc.add_argument("--posts", required=True, help="F1=1,F2=0,...,B4=1 (one attempt per post)")
+    sc.set_defaults(func=run_success)
     tb = ssub.add_parser(
         "table",
         help="the per-trial table from the recordings, and the per-participant metrics for `study stats`",
@@ -187,6 +207,48 @@ def _analyse(args: argparse.Namespace) -> tuple[Any, list[str], list[str] | None
     composite = [c.strip() for c in args.composite.split(",") if c.strip()] if args.composite else None
     doc = study_stats(groups, table.groups, table.metrics, composite, args.variance_test, args.alpha)
     return table, groups, composite, doc
+
+
+def _pairs(text: str, what: str) -> dict[str, str]:
+    out = {}
+    for item in text.split(","):
+        if not item.strip():
+            continue
+        if "=" not in item:
+            raise UsageError(f"{what}: expected name=value items, got {item!r}")
+        k, v = item.split("=", 1)
+        out[k.strip()] = v.strip()
+    return out
+
+
+def run_tlx(args: argparse.Namespace) -> int:
+    from dvstear.study.folder import Study
+
+    study = Study(args.dir)
+    raw = _pairs(args.ratings, "--ratings")
+    try:
+        ratings = {k: float(v) for k, v in raw.items()}
+    except ValueError as exc:
+        raise UsageError(f"--ratings: numbers 0 to 100 ({exc})") from None
+    choices = [c.strip() for c in args.choices.split(",")] if args.choices else None
+    scores = study.record_tlx(args.participant, args.task, ratings, choices)
+    weighted = "" if scores["weighted"] is None else f", weighted {scores['weighted']:.1f}"
+    print(f"{args.participant} {args.task}: NASA-TLX raw {scores['raw']:.1f}{weighted}")
+    return 0
+
+
+def run_success(args: argparse.Namespace) -> int:
+    from dvstear.study.folder import Study
+
+    study = Study(args.dir)
+    posts = {}
+    for k, v in _pairs(args.posts, "--posts").items():
+        if v not in ("0", "1"):
+            raise UsageError(f"--posts: {k}={v}: 1 for a bead placed, 0 for a miss")
+        posts[k] = v == "1"
+    study.record_success(args.participant, args.trial, posts)
+    print(f"{args.trial}: {sum(posts.values())} of {len(posts)} posts")
+    return 0
 
 
 def run_table(args: argparse.Namespace) -> int:
