@@ -12,9 +12,11 @@ from dvstear.cli.common import UsageError, print_json
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "study",
-        help="the training study: statistics of per-participant metrics (AR vs No AR)",
-        description="The paper's user-study analysis: per metric, Shapiro-Wilk per group, then a variance test and "
-        "Student's or Welch's t-test, or the Wilcoxon rank-sum test; effect sizes and confidence intervals.",
+        help="the training study: study folder, trial metrics, NASA-TLX, statistics and report (AR vs No AR)",
+        description="The paper's user study: a study folder (protocol, balanced groups, each participant's schedule), "
+        "the coordinator's entries (NASA-TLX, per-post success), the trials' metrics from their recordings, and the "
+        "analysis: per metric Shapiro-Wilk per group, then a variance test and Student's or Welch's t-test, or the "
+        "Wilcoxon rank-sum test, with effect sizes and confidence intervals; box plots in an HTML report.",
     )
     ssub = parser.add_subparsers(
         dest="study_command", required=True, metavar="{init,status,tlx,success,table,stats,report}"
