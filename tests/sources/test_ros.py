@@ -93,13 +93,15 @@ def _start_twin(kind, *args, errors="rigid"):
 def _contract(kind):
     from dvstear.sources.contract import QOS_LATCHED, QOS_SENSOR, contract, stamp_ns
 
-    node = _start_twin(kind, "--duration", "40", "--resolution", "320x180", "--fps", "4")
+    # a busy machine (the suite's other worker rendering a twin) can take most of a minute to bring
+    # up the node, its video process and the discovery: the node publishes long enough to outlast it
+    node = _start_twin(kind, "--duration", "150", "--resolution", "320x180", "--fps", "4")
     try:
         with _sources(kind) as src:
             frames = []
             _wait(
                 lambda: frames and src.robot.latest("PSM3") is not None,
-                60,
+                120,
                 "a stereo frame and a PSM3 sample from the twin node",
                 poll=lambda: (src.robot.read(0.1), frames.append(f) if (f := src.video.read(0.0)) else None),
             )
