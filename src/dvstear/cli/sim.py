@@ -59,7 +59,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     ros.add_argument("--ros2", action="store_true", help="run the twin as a ROS 2 node (uses ROS_DOMAIN_ID)")
     twin_options(parser)
     parser.add_argument("--duration", type=float, help="seconds to publish (default: the whole demonstration)")
-    parser.add_argument("--resolution", default="960x540", help="per eye, for the published images")
+    parser.add_argument(
+        "--resolution",
+        help="per eye, for the published images (default 960x540 on ROS 1; 640x360 on ROS 2, whose Fast DDS "
+        "drops larger images over UDP unless its socket buffers are raised: README)",
+    )
     parser.add_argument(
         "--fps",
         type=float,
@@ -220,6 +224,8 @@ def run_sim_node(args: argparse.Namespace) -> int:
 
     flag = "--ros2" if args.ros2 else "--ros1"
     client = ros_client("ros2" if args.ros2 else "ros1", node_name="dvstear_twin")
+    if args.resolution is None:
+        args.resolution = "640x360" if args.ros2 else "960x540"
     w, h = parse_resolution(args.resolution)
     twin = _twin(args, EndoscopeConfig(width=w, height=h))
     if args.video_only:
