@@ -103,3 +103,8 @@ def test_the_cli_writes_both_tables(study):
     assert len(trials) == len(trial_rows(study)) and {"recording", "status", "duration_s"} <= set(trials[0])
     assert len(metrics) == 2 and "wire-chaser_duration_s" in metrics[0]
     assert "unreadable" in out.stdout  # the killed practice trials have no recording: said so, per row
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(study.path / "trials.parquet")
+    assert table.num_rows == len(trials) and "recording" in table.column_names
+    assert table.schema.field("duration_s").type.equals(__import__("pyarrow").float64())

@@ -268,13 +268,13 @@ def run_table(args: argparse.Namespace) -> int:
         + ")"
     )
     print(f"wrote {people} ({len(study.participants)} participants, the {args.phase} trials averaged)")
-    try:
-        import pyarrow as pa  # type: ignore[import-not-found]
-        import pyarrow.parquet as pq  # type: ignore[import-not-found]
-    except ImportError:
-        print("no Parquet copy: pyarrow is not installed (pip install pyarrow)")
-        return 0
-    pq.write_table(pa.Table.from_pylist(rows), trials.with_suffix(".parquet"))
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    # the same rows, typed (numbers as numbers; an empty cell of a numeric column as null)
+    columns = list(dict.fromkeys(k for r in rows for k in r))
+    data = {c: [None if r.get(c, "") == "" else r.get(c) for r in rows] for c in columns}
+    pq.write_table(pa.table(data), trials.with_suffix(".parquet"))
     print(f"wrote {trials.with_suffix('.parquet')}")
     return 0
 
