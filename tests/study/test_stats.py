@@ -121,6 +121,13 @@ def test_the_composite_z_score_and_the_whole_table():
         composite_z(cols, ["speed"])
 
 
+def _study(*args: str) -> subprocess.CompletedProcess:
+    """``dvstear study ARGS`` in its own process."""
+    return subprocess.run(
+        [sys.executable, "-m", "dvstear.cli.main", "study", *args], capture_output=True, text=True, timeout=120
+    )
+
+
 def _csv(tmp_path, text: str):
     p = tmp_path / "metrics.csv"
     p.write_text(text)
@@ -136,25 +143,7 @@ def test_the_cli_prints_the_issues_json(tmp_path):
         c = "" if i == 5 else f"{rng.poisson(3 if g == 'AR' else 5)}"  # one missing value
         rows.append(f"P{i + 1:02d},{g},{d:.2f},{c},{rng.normal(50, 10):.1f}")
     f = _csv(tmp_path, "\n".join(rows) + "\n")
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "dvstear.cli.main",
-            "study",
-            "stats",
-            "--metrics",
-            str(f),
-            "--groups",
-            "AR,NoAR",
-            "--composite",
-            "duration_s,collisions",
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    out = _study("stats", "--metrics", str(f), "--groups", "AR,NoAR", "--composite", "duration_s,collisions", "--json")
     assert out.returncode == 0, out.stderr
     doc = json.loads(out.stdout)
     assert set(doc) == {"duration_s", "collisions", "nasa_tlx", "composite_z"}
@@ -162,12 +151,7 @@ def test_the_cli_prints_the_issues_json(tmp_path):
         assert {"test", "p", "normal", "equal_variance", "groups"} <= set(r)
         assert {"n", "mean", "sd"} <= set(r["groups"]["AR"])
     assert doc["collisions"]["groups"]["NoAR"]["missing"] + doc["collisions"]["groups"]["AR"]["missing"] == 1
-    text = subprocess.run(
-        [sys.executable, "-m", "dvstear.cli.main", "study", "stats", "--metrics", str(f)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    text = _study("stats", "--metrics", str(f))
     assert text.returncode == 0 and "duration_s" in text.stdout and "p =" in text.stdout
 
 
@@ -181,12 +165,7 @@ def test_bad_tables_say_what_is_wrong(tmp_path):
     t = read_metrics(_csv(tmp_path, "participant,group,duration\nP1,AR,3\nP2,NoAR,NA\n"))
     assert np.isnan(t.metrics["duration"][1]) and t.group_names() == ["AR", "NoAR"]
     f = _csv(tmp_path, "participant,group,d\nP1,A,1\nP2,B,2\nP3,C,3\n")
-    out = subprocess.run(
-        [sys.executable, "-m", "dvstear.cli.main", "study", "stats", "--metrics", str(f)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    out = _study("stats", "--metrics", str(f))
     assert out.returncode != 0 and "name the two to compare with --groups" in out.stderr
 
 
@@ -199,24 +178,7 @@ def test_the_report_has_a_figure_and_its_data_per_metric(tmp_path):
             f"P{i:02d},{g},{rng.normal(100 if g == 'AR' else 125, 12):.1f},{rng.poisson(4 if g == 'AR' else 7)}"
         )
     f = _csv(tmp_path, "\n".join(rows) + "\n")
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "dvstear.cli.main",
-            "study",
-            "report",
-            "--metrics",
-            str(f),
-            "--composite",
-            "duration_s,collisions",
-            "--out",
-            str(tmp_path / "rep"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    out = _study("report", "--metrics", str(f), "--composite", "duration_s,collisions", "--out", str(tmp_path / "rep"))
     assert out.returncode == 0, out.stderr
     page = (tmp_path / "rep" / "report.html").read_text()
     for name in ("duration_s", "collisions", "composite_z"):

@@ -32,21 +32,14 @@ def _timeit(fn: Callable[[int], None], n: int, warmup: int = 5) -> np.ndarray:
     return out
 
 
-def bench_composite(
-    frames: int = 300,
-    width: int = 1920,
-    height: int = 1080,
-    samples: int = 0,
-    baseline_frames: int = 30,
-    layer_scale: int | str = "auto",
-) -> dict[str, Any]:
+def _expert_scene(width: int, height: int) -> tuple[Any, Any, np.ndarray, Any, Any]:
+    """The twin (wire-chaser, setup A) at ``width`` x ``height``, the expert's ghost trajectory from
+    its truth at 400 stamps, and the true calibration at the start: what both benchmarks play."""
     from dvstear.chain import TaskCalibration
     from dvstear.geometry.interpolation import PoseSeries
-    from dvstear.playback.compositor import Compositor
     from dvstear.playback.trajectory import GhostTrajectory, PsmTrack
     from dvstear.sim import DVRKTwin
     from dvstear.sim.endoscope import EndoscopeConfig
-    from dvstear.sim.sources import SimVideoSource
 
     twin = DVRKTwin(task="wire-chaser", setup="A", seed=0, endoscope=EndoscopeConfig(width=width, height=height))
     truth = twin.evaluation()
@@ -62,6 +55,21 @@ def bench_composite(
     traj = GhostTrajectory(tracks, [], max_gap_ns=200_000_000)
     t0 = twin.epoch_ns
     cal = TaskCalibration(truth.lc_T_s(t0), truth.rc_T_s(t0), truth.ecm_T_lc, truth.ecm_T_rc, truth.cart_T_ecm(t0), {})
+    return twin, truth, stamps, traj, cal
+
+
+def bench_composite(
+    frames: int = 300,
+    width: int = 1920,
+    height: int = 1080,
+    samples: int = 0,
+    baseline_frames: int = 30,
+    layer_scale: int | str = "auto",
+) -> dict[str, Any]:
+    from dvstear.playback.compositor import Compositor
+    from dvstear.sim.sources import SimVideoSource
+
+    twin, truth, stamps, traj, cal = _expert_scene(width, height)
     video = SimVideoSource(twin)
     frame = video.frame_at(int(stamps[len(stamps) // 3]))
     video.stop()
@@ -146,29 +154,12 @@ def bench_play(
     """
     import tempfile
 
-    from dvstear.chain import TaskCalibration
-    from dvstear.geometry.interpolation import PoseSeries
     from dvstear.playback.compositor import Compositor
     from dvstear.playback.outputs import StereoMp4Output
-    from dvstear.playback.trajectory import GhostTrajectory, PsmTrack
-    from dvstear.sim import DVRKTwin
-    from dvstear.sim.endoscope import EndoscopeConfig
     from dvstear.sim.sources import SimVideoSource
 
-    twin = DVRKTwin(task="wire-chaser", setup="A", seed=0, endoscope=EndoscopeConfig(width=width, height=height))
-    truth = twin.evaluation()
-    stamps = twin.epoch_ns + np.linspace(0, twin.duration_ns, 400).astype(np.int64)
-    tracks = {}
-    for psm in twin.psm_names:
-        poses = np.stack([truth.s_T_psm(psm, int(t)) for t in stamps])
-        joints = np.stack([truth.psm_joints(psm, int(t))[0] for t in stamps])
-        jaw = np.array([truth.psm_joints(psm, int(t))[1] for t in stamps])
-        tracks[psm] = PsmTrack(
-            psm, PoseSeries(stamps, poses), stamps, joints[:, 4:6], stamps, jaw, twin.geometry[psm], []
-        )
-    traj = GhostTrajectory(tracks, [], max_gap_ns=200_000_000)
+    twin, truth, _stamps, traj, cal = _expert_scene(width, height)
     t0 = twin.epoch_ns
-    cal = TaskCalibration(truth.lc_T_s(t0), truth.rc_T_s(t0), truth.ecm_T_lc, truth.ecm_T_rc, truth.cart_T_ecm(t0), {})
     video = SimVideoSource(twin)
     first = video.frame_at(t0)
     comp = Compositor(traj, cal, (first.left_camera, first.right_camera), samples=samples)

@@ -26,6 +26,7 @@ Pure functions of a :class:`~dvstear.recording.reader.Recording`.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -76,7 +77,7 @@ def contacts(
     closed: NDArray[np.bool_],
     t0: int,
     t1: int,
-    gaps: list[tuple[int, int]] = (),  # type: ignore[assignment]
+    gaps: Sequence[tuple[int, int]] = (),
     debounce_s: float = 0.05,
 ) -> dict[str, Any]:
     """Contact segments of a sensor stream within [t0, t1], gaps excluded (module docstring)."""
