@@ -119,40 +119,65 @@ def test_the_twins_collision_sensor_follows_the_twins_clock(tmp_path):
 
 
 def test_a_collision_stream_that_really_stops_is_a_gap():
-    """On the twin's clock: lines that are only late are no gap; ticks the device never sent are one."""
+    """On the twin's clock: lines that are only late are no gap; ticks the device never sent are one.
+
+    The device is a pty written by the test (the emulator itself never skips a tick now): 0.5 s of
+    lines, held back and then sent at once (late, not missing), then a jump of its millis by 3 s."""
+    import tty
+
     from dvstear.recording.collision_sensor import CollisionSensor
-    from dvstear.sim.collision import SerialCollisionEmitter
+    from dvstear.sim.collision import BANNER, format_line
     from dvstear.sources import ManualClock
 
     clock = ManualClock(10_000_000_000)
-    with SerialCollisionEmitter(lambda _t: False, clock=clock.now_ns) as emitter:
-        sensor = CollisionSensor(emitter.port, now_ns=clock.now_ns, millis_on_clock=True).start()
-        try:
-            deadline = time.monotonic() + 30
-            while not sensor.connected and time.monotonic() < deadline:
-                time.sleep(0.01)
-            assert sensor.connected
-            for _ in range(50):  # 0.5 s of twin time, as fast as it goes
-                clock.advance(10_000_000)
-            # the twin leaps 3 s ahead at once: the emulated Arduino sends 2 s of ticks at most
-            clock.advance(3_000_000_000)
-            target = clock.now_ns() - 10_000_000
-            while sensor.last_ns < target and time.monotonic() < deadline:
-                time.sleep(0.01)
-            events = []
-            while not sensor.events.empty():
-                events.append(sensor.events.get_nowait())
-        finally:
-            sensor.stop()
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    sensor = CollisionSensor(os.ttyname(slave), now_ns=clock.now_ns, millis_on_clock=True).start()
+    try:
+        deadline = time.monotonic() + 30
+        while not sensor.connected and time.monotonic() < deadline:  # (opening the port flushes it)
+            os.write(master, (BANNER + "\r\n").encode() + format_line(10_000, False))
+            time.sleep(0.05)
+        assert sensor.connected
+        clock.advance(500_000_000)
+        os.write(master, b"".join(format_line(ms, False) for ms in range(10_010, 10_510, 10)))
+        clock.advance(3_100_000_000)
+        os.write(master, b"".join(format_line(ms, False) for ms in range(13_500, 13_600, 10)))
+        while sensor.last_ns < 13_590_000_000 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        events = []
+        while not sensor.events.empty():
+            events.append(sensor.events.get_nowait())
+    finally:
+        sensor.stop()
+        os.close(master)
+        os.close(slave)
     holes = [e for e in events if e[0] == "hole"]
     assert len(holes) == 1, events
     _, start, end = holes[0]
-    # the emulator sent 2 s of ticks from wherever it was (the 0.5 s steps may or may not have been
-    # seen one by one), then jumped to the clock: a hole of 1 to 1.5 s ending there
-    assert int(end) == 13_500_000_000 and 0.99e9 <= int(end) - start <= 1.51e9
+    assert start == 10_500_000_000 and int(end) == 13_500_000_000
     assert not [e for e in events if e[0] == "disconnected"]
     stamps = [s.stamp_ns for s in sensor.drain()]
-    assert np.all(np.diff(stamps) > 0) and len(stamps) >= 200
+    assert np.all(np.diff(stamps) > 0) and len(stamps) == 61  # 10.00 s once, 50 late, 10 after the hole
+
+
+def test_the_emulated_sensor_never_blocks_when_nobody_reads():
+    """The emulator writes without blocking (the defect: a full pty blocked its thread while it held
+    the lock, and stopping it hung the recorder's close forever)."""
+    from dvstear.sim.collision import SerialCollisionEmitter
+    from dvstear.sources import ManualClock
+
+    clock = ManualClock(1_000_000_000)
+    emitter = SerialCollisionEmitter(lambda _t: True, clock=clock.now_ns).start()
+    for _ in range(200):  # 20 s of the twin's time, far more than a pty holds, and nobody reads
+        clock.advance(100_000_000)
+        emitter.poke()
+        time.sleep(0.002)
+    done = []
+    t = __import__("threading").Thread(target=lambda: (emitter.stop(), done.append(True)), daemon=True)
+    t.start()
+    t.join(timeout=20)
+    assert done, "stopping the emulator hung"
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])

@@ -268,14 +268,9 @@ def run_table(args: argparse.Namespace) -> int:
         + ")"
     )
     print(f"wrote {people} ({len(study.participants)} participants, the {args.phase} trials averaged)")
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    from dvstear.study.tables import write_parquet
 
-    # the same rows, typed (numbers as numbers; an empty cell of a numeric column as null)
-    columns = list(dict.fromkeys(k for r in rows for k in r))
-    data = {c: [None if r.get(c, "") == "" else r.get(c) for r in rows] for c in columns}
-    pq.write_table(pa.table(data), trials.with_suffix(".parquet"))
-    print(f"wrote {trials.with_suffix('.parquet')}")
+    print(f"wrote {write_parquet(rows, trials.with_suffix('.parquet'))}")
     return 0
 
 

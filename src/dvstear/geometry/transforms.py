@@ -11,6 +11,7 @@ Quaternions always carry their component order in their name: ``quat_xyzw`` (ROS
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -217,14 +218,42 @@ def transform_from_pq_wxyz(translation: ArrayLike, quat_wxyz: ArrayLike) -> Arra
     return transform_from_pq_xyzw(translation, quat_xyzw_from_wxyz(quat_wxyz))
 
 
+def _quat_xyzw_shepperd(R: Array) -> Array:
+    """The unit quaternion (x, y, z, w) of a rotation matrix, by the largest of the four pivots."""
+    m00, m01, m02 = float(R[0, 0]), float(R[0, 1]), float(R[0, 2])
+    m10, m11, m12 = float(R[1, 0]), float(R[1, 1]), float(R[1, 2])
+    m20, m21, m22 = float(R[2, 0]), float(R[2, 1]), float(R[2, 2])
+    tr = m00 + m11 + m22
+    if tr >= m00 and tr >= m11 and tr >= m22:
+        s = 2.0 * math.sqrt(max(1.0 + tr, 0.0))
+        q = (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s
+    elif m00 >= m11 and m00 >= m22:
+        s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
+        q = 0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s
+    elif m11 >= m22:
+        s = 2.0 * math.sqrt(max(1.0 + m11 - m00 - m22, 0.0))
+        q = (m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s
+    else:
+        s = 2.0 * math.sqrt(max(1.0 + m22 - m00 - m11, 0.0))
+        q = (m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s
+    out = np.array(q)
+    return out / np.linalg.norm(out)
+
+
 def pq_xyzw_from_transform(a_T_b: ArrayLike, canonical: bool = True) -> tuple[Array, Array]:
     """Split ``a_T_b`` into (translation in metres, quaternion xyzw).
 
     With ``canonical`` the quaternion has ``w >= 0`` (q and -q are the same rotation).
     """
     arr = as_transform(a_T_b)
-    rot = arr[..., :3, :3].reshape(-1, 3, 3)
-    q = Rotation.from_matrix(rot).as_quat().reshape(*arr.shape[:-2], 4)
+    if arr.ndim == 2:
+        # one pose (the recorder writes several hundred a second): scipy's Rotation costs ~60 us
+        # per call in object set-up alone; Shepperd's method on the (rigid, checked) matrix is the
+        # same quaternion in a few us (tests/geometry compare the two)
+        q = _quat_xyzw_shepperd(arr[:3, :3])
+    else:
+        rot = arr[..., :3, :3].reshape(-1, 3, 3)
+        q = Rotation.from_matrix(rot).as_quat().reshape(*arr.shape[:-2], 4)
     if canonical:
         q = np.where(q[..., 3:4] < 0.0, -q, q)
     return arr[..., :3, 3].copy(), q

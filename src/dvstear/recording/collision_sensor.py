@@ -115,7 +115,8 @@ class CollisionSensor:
                     quiet_ns = max(self.stale_ns, 2_000_000_000) if self.millis_on_clock else self.stale_ns
                     last_line = alive()
                     while not self._stop.is_set():
-                        chunk = ser.read(256)
+                        # what has come (at least a byte, waiting up to the timeout): no added latency
+                        chunk = ser.read(max(1, min(ser.in_waiting, 1 << 16)))
                         now = self._now()
                         if chunk:
                             buf += chunk

@@ -296,6 +296,7 @@ class RecordingSession:
         rec = self.recorder
         assert rec is not None and self.writer is not None, "open() the session first"
         marked = rec.segments_marked
+        self._pace_twin_sensor()
         rec.step(timeout_s=timeout_s)
         if self.record_video:
             video = self.sources.require_video()
@@ -322,6 +323,24 @@ class RecordingSession:
                 saved_until_ns=saved,
                 samples=dict(rec.stats.samples),
             )
+
+    def _pace_twin_sensor(self, lag_ns: int = 100_000_000, wait_s: float = 5.0) -> None:
+        """The twin in simulated time waits for its emulated Arduino.
+
+        The emulator is a thread of this process computing the ring-wire contact for every 10 ms of
+        the twin's time; a twin faster than that thread would outrun it and leave holes that no real
+        run has. Simulated time is the twin's to give: it moves on once the sensor's lines are within
+        ``lag_ns`` of it (bounded by ``wait_s`` of wall time, after which the hole is recorded as it is).
+        """
+        if self._emitter is None or self._sensor is None or self.robot.clock.live:
+            return
+        deadline = time.monotonic() + wait_s
+        now = self.robot.clock.now_ns()
+        self._emitter.poke()
+        while time.monotonic() < deadline and self._sensor.connected:
+            if self._emitter.behind_ns <= lag_ns and self._sensor.last_ns >= now - 2 * lag_ns:
+                return
+            time.sleep(0.001)
 
     def close(self) -> SessionSummary:
         """Mark the end, write the timing statistics, close the file and the sensor (safe to call twice)."""

@@ -14,7 +14,6 @@ disconnect, and resynchronise on the next complete line.
 
 from __future__ import annotations
 
-import contextlib
 import os
 import threading
 import time
@@ -31,6 +30,8 @@ __all__ = ["BANNER", "SerialCollisionEmitter", "format_line", "ring_wire_clearan
 
 BANNER = "# dvstear wire-chaser v1"
 PERIOD_S = 0.01
+#: what the emulated device holds for a reader that does not read (bytes; about 10 min of lines)
+_PENDING_MAX = 1 << 20
 
 _CIRCLE = np.linspace(0.0, 2.0 * np.pi, 96, endpoint=False)
 
@@ -82,6 +83,7 @@ class SerialCollisionEmitter:
         self._next_ns: int | None = None
         self._last_line = b""
         self._stop = threading.Event()
+        self._wake = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self._master = -1
@@ -94,7 +96,9 @@ class SerialCollisionEmitter:
 
         master, slave = os.openpty()
         tty.setraw(slave)
+        os.set_blocking(master, False)
         self._master, self._slave = master, slave
+        self._pending = b""
         self.port = os.ttyname(slave)
         self._t0 = time.monotonic()
         self._banner_due = True
@@ -110,38 +114,76 @@ class SerialCollisionEmitter:
         while not self._stop.is_set():
             with self._lock:
                 if self._master >= 0:
-                    data = b""
                     if self._banner_due:
-                        data += (BANNER + "\r\n").encode("ascii")
+                        self._pending += (BANNER + "\r\n").encode("ascii")
                         self._banner_due = False
                     if self._clock is None:
                         millis = int((time.monotonic() - self._t0) * 1000.0)
-                        data += format_line(millis, bool(self._contact()))
+                        self._pending += format_line(millis, bool(self._contact()))
                     else:
-                        now = int(self._clock())
-                        if self._next_ns is None:
-                            self._next_ns = now
-                        # every 10 ms tick of the twin's clock up to now (at most 2 s of them at once)
-                        ticks = 0
-                        while self._next_ns <= now and ticks < 200:
-                            self._last_line = format_line(
-                                self._next_ns // 1_000_000, bool(self._contact(self._next_ns))
-                            )
-                            data += self._last_line
-                            self._next_ns += int(PERIOD_S * 1e9)
-                            ticks += 1
-                        if self._next_ns <= now:  # the twin ran ahead by more than 2 s: a real gap
-                            self._next_ns = now
-                        if not ticks:
-                            # the twin's clock stands still (it waits for something): the last line
-                            # again, so a reader opened now still hears the device (it is the same
-                            # sample: the same millis, the same stamp, recorded once)
-                            data += self._last_line
-                    # nobody reading / buffer full: a real Arduino drops bytes too
-                    with contextlib.suppress(OSError):
-                        os.write(self._master, data)
+                        self._pending += self._ticks_up_to(int(self._clock()))
+                    self._flush()
             next_t += PERIOD_S
-            time.sleep(max(0.0, next_t - time.monotonic()))
+            if self.behind_ns > PERIOD_S * 1e9:
+                next_t = time.monotonic()  # the twin ran ahead: catch up at once
+                time.sleep(0.0005)
+            else:
+                # the next 10 ms, or sooner when the twin's clock moved on (:meth:`poke`)
+                self._wake.wait(max(0.0, next_t - time.monotonic()))
+                self._wake.clear()
+
+    def poke(self) -> None:
+        """The twin's clock moved on: emit its ticks now rather than at the next 10 ms of wall time."""
+        self._wake.set()
+
+    def _ticks_up_to(self, now: int) -> bytes:
+        """The lines of every 10 ms tick of the twin's clock up to ``now``, none skipped.
+
+        A twin ahead of this thread (it shares the interpreter with the twin) is caught up a few
+        hundred ticks at a time; the session waits for the sensor (``behind_ns``) rather than
+        letting samples be lost, as the twin's time is simulated."""
+        if self._next_ns is None:
+            self._next_ns = now
+        data = b""
+        ticks = 0
+        while self._next_ns <= now and ticks < 200:
+            self._last_line = format_line(self._next_ns // 1_000_000, bool(self._contact(self._next_ns)))
+            data += self._last_line
+            self._next_ns += int(PERIOD_S * 1e9)
+            ticks += 1
+        if not ticks:
+            # the twin's clock stands still (it waits for something): the last line again, so a
+            # reader opened now still hears the device (the same sample: the same millis, the same
+            # stamp, recorded once)
+            data += self._last_line
+        return data
+
+    def _flush(self) -> None:
+        """Write what the pty takes now (never blocking while holding the lock).
+
+        A USB serial device is flow-controlled: what the host has not read waits in the device
+        (an Arduino's ``Serial.write`` blocks). The emulator keeps it likewise, up to
+        :data:`_PENDING_MAX` bytes; beyond that (nobody has read for minutes) the oldest are
+        dropped, as a full buffer would."""
+        if len(self._pending) > _PENDING_MAX:
+            cut = self._pending.find(b"\n", len(self._pending) - _PENDING_MAX)
+            self._pending = self._pending[cut + 1 :] if cut >= 0 else b""
+        while self._pending:
+            try:
+                n = os.write(self._master, self._pending)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self._pending = b""  # the port is gone
+                return
+            self._pending = self._pending[n:]
+
+    @property
+    def behind_ns(self) -> int:
+        """How far the emitted lines trail the twin's clock (0 without a clock)."""
+        if self._clock is None or self._next_ns is None:
+            return 0
+        return max(0, int(self._clock()) - self._next_ns)
 
     def unplug(self) -> None:
         """The cable is pulled: the device node goes away and readers see an I/O error."""

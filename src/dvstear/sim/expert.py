@@ -35,7 +35,10 @@ GRIP_DEPTH_M = 0.006
 
 @dataclass(frozen=True)
 class Performer:
-    """How someone performs: speed factor, tremor amplitude (m), hesitations, failure rate."""
+    """How someone performs: speed factor, tremor amplitude (m), hesitations, failure rate.
+
+    ``variant`` tells apart performances of the same seed (a study's participants and trials, on
+    one robot whose seed stays the same); 0 is the built-in performers' stream."""
 
     name: str
     speed: float
@@ -43,6 +46,7 @@ class Performer:
     hesitations: int
     extra_clutches: int
     drop_probability: float
+    variant: int = 0
 
 
 EXPERT = Performer("expert", speed=1.0, tremor_m=0.0003, hesitations=0, extra_clutches=0, drop_probability=0.0)
@@ -454,7 +458,8 @@ def touch_script(
 
 def script_run(task: TaskDefinition, performer: Performer = EXPERT, seed: int = 0) -> ScriptedRun:
     """The scripted demonstration of ``task`` by ``performer``; the same seed gives the same run."""
-    rng = np.random.default_rng([seed, 1 if performer.name == "novice" else 0])
+    key = [seed, 1 if performer.name == "novice" else 0]
+    rng = np.random.default_rng(key + [performer.variant] if performer.variant else key)
     if task.wire_chaser is not None:
         return _wire_chaser(task, performer, rng)
     if task.pick_and_place is not None:

@@ -504,7 +504,12 @@ class DVRKTwin:
         return q + self.robot_errors.ecm_offset + noise
 
     def reported_cart_T_ecm(self, q_ecm_reported: Array) -> Array:
-        return self.cart.cart_T_ecm(q_ecm_reported, self._suj_true("ECM") + self.suj_offsets["ECM"])
+        return self._cart_T_ecm_base_reported @ self.cart.ecm.fk(q_ecm_reported)
+
+    @cached_property
+    def _cart_T_ecm_base_reported(self) -> Array:
+        """The ECM's setup joints as reported (fixed for the run): :meth:`PatientCart.cart_T_ecm`'s first factor."""
+        return self.cart.suj["ECM"].fk(self._suj_true("ECM") + self.suj_offsets["ECM"])
 
     def reported_arm(self, arm: str, stamp_ns: int, sample: int) -> ArmState:
         """The console's message for ``arm`` (``ECM``, ``PSM1``, ``PSM3``) at ``stamp_ns``.

@@ -81,6 +81,8 @@ class SourceConfig:
     errors: str = "realistic"
     resolution: tuple[int, int] = (960, 540)
     video_fps: float = 30.0
+    #: the twin's kinematics rate (the dVRK's console publishes at 100 Hz or more)
+    robot_rate_hz: float = 100.0
     realtime: bool = False
     twin_overrides: dict[str, Any] = field(default_factory=dict)
     #: a twin made by the caller (an evaluation that needs its truth): used as it is, the options above ignored
@@ -188,17 +190,17 @@ def _sim(cfg: SourceConfig) -> Sources:
         if cfg.performer not in ("expert", "novice"):
             raise SourceError(f"unknown performer {cfg.performer!r} (expert or novice)")
         w, h = cfg.resolution
-        twin = DVRKTwin(
-            task=_task(cfg),
-            setup=cfg.setup,
-            seed=cfg.seed,
-            performer=NOVICE if cfg.performer == "novice" else EXPERT,
-            endoscope=EndoscopeConfig(width=w, height=h),
-            error_model=ErrorModel.profile(cfg.errors),
-            **cfg.twin_overrides,
-        )
+        kwargs: dict[str, Any] = {
+            "task": _task(cfg),
+            "setup": cfg.setup,
+            "seed": cfg.seed,
+            "performer": NOVICE if cfg.performer == "novice" else EXPERT,
+            "endoscope": EndoscopeConfig(width=w, height=h),
+            "error_model": ErrorModel.profile(cfg.errors),
+        }
+        twin = DVRKTwin(**{**kwargs, **cfg.twin_overrides})  # an override (a study's performer) wins
     clock = MonotonicClock() if cfg.realtime else ManualClock(twin.epoch_ns)
-    robot = SimRobotSource(twin, clock=clock)
+    robot = SimRobotSource(twin, clock=clock, rate_hz=cfg.robot_rate_hz)
     video = SimVideoSource(twin, clock=clock, rate_hz=cfg.video_fps) if cfg.video else None
     psms = twin.psm_names if cfg.psms is None else tuple(cfg.psms)
     tools = {p: twin.cart.psm(p).tool.key for p in twin.psm_names}

@@ -237,6 +237,37 @@ class Study:
             raise StudyError(f"{participant} has no trial {recording!r}")
         self.log("success_entered", participant, recording=recording, posts={k: bool(v) for k, v in posts.items()})
 
+    def set_demonstration(self, task: str, recording: str | os.PathLike[str]) -> Path:
+        """The expert's demonstration of ``task`` that the AR trials play (logged; the latest one holds)."""
+        from dvstear.recording.reader import read_recording
+
+        if task not in {t["task"] for t in self.protocol.tasks}:
+            raise StudyError(
+                f"the protocol has no task {task!r} (its tasks: {[t['task'] for t in self.protocol.tasks]})"
+            )
+        path = Path(recording).resolve()
+        rec = read_recording(path, warn=False)  # a recording that does not open is refused now, not mid-trial
+        recorded = (rec.metadata.get("task") or {}).get("name")
+        if recorded is not None and recorded != task:
+            raise StudyError(f"{recording} is a recording of {recorded}, not of {task}")
+        try:
+            stored = str(path.relative_to(self.path.resolve()))
+        except ValueError:
+            stored = str(path)
+        self.log("demonstration_set", "", task=task, recording=stored)
+        return path
+
+    def demonstration(self, task: str) -> Path | None:
+        """The demonstration set for ``task`` (None when none was)."""
+        found = None
+        for e in self.events():
+            if e["event"] == "demonstration_set" and e.get("task") == task:
+                found = e["recording"]
+        if found is None:
+            return None
+        p = Path(found)
+        return p if p.is_absolute() else self.path / p
+
     def recording_path(self, participant: str, step: Step, attempt: int) -> Path:
         path = self.path / "trials" / step.trial_name(participant, attempt)
         if path.exists():

@@ -19,7 +19,7 @@ from typing import Any
 
 from dvstear.study.folder import Study
 
-__all__ = ["METRIC_COLUMNS", "participant_rows", "trial_rows", "write_csv"]
+__all__ = ["METRIC_COLUMNS", "participant_rows", "trial_rows", "write_csv", "write_parquet"]
 
 #: the per-trial metric columns, in the table's order
 METRIC_COLUMNS = (
@@ -98,6 +98,17 @@ def trial_rows(study: Study, tasks: dict[str, Any] | None = None) -> list[dict[s
         except Exception as exc:  # one unreadable trial must not hide the others
             row["error"] = f"{type(exc).__name__}: {exc}"
         rows.append(row)
+    # in the order of the participants and their schedules (not of the log, which concurrent
+    # sessions interleave): the same study gives the same table
+    order = {p: i for i, p in enumerate(study.participants)}
+    steps = {p: {s.key: i for i, s in enumerate(study.schedule(p))} for p in study.participants}
+    rows.sort(
+        key=lambda r: (
+            order.get(r["participant"], len(order)),
+            steps.get(r["participant"], {}).get(f"{r['task']}/{r['phase']}/{r['trial']:02d}", 1 << 30),
+            r["attempt"],
+        )
+    )
     return rows
 
 
@@ -143,4 +154,16 @@ def write_csv(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
         w.writeheader()
         for r in rows:
             w.writerow({k: (f"{v:.6g}" if isinstance(v, float) and math.isfinite(v) else v) for k, v in r.items()})
+    return p
+
+
+def write_parquet(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
+    """The same rows as :func:`write_csv`, typed (numbers as numbers, an empty cell as null)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    p = Path(path)
+    columns = list(dict.fromkeys(k for r in rows for k in r))
+    data = {c: [None if r.get(c, "") == "" else r.get(c) for r in rows] for c in columns}
+    pq.write_table(pa.table(data), p)
     return p

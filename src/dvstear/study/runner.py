@@ -1,0 +1,304 @@
+"""Running a participant's next step: a recorded trial (with the expert's ghosts where the schedule
+says so), a break, or the NASA-TLX questionnaire.
+
+What ``dvstear study next``, ``dvstear study simulate`` and the operator application share. The
+step is the participant's next one in the study folder's schedule
+(:meth:`~dvstear.study.folder.Study.next_step`); whether it shows AR follows from the participant's
+group and the phase, never from an argument.
+
+A trial:
+
+1. ``trial_started`` is logged (synced) with the recording's name and this process's id, before
+   anything is recorded, so a trial whose process dies is listed as interrupted and its recording
+   kept (:meth:`~dvstear.study.folder.Study.trials`);
+2. the recording (:class:`~dvstear.recording.session.RecordingSession`, the same as ``dvstear
+   record``) starts on the start tap of the camera pedal and ends on the end tap (the twin's
+   participant taps it as a participant does), its metadata naming the study, participant, step
+   and attempt;
+3. in a trial that shows AR, the expert's demonstration of the task (set once per task,
+   :meth:`Study.set_demonstration`) plays over the live video as ghosts
+   (:class:`~dvstear.playback.session.PlaybackSession`, the same as ``dvstear play``), reading
+   the same robot stream as the recorder through a :class:`RobotTee`;
+4. ``trial_done`` (or ``trial_interrupted`` with the reason) is logged when the recording is closed.
+
+Nothing recorded is ever overwritten: a repeated trial gets the next attempt number.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import logging
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dvstear.chain import TaskCalibration
+from dvstear.sources.base import Clock, RobotMessage, RobotSource
+from dvstear.sources.factory import Sources
+from dvstear.study.folder import Study, StudyError
+from dvstear.study.protocol import Step
+
+log = logging.getLogger(__name__)
+
+__all__ = ["RobotTee", "TrialOptions", "TrialResult", "run_break", "run_trial"]
+
+
+class RobotTee:
+    """One robot stream read by several consumers (the recorder and the ghost player).
+
+    Each :meth:`branch` is a :class:`RobotSource` that gets every message of the source, in order,
+    whichever branch's read pulled it from the source. Single-threaded: the branches are read from
+    one loop in turn. The source itself is started and stopped by its owner.
+    """
+
+    def __init__(self, source: RobotSource) -> None:
+        self.source = source
+        self._queues: list[collections.deque[RobotMessage]] = []
+
+    def branch(self) -> RobotSource:
+        q: collections.deque[RobotMessage] = collections.deque()
+        self._queues.append(q)
+        return _Branch(self, q)
+
+    def _pull(self, timeout_s: float) -> None:
+        msgs = self.source.read(timeout_s=timeout_s)
+        for q in self._queues:
+            q.extend(msgs)
+
+
+class _Branch(RobotSource):
+    def __init__(self, tee: RobotTee, queue: collections.deque[RobotMessage]) -> None:
+        super().__init__()
+        self._tee, self._q = tee, queue
+        self.arms = tee.source.arms
+
+    @property
+    def clock(self) -> Clock:
+        return self._tee.source.clock
+
+    def start(self) -> None:  # the tee's owner starts the source
+        pass
+
+    def stop(self) -> None:
+        pass
+
+    def _read(self, timeout_s: float) -> list[RobotMessage]:
+        if not self._q:
+            self._tee._pull(timeout_s)
+        out = list(self._q)
+        self._q.clear()
+        return out
+
+    def timing(self) -> dict[str, dict[str, float]]:
+        return self._tee.source.timing()
+
+
+@dataclass
+class TrialOptions:
+    """How a trial runs.
+
+    ``pedal``: the pedal whose quick taps start and end the recording (the paper's: the camera
+    pedal); ``max_duration_s``: the longest a trial may run; ``show_ar``: where the ghosts go in an
+    AR trial: ``"source"`` (the source's AR output: ROS image topics for the console), ``"window"``,
+    an MP4 path prefix, or ``None`` to skip the display (a simulated participant, who does not look:
+    the trial is still logged as an AR trial). ``speed``: the ghosts' playback speed.
+    """
+
+    pedal: str | None = "camera"
+    max_duration_s: float = 900.0
+    show_ar: str | Path | None = "source"
+    speed: float = 1.0
+    record_video: bool = False
+    on_event: Callable[[Any], None] | None = None
+    extra_metadata: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    step: Step
+    attempt: int
+    name: str
+    path: Path
+    status: str  # done, interrupted
+    duration_s: float
+    samples: dict[str, int]
+    gaps: int
+    ar_shown: bool
+    playback: dict[str, Any] | None = None
+
+
+def _trial_step(study: Study, participant: str) -> tuple[Step, int]:
+    nxt = study.next_step(participant)
+    if nxt is None:
+        raise StudyError(f"{participant} has finished the session: no step is left")
+    step, attempt = nxt
+    if step.kind != "trial":
+        raise StudyError(f"{participant}'s next step is {step.key} (a {step.kind}), not a trial")
+    return step, attempt
+
+
+def run_trial(
+    study: Study,
+    participant: str,
+    sources: Sources,
+    calibration: TaskCalibration,
+    options: TrialOptions | None = None,
+    *,
+    T_cor_right: dict[str, np.ndarray] | None = None,
+    rig: Any = None,
+    oracle: bool = False,
+    stop: Callable[[], bool] | None = None,
+) -> TrialResult:
+    """Record ``participant``'s next trial from ``sources`` (started), with ``calibration`` (eq. 1).
+
+    ``rig``/``oracle``: how the AR playback registers (as ``dvstear play``: the rig, or the twin's
+    truth). ``stop``: polled between steps; True ends the trial early (it is then ``interrupted``).
+    """
+    from dvstear.recording.session import RecordingSession
+
+    opts = options or TrialOptions()
+    step, attempt = _trial_step(study, participant)
+    if sources.task is not None and sources.task.name != step.task:
+        raise StudyError(f"the source is set up for {sources.task.name}, the next trial is {step.task}")
+    path = study.recording_path(participant, step, attempt)
+    name = path.name
+    demo = study.demonstration(step.task) if step.ar else None
+    if step.ar and demo is None:
+        raise StudyError(
+            f"{step.key} shows the expert's ghosts (group {study.group(participant)}), but the study has no "
+            f"demonstration of {step.task}: set one with `dvstear study demo {study.path} {step.task} RECORDING`"
+        )
+    meta = {
+        "study": {
+            "folder": str(study.path),
+            "participant": participant,
+            "group": study.group(participant),
+            "step": step.key,
+            "attempt": attempt,
+            "ar": step.ar,
+            "demonstration": str(demo) if demo else None,
+        },
+        "oracle_calibration": oracle,
+        **opts.extra_metadata,
+    }
+    tee = RobotTee(sources.robot)
+    rec_sources = dataclasses.replace(sources, robot=tee.branch())
+    playback = None
+    ar_shown = False
+    if step.ar and opts.show_ar is not None:
+        playback = _playback(sources, tee, demo, rig, opts)
+        ar_shown = True
+    session = RecordingSession(
+        rec_sources,
+        calibration,
+        path,
+        duration_s=opts.max_duration_s,
+        T_cor_right=T_cor_right,
+        pedal_control=opts.pedal,
+        record_video=opts.record_video,
+        on_event=opts.on_event,
+        extra_metadata=meta,
+    )
+    study.log(
+        "trial_started",
+        participant,
+        step=step.key,
+        attempt=attempt,
+        recording=name,
+        ar=step.ar,
+        ar_shown=ar_shown,
+        pid=os.getpid(),
+        source=sources.kind,
+    )
+    status, reason, note = "done", "", ""
+    summary = None
+    play_doc: dict[str, Any] | None = None
+    try:
+        start = session.wait_for_start()
+        session.open(start)
+        while not session.done:
+            if stop is not None and stop():
+                status, reason = "interrupted", "stopped by the coordinator"
+                break
+            session.step(timeout_s=0.01 if playback is not None else 0.05)
+            if playback is not None:
+                playback.player.step(timeout_s=0.0)
+        rec = session.recorder
+        if status == "done" and opts.pedal and rec is not None and rec.segments_marked < len(rec.segment_names):
+            note = f"no end tap within {opts.max_duration_s:.0f} s: ended there"
+    except BaseException as exc:
+        status, reason = "interrupted", f"{type(exc).__name__}: {exc}"
+        raise
+    finally:
+        try:
+            if session.recorder is not None:
+                summary = session.close()
+        finally:
+            if playback is not None:
+                play_doc = playback.player.stats.summary()
+                playback.close()
+            duration = 0.0 if summary is None else (summary.end_ns - summary.start_ns) * 1e-9
+            if summary is None and status == "done":
+                status, reason = "interrupted", "nothing was recorded"
+            event = "trial_done" if status == "done" else "trial_interrupted"
+            study.log(
+                event,
+                participant,
+                step=step.key,
+                attempt=attempt,
+                recording=name,
+                duration_s=round(duration, 3),
+                samples=None if summary is None else summary.samples,
+                gaps=None if summary is None else len(summary.gaps),
+                **({"reason": reason} if reason else {}),
+                **({"note": note} if note else {}),
+            )
+    assert summary is not None
+    return TrialResult(
+        step, attempt, name, path, status, duration, summary.samples, len(summary.gaps), ar_shown, play_doc
+    )
+
+
+def _playback(sources: Sources, tee: RobotTee, demo: Path | None, rig: Any, opts: TrialOptions) -> Any:
+    from dvstear.playback.session import PlaybackOptions, PlaybackSession
+    from dvstear.recording.reader import read_recording
+
+    assert demo is not None
+    show = opts.show_ar
+    popts = PlaybackOptions(speed=opts.speed, loop=True, publish=show == "source", window=show == "window")
+    if show not in ("source", "window"):
+        popts.out = Path(str(show))
+    play_sources = dataclasses.replace(sources, robot=tee.branch())
+    return PlaybackSession(play_sources, read_recording(demo), rig, popts)
+
+
+def run_break(
+    study: Study,
+    participant: str,
+    wait: bool = True,
+    tick: Callable[[float, float], None] | None = None,
+    sleep: Callable[[float], None] = time.sleep,
+) -> Step:
+    """The participant's next step, a break: wait its minutes (``tick(remaining_s, total_s)`` about
+    every second), then log it done. ``wait=False`` logs it at once, marked as not waited (a
+    simulated participant)."""
+    nxt = study.next_step(participant)
+    if nxt is None or nxt[0].kind != "break":
+        raise StudyError(f"{participant}'s next step is not a break")
+    step = nxt[0]
+    total = step.minutes * 60.0
+    study.log("break_started", participant, step=step.key, minutes=step.minutes)
+    if wait:
+        end = time.monotonic() + total
+        while (left := end - time.monotonic()) > 0:
+            if tick is not None:
+                tick(left, total)
+            sleep(min(1.0, left))
+    study.log("break_done", participant, step=step.key, waited=wait)
+    return step
