@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from dvstear.cli.common import UsageError, print_json
+from dvstear.cli.common import UsageError, add_errors_option, add_source_options, print_json, source_config
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -19,7 +19,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "Wilcoxon rank-sum test, with effect sizes and confidence intervals; box plots in an HTML report.",
     )
     ssub = parser.add_subparsers(
-        dest="study_command", required=True, metavar="{init,status,tlx,success,table,stats,report}"
+        dest="study_command",
+        required=True,
+        metavar="{init,status,next,demo,tlx,success,table,stats,report,simulate}",
     )
     init = ssub.add_parser(
         "init",
@@ -41,6 +43,56 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     status.add_argument("--participant", help="one participant: the whole schedule")
     status.add_argument("--json", action="store_true")
     status.set_defaults(func=run_status)
+    nx = ssub.add_parser(
+        "next",
+        help="run a participant's next step: a recorded trial (AR by group and phase), a break, the NASA-TLX",
+        description="Tells what comes next for the participant and runs it. A trial is recorded into the study "
+        "folder through the recorder (start and end by quick taps of the camera pedal), with the expert's "
+        "demonstration playing as ghosts when the participant's group sees AR in this phase (`study demo` sets "
+        "the demonstration); a break waits its minutes with a countdown; the questionnaire asks the NASA-TLX "
+        "(on a terminal; else use `study tlx`). With --source sim the twin's novice, with the participant's "
+        "simulated skill and practice, stands in for the participant (on the study's robot: the study's seed).",
+    )
+    nx.add_argument("dir", type=Path)
+    nx.add_argument("--participant", required=True)
+    add_source_options(nx, resolution="960x540")
+    nx.add_argument("--rig", type=Path, help="the rig folder (cameras, hand-eye, API correction)")
+    nx.add_argument("--oracle", action="store_true", help="twin only: the twin's true calibration (marked)")
+    nx.add_argument(
+        "--show-ar",
+        default="source",
+        help="where an AR trial's ghosts go: source (the console's AR image topics; with the twin: nowhere "
+        "unless --window), window, none, or an MP4 path prefix",
+    )
+    nx.add_argument("--window", action="store_true", help="show an AR trial's ghosts in a window")
+    nx.add_argument("--speed", type=float, default=1.0, help="the ghosts' playback speed (0.25 to 2)")
+    nx.add_argument("--max-duration", type=float, default=900.0, help="the longest a trial may run (s)")
+    nx.add_argument("--no-wait", action="store_true", help="a break is logged at once (not waited)")
+    nx.add_argument("--video", action="store_true", help="record the trial's stereo video too")
+    nx.set_defaults(func=run_next)
+    dm = ssub.add_parser("demo", help="set the expert's demonstration of a task that the AR trials play")
+    dm.add_argument("dir", type=Path)
+    dm.add_argument("task")
+    dm.add_argument("recording", type=Path)
+    dm.set_defaults(func=run_demo)
+    sm = ssub.add_parser(
+        "simulate",
+        help="a whole study on the twin: simulated novices, every trial recorded, the table, statistics, report",
+        description="Creates the study in --out (or continues one that was stopped), records the expert's "
+        "demonstration of each task, runs every participant's session on the twin (simulated novices: a skill "
+        "per participant and a learning effect that AR practice raises: the simulation's assumptions, stated in "
+        "dvstear.study.simulate), then writes trials.csv/.parquet, metrics.csv, stats.json and report/. "
+        "The same --seed gives the same table.",
+    )
+    sm.add_argument("--out", type=Path, required=True)
+    sm.add_argument("--participants", type=int, help="default 24 (the paper's), 4 with --quick")
+    sm.add_argument("--quick", action="store_true", help="one task, one practice and one evaluation trial")
+    sm.add_argument("--seed", type=int, default=0)
+    sm.add_argument("--rig", type=Path, help="a calibrated rig (default: the twin's truth, marked as such)")
+    sm.add_argument("--rate", type=float, help="the twin's kinematics rate, Hz (default 50; 25 with --quick)")
+    add_errors_option(sm)
+    sm.add_argument("--json", action="store_true")
+    sm.set_defaults(func=run_simulate)
     tl = ssub.add_parser(
         "tlx",
         help="enter a participant's NASA-TLX for a task (raw and weighted)",
@@ -292,3 +344,182 @@ def run_stats(args: argparse.Namespace) -> int:
             + (f"  ({miss} missing)" if miss else "")
         )
     return 0
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    from dvstear.study.folder import Study
+
+    study = Study(args.dir)
+    path = study.set_demonstration(args.task, args.recording)
+    print(f"{args.task}: the AR trials play {path}")
+    return 0
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    from dvstear.study.simulate import SimulationConfig, simulate_study
+
+    n = args.participants if args.participants is not None else (4 if args.quick else 24)
+    rate = args.rate if args.rate is not None else (25.0 if args.quick else 50.0)
+    if not rate > 0:
+        raise UsageError("--rate must be positive")
+    cfg = SimulationConfig(participants=n, quick=args.quick, seed=args.seed, errors=args.errors, robot_rate_hz=rate)
+    cfg.rig = args.rig
+    say = (lambda _m: None) if args.json else (lambda m: print(m, flush=True))
+    doc = simulate_study(args.out, cfg, say=say)
+    if args.json:
+        print_json(doc)
+    return 0
+
+
+def run_next(args: argparse.Namespace) -> int:
+    import sys
+
+    from dvstear.cli.record import check_rig_or_oracle
+    from dvstear.study.folder import Study
+
+    study = Study(args.dir)
+    nxt = study.next_step(args.participant)
+    if nxt is None:
+        print(f"{args.participant} has finished the session")
+        return 0
+    step, attempt = nxt
+    ar = " with the expert's ghosts (AR)" if step.ar else ""
+    print(f"{args.participant} ({study.group(args.participant)}): next {step.key}, a {step.kind}{ar}", flush=True)
+    if step.kind == "break":
+        return _next_break(study, args)
+    if step.kind == "questionnaire":
+        return _next_questionnaire(study, args, step.task, sys.stdin.isatty())
+    if not 0.25 <= args.speed <= 2.0:
+        raise UsageError("--speed: 0.25 to 2")
+    kind, cfg = source_config(args, task=step.task)
+    oracle = check_rig_or_oracle(args, kind)
+    if kind == "sim":
+        from dvstear.study.simulate import simulated_participant
+
+        performer = simulated_participant(study, args.participant, step, attempt)
+        cfg.seed = study.seed  # the study's robot
+        cfg.twin_overrides = {"performer": performer, "robot_seed": study.seed}
+        print(
+            f"the twin's novice stands in for {args.participant} (speed {performer.speed:.2f}, "
+            f"tremor {performer.tremor_m * 1e3:.1f} mm)",
+            flush=True,
+        )
+    return _next_trial(study, args, kind, cfg, oracle)
+
+
+def _next_trial(study: Any, args: argparse.Namespace, kind: str, cfg: Any, oracle: bool) -> int:
+    from dvstear.calibration.rig import Rig
+    from dvstear.cli.record import _print_event
+    from dvstear.recording.session import session_calibration
+    from dvstear.signals import stop_on_signals
+    from dvstear.sim.oracle import oracle_calibration
+    from dvstear.sources.factory import open_sources
+    from dvstear.study.runner import TrialOptions, run_trial
+
+    show = "window" if args.window else (None if args.show_ar == "none" else args.show_ar)
+    rig = None if oracle else Rig(args.rig)
+    stop = {"asked": False}
+    with open_sources(kind, cfg) as src:
+        video = src.require_video()
+        assert src.task is not None  # given: the step's task
+        if rig is not None:
+            cal, T_right = session_calibration(rig, src.robot, video, src.task, src.psms, src.tools)
+        else:
+            assert src.twin is not None
+            cal, T_right = oracle_calibration(src.twin, src.robot, video, src.psms), None
+        opts = TrialOptions(
+            pedal="camera",
+            max_duration_s=args.max_duration,
+            show_ar=show,
+            speed=args.speed,
+            record_video=args.video,
+            on_event=_print_event,
+        )
+        print("waiting for a quick tap of the camera pedal to start", flush=True)
+        with stop_on_signals(lambda: stop.update(asked=True)):
+            res = run_trial(
+                study,
+                args.participant,
+                src,
+                cal,
+                opts,
+                T_cor_right=T_right,
+                rig=rig,
+                oracle=oracle,
+                stop=lambda: stop["asked"],
+            )
+        outcome = src.twin.run.outcome if src.twin is not None else {}
+    print(f"{res.name}: {res.status}, {res.duration_s:.1f} s, {res.gaps} gaps; in {res.path}")
+    if res.step.task == "pick-and-place" or "success" in outcome:
+        if kind == "sim":
+            from dvstear.study.simulate import enter_twin_success
+
+            enter_twin_success(study, args.participant, res.name, outcome)
+            print("the twin's per-post success entered (a dropped bead misses its post)")
+        else:
+            print(
+                f"enter the per-post success: dvstear study success {study.path} --participant "
+                f"{args.participant} --trial {res.name} --posts F1=1,F2=0,..."
+            )
+    return 0 if res.status == "done" else 1
+
+
+def _next_break(study: Any, args: argparse.Namespace) -> int:
+    from dvstear.study.runner import run_break
+
+    def tick(left: float, total: float) -> None:
+        if int(left) % 30 == 0 or left < 10:
+            print(f"  break: {int(left) // 60}:{int(left) % 60:02d} left of {total / 60:.0f} min", flush=True)
+
+    step = run_break(study, args.participant, wait=not args.no_wait, tick=tick)
+    print(f"{step.key} done" + (" (not waited: --no-wait)" if args.no_wait else ""))
+    return 0
+
+
+def _next_questionnaire(study: Any, args: argparse.Namespace, task: str, interactive: bool) -> int:
+    from dvstear.study.tlx import PAIRS, SUBSCALES
+
+    if args.source == "sim":
+        from dvstear.study.simulate import simulated_answers
+
+        ratings, choices = simulated_answers(study, args.participant, task)
+        print("the twin's simulated participant answers")
+    elif interactive:
+        ratings = {}
+        for sub in SUBSCALES:
+            ratings[sub] = _ask_number(f"  {sub} (0-100): ")
+        print("  for each pair, which contributed more to the workload of this task?")
+        choices = []
+        for a, b in PAIRS:
+            choices.append(_ask_choice(f"  {a} or {b}? ", (a, b)))
+    else:
+        print(
+            f"enter the answers: dvstear study tlx {study.path} --participant {args.participant} --task {task} "
+            "--ratings mental=..,physical=..,temporal=..,performance=..,effort=..,frustration=.. --choices ..."
+        )
+        return 0
+    scores = study.record_tlx(args.participant, task, ratings, choices)
+    print(f"{args.participant} {task}: NASA-TLX raw {scores['raw']:.1f}, weighted {scores['weighted']:.1f}")
+    return 0
+
+
+def _ask_number(prompt: str) -> float:
+    while True:
+        text = input(prompt).strip()
+        try:
+            v = float(text)
+        except ValueError:
+            print("  a number from 0 to 100")
+            continue
+        if 0.0 <= v <= 100.0:
+            return v
+        print("  a number from 0 to 100")
+
+
+def _ask_choice(prompt: str, options: tuple[str, str]) -> str:
+    while True:
+        text = input(prompt).strip().lower()
+        for o in options:
+            if text and o.startswith(text):
+                return o
+        print(f"  {options[0]} or {options[1]}")

@@ -12,13 +12,17 @@ Before the start the arms wait at their first pose; after the end they hold the 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
+import logging
+import os
 import threading
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -47,6 +51,8 @@ from dvstear.sim.motion import min_jerk
 from dvstear.sim.setups import PSM_NAMES, Setup, load_setup
 from dvstear.sources.base import ArmState, ButtonEvent
 from dvstear.tasks.definition import TaskDefinition, load_task
+
+log = logging.getLogger(__name__)
 
 Array = NDArray[np.float64]
 
@@ -122,6 +128,11 @@ def _robot_draw(robot_seed: int, model: ErrorModel) -> tuple[int, dict[str, floa
     with _shared_lock:
         if key in _draws:
             return _draws[key]
+    cached = _draw_cache_read(key)
+    if cached is not None:
+        with _shared_lock:
+            _draws[key] = cached
+        return cached
     assert model.nonrigid_mm_range is not None
     lo, hi = model.nonrigid_mm_range
     bare = ErrorModel.profile("none").with_(compliance_per_m=model.compliance_per_m)
@@ -159,7 +170,57 @@ def _robot_draw(robot_seed: int, model: ErrorModel) -> tuple[int, dict[str, floa
     out = (best[1], best[2])
     with _shared_lock:
         _draws[key] = out
+    _draw_cache_write(key, out)
     return out
+
+
+def _draw_cache_file(key: tuple[int, str]) -> Path | None:
+    """Where a robot draw is kept between processes (the draw takes seconds and every command on
+    the twin makes it): ``$DVSTEAR_CACHE_DIR`` or ``~/.cache/dvstear``, named by the draw's inputs
+    and by the code and data it is computed from (any change to them is a new name). Off with
+    ``DVSTEAR_CACHE_DIR=off``."""
+    root = os.environ.get("DVSTEAR_CACHE_DIR") or str(Path.home() / ".cache" / "dvstear")
+    if root.lower() in ("off", "0", "none"):
+        return None
+    h = hashlib.sha256(repr(key).encode())
+    h.update(_code_digest())
+    return Path(root) / "robot-draws" / f"{h.hexdigest()[:32]}.json"
+
+
+@functools.lru_cache(maxsize=1)
+def _code_digest() -> bytes:
+    pkg = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for sub in ("sim", "kinematics", "tasks", "geometry"):
+        for f in sorted((pkg / sub).rglob("*")):
+            if f.is_file() and f.suffix in (".py", ".yaml", ".json", ".jsonc"):
+                h.update(f.relative_to(pkg).as_posix().encode())
+                h.update(f.read_bytes())
+    return h.digest()
+
+
+def _draw_cache_read(key: tuple[int, str]) -> tuple[int, dict[str, float]] | None:
+    f = _draw_cache_file(key)
+    if f is None or not f.is_file():
+        return None
+    try:
+        doc = json.loads(f.read_text())
+        return int(doc["draw"]), {str(k): float(v) for k, v in doc["levels"].items()}
+    except (OSError, ValueError, KeyError, TypeError):
+        return None  # a damaged cache entry: drawn again (and rewritten)
+
+
+def _draw_cache_write(key: tuple[int, str], value: tuple[int, dict[str, float]]) -> None:
+    f = _draw_cache_file(key)
+    if f is None:
+        return
+    try:
+        f.parent.mkdir(parents=True, exist_ok=True)
+        tmp = f.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps({"robot_seed": key[0], "draw": value[0], "levels": value[1]}))
+        os.replace(tmp, f)
+    except OSError as exc:  # a read-only home: the draw is made again next time, nothing else changes
+        log.debug("robot draw not cached: %s", exc)
 
 
 def _seed_ints(*parts: object) -> list[int]:

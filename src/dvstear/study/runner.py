@@ -272,6 +272,7 @@ def _playback(sources: Sources, tee: RobotTee, demo: Path | None, rig: Any, opts
     assert demo is not None
     show = opts.show_ar
     popts = PlaybackOptions(speed=opts.speed, loop=True, publish=show == "source", window=show == "window")
+    popts.fps = float(getattr(sources.video, "rate_hz", popts.fps))  # a file plays at the camera's rate
     if show not in ("source", "window"):
         popts.out = Path(str(show))
     play_sources = dataclasses.replace(sources, robot=tee.branch())

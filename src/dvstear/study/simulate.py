@@ -44,12 +44,22 @@ import numpy as np
 
 from dvstear.sim.expert import EXPERT, Performer
 from dvstear.study.folder import Study, StudyError
-from dvstear.study.protocol import PAPER_PROTOCOL
+from dvstear.study.protocol import PAPER_PROTOCOL, Step
 from dvstear.study.tlx import PAIRS, SUBSCALES
 
 log = logging.getLogger(__name__)
 
-__all__ = ["QUICK_PROTOCOL", "CohortModel", "performer_for", "simulate_study", "simulated_tlx"]
+__all__ = [
+    "QUICK_PROTOCOL",
+    "CohortModel",
+    "SimulationConfig",
+    "enter_twin_success",
+    "performer_for",
+    "simulate_study",
+    "simulated_answers",
+    "simulated_participant",
+    "simulated_tlx",
+]
 
 #: ``--quick``: one task, one practice and one evaluation trial (for tests and a first look)
 QUICK_PROTOCOL: dict[str, Any] = {
@@ -194,41 +204,71 @@ def _record_demonstration(study: Study, cfg: SimulationConfig, task: str, rig: A
     return study.set_demonstration(task, path / f"{path.name}.mcap")
 
 
+def experience_of(study: Study, pid: str, task: str, model: CohortModel) -> float:
+    """The effective trials of ``task`` that ``pid`` has done (from the study's log): an AR trial
+    counts ``model.ar_boost``, another one."""
+    done = [t for t in study.trials(pid) if t.status == "done" and t.step.split("/")[0] == task]
+    return float(sum(model.ar_boost if t.ar else 1.0 for t in done))
+
+
+def simulated_participant(
+    study: Study, pid: str, step: Step, attempt: int, model: CohortModel | None = None
+) -> Performer:
+    """The twin's stand-in for ``pid`` at ``step``: the study seed's skill of ``pid`` and what the log
+    says ``pid`` has practised (so ``study next`` and ``study simulate`` give the same participant)."""
+    m = model or CohortModel()
+    rng = np.random.default_rng(_ints("trial", study.seed, pid, step.key, attempt))
+    variant = int.from_bytes(hashlib.sha256(repr((pid, step.key, attempt)).encode()).digest()[:4], "little") or 1
+    return performer_for(m, skill_of(study.seed, pid), experience_of(study, pid, step.task, m), variant, rng)
+
+
+def simulated_answers(
+    study: Study, pid: str, task: str, model: CohortModel | None = None
+) -> tuple[dict[str, float], list[str]]:
+    """The simulated participant's NASA-TLX for ``task`` (after its trials)."""
+    m = model or CohortModel()
+    rng = np.random.default_rng(_ints("tlx", study.seed, pid, task))
+    learned = m.learned(experience_of(study, pid, task, m))
+    return simulated_tlx(m, skill_of(study.seed, pid), learned, step_ar_group(study, pid), rng)
+
+
 def _participant(study: Study, cfg: SimulationConfig, pid: str, rig: Any, say: Callable[[str], None]) -> None:
     from dvstear.study.runner import TrialOptions, run_break, run_trial
 
-    model = cfg.model
-    z = skill_of(cfg.seed, pid)
-    experience: dict[str, float] = {}
     while (nxt := study.next_step(pid)) is not None:
         step, attempt = nxt
         if step.kind == "break":
             run_break(study, pid, wait=False)
             continue
         if step.kind == "questionnaire":
-            rng = np.random.default_rng(_ints("tlx", cfg.seed, pid, step.task))
-            ratings, choices = simulated_tlx(
-                model, z, model.learned(experience.get(step.task, 0.0)), step_ar_group(study, pid), rng
-            )
+            ratings, choices = simulated_answers(study, pid, step.task, cfg.model)
             study.record_tlx(pid, step.task, ratings, choices)
             continue
-        rng = np.random.default_rng(_ints("trial", cfg.seed, pid, step.key, attempt))
-        variant = int.from_bytes(hashlib.sha256(repr((pid, step.key, attempt)).encode()).digest()[:4], "little") or 1
-        performer = performer_for(model, z, experience.get(step.task, 0.0), variant, rng)
+        performer = simulated_participant(study, pid, step, attempt, cfg.model)
         t0 = time.monotonic()
         with _twin_sources(cfg, step.task, performer) as src:
             cal, T_right = _calibration(src, rig)
             opts = TrialOptions(
                 show_ar=None,
-                extra_metadata={"simulated_participant": {"skill": z, "performer": dataclasses.asdict(performer)}},
+                extra_metadata={
+                    "simulated_participant": {
+                        "skill": skill_of(study.seed, pid),
+                        "performer": dataclasses.asdict(performer),
+                    }
+                },
             )
             res = run_trial(study, pid, src, cal, opts, T_cor_right=T_right, rig=rig)
             outcome = src.twin.run.outcome if src.twin is not None else {}
-        experience[step.task] = experience.get(step.task, 0.0) + (model.ar_boost if step.ar else 1.0)
-        if isinstance(outcome.get("success"), dict):
-            study.record_success(pid, res.name, {str(k): bool(v) for k, v in outcome["success"].items()})
+        enter_twin_success(study, pid, res.name, outcome)
         ar = " (AR)" if step.ar else ""
         say(f"{pid} {step.key}{ar}: {res.duration_s:.1f} s recorded in {time.monotonic() - t0:.0f} s")
+
+
+def enter_twin_success(study: Study, pid: str, recording: str, outcome: dict[str, Any]) -> None:
+    """A pick-and-place trial on the twin: the per-post success the coordinator would enter (a
+    dropped bead misses its post)."""
+    if isinstance(outcome.get("success"), dict):
+        study.record_success(pid, recording, {str(k): bool(v) for k, v in outcome["success"].items()})
 
 
 def step_ar_group(study: Study, pid: str) -> bool:
