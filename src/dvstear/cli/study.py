@@ -91,6 +91,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     sm.add_argument("--rig", type=Path, help="a calibrated rig (default: the twin's truth, marked as such)")
     sm.add_argument("--rate", type=float, help="the twin's kinematics rate, Hz (default 50; 25 with --quick)")
     add_errors_option(sm)
+    sm.add_argument("--workers", type=int, default=1, help="processes running participants side by side")
     sm.add_argument("--json", action="store_true")
     sm.set_defaults(func=run_simulate)
     tl = ssub.add_parser(
@@ -144,6 +145,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     _analysis_options(rp)
     rp.add_argument("--out", type=Path, default=Path("out/study-report"))
     rp.add_argument("--title", default="Training study: AR against No AR")
+    rp.add_argument("--study", type=Path, help="the study folder: adds its NASA-TLX panels")
     rp.set_defaults(func=run_report)
 
 
@@ -234,7 +236,12 @@ def run_report(args: argparse.Namespace) -> int:
 
     table, groups, composite, doc = _analyse(args)
     extra = {"composite_z": composite_z(table.metrics, composite)} if composite else None
-    path = write_report(table, groups, doc, args.out, title=args.title, composite=extra)
+    tlx = None
+    if args.study:
+        from dvstear.study.folder import Study
+
+        tlx = Study(args.study).tlx_records()
+    path = write_report(table, groups, doc, args.out, title=args.title, composite=extra, tlx=tlx)
     print(f"wrote {path} ({len(doc)} metrics, figures and their data in {path.parent / 'figures'})")
     return 0
 
@@ -365,7 +372,9 @@ def run_simulate(args: argparse.Namespace) -> int:
     cfg = SimulationConfig(participants=n, quick=args.quick, seed=args.seed, errors=args.errors, robot_rate_hz=rate)
     cfg.rig = args.rig
     say = (lambda _m: None) if args.json else (lambda m: print(m, flush=True))
-    doc = simulate_study(args.out, cfg, say=say)
+    if args.workers < 1:
+        raise UsageError("--workers: 1 or more")
+    doc = simulate_study(args.out, cfg, say=say, workers=args.workers)
     if args.json:
         print_json(doc)
     return 0

@@ -237,6 +237,19 @@ class Study:
             raise StudyError(f"{participant} has no trial {recording!r}")
         self.log("success_entered", participant, recording=recording, posts={k: bool(v) for k, v in posts.items()})
 
+    def tlx_records(self) -> list[dict[str, Any]]:
+        """Every NASA-TLX answered: participant, group, task, ratings, raw, weighted (and weights)."""
+        out = []
+        for f in sorted((self.path / "questionnaires").glob("*_nasa-tlx.json")):
+            try:
+                doc = json.loads(f.read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                continue  # a questionnaire cut by a crash is not an answer
+            pid = doc.get("participant")
+            if pid in self.participants:
+                out.append({**doc, "group": self.group(pid)})
+        return out
+
     def set_demonstration(self, task: str, recording: str | os.PathLike[str]) -> Path:
         """The expert's demonstration of ``task`` that the AR trials play (logged; the latest one holds)."""
         from dvstear.recording.reader import read_recording

@@ -277,10 +277,11 @@ def step_ar_group(study: Study, pid: str) -> bool:
 
 
 def simulate_study(
-    out: str | Path, cfg: SimulationConfig | None = None, say: Callable[[str], None] = print
+    out: str | Path, cfg: SimulationConfig | None = None, say: Callable[[str], None] = print, workers: int = 1
 ) -> dict[str, Any]:
-    """Create the study in ``out``, run every participant's session on the twin, then the table,
-    statistics and report (``out/report/report.html``). Returns a summary (paths, counts, stats)."""
+    """Create the study in ``out`` (or continue the one there), run every participant's session on
+    the twin (``workers`` processes, whole participants each), then the table, statistics and report
+    (``out/report/report.html``). Returns a summary (paths, counts)."""
     c = cfg or SimulationConfig()
     root = Path(out)
     if (root / "study.yaml").exists():
@@ -309,9 +310,31 @@ def simulate_study(
         if study.demonstration(task) is None:
             say(f"recording the expert's demonstration of {task}")
             _record_demonstration(study, c, task, rig)
-    for pid in study.participants:
-        _participant(study, c, pid, rig, say)
-    return finish_study(study, say)
+    todo = [p for p in study.participants if study.next_step(p) is not None]
+    if workers > 1 and len(todo) > 1:
+        import concurrent.futures
+        import multiprocessing
+
+        # participants are independent: each worker runs whole sessions into the same folder (the
+        # log's lines are appended whole, O_APPEND; every trial's recording has its own name)
+        ctx = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = {pool.submit(_participant_in_worker, str(study.path), c, pid, str(rig.path)): pid for pid in todo}
+            for f in concurrent.futures.as_completed(futures):
+                for line in f.result():
+                    say(line)
+    else:
+        for pid in todo:
+            _participant(study, c, pid, rig, say)
+    return finish_study(Study(study.path), say)
+
+
+def _participant_in_worker(path: str, cfg: SimulationConfig, pid: str, rig_path: str) -> list[str]:
+    from dvstear.calibration.rig import Rig
+
+    lines: list[str] = []
+    _participant(Study(path), cfg, pid, Rig(rig_path), lines.append)
+    return lines
 
 
 def _study_rig(study: Study, cfg: SimulationConfig) -> Any:
@@ -345,12 +368,38 @@ def finish_study(study: Study, say: Callable[[str], None] = print) -> dict[str, 
     table = read_metrics(metrics)
     groups = list(study.protocol.groups)
     usable = {m: v for m, v in table.metrics.items() if _enough(v, table.groups, groups)}
+    left_out = sorted(set(table.metrics) - set(usable))
     table = dataclasses.replace(table, metrics=usable)
     doc = study_stats(groups, table.groups, table.metrics, None, "f", 0.05)
     import json
 
     (study.path / "stats.json").write_text(json.dumps(doc, indent=1, sort_keys=True))
-    report = write_report(table, groups, doc, study.path / "report", title="Simulated training study (twin)")
+    sim = next((e.get("config") for e in study.events() if e["event"] == "simulation"), None)
+    notes = []
+    if sim is not None:
+        notes.append(
+            "Simulated participants on the twin (dvstear.study.simulate): a skill per participant and a learning "
+            "effect that AR practice raises are the simulation's assumptions, not findings; the figures show that "
+            "the pipeline measures what the twin did."
+        )
+        cal = f"the rig {sim['rig']}" if sim.get("rig") else "the twin's truth (oracle)"
+        notes.append(
+            f"Calibration: {cal}; error profile {sim.get('errors')}, the twin's kinematics at "
+            f"{sim.get('robot_rate_hz')} Hz."
+        )
+    if left_out:
+        notes.append(
+            "Not compared (fewer than two values in a group, or the same value for everyone): " + ", ".join(left_out)
+        )
+    report = write_report(
+        table,
+        groups,
+        doc,
+        study.path / "report",
+        title="Simulated training study (twin)" if sim is not None else f"Training study: {study.protocol.name}",
+        tlx=study.tlx_records(),
+        notes=notes,
+    )
     say(f"wrote {trials}, {metrics}, {study.path / 'stats.json'}, {report}")
     return {
         "study": str(study.path),
