@@ -72,10 +72,12 @@ def test_an_ar_trial_plays_the_demonstration_and_a_noar_trial_does_not(tmp_path)
 
         cal = oracle_calibration(src.twin, src.robot, src.require_video(), src.psms)
         RecordingSession(src, cal, demo, duration_s=300, pedal_control="camera").run()
-    with pytest.raises(Exception, match="no demonstration of wire-chaser"):
-        step, attempt = study.next_step(ar_p)
-        with open_sources("sim", cfg) as src:
-            run_trial(study, ar_p, src, cal, TrialOptions(show_ar=None))
+
+    def oracle(s):
+        return oracle_calibration(s.twin, s.robot, s.require_video(), s.psms), None
+
+    with pytest.raises(Exception, match="no demonstration of wire-chaser"), open_sources("sim", cfg) as src:
+        run_trial(study, ar_p, src, oracle, TrialOptions(show_ar=None))
     study.set_demonstration("wire-chaser", demo / "demo.mcap")
     results = {}
     for p in (ar_p, no_p):
@@ -83,14 +85,14 @@ def test_an_ar_trial_plays_the_demonstration_and_a_noar_trial_does_not(tmp_path)
         performer = simulated_participant(study, p, step, attempt)
         c = SourceConfig(**{**cfg.__dict__, "twin_overrides": {"performer": performer}})
         with open_sources("sim", c) as src:
-            cal = oracle_calibration(src.twin, src.robot, src.require_video(), src.psms)
-            results[p] = run_trial(study, p, src, cal, TrialOptions(show_ar=tmp_path / f"ar_{p}"), oracle=True)
+            results[p] = run_trial(study, p, src, oracle, TrialOptions(show_ar=tmp_path / f"ar_{p}"), oracle=True)
     ar, no = results[ar_p], results[no_p]
     assert ar.ar_shown and not no.ar_shown and ar.status == no.status == "done"
     assert not (tmp_path / f"ar_{no_p}").exists()
     rec = read_recording(ar.path, warn=False)
     assert rec.metadata["study"]["ar"] is True and rec.metadata["study"]["participant"] == ar_p
-    assert len(rec.stamps["/PSM1/task_cp"]) > 25 * 30 and "end" in [n for n, _ in rec.segments]
+    assert [g["name"] for g in rec.segments] == ["start", "half_way", "end"]
+    assert 30 < (rec.segments[-1]["stamp_ns"] - rec.segments[0]["stamp_ns"]) * 1e-9 < 200
     # the ghosts are in the video: its frames differ from the twin's own frames where the ghosts are
     cap = cv2.VideoCapture(str(tmp_path / f"ar_{ar_p}" / "left.mp4"))
     frames = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
@@ -191,4 +193,4 @@ def test_the_simulated_study_end_to_end_and_reproducible(tmp_path):
     for a, b in zip(fresh, old, strict=True):
         assert a["recording"] == b["recording"]
         for k in keys:
-            assert float(a[k]) == pytest.approx(float(b[k]), abs=1e-6), (k, a["recording"])
+            assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-5), (k, a["recording"])  # the CSV keeps 6 digits

@@ -428,14 +428,16 @@ def _next_trial(study: Any, args: argparse.Namespace, kind: str, cfg: Any, oracl
     show = "window" if args.window else (None if args.show_ar == "none" else args.show_ar)
     rig = None if oracle else Rig(args.rig)
     stop = {"asked": False}
-    with open_sources(kind, cfg) as src:
-        video = src.require_video()
-        assert src.task is not None  # given: the step's task
+
+    def calibrate(s: Any) -> tuple[Any, Any]:
+        video = s.require_video()
+        assert s.task is not None  # given: the step's task
         if rig is not None:
-            cal, T_right = session_calibration(rig, src.robot, video, src.task, src.psms, src.tools)
-        else:
-            assert src.twin is not None
-            cal, T_right = oracle_calibration(src.twin, src.robot, video, src.psms), None
+            return session_calibration(rig, s.robot, video, s.task, s.psms, s.tools)
+        assert s.twin is not None
+        return oracle_calibration(s.twin, s.robot, video, s.psms), None
+
+    with open_sources(kind, cfg) as src:
         opts = TrialOptions(
             pedal="camera",
             max_duration_s=args.max_duration,
@@ -444,15 +446,13 @@ def _next_trial(study: Any, args: argparse.Namespace, kind: str, cfg: Any, oracl
             record_video=args.video,
             on_event=_print_event,
         )
-        print("waiting for a quick tap of the camera pedal to start", flush=True)
         with stop_on_signals(lambda: stop.update(asked=True)):
             res = run_trial(
                 study,
                 args.participant,
                 src,
-                cal,
+                calibrate,
                 opts,
-                T_cor_right=T_right,
                 rig=rig,
                 oracle=oracle,
                 stop=lambda: stop["asked"],

@@ -66,6 +66,11 @@ class RobotTee:
         self._queues.append(q)
         return _Branch(self, q)
 
+    def drop(self, branch: RobotSource) -> None:
+        """A branch that reads no more (its queue would grow for ever)."""
+        if isinstance(branch, _Branch):
+            self._queues = [q for q in self._queues if q is not branch._q]
+
     def _pull(self, timeout_s: float) -> None:
         msgs = self.source.read(timeout_s=timeout_s)
         for q in self._queues:
@@ -143,22 +148,28 @@ def _trial_step(study: Study, participant: str) -> tuple[Step, int]:
     return step, attempt
 
 
+Calibrate = Callable[[Sources], tuple[TaskCalibration, "dict[str, np.ndarray] | None"]]
+
+
 def run_trial(
     study: Study,
     participant: str,
     sources: Sources,
-    calibration: TaskCalibration,
+    calibrate: Calibrate,
     options: TrialOptions | None = None,
     *,
-    T_cor_right: dict[str, np.ndarray] | None = None,
     rig: Any = None,
     oracle: bool = False,
     stop: Callable[[], bool] | None = None,
 ) -> TrialResult:
-    """Record ``participant``'s next trial from ``sources`` (started), with ``calibration`` (eq. 1).
+    """Record ``participant``'s next trial from ``sources`` (started).
 
-    ``rig``/``oracle``: how the AR playback registers (as ``dvstear play``: the rig, or the twin's
-    truth). ``stop``: polled between steps; True ends the trial early (it is then ``interrupted``).
+    ``calibrate(sources)`` gives eq. 1's constants and the right eye's corrections (the rig's
+    :func:`~dvstear.recording.session.session_calibration`, or the twin's oracle); it runs on its
+    own branch of the robot stream, so a start tap made while the task is being registered still
+    starts the trial. ``rig``/``oracle``: how the AR playback registers (as ``dvstear play``: the
+    rig, or the twin's truth). ``stop``: polled between steps; True ends the trial early (it is then
+    ``interrupted``).
     """
     from dvstear.recording.session import RecordingSession
 
@@ -188,7 +199,10 @@ def run_trial(
         **opts.extra_metadata,
     }
     tee = RobotTee(sources.robot)
-    rec_sources = dataclasses.replace(sources, robot=tee.branch())
+    rec_sources = dataclasses.replace(sources, robot=tee.branch())  # from now on: nothing is missed
+    cal_branch = tee.branch()
+    calibration, T_cor_right = calibrate(dataclasses.replace(sources, robot=cal_branch))
+    tee.drop(cal_branch)
     playback = None
     ar_shown = False
     if step.ar and opts.show_ar is not None:

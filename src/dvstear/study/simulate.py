@@ -247,7 +247,6 @@ def _participant(study: Study, cfg: SimulationConfig, pid: str, rig: Any, say: C
         performer = simulated_participant(study, pid, step, attempt, cfg.model)
         t0 = time.monotonic()
         with _twin_sources(cfg, step.task, performer) as src:
-            cal, T_right = _calibration(src, rig)
             opts = TrialOptions(
                 show_ar=None,
                 extra_metadata={
@@ -257,7 +256,7 @@ def _participant(study: Study, cfg: SimulationConfig, pid: str, rig: Any, say: C
                     }
                 },
             )
-            res = run_trial(study, pid, src, cal, opts, T_cor_right=T_right, rig=rig)
+            res = run_trial(study, pid, src, lambda s: _calibration(s, rig), opts, rig=rig)
             outcome = src.twin.run.outcome if src.twin is not None else {}
         enter_twin_success(study, pid, res.name, outcome)
         ar = " (AR)" if step.ar else ""
