@@ -332,6 +332,8 @@ def _pick_and_place(task: TaskDefinition, performer: Performer, rng: np.random.G
         ]
         success[post.name] = not drop
         segments[f"post_{post.name}"] = t0
+        if step == len(order) // 2:
+            segments["half_way"] = t0
         if step % 3 == 2 or step < performer.extra_clutches:
             clutch.append((t + 0.1, t + 0.9))
             t += 1.0
@@ -362,6 +364,8 @@ def _pick_and_place(task: TaskDefinition, performer: Performer, rng: np.random.G
         segments=segments,
         objects=objects,
         outcome={"success": success},
+        # the camera pedal at the start, half-way (the first bead of the second half) and end marks
+        camera_taps=[0.2, segments.get("half_way", 0.5 * t), segments["end"]],
     )
 
 
