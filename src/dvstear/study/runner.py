@@ -299,6 +299,7 @@ def run_break(
     wait: bool = True,
     tick: Callable[[float, float], None] | None = None,
     sleep: Callable[[float], None] = time.sleep,
+    clock: Callable[[], float] = time.monotonic,
 ) -> Step:
     """The participant's next step, a break: wait its minutes (``tick(remaining_s, total_s)`` about
     every second), then log it done. ``wait=False`` logs it at once, marked as not waited (a
@@ -310,8 +311,8 @@ def run_break(
     total = step.minutes * 60.0
     study.log("break_started", participant, step=step.key, minutes=step.minutes)
     if wait:
-        end = time.monotonic() + total
-        while (left := end - time.monotonic()) > 0:
+        end = clock() + total
+        while (left := end - clock()) > 0:
             if tick is not None:
                 tick(left, total)
             sleep(min(1.0, left))
