@@ -317,7 +317,12 @@ def run_table(args: argparse.Namespace) -> int:
     from dvstear.study.tables import participant_rows, trial_rows, write_csv
 
     study = Study(args.dir)
-    rows = trial_rows(study)
+
+    def progress(k: int, n: int) -> None:
+        if k % max(1, n // 10) == 0:
+            print(f"reading the recordings: {k} of {n}", flush=True)
+
+    rows = trial_rows(study, progress=progress)
     trials = write_csv(rows, args.trials or study.path / "trials.csv")
     people = write_csv(participant_rows(study, rows, args.phase), args.participants_out or study.path / "metrics.csv")
     bad = [r for r in rows if r["error"]]

@@ -317,11 +317,22 @@ def simulate_study(
         # participants are independent: each worker runs whole sessions into the same folder (the
         # log's lines are appended whole, O_APPEND; every trial's recording has its own name)
         ctx = multiprocessing.get_context("spawn")
+        total = sum(1 for pid in study.participants for st in study.schedule(pid) if st.kind == "trial")
         with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
             futures = {pool.submit(_participant_in_worker, str(study.path), c, pid, str(rig.path)): pid for pid in todo}
-            for f in concurrent.futures.as_completed(futures):
-                for line in f.result():
-                    say(line)
+            pending = set(futures)
+            t0, last = time.monotonic(), -1
+            while pending:
+                done, pending = concurrent.futures.wait(pending, timeout=10.0)
+                for f in done:
+                    for line in f.result():
+                        say(line)
+                n = sum(1 for e in study.events() if e["event"] == "trial_done")
+                if n != last:
+                    last = n
+                    rate = n / max(time.monotonic() - t0, 1e-9)
+                    eta = f", about {(total - n) / rate / 60:.0f} min left" if 0 < n < total else ""
+                    say(f"{n} of {total} trials recorded{eta}")
     else:
         for pid in todo:
             _participant(study, c, pid, rig, say)
@@ -360,7 +371,11 @@ def finish_study(study: Study, say: Callable[[str], None] = print) -> dict[str, 
     from dvstear.study.table import read_metrics
     from dvstear.study.tables import participant_rows, trial_rows, write_csv, write_parquet
 
-    rows = trial_rows(study)
+    def progress(k: int, n: int) -> None:
+        if k % max(1, n // 10) == 0:
+            say(f"reading the recordings: {k} of {n}")
+
+    rows = trial_rows(study, progress=progress)
     trials = write_csv(rows, study.path / "trials.csv")
     write_parquet(rows, trials.with_suffix(".parquet"))
     metrics = write_csv(participant_rows(study, rows, "evaluation"), study.path / "metrics.csv")

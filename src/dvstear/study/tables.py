@@ -13,7 +13,7 @@ from __future__ import annotations
 import csv
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -54,9 +54,12 @@ def _flatten(m: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def trial_rows(study: Study, tasks: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+def trial_rows(
+    study: Study, tasks: dict[str, Any] | None = None, progress: Callable[[int, int], None] | None = None
+) -> list[dict[str, Any]]:
     """One row per trial attempt (module docstring). ``tasks``: task name -> TaskDefinition, for
-    trials without marks (their duration from the task's region)."""
+    trials without marks (their duration from the task's region). ``progress(done, total)`` after
+    each recording read (a study's 480 recordings take minutes)."""
     from dvstear.recording.reader import read_recording
     from dvstear.study.metrics import trial_metrics
     from dvstear.tasks.definition import load_task
@@ -67,7 +70,10 @@ def trial_rows(study: Study, tasks: dict[str, Any] | None = None) -> list[dict[s
             success[e["recording"]] = e["posts"]
     rows = []
     cache = dict(tasks or {})
-    for t in study.trials():
+    everything = study.trials()
+    for k, t in enumerate(everything):
+        if progress is not None and k:
+            progress(k, len(everything))
         task_name, phase, index = t.step.split("/")
         row: dict[str, Any] = {
             "participant": t.participant,
