@@ -192,3 +192,32 @@ def test_scripts_are_reachable_in_every_setup_for_both_performers(task):
                 for k in np.linspace(0, twin.duration_ns, 60).astype(np.int64):
                     q, _ = twin.true_psm_joints(arm, twin.epoch_ns + int(k))
                     assert psm.chain.within_limits(q, tol=1e-3), (task, setup, arm, q)
+
+
+def test_the_robot_draw_is_kept_between_processes_and_read_back_unchanged(tmp_path, monkeypatch):
+    """The draw of a robot's errors (seconds of work per process) is cached on disk by its inputs and
+    code: what is read back is what was drawn, and a damaged entry is drawn again."""
+    import dvstear.sim.twin as tw
+    from dvstear.sim.errors import ErrorModel
+
+    model = ErrorModel.profile("realistic")
+    key = (0, repr(model))
+    value = tw._robot_draw(0, model)  # drawn here, or already by this process
+    monkeypatch.setenv("DVSTEAR_CACHE_DIR", str(tmp_path))
+    monkeypatch.delitem(tw._draws, key)
+    calls = []
+    monkeypatch.setattr(
+        tw, "_robot_draw_uncached", lambda k, m: calls.append(k) or tw._draw_cache_write(k, value) or value
+    )
+    assert tw._robot_draw(0, model) == value and calls == [key]
+    (entry,) = (tmp_path / "robot-draws").glob("*.json")
+    tw._draws.pop(key, None)
+    monkeypatch.setattr(tw, "_robot_draw_uncached", lambda k, m: (_ for _ in ()).throw(AssertionError("drawn again")))
+    assert tw._robot_draw(0, model) == value  # from the file
+    assert tw._draw_cache_file((1, repr(model))) != entry  # another robot, another entry
+    entry.write_text("{not json")
+    tw._draws.pop(key, None)
+    monkeypatch.setattr(tw, "_robot_draw_uncached", lambda k, m: calls.append(k) or value)
+    assert tw._robot_draw(0, model) == value and len(calls) == 2  # damaged: drawn again
+    monkeypatch.setenv("DVSTEAR_CACHE_DIR", "off")
+    assert tw._draw_cache_file(key) is None

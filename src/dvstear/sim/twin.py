@@ -11,6 +11,7 @@ Before the start the arms wait at their first pose; after the end they hold the 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -19,7 +20,7 @@ import logging
 import os
 import threading
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -122,17 +123,23 @@ def _robot_draw(robot_seed: int, model: ErrorModel) -> tuple[int, dict[str, floa
     again (a draw whose errors happen to cancel on this motion would need implausible magnitudes).
     The residual is linear in the level, so one measurement per draw sets it.
     """
-    from dvstear.sim.stats import rigid_fit_of_tool
-
     key = (robot_seed, repr(model))
     with _shared_lock:
         if key in _draws:
             return _draws[key]
-    cached = _draw_cache_read(key)
-    if cached is not None:
-        with _shared_lock:
-            _draws[key] = cached
-        return cached
+    with _draw_cache_lock(key):  # another process drawing the same robot: wait for its result
+        cached = _draw_cache_read(key)
+        if cached is not None:
+            with _shared_lock:
+                _draws[key] = cached
+            return cached
+        return _robot_draw_uncached(key, model)
+
+
+def _robot_draw_uncached(key: tuple[int, str], model: ErrorModel) -> tuple[int, dict[str, float]]:
+    from dvstear.sim.stats import rigid_fit_of_tool
+
+    robot_seed = key[0]
     assert model.nonrigid_mm_range is not None
     lo, hi = model.nonrigid_mm_range
     bare = ErrorModel.profile("none").with_(compliance_per_m=model.compliance_per_m)
@@ -197,6 +204,28 @@ def _code_digest() -> bytes:
                 h.update(f.relative_to(pkg).as_posix().encode())
                 h.update(f.read_bytes())
     return h.digest()
+
+
+@contextlib.contextmanager
+def _draw_cache_lock(key: tuple[int, str]) -> Iterator[None]:
+    """An exclusive lock on the cache entry (the twin's commands start side by side: one draws)."""
+    f = _draw_cache_file(key)
+    if f is None:
+        yield
+        return
+    try:
+        f.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(f.with_suffix(".lock"), os.O_CREAT | os.O_RDWR, 0o644)
+    except OSError:
+        yield  # no cache folder to lock in: draw without
+        return
+    try:
+        import fcntl
+
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def _draw_cache_read(key: tuple[int, str]) -> tuple[int, dict[str, float]] | None:
