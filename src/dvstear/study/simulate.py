@@ -15,7 +15,8 @@ The model (:class:`CohortModel`, every number below is one of its fields):
 * learning: after ``e`` trials of a task, each parameter has moved a fraction
   ``g (1 - exp(-e / tau))`` of the way from that level to the expert's (``g`` 0.45, ``tau`` 3
   trials); an AR practice trial counts as ``ar_boost`` (1.6) trials, a trial without AR as one;
-  each trial's speed varies by 5 % (lognormal) around its level;
+  each trial's speed varies by 5 % (lognormal) around its level, and its hesitations and extra
+  clutch presses are Poisson counts around their learned levels;
 * NASA-TLX: each subscale ``50 - 8 z - 25 p + N(0, 8)`` (``p`` the participant's learning at
   the end of the task), the AR group's frustration 5 points lower; the pairwise comparisons
   pick by a fixed order of importance (mental, effort, temporal, performance, frustration,
@@ -127,8 +128,10 @@ def performer_for(model: CohortModel, skill: float, experience: float, variant: 
         "novice",
         speed=float(np.clip(speed, 0.3, 1.0)),
         tremor_m=toward(tremor0, EXPERT.tremor_m),
-        hesitations=round(toward(model.hesitations, EXPERT.hesitations)),
-        extra_clutches=round(toward(model.extra_clutches, EXPERT.extra_clutches)),
+        # counts drawn per trial around the learned level (Poisson): a rounded level would give
+        # every participant of a group the same count
+        hesitations=int(trial_rng.poisson(toward(model.hesitations, EXPERT.hesitations))),
+        extra_clutches=int(trial_rng.poisson(toward(model.extra_clutches, EXPERT.extra_clutches))),
         drop_probability=toward(model.drop_probability, EXPERT.drop_probability),
         variant=variant,
     )
