@@ -68,6 +68,14 @@ def test_study_next_logs_a_break_not_waited_and_says_what_comes_next(tmp_path):
     assert out.returncode == 0, out.stderr
     assert "next wire-chaser/break, a break" in out.stdout and "not waited" in out.stdout
     assert [e["waited"] for e in Study(study.path).events() if e["event"] == "break_done"] == [False]
+    # the next step is a trial: no robot is assumed (never the twin by default)
+    out = subprocess.run(
+        [sys.executable, "-m", "dvstear.cli.main", "study", "next", str(study.path), "--participant", "P1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode != 0 and "a trial needs --source" in out.stderr
 
 
 def test_the_nasa_tlx_is_asked_at_the_terminal(tmp_path, monkeypatch, capsys):
@@ -91,6 +99,6 @@ def test_the_nasa_tlx_is_asked_at_the_terminal(tmp_path, monkeypatch, capsys):
     assert doc["weights"]["mental"] == 5 and doc["weighted"] == pytest.approx((350 + 80 + 150 + 60 + 60) / 15)
     assert "a number from 0 to 100" in capsys.readouterr().out
     # not on a terminal: it says how to enter the answers instead of guessing them
-    assert _next_questionnaire(study, argparse.Namespace(participant="P2", source="ros1"), "wire-chaser", False) == 0
+    assert _next_questionnaire(study, argparse.Namespace(participant="P2", source=None), "wire-chaser", False) == 0
     assert "dvstear study tlx" in capsys.readouterr().out
     assert not (study.path / "questionnaires" / "P2_wire-chaser_nasa-tlx.json").exists()

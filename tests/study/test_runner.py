@@ -160,6 +160,10 @@ def test_the_simulated_study_end_to_end_and_reproducible(tmp_path):
     for f in ("trials.csv", "trials.parquet", "metrics.csv", "stats.json", "report/report.html"):
         assert (out / f).is_file(), f
     rows = list(csv.DictReader((out / "trials.csv").open()))
+    from dvstear.recording.reader import read_recording
+
+    meta = read_recording(out / rows[0]["recording"], warn=False).metadata
+    assert meta["oracle_calibration"] is True and meta["study"]["participant"] == rows[0]["participant"]
     assert all(r["status"] == "done" and not r["error"] for r in rows)
     assert {r["phase"] for r in rows} == {"practice", "evaluation"}
     assert all(r["ar"] == str(Study(out).group(r["participant"]) == "AR" and r["phase"] == "practice") for r in rows)

@@ -56,6 +56,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     nx.add_argument("dir", type=Path)
     nx.add_argument("--participant", required=True)
     add_source_options(nx, resolution="960x540")
+    # no default robot: a coordinator's `study next` must never fall back to the twin (whose
+    # simulated participant would answer the NASA-TLX for a real one)
+    nx.set_defaults(source=None)
     nx.add_argument("--rig", type=Path, help="the rig folder (cameras, hand-eye, API correction)")
     nx.add_argument("--oracle", action="store_true", help="twin only: the twin's true calibration (marked)")
     nx.add_argument(
@@ -403,6 +406,8 @@ def run_next(args: argparse.Namespace) -> int:
         return _next_break(study, args)
     if step.kind == "questionnaire":
         return _next_questionnaire(study, args, step.task, sys.stdin.isatty())
+    if args.source is None:
+        raise UsageError("a trial needs --source: ros1 or ros2 (the robot), or sim (the twin's participant)")
     if not 0.25 <= args.speed <= 2.0:
         raise UsageError("--speed: 0.25 to 2")
     kind, cfg = source_config(args, task=step.task)

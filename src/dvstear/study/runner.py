@@ -167,8 +167,9 @@ def run_trial(
     ``calibrate(sources)`` gives eq. 1's constants and the right eye's corrections (the rig's
     :func:`~dvstear.recording.session.session_calibration`, or the twin's oracle); it runs on its
     own branch of the robot stream, so a start tap made while the task is being registered still
-    starts the trial. ``rig``/``oracle``: how the AR playback registers (as ``dvstear play``: the
-    rig, or the twin's truth). ``stop``: polled between steps; True ends the trial early (it is then
+    starts the trial. ``rig``: what the AR playback registers with (as ``dvstear play``; None: the
+    twin's truth). ``oracle``: the calibration is the twin's truth (said in the recording's
+    metadata, ``oracle_calibration``). ``stop``: polled between steps; True ends the trial early (it is then
     ``interrupted``).
     """
     from dvstear.recording.session import RecordingSession

@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from dvstear.sim.expert import EXPERT, Performer
+from dvstear.sim.expert import EXPERT, NOVICE, Performer
 from dvstear.study.folder import Study, StudyError
 from dvstear.study.protocol import PAPER_PROTOCOL, Step
 from dvstear.study.tlx import PAIRS, SUBSCALES
@@ -85,14 +85,15 @@ QUICK_PROTOCOL: dict[str, Any] = {
 class CohortModel:
     """The simulated participants (module docstring): assumptions of the simulation, stated."""
 
-    speed: float = 0.6
+    # the untrained level of an average participant: the twin's novice
+    speed: float = NOVICE.speed
     speed_per_skill: float = 0.12
     speed_range: tuple[float, float] = (0.35, 0.9)
-    tremor_m: float = 0.0016
+    tremor_m: float = NOVICE.tremor_m
     tremor_per_skill: float = -0.25
-    hesitations: int = 4
-    extra_clutches: int = 3
-    drop_probability: float = 0.2
+    hesitations: int = NOVICE.hesitations
+    extra_clutches: int = NOVICE.extra_clutches
+    drop_probability: float = NOVICE.drop_probability
     learning_gain: float = 0.45
     learning_trials: float = 3.0
     ar_boost: float = 1.6
@@ -259,7 +260,9 @@ def _participant(study: Study, cfg: SimulationConfig, pid: str, rig: Any, say: C
                     }
                 },
             )
-            res = run_trial(study, pid, src, lambda s: _calibration(s, rig), opts, rig=rig)
+            # the twin's truth as the rig (unless a calibrated one was given): said in each recording
+            oracle = cfg.rig is None
+            res = run_trial(study, pid, src, lambda s: _calibration(s, rig), opts, rig=rig, oracle=oracle)
             outcome = src.twin.run.outcome if src.twin is not None else {}
         enter_twin_success(study, pid, res.name, outcome)
         ar = " (AR)" if step.ar else ""
@@ -360,7 +363,7 @@ def _study_rig(study: Study, cfg: SimulationConfig) -> Any:
     if cfg.rig is not None:
         return Rig(cfg.rig)
     path = study.path / "rig"
-    if not (path / "hand_eye.yaml").exists() and not any(path.glob("*.yaml")):
+    if not (path / "stereo.yaml").exists():  # written last by write_truth_rig: a rig cut short is written again
         with _twin_sources(cfg, study.protocol.tasks[0]["task"], EXPERT) as src:
             assert src.twin is not None
             write_truth_rig(src.twin, path)
