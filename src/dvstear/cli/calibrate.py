@@ -21,20 +21,22 @@ HAND_EYE_COLUMNS = [f"robot_{k}" for k in ("x", "y", "z", "qx", "qy", "qz", "qw"
 API_COLUMNS = ["reported_x", "reported_y", "reported_z", "actual_x", "actual_y", "actual_z"]
 
 
+def board_options(p: argparse.ArgumentParser, live: bool = False) -> None:
+    p.add_argument(
+        "--board", required=True, help="checkerboard inner corners (9x6) or ChArUco squares (5x7), columns x rows"
+    )
+    p.add_argument("--square", type=float, required=True, help="square size, metres")
+    p.add_argument("--charuco", action="store_true", help="the board is a ChArUco board")
+    p.add_argument("--marker", type=float, default=0.0, help="ChArUco marker size, metres")
+    p.add_argument("--dictionary", default="DICT_6X6_250", help="ChArUco dictionary")
+    if not live:  # the live collection has its own --rig (required) and prints its verdict
+        p.add_argument("--rig", type=Path, help="rig folder to write the result to")
+        p.add_argument("--json", action="store_true")
+
+
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     cal = sub.add_parser("calibrate", help="camera, stereo, hand-eye and API-correction calibration")
     csub = cal.add_subparsers(dest="cal_command", required=True, metavar="{camera,stereo,hand-eye,api,twin,collect}")
-
-    def board_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument(
-            "--board", required=True, help="checkerboard inner corners (9x6) or ChArUco squares (5x7), columns x rows"
-        )
-        p.add_argument("--square", type=float, required=True, help="square size, metres")
-        p.add_argument("--charuco", action="store_true", help="the board is a ChArUco board")
-        p.add_argument("--marker", type=float, default=0.0, help="ChArUco marker size, metres")
-        p.add_argument("--dictionary", default="DICT_6X6_250", help="ChArUco dictionary")
-        p.add_argument("--rig", type=Path, help="rig folder to write the result to")
-        p.add_argument("--json", action="store_true")
 
     cam = csub.add_parser("camera", help="intrinsics of one camera from board images")
     cam.add_argument("--images", required=True, help="glob of image files, e.g. 'left*.png'")
@@ -441,7 +443,16 @@ def add_live_parsers(sub: argparse._SubParsersAction) -> None:
         "the rig; --no-survey keeps the task file's). API correction: touch the task's fiducials with the jaw "
         "tip, a quick tap of the camera pedal per fiducial. Results are saved into the rig folder.",
     )
-    lsub = live.add_subparsers(dest="collect_kind", required=True, metavar="{hand-eye,api}")
+    lsub = live.add_subparsers(dest="collect_kind", required=True, metavar="{camera,hand-eye,api}")
+    cam = lsub.add_parser("camera", help="both cameras' intrinsics and the stereo pose from board views, live")
+    add_source_options(cam)
+    board_options(cam, live=True)
+    cam.add_argument("--rig", type=Path, required=True, help="rig folder to write both cameras and the stereo pose to")
+    cam.add_argument("--views", type=int, default=20, help="board views to collect")
+    cam.add_argument("--min-motion", type=float, default=30.0, help="px the board moves between kept views")
+    cam.add_argument("--task", default="wire-chaser")
+    cam.add_argument("--timeout", type=float, default=600.0, help="give up after this many seconds")
+    cam.set_defaults(func=run_collect_camera)
     he = lsub.add_parser("hand-eye", help="hand-eye of both eyes from still ECM poses")
     api = lsub.add_parser("api", help="API correction of one PSM from fiducial touches")
     for p in (he, api):
@@ -472,17 +483,14 @@ def _live_sources(args: argparse.Namespace, twin_overrides: dict):  # type: igno
 
 def run_collect_hand_eye(args: argparse.Namespace) -> int:
     from dvstear.calibration.collect import collect_hand_eye_samples
-    from dvstear.calibration.handeye import fit_hand_eye
+    from dvstear.calibration.workflow import hand_eye_from_samples
 
     n = args.poses + args.test_poses
     if args.poses < 3 or args.test_poses < 0:
         raise UsageError("--poses must be at least 3 and --test-poses not negative")
     overrides: dict = {}
     if args.source == "sim":
-        from dvstear.eval.twin_calibration import ecm_tour
-        from dvstear.sim import DVRKTwin
-
-        overrides["ecm_moves"] = ecm_tour(DVRKTwin(setup=args.setup), n, np.random.default_rng([args.seed, 11]), 1.0)
+        overrides["ecm_moves"] = twin_ecm_tour(args.setup, args.seed, n)
     rig, cams, sources = _live_sources(args, overrides)
     print(f"move the ECM through {n} still poses with the task's markers in view", flush=True)
     with sources:
@@ -500,44 +508,86 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
         )
     if len(samples) < args.poses:
         raise DvstearError(f"only {len(samples)} still ECM poses were registered (needed {args.poses})")
-    lc_T_rc = rig.stereo_or_none()
-    if not args.no_survey:
-        if lc_T_rc is None:
-            print("no stereo calibration in the rig: the markers are not surveyed (run `calibrate stereo` first)")
-        else:
-            from dvstear.calibration.collect import survey_hand_eye_samples
-
-            survey, _built, samples = survey_hand_eye_samples(samples, sources.task, lc_T_rc, n_fit=args.poses)
-            rig.save_survey(survey, f"live collection ({args.source}), {survey.views} hand-eye views")
-            moved = max(survey.moved_mm.values())
-            print(
-                f"markers surveyed from {survey.views} views: corners {survey.rms_px:.2f} px rms "
-                f"({survey.rms_px_file:.2f} px against the task file), up to {moved:.2f} mm from the file; "
-                f"saved {rig.path}/{rig.survey_file(survey.task_name)}"
-            )
-            if len(samples) < args.poses:
-                raise DvstearError(f"only {len(samples)} ECM poses register against the surveyed markers")
-    fit, test = samples[: args.poses], samples[args.poses :]
-    for eye in ("left", "right"):
-        res = fit_hand_eye(
-            np.stack([s.cart_T_ecm for s in fit]),
-            np.stack([getattr(s, eye).c_T_s for s in fit]),
-            np.stack([s.cart_T_ecm for s in test]) if test else None,
-            np.stack([getattr(s, eye).c_T_s for s in test]) if test else None,
+    out = hand_eye_from_samples(
+        rig, samples, sources.task, args.poses, f"live collection ({args.source})", survey=not args.no_survey
+    )
+    if out.survey is not None:
+        sv = out.survey
+        print(
+            f"markers surveyed from {sv.views} views: corners {sv.rms_px:.2f} px rms "
+            f"({sv.rms_px_file:.2f} px against the task file), up to {max(sv.moved_mm.values()):.2f} mm from the "
+            f"file; saved {rig.path}/{rig.survey_file(sv.task_name)}"
         )
+    for eye, res in out.fits.items():
         errors = res.errors()
-        rig.save_hand_eye(eye, res.hand_T_cam, f"live collection ({args.source}), {len(fit)} ECM poses", errors)
         print(
             f"{eye}: ecm_T_c saved; "
             + ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in errors.items())
         )
+    print(f"verdict: {out.verdict.text()}")
+    return 0
+
+
+def twin_ecm_tour(setup: str, seed: int, n: int) -> tuple:
+    """The twin's operator moving the ECM through ``n`` still poses (the hand-eye collection on the twin)."""
+    from dvstear.eval.twin_calibration import ecm_tour
+    from dvstear.sim import DVRKTwin
+
+    return ecm_tour(DVRKTwin(setup=setup), n, np.random.default_rng([seed, 11]), 1.0)
+
+
+def run_collect_camera(args: argparse.Namespace) -> int:
+    """Both cameras and the stereo pose from board views collected live (on the twin: a board held in view)."""
+    import dataclasses
+
+    from dvstear.calibration.rig import Rig
+    from dvstear.calibration.workflow import BoardViewCollector, intrinsics_from_views
+    from dvstear.sources.factory import open_sources
+
+    board = _board(args)
+    kind, cfg = source_config(args, task=args.task)
+    rig = Rig(args.rig)
+    collector = BoardViewCollector(board, args.views, min_motion_px=args.min_motion)
+    with open_sources(kind, cfg) as sources:
+        video = sources.require_video()
+        if sources.twin is not None:
+            from dvstear.sim.calibration_views import BoardSpec, BoardVideoSource
+
+            spec = BoardSpec(board.columns, board.rows, board.square_m)
+            video = BoardVideoSource(sources.twin, sources.robot.clock, spec, poses=2 * args.views, seed=args.seed)
+            sources = dataclasses.replace(sources, video=video)
+            video.start()
+        print(f"show the board to the endoscope: {args.views} views, still, all over the image", flush=True)
+        deadline = video.clock.now_ns() + int(args.timeout * 1e9)
+        try:
+            while not collector.done and video.clock.now_ns() < deadline and not video.exhausted:
+                frame = video.read(timeout_s=1.0)
+                if frame is not None and collector.feed(frame) is not None:
+                    print(
+                        f"  view {len(collector.left)}/{args.views}, coverage {100 * collector.coverage:.0f} %",
+                        flush=True,
+                    )
+        finally:
+            if sources.twin is not None:
+                video.stop()
+    if collector.size is None:
+        raise DvstearError("no video frame came from the source")
+    out = intrinsics_from_views(
+        rig, collector.left, collector.right, collector.size, f"live collection ({args.source})", collector.coverage
+    )
+    st = out.stereo
+    print(
+        f"left RMS {st.left.rms_px:.4f} px, right RMS {st.right.rms_px:.4f} px, stereo RMS {st.rms_px:.4f} px, "
+        f"baseline {st.baseline_m * 1e3:.3f} mm; written to {rig.path}/"
+    )
+    print(f"verdict: {out.verdict.text()}")
     return 0
 
 
 def run_collect_api(args: argparse.Namespace) -> int:
-    from dvstear.calibration.collect import collect_touches, register_now, touches_from_samples
-    from dvstear.calibration.kinematic_correction import fit_corrections, save_corrections, spread_order
-    from dvstear.kinematics.tools import jaw_tip_psm, psm_for_tool
+    from dvstear.calibration.collect import collect_touches, register_now
+    from dvstear.calibration.kinematic_correction import spread_order
+    from dvstear.calibration.workflow import api_correction_from_touches
     from dvstear.tasks.definition import load_task
 
     if not args.psm or len(args.psm) != 1:
@@ -565,29 +615,23 @@ def run_collect_api(args: argparse.Namespace) -> int:
             prompt=lambda name, i, k: print(f"  {i}/{k}: touch {name}", flush=True),
             until_ns=until,
         )
-        samples = collector.samples
         tool = sources.tools.get(psm, args.tool)
-    if len(samples) < args.fit + 2:
-        raise DvstearError(f"only {len(samples)} fiducials were touched before the timeout")
-    touches = touches_from_samples(samples, task, collector.joint_stream)
-    fit = fit_corrections(
+    out = api_correction_from_touches(
+        rig,
         psm,
         tool,
-        touches,
-        {"left": reg_l.c_T_s, "right": reg_r.c_T_s},
-        {"left": rig.ecm_T_c("left"), "right": rig.ecm_T_c("right")},
-        jaw_tip_psm(tool),  # the touching point of the instrument this PSM holds
-        psm_for_tool(tool),
-        fit=range(args.fit),
-        test=range(args.fit, len(samples)),
+        collector.samples,
+        collector.joint_stream,
+        task,
+        (reg_l, reg_r),
+        args.fit,
+        f"live touches ({args.source})",
     )
-    model = save_corrections(rig, fit, f"live touches ({args.source}), {len(samples)} fiducials, tool {tool}")
-    for eye in ("left", "right"):
-        r, pose = fit.rigid[eye], fit.pose[eye]
-        print(
-            f"{psm} {eye}: held-out error {r.heldout_mean_mm:.3f} mm rigid (the paper's), "
-            f"{pose.heldout_mean_mm:.3f} mm pose-dependent (uncorrected {r.uncorrected_heldout_mm.mean():.1f} mm)"
-        )
-    which = "the pose-dependent one" if model == "pose" else "the rigid one (it held out better)"
-    print(f"saved both, fitted on all {len(samples)} touches, into {rig.path}; recordings of {psm} use {which}")
+    for line in out.lines():
+        print(line)
+    which = "the pose-dependent one" if out.model == "pose" else "the rigid one (it held out better)"
+    print(
+        f"saved both, fitted on all {len(collector.samples)} touches, into {rig.path}; recordings of {psm} use {which}"
+    )
+    print(f"verdict: {out.verdict.text()}")
     return 0

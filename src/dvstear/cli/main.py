@@ -10,7 +10,7 @@ import sys
 from collections.abc import Sequence
 
 from dvstear import __version__
-from dvstear.cli import calibrate, demo, evaluate, kinematics, play, record, sim, study
+from dvstear.cli import app, calibrate, demo, evaluate, kinematics, play, record, sim, study
 from dvstear.cli.common import UsageError
 from dvstear.errors import DvstearError
 
@@ -47,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_parser(sub)
     evaluate.add_parser(sub)
     study.add_parser(sub)
+    app.add_parser(sub)
     return parser
 
 

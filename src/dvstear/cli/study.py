@@ -413,11 +413,11 @@ def run_next(args: argparse.Namespace) -> int:
     kind, cfg = source_config(args, task=step.task)
     oracle = check_rig_or_oracle(args, kind)
     if kind == "sim":
-        from dvstear.study.simulate import simulated_participant
+        from dvstear.study.runner import twin_participant
 
-        performer = simulated_participant(study, args.participant, step, attempt)
         cfg.seed = study.seed  # the study's robot
-        cfg.twin_overrides = {"performer": performer, "robot_seed": study.seed}
+        cfg.twin_overrides = twin_participant(study, args.participant, step, attempt)
+        performer = cfg.twin_overrides["performer"]
         print(
             f"the twin's novice stands in for {args.participant} (speed {performer.speed:.2f}, "
             f"tremor {performer.tremor_m * 1e3:.1f} mm)",
@@ -429,23 +429,14 @@ def run_next(args: argparse.Namespace) -> int:
 def _next_trial(study: Any, args: argparse.Namespace, kind: str, cfg: Any, oracle: bool) -> int:
     from dvstear.calibration.rig import Rig
     from dvstear.cli.record import _print_event
-    from dvstear.recording.session import session_calibration
     from dvstear.signals import stop_on_signals
-    from dvstear.sim.oracle import oracle_calibration
     from dvstear.sources.factory import open_sources
-    from dvstear.study.runner import TrialOptions, run_trial
+    from dvstear.study.runner import TrialOptions, calibrate_with, run_trial
 
     show = "window" if args.window else (None if args.show_ar == "none" else args.show_ar)
     rig = None if oracle else Rig(args.rig)
     stop = {"asked": False}
-
-    def calibrate(s: Any) -> tuple[Any, Any]:
-        video = s.require_video()
-        assert s.task is not None  # given: the step's task
-        if rig is not None:
-            return session_calibration(rig, s.robot, video, s.task, s.psms, s.tools)
-        assert s.twin is not None
-        return oracle_calibration(s.twin, s.robot, video, s.psms), None
+    calibrate = calibrate_with(rig)
 
     with open_sources(kind, cfg) as src:
         opts = TrialOptions(

@@ -139,6 +139,12 @@ class Player:
             while (newer := self.video.read(timeout_s=0.0)) is not None:
                 frame = newer
                 self.stats.dropped += 1
+        self.process(frame)
+        return True
+
+    def process(self, frame: StereoFrame) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
+        """One frame read by the caller (the operator app reads the video itself): ghosts drawn,
+        every output written; returns the pair as shown."""
         t_read = time.perf_counter()
         self._pump_robot(frame.stamp_ns)
         self.last_stamp_ns = frame.stamp_ns
@@ -160,7 +166,7 @@ class Player:
             o.write(frame.stamp_ns, out[0], out[1])
         self.stats.added_s.append(time.perf_counter() - t_read)
         self.stats.age_s.append((self.video.clock.now_ns() - frame.stamp_ns) * 1e-9)
-        return True
+        return out
 
     def run(
         self,

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from dvstear.calibration.rig import Rig
+from dvstear.chain import TaskCalibration
 from dvstear.errors import DvstearError
 from dvstear.playback.clock import PlaybackClock
 from dvstear.playback.controls import PlaybackControls
@@ -71,7 +72,17 @@ class PlaybackSession:
     :attr:`oracle`).
     """
 
-    def __init__(self, sources: Sources, recording: Recording, rig: Rig | None, options: PlaybackOptions) -> None:
+    def __init__(
+        self,
+        sources: Sources,
+        recording: Recording,
+        rig: Rig | None,
+        options: PlaybackOptions,
+        calibration: tuple[TaskCalibration, bool] | None = None,
+    ) -> None:
+        """``calibration``: a registration already made on these sources (the operator app registers
+        once for the live view, the validation and every playback): eq. 1's constants and whether
+        they are the twin's truth. Without it the task is registered now."""
         from dvstear.playback.compositor import Compositor
         from dvstear.playback.outputs import StereoMp4Output, WindowOutput
         from dvstear.playback.player import Player
@@ -92,7 +103,10 @@ class PlaybackSession:
             raise DvstearError("the playback needs the task (from the source or the recording's metadata)")
         live_psms = sources.psms
         self.oracle = rig is None
-        if rig is not None:
+        if calibration is not None:
+            cal, self.oracle = calibration
+            cams = (rig.camera("left"), rig.camera("right")) if rig is not None and not self.oracle else video.cameras
+        elif rig is not None:
             cal, _ = session_calibration(rig, sources.robot, video, task, live_psms, sources.tools)
             cams = (rig.camera("left"), rig.camera("right"))
         else:
@@ -136,6 +150,8 @@ class PlaybackSession:
             if ar is not None:
                 self.outputs.append(ar)
         self.validator = None
+        #: the overlay drawn when there is a validator (the operator app toggles it)
+        self.show_validation = True
         self.validation: list[dict[str, Any]] = []
         if options.validate:
             from dvstear.playback.validation import LiveValidator
@@ -159,7 +175,7 @@ class PlaybackSession:
 
     def _on_frame(self, frame: StereoFrame, rec_ns: int, images: Any) -> None:
         v = self.validator
-        if v is None:
+        if v is None or not self.show_validation:
             return
         cart_T_ecm = self.player.ecm.at(frame.stamp_ns)
         states = {p: s for p in v.psms if (s := self.sources.robot.latest(p)) is not None}

@@ -24,6 +24,7 @@ from dvstear.chain import TaskCalibration
 from dvstear.errors import DvstearError
 from dvstear.recording.recorder import Recorder, RecorderStats, recording_metadata
 from dvstear.recording.writer import RecordingWriter
+from dvstear.registration.scene import RegistrationResult
 from dvstear.sources.base import ArmState, ButtonEvent, RobotSource, SourceError, VideoSource
 from dvstear.sources.factory import Sources
 from dvstear.tasks.definition import TaskDefinition
@@ -34,10 +35,12 @@ __all__ = [
     "RecordingSession",
     "SessionError",
     "SessionEvent",
+    "SessionRegistration",
     "SessionSummary",
     "bag_path",
     "latest_ecm",
     "session_calibration",
+    "session_registration",
 ]
 
 
@@ -61,6 +64,46 @@ def latest_ecm(robot: RobotSource, tries: int = 50) -> ArmState:
     raise SourceError("no valid /ECM/measured_cp from the robot; is the console running?")
 
 
+@dataclass(frozen=True)
+class SessionRegistration:
+    """The task registered now, combined with the rig: eq. 1's constants and how the registration went."""
+
+    calibration: TaskCalibration
+    T_cor_right: dict[str, np.ndarray]
+    left: RegistrationResult
+    right: RegistrationResult
+    stamp_ns: int  # the last frame registered
+    stereo: bool
+
+
+def session_registration(
+    rig: Rig,
+    robot: RobotSource,
+    video: VideoSource,
+    task: TaskDefinition,
+    psms: tuple[str, ...],
+    tools: dict[str, str] | None = None,
+    model: str | None = None,
+    stereo: bool = True,
+) -> SessionRegistration:
+    """:func:`session_calibration` with the registrations themselves (markers, inliers, reprojection
+    error): what the operator app shows."""
+    from dvstear.calibration.kinematic_correction import rig_corrections_at
+
+    cams = (rig.camera("left"), rig.camera("right"))
+    task = rig.as_built(task)  # the markers where the rig's survey found them, when it has one
+    use_stereo = stereo and rig.has_stereo()
+    left, right, stamp = register_now(video, task, cams, lc_T_rc=rig.stereo_or_none() if use_stereo else None)
+    ecm = latest_ecm(robot)
+    assert ecm.measured_cp is not None
+    tool_of = {p: (tools or {}).get(p, "LARGE_NEEDLE_DRIVER:420006[1]") for p in psms}
+    T_left, T_right, joints, _ = rig_corrections_at(rig, psms, tool_of, ecm.measured_cp, model)
+    cal = TaskCalibration(
+        left.c_T_s, right.c_T_s, rig.ecm_T_c("left"), rig.ecm_T_c("right"), ecm.measured_cp, T_left, joints
+    )
+    return SessionRegistration(cal, T_right, left, right, stamp, use_stereo)
+
+
 def session_calibration(
     rig: Rig,
     robot: RobotSource,
@@ -82,19 +125,8 @@ def session_calibration(
     as recorded) and the right-eye ``T_cor`` per PSM. A PSM without an API correction in the rig
     gets the identity (and a warning).
     """
-    from dvstear.calibration.kinematic_correction import rig_corrections_at
-
-    cams = (rig.camera("left"), rig.camera("right"))
-    task = rig.as_built(task)  # the markers where the rig's survey found them, when it has one
-    left, right, _ = register_now(video, task, cams, lc_T_rc=rig.stereo_or_none() if stereo else None)
-    ecm = latest_ecm(robot)
-    assert ecm.measured_cp is not None
-    tool_of = {p: (tools or {}).get(p, "LARGE_NEEDLE_DRIVER:420006[1]") for p in psms}
-    T_left, T_right, joints, _ = rig_corrections_at(rig, psms, tool_of, ecm.measured_cp, model)
-    cal = TaskCalibration(
-        left.c_T_s, right.c_T_s, rig.ecm_T_c("left"), rig.ecm_T_c("right"), ecm.measured_cp, T_left, joints
-    )
-    return cal, T_right
+    reg = session_registration(rig, robot, video, task, psms, tools, model, stereo)
+    return reg.calibration, reg.T_cor_right
 
 
 @dataclass(frozen=True)
@@ -211,10 +243,28 @@ class RecordingSession:
         self._emit("waiting", f"waiting for a quick tap of the {self.pedal_control} pedal to start recording")
         deadline = now + self.duration_ns
         while self.robot.clock.now_ns() < deadline and not self.stop_requested:
-            for m in self.robot.read(timeout_s=0.05):
-                if isinstance(m, ButtonEvent) and m.button == self.pedal_control and m.state == 2:
-                    return m.stamp_ns
+            if (start := self.poll_start(timeout_s=0.05)) is not None:
+                return start
         raise SessionError(f"no tap of the {self.pedal_control} pedal within the duration; nothing recorded")
+
+    def poll_start(self, timeout_s: float = 0.0) -> int | None:
+        """One look for the start tap of ``pedal_control`` (for a caller with its own loop): its stamp, or None."""
+        for m in self.robot.read(timeout_s=timeout_s):
+            if isinstance(m, ButtonEvent) and m.button == self.pedal_control and m.state == 2:
+                return m.stamp_ns
+        return None
+
+    def mark(self, stamp_ns: int | None = None) -> str | None:
+        """Mark the next segment now (a button in the UI; the same as a quick pedal tap). Returns its
+        name, or None when every segment is marked. With ``pedal_control`` the end mark ends the recording."""
+        rec = self.recorder
+        if rec is None or self._closed or rec.segments_marked >= len(rec.segment_names):
+            return None
+        name = rec.segment_names[rec.segments_marked]
+        rec.mark_segment(name, self.robot.clock.now_ns() if stamp_ns is None else stamp_ns)
+        rec.segments_marked += 1
+        self._emit("segment", f"segment {name}", name=name)
+        return name
 
     def open(self, start_ns: int) -> None:
         """Create the recording (metadata first), connect the collision sensor, mark the start."""

@@ -17,10 +17,12 @@ from scipy.spatial.transform import Rotation
 
 from dvstear.camera.model import CameraModel
 from dvstear.sim.render import EndoscopeRenderer, checkerboard_texture
+from dvstear.sim.twin import DVRKTwin
+from dvstear.sources.base import Clock, StereoFrame, VideoSource
 
 Array = NDArray[np.float64]
 
-__all__ = ["BoardSpec", "CalibrationView", "board_poses", "calibration_views"]
+__all__ = ["BoardSpec", "BoardVideoSource", "CalibrationView", "board_poses", "calibration_views"]
 
 
 @dataclass(frozen=True)
@@ -106,3 +108,95 @@ def find_corners(image: NDArray[np.uint8], board: BoardSpec) -> Array | None:
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
     corners = cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), crit)
     return np.asarray(corners, dtype=np.float64).reshape(-1, 2)
+
+
+class BoardVideoSource(VideoSource):
+    """The twin's endoscope watching a checkerboard that an assistant holds still, then moves to the next
+    pose (:func:`board_poses`, both eyes seeing all of it), as a live video: the input of the live
+    camera calibration (``dvstear calibrate collect camera --source sim``, the app's wizard).
+
+    Each pose is held ``hold_s`` and the board moves to the next over ``move_s`` (frames during a
+    move show it in between). The clock is the twin's sources' clock (simulated or live).
+    """
+
+    def __init__(
+        self,
+        twin: DVRKTwin,
+        clock: Clock,
+        board: BoardSpec | None = None,
+        poses: int = 40,
+        rate_hz: float = 15.0,
+        hold_s: float = 0.6,
+        move_s: float = 0.4,
+        seed: int = 0,
+    ) -> None:
+        self.twin, self._clock, self.rate_hz = twin, clock, float(rate_hz)
+        self.board = board or BoardSpec()
+        self.hold_ns, self.move_ns = int(hold_s * 1e9), int(move_s * 1e9)
+        self._stereo = twin.endoscope.stereo()
+        self._renderer: EndoscopeRenderer | None = None
+        self._texture = self.board.texture()
+        rng = np.random.default_rng([seed, 5])
+        pts = self.board.board_points()
+        right, lc_T_rc = self._stereo.right, self._stereo.lc_T_rc
+        self.poses: list[Array] = []
+        for pose in board_poses(rng, 8 * poses, self.board, self._stereo.left):
+            uv = right.project_from(np.linalg.inv(lc_T_rc) @ pose, pts)
+            if np.all(right.in_image(uv, margin=15.0)):
+                self.poses.append(pose)
+            if len(self.poses) == poses:
+                break
+        self._t0 = 0
+        self._index = 0
+
+    @property
+    def clock(self) -> Clock:
+        return self._clock
+
+    @property
+    def cameras(self) -> tuple[CameraModel, CameraModel]:
+        return (self._stereo.left, self._stereo.right)
+
+    @property
+    def exhausted(self) -> bool:
+        return self._clock.now_ns() > self._t0 + len(self.poses) * (self.hold_ns + self.move_ns)
+
+    def start(self) -> None:
+        if self._renderer is None:
+            self._renderer = EndoscopeRenderer(self.twin)
+        self._t0 = self._clock.now_ns()
+        self._index = 0
+
+    def stop(self) -> None:
+        if self._renderer is not None:
+            self._renderer.release()
+            self._renderer = None
+
+    def pose_at(self, stamp_ns: int) -> Array:
+        """Where the board is (``lc_T_board``) at ``stamp_ns``: held, or between two poses."""
+        from dvstear.geometry.interpolation import interpolate_pose
+
+        cycle = self.hold_ns + self.move_ns
+        k, into = divmod(max(0, stamp_ns - self._t0), cycle)
+        k = min(int(k), len(self.poses) - 1)
+        if into <= self.hold_ns or k + 1 >= len(self.poses):
+            return self.poses[k]
+        return interpolate_pose(self.poses[k], self.poses[k + 1], (into - self.hold_ns) / self.move_ns)
+
+    def read(self, timeout_s: float = 0.5) -> StereoFrame | None:
+        if self._renderer is None:
+            self.start()
+        assert self._renderer is not None
+        if self._clock.live:  # the newest frame, as a live camera's subscriber sees it
+            self._index = max(self._index, int((self._clock.now_ns() - self._t0) * self.rate_hz // 1_000_000_000))
+        stamp = self._t0 + round(self._index * 1e9 / self.rate_hz)
+        if self.exhausted or not self._clock.wait_until(stamp, timeout_s):
+            return None
+        left, right = self._renderer.render_target(
+            self.pose_at(stamp), self._texture, self.board.size_m, frame_index=self._index
+        )
+        self._index += 1
+        return StereoFrame(stamp, left, right, self._stereo.left, self._stereo.right, self._index, owned=True)
+
+    def drop_until(self, stamp_ns: int) -> None:
+        self._index = max(self._index, int(-(-(stamp_ns - self._t0) * self.rate_hz // 1_000_000_000)))

@@ -9,9 +9,11 @@ runs in real time, stamped on the live clock, like a robot.
 from __future__ import annotations
 
 import heapq
+import itertools
 
 from dvstear.sim.twin import DVRKTwin
 from dvstear.sources.base import (
+    ButtonEvent,
     Clock,
     ManualClock,
     MonotonicClock,
@@ -38,6 +40,7 @@ class SimRobotSource(RobotSource):
         self.arms = ("ECM", *twin.psm_names)
         self._next = 0
         self._buttons_pending: list[tuple[int, int, RobotMessage]] = []
+        self._tap_order = itertools.count(1 << 40)
         self._started = False
         self._timing = StreamTiming()
 
@@ -57,6 +60,19 @@ class SimRobotSource(RobotSource):
 
     def stop(self) -> None:
         self._started = False
+
+    def tap(self, button: str = "camera", stamp_ns: int | None = None) -> int:
+        """A quick tap of a console pedal from outside the twin's script (the operator app's pedal
+        button on the twin, a test): pressed, quick tap, released, as the console publishes them,
+        delivered with the next kinematic sample at or after ``stamp_ns`` (default now). Returns the
+        tap's stamp."""
+        if button not in ("camera", "clutch"):
+            raise SourceError(f"the twin's console has no pedal {button!r} (camera or clutch)")
+        a = int(self._clock.now_ns() if stamp_ns is None else stamp_ns)
+        for dt, state in ((0, 1), (150_000_000, 2), (150_000_001, 0)):
+            # after the script's events of the same stamp (their order numbers are smaller)
+            heapq.heappush(self._buttons_pending, (a + dt, next(self._tap_order), ButtonEvent(button, a + dt, state)))
+        return a + 150_000_000
 
     def _read(self, timeout_s: float) -> list[RobotMessage]:
         if not self._started:

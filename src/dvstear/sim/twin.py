@@ -523,9 +523,10 @@ class DVRKTwin:
         return invert(self.setup.cart_T_s) @ self.true_cart_T_psm(phase.arm, stamp_ns) @ phase.pose
 
     def ring_clearance_m(self, stamp_ns: int) -> float | None:
-        """Gap between ring and wire (m, negative when touching); None for tasks without a wire."""
+        """Gap between ring and wire (m, negative when touching); None for tasks without a wire, or a
+        script without the ring (a touch session: the ring stays off the wire)."""
         assert isinstance(self.task, TaskDefinition)
-        if self.task.wire_chaser is None:
+        if self.task.wire_chaser is None or "ring" not in self.run.objects:
             return None
         return ring_wire_clearance(self.object_pose_s("ring", stamp_ns), self.task.wire_chaser)
 

@@ -46,7 +46,16 @@ from dvstear.study.protocol import Step
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RobotTee", "TrialOptions", "TrialResult", "run_break", "run_trial"]
+__all__ = [
+    "RobotTee",
+    "Trial",
+    "TrialOptions",
+    "TrialResult",
+    "calibrate_with",
+    "run_break",
+    "run_trial",
+    "twin_participant",
+]
 
 
 class RobotTee:
@@ -111,7 +120,8 @@ class TrialOptions:
     ``pedal``: the pedal whose quick taps start and end the recording (the paper's: the camera
     pedal); ``max_duration_s``: the longest a trial may run; ``show_ar``: where the ghosts go in an
     AR trial: ``"source"`` (the source's AR output: ROS image topics for the console), ``"window"``,
-    an MP4 path prefix, or ``None`` to skip the display (a simulated participant, who does not look:
+    an MP4 path prefix, ``"caller"`` (the caller shows the frames :meth:`Trial.step_once` returns: the
+    operator app), or ``None`` to skip the display (a simulated participant, who does not look:
     the trial is still logged as an AR trial). ``speed``: the ghosts' playback speed.
     """
 
@@ -151,6 +161,228 @@ def _trial_step(study: Study, participant: str) -> tuple[Step, int]:
 Calibrate = Callable[[Sources], tuple[TaskCalibration, "dict[str, np.ndarray] | None"]]
 
 
+def calibrate_with(rig: Any) -> Calibrate:
+    """A trial's calibration: the task registered now with ``rig`` (None: the twin's oracle)."""
+
+    def calibrate(s: Sources) -> tuple[TaskCalibration, dict[str, np.ndarray] | None]:
+        from dvstear.recording.session import session_calibration
+
+        video = s.require_video()
+        assert s.task is not None  # given: the step's task
+        if rig is not None:
+            return session_calibration(rig, s.robot, video, s.task, s.psms, s.tools)
+        from dvstear.sim.oracle import oracle_calibration
+
+        if s.twin is None:
+            raise StudyError(f"--source {s.kind} needs a rig (the oracle is the twin's)")
+        return oracle_calibration(s.twin, s.robot, video, s.psms), None
+
+    return calibrate
+
+
+def twin_participant(study: Study, participant: str, step: Step, attempt: int) -> dict[str, Any]:
+    """On the twin, the simulated participant who stands in for ``participant`` at this step (the
+    study's robot, the participant's skill and practice): the twin's overrides."""
+    from dvstear.study.simulate import simulated_participant
+
+    performer = simulated_participant(study, participant, step, attempt)
+    return {"performer": performer, "robot_seed": study.seed}
+
+
+class Trial:
+    """One trial of ``participant`` on ``sources`` (started), step by step: what :func:`run_trial` runs in
+    a loop and the operator app steps from its engine (which hands it the video frames it reads).
+
+    ``calibrate(sources)`` gives eq. 1's constants and the right eye's corrections (the rig's
+    :func:`~dvstear.recording.session.session_calibration`, or the twin's oracle); it runs on its
+    own branch of the robot stream, so a start tap made while the task is being registered still
+    starts the trial. ``rig``: what the AR playback registers with (as ``dvstear play``; None: the
+    twin's truth). ``oracle``: the calibration is the twin's truth (said in the recording's
+    metadata, ``oracle_calibration``).
+    """
+
+    def __init__(
+        self,
+        study: Study,
+        participant: str,
+        sources: Sources,
+        calibrate: Calibrate,
+        options: TrialOptions | None = None,
+        *,
+        rig: Any = None,
+        oracle: bool = False,
+    ) -> None:
+        self.study, self.participant, self.sources, self.calibrate = study, participant, sources, calibrate
+        self.opts = opts = options or TrialOptions()
+        self.rig, self.oracle = rig, oracle
+        self.step, self.attempt = step, attempt = _trial_step(study, participant)
+        if sources.task is not None and sources.task.name != step.task:
+            raise StudyError(f"the source is set up for {sources.task.name}, the next trial is {step.task}")
+        self.path = study.recording_path(participant, step, attempt)
+        self.name = self.path.name
+        self.demo = demo = study.demonstration(step.task) if step.ar else None
+        if step.ar and demo is None:
+            raise StudyError(
+                f"{step.key} shows the expert's ghosts (group {study.group(participant)}), but the study has no "
+                f"demonstration of {step.task}: set one with `dvstear study demo {study.path} {step.task} RECORDING`"
+            )
+        self.meta = {
+            "study": {
+                "folder": str(study.path),
+                "participant": participant,
+                "group": study.group(participant),
+                "step": step.key,
+                "attempt": attempt,
+                "ar": step.ar,
+                "demonstration": str(demo) if demo else None,
+            },
+            "oracle_calibration": oracle,
+            **opts.extra_metadata,
+        }
+        self.state = "new"  # new -> waiting (for the start tap) -> recording -> closed
+        self.session: Any = None
+        self.playback: Any = None
+        self.ar_shown = False
+        self.status, self.reason, self.note = "done", "", ""
+        self.result: TrialResult | None = None
+        self._deadline_ns = 0
+
+    def begin(self) -> None:
+        """Calibrate (the task registered now), open the AR playback when the schedule shows it, log the start."""
+        from dvstear.recording.session import RecordingSession
+
+        sources, opts, step = self.sources, self.opts, self.step
+        self.tee = tee = RobotTee(sources.robot)
+        rec_sources = dataclasses.replace(sources, robot=tee.branch())  # from now on: nothing is missed
+        cal_branch = tee.branch()
+        calibration, T_cor_right = self.calibrate(dataclasses.replace(sources, robot=cal_branch))
+        tee.drop(cal_branch)
+        if step.ar and opts.show_ar is not None:
+            self.playback = _playback(sources, tee, self.demo, self.rig, opts)
+            self.ar_shown = True
+        self.session = RecordingSession(
+            rec_sources,
+            calibration,
+            self.path,
+            duration_s=opts.max_duration_s,
+            T_cor_right=T_cor_right,
+            pedal_control=opts.pedal,
+            record_video=opts.record_video,
+            on_event=opts.on_event,
+            extra_metadata=self.meta,
+        )
+        self.study.log(
+            "trial_started",
+            self.participant,
+            step=step.key,
+            attempt=self.attempt,
+            recording=self.name,
+            ar=step.ar,
+            ar_shown=self.ar_shown,
+            pid=os.getpid(),
+            source=sources.kind,
+        )
+        now = sources.robot.clock.now_ns()
+        self._deadline_ns = now + int(opts.max_duration_s * 1e9)
+        if opts.pedal:
+            self.state = "waiting"
+            if opts.on_event is not None:
+                from dvstear.recording.session import SessionEvent
+
+                opts.on_event(
+                    SessionEvent(
+                        "waiting", now, f"waiting for a quick tap of the {opts.pedal} pedal to start the trial"
+                    )
+                )
+        else:
+            self.session.open(now)
+            self.state = "recording"
+
+    def step_once(self, frame: Any = None, timeout_s: float = 0.0, play: bool = True) -> Any:
+        """Record what the sources have, and move the AR playback on: with ``frame`` (a caller that reads
+        the video itself) the playback composites that frame and the pair shown is returned (None
+        otherwise); ``play=False`` records only (the caller composites when its frames come)."""
+        from dvstear.recording.session import SessionError
+
+        s = self.session
+        shown = None
+        if self.state == "waiting":
+            start = s.poll_start(timeout_s=timeout_s)
+            if start is not None:
+                s.open(start)
+                self.state = "recording"
+            elif s.robot.clock.now_ns() > self._deadline_ns:
+                raise SessionError(f"no tap of the {self.opts.pedal} pedal within the duration; nothing recorded")
+        elif self.state == "recording":
+            s.step(timeout_s=timeout_s)
+        if self.playback is not None and play:
+            if frame is not None:
+                shown = self.playback.player.process(frame)
+            else:
+                self.playback.player.step(timeout_s=0.0)
+        return shown
+
+    @property
+    def done(self) -> bool:
+        return self.state == "recording" and self.session.done
+
+    def interrupt(self, reason: str) -> None:
+        self.status, self.reason = "interrupted", reason
+
+    def end(self) -> TrialResult:
+        """Close the recording and the playback, log ``trial_done`` or ``trial_interrupted``; the result."""
+        if self.result is not None:
+            return self.result
+        summary = None
+        s = self.session
+        rec = None if s is None else s.recorder
+        if (
+            self.status == "done"
+            and self.opts.pedal
+            and rec is not None
+            and rec.segments_marked < len(rec.segment_names)
+        ):
+            self.note = f"no end tap within {self.opts.max_duration_s:.0f} s: ended there"
+        play_doc: dict[str, Any] | None = None
+        try:
+            if rec is not None:
+                summary = s.close()
+        finally:
+            self.state = "closed"
+            if self.playback is not None:
+                play_doc = self.playback.player.stats.summary()
+                self.playback.close()
+            duration = 0.0 if summary is None else (summary.end_ns - summary.start_ns) * 1e-9
+            if summary is None and self.status == "done":
+                self.status, self.reason = "interrupted", "nothing was recorded"
+            event = "trial_done" if self.status == "done" else "trial_interrupted"
+            self.study.log(
+                event,
+                self.participant,
+                step=self.step.key,
+                attempt=self.attempt,
+                recording=self.name,
+                duration_s=round(duration, 3),
+                samples=None if summary is None else summary.samples,
+                gaps=None if summary is None else len(summary.gaps),
+                **({"reason": self.reason} if self.reason else {}),
+                **({"note": self.note} if self.note else {}),
+            )
+        self.result = TrialResult(
+            self.step,
+            self.attempt,
+            self.name,
+            self.path,
+            self.status,
+            duration,
+            {} if summary is None else summary.samples,
+            0 if summary is None else len(summary.gaps),
+            self.ar_shown,
+            play_doc,
+        )
+        return self.result
+
+
 def run_trial(
     study: Study,
     participant: str,
@@ -162,122 +394,25 @@ def run_trial(
     oracle: bool = False,
     stop: Callable[[], bool] | None = None,
 ) -> TrialResult:
-    """Record ``participant``'s next trial from ``sources`` (started).
-
-    ``calibrate(sources)`` gives eq. 1's constants and the right eye's corrections (the rig's
-    :func:`~dvstear.recording.session.session_calibration`, or the twin's oracle); it runs on its
-    own branch of the robot stream, so a start tap made while the task is being registered still
-    starts the trial. ``rig``: what the AR playback registers with (as ``dvstear play``; None: the
-    twin's truth). ``oracle``: the calibration is the twin's truth (said in the recording's
-    metadata, ``oracle_calibration``). ``stop``: polled between steps; True ends the trial early (it is then
-    ``interrupted``).
-    """
-    from dvstear.recording.session import RecordingSession
-
-    opts = options or TrialOptions()
-    step, attempt = _trial_step(study, participant)
-    if sources.task is not None and sources.task.name != step.task:
-        raise StudyError(f"the source is set up for {sources.task.name}, the next trial is {step.task}")
-    path = study.recording_path(participant, step, attempt)
-    name = path.name
-    demo = study.demonstration(step.task) if step.ar else None
-    if step.ar and demo is None:
-        raise StudyError(
-            f"{step.key} shows the expert's ghosts (group {study.group(participant)}), but the study has no "
-            f"demonstration of {step.task}: set one with `dvstear study demo {study.path} {step.task} RECORDING`"
-        )
-    meta = {
-        "study": {
-            "folder": str(study.path),
-            "participant": participant,
-            "group": study.group(participant),
-            "step": step.key,
-            "attempt": attempt,
-            "ar": step.ar,
-            "demonstration": str(demo) if demo else None,
-        },
-        "oracle_calibration": oracle,
-        **opts.extra_metadata,
-    }
-    tee = RobotTee(sources.robot)
-    rec_sources = dataclasses.replace(sources, robot=tee.branch())  # from now on: nothing is missed
-    cal_branch = tee.branch()
-    calibration, T_cor_right = calibrate(dataclasses.replace(sources, robot=cal_branch))
-    tee.drop(cal_branch)
-    playback = None
-    ar_shown = False
-    if step.ar and opts.show_ar is not None:
-        playback = _playback(sources, tee, demo, rig, opts)
-        ar_shown = True
-    session = RecordingSession(
-        rec_sources,
-        calibration,
-        path,
-        duration_s=opts.max_duration_s,
-        T_cor_right=T_cor_right,
-        pedal_control=opts.pedal,
-        record_video=opts.record_video,
-        on_event=opts.on_event,
-        extra_metadata=meta,
-    )
-    study.log(
-        "trial_started",
-        participant,
-        step=step.key,
-        attempt=attempt,
-        recording=name,
-        ar=step.ar,
-        ar_shown=ar_shown,
-        pid=os.getpid(),
-        source=sources.kind,
-    )
-    status, reason, note = "done", "", ""
-    summary = None
-    play_doc: dict[str, Any] | None = None
+    """Record ``participant``'s next trial from ``sources`` (started): a :class:`Trial` from its start
+    tap to its end tap. ``stop``: polled between steps; True ends the trial early (it is then
+    ``interrupted``)."""
+    trial = Trial(study, participant, sources, calibrate, options, rig=rig, oracle=oracle)
+    trial.begin()
     try:
-        start = session.wait_for_start()
-        session.open(start)
-        while not session.done:
+        while not trial.done:
             if stop is not None and stop():
-                status, reason = "interrupted", "stopped by the coordinator"
+                trial.interrupt("stopped by the coordinator")
                 break
-            session.step(timeout_s=0.01 if playback is not None else 0.05)
-            if playback is not None:
-                playback.player.step(timeout_s=0.0)
-        rec = session.recorder
-        if status == "done" and opts.pedal and rec is not None and rec.segments_marked < len(rec.segment_names):
-            note = f"no end tap within {opts.max_duration_s:.0f} s: ended there"
+            trial.step_once(timeout_s=0.01 if trial.playback is not None else 0.05)
     except BaseException as exc:
-        status, reason = "interrupted", f"{type(exc).__name__}: {exc}"
+        trial.interrupt(f"{type(exc).__name__}: {exc}")
+        trial.end()
         raise
-    finally:
-        try:
-            if session.recorder is not None:
-                summary = session.close()
-        finally:
-            if playback is not None:
-                play_doc = playback.player.stats.summary()
-                playback.close()
-            duration = 0.0 if summary is None else (summary.end_ns - summary.start_ns) * 1e-9
-            if summary is None and status == "done":
-                status, reason = "interrupted", "nothing was recorded"
-            event = "trial_done" if status == "done" else "trial_interrupted"
-            study.log(
-                event,
-                participant,
-                step=step.key,
-                attempt=attempt,
-                recording=name,
-                duration_s=round(duration, 3),
-                samples=None if summary is None else summary.samples,
-                gaps=None if summary is None else len(summary.gaps),
-                **({"reason": reason} if reason else {}),
-                **({"note": note} if note else {}),
-            )
-    assert summary is not None
-    return TrialResult(
-        step, attempt, name, path, status, duration, summary.samples, len(summary.gaps), ar_shown, play_doc
-    )
+    result = trial.end()
+    if result.status == "interrupted" and trial.reason == "nothing was recorded":
+        raise StudyError(f"{trial.name}: nothing was recorded")
+    return result
 
 
 def _playback(sources: Sources, tee: RobotTee, demo: Path | None, rig: Any, opts: TrialOptions) -> Any:
@@ -288,7 +423,7 @@ def _playback(sources: Sources, tee: RobotTee, demo: Path | None, rig: Any, opts
     show = opts.show_ar
     popts = PlaybackOptions(speed=opts.speed, loop=True, publish=show == "source", window=show == "window")
     popts.fps = float(getattr(sources.video, "rate_hz", popts.fps))  # a file plays at the camera's rate
-    if show not in ("source", "window"):
+    if show not in ("source", "window", "caller"):
         popts.out = Path(str(show))
     play_sources = dataclasses.replace(sources, robot=tee.branch())
     return PlaybackSession(play_sources, read_recording(demo), rig, popts)

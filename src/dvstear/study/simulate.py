@@ -183,19 +183,14 @@ def _twin_sources(cfg: SimulationConfig, task: str, performer: Performer) -> Any
     return open_sources("sim", sc)
 
 
-def _calibration(sources: Any, rig: Any) -> tuple[Any, Any]:
-    from dvstear.recording.session import session_calibration
-
-    return session_calibration(rig, sources.robot, sources.require_video(), sources.task, sources.psms, sources.tools)
-
-
 def _record_demonstration(study: Study, cfg: SimulationConfig, task: str, rig: Any) -> Path:
     from dvstear.recording.session import RecordingSession
+    from dvstear.study.runner import calibrate_with
 
     path = study.path / "demonstrations" / task
     if not path.exists():
         with _twin_sources(cfg, task, EXPERT) as src:
-            cal, T_right = _calibration(src, rig)
+            cal, T_right = calibrate_with(rig)(src)
             RecordingSession(
                 src,
                 cal,
@@ -237,7 +232,7 @@ def simulated_answers(
 
 
 def _participant(study: Study, cfg: SimulationConfig, pid: str, rig: Any, say: Callable[[str], None]) -> None:
-    from dvstear.study.runner import TrialOptions, run_break, run_trial
+    from dvstear.study.runner import TrialOptions, calibrate_with, run_break, run_trial
 
     while (nxt := study.next_step(pid)) is not None:
         step, attempt = nxt
@@ -262,7 +257,7 @@ def _participant(study: Study, cfg: SimulationConfig, pid: str, rig: Any, say: C
             )
             # the twin's truth as the rig (unless a calibrated one was given): said in each recording
             oracle = cfg.rig is None
-            res = run_trial(study, pid, src, lambda s: _calibration(s, rig), opts, rig=rig, oracle=oracle)
+            res = run_trial(study, pid, src, calibrate_with(rig), opts, rig=rig, oracle=oracle)
             outcome = src.twin.run.outcome if src.twin is not None else {}
         enter_twin_success(study, pid, res.name, outcome)
         ar = " (AR)" if step.ar else ""

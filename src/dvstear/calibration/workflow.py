@@ -1,0 +1,418 @@
+"""The calibration workflows a person runs at the console, from collected data to the rig folder.
+
+One place for what ``dvstear calibrate collect camera|hand-eye|api`` and the operator app's
+calibration wizard both do with the data they collected: fit, write the rig exactly as the other
+commands do, and give a verdict (good, or redo and why) against stated thresholds. Collection
+itself is incremental here (:class:`BoardViewCollector`, :class:`HandEyeCollector`) so that a caller
+with its own loop (the app) and a blocking command share it; the touches use
+:class:`~dvstear.calibration.collect.TouchCollector`.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from dvstear.calibration.collect import HandEyeSample, TouchSample, register_view, touches_from_samples
+from dvstear.calibration.handeye import HandEyeFit, check_motion_axes, fit_hand_eye
+from dvstear.calibration.intrinsics import Board, BoardView, CalibrationError, StereoResult, calibrate_stereo
+from dvstear.calibration.intrinsics import detect_board as _detect_board
+from dvstear.calibration.rig import Rig
+from dvstear.camera.model import CameraModel
+from dvstear.registration.aruco import Detection, MarkerDetector, RegistrationError
+from dvstear.registration.scene import N_DETECT, N_FRAME, RegistrationResult
+from dvstear.registration.survey import SurveyResult, SurveyView
+from dvstear.sources.base import ArmState, ButtonEvent, RobotMessage, StereoFrame
+from dvstear.tasks.definition import TaskDefinition
+
+log = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+
+__all__ = [
+    "THRESHOLDS",
+    "ApiOutcome",
+    "BoardViewCollector",
+    "HandEyeCollector",
+    "HandEyeOutcome",
+    "IntrinsicsOutcome",
+    "Verdict",
+    "api_correction_from_touches",
+    "hand_eye_from_samples",
+    "intrinsics_from_views",
+]
+
+#: What a good calibration is. Reprojection error of the intrinsics (the paper's Table II: 0.25 px
+#: and less), the image area the board covered, the held-out hand-eye error (Table III: about 1.5 mm
+#: and 1 deg on a real dVRK), the held-out API-correction error (Table IV: 0.55 mm mean; a real
+#: touch is within about 1 mm).
+THRESHOLDS = {
+    "intrinsics_rms_px": 0.5,
+    "intrinsics_coverage": 0.5,
+    "intrinsics_views": 10,
+    "hand_eye_heldout_mm": 3.0,
+    "hand_eye_heldout_deg": 1.5,
+    "api_heldout_mm": 2.0,
+}
+
+
+@dataclass
+class Verdict:
+    """Good, or redo with the reasons (one line each, saying what to do)."""
+
+    good: bool = True
+    reasons: list[str] = field(default_factory=list)
+
+    def fail(self, reason: str) -> None:
+        self.good = False
+        self.reasons.append(reason)
+
+    def text(self) -> str:
+        return "good" if self.good else "redo: " + "; ".join(self.reasons)
+
+
+# --- camera intrinsics -------------------------------------------------------------------------------
+
+
+class BoardViewCollector:
+    """Board views from live stereo frames: a frame is kept when both eyes see the whole board and it
+    moved by ``min_motion_px`` (mean corner displacement) since the last kept view.
+
+    :attr:`coverage` is the image area the kept views' corners covered (a ``grid`` of cells per eye):
+    what the wizard shows, and what :func:`intrinsics_from_views` judges.
+    """
+
+    def __init__(self, board: Board, views: int, min_motion_px: float = 30.0, grid: tuple[int, int] = (8, 6)) -> None:
+        self.board, self.wanted, self.min_motion_px, self.grid = board, int(views), float(min_motion_px), grid
+        self.left: list[BoardView] = []
+        self.right: list[BoardView] = []
+        self.size: tuple[int, int] | None = None
+        self.cells = np.zeros((2, grid[1], grid[0]), dtype=np.int32)  # eye, row, column: corners seen
+        self.frames = 0
+        self._last: Array | None = None
+
+    @property
+    def done(self) -> bool:
+        return len(self.left) >= self.wanted
+
+    @property
+    def coverage(self) -> float:
+        """The fraction of the image's cells where a kept view had a corner (the worse eye)."""
+        return float(min((self.cells[e] > 0).mean() for e in range(2)))
+
+    def feed(self, frame: StereoFrame) -> BoardView | None:
+        """Look at one frame; the left view if it was kept."""
+        if self.done:
+            return None
+        self.frames += 1
+        h, w = frame.left.shape[:2]
+        self.size = (w, h)
+        name = f"{len(self.left):03d}"
+        lv = _detect_board(cv2.cvtColor(frame.left, cv2.COLOR_RGB2GRAY), self.board, name)
+        if lv is None:
+            return None
+        last = self._last
+        if (
+            last is not None
+            and lv.image_points.shape == last.shape
+            and float(np.mean(np.linalg.norm(lv.image_points - last, axis=1))) < self.min_motion_px
+        ):
+            return None
+        rv = _detect_board(cv2.cvtColor(frame.right, cv2.COLOR_RGB2GRAY), self.board, name)
+        if rv is None or len(rv.image_points) != len(lv.image_points):
+            return None
+        self.left.append(lv)
+        self.right.append(rv)
+        self._last = lv.image_points
+        for e, v in enumerate((lv, rv)):
+            gx = np.clip((v.image_points[:, 0] / w * self.grid[0]).astype(int), 0, self.grid[0] - 1)
+            gy = np.clip((v.image_points[:, 1] / h * self.grid[1]).astype(int), 0, self.grid[1] - 1)
+            np.add.at(self.cells[e], (gy, gx), 1)
+        return lv
+
+
+@dataclass
+class IntrinsicsOutcome:
+    stereo: StereoResult
+    coverage: float
+    verdict: Verdict
+
+
+def intrinsics_from_views(
+    rig: Rig | None,
+    left: Sequence[BoardView],
+    right: Sequence[BoardView],
+    size: tuple[int, int],
+    source: str,
+    coverage: float | None = None,
+) -> IntrinsicsOutcome:
+    """Both cameras and their stereo pose from paired views; written into ``rig`` (as ``calibrate stereo``)."""
+    if len(left) < 3:
+        raise CalibrationError(f"{len(left)} board views: the intrinsics need at least 3 (10 or more to be good)")
+    stereo = calibrate_stereo(list(left), list(right), size)
+    if rig is not None:
+        rig.save_camera(
+            "left", stereo.left.camera, f"{source}: {len(stereo.left.used)} views", {"rms_px": stereo.left.rms_px}
+        )
+        rig.save_camera(
+            "right", stereo.right.camera, f"{source}: {len(stereo.right.used)} views", {"rms_px": stereo.right.rms_px}
+        )
+        rig.save_stereo(stereo.lc_T_rc, source, {"rms_px": stereo.rms_px})
+    t = THRESHOLDS
+    v = Verdict()
+    worst = max(stereo.left.rms_px, stereo.right.rms_px)
+    if worst > t["intrinsics_rms_px"]:
+        v.fail(f"reprojection error {worst:.2f} px > {t['intrinsics_rms_px']} px (focus, a flat board, no motion blur)")
+    if len(left) < t["intrinsics_views"]:
+        v.fail(f"only {len(left)} views (collect at least {t['intrinsics_views']:.0f})")
+    if coverage is not None and coverage < t["intrinsics_coverage"]:
+        v.fail(
+            f"the board covered {100 * coverage:.0f} % of the image (< {100 * t['intrinsics_coverage']:.0f} %): "
+            "show it near the corners and edges too"
+        )
+    return IntrinsicsOutcome(stereo, float("nan") if coverage is None else coverage, v)
+
+
+# --- hand-eye -----------------------------------------------------------------------------------------
+
+
+class HandEyeCollector:
+    """:func:`~dvstear.calibration.collect.collect_hand_eye_samples` one message and one frame at a time.
+
+    Feed it the robot's messages (:meth:`feed_robot`) and the video's frames (:meth:`feed_frame`):
+    whenever the ECM has been still for ``settle_s`` with the camera pedal up, the next
+    ``frames_per_pose`` frames are registered (both eyes, stereo with ``lc_T_rc``) and kept with
+    the reported ``cart_T_ecm``. :attr:`spread` is the motion set's conditioning so far (the rotation
+    axes' spread of :func:`~dvstear.calibration.handeye.check_motion_axes`; 0 to 1, 0.02 the least).
+    """
+
+    def __init__(
+        self,
+        task: TaskDefinition,
+        cameras: tuple[CameraModel, CameraModel],
+        poses: int,
+        frames_per_pose: int = N_FRAME,
+        settle_s: float = 0.3,
+        still_rad: float = 2e-3,
+        lc_T_rc: Array | None = None,
+    ) -> None:
+        self.task, self.cameras, self.wanted = task, cameras, int(poses)
+        self.frames_per_pose, self.settle_ns, self.still_rad = frames_per_pose, int(settle_s * 1e9), still_rad
+        self.lc_T_rc = lc_T_rc
+        self.samples: list[HandEyeSample] = []
+        self.detector = MarkerDetector(task.aruco_dictionary)
+        self.failed = 0
+        self.spread = 0.0
+        self.state = "moving"  # moving | capturing
+        self._pedal = False
+        self._still_since: int | None = None
+        self._last_q: Array | None = None
+        self._taken_here = False
+        self._now = 0
+        self._ecm: ArmState | None = None
+        self._dl: list[Detection] = []
+        self._dr: list[Detection] = []
+
+    @property
+    def done(self) -> bool:
+        return len(self.samples) >= self.wanted
+
+    def feed_robot(self, messages: Sequence[RobotMessage]) -> None:
+        for m in messages:
+            self._now = max(self._now, m.stamp_ns)
+            if isinstance(m, ButtonEvent) and m.button == "camera":
+                self._pedal = m.pressed
+                if self._pedal:
+                    self._still_since, self._taken_here = None, False
+                    self._abort_capture()
+            elif isinstance(m, ArmState) and m.arm == "ECM" and m.valid:
+                self._ecm = m
+                q = m.joint_positions
+                if self._last_q is None or np.max(np.abs(q - self._last_q)) > self.still_rad:
+                    self._still_since, self._taken_here = (None if self._pedal else m.stamp_ns), False
+                    self._last_q = q
+                    self._abort_capture()
+                elif self._still_since is None and not self._pedal:
+                    self._still_since = m.stamp_ns
+
+    def _abort_capture(self) -> None:
+        if self.state == "capturing":
+            self.state, self._dl, self._dr = "moving", [], []
+
+    @property
+    def ready(self) -> bool:
+        """Still long enough at a pose not yet taken: the next frames are registered."""
+        return (
+            not self.done
+            and not self._pedal
+            and not self._taken_here
+            and self._still_since is not None
+            and self._now - self._still_since >= self.settle_ns
+        )
+
+    def feed_frame(self, frame: StereoFrame) -> HandEyeSample | None:
+        """A frame; the new sample when this frame completed a pose's registration."""
+        if self.state == "moving":
+            if not self.ready or frame.stamp_ns < (self._still_since or 0) + self.settle_ns:
+                return None
+            self.state, self._dl, self._dr = "capturing", [], []
+        self._dl.append(self.detector.detect(frame.left))
+        self._dr.append(self.detector.detect(frame.right))
+        if len(self._dl) < self.frames_per_pose:
+            return None
+        self.state = "moving"
+        self._taken_here = True
+        w, h = frame.left.shape[1], frame.left.shape[0]
+        cams = self.cameras
+        if (w, h) != cams[0].size:
+            cams = (cams[0].scaled(w, h), cams[1].scaled(w, h))
+        view = SurveyView(self._dl, self._dr, cams)
+        self._dl, self._dr = [], []
+        try:
+            left, right = register_view(view, self.task, min(N_DETECT, 2 * self.frames_per_pose), self.lc_T_rc)
+        except RegistrationError as exc:
+            self.failed += 1
+            log.warning("no registration at this ECM pose (%s); move the endoscope on", exc)
+            return None
+        if self._ecm is None or self._ecm.measured_cp is None:
+            raise CalibrationError("no valid /ECM/measured_cp received")
+        sample = HandEyeSample(frame.stamp_ns, self._ecm.measured_cp.copy(), left, right, view)
+        self.samples.append(sample)
+        if len(self.samples) >= 3:
+            poses = np.stack([s.cart_T_ecm for s in self.samples])
+            n = len(poses)
+            try:
+                self.spread = check_motion_axes(poses, [(i, j) for i in range(n) for j in range(i + 1, n)])
+            except CalibrationError:
+                self.spread = 0.0
+        return sample
+
+
+@dataclass
+class HandEyeOutcome:
+    fits: dict[str, HandEyeFit]
+    survey: SurveyResult | None
+    samples: list[HandEyeSample]
+    verdict: Verdict
+
+
+def hand_eye_from_samples(
+    rig: Rig,
+    samples: Sequence[HandEyeSample],
+    task: TaskDefinition,
+    n_fit: int,
+    source: str,
+    survey: bool = True,
+) -> HandEyeOutcome:
+    """Survey the markers from the fit poses' views (with the rig's stereo calibration), then both eyes'
+    hand-eye from the first ``n_fit`` samples, the rest held out; written into ``rig``.
+
+    What ``dvstear calibrate collect hand-eye`` and the wizard do with their samples.
+    """
+    samples = list(samples)
+    if len(samples) < max(3, n_fit):
+        raise CalibrationError(f"only {len(samples)} still ECM poses were registered (needed {n_fit})")
+    lc_T_rc = rig.stereo_or_none()
+    result_survey = None
+    if survey and lc_T_rc is not None:
+        from dvstear.calibration.collect import survey_hand_eye_samples
+
+        result_survey, _built, samples = survey_hand_eye_samples(samples, task, lc_T_rc, n_fit=n_fit)
+        rig.save_survey(result_survey, f"{source}, {result_survey.views} hand-eye views")
+        if len(samples) < n_fit:
+            raise CalibrationError(f"only {len(samples)} ECM poses register against the surveyed markers")
+    elif survey:
+        log.warning("no stereo calibration in the rig: the markers are not surveyed (calibrate the cameras first)")
+    fit, test = samples[:n_fit], samples[n_fit:]
+    fits: dict[str, HandEyeFit] = {}
+    v = Verdict()
+    t = THRESHOLDS
+    for eye in ("left", "right"):
+        res = fit_hand_eye(
+            np.stack([s.cart_T_ecm for s in fit]),
+            np.stack([getattr(s, eye).c_T_s for s in fit]),
+            np.stack([s.cart_T_ecm for s in test]) if len(test) >= 2 else None,
+            np.stack([getattr(s, eye).c_T_s for s in test]) if len(test) >= 2 else None,
+        )
+        fits[eye] = res
+        rig.save_hand_eye(eye, res.hand_T_cam, f"{source}, {len(fit)} ECM poses", res.errors())
+        if res.heldout_mm.size == 0:
+            v.fail(f"{eye}: no held-out poses, so no error to judge by (collect 2 or more beyond the fit)")
+            continue
+        mm, deg = float(res.heldout_mm.mean()), float(res.heldout_deg.mean())
+        if mm > t["hand_eye_heldout_mm"] or deg > t["hand_eye_heldout_deg"]:
+            v.fail(
+                f"{eye}: held-out error {mm:.2f} mm / {deg:.2f} deg (good: <= {t['hand_eye_heldout_mm']} mm, "
+                f"<= {t['hand_eye_heldout_deg']} deg): add poses with larger rotations about different axes"
+            )
+    return HandEyeOutcome(fits, result_survey, samples, v)
+
+
+# --- API correction -----------------------------------------------------------------------------------
+
+
+@dataclass
+class ApiOutcome:
+    fit: Any  # kinematic_correction.CorrectionFit
+    model: str  # what recordings of this PSM use: rigid or pose
+    verdict: Verdict
+
+    def lines(self) -> list[str]:
+        out = []
+        for eye in ("left", "right"):
+            r, p = self.fit.rigid[eye], self.fit.pose[eye]
+            out.append(
+                f"{self.fit.psm} {eye}: held-out error {r.heldout_mean_mm:.3f} mm rigid (the paper's), "
+                f"{p.heldout_mean_mm:.3f} mm pose-dependent (uncorrected {r.uncorrected_heldout_mm.mean():.1f} mm); "
+                f"fit {np.mean(r.fit_residual_mm):.3f} mm"
+            )
+        return out
+
+
+def api_correction_from_touches(
+    rig: Rig,
+    psm: str,
+    tool: str,
+    samples: Sequence[TouchSample],
+    joint_stream: Sequence[Array] | None,
+    task: TaskDefinition,
+    registrations: tuple[RegistrationResult, RegistrationResult],
+    n_fit: int,
+    source: str,
+) -> ApiOutcome:
+    """The paper's rigid ``T_cor`` and the pose-dependent correction of ``psm`` from its touches (the
+    first ``n_fit`` fit, the rest held out), both written into ``rig`` with the model recordings use."""
+    from dvstear.calibration.kinematic_correction import fit_corrections, save_corrections
+    from dvstear.kinematics.tools import jaw_tip_psm, psm_for_tool
+
+    if len(samples) < n_fit + 2:
+        raise CalibrationError(f"only {len(samples)} fiducials were touched (needed {n_fit + 2}: {n_fit} to fit)")
+    touches = touches_from_samples(samples, task, joint_stream)
+    fit = fit_corrections(
+        psm,
+        tool,
+        touches,
+        {"left": registrations[0].c_T_s, "right": registrations[1].c_T_s},
+        {"left": rig.ecm_T_c("left"), "right": rig.ecm_T_c("right")},
+        jaw_tip_psm(tool),  # the touching point of the instrument this PSM holds
+        psm_for_tool(tool),
+        fit=range(n_fit),
+        test=range(n_fit, len(samples)),
+    )
+    model = save_corrections(rig, fit, f"{source}, {len(samples)} fiducials, tool {tool}")
+    v = Verdict()
+    limit = THRESHOLDS["api_heldout_mm"]
+    for eye in ("left", "right"):
+        best = min(fit.rigid[eye].heldout_mean_mm, fit.pose[eye].heldout_mean_mm)
+        if not best <= limit:
+            v.fail(
+                f"{eye}: held-out error {best:.2f} mm > {limit} mm: touch each fiducial with the closed jaw tip, "
+                "still, and vary the instrument's orientation between touches"
+            )
+    return ApiOutcome(fit, model, v)

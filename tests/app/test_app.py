@@ -1,0 +1,211 @@
+"""The operator app driven as a person would, against the twin (pytest-qt, Qt's offscreen platform).
+
+The twin runs in simulated time here (as fast as it computes); every wait is a liveness bound, never
+a rate. The twin's operator holds still (an empty touch script) where the pixels are compared, so
+what changes on screen is what the controls changed.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from .conftest import wait_status
+
+pytestmark = pytest.mark.xdist_group("app")
+
+STILL = {"script": ("touch", "PSM1", ())}  # the twin's instruments still after 2 s
+
+
+def _changed_px(a: np.ndarray, b: np.ndarray, level: int = 30) -> int:
+    """Pixels whose colour changed by more than ``level`` in any channel (the twin's noise stays under 20)."""
+    return int((np.abs(a.astype(np.int16) - b.astype(np.int16)).max(axis=2) > level).sum())
+
+
+def _demo(demo_quick):
+    from dvstear.calibration.rig import Rig
+
+    _doc, out = demo_quick
+    return Rig(out / "rig"), out / "expert" / "expert.mcap"
+
+
+def test_recording_started_and_stopped_by_pedal_taps(make_app, qtbot, tmp_path):
+    from dvstear.recording.reader import read_recording
+
+    win, engine = make_app(oracle=True, recordings=tmp_path, **STILL)
+    tab = win.recording
+    win.tabs.setCurrentWidget(tab)
+    tab.name.setText("by_pedal")
+    tab.pedal.setCurrentIndex(0)  # the camera pedal
+    tab.arm.click()
+    qtbot.waitUntil(lambda: "waiting for a quick tap" in tab.state.text(), timeout=60_000)
+    engine.call(lambda: engine.tap("camera")).result(30)  # the console's camera pedal, a quick tap
+    wait_status(qtbot, win, lambda s: s["activities"].get("recording", {}).get("elapsed_s", 0) > 2.0)
+    qtbot.waitUntil(lambda: tab.state.text().startswith("recording"), timeout=10_000)
+    engine.call(lambda: engine.tap("camera")).result(30)  # half way
+    wait_status(qtbot, win, lambda s: "half_way" in s["activities"].get("recording", {}).get("segments", []))
+    engine.call(lambda: engine.tap("camera")).result(30)  # the end tap stops it
+    qtbot.waitUntil(lambda: tab.table.rowCount() == 1, timeout=60_000)
+    qtbot.waitUntil(lambda: "recording" not in engine.activities, timeout=10_000)  # the activity ended
+    row = [tab.table.item(0, c).text() for c in range(tab.table.columnCount())]
+    assert row[0] == "by_pedal.mcap" and row[1] == "wire-chaser" and row[4] == "0"
+    assert row[5] == "start, half_way, end" and row[6].startswith("oracle")
+    rec = read_recording(tmp_path / "by_pedal" / "by_pedal.mcap")
+    assert [s["name"] for s in rec.segments] == ["start", "half_way", "end"]
+    assert rec.metadata["oracle_calibration"] is True and rec.metadata["recorded_with"] == "dvstear app"
+    assert len(rec.stamps["/PSM1/measured_cp"]) > 200 and not rec.gaps
+    # the listing was read back from the file, and the playback screen offers it
+    assert win.playback.recording.currentText().endswith("by_pedal.mcap")
+
+
+def test_closing_the_window_during_a_recording_closes_it_cleanly(make_app, qtbot, tmp_path):
+    from dvstear.recording.reader import read_recording
+
+    win, engine = make_app(oracle=True, recordings=tmp_path, **STILL)
+    win.recording.name.setText("closed_early")
+    win.recording.pedal.setCurrentIndex(2)  # buttons only: starts now
+    win.recording.arm.click()
+    wait_status(qtbot, win, lambda s: s["activities"].get("recording", {}).get("elapsed_s", 0) > 1.0)
+    win.close()  # the operator closes the app mid-recording
+    rec = read_recording(tmp_path / "closed_early" / "closed_early.mcap")
+    assert not rec.truncated and rec.loss() is None
+    assert len(rec.stamps["/ECM/measured_cp"]) > 50
+
+
+def test_playback_controls_change_the_composited_pixels(make_app, qtbot, demo_quick):
+    rig, expert = _demo(demo_quick)
+    win, engine = make_app(rig=rig, **STILL)
+    pb = win.playback
+    pb.add_recording(str(expert))
+    pb.play.click()
+    wait_status(qtbot, win, lambda s: s["activities"].get("playback", {}).get("composited", 0) > 5)
+    status = win.last_status["activities"]["playback"]
+    assert status["psms"] == ["PSM1", "PSM3"] and not status["oracle"]
+    assert [n for n, _ in status["segments"]] == ["start", "half_way", "end"]
+
+    def frames_after(n: int = 3) -> np.ndarray:
+        """The left eye as shown ``n`` frames after the engine's newest now (the UI may show an older one)."""
+        seq = engine.snapshot().seq
+        qtbot.waitUntil(lambda: win._seq >= seq + n, timeout=60_000)
+        return win.view.arrays[0].copy()  # the left eye as shown
+
+    def paused() -> None:
+        wait_status(qtbot, win, lambda s: s["activities"]["playback"]["state"] == "paused")
+
+    # into the task (the instruments over the board), then pause: the ghosts hold still
+    pb.act("playback", "seek_fraction", 0.3)
+    pb.buttons["toggle_pause"].click()
+    paused()
+    a = frames_after()
+    b = frames_after()
+    assert _changed_px(a, b) < 150, "paused over a still scene: nothing moves (edges flicker with the joints' noise)"
+    # hiding PSM1's ghost changes the pixels where it was
+    pb.psm_boxes["PSM1"].setChecked(False)
+    c = frames_after()
+    assert _changed_px(b, c) > 3000  # PSM1's ghost covers about 12 000 px here
+    pb.psm_boxes["PSM1"].setChecked(True)
+    d = frames_after()
+    assert _changed_px(b, d) < 150, "shown again: as before"
+    # a stronger opacity changes the ghosts' pixels, not the rest
+    pb.opacity.setValue(250)
+    e = frames_after()
+    assert _changed_px(d, e) > 300
+    pb.opacity.setValue(100)
+    # a step forward moves the ghosts (paused still)
+    for _ in range(10):
+        pb.buttons["step_forward"].click()
+    f = frames_after()
+    assert _changed_px(d, f) > 100
+    # seeking to the end segment moves them more; the timeline shows where
+    before = win.last_status["activities"]["playback"]["fraction"]
+    pb.timeline.seek.emit(0.9)
+    g = frames_after()
+    assert _changed_px(f, g) > 300
+    wait_status(qtbot, win, lambda s: abs(s["activities"]["playback"]["fraction"] - 0.9) < 0.02)
+    qtbot.waitUntil(lambda: abs(pb.timeline.fraction - 0.9) < 0.02, timeout=10_000)  # the timeline shows it
+    assert before < 0.5
+    # a colour: the ghost's pixels change hue
+    pb.set_colour("PSM1", (1.0, 0.0, 1.0))
+    h = frames_after()
+    assert _changed_px(g, h) > 100
+    # speed and loop reach the clock
+    pb.speed.setCurrentIndex(0)
+    pb.loop.setChecked(True)
+    wait_status(
+        qtbot, win, lambda s: s["activities"]["playback"]["speed"] == 0.25 and s["activities"]["playback"]["loop"]
+    )
+
+
+def test_the_stereo_display_stream_runs_up_to_the_sink(tmp_path):
+    """The dVRK's AR mode: the ghost layer alone on its colour key, raw frames through GStreamer. Here
+    (Debian 12: GStreamer 1.22, no unixfdsink) the same pipeline ends in a file instead."""
+    from dvstear.playback.gst import COLOR_KEY, GstArStreams, gstreamer_support, key_images
+
+    support = gstreamer_support()
+    if support.version is None:
+        pytest.skip(f"GStreamer is not installed: {support.reason}")
+    if support.version[:2] < (1, 24):
+        assert not support.ok and "1.24" in support.reason
+        with pytest.raises(Exception, match="1.24"):
+            GstArStreams(64, 48)
+    out = GstArStreams(64, 48, 15, sink=f"filesink location={tmp_path}/{{eye}}.raw", check=False, block=True)
+    for i in range(6):
+        left, right = key_images(None, 64, 48)
+        left[10:20, 10:20] = (200, 0, 0)  # a "ghost"
+        out.write(i, left, right)
+    out.close()
+    frames = np.fromfile(tmp_path / "left.raw", np.uint8).reshape(-1, 48, 64, 3)
+    assert frames.shape[0] == 6 and out.written == 6
+    assert tuple(frames[-1, 0, 0]) == COLOR_KEY and tuple(frames[-1, 15, 15]) == (200, 0, 0)
+    assert (tmp_path / "right.raw").stat().st_size == 6 * 64 * 48 * 3
+
+
+def test_app_screenshot_command(demo_quick, tmp_path):
+    """``dvstear app --source sim --screenshot FILE --after S`` with a demonstration playing: the window
+    (at least 1280x720) saved, exit 0, and the UI's event-loop latency measured while it played."""
+    from PySide6 import QtGui
+
+    rig, expert = _demo(demo_quick)
+    shot = tmp_path / "app.png"
+    cmd = [sys.executable, "-m", "dvstear.cli.main", "app", "--source", "sim", "--rig", str(rig.path)]
+    cmd += ["--resolution", "640x360", "--play", str(expert), "--screenshot", str(shot), "--after", "3"]
+    cmd += ["--recordings", str(tmp_path / "recordings")]
+    env = {**__import__("os").environ, "QT_QPA_PLATFORM": "offscreen"}
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    doc = json.loads(res.stdout)
+    assert doc["saved"] and doc["size"][0] >= 1280 and doc["size"][1] >= 720
+    assert doc["playback"]["composited"] > 0 and doc["playing_s"] >= 3
+    assert doc["ui_latency_ms"]["samples"] > 10
+    img = QtGui.QImage(str(shot))
+    assert img.width() == doc["size"][0] and img.height() == doc["size"][1]
+    assert doc["startup_s"] < 60  # measured, reported; the figure is in BENCHMARKS.md
+
+
+def test_a_bad_rig_is_said_and_nothing_starts(make_app, qtbot, tmp_path):
+    """No rig on a robot-like setup (no oracle): the recording refuses with a clear message, nothing is written."""
+    win, engine = make_app(oracle=False, recordings=tmp_path, **STILL)
+    win.recording.name.setText("nope")
+    win.recording.arm.click()
+    qtbot.waitUntil(lambda: "no rig" in win.log.toPlainText(), timeout=60_000)
+    assert "recording" not in engine.activities
+    assert not (tmp_path / "nope").exists()
+
+
+def test_playback_starts_at_a_chosen_segment(make_app, qtbot, demo_quick):
+    rig, expert = _demo(demo_quick)
+    win, engine = make_app(rig=rig, **STILL)
+    pb = win.playback
+    pb.start(str(expert))
+    wait_status(qtbot, win, lambda s: s["activities"].get("playback", {}).get("composited", 0) > 2)
+    qtbot.waitUntil(lambda: pb.segment.count() == 3, timeout=30_000)
+    pb.segment.setCurrentText("half_way")
+    pb.act("playback", "seek_segment", "half_way")
+    st = wait_status(qtbot, win, lambda s: s["activities"]["playback"]["segment"] == "half_way")
+    half = dict(st["activities"]["playback"]["segments"])["half_way"]
+    assert st["activities"]["playback"]["fraction"] >= half - 0.01
