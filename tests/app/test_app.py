@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -66,7 +65,7 @@ def test_recording_started_and_stopped_by_pedal_taps(make_app, qtbot, tmp_path):
 def test_closing_the_window_during_a_recording_closes_it_cleanly(make_app, qtbot, tmp_path):
     from dvstear.recording.reader import read_recording
 
-    win, engine = make_app(oracle=True, recordings=tmp_path, **STILL)
+    win, _engine = make_app(oracle=True, recordings=tmp_path, **STILL)
     win.recording.name.setText("closed_early")
     win.recording.pedal.setCurrentIndex(2)  # buttons only: starts now
     win.recording.arm.click()
@@ -151,7 +150,7 @@ def test_the_stereo_display_stream_runs_up_to_the_sink(tmp_path):
         pytest.skip(f"GStreamer is not installed: {support.reason}")
     if support.version[:2] < (1, 24):
         assert not support.ok and "1.24" in support.reason
-        with pytest.raises(Exception, match="1.24"):
+        with pytest.raises(Exception, match=r"1\.24"):
             GstArStreams(64, 48)
     out = GstArStreams(64, 48, 15, sink=f"filesink location={tmp_path}/{{eye}}.raw", check=False, block=True)
     for i in range(6):
@@ -199,7 +198,7 @@ def test_a_bad_rig_is_said_and_nothing_starts(make_app, qtbot, tmp_path):
 
 def test_playback_starts_at_a_chosen_segment(make_app, qtbot, demo_quick):
     rig, expert = _demo(demo_quick)
-    win, engine = make_app(rig=rig, **STILL)
+    win, _engine = make_app(rig=rig, **STILL)
     pb = win.playback
     pb.start(str(expert))
     wait_status(qtbot, win, lambda s: s["activities"].get("playback", {}).get("composited", 0) > 2)
