@@ -208,3 +208,54 @@ def test_playback_starts_at_a_chosen_segment(make_app, qtbot, demo_quick):
     st = wait_status(qtbot, win, lambda s: s["activities"]["playback"]["segment"] == "half_way")
     half = dict(st["activities"]["playback"]["segments"])["half_way"]
     assert st["activities"]["playback"]["fraction"] >= half - 0.01
+
+
+@pytest.mark.slow
+def test_the_calibration_wizard_gives_the_rig_calibrate_twin_gives(make_app, qtbot, tmp_path, twin_calibration_a):
+    """The whole wizard on the twin (setup A, seed 0, 640x360, realistic errors), step by step as a
+    person clicks it: intrinsics from the board held in view, hand-eye from the ECM's still poses, the
+    API correction of PSM1 and PSM3 from fiducial touches. Fewer views, poses and touches than
+    ``calibrate twin`` (the paper's 20 / 31+10 / 8+8) to keep the suite short; the rig it writes
+    agrees with ``calibrate twin``'s within the noise of those counts."""
+    from dvstear.calibration.rig import Rig
+    from dvstear.geometry.transforms import transform_error
+
+    report, ref = twin_calibration_a
+    win, _engine = make_app(oracle=True)
+    cal = win.calibration
+    win.tabs.setCurrentWidget(cal)
+    cal.rig.setText(str(tmp_path / "rig"))
+    cal.views.setValue(16)
+    cal.poses.setValue(14)
+    cal.test_poses.setValue(4)
+    cal.touches.setValue(12)
+
+    def run_step(row: int, name: str) -> str:
+        cal.steps.setCurrentRow(row)
+        cal.start.click()
+        qtbot.waitUntil(lambda: name in cal.results and "verdict" in cal.results[name], timeout=600_000)
+        return cal.results[name]["verdict"]
+
+    verdicts = [
+        run_step(0, "camera intrinsics"),
+        run_step(1, "hand-eye"),
+        run_step(2, "API correction PSM1"),
+        run_step(3, "API correction PSM3"),
+    ]
+    assert all(v.endswith("good") for v in verdicts), verdicts
+    assert "good" in cal.verdict.text()
+    rig = Rig(tmp_path / "rig")
+    for eye in ("left", "right"):
+        a, b = rig.camera(eye), ref.camera(eye)
+        assert abs(a.fx - b.fx) / b.fx < 0.005 and abs(a.cx - b.cx) < 2.0 and abs(a.cy - b.cy) < 2.0
+        mm, rad = transform_error(rig.ecm_T_c(eye), ref.ecm_T_c(eye))
+        assert mm * 1e3 < 3.0 and np.degrees(rad) < 1.5, (eye, mm * 1e3, np.degrees(rad))
+    assert abs(np.linalg.norm(rig.lc_T_rc()[:3, 3]) - np.linalg.norm(ref.lc_T_rc()[:3, 3])) < 1e-4
+    # the rigid API corrections move points of the task's workspace to within 2.5 mm of each other
+    pts = np.array([[x, y, z] for x in (-0.02, 0.02) for y in (-0.02, 0.02) for z in (0.08, 0.12)])
+    for psm in ("PSM1", "PSM3"):
+        Ta, Tb = rig.T_cor(psm, "left"), ref.T_cor(psm, "left")
+        d = np.linalg.norm((pts @ Ta[:3, :3].T + Ta[:3, 3]) - (pts @ Tb[:3, :3].T + Tb[:3, 3]), axis=1)
+        assert d.mean() * 1e3 < 2.5, (psm, d.mean() * 1e3)
+    # the wizard's rig is the engine's from now on (registrations use it)
+    qtbot.waitUntil(lambda: win.last_status is not None and win.last_status.get("rig") == str(rig.path), timeout=30_000)

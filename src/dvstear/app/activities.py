@@ -493,8 +493,11 @@ class HandEyeActivity(_FitMixin, Activity):
 
     slot = "calibration"
 
-    def __init__(self, rig: Any, poses: int = 31, test_poses: int = 10, survey: bool = True) -> None:
+    def __init__(
+        self, rig: Any, poses: int = 31, test_poses: int = 10, survey: bool = True, frames_per_pose: int | None = None
+    ) -> None:
         self.rig, self.n_fit, self.n_test, self.survey = rig, int(poses), int(test_poses), survey
+        self.frames_per_pose = frames_per_pose
         self.collector: Any = None
         self.state = "collecting"
         self._sources: Any = None
@@ -517,8 +520,9 @@ class HandEyeActivity(_FitMixin, Activity):
             )
         assert engine.sources is not None and engine.sources.task is not None
         cams = (self.rig.camera("left"), self.rig.camera("right"))
+        extra = {} if self.frames_per_pose is None else {"frames_per_pose": self.frames_per_pose}
         self.collector = HandEyeCollector(
-            engine.sources.task, cams, self.n_fit + self.n_test, lc_T_rc=self.rig.stereo_or_none()
+            engine.sources.task, cams, self.n_fit + self.n_test, lc_T_rc=self.rig.stereo_or_none(), **extra
         )
         self._sources = engine.branch_sources()
 

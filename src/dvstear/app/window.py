@@ -392,10 +392,16 @@ class CalibrationTab(_Tab):
         self.touches = QtWidgets.QSpinBox()
         self.touches.setRange(4, 40)
         self.touches.setValue(16)
+        # frames registered at each still pose: the twin's operator holds each still, pedal up, for
+        # 0.4 s; at a robot, hold the endoscope still as long as the frames take (10: 1/3 s at 30 Hz)
+        self.frames_per_pose = QtWidgets.QSpinBox()
+        self.frames_per_pose.setRange(1, 30)
+        self.frames_per_pose.setValue(2 if win.engine.kind == "sim" else 10)
         for label, w in (
             ("views", self.views),
             ("fit poses", self.poses),
             ("test poses", self.test_poses),
+            ("frames/pose", self.frames_per_pose),
             ("touches", self.touches),
         ):
             counts.addWidget(QtWidgets.QLabel(label))
@@ -456,12 +462,13 @@ class CalibrationTab(_Tab):
         self.verdict.setText("")
         eng = self.engine
         seed = eng.config.seed
+        per_pose = self.frames_per_pose.value()
 
         def run() -> None:
             if key == "intrinsics":
                 eng.add(IntrinsicsActivity(rig, views=views, seed=seed))
             elif key == "hand-eye":
-                eng.add(HandEyeActivity(rig, poses=n_fit, test_poses=n_test))
+                eng.add(HandEyeActivity(rig, poses=n_fit, test_poses=n_test, frames_per_pose=per_pose))
             else:
                 from dvstear.calibration.kinematic_correction import spread_order
 

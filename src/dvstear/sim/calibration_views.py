@@ -136,18 +136,46 @@ class BoardVideoSource(VideoSource):
         self._stereo = twin.endoscope.stereo()
         self._renderer: EndoscopeRenderer | None = None
         self._texture = self.board.texture()
-        rng = np.random.default_rng([seed, 5])
-        pts = self.board.board_points()
-        right, lc_T_rc = self._stereo.right, self._stereo.lc_T_rc
-        self.poses: list[Array] = []
-        for pose in board_poses(rng, 8 * poses, self.board, self._stereo.left):
-            uv = right.project_from(np.linalg.inv(lc_T_rc) @ pose, pts)
-            if np.all(right.in_image(uv, margin=15.0)):
-                self.poses.append(pose)
-            if len(self.poses) == poses:
-                break
+        self.poses = self._tour(np.random.default_rng([seed, 5]), poses)
         self._t0 = 0
         self._index = 0
+
+    def _tour(self, rng: np.random.Generator, n: int, grid: tuple[int, int] = (8, 6)) -> list[Array]:
+        """``n`` poses as an assistant who covers the image shows them: drawn all over the field of view
+        (tilted up to 35 deg, the whole board in both eyes), each next one the candidate that puts
+        corners in the most cells not yet covered (then at random once all are)."""
+        left, right, lc_T_rc = self._stereo.left, self._stereo.right, self._stereo.lc_T_rc
+        pts = self.board.board_points()
+        rc_T_lc = np.linalg.inv(lc_T_rc)
+        candidates: list[tuple[Array, set[tuple[int, int]]]] = []
+        for _ in range(200 * n):
+            if len(candidates) >= 12 * n:
+                break
+            pose = np.eye(4)
+            tilt = rng.uniform(-35.0, 35.0, 2)
+            pose[:3, :3] = Rotation.from_euler(
+                "xyz", [tilt[0], tilt[1], rng.uniform(-25.0, 25.0)], degrees=True
+            ).as_matrix()
+            z = rng.uniform(0.06, 0.11)
+            half_w, half_h = left.width / left.fx * z / 2, left.height / left.fy * z / 2
+            pose[:3, 3] = [rng.uniform(-0.9, 0.9) * half_w, rng.uniform(-0.9, 0.9) * half_h, z]
+            uv = left.project_from(pose, pts)
+            if not (
+                np.all(left.in_image(uv, margin=15.0))
+                and np.all(right.in_image(right.project_from(rc_T_lc @ pose, pts), margin=15.0))
+            ):
+                continue
+            cells = {(int(u / left.width * grid[0]), int(v / left.height * grid[1])) for u, v in uv}
+            candidates.append((pose, cells))
+        chosen: list[Array] = []
+        covered: set[tuple[int, int]] = set()
+        while candidates and len(chosen) < n:
+            gains = [len(c - covered) for _, c in candidates]
+            k = int(np.argmax(gains)) if max(gains) > 0 else int(rng.integers(len(candidates)))
+            pose, cells = candidates.pop(k)
+            chosen.append(pose)
+            covered |= cells
+        return chosen
 
     @property
     def clock(self) -> Clock:
