@@ -16,8 +16,6 @@ import pytest
 
 from .conftest import wait_status
 
-pytestmark = pytest.mark.xdist_group("app")
-
 STILL = {"script": ("touch", "PSM1", ())}  # the twin's instruments still after 2 s
 
 
@@ -220,7 +218,7 @@ def test_the_calibration_wizard_gives_the_rig_calibrate_twin_gives(make_app, qtb
     from dvstear.calibration.rig import Rig
     from dvstear.geometry.transforms import transform_error
 
-    report, ref = twin_calibration_a
+    _report, ref = twin_calibration_a
     win, _engine = make_app(oracle=True)
     cal = win.calibration
     win.tabs.setCurrentWidget(cal)
@@ -259,3 +257,67 @@ def test_the_calibration_wizard_gives_the_rig_calibrate_twin_gives(make_app, qtb
         assert d.mean() * 1e3 < 2.5, (psm, d.mean() * 1e3)
     # the wizard's rig is the engine's from now on (registrations use it)
     qtbot.waitUntil(lambda: win.last_status is not None and win.last_status.get("rig") == str(rig.path), timeout=30_000)
+
+
+def _study(tmp_path, demo_quick):
+    import copy
+
+    from dvstear.study.folder import Study
+    from dvstear.study.simulate import QUICK_PROTOCOL
+
+    protocol = copy.deepcopy(QUICK_PROTOCOL)
+    protocol["tasks"][0]["phases"][1]["minutes"] = 0.05  # a 3 s break
+    study = Study.create(tmp_path / "study", [{"participant": f"P0{i}"} for i in (1, 2)], protocol, seed=3)
+    _rig, expert = _demo(demo_quick)
+    study.set_demonstration("wire-chaser", expert)
+    return study
+
+
+@pytest.mark.slow
+def test_the_study_screen_runs_the_next_step(make_app, qtbot, tmp_path, demo_quick):
+    """The next participant's next trial as one button: an AR practice trial (the ghosts shown, the twin's
+    participant starting and ending it with the camera pedal), then the break's countdown."""
+    from dvstear.recording.reader import read_recording
+
+    study = _study(tmp_path, demo_quick)
+    ar_pid = next(p for p in sorted(study.participants) if study.group(p) == "AR")
+    win, engine = make_app(oracle=True, study=study.path)
+    tab = win.study
+    win.tabs.setCurrentWidget(tab)
+    tab.participant.setCurrentText(ar_pid)
+    assert "WITH the expert's ghosts" in tab.next_label.text()
+    tab.run.click()
+    st = wait_status(qtbot, win, lambda s: s["activities"].get("trial", {}).get("state") == "recording", 300)
+    assert st["activities"]["trial"]["ar_shown"]
+    qtbot.waitUntil(lambda: "break" in tab.next_label.text(), timeout=600_000)  # the trial ended by the end tap
+    rec = read_recording(
+        study.path / "trials" / f"{ar_pid}_wire-chaser_practice_01" / f"{ar_pid}_wire-chaser_practice_01.mcap"
+    )
+    assert rec.metadata["study"]["ar"] is True and rec.metadata["oracle_calibration"] is True
+    assert [s["name"] for s in rec.segments] == ["start", "half_way", "end"]
+    events = [e["event"] for e in study.events() if e.get("participant") == ar_pid]
+    assert events[-2:] == ["trial_started", "trial_done"]
+    tab.run.click()  # the break: its countdown, then logged done
+    qtbot.waitUntil(lambda: "evaluation" in tab.next_label.text(), timeout=60_000)
+    assert [e["event"] for e in study.events() if e.get("participant") == ar_pid][-1] == "break_done"
+
+
+def test_the_nasa_tlx_form(qtbot, tmp_path, demo_quick):
+    """The questionnaire as the coordinator fills it: six ratings, one choice of every pair; stored raw and weighted."""
+    from dvstear.app.study_tab import TlxDialog
+    from dvstear.study.tlx import PAIRS, SUBSCALES
+
+    study = _study(tmp_path, demo_quick)
+    dlg = TlxDialog("P01", "wire-chaser")
+    qtbot.addWidget(dlg)
+    assert dlg.answers() is None  # no pair chosen yet: OK says so and keeps the form open
+    dlg._ok()
+    assert "every pair" in dlg.note.text() and dlg.result() == 0
+    for k, sub in enumerate(SUBSCALES):
+        dlg.sliders[sub].setValue(10 * (k + 1))
+    for ra, _rb, _pair in dlg.pairs:
+        ra.setChecked(True)
+    ratings, choices = dlg.answers()
+    assert ratings == {s: 10.0 * (k + 1) for k, s in enumerate(SUBSCALES)} and choices == [a for a, _ in PAIRS]
+    scores = study.record_tlx("P01", "wire-chaser", ratings, choices)
+    assert scores["raw"] == pytest.approx(35.0)

@@ -127,6 +127,10 @@ class StudyTab(_Tab):
         buttons.addWidget(self.run)
         buttons.addWidget(self.interrupt)
         left.addLayout(buttons)
+        self.twin_answers = QtWidgets.QCheckBox("the twin's simulated participant answers the questionnaires")
+        self.twin_answers.setVisible(win.engine.kind == "sim")
+        self.twin_answers.setChecked(win.engine.kind == "sim")
+        left.addWidget(self.twin_answers)
         self.state = QtWidgets.QLabel("")
         self.state.setWordWrap(True)
         left.addWidget(self.state)
@@ -173,7 +177,13 @@ class StudyTab(_Tab):
         }.get(step.kind, step.kind)
         again = f", attempt {attempt}" if attempt > 1 else ""
         self.next_label.setText(f"{pid} ({group}): next {step.key}: {what}{again}")
-        self.run.setEnabled(self._break is None and "trial" not in (self.win.last_status or {}).get("activities", {}))
+        self._enable()
+
+    def _enable(self) -> None:
+        """One step at a time: the button waits for a running trial or break to end."""
+        busy = self._break is not None or "trial" in (self.win.last_status or {}).get("activities", {})
+        self.run.setEnabled(not busy and self.study.next_step(self.participant.currentText()) is not None)
+        self.interrupt.setEnabled("trial" in (self.win.last_status or {}).get("activities", {}))
 
     def run_next(self) -> None:
         pid = self.participant.currentText()
@@ -213,18 +223,12 @@ class StudyTab(_Tab):
         self.run.setEnabled(False)
 
     def _questionnaire(self, pid: str, task: str) -> None:
-        if self.engine.kind == "sim":
-            box = QtWidgets.QMessageBox.question(
-                self,
-                "NASA-TLX",
-                f"Let the twin's simulated participant answer for {pid}? (No: enter the answers yourself)",
-            )
-            if box == QtWidgets.QMessageBox.StandardButton.Yes:
-                from dvstear.study.simulate import simulated_answers
+        if self.engine.kind == "sim" and self.twin_answers.isChecked():
+            from dvstear.study.simulate import simulated_answers
 
-                ratings, choices = simulated_answers(self.study, pid, task)
-                self._record_tlx(pid, task, ratings, choices)
-                return
+            ratings, choices = simulated_answers(self.study, pid, task)
+            self._record_tlx(pid, task, ratings, choices)
+            return
         dlg = TlxDialog(pid, task, self)
         if dlg.exec() == QtWidgets.QDialog.DialogCode.Accepted:
             answers = dlg.answers()
@@ -266,6 +270,7 @@ class StudyTab(_Tab):
                 self.state.setText("break done" if not b["error"] else f"break: {b['error']}")
                 self.refresh()
             return
+        self._enable()
         t = status["activities"].get("trial")
         if t is None:
             return

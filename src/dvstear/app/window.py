@@ -671,6 +671,10 @@ class MainWindow(QtWidgets.QMainWindow):
     ) -> None:
         super().__init__()
         self.engine = engine
+        self._seq = -1
+        self._ticks = 0
+        self.last_status: dict[str, Any] | None = None
+        self.closing = False
         self.args_rig = rig
         self.recordings_dir = Path(recordings or "recordings")
         self.setWindowTitle(f"dvstear: {engine.kind}" + (f", rig {rig}" if rig else ""))
@@ -706,10 +710,6 @@ class MainWindow(QtWidgets.QMainWindow):
         self.timer = QtCore.QTimer(self)
         self.timer.timeout.connect(self._refresh)
         self.timer.start(33)
-        self._seq = -1
-        self._ticks = 0
-        self.last_status: dict[str, Any] | None = None
-        self.closing = False
 
     @property
     def all_tabs(self) -> list[_Tab]:
