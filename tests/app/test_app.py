@@ -259,47 +259,55 @@ def test_the_calibration_wizard_gives_the_rig_calibrate_twin_gives(make_app, qtb
     qtbot.waitUntil(lambda: win.last_status is not None and win.last_status.get("rig") == str(rig.path), timeout=30_000)
 
 
-def _study(tmp_path, demo_quick):
+def _study(tmp_path, demo_quick, break_first=False):
     import copy
 
     from dvstear.study.folder import Study
     from dvstear.study.simulate import QUICK_PROTOCOL
 
     protocol = copy.deepcopy(QUICK_PROTOCOL)
-    protocol["tasks"][0]["phases"][1]["minutes"] = 0.05  # a 3 s break
+    phases = protocol["tasks"][0]["phases"]
+    phases[1]["minutes"] = 0.05  # a 3 s break
+    if break_first:
+        phases.insert(0, phases.pop(1))
     study = Study.create(tmp_path / "study", [{"participant": f"P0{i}"} for i in (1, 2)], protocol, seed=3)
     _rig, expert = _demo(demo_quick)
     study.set_demonstration("wire-chaser", expert)
     return study
 
 
-@pytest.mark.slow
 def test_the_study_screen_runs_the_next_step(make_app, qtbot, tmp_path, demo_quick):
-    """The next participant's next trial as one button: an AR practice trial (the ghosts shown, the twin's
-    participant starting and ending it with the camera pedal), then the break's countdown."""
+    """The next participant's next step as one button: a break's countdown (logged done), then an AR
+    trial (the ghosts shown; the twin's participant starts it with the camera pedal) that the
+    coordinator interrupts: logged interrupted, the recording complete up to there, the same trial next
+    (its second attempt). A trial run to its end tap is ``tests/study/test_runner.py``'s."""
     from dvstear.recording.reader import read_recording
 
-    study = _study(tmp_path, demo_quick)
+    study = _study(tmp_path, demo_quick, break_first=True)
     ar_pid = next(p for p in sorted(study.participants) if study.group(p) == "AR")
-    win, engine = make_app(oracle=True, study=study.path)
+    win, _engine = make_app(oracle=True, study=study.path)
     tab = win.study
     win.tabs.setCurrentWidget(tab)
     tab.participant.setCurrentText(ar_pid)
-    assert "WITH the expert's ghosts" in tab.next_label.text()
-    tab.run.click()
-    st = wait_status(qtbot, win, lambda s: s["activities"].get("trial", {}).get("state") == "recording", 300)
-    assert st["activities"]["trial"]["ar_shown"]
-    qtbot.waitUntil(lambda: "break" in tab.next_label.text(), timeout=600_000)  # the trial ended by the end tap
-    rec = read_recording(
-        study.path / "trials" / f"{ar_pid}_wire-chaser_practice_01" / f"{ar_pid}_wire-chaser_practice_01.mcap"
-    )
-    assert rec.metadata["study"]["ar"] is True and rec.metadata["oracle_calibration"] is True
-    assert [s["name"] for s in rec.segments] == ["start", "half_way", "end"]
-    events = [e["event"] for e in study.events() if e.get("participant") == ar_pid]
-    assert events[-2:] == ["trial_started", "trial_done"]
+    assert "a break" in tab.next_label.text()
     tab.run.click()  # the break: its countdown, then logged done
-    qtbot.waitUntil(lambda: "evaluation" in tab.next_label.text(), timeout=60_000)
+    qtbot.waitUntil(lambda: "WITH the expert's ghosts" in tab.next_label.text(), timeout=60_000)
     assert [e["event"] for e in study.events() if e.get("participant") == ar_pid][-1] == "break_done"
+    qtbot.waitUntil(tab.run.isEnabled, timeout=10_000)
+    tab.run.click()
+    st = wait_status(qtbot, win, lambda s: s["activities"].get("trial", {}).get("elapsed_s", 0) > 2.0, 300)
+    assert st["activities"]["trial"]["ar_shown"] and st["activities"]["trial"]["state"] == "recording"
+    assert st["activities"]["trial"]["step"] == "wire-chaser/practice/01"
+    qtbot.waitUntil(tab.interrupt.isEnabled, timeout=10_000)
+    tab.interrupt.click()
+    qtbot.waitUntil(lambda: "attempt 2" in tab.next_label.text(), timeout=60_000)
+    events = [e for e in study.events() if e.get("participant") == ar_pid]
+    assert [e["event"] for e in events][-2:] == ["trial_started", "trial_interrupted"]
+    assert events[-1]["reason"] == "stopped by the coordinator"
+    name = f"{ar_pid}_wire-chaser_practice_01"
+    rec = read_recording(study.path / "trials" / name / f"{name}.mcap")
+    assert rec.metadata["study"]["ar"] is True and rec.metadata["oracle_calibration"] is True
+    assert rec.loss() is None and len(rec.stamps["/PSM1/measured_cp"]) > 100
 
 
 def test_the_nasa_tlx_form(qtbot, tmp_path, demo_quick):
