@@ -123,12 +123,14 @@ def main() -> int:
         print(json.dumps(doc, indent=2))
     else:
         b, lo = baseline, loaded
+
+        def line(d: dict) -> str:
+            return f"{d['median_ms']:.2f} ms median, {d['p99_ms']:.2f} ms p99, {d['max_ms']:.1f} ms max late"
+
+        print(f"UI event loop, idle:    {line(b)}")
         print(
-            f"UI event loop, idle:    {b['median_ms']:.2f} ms median, {b['p99_ms']:.2f} ms p99, {b['max_ms']:.1f} ms max late"
-        )
-        print(
-            f"UI event loop, playing: {lo['median_ms']:.2f} ms median, {lo['p99_ms']:.2f} ms p99, {lo['max_ms']:.1f} ms max late"
-            f" ({doc['p99_ratio_to_idle']:.1f}x the idle p99); twin {args.resolution} @ {args.fps:g} Hz live, ghosts composited"
+            f"UI event loop, playing: {line(lo)} ({doc['p99_ratio_to_idle']:.1f}x the idle p99); "
+            f"twin {args.resolution} @ {args.fps:g} Hz live, ghosts composited"
         )
         print(f"engine: {fps:.1f} stereo frames/s shown; loop {doc['engine_loop_ms_median']:.1f} ms median")
         print(f"start-up (process start to the window shown): {startup:.2f} s")
