@@ -37,6 +37,7 @@ bench: setup
 	$(PY) benchmarks/bench_recording.py
 	$(PY) benchmarks/bench_composite.py
 	$(PY) benchmarks/bench_ros.py
+	$(PY) benchmarks/bench_app.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache src/*.egg-info

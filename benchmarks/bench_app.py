@@ -70,16 +70,17 @@ def main() -> int:
     win.resize(1600, 1000)
     win.show()
     baseline = _probe(app, win.probe, min(5.0, args.seconds))  # the window alone (nothing running)
-    engine.start()
-    engine.wait_open(120)
-    engine.call(lambda: engine.add(PlaybackActivity(demo))).result(120)
+    win.probe.reset()
+    engine.start()  # the twin opened (its plan, its renderer), then a playback (a compositor) started
+    fut = engine.call(lambda: engine.add(PlaybackActivity(demo)))
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 60:
+    while time.monotonic() - t0 < 120:
         app.processEvents()
         snap = engine.snapshot()
-        if snap is not None and snap.status["activities"].get("playback", {}).get("composited", 0) > 0:
+        if fut.done() and snap is not None and snap.status["activities"].get("playback", {}).get("composited", 0) > 0:
             break
-        time.sleep(0.01)
+        time.sleep(0.001)
+    starting = win.probe.summary()
     f0 = engine.frames
     t1 = time.monotonic()
     loaded = _probe(app, win.probe, args.seconds)
@@ -113,6 +114,7 @@ def main() -> int:
         "seconds": args.seconds,
         "ui_latency_idle_ms": baseline,
         "ui_latency_playing_ms": loaded,
+        "ui_latency_starting_ms": starting,
         "p99_ratio_to_idle": loaded["p99_ms"] / max(baseline["p99_ms"], 1e-3),
         "engine_frames_per_s": fps,
         "composited": pb.get("composited"),
@@ -132,6 +134,7 @@ def main() -> int:
             f"UI event loop, playing: {line(lo)} ({doc['p99_ratio_to_idle']:.1f}x the idle p99); "
             f"twin {args.resolution} @ {args.fps:g} Hz live, ghosts composited"
         )
+        print(f"UI event loop while the twin and a playback start: {line(starting)}")
         print(f"engine: {fps:.1f} stereo frames/s shown; loop {doc['engine_loop_ms_median']:.1f} ms median")
         print(f"start-up (process start to the window shown): {startup:.2f} s")
     return 0

@@ -353,14 +353,22 @@ class _FitMixin:
         if f is None or not f.done():
             return False
         self.fit_future = None
+        self.state = "done"
         try:
             self.outcome = f.result()
         except Exception as exc:
             self.error = str(exc)
-            engine.emit("verdict", f"{name}: redo: {exc}", good=False, step=name)
+            engine.emit("verdict", f"{name}: redo: {exc}", good=False, step=name, status=self.status())  # type: ignore[attr-defined]
             return True
         v = self.outcome.verdict
-        engine.emit("verdict", f"{name}: {v.text()}", good=v.good, step=name, reasons=list(v.reasons))
+        engine.emit(
+            "verdict",
+            f"{name}: {v.text()}",
+            good=v.good,
+            step=name,
+            reasons=list(v.reasons),
+            status=self.status(),  # type: ignore[attr-defined]
+        )
         return True
 
 
@@ -385,6 +393,8 @@ class IntrinsicsActivity(_FitMixin, Activity):
 
     def start(self, engine: Engine) -> None:
         assert engine.sources is not None
+        for slot in list(engine.activities):  # a calibration step runs alone (no ghosts over the board)
+            engine.remove(slot)
         if engine.sources.twin is not None:
             from dvstear.sim.calibration_views import BoardSpec, BoardVideoSource
 

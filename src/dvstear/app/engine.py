@@ -98,25 +98,29 @@ class Activity:
 
 
 class _RateMeter:
-    """Per stream: rate over the last second of stamps, and age of the newest."""
+    """Per stream over the last second of stamps: the rate, the latency (stamp to arrival here), and the
+    age of the newest sample."""
 
     def __init__(self) -> None:
-        self.stamps: dict[str, deque[int]] = defaultdict(lambda: deque(maxlen=512))
+        self.stamps: dict[str, deque[tuple[int, int]]] = defaultdict(lambda: deque(maxlen=512))
 
-    def note(self, stream: str, stamp_ns: int) -> None:
+    def note(self, stream: str, stamp_ns: int, arrival_ns: int) -> None:
         s = self.stamps[stream]
-        if not s or stamp_ns > s[-1]:
-            s.append(stamp_ns)
+        if not s or stamp_ns > s[-1][0]:
+            s.append((stamp_ns, arrival_ns))
 
     def summary(self, now_ns: int, stale_s: Callable[[str], float]) -> dict[str, dict[str, Any]]:
         out = {}
         for name, s in sorted(self.stamps.items()):
             if not s:
                 continue
-            recent = [t for t in s if t >= s[-1] - 1_000_000_000]
-            rate = (len(recent) - 1) / ((recent[-1] - recent[0]) * 1e-9) if len(recent) > 1 else 0.0
-            age = max(0.0, (now_ns - s[-1]) * 1e-9)
-            out[name] = {"rate_hz": rate, "age_ms": age * 1e3, "stale": age > stale_s(name)}
+            newest = s[-1][0]
+            recent = [(t, a) for t, a in s if t >= newest - 1_000_000_000]
+            span = (recent[-1][0] - recent[0][0]) * 1e-9
+            rate = (len(recent) - 1) / span if len(recent) > 1 and span > 0 else 0.0
+            age = max(0.0, (now_ns - newest) * 1e-9)
+            latency = float(np.median([a - t for t, a in recent])) * 1e-6
+            out[name] = {"rate_hz": rate, "age_ms": age * 1e3, "latency_ms": latency, "stale": age > stale_s(name)}
         return out
 
 
@@ -399,11 +403,12 @@ class Engine:
 
     def _read_status(self) -> None:
         msgs: list[RobotMessage] = self._status_branch.read(timeout_s=0.0)
+        now = self.now_ns
         for m in msgs:
             if isinstance(m, ArmState):
                 if m.valid:
                     self._latest[m.arm] = m
-                    self._rates.note(f"/{m.arm}/measured_cp", m.stamp_ns)
+                    self._rates.note(f"/{m.arm}/measured_cp", m.stamp_ns, now)
             elif isinstance(m, ButtonEvent):
                 self._buttons[m.button] = m.state
 
@@ -416,7 +421,7 @@ class Engine:
         if video.clock.live:
             while (newer := video.read(timeout_s=0.0)) is not None:
                 frame = newer  # the newest, as a console shows it
-        self._rates.note("video", frame.stamp_ns)
+        self._rates.note("video", frame.stamp_ns, video.clock.now_ns())
         return frame
 
     def _show(self, frame: StereoFrame) -> None:
@@ -465,7 +470,6 @@ class Engine:
         for name, st in streams.items():
             t = timing.get(name)
             if t is not None:
-                st["latency_ms"] = t.get("latency_ms_median", float("nan"))
                 st["missed"] = t.get("missed", 0)
         reg = self.registration
         registration = None

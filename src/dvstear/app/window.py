@@ -480,8 +480,11 @@ class CalibrationTab(_Tab):
 
     def update_status(self, status: dict[str, Any]) -> None:
         c = status["activities"].get("calibration")
-        if c is None:
-            return
+        if c is not None:
+            self._show(c)
+
+    def _show(self, c: dict[str, Any]) -> None:
+        """The step's progress and results (also its last state, from the verdict's event)."""
         step = c.get("step", "")
         state = c.get("state", "")
         if step == "intrinsics":
@@ -529,7 +532,6 @@ class CalibrationTab(_Tab):
         self.detail.setText(txt)
         if "verdict" in c:
             self._show_verdict(step, c["verdict"], bool(c.get("good")))
-            self.results[step] = c
 
     def _show_verdict(self, step: str, text: str, good: bool) -> None:
         colour = "#1e8c3a" if good else "#c0392b"
@@ -539,6 +541,8 @@ class CalibrationTab(_Tab):
         if event.kind != "verdict":
             return
         step = event.data.get("step", "")
+        if event.data.get("status"):
+            self._show(event.data["status"])
         self._show_verdict(step, event.message.split(": ", 1)[-1], bool(event.data.get("good")))
         self.results.setdefault(step, {})["verdict"] = event.message
         # the rig now holds this calibration: registrations use it from here on
@@ -852,7 +856,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.status_text.setText("<br>".join(rows))
         self.view.banner = (
             "calibration: the twin's truth (oracle) - for demonstrations, not measurements"
-            if (reg or {}).get("oracle")
+            if (reg or {}).get("oracle") or (s.get("oracle") and not s.get("rig"))
             else ""
         )
 

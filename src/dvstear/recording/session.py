@@ -398,6 +398,12 @@ class RecordingSession:
         if rec is None or self._closed:
             raise SessionError("the session is not open")
         self._closed = True
+        try:
+            # what the source has up to now: a reader paused just before the close (another thread
+            # holding the GIL, a slow disk) leaves no stale gap at the end that its samples would fill
+            rec.step(timeout_s=0.0)
+        except Exception:
+            log.exception("reading the last samples before the close")
         now = self.robot.clock.now_ns()
         self.end_ns = now
         timing: dict[str, dict[str, float]] = {}
