@@ -25,7 +25,7 @@ from dvstear.errors import DvstearError
 from dvstear.recording.recorder import Recorder, RecorderStats, recording_metadata
 from dvstear.recording.writer import RecordingWriter
 from dvstear.registration.scene import RegistrationResult
-from dvstear.sources.base import ArmState, ButtonEvent, RobotSource, SourceError, VideoSource
+from dvstear.sources.base import ArmState, ButtonEvent, RobotMessage, RobotSource, SourceError, VideoSource
 from dvstear.sources.factory import Sources
 from dvstear.tasks.definition import TaskDefinition
 
@@ -62,6 +62,36 @@ def latest_ecm(robot: RobotSource, tries: int = 50) -> ArmState:
         if ecm is not None and ecm.measured_cp is not None:
             return ecm
     raise SourceError("no valid /ECM/measured_cp from the robot; is the console running?")
+
+
+class _Prepended(RobotSource):
+    """``source`` with messages already read from it handed out first (those after the start tap)."""
+
+    def __init__(self, source: RobotSource, first: list[RobotMessage]) -> None:
+        super().__init__()
+        self.source, self._first = source, list(first)
+
+    @property
+    def clock(self) -> Any:
+        return self.source.clock
+
+    def start(self) -> None:
+        self.source.start()
+
+    def stop(self) -> None:
+        self.source.stop()
+
+    def _read(self, timeout_s: float) -> list[RobotMessage]:
+        if self._first:
+            out, self._first = self._first, []
+            return out + self.source.read(timeout_s=0.0)
+        return self.source.read(timeout_s)
+
+    def timing(self) -> dict[str, dict[str, float]]:
+        return self.source.timing()
+
+    def latest(self, arm: str) -> ArmState | None:
+        return self.source.latest(arm)
 
 
 @dataclass(frozen=True)
@@ -225,6 +255,7 @@ class RecordingSession:
         self._last_report = 0
         self._gaps_seen = 0
         self._closed = False
+        self._after_start: list[RobotMessage] = []
 
     @property
     def robot(self) -> RobotSource:
@@ -248,9 +279,14 @@ class RecordingSession:
         raise SessionError(f"no tap of the {self.pedal_control} pedal within the duration; nothing recorded")
 
     def poll_start(self, timeout_s: float = 0.0) -> int | None:
-        """One look for the start tap of ``pedal_control`` (for a caller with its own loop): its stamp, or None."""
-        for m in self.robot.read(timeout_s=timeout_s):
+        """One look for the start tap of ``pedal_control`` (for a caller with its own loop): its stamp, or None.
+
+        What came after the tap in the same read is kept for the recording (a caller busy for
+        seconds before it looked reads them all at once: they are the recording's first samples)."""
+        msgs = self.robot.read(timeout_s=timeout_s)
+        for i, m in enumerate(msgs):
             if isinstance(m, ButtonEvent) and m.button == self.pedal_control and m.state == 2:
+                self._after_start = list(msgs[i + 1 :])
                 return m.stamp_ns
         return None
 
@@ -280,8 +316,12 @@ class RecordingSession:
         self.writer = RecordingWriter(self.path, s.psms, meta, video_rig=video_rig)
         self._connect_sensor()
         button = self.pedal_control or self.segments_by
+        source: RobotSource = self.robot
+        if self._after_start:
+            source = _Prepended(self.robot, self._after_start)
+            self._after_start = []
         self.recorder = Recorder(
-            self.robot,
+            source,
             self.writer,
             self.cal,
             s.task.name,
