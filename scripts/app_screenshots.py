@@ -101,6 +101,12 @@ def main() -> int:
     shot("calibration")
     wait(120, lambda: "intrinsics" in win.calibration.verdict.text() or "camera" in win.calibration.verdict.text())
     shot("calibration-verdict")
+    # the API-correction step: the next fiducial circled, a pedal tap per touch (the twin's operator)
+    win.calibration.start_step("api PSM1")
+    wait(120, lambda: status("calibration").get("touched", 0) >= 3)
+    shot("calibration-touch")
+    win.calibration.cancel.click()
+    wait(2)
     # console outputs
     win.tabs.setCurrentWidget(win.output)
     shot("output")
