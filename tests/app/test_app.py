@@ -329,3 +329,12 @@ def test_the_nasa_tlx_form(qtbot, tmp_path, demo_quick):
     assert ratings == {s: 10.0 * (k + 1) for k, s in enumerate(SUBSCALES)} and choices == [a for a, _ in PAIRS]
     scores = study.record_tlx("P01", "wire-chaser", ratings, choices)
     assert scores["raw"] == pytest.approx(35.0)
+
+
+def test_choosing_the_task_sets_the_twin_up_for_it(make_app, qtbot):
+    win, _engine = make_app(oracle=True)
+    tab = win.recording
+    tab.task.setCurrentText("pick-and-place")
+    tab._set_task("pick-and-place")  # what choosing it in the list does
+    wait_status(qtbot, win, lambda s: s["task"] == "pick-and-place")
+    qtbot.waitUntil(lambda: "task: pick-and-place" in win.log.toPlainText(), timeout=30_000)

@@ -73,3 +73,25 @@ def test_touch_collector_accepts_by_pedal_and_key():
     assert len(c.samples) == 2 and c.current == "m1_c0"
     c.accept()
     assert c.done and c.current is None
+
+
+def test_hand_eye_guidance_names_the_rotation_the_poses_lack():
+    """The wizard's advice for the next ECM pose: the direction rotated least so far, as an ECM move."""
+    from scipy.spatial.transform import Rotation
+
+    from dvstear.calibration.handeye import motion_axis_scatter
+    from dvstear.calibration.workflow import rotation_advice
+
+    def pose(rv):
+        t = np.eye(4)
+        t[:3, :3] = Rotation.from_rotvec(rv).as_matrix()
+        return t
+
+    def advice(rvs):
+        poses = np.stack([pose(r) for r in rvs])
+        pairs = [(i, j) for i in range(len(poses)) for j in range(i + 1, len(poses))]
+        return rotation_advice(*motion_axis_scatter(poses, pairs))
+
+    assert "roll" in advice([[0, 0, 0], [0.3, 0, 0], [0, 0.3, 0]])  # pitched and yawed, never rolled
+    assert "pitch" in advice([[0, 0, 0], [0, 0.3, 0], [0, 0, 0.3]])  # about x: the view tilts
+    assert "well spread" in advice([[0, 0, 0], [0.3, 0, 0], [0, 0.3, 0], [0, 0, 0.3]])

@@ -517,14 +517,14 @@ class HandEyeActivity(_FitMixin, Activity):
         from dvstear.calibration.workflow import HandEyeCollector
 
         if engine.kind == "sim":
-            from dvstear.cli.calibrate import twin_ecm_tour
+            from dvstear.eval.twin_calibration import tour_end_s, twin_ecm_tour
 
             cfg = engine.config
             n = self.n_fit + self.n_test
             engine.reopen(ecm_moves=twin_ecm_tour(cfg.setup, cfg.seed, n))
             assert engine.sources is not None and engine.sources.twin is not None
-            # the tour's end (moves every 1.4 s from 1 s on): then the poses there are are fitted
-            self.deadline_ns = engine.sources.twin.epoch_ns + int((1.0 + 1.4 * n + 2.0) * 1e9)
+            # the tour's end: then the poses registered by then are fitted
+            self.deadline_ns = engine.sources.twin.epoch_ns + int(tour_end_s(n) * 1e9)
             engine.emit(
                 "info", "the twin's operator moves the ECM through still poses (camera pedal held while moving)"
             )
@@ -584,6 +584,7 @@ class HandEyeActivity(_FitMixin, Activity):
                 wanted=c.wanted,
                 fit_poses=self.n_fit,
                 spread=c.spread,
+                advice=c.advice,
                 failed=c.failed,
                 phase=c.state if not c.ready else "capturing",
             )

@@ -278,6 +278,24 @@ class Engine:
             changes["seed"] = seed
         self._open(dataclasses.replace(self._base_config, **changes))
 
+    def set_task(self, task: str) -> None:
+        """The task at the console now: on the twin, the twin set up for it (its operator ready to
+        perform it); on a robot, the task definition the registrations and recordings use."""
+        from dvstear.tasks.definition import load_task
+
+        assert self.sources is not None
+        if self.sources.task is not None and self.sources.task.name == task:
+            return
+        if self.kind == "sim":
+            self._base_config = dataclasses.replace(self._base_config, task=task)
+            self.reopen()
+        else:
+            for slot in list(self.activities):
+                self.remove(slot)
+            self.sources.task = load_task(task)
+            self.registration = None
+        self.emit("info", f"task: {task}")
+
     def register(self) -> Any:
         """Register the task now (the rig's, or the twin's oracle): the live view's registration."""
         assert self.sources is not None

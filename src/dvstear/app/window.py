@@ -64,7 +64,12 @@ class RecordingTab(_Tab):
         super().__init__(win)
         lay = QtWidgets.QHBoxLayout(self)
         form = QtWidgets.QFormLayout()
-        self.task = QtWidgets.QLabel("-")
+        from dvstear.tasks.definition import BUILTIN_TASKS
+
+        self.task = QtWidgets.QComboBox()
+        self.task.addItems(list(BUILTIN_TASKS))
+        self.task.setToolTip("the task at the console (the twin sets it up; a robot's registration uses it)")
+        self.task.activated.connect(lambda _i: self._set_task(self.task.currentText()))
         self.folder = QtWidgets.QLineEdit(str(win.recordings_dir))
         self.name = QtWidgets.QLineEdit("")
         self.name.setPlaceholderText("task_YYYYmmdd_HHMMSS")
@@ -121,10 +126,13 @@ class RecordingTab(_Tab):
         lay.addLayout(right, 3)
         self.listings: list[dict[str, Any]] = []
 
+    def _set_task(self, task: str) -> None:
+        self.engine.call(lambda: self.engine.set_task(task))
+
     def _arm(self) -> None:
         from dvstear.app.activities import RecordingActivity
 
-        task = self.task.text() if self.task.text() != "-" else "task"
+        task = self.task.currentText() or "task"
         name = self.name.text().strip() or f"{task}_{datetime.datetime.now():%Y%m%d_%H%M%S}"
         out = Path(self.folder.text()) / name
         pedal = {0: "camera", 1: "clutch", 2: None}[self.pedal.currentIndex()]
@@ -134,7 +142,11 @@ class RecordingTab(_Tab):
         self.engine.call(lambda: self.engine.add(RecordingActivity(out, pedal=pedal, duration_s=duration)))
 
     def update_status(self, status: dict[str, Any]) -> None:
-        self.task.setText(status.get("task") or "-")
+        task = status.get("task")
+        if task and not self.task.view().isVisible() and self.task.currentText() != task:
+            if self.task.findText(task) < 0:
+                self.task.addItem(task)
+            self.task.setCurrentText(task)
         rec = status["activities"].get("recording")
         if rec is None:
             self.state.setText("idle: Record arms a new recording")
@@ -393,10 +405,10 @@ class CalibrationTab(_Tab):
         self.touches.setRange(4, 40)
         self.touches.setValue(16)
         # frames registered at each still pose: the twin's operator holds each still, pedal up, for
-        # 0.4 s; at a robot, hold the endoscope still as long as the frames take (10: 1/3 s at 30 Hz)
+        # 1 s (the app's twin video: 15 Hz); at a robot, hold still as long as the frames take (10: 1/3 s at 30 Hz)
         self.frames_per_pose = QtWidgets.QSpinBox()
         self.frames_per_pose.setRange(1, 30)
-        self.frames_per_pose.setValue(2 if win.engine.kind == "sim" else 10)
+        self.frames_per_pose.setValue(5 if win.engine.kind == "sim" else 10)
         for label, w in (
             ("views", self.views),
             ("fit poses", self.poses),
@@ -514,6 +526,8 @@ class CalibrationTab(_Tab):
                 f"({c.get('fit_poses', 0)} to fit, the rest held out), {c.get('failed', 0)} failed; "
                 f"rotation-axis spread {spread:.3f} ({cond})"
             )
+            if state == "collecting" and c.get("advice"):
+                txt += f"; {c['advice']}"
             for eye, e in (c.get("heldout") or {}).items():
                 txt += f"; held-out {eye} {e['mm']:.2f} mm / {e['deg']:.2f} deg"
         else:

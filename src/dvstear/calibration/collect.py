@@ -137,50 +137,32 @@ def collect_hand_eye_samples(
 ) -> list[HandEyeSample]:
     """One sample per still ECM pose, ``poses`` of them (fewer if the sources end or ``until_ns`` passes).
 
-    With the stereo calibration ``lc_T_rc``, each pose's registration uses both eyes (:func:`register_now`).
+    A blocking loop over :class:`~dvstear.calibration.workflow.HandEyeCollector` (what the operator
+    app feeds from its own loop): the ECM still for ``settle_s`` with the camera pedal up, the next
+    ``frames_per_pose`` frames registered (both eyes with the stereo calibration ``lc_T_rc``).
     """
-    samples: list[HandEyeSample] = []
-    still_since: int | None = None
-    last_q: Array | None = None
-    pedal = False
-    taken_here = False
-    while len(samples) < poses:
-        msgs = robot.read(timeout_s=0.05)
+    from dvstear.calibration.workflow import HandEyeCollector
+
+    c = HandEyeCollector(task, cameras, poses, frames_per_pose, settle_s, still_rad, lc_T_rc)
+    while not c.done:
+        c.feed_robot(robot.read(timeout_s=0.05))
         now = robot.clock.now_ns()
         if until_ns is not None and now > until_ns:
             break
-        for m in msgs:
-            if isinstance(m, ButtonEvent) and m.button == "camera":
-                pedal = m.pressed
-                if pedal:
-                    still_since, taken_here = None, False
-            elif isinstance(m, ArmState) and m.arm == "ECM" and m.valid:
-                q = m.joint_positions
-                if last_q is None or np.max(np.abs(q - last_q)) > still_rad:
-                    still_since, taken_here = (None if pedal else m.stamp_ns), False
-                    last_q = q
-                elif still_since is None and not pedal:
-                    still_since = m.stamp_ns
-        if pedal or still_since is None or taken_here or now - still_since < settle_s * 1e9:
+        if not (c.ready or c.state == "capturing"):
             continue
-        video.drop_until(now)
-        try:
-            view, stamp = capture_view(video, task, cameras, frames_per_pose)
-            left, right = register_view(view, task, min(N_DETECT, 2 * frames_per_pose), lc_T_rc)
-        except RegistrationError as exc:
-            log.warning("no registration at this ECM pose (%s); move the endoscope on", exc)
-            taken_here = True
+        if c.state == "moving":
+            video.drop_until(now)  # the frames from now on: the ECM has been still long enough
+        frame = video.read(timeout_s=1.0)
+        if frame is None:
+            if video.exhausted:
+                break
             continue
-        ecm = robot.latest("ECM")
-        robot.read(timeout_s=0.0)  # the robot's state at the frames' time
-        ecm = robot.latest("ECM") or ecm
-        if ecm is None or ecm.measured_cp is None:
-            raise CalibrationError("no valid /ECM/measured_cp received")
-        samples.append(HandEyeSample(stamp, ecm.measured_cp.copy(), left, right, view))
-        taken_here = True
-        if progress:
-            progress(len(samples), poses)
-    return samples
+        n = len(c.samples)
+        c.feed_frame(frame)
+        if len(c.samples) > n and progress:
+            progress(len(c.samples), poses)
+    return c.samples
 
 
 def survey_hand_eye_samples(

@@ -49,6 +49,7 @@ __all__ = [
     "fit_hand_eye",
     "hand_eye",
     "heldout_motions",
+    "motion_axis_scatter",
     "motion_errors",
     "solve_ax_xb",
 ]
@@ -156,12 +157,9 @@ def chain_spread(X: Array, hand: Sequence[Array], cam: Sequence[Array]) -> tuple
 MIN_AXIS_SPREAD = 0.02
 
 
-def check_motion_axes(base_T_hand: Sequence[Array] | Array, pairs: Sequence[tuple[int, int]]) -> float:
-    """Refuse motions whose rotation axes do not span two directions (under noise); returns the spread.
-
-    The spread is the second over the first eigenvalue of ``sum(angle * axis axis^T)`` over the hand's
-    motions (in the hand frame); 0 for rotations about one axis, 1 for axes in a plane or beyond.
-    """
+def motion_axis_scatter(base_T_hand: Sequence[Array] | Array, pairs: Sequence[tuple[int, int]]) -> tuple[Array, Array]:
+    """Eigenvalues (ascending) and eigenvectors (columns, in the hand frame) of ``sum(angle * axis axis^T)``
+    over the hand's motions ``pairs``: how much the motion set rotates about each direction."""
     M = np.zeros((3, 3))
     for i, j in pairs:
         rv = Rotation.from_matrix((invert(base_T_hand[i]) @ base_T_hand[j])[:3, :3]).as_rotvec()
@@ -170,6 +168,16 @@ def check_motion_axes(base_T_hand: Sequence[Array] | Array, pairs: Sequence[tupl
             axis = rv / angle
             M += angle * np.outer(axis, axis)
     w, v = np.linalg.eigh(M)
+    return w, v
+
+
+def check_motion_axes(base_T_hand: Sequence[Array] | Array, pairs: Sequence[tuple[int, int]]) -> float:
+    """Refuse motions whose rotation axes do not span two directions (under noise); returns the spread.
+
+    The spread is the second over the first eigenvalue of ``sum(angle * axis axis^T)`` over the hand's
+    motions (in the hand frame); 0 for rotations about one axis, 1 for axes in a plane or beyond.
+    """
+    w, v = motion_axis_scatter(base_T_hand, pairs)
     if w[-1] <= 0.0:
         raise CalibrationError("the hand never rotates: hand-eye needs ECM poses rotated about two different axes")
     spread = float(w[-2] / w[-1])

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dvstear.calibration.collect import HandEyeSample, TouchSample, register_view, touches_from_samples
-from dvstear.calibration.handeye import HandEyeFit, check_motion_axes, fit_hand_eye
+from dvstear.calibration.handeye import HandEyeFit, check_motion_axes, fit_hand_eye, motion_axis_scatter
 from dvstear.calibration.intrinsics import Board, BoardView, CalibrationError, StereoResult, calibrate_stereo
 from dvstear.calibration.intrinsics import detect_board as _detect_board
 from dvstear.calibration.rig import Rig
@@ -46,6 +46,7 @@ __all__ = [
     "api_correction_from_touches",
     "hand_eye_from_samples",
     "intrinsics_from_views",
+    "rotation_advice",
 ]
 
 #: What a good calibration is. Reprojection error of the intrinsics (the paper's Table II: 0.25 px
@@ -209,6 +210,8 @@ class HandEyeCollector:
         self.detector = MarkerDetector(task.aruco_dictionary)
         self.failed = 0
         self.spread = 0.0
+        #: what the next pose should add (the least rotated direction so far), for the person at the console
+        self.advice = "move the endoscope to a still pose with the markers in view"
         self.state = "moving"  # moving | capturing
         self._pedal = False
         self._still_since: int | None = None
@@ -284,14 +287,33 @@ class HandEyeCollector:
             raise CalibrationError("no valid /ECM/measured_cp received")
         sample = HandEyeSample(frame.stamp_ns, self._ecm.measured_cp.copy(), left, right, view)
         self.samples.append(sample)
-        if len(self.samples) >= 3:
+        if len(self.samples) >= 2:
             poses = np.stack([s.cart_T_ecm for s in self.samples])
             n = len(poses)
+            pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
             try:
-                self.spread = check_motion_axes(poses, [(i, j) for i in range(n) for j in range(i + 1, n)])
+                self.spread = check_motion_axes(poses, pairs)
             except CalibrationError:
                 self.spread = 0.0
+            self.advice = rotation_advice(*motion_axis_scatter(poses, pairs))
         return sample
+
+
+#: the ECM tip's axes (dVRK camera convention: x left, y up, z along the view) as the moves that rotate about them
+_ECM_MOVES = ("tilt the view up or down (ECM pitch)", "pan it left or right (ECM yaw)", "roll the endoscope")
+
+
+def rotation_advice(eigenvalues: Array, eigenvectors: Array) -> str:
+    """The next pose that conditions the hand-eye best: a rotation about the direction rotated least so
+    far (the scatter's smallest eigenvalue), named as the ECM move that makes it."""
+    if eigenvalues[-1] <= 0.0:
+        return "rotate the endoscope: no pose so far differs in orientation"
+    axis = np.abs(eigenvectors[:, 0])
+    k = int(np.argmax(axis))
+    share = float(eigenvalues[0] / eigenvalues[-1])
+    if share > 0.3:
+        return "the rotations are well spread: vary any of pitch, yaw and roll"
+    return f"next: {_ECM_MOVES[k]} (least rotated so far: {100 * share:.0f} % of the most)"
 
 
 @dataclass

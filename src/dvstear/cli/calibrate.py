@@ -490,6 +490,8 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
         raise UsageError("--poses must be at least 3 and --test-poses not negative")
     overrides: dict = {}
     if args.source == "sim":
+        from dvstear.eval.twin_calibration import twin_ecm_tour
+
         overrides["ecm_moves"] = twin_ecm_tour(args.setup, args.seed, n)
     rig, cams, sources = _live_sources(args, overrides)
     print(f"move the ECM through {n} still poses with the task's markers in view", flush=True)
@@ -526,14 +528,6 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
         )
     print(f"verdict: {out.verdict.text()}")
     return 0
-
-
-def twin_ecm_tour(setup: str, seed: int, n: int) -> tuple:
-    """The twin's operator moving the ECM through ``n`` still poses (the hand-eye collection on the twin)."""
-    from dvstear.eval.twin_calibration import ecm_tour
-    from dvstear.sim import DVRKTwin
-
-    return ecm_tour(DVRKTwin(setup=setup), n, np.random.default_rng([seed, 11]), 1.0)
 
 
 def run_collect_camera(args: argparse.Namespace) -> int:

@@ -26,7 +26,7 @@ import numpy as np
 
 from dvstear.calibration.rig import Rig
 from dvstear.eval.ghost_eval import GhostEvalConfig, eval_ghost, expert_twin
-from dvstear.eval.twin_calibration import calibrate_twin, ecm_tour, report_dict
+from dvstear.eval.twin_calibration import calibrate_twin, ecm_tour, report_dict, tour_end_s
 from dvstear.geometry.transforms import invert, rotation_angle_between
 from dvstear.playback.trajectory import GhostTrajectory, calibration_from_rig
 from dvstear.recording.reader import read_recording
@@ -153,7 +153,7 @@ def table_v(
             cams,
             n,
             frames_per_pose=3,
-            until_ns=twin.epoch_ns + int((1.0 + 1.4 * n + 2.0) * 1e9),
+            until_ns=twin.epoch_ns + int(tour_end_s(n) * 1e9),
             progress=(lambda i, k: progress(f"  table V: pose {i}/{k}")) if progress else None,
         )
     truth = twin.evaluation()

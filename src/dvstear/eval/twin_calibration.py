@@ -47,7 +47,7 @@ from dvstear.sources.factory import SourceConfig, open_sources
 
 Array = NDArray[np.float64]
 
-__all__ = ["TwinCalibrationReport", "calibrate_twin", "ecm_tour"]
+__all__ = ["TOUR_PERIOD_S", "TwinCalibrationReport", "calibrate_twin", "ecm_tour", "tour_end_s", "twin_ecm_tour"]
 
 
 @dataclass
@@ -123,18 +123,35 @@ class TwinCalibrationReport:
         return "\n".join(L)
 
 
+#: The twin's operator during a hand-eye collection: a move of TOUR_MOVE_S every TOUR_PERIOD_S with the
+#: camera pedal held (from 0.2 s before to 0.2 s after), so each pose is held still, pedal up, for 1 s:
+#: the settle time and ten frames at 30 Hz, as a person holds the endoscope for the registration.
+TOUR_PERIOD_S = 2.0
+TOUR_MOVE_S = 0.6
+
+
 def ecm_tour(twin: DVRKTwin, n: int, rng: np.random.Generator, start_s: float) -> tuple[EcmMove, ...]:
-    """n still ECM poses reached by moves of 0.6 s every 1.4 s (varied rotations for hand-eye)."""
+    """n still ECM poses reached by moves of TOUR_MOVE_S every TOUR_PERIOD_S (varied rotations for hand-eye)."""
     moves, current = [], np.zeros(4)
     t = start_s
     for _ in range(n):
         goal = np.array(
             [rng.uniform(-0.10, 0.10), rng.uniform(-0.08, 0.08), rng.uniform(-0.015, 0.015), rng.uniform(-0.35, 0.35)]
         )
-        moves.append(EcmMove(t, 0.6, tuple(goal - current)))
+        moves.append(EcmMove(t, TOUR_MOVE_S, tuple(goal - current)))
         current = goal
-        t += 1.4
+        t += TOUR_PERIOD_S
     return tuple(moves)
+
+
+def tour_end_s(n: int, start_s: float = 1.0) -> float:
+    """When a tour of ``n`` poses from ``start_s`` is over (its last pose held, with a margin)."""
+    return start_s + TOUR_PERIOD_S * n + 2.0
+
+
+def twin_ecm_tour(setup: str, seed: int, n: int) -> tuple[EcmMove, ...]:
+    """The twin's operator moving the ECM through ``n`` still poses (a hand-eye collection on the twin)."""
+    return ecm_tour(DVRKTwin(setup=setup), n, np.random.default_rng([seed, 11]), 1.0)
 
 
 def calibrate_twin(
@@ -205,7 +222,7 @@ def calibrate_twin(
             cams,
             n_poses,
             frames_per_pose=frames_per_pose,
-            until_ns=twin.epoch_ns + int((1.0 + 1.4 * n_poses + 2.0) * 1e9),
+            until_ns=twin.epoch_ns + int(tour_end_s(n_poses) * 1e9),
             progress=lambda i, n: say(f"  pose {i}/{n}") if i % 10 == 0 else None,
             lc_T_rc=stereo.lc_T_rc,
         )
