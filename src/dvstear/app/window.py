@@ -294,7 +294,14 @@ class PlaybackTab(_Tab):
         look.addStretch(1)
         lay.addLayout(look)
         self.info = QtWidgets.QLabel("nothing playing")
-        lay.addWidget(self.info)
+        self.busy = QtWidgets.QProgressBar()
+        self.busy.setRange(0, 0)  # busy: the recording is being read (on a worker thread)
+        self.busy.setMaximumWidth(200)
+        self.busy.setVisible(False)
+        row = QtWidgets.QHBoxLayout()
+        row.addWidget(self.info, 1)
+        row.addWidget(self.busy)
+        lay.addLayout(row)
         lay.addStretch(1)
         self._segments_of: str | None = None
         self._colors: dict[str, tuple[float, float, float]] = {}
@@ -343,6 +350,7 @@ class PlaybackTab(_Tab):
 
     def update_status(self, status: dict[str, Any]) -> None:
         pb = status["activities"].get("playback")
+        self.busy.setVisible(pb is not None and pb["state"] == "opening")
         if pb is None:
             self.info.setText("nothing playing")
             return
@@ -543,6 +551,8 @@ class CalibrationTab(_Tab):
                 )
             if c.get("model"):
                 txt += f"; recordings use the {c['model']} model"
+        if state in ("fitting", "registering"):
+            self.progress.setRange(0, 0)  # busy: the fit runs on a worker thread, the video goes on
         self.detail.setText(txt)
         if "verdict" in c:
             self._show_verdict(step, c["verdict"], bool(c.get("good")))
