@@ -345,8 +345,22 @@ class _FitMixin:
     outcome: Any = None
     error: str | None = None
 
+    _sources: Any = None  # a branch of the robot stream, dropped at the close
+
     def _fit(self, engine: Engine, fn: Any, *args: Any) -> None:
         self.fit_future = engine.workers.submit(fn, *args)
+
+    def _verdict(self, doc: dict[str, Any]) -> dict[str, Any]:
+        """``doc`` with the verdict of the fit (or of its error)."""
+        if self.outcome is not None:
+            doc.update(verdict=self.outcome.verdict.text(), good=self.outcome.verdict.good)
+        if self.error:
+            doc.update(verdict=f"redo: {self.error}", good=False)
+        return doc
+
+    def close(self, engine: Engine) -> None:
+        if self._sources is not None:
+            engine.drop_branch(self._sources)
 
     def _fit_done(self, engine: Engine, name: str) -> bool:
         f = self.fit_future
@@ -470,12 +484,8 @@ class IntrinsicsActivity(_FitMixin, Activity):
                 rms_px=[st.left.rms_px, st.right.rms_px],
                 stereo_rms_px=st.rms_px,
                 baseline_mm=st.baseline_m * 1e3,
-                verdict=self.outcome.verdict.text(),
-                good=self.outcome.verdict.good,
             )
-        if self.error:
-            doc.update(verdict=f"redo: {self.error}", good=False)
-        return doc
+        return self._verdict(doc)
 
     def close(self, engine: Engine) -> None:
         if engine.video_override is not None:
@@ -595,16 +605,8 @@ class HandEyeActivity(_FitMixin, Activity):
                     for eye, f in self.outcome.fits.items()
                     if f.heldout_mm.size
                 },
-                verdict=self.outcome.verdict.text(),
-                good=self.outcome.verdict.good,
             )
-        if self.error:
-            doc.update(verdict=f"redo: {self.error}", good=False)
-        return doc
-
-    def close(self, engine: Engine) -> None:
-        if self._sources is not None:
-            engine.drop_branch(self._sources)
+        return self._verdict(doc)
 
 
 class TouchActivity(_FitMixin, Activity):
@@ -712,16 +714,8 @@ class TouchActivity(_FitMixin, Activity):
                 },
                 fit_mm={e: float(np.mean(fit.rigid[e].fit_residual_mm)) for e in fit.rigid},
                 model=self.outcome.model,
-                verdict=self.outcome.verdict.text(),
-                good=self.outcome.verdict.good,
             )
-        if self.error:
-            doc.update(verdict=f"redo: {self.error}", good=False)
-        return doc
-
-    def close(self, engine: Engine) -> None:
-        if self._sources is not None:
-            engine.drop_branch(self._sources)
+        return self._verdict(doc)
 
 
 # --- the study ------------------------------------------------------------------------------------------

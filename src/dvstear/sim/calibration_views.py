@@ -59,19 +59,24 @@ class CalibrationView:
     lc_T_board: Array
 
 
+def random_board_pose(rng: np.random.Generator, camera: CameraModel, spread_x: float, spread_y: float) -> Array:
+    """A board 6 to 11 cm in front of ``camera``, tilted up to 35 deg and turned up to 25 deg, its centre
+    within ``spread_x`` / ``spread_y`` of the half field of view at that distance."""
+    pose = np.eye(4)
+    tilt = rng.uniform(-35.0, 35.0, 2)
+    pose[:3, :3] = Rotation.from_euler("xyz", [tilt[0], tilt[1], rng.uniform(-25.0, 25.0)], degrees=True).as_matrix()
+    z = rng.uniform(0.06, 0.11)
+    half_w, half_h = camera.width / camera.fx * z / 2, camera.height / camera.fy * z / 2
+    pose[:3, 3] = [rng.uniform(-spread_x, spread_x) * half_w, rng.uniform(-spread_y, spread_y) * half_h, z]
+    return pose
+
+
 def board_poses(rng: np.random.Generator, n: int, board: BoardSpec, camera: CameraModel) -> list[Array]:
     """``n`` varied board poses in the left camera frame, all corners inside the image."""
     poses: list[Array] = []
     pts = board.board_points()
     while len(poses) < n:
-        pose = np.eye(4)
-        tilt = rng.uniform(-35.0, 35.0, 2)
-        pose[:3, :3] = Rotation.from_euler(
-            "xyz", [tilt[0], tilt[1], rng.uniform(-25.0, 25.0)], degrees=True
-        ).as_matrix()
-        z = rng.uniform(0.06, 0.11)
-        half_w, half_h = camera.width / camera.fx * z / 2, camera.height / camera.fy * z / 2
-        pose[:3, 3] = [rng.uniform(-0.55, 0.55) * half_w, rng.uniform(-0.5, 0.5) * half_h, z]
+        pose = random_board_pose(rng, camera, 0.55, 0.5)
         uv = camera.project_from(pose, pts)
         if np.all(camera.in_image(uv, margin=15.0)):
             poses.append(pose)
@@ -151,14 +156,7 @@ class BoardVideoSource(VideoSource):
         for _ in range(200 * n):
             if len(candidates) >= 12 * n:
                 break
-            pose = np.eye(4)
-            tilt = rng.uniform(-35.0, 35.0, 2)
-            pose[:3, :3] = Rotation.from_euler(
-                "xyz", [tilt[0], tilt[1], rng.uniform(-25.0, 25.0)], degrees=True
-            ).as_matrix()
-            z = rng.uniform(0.06, 0.11)
-            half_w, half_h = left.width / left.fx * z / 2, left.height / left.fy * z / 2
-            pose[:3, 3] = [rng.uniform(-0.9, 0.9) * half_w, rng.uniform(-0.9, 0.9) * half_h, z]
+            pose = random_board_pose(rng, left, 0.9, 0.9)
             uv = left.project_from(pose, pts)
             if not (
                 np.all(left.in_image(uv, margin=15.0))
