@@ -71,6 +71,20 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     rp.add_argument("output", type=Path, help="the repaired recording to write (must not exist)")
     rp.set_defaults(func=run_repair)
 
+    co = sub.add_parser(
+        "consensus",
+        help="the mean of several demonstrations of a task (DTW-aligned, averaged on SE(3)) as a recording",
+        description="Aligns the recordings in time by dynamic time warping on the task-frame tool poses and jaws "
+        "(their segment marks as anchors), averages them (positions, a proper rotation mean, jaws) and writes "
+        "the mean as a normal recording at the inputs' rate, with its spread per sample on /PSMx/consensus_spread.",
+    )
+    co.add_argument("inputs", nargs="+", type=Path, help="two or more recordings of one task")
+    co.add_argument("--out", type=Path, required=True, help="the consensus recording to write (must not exist)")
+    co.add_argument("--psm", action="append", help="the PSMs to average (default: those every input has)")
+    co.add_argument("--iterations", type=int, default=2, help="alignment passes (DTW barycentre averaging)")
+    co.add_argument("--json", action="store_true")
+    co.set_defaults(func=run_consensus)
+
 
 def check_rig_or_oracle(args: argparse.Namespace, kind: str) -> bool:
     """True for the oracle (``--oracle`` on the twin); a clear error without a rig otherwise."""
@@ -292,4 +306,55 @@ def run_export_csv(args: argparse.Namespace) -> int:
         f"wrote {len(written)} CSV files to {out}/ "
         "(columns: stamp_ns, then metres and quaternion xyzw, joint names, or value)"
     )
+    return 0
+
+
+def run_consensus(args: argparse.Namespace) -> int:
+    import json
+
+    from dvstear.playback.consensus import consensus, jerk_rms, write_consensus
+    from dvstear.recording.reader import read_recording
+
+    if len(args.inputs) < 2:
+        raise UsageError("a consensus needs at least two recordings")
+    if args.iterations < 1:
+        raise UsageError("--iterations: 1 or more")
+    recs = [read_recording(p) for p in args.inputs]
+    say = (lambda _m: None) if args.json else (lambda m: print(m, flush=True))
+    c = consensus(recs, psms=tuple(args.psm) if args.psm else None, iterations=args.iterations, progress=say)
+    mcap = write_consensus(c, recs[0], args.out)
+    doc = {
+        "consensus": str(mcap),
+        "inputs": [str(p) for p in args.inputs],
+        "rate_hz": c.rate_hz,
+        "duration_s": c.duration_s,
+        "input_durations_s": c.durations_s,
+        "segments": dict(c.segments),
+        "jerk_rms": {
+            p: {
+                "consensus": jerk_rms(c.s_T_psm[p][:, :3, 3], c.rate_hz),
+                "inputs": [jerk_rms(r.s_T_psm(p)[1][:, :3, 3], c.rate_hz) for r in recs],
+            }
+            for p in c.psms
+        },
+        "spread": {
+            p: {
+                "position_mm_mean": float(c.spread[p][:, 0].mean()),
+                "rotation_deg_mean": float(c.spread[p][:, 1].mean()),
+            }
+            for p in c.psms
+        },
+    }
+    if args.json:
+        print(json.dumps(doc, indent=2))
+        return 0
+    durations = ", ".join(f"{d:.1f}" for d in c.durations_s)
+    print(f"wrote {mcap}: {c.duration_s:.1f} s at {c.rate_hz:.0f} Hz (inputs {durations} s)")
+    for p in c.psms:
+        jc = jerk_rms(c.s_T_psm[p][:, :3, 3], c.rate_hz)
+        ji = ", ".join(f"{jerk_rms(r.s_T_psm(p)[1][:, :3, 3], c.rate_hz):.2f}" for r in recs)
+        sp = c.spread[p]
+        print(
+            f"  {p}: jerk {jc:.2f} m/s^3 (inputs {ji}); spread {sp[:, 0].mean():.2f} mm, {sp[:, 1].mean():.2f} deg mean"
+        )
     return 0

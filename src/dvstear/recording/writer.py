@@ -74,7 +74,9 @@ class RecordingWriter:
         flush_interval_ns: int = 500_000_000,
         video_rig: str | None = None,
         jpeg_quality: int = 90,
+        extra_topics: dict[str, str] | None = None,
     ) -> None:
+        """``extra_topics``: topic -> message type beyond :func:`topic_table` (a consensus's spread)."""
         from rosbags.rosbag2 import StoragePlugin, Writer
 
         self.path = Path(path)
@@ -86,7 +88,7 @@ class RecordingWriter:
         _checksum_chunks(self._w.storage)
         self._conns = {
             topic: self._w.add_connection(topic, msgtype, typestore=self.ts)
-            for topic, msgtype in topic_table(psms, video_rig).items()
+            for topic, msgtype in {**topic_table(psms, video_rig), **(extra_topics or {})}.items()
         }
         self.video_rig, self.jpeg_quality = video_rig, int(jpeg_quality)
         self._types = self.ts.types

@@ -1,0 +1,75 @@
+"""A consensus of three twin demonstrations (expert runs on robots of different seeds)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from dvstear.cli.main import main
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    root = tmp_path_factory.mktemp("consensus")
+    out = []
+    for seed in (1, 2, 3):
+        path = root / f"e{seed}"
+        cmd = [sys.executable, "-m", "dvstear.cli.main", "record", "--source", "sim", "--oracle", "--seed", str(seed)]
+        cmd += ["--resolution", "640x360", "--pedal-control", "camera", "--duration", "600", "--out", str(path)]
+        subprocess.run(cmd, check=True, capture_output=True, timeout=600)
+        out.append(path / f"{path.name}.mcap")
+    return root, out
+
+
+@pytest.mark.slow
+def test_consensus_of_three_demonstrations(demos, capsys):
+    from mcap.reader import make_reader
+
+    from dvstear.recording.reader import read_recording
+
+    root, inputs = demos
+    assert main(["consensus", *map(str, inputs), "--out", str(root / "mean.mcap"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    mcap = root / "mean" / "mean.mcap"
+    assert doc["consensus"] == str(mcap)
+    # an independent MCAP reader opens it: /PSM1/task_cp at the inputs' rate over the aligned duration
+    with mcap.open("rb") as f:
+        stamps = [m.log_time for _s, ch, m in make_reader(f).iter_messages(topics=["/PSM1/task_cp"])]
+    dt = np.diff(stamps) * 1e-9
+    assert abs(np.median(dt) - 0.01) < 1e-6 and abs(len(stamps) / 100.0 - doc["duration_s"]) < 0.05
+    assert min(doc["input_durations_s"]) - 0.5 <= doc["duration_s"] <= max(doc["input_durations_s"]) + 0.5
+    # dvstear info opens it; it plays as a normal recording (its segments, its spread beside it)
+    assert main(["info", str(mcap)]) == 0
+    rec = read_recording(mcap)
+    assert [s["name"] for s in rec.segments] == ["start", "half_way", "end"]
+    assert rec.metadata["consensus"]["inputs"] == [str(p) for p in inputs]
+    spread = rec.joints["/PSM1/consensus_spread"]
+    assert rec.joint_names["/PSM1/consensus_spread"] == ["position_mm", "rotation_deg", "jaw_rad"]
+    from dvstear.playback.trajectory import GhostTrajectory
+
+    traj = GhostTrajectory.from_recording(rec)
+    assert traj.psms == ("PSM1", "PSM3") and abs(traj.duration_ns * 1e-9 - doc["duration_s"]) < 0.05
+    # smoother than each input (RMS jerk of the tip, m/s^3)
+    for psm in ("PSM1", "PSM3"):
+        j = doc["jerk_rms"][psm]
+        assert j["consensus"] < 0.8 * min(j["inputs"]), j
+    # inside the inputs' spread: each consensus tip is near every input's path (nearest point, mm),
+    # within twice the inputs' spread at that sample and a millimetre, for 99 % of the samples
+    c = rec.poses["/PSM1/task_cp"][:, :3, 3]
+    ok = np.ones(len(c), dtype=bool)
+    for p in inputs:
+        tip = read_recording(p).poses["/PSM1/task_cp"][::5, :3, 3]
+        near = np.array([np.min(np.linalg.norm(tip - x, axis=1)) for x in c[::10]]) * 1e3
+        ok[::10] &= near <= 2.0 * spread[::10, 0] + 1.0
+    assert ok[::10].mean() >= 0.99, ok[::10].mean()
+
+
+def test_consensus_refuses_what_cannot_be_averaged(demos, capsys, tmp_path):
+    _root, inputs = demos
+    with pytest.raises(SystemExit):
+        main(["consensus", str(inputs[0]), "--out", str(tmp_path / "one.mcap")])  # one recording
+    assert "at least two" in capsys.readouterr().err
