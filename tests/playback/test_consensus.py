@@ -73,3 +73,62 @@ def test_consensus_refuses_what_cannot_be_averaged(demos, capsys, tmp_path):
     with pytest.raises(SystemExit):
         main(["consensus", str(inputs[0]), "--out", str(tmp_path / "one.mcap")])  # one recording
     assert "at least two" in capsys.readouterr().err
+
+
+def _retimed(rec, out, warp):
+    """``rec``'s tool streams and marks written again with each stamp t moved to ``warp(t)`` (seconds
+    from the start): the same demonstration at another, known pace."""
+    from dvstear.recording.writer import RecordingWriter
+
+    t0 = int(rec.metadata["start_ns"])
+
+    def at(st):
+        return (t0 + np.asarray(warp((np.asarray(st) - t0) * 1e-9)) * 1e9).astype(np.int64)
+
+    psms = ("PSM1", "PSM3")
+    w = RecordingWriter(out, psms, dict(rec.metadata))
+    try:
+        for p in psms:
+            for topic in (f"/{p}/task_cp",):
+                for t, T in zip(at(rec.stamps[topic]), rec.poses[topic], strict=True):
+                    w.write_pose(topic, int(t), T, "task")
+            for topic in (f"/{p}/measured_js", f"/{p}/jaw/measured_js"):
+                names = tuple(rec.joint_names[topic])
+                for t, q in zip(at(rec.stamps[topic]), rec.joints[topic], strict=True):
+                    w.write_joints(topic, int(t), names, q)
+        for seg in rec.segments:
+            stamp = int(at([seg["stamp_ns"]])[0])
+            w.write_json("/dvstear/segments", stamp, {"name": seg["name"], "stamp_ns": stamp})
+    finally:
+        w.close()
+    return out / f"{out.name}.mcap"
+
+
+@pytest.mark.slow
+def test_consensus_of_demonstrations_at_different_paces(demos, tmp_path):
+    """The same demonstrations at known, different paces (one 20 % slower throughout, one slow in its
+    first half and fast in its second): the time warping aligns them. The consensus lasts as long as
+    the inputs on average, its half-way mark falls between theirs, and it is smoother than each."""
+    from dvstear.playback.consensus import consensus, jerk_rms
+    from dvstear.recording.reader import read_recording
+
+    _root, inputs = demos
+    base = [read_recording(p) for p in inputs]
+    slow = _retimed(base[1], tmp_path / "slow", lambda u: u / 0.8)
+    bent = _retimed(base[2], tmp_path / "bent", lambda u: u + 3.0 * np.sin(np.pi * np.clip(u / 43.0, 0, 1)))
+    recs = [base[0], read_recording(slow), read_recording(bent)]
+    c = consensus(recs)
+    durations = c.durations_s
+    assert max(durations) - min(durations) > 5.0  # really different paces
+    assert abs(c.duration_s - np.mean(durations)) < 1.0, (c.duration_s, durations)
+    half = dict(c.segments)["half_way"]
+    marks = []
+    for r in recs:
+        seg = {s["name"]: s["stamp_ns"] for s in r.segments}
+        marks.append((seg["half_way"] - seg["start"]) * 1e-9)
+    assert min(marks) - 0.5 <= half <= max(marks) + 0.5, (half, marks)
+    for psm in c.psms:
+        jc = jerk_rms(c.s_T_psm[psm][:, :3, 3], c.rate_hz)
+        assert all(jc < jerk_rms(r.s_T_psm(psm)[1][:, :3, 3], 100.0) for r in recs)
+    # aligned: the same motion, millimetres apart (unaligned, the paces would put them centimetres apart)
+    assert c.spread["PSM1"][:, 0].mean() < 5.0, c.spread["PSM1"][:, 0].mean()
