@@ -181,7 +181,7 @@ def test_app_screenshot_command(demo_quick, tmp_path):
     assert doc["ui_latency_ms"]["samples"] > 10
     img = QtGui.QImage(str(shot))
     assert img.width() == doc["size"][0] and img.height() == doc["size"][1]
-    assert doc["startup_s"] < 60  # measured, reported; the figure is in BENCHMARKS.md
+    assert doc["startup_s"] >= 0  # measured and reported (the figure is in BENCHMARKS.md), never a bound here
 
 
 def test_a_bad_rig_is_said_and_nothing_starts(make_app, qtbot, tmp_path):

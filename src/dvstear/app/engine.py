@@ -158,6 +158,8 @@ class Engine:
         self._commands: queue.Queue[tuple[Callable[[], Any], concurrent.futures.Future[Any]]] = queue.Queue()
         self._events: queue.Queue[EngineEvent] = queue.Queue()
         self._snapshot: Snapshot | None = None
+        self._status: dict[str, Any] | None = None
+        self._status_at = 0.0
         self._seq = 0
         self._rates = _RateMeter()
         self._latest: dict[str, ArmState] = {}
@@ -468,7 +470,11 @@ class Engine:
         owned = frame.owned and images[0] is frame.left
         left = images[0] if owned else images[0].copy()
         right = images[1] if owned and images[1] is frame.right else images[1].copy()
-        self._snapshot = Snapshot(self._seq, frame.stamp_ns, left, right, self.status())
+        # the status (rates, latencies, activities) at most 10 times a second, not per frame
+        now = time.monotonic()
+        if self._status is None or now - self._status_at >= 0.1:
+            self._status, self._status_at = self.status(), now
+        self._snapshot = Snapshot(self._seq, frame.stamp_ns, left, right, self._status)
 
     def _ghost_layers(self, images: Images) -> Images:
         from dvstear.playback.gst import key_images

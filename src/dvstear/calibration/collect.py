@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from dvstear.calibration.intrinsics import Board, BoardView, CalibrationError, detect_board
+from dvstear.calibration.intrinsics import Board, BoardView, CalibrationError
 from dvstear.camera.model import CameraModel
 from dvstear.registration.aruco import Detection, MarkerDetector, RegistrationError
 from dvstear.registration.scene import N_DETECT, N_FRAME, RegistrationResult, register_scene, register_stereo
@@ -329,35 +329,21 @@ def collect_board_views(
     max_frames: int = 10_000,
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[list[BoardView], list[BoardView]]:
-    """Board views from a live stereo source: a frame is kept when both eyes see the whole board
-    and it moved by ``min_motion_px`` (mean corner displacement) since the last kept view.
+    """Board views from a live stereo source: a blocking loop over
+    :class:`~dvstear.calibration.workflow.BoardViewCollector` (a frame is kept when both eyes see the
+    whole board and it moved by ``min_motion_px`` since the last kept view).
 
     Returns (left views, right views), paired by name, for :func:`calibrate_stereo`.
     """
-    import cv2
+    from dvstear.calibration.workflow import BoardViewCollector
 
-    left: list[BoardView] = []
-    right: list[BoardView] = []
-    last: NDArray[np.float64] | None = None
+    c = BoardViewCollector(board, views, min_motion_px)
     for _ in range(max_frames):
-        if len(left) >= views:
+        if c.done:
             break
         frame = video.read(timeout_s=1.0)
         if frame is None:
             break
-        name = f"{len(left):03d}"
-        lv = detect_board(cv2.cvtColor(frame.left, cv2.COLOR_RGB2GRAY), board, name)
-        if lv is None:
-            continue
-        moved = last is None or lv.image_points.shape != last.shape
-        if not moved and float(np.mean(np.linalg.norm(lv.image_points - last, axis=1))) < min_motion_px:  # type: ignore[operator]
-            continue
-        rv = detect_board(cv2.cvtColor(frame.right, cv2.COLOR_RGB2GRAY), board, name)
-        if rv is None or len(rv.image_points) != len(lv.image_points):
-            continue
-        left.append(lv)
-        right.append(rv)
-        last = lv.image_points
-        if progress:
-            progress(len(left), views)
-    return left, right
+        if c.feed(frame) is not None and progress:
+            progress(len(c.left), views)
+    return c.left, c.right

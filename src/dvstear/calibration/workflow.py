@@ -21,8 +21,14 @@ from numpy.typing import NDArray
 
 from dvstear.calibration.collect import HandEyeSample, TouchSample, register_view, touches_from_samples
 from dvstear.calibration.handeye import HandEyeFit, check_motion_axes, fit_hand_eye, motion_axis_scatter
-from dvstear.calibration.intrinsics import Board, BoardView, CalibrationError, StereoResult, calibrate_stereo
-from dvstear.calibration.intrinsics import detect_board as _detect_board
+from dvstear.calibration.intrinsics import (
+    Board,
+    BoardView,
+    CalibrationError,
+    StereoResult,
+    calibrate_stereo,
+    detect_board,
+)
 from dvstear.calibration.rig import Rig
 from dvstear.camera.model import CameraModel
 from dvstear.registration.aruco import Detection, MarkerDetector, RegistrationError
@@ -115,7 +121,7 @@ class BoardViewCollector:
         h, w = frame.left.shape[:2]
         self.size = (w, h)
         name = f"{len(self.left):03d}"
-        lv = _detect_board(cv2.cvtColor(frame.left, cv2.COLOR_RGB2GRAY), self.board, name)
+        lv = detect_board(cv2.cvtColor(frame.left, cv2.COLOR_RGB2GRAY), self.board, name)
         if lv is None:
             return None
         last = self._last
@@ -125,7 +131,7 @@ class BoardViewCollector:
             and float(np.mean(np.linalg.norm(lv.image_points - last, axis=1))) < self.min_motion_px
         ):
             return None
-        rv = _detect_board(cv2.cvtColor(frame.right, cv2.COLOR_RGB2GRAY), self.board, name)
+        rv = detect_board(cv2.cvtColor(frame.right, cv2.COLOR_RGB2GRAY), self.board, name)
         if rv is None or len(rv.image_points) != len(lv.image_points):
             return None
         self.left.append(lv)
