@@ -164,6 +164,15 @@ class TaskCalibration:
             )
         return s_T_psm(self.lci_T_s, T_cor, self.ecm_T_lc, ecmi_T_ecm(self.cart_T_ecmi, cart_T_ecm), pose)
 
+    def s_T_rcm(self, psm: str, cart_T_ecm: ArrayLike, ecm_T_psm: ArrayLike, rcm_T_psm: ArrayLike) -> Array:
+        """Where ``psm``'s remote centre of motion is in the task frame: eq. 1 for its base frame
+        ``ecm_T_rcm = ecm_T_psm @ inv(rcm_T_psm)`` (``measured_cp`` and ``local/measured_cp`` of one
+        sample). The rigid ``T_cor`` applies to the whole arm; a pose-dependent correction redoes the
+        arm's joints and keeps the RCM (:meth:`JointCorrection.ecm_T_psm`), so it has nothing to add."""
+        ecm_T_rcm = np.asarray(ecm_T_psm, dtype=np.float64) @ invert(np.asarray(rcm_T_psm, dtype=np.float64))
+        T_cor = self.T_cor_left.get(psm, np.eye(4))
+        return s_T_psm(self.lci_T_s, T_cor, self.ecm_T_lc, ecmi_T_ecm(self.cart_T_ecmi, cart_T_ecm), ecm_T_rcm)
+
     def lc_T_s(self, cart_T_ecm: ArrayLike) -> Array:
         return eye_T_s(self.ecm_T_lc, ecmi_T_ecm(self.cart_T_ecmi, cart_T_ecm), self.lci_T_s)
 

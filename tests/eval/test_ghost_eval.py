@@ -76,3 +76,22 @@ def test_sim_errors_json_reports_the_rigid_fit_residual(capsys):
         assert {"mean", "p95", "max"} <= set(r)
         assert 1.5 <= r["mean"] <= 3.0, r  # a real Classic PSM: 2.18 mm
     assert doc["real_dvrk_rigid_fit_residual_mm"]["mean"] == 2.18
+
+
+def test_rcm_ghost_keeps_the_tip_and_passes_through_the_novices_rcm(demo_quick, capsys):
+    """``--ghost rcm`` over setup C: the jaws where the expert's were (the same tip error as the
+    expert ghost, the pose being in reach), the shaft through the RCM as the novice's kinematics
+    place it (0 by construction), and the pivot's true distance measured for both ghosts."""
+    _doc, out = demo_quick
+    extra = ["--setup", "C", "--play-seconds", "4"]
+    expert = _eval(capsys, out / "rig", out / "expert", *extra)
+    rcm = _eval(capsys, out / "rig", out / "expert", *extra, "--ghost", "rcm")
+    assert expert["ghost"] == "expert" and rcm["ghost"] == "rcm"
+    for psm in ("PSM1", "PSM3"):
+        r = rcm["rcm_reach"][psm]
+        assert r["frames"] > 0 and r["position_mm"]["max"] < 0.01, r
+        assert abs(rcm["tip_error_mm"][psm]["mean"] - expert["tip_error_mm"][psm]["mean"]) < 0.05
+        assert rcm["shaft_estimated_rcm_distance_mm"][psm] < 1e-3
+        for doc in (expert, rcm):
+            assert np.isfinite(doc["shaft_rcm_distance_mm"][psm]["mean"])
+        assert rcm["rcm_estimate_error_mm"][psm] >= 0.0

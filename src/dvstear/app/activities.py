@@ -165,6 +165,8 @@ class PlaybackActivity(Activity):
             "segments": [(n, (t - traj.start_ns) / dur) for n, t in traj.segments],
             "gaps": gaps,
             "psms": list(s.psms),
+            "ghost": s.options.ghost,
+            "warned": sorted(s.compositor.warned),
             "frames": st.frames,
             "composited": st.composited,
             "without_ecm": st.without_ecm,

@@ -223,8 +223,17 @@ class PlaybackTab(_Tab):
         self.play.clicked.connect(self._play)
         self.stop = QtWidgets.QPushButton("Stop")
         self.stop.clicked.connect(lambda: self.engine.call(lambda: self.engine.remove("playback")))
+        self.ghost = QtWidgets.QComboBox()
+        self.ghost.addItems(["expert", "rcm"])
+        self.ghost.setToolTip(
+            "expert: the recorded instrument as it was (the paper's ghost)\n"
+            "rcm: the expert's tool pose held by this robot's own arm, its shaft through this PSM's remote "
+            "centre of motion (orange where this arm cannot hold the pose); applies from the next Play"
+        )
         top.addWidget(QtWidgets.QLabel("recording"))
         top.addWidget(self.recording, 1)
+        top.addWidget(QtWidgets.QLabel("ghost"))
+        top.addWidget(self.ghost)
         for w in (browse, self.play, self.stop):
             top.addWidget(w)
         lay.addLayout(top)
@@ -327,7 +336,9 @@ class PlaybackTab(_Tab):
         from dvstear.app.activities import PlaybackActivity
         from dvstear.playback.session import PlaybackOptions
 
-        opts = PlaybackOptions(speed=float(SPEEDS[self.speed.currentIndex()]), loop=self.loop.isChecked())
+        opts = PlaybackOptions(
+            speed=float(SPEEDS[self.speed.currentIndex()]), loop=self.loop.isChecked(), ghost=self.ghost.currentText()
+        )
         validation = self.win.validation.isChecked()
         self._segments_of = None
         self.engine.call(lambda: self.engine.add(PlaybackActivity(path, opts, validation=validation)))
@@ -367,6 +378,8 @@ class PlaybackTab(_Tab):
             f"{Path(pb['path']).name}: {pb['state']} at {pb['position_s']:.1f} / {pb['duration_s']:.1f} s, "
             f"{pb['speed']:g}x{', loop' if pb['loop'] else ''}; segment {pb['segment'] or '-'}; "
             f"{pb['composited']}/{pb['frames']} frames with ghosts"
+            + (f"; {pb['ghost']} ghost" if pb.get("ghost") else "")
+            + (f"; out of this arm's reach: {', '.join(pb['warned'])}" if pb.get("warned") else "")
             + (" (calibration: the twin's truth)" if pb.get("oracle") else "")
         )
 

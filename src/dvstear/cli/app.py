@@ -34,6 +34,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--recordings", type=Path, default=Path("recordings"), help="where recordings go")
     p.add_argument("--play", type=Path, help="a recording to play from the start")
     p.add_argument(
+        "--ghost",
+        choices=("expert", "rcm"),
+        default="expert",
+        help="the Playback screen's ghost: expert (the paper's) or rcm (held by this robot's arm)",
+    )
+    p.add_argument(
         "--tab", choices=("playback", "recording", "calibration", "output", "study"), help="the screen shown first"
     )
     p.add_argument("--sim-time", action="store_true", help="the twin in simulated time (as fast as it computes)")
@@ -131,6 +137,7 @@ def run_app(args: argparse.Namespace) -> int:
     engine = Engine(kind, cfg, rig=Rig(args.rig) if args.rig else None, oracle=oracle, study=args.study)
     win = MainWindow(engine, rig=args.rig, recordings=args.recordings, study=args.study)
     win.resize(w, h)
+    win.playback.ghost.setCurrentText(args.ghost)
     if args.tab:
         names = {
             "playback": win.playback,

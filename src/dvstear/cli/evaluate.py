@@ -75,6 +75,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="recompute the ghosts with the rig's rigid (the paper's) or pose-dependent correction "
         "(default: as recorded)",
     )
+    g.add_argument(
+        "--ghost",
+        choices=("expert", "rcm"),
+        default="expert",
+        help="expert: the recorded instrument (the paper's); rcm: the expert's tool pose held by the novice's arm",
+    )
     g.add_argument("--fps", type=float, default=10.0, help="played frames per second")
     g.add_argument("--speed", type=float, default=1.0, help="playback speed")
     g.add_argument("--play-seconds", type=float, help="play only this much (default: all; --quick 12 s)")
@@ -105,6 +111,7 @@ def run_ghost(args: argparse.Namespace) -> int:
         ecm_moves=not args.still,
         play_s=args.play_seconds,
         temporal=not args.no_temporal,
+        ghost=args.ghost,
     )
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
     if args.ablation:
@@ -132,7 +139,13 @@ def run_ghost(args: argparse.Namespace) -> int:
         t, a, p = doc["tip_error_mm"][psm], doc["angle_error_deg"][psm], doc["image_error_px"][psm]
         print(
             f"  {psm}: tip {t['mean']:.2f} mm mean, {t['p95']:.2f} p95; orientation {a['mean']:.2f} deg; "
-            f"image {p['mean']:.1f} px mean"
+            f"image {p['mean']:.1f} px mean; shaft {doc['shaft_rcm_distance_mm'][psm]['mean']:.1f} mm from "
+            f"the arm's RCM"
+        )
+    for psm, r in doc.get("rcm_reach", {}).items():
+        print(
+            f"  {psm} rcm ghost: out of reach by {r['angle_deg']['mean']:.1f} deg mean, "
+            f"{r['angle_deg']['max']:.1f} max; warning colour {100 * r['warned_fraction']:.0f} % of frames"
         )
     return 0
 

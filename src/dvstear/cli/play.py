@@ -34,6 +34,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cad", action="append", default=[], help="PSMx=description.yaml: a lab's own meshes")
     p.add_argument("--msaa", type=int, default=4, help="multisampling (0 for the fastest compositing)")
     _add_layer_scale(p)
+    p.add_argument(
+        "--ghost",
+        choices=("expert", "rcm"),
+        default="expert",
+        help="expert: the recorded instrument as it was (the paper's); rcm: the expert's tool pose held by this "
+        "robot's own arm, its shaft through this PSM's remote centre of motion (warning colour where out of reach)",
+    )
     p.add_argument("--validate", action="store_true", help="also draw the live instruments (calibration check)")
     p.add_argument("--out", type=Path, help="folder for left.mp4, right.mp4, side_by_side.mp4")
     p.add_argument("--window", action="store_true", help="show a live window (needs a display)")
@@ -203,6 +210,7 @@ def run_play(args: argparse.Namespace) -> int:
         fps=args.fps,
         window=args.window,
         publish=not args.no_publish,
+        ghost=args.ghost,
     )
     if options.loop and not args.duration and not args.window:
         raise UsageError("--loop needs --duration (or --window, to quit from)")
@@ -238,6 +246,12 @@ def run_play(args: argparse.Namespace) -> int:
             f"{s['frames_without_ecm_pose']} without an ECM "
             f"pose); compositing {s['compose_ms_median']:.1f} ms median"
         )
+        for p, v in doc.get("rcm_reach", {}).items():
+            print(
+                f"rcm ghost {p}: out of reach by {v['angle_deg']['mean']:.1f} deg mean "
+                f"({v['angle_deg']['max']:.1f} max), {v['position_mm']['max']:.2f} mm max; "
+                f"warning colour {100 * v['warned_fraction']:.0f} % of frames"
+            )
         for p, v in doc.get("validation", {}).items():
             print(f"live {p} against the twin's truth: {v['task_mm_mean']:.2f} mm, {v['px_mean']:.2f} px")
         for v in doc.get("videos", {}).values():

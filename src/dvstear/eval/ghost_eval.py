@@ -29,6 +29,8 @@ from dvstear.errors import DvstearError
 from dvstear.eval.ghost_accuracy import GhostErrors, ghost_errors, summary
 from dvstear.geometry.interpolation import PoseSeries
 from dvstear.geometry.transforms import rotation_angle_between
+from dvstear.playback.rcm import RcmGhostTrajectory, shaft_rcm_distance_m
+from dvstear.playback.session import rcm_trajectory
 from dvstear.playback.trajectory import GhostTrajectory, calibration_from_metadata, calibration_from_rig
 from dvstear.recording.reader import Recording, read_recording
 from dvstear.recording.session import session_calibration
@@ -36,7 +38,7 @@ from dvstear.registration.scene import N_FRAME
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.errors import ErrorModel
 from dvstear.sim.expert import NOVICE
-from dvstear.sim.twin import DVRKTwin, EcmMove
+from dvstear.sim.twin import DVRKTwin, EcmMove, TwinTruth
 from dvstear.sources.base import ArmState
 from dvstear.sources.factory import SourceConfig, open_sources
 from dvstear.tasks.definition import task_from_dict
@@ -71,6 +73,8 @@ class GhostEvalConfig:
     stereo: bool = True
     #: seconds of the recording to play (None: all; --quick: 12 s)
     play_s: float | None = None
+    #: ``expert`` (the paper's ghost) or ``rcm`` (held by the novice's arm, :mod:`dvstear.playback.rcm`)
+    ghost: str = "expert"
 
 
 def camera_moves(
@@ -162,6 +166,7 @@ def eval_ghost(
             rig, src.robot, src.require_video(), novice.task, src.psms, src.tools, stereo=cfg.stereo
         )
         reg_ns = src.robot.clock.now_ns()
+        shown = rcm_trajectory(traj, cal, src, traj.psms) if cfg.ghost == "rcm" else traj
         # the reported ECM poses over the playback, as the player reads them
         stamps, poses = [], []
         end = reg_ns + int(wall_s * 1e9) + 200_000_000
@@ -182,8 +187,35 @@ def eval_ghost(
         frames.append((video_ns, rec_ns, ecm.at(video_ns - latency_ns, extrapolate="clamp")))
         seen = truth.cart_T_ecm(truth.capture_ns(video_ns))
         rotation = max(rotation, float(np.degrees(rotation_angle_between(reg_true[:3, :3], seen[:3, :3]))))
-    errs: GhostErrors = ghost_errors(traj, cal, cams, expert.evaluation(), truth, frames)
+    errs: GhostErrors = ghost_errors(shown, cal, cams, expert.evaluation(), truth, frames)
     doc: dict[str, Any] = summary(errs)
+    doc["ghost"] = cfg.ghost
+    doc["shaft_rcm_distance_mm"] = shaft_rcm_distances(shown, cal, truth, frames)
+    if isinstance(shown, RcmGhostTrajectory):
+        # the shaft passes through the RCM as the novice's kinematics place it (by construction);
+        # how far that is from the true pivot is the kinematics' (and the correction's) error there
+        doc["rcm_estimate_error_mm"] = {
+            p: float(np.linalg.norm(shown.s_T_rcm[p][:3, 3] - truth.s_p_rcm(p)) * 1e3) for p in shown.psms
+        }
+        doc["shaft_estimated_rcm_distance_mm"] = {
+            p: max(
+                (
+                    shaft_rcm_distance_m(parts[0], shown.s_T_rcm[p][:3, 3]) * 1e3
+                    for _, rec_ns, _ in frames
+                    if (parts := shown.parts_s(p, rec_ns)) is not None
+                ),
+                default=float("nan"),
+            )
+            for p in shown.psms
+        }
+        from dvstear.playback.session import reach_summary
+
+        doc["rcm_reach"] = {
+            p: reach_summary(
+                [(r.position_mm, r.angle_deg, r.warn) for _, rec_ns, _ in frames if (r := shown.reach(p, rec_ns))]
+            )
+            for p in shown.psms
+        }
     pooled = np.concatenate([errs.arrays(p)["tip_mm"] for p in errs.tip_mm]) if errs.tip_mm else np.zeros(0)
     doc.update(
         {
@@ -209,6 +241,33 @@ def eval_ghost(
         }
     )
     return doc
+
+
+def shaft_rcm_distances(
+    traj: GhostTrajectory, cal: TaskCalibration, truth: TwinTruth, frames: list[tuple[int, int, Any]]
+) -> dict[str, dict[str, float]]:
+    """Per PSM, how far the drawn ghost's shaft axis passes from the novice arm's true RCM (mm), in
+    the true task frame (the ghost as the true camera sees where it is drawn, as in
+    :func:`~dvstear.eval.ghost_accuracy.ghost_errors`)."""
+    from dvstear.geometry.transforms import invert
+
+    out = {}
+    for psm in traj.psms:
+        rcm = truth.s_p_rcm(psm)
+        d = []
+        for video_ns, rec_ns, cart_T_ecm in frames:
+            parts = traj.parts_s(psm, rec_ns)
+            if parts is None:
+                continue
+            seen = truth.lc_T_s(truth.capture_ns(video_ns))
+            d.append(shaft_rcm_distance_m(invert(seen) @ cal.lc_T_s(cart_T_ecm) @ parts[0], rcm) * 1e3)
+        v = np.asarray(d)
+        out[psm] = (
+            {"mean": float(v.mean()), "p95": float(np.percentile(v, 95)), "max": float(v.max()), "n": int(v.size)}
+            if v.size
+            else {"mean": float("nan"), "p95": float("nan"), "max": float("nan"), "n": 0}
+        )
+    return out
 
 
 def ablation(

@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 
 Array = NDArray[np.float64]
 
-__all__ = ["IK_TOL_M", "IK_TOL_RAD", "psm_ik", "psm_ik_all", "psm_ik_near"]
+__all__ = ["IK_TOL_M", "IK_TOL_RAD", "psm_ik", "psm_ik_all", "psm_ik_closest", "psm_ik_near"]
 
 #: Residual below which an IK solution is accepted (metres, radians).
 IK_TOL_M = 1e-10
@@ -275,3 +275,71 @@ def psm_ik_near(psm: PSMKinematics, rcm_T_psm: ArrayLike, q_near: ArrayLike) -> 
     if res_p <= IK_TOL_M and res_w <= IK_TOL_RAD and psm.chain.within_limits(q) and np.max(np.abs(q - q0)) < 0.5:
         return q
     return psm_ik(psm, target, q_ref=q0)
+
+
+def psm_ik_closest(
+    psm: PSMKinematics,
+    rcm_T_psm: ArrayLike,
+    q_ref: ArrayLike | None = None,
+    position_unit_m: float = 1e-4,
+) -> tuple[Array, float, float]:
+    """Joints inside the limits whose tool pose is nearest ``rcm_T_psm``: position first, then orientation.
+
+    Where the pose is reachable this is :func:`psm_ik` (residuals ~1e-10). Where it is not (a wrist
+    angle or the insertion beyond its limit), a bounded least-squares on the exact chain weighs
+    ``position_unit_m`` of position like one radian of orientation (default: 0.1 mm ~ 1 rad, so the
+    position is kept whenever it can be and the orientation gives way). Returns ``(q, position
+    residual m, angle residual rad)``.
+    """
+    from scipy.optimize import least_squares
+
+    target = check_transform(rcm_T_psm, name="rcm_T_psm")
+    ref = _default_ref(psm) if q_ref is None else psm.chain.check_joints(q_ref)
+    q, res_p, res_w = _polish(psm, ref, target, iterations=6)
+    if res_p <= IK_TOL_M and res_w <= IK_TOL_RAD and psm.chain.within_limits(q) and np.max(np.abs(q - ref)) < 0.5:
+        return q, 0.0, 0.0  # tracking: a few Newton steps from the last solution
+    solutions = psm_ik_all(psm, target, ref)
+    if solutions:
+        return solutions[0], 0.0, 0.0
+    lo = np.where(np.isfinite(psm.chain.lower), psm.chain.lower, -1e3)
+    hi = np.where(np.isfinite(psm.chain.upper), psm.chain.upper, 1e3)
+    # starts: the last solution, and the unconstrained solution nearest the limits, clipped
+    starts = [np.clip(ref, lo, hi)]
+    raw = []
+    for q0 in _candidates(psm, target, ref, prune=False):
+        q1, res_p, res_w = _polish(psm, q0, target)
+        if res_p <= 1e-6 and res_w <= 1e-6:
+            raw.append(q1)
+    if raw:
+        nearest = min(raw, key=lambda v: float(np.sum(np.maximum(lo - v, 0) + np.maximum(v - hi, 0))))
+        starts.append(np.clip(nearest, lo, hi))
+    tool = psm.tooltip_offset
+
+    def residual(q: Array) -> Array:
+        cur = psm.chain.fk(q) @ tool
+        return np.concatenate(
+            [(cur[:3, 3] - target[:3, 3]) / position_unit_m, _rotation_error(target[:3, :3], cur[:3, :3])]
+        )
+
+    def jacobian(q: Array) -> Array:
+        jac, _ = psm.chain.jacobian(q, tool)
+        # d log(R* R^T) / dq ~ -J_w (exact at the solution's neighbourhood; enough for the trust region)
+        return np.vstack([jac[:3] / position_unit_m, -jac[3:]])
+
+    best: tuple[float, Array] | None = None
+    for x0 in starts:
+        # strictly inside the bounds, as the trust-region solver needs
+        x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
+        sol = least_squares(
+            residual, x0, jac=jacobian, bounds=(lo, hi), method="trf", x_scale=_joint_scale(psm), max_nfev=200
+        )
+        if best is None or sol.cost < best[0]:
+            best = (float(sol.cost), sol.x)
+    assert best is not None
+    q = best[1]
+    cur = psm.fk(q)
+    return (
+        q,
+        float(np.linalg.norm(cur[:3, 3] - target[:3, 3])),
+        float(np.linalg.norm(_rotation_error(target[:3, :3], cur[:3, :3]))),
+    )

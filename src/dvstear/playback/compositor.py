@@ -11,6 +11,7 @@ the input frames themselves.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -91,12 +92,25 @@ class Compositor:
         self._scratch = composite_scratch(max(c.width for c in cameras), max(c.height for c in cameras))
         self._outs: list[U8 | None] = [None, None]
         self.last_layers: tuple[GhostLayer, GhostLayer] | None = None
+        self._style = self.renderer.style
+        #: PSMs drawn in the warning colour now (an ``rcm`` ghost the novice's arm cannot hold)
+        self.warned: frozenset[str] = frozenset()
 
     @property
     def style(self) -> GhostStyle:
-        return self.renderer.style
+        """The style as chosen (without the warning colour of the moment)."""
+        return self._style
 
     def set_style(self, style: GhostStyle) -> None:
+        self._style = style
+        self._apply_style()
+
+    def _apply_style(self) -> None:
+        from dvstear.playback.rcm import WARNING_COLOR
+
+        style = self._style
+        if self.warned:
+            style = dataclasses.replace(style, colors={**style.colors, **dict.fromkeys(self.warned, WARNING_COLOR)})
         self.renderer.apply_style(style)
 
     def poses(self, rec_ns: int) -> GhostPoses:
@@ -128,6 +142,10 @@ class Compositor:
         (or ``out``); ``in_place=True`` draws on the inputs themselves.
         """
         poses = self.poses(rec_ns)
+        warned = frozenset(p for p in self.psms if poses.valid[p] and self.trajectory.warning(p, rec_ns))
+        if warned != self.warned:  # only when it changes: a style is a uniform upload per program
+            self.warned = warned
+            self._apply_style()
         return self.composite_poses(left, right, cart_T_ecm, poses.s_T_parts, out, in_place)
 
     def composite_poses(

@@ -49,6 +49,9 @@ class PlaybackOptions:
     fps: float = 15.0
     window: bool = False
     publish: bool = True  # the source's AR output (ROS image topics)
+    #: ``expert``: the recorded instrument, shaft and all (the paper's); ``rcm``: the expert's tool
+    #: pose held by the novice's own arm, its shaft through the novice's RCM (:mod:`dvstear.playback.rcm`)
+    ghost: str = "expert"
 
 
 def start_of(arg: str | None, traj: GhostTrajectory) -> int | None:
@@ -63,6 +66,51 @@ def start_of(arg: str | None, traj: GhostTrajectory) -> int | None:
     except ValueError:
         names = [n for n, _ in traj.segments]
         raise DvstearError(f"start {arg!r} is neither a segment of this recording ({names}) nor seconds") from None
+
+
+def reach_summary(rows: list[tuple[float, float, bool]]) -> dict[str, Any]:
+    """How far the expert's poses were from the novice's reach over a playback (per frame rows)."""
+    a = np.asarray([(p, d) for p, d, _ in rows], dtype=np.float64).reshape(-1, 2)
+
+    def stats(v: Any) -> dict[str, float]:
+        return {"mean": float(v.mean()), "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+
+    return {
+        "position_mm": stats(a[:, 0]),
+        "angle_deg": stats(a[:, 1]),
+        "warned_fraction": float(np.mean([w for _, _, w in rows])),
+        "frames": len(rows),
+    }
+
+
+def rcm_trajectory(
+    traj: GhostTrajectory, calibration: TaskCalibration, sources: Sources, psms: tuple[str, ...], wait_s: float = 3.0
+) -> GhostTrajectory:
+    """``traj``'s ghosts of ``psms`` held by the live arms (:class:`~dvstear.playback.rcm.RcmGhostTrajectory`):
+    their RCMs from the live kinematics (read for up to ``wait_s`` if none has come yet)."""
+    from dvstear.kinematics.tools import psm_for_tool
+    from dvstear.playback.rcm import RcmGhostTrajectory, live_s_T_rcm
+    from dvstear.playback.trajectory import DEFAULT_TOOL
+
+    robot = sources.robot
+    absent = sorted(set(psms) - set(sources.psms))
+    if absent:
+        raise DvstearError(
+            f"--ghost rcm: this session has no live {absent} to hold the ghost (live: {list(sources.psms)})"
+        )
+    deadline = time.monotonic() + wait_s
+    while any(robot.latest(a) is None for a in (*psms, "ECM")) and time.monotonic() < deadline:
+        robot.read(timeout_s=0.05)
+    states = {p: st for p in psms if (st := robot.latest(p)) is not None}
+    ecm = robot.latest("ECM")
+    if ecm is None:
+        raise DvstearError("--ghost rcm: no live ECM pose was read")
+    kin = {p: psm_for_tool(sources.tools.get(p, DEFAULT_TOOL)) for p in psms}
+    s_T_rcm = live_s_T_rcm(calibration, states, ecm, kin)
+    for p, T in s_T_rcm.items():
+        log.info("rcm ghost: %s's RCM at %s mm in the task frame", p, np.round(T[:3, 3] * 1e3, 1).tolist())
+    sub = GhostTrajectory({p: traj.tracks[p] for p in psms}, traj.segments, traj.max_gap_ns)
+    return RcmGhostTrajectory(sub, s_T_rcm, kin)
 
 
 class PlaybackSession:
@@ -118,6 +166,10 @@ class PlaybackSession:
             cal = oracle_calibration(sources.twin, sources.robot, video, live_psms)
             cams = video.cameras
         self.calibration = cal
+        if options.ghost not in ("expert", "rcm"):
+            raise DvstearError(f"unknown ghost {options.ghost!r} (expert or rcm)")
+        if options.ghost == "rcm":
+            self.traj = traj = rcm_trajectory(traj, cal, sources, self.psms)
         live = video.cameras
         w, h = live[0].size
         if cams[0].size != (w, h):
@@ -153,6 +205,8 @@ class PlaybackSession:
         #: the overlay drawn when there is a validator (the operator app toggles it)
         self.show_validation = True
         self.validation: list[dict[str, Any]] = []
+        #: per PSM of an rcm ghost, each frame's (position mm, angle deg, warned)
+        self.reach: dict[str, list[tuple[float, float, bool]]] = {}
         if options.validate:
             from dvstear.playback.validation import LiveValidator
 
@@ -174,6 +228,13 @@ class PlaybackSession:
             self.clock.cue(start)
 
     def _on_frame(self, frame: StereoFrame, rec_ns: int, images: Any) -> None:
+        from dvstear.playback.rcm import RcmGhostTrajectory
+
+        if isinstance(self.traj, RcmGhostTrajectory):
+            for p in self.compositor.psms:
+                r = self.traj.reach(p, rec_ns)
+                if r is not None:
+                    self.reach.setdefault(p, []).append((r.position_mm, r.angle_deg, r.warn))
         v = self.validator
         if v is None or not self.show_validation:
             return
@@ -210,6 +271,9 @@ class PlaybackSession:
         }
         if self.videos:
             doc["videos"] = self.videos
+        doc["ghost"] = self.options.ghost
+        if self.reach:
+            doc["rcm_reach"] = {p: reach_summary(v) for p, v in self.reach.items()}
         if self.validation:
             doc["validation"] = {
                 p: {

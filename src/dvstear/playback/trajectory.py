@@ -184,6 +184,11 @@ class GhostTrajectory:
         parts = tr.geometry.part_poses(pose, float(wrist[0]), float(wrist[1]), max(jaw, 0.0))
         return np.stack([parts[p] for p in PART_ORDER])
 
+    def warning(self, psm: str, t_ns: int) -> bool:
+        """Whether the ghost of ``psm`` at ``t_ns`` should be drawn in the warning colour (the
+        recorded pose is shown as recorded: never)."""
+        return False
+
     def segment_at(self, t_ns: int) -> str | None:
         name = None
         for n, s in self.segments:

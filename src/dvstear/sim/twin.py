@@ -739,6 +739,11 @@ class TwinTruth:
     def psm_joints(self, name: str, stamp_ns: int) -> tuple[Array, float]:
         return self._twin.true_psm_joints(name, stamp_ns)
 
+    def s_p_rcm(self, name: str) -> Array:
+        """Where the arm's remote centre of motion really is, in the task frame (its nominal pivot;
+        the pivot's small wobble with the arm's pose is the error model's ``rcm_wobble_m``)."""
+        return (invert(self.cart_T_s) @ self._twin.cart_T_rcm_true[name])[:3, 3]
+
     def ecm_joints(self, stamp_ns: int) -> Array:
         return self._twin.true_ecm_joints(stamp_ns)
 
