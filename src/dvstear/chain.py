@@ -33,7 +33,7 @@ UI all call these functions; nobody else multiplies these matrices.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -46,7 +46,16 @@ if TYPE_CHECKING:
 
 Array = NDArray[np.float64]
 
-__all__ = ["TaskCalibration", "carry_T_cor", "ecmi_T_ecm", "eye_T_s", "p_c_actual", "p_ck_reported", "s_T_psm"]
+__all__ = [
+    "LiveChain",
+    "TaskCalibration",
+    "carry_T_cor",
+    "ecmi_T_ecm",
+    "eye_T_s",
+    "p_c_actual",
+    "p_ck_reported",
+    "s_T_psm",
+]
 
 
 def ecmi_T_ecm(cart_T_ecmi: ArrayLike, cart_T_ecm: ArrayLike) -> Array:
@@ -173,8 +182,39 @@ class TaskCalibration:
         T_cor = self.T_cor_left.get(psm, np.eye(4))
         return s_T_psm(self.lci_T_s, T_cor, self.ecm_T_lc, ecmi_T_ecm(self.cart_T_ecmi, cart_T_ecm), ecm_T_rcm)
 
+    def live(self) -> LiveChain:
+        """Eq. 1 sample by sample on a live stream (keeps each PSM's backlash state)."""
+        return LiveChain(self)
+
     def lc_T_s(self, cart_T_ecm: ArrayLike) -> Array:
         return eye_T_s(self.ecm_T_lc, ecmi_T_ecm(self.cart_T_ecmi, cart_T_ecm), self.lci_T_s)
 
     def rc_T_s(self, cart_T_ecm: ArrayLike) -> Array:
         return eye_T_s(self.ecm_T_rc, ecmi_T_ecm(self.cart_T_ecmi, cart_T_ecm), self.rci_T_s)
+
+
+class LiveChain:
+    """Eq. 1 on a live stream, one sample at a time, in time order: the pose-dependent correction's
+    backlash term needs the history of each PSM's joints (:meth:`JointCorrection.tracker`)."""
+
+    def __init__(self, calibration: TaskCalibration) -> None:
+        self.calibration = calibration
+        self._trackers: dict[str, Any] = {}
+
+    def s_T_psm(
+        self, psm: str, cart_T_ecm: ArrayLike, measured_cp: ArrayLike | None, joints: ArrayLike | None
+    ) -> Array | None:
+        """The tool in the task frame now; None without a pose (or, with a pose-dependent
+        correction, without six finite joints)."""
+        if measured_cp is None:
+            return None
+        cal = self.calibration
+        if psm not in cal.joint:
+            return cal.s_T_psm(psm, cart_T_ecm, measured_cp)
+        q = None if joints is None else np.asarray(joints, dtype=np.float64)
+        if q is None or q.size < 6 or not np.isfinite(q).all():
+            return None
+        tracker = self._trackers.get(psm)
+        if tracker is None:
+            tracker = self._trackers[psm] = cal.joint[psm].tracker()
+        return cal.s_T_psm(psm, cart_T_ecm, measured_cp, q, tracker.update(q))

@@ -95,3 +95,19 @@ def test_rcm_ghost_keeps_the_tip_and_passes_through_the_novices_rcm(demo_quick, 
         for doc in (expert, rcm):
             assert np.isfinite(doc["shaft_rcm_distance_mm"][psm]["mean"])
         assert rcm["rcm_estimate_error_mm"][psm] >= 0.0
+
+
+def test_follow_scoring_finds_the_followers_known_lag(demo_quick, capsys):
+    """The twin's follower 1.0 s behind the ghosts and 3 mm above them (realistic errors, the
+    endoscope moving; the rig's own setup A, where its API correction was made): the scorer finds
+    the lag within 0.2 s and the distance within 1 mm of the truth (the expert side's and the
+    novice side's calibration errors add to it), and without the lag taken out it would say more."""
+    _doc, out = demo_quick
+    args = ["eval", "follow", "--rig", str(out / "rig"), "--recording", str(out / "expert"), "--setup", "A"]
+    assert main([*args, "--lag", "1.0", "--offset-mm", "0,0,3", "--seconds", "25", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert doc["true_lag_s"] == 1.0 and doc["ecm_moved"]
+    s = doc["follow"]["PSM1"]
+    assert abs(s["lag_s"] - 1.0) <= 0.2, s
+    assert abs(s["error_mm"]["mean"] - doc["true_error_mm"]["PSM1"]) < 1.0, (s, doc["true_error_mm"])
+    assert s["error_at_zero_lag_mm"] > s["error_mm"]["mean"]

@@ -237,3 +237,16 @@ def test_info_gives_no_rate_for_events(tmp_path, capsys):
     assert abs(streams["/PSM1/task_cp"]["rate_hz"] - 100.0) < 0.1
     assert main(["info", str(tmp_path / "taps")]) == 0
     assert "(events)" in capsys.readouterr().out
+
+
+def test_metadata_known_at_the_end_is_read_back(tmp_path):
+    """A trial's follow score, known only when it ends: written with the metadata at close and read
+    back beside what the start wrote (which it never replaces)."""
+    w = RecordingWriter(tmp_path / "r", ("PSM1",), {"start_ns": 1, "task": {"name": "t"}})
+    for k in range(10):
+        w.write_pose("/PSM1/task_cp", 1_000 + k * 10_000_000, np.eye(4), "task/t")
+    w.update_metadata(follow_score={"PSM1": {"lag_s": 0.5}}, start_ns=99)
+    w.close()
+    rec = read_recording(tmp_path / "r", warn=False)
+    assert rec.metadata["follow_score"] == {"PSM1": {"lag_s": 0.5}}
+    assert rec.metadata["task"] == {"name": "t"} and rec.metadata["start_ns"] == 1

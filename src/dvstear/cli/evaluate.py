@@ -91,6 +91,63 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--json", action="store_true")
     g.set_defaults(func=run_ghost)
 
+    f = esub.add_parser(
+        "follow",
+        help="live follow scoring against a twin novice whose lag and offset are known",
+        description="The twin's follower performs the recording's expert run LAG seconds behind the ghosts and "
+        "OFFSET off, on another setup with the endoscope moving; the live scorer's lag and distance are compared "
+        "with what it was made to do.",
+    )
+    f.add_argument("--rig", type=Path, required=True, help="the rig the recording was made with")
+    f.add_argument("--recording", type=Path, required=True, help="a recording made on the twin")
+    f.add_argument("--setup", default="B", help="the novice's setup (A, B, C; default B)")
+    f.add_argument("--lag", type=float, default=0.8, help="how far behind the ghosts the follower is (s)")
+    f.add_argument("--offset-mm", default="3,0,0", help="the follower's offset in the task frame, x,y,z mm")
+    f.add_argument("--seconds", type=float, default=20.0, help="seconds of following")
+    f.add_argument("--still", action="store_true", help="keep the endoscope still")
+    add_errors_option(f)
+    f.add_argument("--json", action="store_true")
+    f.set_defaults(func=run_follow)
+
+
+def run_follow(args: argparse.Namespace) -> int:
+    from dvstear.calibration.rig import Rig
+    from dvstear.eval.follow_eval import FollowEvalConfig, eval_follow
+
+    try:
+        off = tuple(float(v) for v in args.offset_mm.split(","))
+    except ValueError:
+        off = ()
+    if len(off) != 3:
+        raise UsageError(f"--offset-mm expects x,y,z in mm, got {args.offset_mm!r}")
+    if not 0.0 <= args.lag <= 3.0:
+        raise UsageError("--lag must be between 0 and 3 s (the scorer looks up to 3 s back)")
+    if not args.rig.is_dir():
+        raise UsageError(f"--rig {args.rig}: no such rig folder")
+    cfg = FollowEvalConfig(
+        setup=args.setup,
+        lag_s=args.lag,
+        offset_mm=off,
+        errors=args.errors,
+        seconds=args.seconds,
+        ecm_moves=not args.still,
+    )
+    say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
+    doc = eval_follow(Rig(args.rig), args.recording, cfg, progress=say)
+    if args.json:
+        print_json(doc)
+        return 0
+    print(
+        f"follower {doc['true_lag_s']:g} s behind, {doc['true_offset_mm']:.1f} mm off (setup {doc['setup']}, "
+        f"{doc['errors']} errors):"
+    )
+    for psm, v in doc["follow"].items():
+        print(
+            f"  {psm}: scored lag {v['lag_s']:.2f} s, distance {v['error_mm']['mean']:.2f} mm mean "
+            f"(truth {doc['true_error_mm'][psm]:.2f} mm; {v['error_at_zero_lag_mm']:.1f} mm without the lag)"
+        )
+    return 0
+
 
 def run_ghost(args: argparse.Namespace) -> int:
     from dvstear.calibration.rig import Rig

@@ -113,6 +113,8 @@ class Player:
         self.outputs = outputs
         self.on_frame = on_frame
         self.ecm = EcmTrack()
+        #: called with every robot sample read (after the ECM track has it): live follow scoring
+        self.arm_observers: list[Callable[[ArmState], None]] = []
         self.stats = PlayerStats()
         self.stop_requested = False
         self.last_stamp_ns = 0
@@ -125,6 +127,8 @@ class Player:
             for m in msgs:
                 if isinstance(m, ArmState):
                     self.ecm.add(m)
+                    for observe in self.arm_observers:
+                        observe(m)
             if self.ecm.last_stamp_ns >= until_ns or time.monotonic() > deadline:
                 return
 

@@ -52,6 +52,8 @@ class PlaybackOptions:
     #: ``expert``: the recorded instrument, shaft and all (the paper's); ``rcm``: the expert's tool
     #: pose held by the novice's own arm, its shaft through the novice's RCM (:mod:`dvstear.playback.rcm`)
     ghost: str = "expert"
+    #: score the live instruments against the ghosts (:mod:`dvstear.playback.follow`) and show the cue
+    follow: bool = True
 
 
 def start_of(arg: str | None, traj: GhostTrajectory) -> int | None:
@@ -204,6 +206,8 @@ class PlaybackSession:
         self.validator = None
         #: the overlay drawn when there is a validator (the operator app toggles it)
         self.show_validation = True
+        #: the follow cue drawn in both eyes (the operator app toggles it)
+        self.show_follow = True
         self.validation: list[dict[str, Any]] = []
         #: per PSM of an rcm ghost, each frame's (position mm, angle deg, warned)
         self.reach: dict[str, list[tuple[float, float, bool]]] = {}
@@ -223,11 +227,32 @@ class PlaybackSession:
             video_latency_ns=latency,
         )
         self.controls.player = self.player
+        self.follow = None
+        followed = tuple(p for p in live_psms if p in traj.tracks and p in self.psms)
+        if options.follow and followed:
+            from dvstear.playback.follow import FollowScorer
+
+            self.follow = FollowScorer(traj, cal, followed)
+            self.player.arm_observers.append(self._observe)
         start = start_of(options.start, traj)
         if start is not None:
             self.clock.cue(start)
 
+    def _observe(self, m: Any) -> None:
+        """A live sample: scored against the ghost the clock showed at its stamp."""
+        if self.follow is None or m.arm == "ECM" or not m.valid:
+            return
+        cart_T_ecm = self.player.ecm.at(m.stamp_ns)
+        if cart_T_ecm is not None:
+            self.follow.add(
+                m.arm, m.stamp_ns, self.clock.position(m.stamp_ns), cart_T_ecm, m.measured_cp, m.joint_positions
+            )
+
     def _on_frame(self, frame: StereoFrame, rec_ns: int, images: Any) -> None:
+        if self.follow is not None and self.show_follow:
+            from dvstear.playback.follow import draw_cues
+
+            draw_cues(images, [c for p in self.follow.psms if (c := self.follow.cue(p)) is not None])
         from dvstear.playback.rcm import RcmGhostTrajectory
 
         if isinstance(self.traj, RcmGhostTrajectory):
@@ -272,6 +297,8 @@ class PlaybackSession:
         if self.videos:
             doc["videos"] = self.videos
         doc["ghost"] = self.options.ghost
+        if self.follow is not None:
+            doc["follow"] = self.follow.summary()
         if self.reach:
             doc["rcm_reach"] = {p: reach_summary(v) for p, v in self.reach.items()}
         if self.validation:

@@ -62,6 +62,7 @@ class LiveValidator:
         ctx: object | None = None,
     ) -> None:
         self.calibration = calibration
+        self._live = calibration.live()
         self.cameras = cameras
         self.geometries = geometries
         self.psms = tuple(geometries)
@@ -76,13 +77,7 @@ class LiveValidator:
     def s_T_psm(self, psm: str, cart_T_ecm: Array, state: ArmState) -> Array | None:
         if not state.valid or state.measured_cp is None:
             return None
-        if psm not in self.calibration.joint or state.joint_positions is None:
-            return self.calibration.s_T_psm(psm, cart_T_ecm, state.measured_cp)
-        trackers = self.__dict__.setdefault("_backlash", {})
-        if psm not in trackers:
-            trackers[psm] = self.calibration.joint[psm].tracker()
-        lead = trackers[psm].update(state.joint_positions)
-        return self.calibration.s_T_psm(psm, cart_T_ecm, state.measured_cp, state.joint_positions, lead)
+        return self._live.s_T_psm(psm, cart_T_ecm, state.measured_cp, state.joint_positions)
 
     def parts_s(self, cart_T_ecm: Array, states: dict[str, ArmState]) -> Array:
         out = np.full((4 * len(self.psms), 4, 4), np.nan)

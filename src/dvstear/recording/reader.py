@@ -544,7 +544,9 @@ def _decode_topic(
             except ValueError:
                 bad_msgs[topic].append(t)
         if topic == "/dvstear/metadata" and docs:
-            rec.metadata = next((d for d in docs if isinstance(d, dict)), {})
+            # the first copy (written at the start), with what the last one (at close) added
+            dicts = [d for d in docs if isinstance(d, dict)]
+            rec.metadata = {**dicts[-1], **dicts[0]} if dicts else {}
         elif topic == "/dvstear/gaps":
             rec.gaps = [
                 g for g in docs if isinstance(g, dict) and {"stream", "start_ns", "end_ns"} <= set(g)

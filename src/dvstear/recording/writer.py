@@ -205,6 +205,10 @@ class RecordingWriter:
             os.fsync(bio.fileno())
         self.flushed_ns = self._max_ns
 
+    def update_metadata(self, **entries: Any) -> None:
+        """Entries known only at the end (a trial's follow score): in the metadata written at close."""
+        self._metadata.update(entries)
+
     def close(self) -> None:
         """Close the file. The metadata is written once more in the last chunk: a recording whose first
         chunk is damaged still says what it is."""

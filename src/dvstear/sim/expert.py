@@ -13,6 +13,7 @@ trajectories for a given setup are made from it by inverse kinematics in :mod:`d
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,7 +27,7 @@ from dvstear.tasks.definition import TaskDefinition
 
 Array = NDArray[np.float64]
 
-__all__ = ["EXPERT", "NOVICE", "ObjectPhase", "Performer", "ScriptedRun", "script_run"]
+__all__ = ["EXPERT", "NOVICE", "ObjectPhase", "Performer", "ScriptedRun", "follower", "script_run"]
 
 SCRIPT_RATE_HZ = 100.0
 #: How deep the jaws grip an object (metres from the jaw pivot).
@@ -47,10 +48,30 @@ class Performer:
     extra_clutches: int
     drop_probability: float
     variant: int = 0
+    #: a follower (:func:`follower`): the expert's run this much later (s) ...
+    follow_lag_s: float = 0.0
+    #: ... and this far off (task frame, m): what live follow scoring should find
+    follow_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 EXPERT = Performer("expert", speed=1.0, tremor_m=0.0003, hesitations=0, extra_clutches=0, drop_probability=0.0)
 NOVICE = Performer("novice", speed=0.6, tremor_m=0.0016, hesitations=4, extra_clutches=3, drop_probability=0.2)
+
+
+def follower(lag_s: float, offset_m: tuple[float, float, float], tremor_m: float = 0.0008) -> Performer:
+    """A novice who follows the ghosts: the expert's run of the same seed ``lag_s`` behind the
+    playback's start and ``offset_m`` off in the task frame, with tremor (the ground truth of live
+    follow scoring)."""
+    return Performer(
+        "follower",
+        speed=1.0,
+        tremor_m=tremor_m,
+        hesitations=0,
+        extra_clutches=0,
+        drop_probability=0.0,
+        follow_lag_s=float(lag_s),
+        follow_offset_m=(float(offset_m[0]), float(offset_m[1]), float(offset_m[2])),
+    )
 
 
 @dataclass(frozen=True)
@@ -462,6 +483,8 @@ def touch_script(
 
 def script_run(task: TaskDefinition, performer: Performer = EXPERT, seed: int = 0) -> ScriptedRun:
     """The scripted demonstration of ``task`` by ``performer``; the same seed gives the same run."""
+    if performer.name == "follower":
+        return _follow(script_run(task, EXPERT, seed), performer, seed)
     key = [seed, 1 if performer.name == "novice" else 0]
     rng = np.random.default_rng(key + [performer.variant] if performer.variant else key)
     if task.wire_chaser is not None:
@@ -469,3 +492,35 @@ def script_run(task: TaskDefinition, performer: Performer = EXPERT, seed: int = 
     if task.pick_and_place is not None:
         return _pick_and_place(task, performer, rng)
     raise DvstearError(f"task {task.name}: the scripted performers know wire-chaser and pick-and-place tasks only")
+
+
+def _follow(run: ScriptedRun, performer: Performer, seed: int) -> ScriptedRun:
+    """``run`` delayed by the performer's lag (holding its first pose meanwhile), moved by its offset,
+    with its tremor: a novice following the expert's ghosts."""
+    lag = performer.follow_lag_s
+    t = np.arange(0.0, run.duration_s + lag + 1e-9, 1.0 / SCRIPT_RATE_HZ)
+    src = np.clip(t - lag, 0.0, run.duration_s)
+    idx = np.clip(np.searchsorted(run.t_s, src), 0, run.t_s.size - 1)
+    rng = np.random.default_rng([seed, 3])
+    poses, jaws = {}, {}
+    for arm, P in run.s_T_psm.items():
+        out = P[idx].copy()
+        out[:, :3, 3] += np.asarray(performer.follow_offset_m) + smooth_noise(rng, t, performer.tremor_m, 4.0)
+        poses[arm] = out
+        jaws[arm] = run.jaw[arm][idx]
+
+    def later(phases: list[ObjectPhase]) -> list[ObjectPhase]:
+        return [dataclasses.replace(ph, t_s=ph.t_s + lag if ph.t_s > 0 else ph.t_s) for ph in phases]
+
+    return ScriptedRun(
+        run.task,
+        performer,
+        t,
+        poses,
+        jaws,
+        [(a + lag, b + lag) for a, b in run.clutch],
+        {k: v + lag for k, v in run.segments.items()},
+        {k: later(v) for k, v in run.objects.items()},
+        {**run.outcome, "follow_lag_s": lag, "follow_offset_m": list(performer.follow_offset_m)},
+        [c + lag for c in run.camera_taps],
+    )

@@ -208,6 +208,8 @@ def trial_metrics(
     out["hand_balance_s"] = abs(use.get("PSM1", 0.0) - use.get("PSM3", 0.0)) if len(psms) >= 2 else None
     out["hand_use_threshold_mps"] = moving_mps
     out["hand_use_window_s"] = window_s
+    # live follow scoring (AR trials): the playback's score of this trial, written into its recording
+    out["follow"] = rec.metadata.get("follow_score") or None
     if "/console/clutch" in rec.values:
         cst, down = rec.stamps["/console/clutch"], rec.values["/console/clutch"] > 0.5
         press = down & ~np.r_[False, down[:-1]]

@@ -345,6 +345,9 @@ class Trial:
             self.note = f"no end tap within {self.opts.max_duration_s:.0f} s: ended there"
         play_doc: dict[str, Any] | None = None
         try:
+            follow = None if self.playback is None or self.playback.follow is None else self.playback.follow.summary()
+            if follow and s is not None and s.writer is not None:
+                s.writer.update_metadata(follow_score=follow)  # the trial's score, in its own recording
             if rec is not None:
                 summary = s.close()
         finally:

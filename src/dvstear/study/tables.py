@@ -50,6 +50,16 @@ def _flatten(m: dict[str, Any]) -> dict[str, Any]:
         "hand_use_PSM3_s": use.get("PSM3", ""),
         "hand_balance_s": "" if m.get("hand_balance_s") is None else m["hand_balance_s"],
         "clutch_presses": m["clutch_presses"],
+        # AR trials only (the ghosts to follow): not compared between the groups
+        **{
+            f"follow_{k}_{p}": (
+                ""
+                if p not in (m.get("follow") or {})
+                else (m["follow"][p]["error_mm"]["mean"] if k == "mm" else m["follow"][p]["lag_s"])
+            )
+            for p in ("PSM1", "PSM3")
+            for k in ("mm", "lag_s")
+        },
         "notes": "; ".join(m.get("notes", [])),
     }
 
