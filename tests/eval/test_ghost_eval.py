@@ -111,3 +111,30 @@ def test_follow_scoring_finds_the_followers_known_lag(demo_quick, capsys):
     assert abs(s["lag_s"] - 1.0) <= 0.2, s
     assert abs(s["error_mm"]["mean"] - doc["true_error_mm"]["PSM1"]) < 1.0, (s, doc["true_error_mm"])
     assert s["error_at_zero_lag_mm"] > s["error_mm"]["mean"]
+
+
+def test_fused_tracking_takes_out_a_bad_hand_eye_without_jitter(demo_quick, tmp_path, capsys):
+    """The three --ecm-tracking modes on the same rendered frames, 40 % of the markers hidden by
+    shaft-like bars, the endoscope moving, the hand-eye 5 mm off: the kinematic ghost carries the
+    hand-eye error through every move, the fused one takes most of it out without shaking more. (The
+    visual one alone holds while the markers are hidden: how much that costs depends on whether the
+    endoscope moves meanwhile, so it is measured, in BENCHMARKS.md, not bounded here.)"""
+    _doc, out = demo_quick
+    bad = tmp_path / "rig"
+    shutil.copytree(out / "rig", bad)
+    data = yaml.safe_load((bad / "hand_eye.yaml").read_text())
+    for key in ("ecm_T_lc", "ecm_T_rc"):
+        T = np.asarray(data[key])
+        T[:3, 3] += T[:3, :3] @ np.array([0.005, 0.0, 0.0])
+        data[key] = T.tolist()
+    (bad / "hand_eye.yaml").write_text(yaml.safe_dump(data))
+    args = ["eval", "tracking", "--rig", str(bad), "--recording", str(out / "expert"), "--seconds", "14"]
+    assert main([*args, "--occlusion", "0.4", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert doc["ecm_rotation_deg"] >= 20.0 and doc["occlusion"] == 0.4
+    m = doc["modes"]
+    pooled = {k: np.mean([v["mean"] for v in m[k]["tip_error_mm"].values()]) for k in m}
+    assert pooled["fused"] < pooled["kinematic"] - 0.3, pooled
+    for p in ("PSM1", "PSM3"):
+        assert m["fused"]["jitter_px"][p] < m["kinematic"]["jitter_px"][p] + 0.3, m
+    assert m["fused"]["tracking"]["held_fraction"] > 0.0  # the markers were hidden at times

@@ -77,6 +77,6 @@ def test_the_cue_is_drawn_in_both_eyes(ghost):
     imgs = (np.zeros((360, 640, 3), np.uint8), np.zeros((360, 640, 3), np.uint8))
     draw_cues(imgs, [FollowCue("PSM1", 2.0, 0.5), FollowCue("PSM3", 12.0, 0.5)])
     for img in imgs:
-        top = img[:80, :320]
+        top = img[-100:, :320]
         assert (top[..., 1] > 150).sum() > 500  # green box for the close one
         assert ((top[..., 0] > 150) & (top[..., 1] < 80)).sum() > 500  # red box for the far one

@@ -166,6 +166,15 @@ class PlaybackActivity(Activity):
             "gaps": gaps,
             "psms": list(s.psms),
             "ghost": s.options.ghost,
+            "ecm_tracking": s.options.ecm_tracking,
+            "tracked": None if s.compositor.tracker is None else s.compositor.tracker.last,
+            "follow": []
+            if s.follow is None
+            else [
+                {"psm": c.psm, "distance_mm": c.distance_mm, "lag_s": c.lag_s}
+                for p in s.follow.psms
+                if (c := s.follow.cue(p)) is not None
+            ],
             "warned": sorted(s.compositor.warned),
             "frames": st.frames,
             "composited": st.composited,

@@ -232,8 +232,16 @@ class PlaybackTab(_Tab):
         )
         top.addWidget(QtWidgets.QLabel("recording"))
         top.addWidget(self.recording, 1)
+        self.tracking = QtWidgets.QComboBox()
+        self.tracking.addItems(["kinematic", "visual", "fused"])
+        self.tracking.setToolTip(
+            "where the task is seen from as the endoscope moves: kinematic (the ECM's kinematics, the paper's), "
+            "visual (the markers in view), fused (the kinematics corrected by the markers); from the next Play"
+        )
         top.addWidget(QtWidgets.QLabel("ghost"))
         top.addWidget(self.ghost)
+        top.addWidget(QtWidgets.QLabel("ECM"))
+        top.addWidget(self.tracking)
         for w in (browse, self.play, self.stop):
             top.addWidget(w)
         lay.addLayout(top)
@@ -337,7 +345,10 @@ class PlaybackTab(_Tab):
         from dvstear.playback.session import PlaybackOptions
 
         opts = PlaybackOptions(
-            speed=float(SPEEDS[self.speed.currentIndex()]), loop=self.loop.isChecked(), ghost=self.ghost.currentText()
+            speed=float(SPEEDS[self.speed.currentIndex()]),
+            loop=self.loop.isChecked(),
+            ghost=self.ghost.currentText(),
+            ecm_tracking=self.tracking.currentText(),
         )
         validation = self.win.validation.isChecked()
         self._segments_of = None
@@ -379,6 +390,11 @@ class PlaybackTab(_Tab):
             f"{pb['speed']:g}x{', loop' if pb['loop'] else ''}; segment {pb['segment'] or '-'}; "
             f"{pb['composited']}/{pb['frames']} frames with ghosts"
             + (f"; {pb['ghost']} ghost" if pb.get("ghost") else "")
+            + (f", {pb['ecm_tracking']} ECM tracking ({pb['tracked']})" if pb.get("tracked") else "")
+            + "".join(
+                f"; {c['psm']} {c['distance_mm']:.1f} mm from the ghost (lag {c['lag_s']:.1f} s)"
+                for c in pb.get("follow", [])
+            )
             + (f"; out of this arm's reach: {', '.join(pb['warned'])}" if pb.get("warned") else "")
             + (" (calibration: the twin's truth)" if pb.get("oracle") else "")
         )

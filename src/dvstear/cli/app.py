@@ -42,6 +42,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--tab", choices=("playback", "recording", "calibration", "output", "study"), help="the screen shown first"
     )
+    p.add_argument(
+        "--ecm-tracking",
+        choices=("kinematic", "visual", "fused"),
+        default="kinematic",
+        help="the Playback screen's ECM tracking: kinematic (the paper's), visual (the markers), fused (both)",
+    )
     p.add_argument("--sim-time", action="store_true", help="the twin in simulated time (as fast as it computes)")
     p.add_argument("--screenshot", type=Path, help="save a screenshot of the main window to this PNG, then exit")
     p.add_argument("--after", type=float, default=10.0, help="with --screenshot: seconds of playback first")
@@ -138,6 +144,7 @@ def run_app(args: argparse.Namespace) -> int:
     win = MainWindow(engine, rig=args.rig, recordings=args.recordings, study=args.study)
     win.resize(w, h)
     win.playback.ghost.setCurrentText(args.ghost)
+    win.playback.tracking.setCurrentText(args.ecm_tracking)
     if args.tab:
         names = {
             "playback": win.playback,

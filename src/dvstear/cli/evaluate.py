@@ -109,6 +109,59 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--json", action="store_true")
     f.set_defaults(func=run_follow)
 
+    t = esub.add_parser(
+        "tracking",
+        help="the --ecm-tracking modes (kinematic, visual, fused) on the same frames, markers partly hidden",
+        description="Replays a twin recording over another setup with the endoscope moving, renders the frames with "
+        "a share of the markers hidden by shaft-like bars, and scores the ghosts of each tracking mode against the "
+        "expert's true instruments: tip error and jitter.",
+    )
+    t.add_argument("--rig", type=Path, required=True, help="the rig the recording was made with")
+    t.add_argument("--recording", type=Path, required=True, help="a recording made on the twin")
+    t.add_argument("--setup", default="B", help="the novice's setup (A, B, C; default B)")
+    t.add_argument("--seed", type=int, default=1, help="the novice session's seed (the endoscope's moves)")
+    t.add_argument("--occlusion", type=float, default=0.4, help="share of the markers hidden at any time (0..1)")
+    t.add_argument("--seconds", type=float, default=20.0, help="seconds of playback")
+    t.add_argument("--fps", type=float, default=10.0, help="frames per second")
+    add_errors_option(t)
+    t.add_argument("--json", action="store_true")
+    t.set_defaults(func=run_tracking)
+
+
+def run_tracking(args: argparse.Namespace) -> int:
+    from dvstear.calibration.rig import Rig
+    from dvstear.eval.tracking_eval import TrackingEvalConfig, eval_tracking
+
+    if not 0.0 <= args.occlusion <= 1.0:
+        raise UsageError("--occlusion is a share between 0 and 1")
+    if not args.rig.is_dir():
+        raise UsageError(f"--rig {args.rig}: no such rig folder")
+    cfg = TrackingEvalConfig(
+        setup=args.setup,
+        seed=args.seed,
+        errors=args.errors,
+        seconds=args.seconds,
+        fps=args.fps,
+        occlusion=args.occlusion,
+    )
+    say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
+    doc = eval_tracking(Rig(args.rig), args.recording, cfg, progress=say)
+    if args.json:
+        print_json(doc)
+        return 0
+    print(
+        f"setup {doc['setup']}, {doc['errors']} errors, endoscope moved up to {doc['ecm_rotation_deg']:.0f} deg, "
+        f"{100 * doc['occlusion']:.0f} % of the markers hidden, {doc['frames']} frames:"
+    )
+    for mode, m in doc["modes"].items():
+        cells = "; ".join(
+            f"{p} tip {v['mean']:.2f} mm (p95 {v['p95']:.2f}), jitter {m['jitter_px'][p]:.2f} px"
+            for p, v in sorted(m["tip_error_mm"].items())
+        )
+        tr = m["tracking"]
+        print(f"  {mode:9s} {cells}; markers read in {100 * tr['measured_fraction']:.0f} % of frames")
+    return 0
+
 
 def run_follow(args: argparse.Namespace) -> int:
     from dvstear.calibration.rig import Rig

@@ -41,6 +41,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="expert: the recorded instrument as it was (the paper's); rcm: the expert's tool pose held by this "
         "robot's own arm, its shaft through this PSM's remote centre of motion (warning colour where out of reach)",
     )
+    p.add_argument(
+        "--ecm-tracking",
+        choices=("kinematic", "visual", "fused"),
+        default="kinematic",
+        help="where the task is seen from as the endoscope moves: kinematic (the ECM's kinematics, the paper's), "
+        "visual (the markers in view, every frame), fused (the kinematics corrected by the markers)",
+    )
     p.add_argument("--validate", action="store_true", help="also draw the live instruments (calibration check)")
     p.add_argument("--out", type=Path, help="folder for left.mp4, right.mp4, side_by_side.mp4")
     p.add_argument("--window", action="store_true", help="show a live window (needs a display)")
@@ -211,6 +218,7 @@ def run_play(args: argparse.Namespace) -> int:
         window=args.window,
         publish=not args.no_publish,
         ghost=args.ghost,
+        ecm_tracking=args.ecm_tracking,
     )
     if options.loop and not args.duration and not args.window:
         raise UsageError("--loop needs --duration (or --window, to quit from)")

@@ -51,6 +51,16 @@ class GhostErrors:
     true_tip_s: dict[str, list[Array]] = field(default_factory=dict)
     recording_mm: dict[str, list[float]] = field(default_factory=dict)
     playback_mm: dict[str, list[float]] = field(default_factory=dict)
+    #: left eye: where the ghost's tip is drawn minus where the true tip is seen (px vectors)
+    px_left_vec: dict[str, list[Array]] = field(default_factory=dict)
+
+    def jitter_px(self, psm: str) -> float:
+        """RMS frame-to-frame change of the left eye's image error (px): 0 for an error that stays put
+        (however large), large for a ghost that shakes about the instrument it should cover."""
+        v = np.asarray(self.px_left_vec.get(psm, [])).reshape(-1, 2)
+        if len(v) < 3:
+            return float("nan")
+        return float(np.sqrt(np.mean(np.sum(np.diff(v, axis=0) ** 2, axis=1))))
 
     def arrays(self, psm: str) -> dict[str, Array]:
         return {
@@ -75,18 +85,24 @@ def ghost_errors(
     novice_truth: TwinTruth,
     frames: list[tuple[int, int, Array]],
     out: GhostErrors | None = None,
+    views: list[tuple[Array, Array]] | None = None,
 ) -> GhostErrors:
-    """Errors at ``frames`` = (video stamp, recording time, measured ``cart_T_ecm`` used for eq. 3)."""
+    """Errors at ``frames`` = (video stamp, recording time, measured ``cart_T_ecm`` used for eq. 3);
+    ``views``: per frame, the ``(lc_T_s, rc_T_s)`` the ghosts were drawn with when not eq. 3's (a
+    :class:`~dvstear.registration.tracking.TaskTracker`)."""
     res = out or GhostErrors()
     for psm in trajectory.psms:
         geo = trajectory.tracks[psm].geometry
         tip_psm = geo.psm_T_w @ np.array([*geo.jaw_tip_w, 1.0])
-        for video_ns, rec_ns, cart_T_ecm in frames:
+        for k, (video_ns, rec_ns, cart_T_ecm) in enumerate(frames):
             s_T_rec = trajectory.s_T_psm(psm, rec_ns)
             if s_T_rec is None:
                 continue
-            lc_T_s_est = calibration.lc_T_s(cart_T_ecm)
-            rc_T_s_est = calibration.rc_T_s(cart_T_ecm)
+            if views is not None:
+                lc_T_s_est, rc_T_s_est = views[k]
+            else:
+                lc_T_s_est = calibration.lc_T_s(cart_T_ecm)
+                rc_T_s_est = calibration.rc_T_s(cart_T_ecm)
             # the image stamped video_ns shows the scene as it was when it was taken (the video's latency)
             seen_ns = novice_truth.capture_ns(video_ns)
             lc_T_s_true = novice_truth.lc_T_s(seen_ns)
@@ -112,6 +128,8 @@ def ghost_errors(
                 drawn = cam_est.project((est @ s_T_rec @ tip_psm)[:3][None])[0]
                 seen = cam_true.project((true_ @ s_T_true @ tip_psm)[:3][None])[0]
                 eyes[eye].append(float(np.linalg.norm(drawn - seen)))
+                if eye == "left":
+                    res.px_left_vec.setdefault(psm, []).append(drawn - seen)
     return res
 
 

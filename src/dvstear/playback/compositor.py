@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -26,6 +27,9 @@ from dvstear.render.ghost import GhostPart, GhostRenderer, GhostStyle
 from dvstear.render.instrument import instrument_meshes, load_cad_parts
 from dvstear.render.layer import GhostLayer, composite_layer, composite_scratch
 from dvstear.render.meshes import Mesh
+
+if TYPE_CHECKING:
+    from dvstear.registration.tracking import TaskTracker
 
 Array = NDArray[np.float64]
 U8 = NDArray[np.uint8]
@@ -93,6 +97,8 @@ class Compositor:
         self._outs: list[U8 | None] = [None, None]
         self.last_layers: tuple[GhostLayer, GhostLayer] | None = None
         self._style = self.renderer.style
+        #: where the task is seen from per frame when not from the kinematics alone (``--ecm-tracking``)
+        self.tracker: TaskTracker | None = None
         #: PSMs drawn in the warning colour now (an ``rcm`` ghost the novice's arm cannot hold)
         self.warned: frozenset[str] = frozenset()
 
@@ -124,7 +130,9 @@ class Compositor:
         return GhostPoses(rec_ns, out, valid)
 
     def eye_T_s(self, cart_T_ecm: ArrayLike) -> tuple[Array, Array]:
-        """Eq. 3 for both eyes at this ECM pose."""
+        """Eq. 3 for both eyes at this ECM pose (or the tracker's views of this frame)."""
+        if self.tracker is not None:
+            return self.tracker.views(np.asarray(cart_T_ecm, dtype=np.float64))
         return self.calibration.lc_T_s(cart_T_ecm), self.calibration.rc_T_s(cart_T_ecm)
 
     def composite(

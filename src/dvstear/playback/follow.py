@@ -172,8 +172,8 @@ _CUE_RGB = {"good": (60, 200, 80), "fair": (255, 190, 0), "off": (230, 40, 40)}
 
 
 def draw_cues(images: Any, cues: list[FollowCue]) -> None:
-    """The follow cue in the top-left corner of both eyes, in place: per PSM its distance from the
-    ghost (lag taken out) on a colour that says how close (:data:`CUE_MM`)."""
+    """The follow cue in the bottom-left corner of both eyes (clear of the view's labels), in place:
+    per PSM its distance from the ghost (lag taken out) on a colour that says how close (:data:`CUE_MM`)."""
     import cv2
 
     if not cues:
@@ -181,11 +181,12 @@ def draw_cues(images: Any, cues: list[FollowCue]) -> None:
     for img in images:
         h = img.shape[0]
         scale = max(0.45, h / 1080.0)
-        y = int(34 * scale)
+        line = int(56 * scale)
+        y = h - int(20 * scale) - line * (len(cues) - 1)
         for c in cues:
             text = f"{c.psm} {c.distance_mm:4.1f} mm (lag {c.lag_s:.1f} s)"
             (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 2)
             x0, y0 = int(12 * scale), y - th - int(8 * scale)
             cv2.rectangle(img, (x0, y0), (x0 + tw + int(16 * scale), y + int(8 * scale)), _CUE_RGB[c.level], -1)
             cv2.putText(img, text, (x0 + int(8 * scale), y), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 2)
-            y += th + int(22 * scale)
+            y += line

@@ -160,6 +160,8 @@ class Player:
             out = (frame.left, frame.right)
         else:
             t0 = time.perf_counter()
+            if self.compositor.tracker is not None:  # the markers, read before anything is drawn
+                self.compositor.tracker.update(frame.left, frame.right, cart_T_ecm)
             # on the source's own images when it no longer needs them (no copy per eye)
             out = self.compositor.composite(frame.left, frame.right, cart_T_ecm, rec_ns, in_place=frame.owned)
             self.stats.compose_s.append(time.perf_counter() - t0)

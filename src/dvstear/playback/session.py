@@ -52,6 +52,9 @@ class PlaybackOptions:
     #: ``expert``: the recorded instrument, shaft and all (the paper's); ``rcm``: the expert's tool
     #: pose held by the novice's own arm, its shaft through the novice's RCM (:mod:`dvstear.playback.rcm`)
     ghost: str = "expert"
+    #: where the task is seen from: ``kinematic`` (eq. 3, the paper's), ``visual`` (the live markers),
+    #: ``fused`` (the kinematics corrected by the markers): :mod:`dvstear.registration.tracking`
+    ecm_tracking: str = "kinematic"
     #: score the live instruments against the ghosts (:mod:`dvstear.playback.follow`) and show the cue
     follow: bool = True
 
@@ -190,6 +193,10 @@ class PlaybackSession:
             samples=options.msaa,
             layer_scale=options.layer_scale,
         )
+        if options.ecm_tracking != "kinematic":
+            from dvstear.registration.tracking import TaskTracker
+
+            self.compositor.tracker = TaskTracker(cal, cams, task, options.ecm_tracking)
         self.outputs: list[FrameSink] = []
         self.videos: dict[str, str] = {}
         if options.out:
@@ -299,6 +306,9 @@ class PlaybackSession:
         doc["ghost"] = self.options.ghost
         if self.follow is not None:
             doc["follow"] = self.follow.summary()
+        doc["ecm_tracking"] = self.options.ecm_tracking
+        if self.compositor.tracker is not None:
+            doc["tracking"] = self.compositor.tracker.stats.summary()
         if self.reach:
             doc["rcm_reach"] = {p: reach_summary(v) for p, v in self.reach.items()}
         if self.validation:
