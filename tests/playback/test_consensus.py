@@ -132,3 +132,48 @@ def test_consensus_of_demonstrations_at_different_paces(demos, tmp_path):
         assert all(jc < jerk_rms(r.s_T_psm(psm)[1][:, :3, 3], 100.0) for r in recs)
     # aligned: the same motion, millimetres apart (unaligned, the paces would put them centimetres apart)
     assert c.spread["PSM1"][:, 0].mean() < 5.0, c.spread["PSM1"][:, 0].mean()
+
+
+@pytest.mark.slow
+def test_the_spread_tube_is_drawn_where_the_tips_go_and_as_wide_as_the_spread(demos, tmp_path):
+    """The consensus's spread drawn along the tip path: pixels change along the projected path (and
+    nowhere far from it), and a spread ten times wider covers several times more of the image. A
+    recording that is not a consensus is refused with a message."""
+    from dvstear.camera.model import CameraModel
+    from dvstear.errors import DvstearError
+    from dvstear.playback.spread import SpreadTube
+    from dvstear.playback.trajectory import GhostTrajectory
+    from dvstear.recording.reader import read_recording
+
+    _root, inputs = demos
+    assert main(["consensus", *map(str, inputs), "--out", str(tmp_path / "m.mcap")]) == 0
+    rec = read_recording(tmp_path / "m" / "m.mcap")
+    traj = GhostTrajectory.from_recording(rec)
+    cam = CameraModel(640, 360, np.array([[500.0, 0, 320], [0, 500.0, 180], [0, 0, 1]]), np.zeros(5))
+    c_T_s = np.eye(4)
+    c_T_s[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking down at the task from 25 cm
+    c_T_s[2, 3] = 0.25
+    t = traj.start_ns + (traj.end_ns - traj.start_ns) // 3
+
+    def covered(tube):
+        imgs = (np.full((360, 640, 3), 90, np.uint8), np.full((360, 640, 3), 90, np.uint8))
+        tube.draw(imgs, (c_T_s, c_T_s), (cam, cam), t)
+        return np.any(imgs[0] != 90, axis=2)
+
+    tube = SpreadTube(rec, traj)
+    mask = covered(tube)
+    assert mask.sum() > 100
+    tips, radius = tube.path("PSM1", t)
+    px = cam.project(tips @ c_T_s[:3, :3].T + c_T_s[:3, 3])
+    ys, xs = np.nonzero(mask)
+    near = np.min(np.hypot(xs[:, None] - px[None, :, 0], ys[:, None] - px[None, :, 1]), axis=1)
+    others = tube.path("PSM3", t)[0]
+    px3 = cam.project(others @ c_T_s[:3, :3].T + c_T_s[:3, 3])
+    near3 = np.min(np.hypot(xs[:, None] - px3[None, :, 0], ys[:, None] - px3[None, :, 1]), axis=1)
+    widest = 2 * radius.max() * 500.0 / 0.2
+    assert np.all(np.minimum(near, near3) <= widest + 3)
+    wide = SpreadTube(rec, traj)
+    wide.spread = {p: (st, r * 10.0) for p, (st, r) in tube.spread.items()}
+    assert covered(wide).sum() > 3 * mask.sum()
+    with pytest.raises(DvstearError, match="consensus"):
+        SpreadTube(read_recording(inputs[0]), GhostTrajectory.from_recording(read_recording(inputs[0])))

@@ -56,6 +56,8 @@ class PlaybackActivity(Activity):
         self.options.out = None
         self.options.validate = True  # built once; shown on demand (:attr:`validation`)
         self.validation = validation
+        #: draw a consensus recording's spread tube
+        self.spread = True
         self.session: Any = None
         self._reading: concurrent.futures.Future[Any] | None = None
         self._sources: Any = None
@@ -76,11 +78,14 @@ class PlaybackActivity(Activity):
         if self.recording.loss():
             engine.emit("warning", f"{self.path.name}: {self.recording.loss()}")
         cal, _, oracle = engine.calibration()
+        # a consensus recording: its spread tube is built (shown while :attr:`spread` is on)
+        self.options.spread = any(t.endswith("/consensus_spread") for t in self.recording.joints)
         self._sources = engine.branch_sources()
         self.session = PlaybackSession(
             self._sources, self.recording, engine.rig, self.options, calibration=(cal, oracle)
         )
         self.session.show_validation = self.validation
+        self.session.show_spread = self.spread
         engine.emit("info", f"playing {self.path.name} ({self.session.traj.duration_ns * 1e-9:.1f} s)")
 
     def on_frame(self, engine: Engine, frame: StereoFrame, images: Images) -> Images:
@@ -89,6 +94,7 @@ class PlaybackActivity(Activity):
                 return images
             self._build(engine)
         self.session.show_validation = self.validation
+        self.session.show_spread = self.spread
         return self.session.player.process(frame)
 
     # controls (on the engine thread) -------------------------------------------------------------
@@ -115,6 +121,9 @@ class PlaybackActivity(Activity):
 
     def set_loop(self, loop: bool) -> None:
         self._need().clock.loop = bool(loop)
+
+    def set_spread(self, on: bool) -> None:
+        self.spread = bool(on)
 
     def set_style(
         self, hidden: set[str] | None = None, opacity_scale: float | None = None, colors: dict | None = None
@@ -166,6 +175,7 @@ class PlaybackActivity(Activity):
             "gaps": gaps,
             "psms": list(s.psms),
             "ghost": s.options.ghost,
+            "spread": s.spread is not None,
             "ecm_tracking": s.options.ecm_tracking,
             "tracked": None if s.compositor.tracker is None else s.compositor.tracker.last,
             "follow": []

@@ -301,6 +301,12 @@ class PlaybackTab(_Tab):
             self.part_boxes[part] = cb
             look.addWidget(cb)
         look.addSpacing(16)
+        self.spread = QtWidgets.QCheckBox("spread tube")
+        self.spread.setChecked(True)
+        self.spread.setToolTip("a consensus recording: how far its demonstrations spread, as a tube along the tips")
+        self.spread.toggled.connect(lambda on: self.act("playback", "set_spread", on))
+        look.addWidget(self.spread)
+        look.addSpacing(16)
         look.addWidget(QtWidgets.QLabel("opacity"))
         self.opacity = QtWidgets.QSlider(QtCore.Qt.Orientation.Horizontal)
         self.opacity.setRange(10, 250)
@@ -381,6 +387,7 @@ class PlaybackTab(_Tab):
             return
         self.timeline.set_state(pb["fraction"], pb["segments"], pb["gaps"], pb["duration_s"])
         self.buttons["toggle_pause"].setText("Play" if pb["state"] == "paused" else "Pause")
+        self.spread.setEnabled(bool(pb.get("spread")))
         if self._segments_of != pb["path"]:
             self._segments_of = pb["path"]
             self.segment.clear()
@@ -392,7 +399,8 @@ class PlaybackTab(_Tab):
             + (f"; {pb['ghost']} ghost" if pb.get("ghost") else "")
             + (f", {pb['ecm_tracking']} ECM tracking ({pb['tracked']})" if pb.get("tracked") else "")
             + "".join(
-                f"; {c['psm']} {c['distance_mm']:.1f} mm from the ghost (lag {c['lag_s']:.1f} s)"
+                f"; {c['psm']} {c['distance_mm']:.1f} mm from the ghost"
+                + ("" if c["lag_s"] is None else f" (lag {c['lag_s']:.1f} s)")
                 for c in pb.get("follow", [])
             )
             + (f"; out of this arm's reach: {', '.join(pb['warned'])}" if pb.get("warned") else "")

@@ -196,7 +196,9 @@ def run_follow(args: argparse.Namespace) -> int:
     )
     for psm, v in doc["follow"].items():
         print(
-            f"  {psm}: scored lag {v['lag_s']:.2f} s, distance {v['error_mm']['mean']:.2f} mm mean "
+            f"  {psm}: scored lag "
+            + ("- (the ghost stood still)" if v["lag_s"] is None else f"{v['lag_s']:.2f} s")
+            + f", distance {v['error_mm']['mean']:.2f} mm mean "
             f"(truth {doc['true_error_mm'][psm]:.2f} mm; {v['error_at_zero_lag_mm']:.1f} mm without the lag)"
         )
     return 0

@@ -48,6 +48,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="where the task is seen from as the endoscope moves: kinematic (the ECM's kinematics, the paper's), "
         "visual (the markers in view, every frame), fused (the kinematics corrected by the markers)",
     )
+    p.add_argument(
+        "--spread",
+        action="store_true",
+        help="a consensus recording (dvstear consensus): draw how far its demonstrations spread as a translucent "
+        "tube along the ghost's tip path",
+    )
     p.add_argument("--validate", action="store_true", help="also draw the live instruments (calibration check)")
     p.add_argument("--out", type=Path, help="folder for left.mp4, right.mp4, side_by_side.mp4")
     p.add_argument("--window", action="store_true", help="show a live window (needs a display)")
@@ -219,6 +225,7 @@ def run_play(args: argparse.Namespace) -> int:
         publish=not args.no_publish,
         ghost=args.ghost,
         ecm_tracking=args.ecm_tracking,
+        spread=args.spread,
     )
     if options.loop and not args.duration and not args.window:
         raise UsageError("--loop needs --duration (or --window, to quit from)")

@@ -146,6 +146,8 @@ def eval_tracking(
         s = summary(errs)
         doc["modes"][mode] = {
             "tip_error_mm": s["tip_error_mm"],
+            # the part the tracking can change: where the ghost is drawn against the recorded pose
+            "playback_error_mm": {p: v["playback"] for p, v in s["tip_error_split_mm"].items()},
             "image_error_px": {p: v["left"] for p, v in s["image_error_px"].items()},
             "jitter_px": {p: errs.jitter_px(p) for p in errs.tip_mm},
             "tracking": tracker.stats.summary(),

@@ -34,13 +34,15 @@ __all__ = ["CUE_MM", "FollowCue", "FollowScorer", "draw_cues"]
 
 #: cue colours: within the first bound green, then amber, red beyond the second (mm)
 CUE_MM = (3.0, 8.0)
+#: a ghost slower than this on average (m/s) over the samples says nothing about the lag
+STILL_MPS = 0.002
 
 
 @dataclass(frozen=True)
 class FollowCue:
     psm: str
     distance_mm: float
-    lag_s: float
+    lag_s: float | None  # None: the ghost stood still (no lag to find)
 
     @property
     def level(self) -> str:
@@ -81,7 +83,7 @@ class FollowScorer:
         #: per PSM: (video stamp, recording time, live tip in the task frame)
         self.samples: dict[str, list[tuple[int, int, Array]]] = {p: [] for p in self.psms}
         self._recent: dict[str, deque[tuple[int, int, Array]]] = {p: deque() for p in self.psms}
-        self._lag: dict[str, float] = {}
+        self._lag: dict[str, float | None] = {}
         self._lag_at: dict[str, int] = {}
 
     def ghost_tip(self, psm: str, rec_ns: Any) -> Array:
@@ -107,8 +109,9 @@ class FollowScorer:
         while recent and stamp_ns - recent[0][0] > self.window_ns:
             recent.popleft()
 
-    def _fit(self, psm: str, rows: Any) -> tuple[float, Array, Array] | None:
-        """(lag s, distances at that lag mm, distances at zero lag mm) over ``rows``."""
+    def _fit(self, psm: str, rows: Any) -> tuple[float | None, Array, Array] | None:
+        """(lag s, distances at that lag mm, distances at zero lag mm) over ``rows``; the lag is None
+        (and taken as 0) where the ghost hardly moved: any lag fits a ghost that stands still."""
         if len(rows) < 5:
             return None
         rec = np.array([r for _, r, _ in rows], dtype=np.float64)
@@ -122,12 +125,16 @@ class FollowScorer:
         wd = np.where(ok, d**2 * w[None], 0.0).sum(axis=1)
         ws = np.where(ok, w[None], 0.0).sum(axis=1)
         cost = np.where(ws > 0, wd / np.maximum(ws, 1e-300), np.inf)
-        k = int(np.argmin(cost))
-        if not np.isfinite(cost[k]):
-            return None
+        if not np.isfinite(w).any() or float(np.mean(w)) < STILL_MPS:
+            k, lag = 0, None
+        else:
+            k = int(np.argmin(cost))
+            lag = float(self.lags_ns[k] * 1e-9)
         at = d[k][np.isfinite(d[k])]
         zero = d[0][np.isfinite(d[0])]
-        return float(self.lags_ns[k] * 1e-9), at, zero
+        if at.size == 0:
+            return None
+        return lag, at, zero
 
     def cue(self, psm: str) -> FollowCue | None:
         """The latest sample's distance at the lag of the last few seconds (the lag refitted each 0.5 s)."""
@@ -141,7 +148,7 @@ class FollowScorer:
                 return None
             self._lag[psm], self._lag_at[psm] = fit[0], last[0]
         lag = self._lag[psm]
-        g = self.ghost_tip(psm, last[1] - lag * 1e9)[0]
+        g = self.ghost_tip(psm, last[1] - (lag or 0.0) * 1e9)[0]
         if not np.isfinite(g).all():
             return None
         return FollowCue(psm, float(np.linalg.norm(g - last[2]) * 1e3), lag)
@@ -184,7 +191,7 @@ def draw_cues(images: Any, cues: list[FollowCue]) -> None:
         line = int(56 * scale)
         y = h - int(20 * scale) - line * (len(cues) - 1)
         for c in cues:
-            text = f"{c.psm} {c.distance_mm:4.1f} mm (lag {c.lag_s:.1f} s)"
+            text = f"{c.psm} {c.distance_mm:4.1f} mm " + ("(still)" if c.lag_s is None else f"(lag {c.lag_s:.1f} s)")
             (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 2)
             x0, y0 = int(12 * scale), y - th - int(8 * scale)
             cv2.rectangle(img, (x0, y0), (x0 + tw + int(16 * scale), y + int(8 * scale)), _CUE_RGB[c.level], -1)

@@ -55,6 +55,8 @@ class PlaybackOptions:
     #: where the task is seen from: ``kinematic`` (eq. 3, the paper's), ``visual`` (the live markers),
     #: ``fused`` (the kinematics corrected by the markers): :mod:`dvstear.registration.tracking`
     ecm_tracking: str = "kinematic"
+    #: a consensus recording's spread as a translucent tube around the ghost's tip path
+    spread: bool = False
     #: score the live instruments against the ghosts (:mod:`dvstear.playback.follow`) and show the cue
     follow: bool = True
 
@@ -193,6 +195,13 @@ class PlaybackSession:
             samples=options.msaa,
             layer_scale=options.layer_scale,
         )
+        self.spread = None
+        if options.spread:
+            from dvstear.playback.spread import SpreadTube
+
+            self.spread = SpreadTube(recording, GhostTrajectory.from_recording(recording))
+        #: the tube drawn (the operator app toggles it)
+        self.show_spread = True
         if options.ecm_tracking != "kinematic":
             from dvstear.registration.tracking import TaskTracker
 
@@ -256,6 +265,10 @@ class PlaybackSession:
             )
 
     def _on_frame(self, frame: StereoFrame, rec_ns: int, images: Any) -> None:
+        if self.spread is not None and self.show_spread:
+            cart_T_ecm = self.player.ecm.at(frame.stamp_ns - self.player.video_latency_ns)
+            if cart_T_ecm is not None:
+                self.spread.draw(images, self.compositor.eye_T_s(cart_T_ecm), self.compositor.cameras, rec_ns)
         if self.follow is not None and self.show_follow:
             from dvstear.playback.follow import draw_cues
 

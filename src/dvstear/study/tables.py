@@ -36,6 +36,16 @@ METRIC_COLUMNS = (
 )
 
 
+def _follow_columns(follow: dict[str, Any]) -> dict[str, Any]:
+    """Live follow scoring (AR trials only, the ghosts to follow): not compared between the groups."""
+    out: dict[str, Any] = {}
+    for p in ("PSM1", "PSM3"):
+        f = follow.get(p)
+        out[f"follow_mm_{p}"] = "" if f is None else f["error_mm"]["mean"]
+        out[f"follow_lag_s_{p}"] = "" if f is None or f.get("lag_s") is None else f["lag_s"]
+    return out
+
+
 def _flatten(m: dict[str, Any]) -> dict[str, Any]:
     c = m.get("collisions") or {}
     use = m.get("hand_use_s") or {}
@@ -51,15 +61,7 @@ def _flatten(m: dict[str, Any]) -> dict[str, Any]:
         "hand_balance_s": "" if m.get("hand_balance_s") is None else m["hand_balance_s"],
         "clutch_presses": m["clutch_presses"],
         # AR trials only (the ghosts to follow): not compared between the groups
-        **{
-            f"follow_{k}_{p}": (
-                ""
-                if p not in (m.get("follow") or {})
-                else (m["follow"][p]["error_mm"]["mean"] if k == "mm" else m["follow"][p]["lag_s"])
-            )
-            for p in ("PSM1", "PSM3")
-            for k in ("mm", "lag_s")
-        },
+        **_follow_columns(m.get("follow") or {}),
         "notes": "; ".join(m.get("notes", [])),
     }
 
