@@ -139,3 +139,38 @@ def test_player_stops_when_the_video_stops(scene):
     player = Player(Silent(), NoRobot(), None, PlaybackClock(traj.start_ns, traj.end_ns), [])
     stats = player.run(max_frames=10, idle_timeout_s=0.2)
     assert stats.video_stopped and stats.frames == 0
+
+
+def test_a_ghost_out_of_reach_is_drawn_in_the_warning_colour(scene):
+    """A trajectory that flags PSM1 (the rcm ghost where the novice's arm cannot hold the pose):
+    PSM1's ghost turns orange while flagged and back when not; the chosen style is kept."""
+    from dvstear.playback.rcm import WARNING_COLOR
+
+    twin, truth, traj, cal = scene
+
+    class Flagged(GhostTrajectory):
+        flag = True
+
+        def warning(self, psm, t_ns):
+            return psm == "PSM1" and self.flag
+
+    flagged = Flagged(traj.tracks, traj.segments)
+    comp = Compositor(flagged, cal, (truth.stereo.left, truth.stereo.right), psms=("PSM1",))
+    t = twin.epoch_ns + 1_500_000_000
+    try:
+
+        def redness():
+            left, _ = comp.composite(
+                np.zeros((360, 640, 3), np.uint8), np.zeros((360, 640, 3), np.uint8), truth.cart_T_ecm(t), t
+            )
+            px = left[left.sum(axis=2) > 30].astype(float)
+            return float(px[:, 0].mean() - px[:, 1].mean())
+
+        warned = redness()
+        assert comp.warned == {"PSM1"} and comp.style.color("PSM1") != WARNING_COLOR
+        flagged.flag = False
+        calm = redness()
+        assert comp.warned == frozenset()
+        assert warned > calm + 40.0, (warned, calm)
+    finally:
+        comp.release()

@@ -11,6 +11,9 @@ import pytest
 
 from dvstear.cli.main import main
 
+# the demonstrations are recorded once per worker: keep this module's tests on one
+pytestmark = pytest.mark.xdist_group("consensus")
+
 
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):

@@ -99,6 +99,15 @@ def test_an_ar_trial_plays_the_demonstration_and_a_noar_trial_does_not(tmp_path)
     assert frames > 100 and ar.playback is not None and ar.playback["composited"] > 100
     started = [e for e in study.events() if e["event"] == "trial_started"]
     assert [e["ar"] for e in started] == [True, False] and started[0]["ar_shown"] is True
+    # live follow scoring: the AR trial's score in its own recording and in the study's table
+    score = rec.metadata["follow_score"]["PSM1"]
+    assert score["samples"] > 50 and np.isfinite(score["error_mm"]["mean"])
+    assert "follow_score" not in read_recording(no.path, warn=False).metadata
+    from dvstear.study.tables import trial_rows
+
+    rows = {r["participant"]: r for r in trial_rows(study)}
+    assert rows[ar_p]["follow_mm_PSM1"] == pytest.approx(score["error_mm"]["mean"])
+    assert rows[no_p]["follow_mm_PSM1"] == ""
 
 
 def test_a_trial_killed_mid_recording_is_kept_and_listed_as_interrupted(tmp_path):
