@@ -79,9 +79,10 @@ def test_sim_errors_json_reports_the_rigid_fit_residual(capsys):
 
 
 def test_rcm_ghost_keeps_the_tip_and_passes_through_the_novices_rcm(demo_quick, capsys):
-    """``--ghost rcm`` over setup C: the jaws where the expert's were (the same tip error as the
-    expert ghost, the pose being in reach), the shaft through the RCM as the novice's kinematics
-    place it (0 by construction), and the pivot's true distance measured for both ghosts."""
+    """``--ghost rcm`` over setup C, the novice's session making its own API correction first: the
+    jaws where the expert's were (the same tip error as the expert ghost, the pose being in reach),
+    the shaft through the RCM as the novice's corrected kinematics place it (0 by construction), and
+    closer to the novice arm's true pivot than the expert ghost's shaft (whose pivot was elsewhere)."""
     _doc, out = demo_quick
     extra = ["--setup", "C", "--play-seconds", "4"]
     expert = _eval(capsys, out / "rig", out / "expert", *extra)
@@ -92,9 +93,9 @@ def test_rcm_ghost_keeps_the_tip_and_passes_through_the_novices_rcm(demo_quick, 
         assert r["frames"] > 0 and r["position_mm"]["max"] < 0.01, r
         assert abs(rcm["tip_error_mm"][psm]["mean"] - expert["tip_error_mm"][psm]["mean"]) < 0.05
         assert rcm["shaft_estimated_rcm_distance_mm"][psm] < 1e-3
-        for doc in (expert, rcm):
-            assert np.isfinite(doc["shaft_rcm_distance_mm"][psm]["mean"])
-        assert rcm["rcm_estimate_error_mm"][psm] >= 0.0
+        assert rcm["shaft_rcm_distance_mm"][psm]["mean"] < expert["shaft_rcm_distance_mm"][psm]["mean"]
+        assert rcm["rcm_estimate_error_mm"][psm] < 8.0, rcm["rcm_estimate_error_mm"]
+    assert rcm["novice_api_correction"] and not expert["novice_api_correction"]
 
 
 def test_follow_scoring_finds_the_followers_known_lag(demo_quick, capsys):

@@ -81,6 +81,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default="expert",
         help="expert: the recorded instrument (the paper's); rcm: the expert's tool pose held by the novice's arm",
     )
+    g.add_argument(
+        "--session-api",
+        choices=("auto", "yes", "no"),
+        default="auto",
+        help="the novice's session makes its own API correction first (the live arms' kinematics need it); "
+        "auto: for --ghost rcm only",
+    )
     g.add_argument("--fps", type=float, default=10.0, help="played frames per second")
     g.add_argument("--speed", type=float, default=1.0, help="playback speed")
     g.add_argument("--play-seconds", type=float, help="play only this much (default: all; --quick 12 s)")
@@ -105,6 +112,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--offset-mm", default="3,0,0", help="the follower's offset in the task frame, x,y,z mm")
     f.add_argument("--seconds", type=float, default=20.0, help="seconds of following")
     f.add_argument("--still", action="store_true", help="keep the endoscope still")
+    f.add_argument(
+        "--no-session-api",
+        action="store_true",
+        help="score with the rig's API correction instead of one made in the follower's session (for comparison)",
+    )
     add_errors_option(f)
     f.add_argument("--json", action="store_true")
     f.set_defaults(func=run_follow)
@@ -184,6 +196,7 @@ def run_follow(args: argparse.Namespace) -> int:
         errors=args.errors,
         seconds=args.seconds,
         ecm_moves=not args.still,
+        novice_api=not args.no_session_api,
     )
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
     doc = eval_follow(Rig(args.rig), args.recording, cfg, progress=say)
@@ -224,6 +237,7 @@ def run_ghost(args: argparse.Namespace) -> int:
         play_s=args.play_seconds,
         temporal=not args.no_temporal,
         ghost=args.ghost,
+        novice_api=None if args.session_api == "auto" else args.session_api == "yes",
     )
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
     if args.ablation:

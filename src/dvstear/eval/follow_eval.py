@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from dvstear.calibration.rig import Rig
-from dvstear.eval.ghost_eval import camera_moves, expert_twin
+from dvstear.eval.ghost_eval import camera_moves, expert_twin, novice_session_rig
 from dvstear.playback.follow import FollowScorer
 from dvstear.playback.player import EcmTrack
 from dvstear.playback.trajectory import GhostTrajectory
@@ -45,6 +45,8 @@ class FollowEvalConfig:
     seconds: float = 20.0
     ecm_moves: bool = True
     fps: float = 10.0
+    #: the follower's session makes its own API correction first (its setup joints' errors are its own)
+    novice_api: bool = True
 
 
 def eval_follow(
@@ -68,8 +70,9 @@ def eval_follow(
         robot_seed=expert.robot_seed,
     )
     say(f"setup {cfg.setup}: registering the task, then {cfg.seconds:g} s of a follower {cfg.lag_s:g} s behind")
+    session_rig = novice_session_rig(rig, novice, say) if cfg.novice_api else rig
     with open_sources("sim", SourceConfig(twin=novice, video_fps=cfg.fps)) as src:
-        cal, _ = session_calibration(rig, src.robot, src.require_video(), novice.task, src.psms, src.tools)
+        cal, _ = session_calibration(session_rig, src.robot, src.require_video(), novice.task, src.psms, src.tools)
         psms = tuple(p for p in src.psms if p in traj.tracks)
         scorer = FollowScorer(traj, cal, psms)
         ecm = EcmTrack()
@@ -105,6 +108,7 @@ def eval_follow(
         "setup": cfg.setup,
         "errors": cfg.errors,
         "ecm_moved": bool(moves),
+        "novice_api_correction": cfg.novice_api,
         "seconds": cfg.seconds,
         "recording": str(rec.path),
         "rig": str(rig.path),

@@ -75,6 +75,9 @@ class GhostEvalConfig:
     play_s: float | None = None
     #: ``expert`` (the paper's ghost) or ``rcm`` (held by the novice's arm, :mod:`dvstear.playback.rcm`)
     ghost: str = "expert"
+    #: the novice's session makes its own API correction first (its setup joints are not the
+    #: expert's): what the live arm's kinematics need (the rcm ghost); None: only for ``rcm``
+    novice_api: bool | None = None
 
 
 def camera_moves(
@@ -161,9 +164,11 @@ def eval_ghost(
     if cams[0].size != (width, height):
         cams = (cams[0].scaled(width, height), cams[1].scaled(width, height))
     latency_ns = rig.video_latency_ns() if cfg.temporal and rig.has_video_latency() else 0
+    novice_api = cfg.ghost == "rcm" if cfg.novice_api is None else cfg.novice_api
+    session_rig = novice_session_rig(rig, novice, say) if novice_api else rig
     with open_sources("sim", SourceConfig(twin=novice, video_fps=cfg.fps)) as src:
         cal, _ = session_calibration(
-            rig, src.robot, src.require_video(), novice.task, src.psms, src.tools, stereo=cfg.stereo
+            session_rig, src.robot, src.require_video(), novice.task, src.psms, src.tools, stereo=cfg.stereo
         )
         reg_ns = src.robot.clock.now_ns()
         shown = rcm_trajectory(traj, cal, src, traj.psms) if cfg.ghost == "rcm" else traj
@@ -228,6 +233,7 @@ def eval_ghost(
             "ecm_rotation_deg": rotation,
             "ecm_moved": bool(moves),
             "errors": cfg.errors,
+            "novice_api_correction": novice_api,
             "correction": model,
             "setup": cfg.setup,
             "seed": cfg.seed,
@@ -241,6 +247,21 @@ def eval_ghost(
         }
     )
     return doc
+
+
+def novice_session_rig(rig: Rig, novice: DVRKTwin, say: Callable[[str], None]) -> Rig:
+    """A copy of ``rig`` with the API correction of ``novice``'s own session (a temporary folder):
+    the live arms' kinematics are corrected for the setup joints they are at."""
+    import shutil
+    import tempfile
+
+    from dvstear.eval.twin_calibration import twin_session_api_correction
+
+    folder = Path(tempfile.mkdtemp(prefix="dvstear-session-rig-")) / "rig"
+    shutil.copytree(rig.path, folder)
+    session = Rig(folder)
+    twin_session_api_correction(session, novice, progress=say)
+    return session
 
 
 def shaft_rcm_distances(

@@ -433,3 +433,55 @@ def report_dict(report: TwinCalibrationReport) -> dict[str, Any]:
         },
         "survey": report.survey,
     }
+
+
+def twin_session_api_correction(
+    rig: Rig,
+    twin: DVRKTwin,
+    psms: tuple[str, ...] = ("PSM1", "PSM3"),
+    n_fit: int = 8,
+    n_touch: int = 16,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, str]:
+    """The API correction of ``twin``'s session (its setup and seed: its setup joints' errors) made
+    as an operator makes it, written into ``rig`` (a copy, usually): the task registered with the
+    rig's cameras, ``n_touch`` fiducials touched by the twin's operator per PSM, the first ``n_fit``
+    fitted (:func:`~dvstear.calibration.workflow.api_correction_from_touches`). A correction holds
+    for the setup joints it was made at; live kinematics on another session need their own.
+    Returns the model each PSM's recordings would use."""
+    import dataclasses as _dc
+
+    from dvstear.calibration.kinematic_correction import spread_order
+    from dvstear.calibration.workflow import api_correction_from_touches
+
+    say = progress or (lambda _m: None)
+    task = rig.as_built(twin.task)
+    cams = (rig.camera("left"), rig.camera("right"))
+    names = tuple(spread_order(task.fiducials)[:n_touch])
+    models = {}
+    for psm in psms:
+        say(f"the session's API correction: {psm} touches {len(names)} fiducials")
+        touch = DVRKTwin(
+            task=twin.task,
+            setup=twin.setup,
+            seed=twin.seed,
+            performer=twin.performer,
+            error_model=twin.error_model,
+            endoscope=_dc.replace(twin.endoscope),
+            script=("touch", psm, names),
+            robot_seed=twin.robot_seed,
+        )
+        with open_sources("sim", SourceConfig(twin=touch)) as src:
+            video = src.require_video()
+            live = video.cameras
+            use = (
+                cams if cams[0].size == live[0].size else (cams[0].scaled(*live[0].size), cams[1].scaled(*live[0].size))
+            )
+            reg_l, reg_r, _ = register_now(video, task, use, frames=10, lc_T_rc=rig.stereo_or_none())
+            collector = collect_touches(src.robot, psm, names, until_ns=touch.end_ns + 1_000_000_000)
+            tool = src.tools[psm]
+        out = api_correction_from_touches(
+            rig, psm, tool, collector.samples, collector.joint_stream, task, (reg_l, reg_r), n_fit, "the twin's session"
+        )
+        models[psm] = out.model
+    return models
