@@ -100,17 +100,20 @@ def test_rcm_ghost_keeps_the_tip_and_passes_through_the_novices_rcm(demo_quick, 
 
 def test_follow_scoring_finds_the_followers_known_lag(demo_quick, capsys):
     """The twin's follower 1.0 s behind the ghosts and 3 mm above them (realistic errors, the
-    endoscope moving; the rig's own setup A, where its API correction was made): the scorer finds
-    the lag within 0.2 s and the distance within 1 mm of the truth (the expert side's and the
-    novice side's calibration errors add to it), and without the lag taken out it would say more."""
+    endoscope moving, its session's own API correction): the scorer finds the lag within 0.4 s and
+    the distance within 1.5 mm of the truth, and without the lag taken out it would say more. The
+    bounds are the twin's live kinematic error: 1-2 mm varying along the path, which at the wire
+    chaser's 5-10 mm/s reads as up to 0.4 s of lag (BENCHMARKS.md: 0.15-0.40 s over setups A-C;
+    0.00 s with the correction the kinematics were made on)."""
     _doc, out = demo_quick
     args = ["eval", "follow", "--rig", str(out / "rig"), "--recording", str(out / "expert"), "--setup", "A"]
     assert main([*args, "--lag", "1.0", "--offset-mm", "0,0,3", "--seconds", "25", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert doc["true_lag_s"] == 1.0 and doc["ecm_moved"]
     s = doc["follow"]["PSM1"]
-    assert abs(s["lag_s"] - 1.0) <= 0.2, s
-    assert abs(s["error_mm"]["mean"] - doc["true_error_mm"]["PSM1"]) < 1.0, (s, doc["true_error_mm"])
+    assert abs(s["lag_s"] - 1.0) <= 0.4, s
+    assert abs(s["error_mm"]["mean"] - doc["true_error_mm"]["PSM1"]) < 1.5, (s, doc["true_error_mm"])
+    assert doc["novice_api_correction"]
     assert s["error_at_zero_lag_mm"] > s["error_mm"]["mean"]
 
 
