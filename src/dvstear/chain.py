@@ -211,10 +211,22 @@ class LiveChain:
         cal = self.calibration
         if psm not in cal.joint:
             return cal.s_T_psm(psm, cart_T_ecm, measured_cp)
+        lead = self.track(psm, joints)
+        if lead is None:
+            return None
+        return cal.s_T_psm(psm, cart_T_ecm, measured_cp, np.asarray(joints, dtype=np.float64), lead)
+
+    def track(self, psm: str, joints: ArrayLike | None) -> Array | None:
+        """Only the backlash state of a sample not worth a pose (a caller that samples the stream
+        more sparsely than it comes keeps the state right at the cost of a clip). Its lead; None
+        without six finite joints (or a PSM without a pose-dependent correction)."""
+        cal = self.calibration
+        if psm not in cal.joint:
+            return None
         q = None if joints is None else np.asarray(joints, dtype=np.float64)
         if q is None or q.size < 6 or not np.isfinite(q).all():
             return None
         tracker = self._trackers.get(psm)
         if tracker is None:
             tracker = self._trackers[psm] = cal.joint[psm].tracker()
-        return cal.s_T_psm(psm, cart_T_ecm, measured_cp, q, tracker.update(q))
+        return np.asarray(tracker.update(q), dtype=np.float64)

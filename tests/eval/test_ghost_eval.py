@@ -80,40 +80,37 @@ def test_sim_errors_json_reports_the_rigid_fit_residual(capsys):
 
 def test_rcm_ghost_keeps_the_tip_and_passes_through_the_novices_rcm(demo_quick, capsys):
     """``--ghost rcm`` over setup C, the novice's session making its own API correction first: the
-    jaws where the expert's were (the same tip error as the expert ghost, the pose being in reach),
+    jaws where the expert's were (every pose in reach: the expert's tool pose exactly;
     the shaft through the RCM as the novice's corrected kinematics place it (0 by construction), and
     closer to the novice arm's true pivot than the expert ghost's shaft (whose pivot was elsewhere)."""
     _doc, out = demo_quick
-    extra = ["--setup", "C", "--play-seconds", "4"]
-    expert = _eval(capsys, out / "rig", out / "expert", *extra)
-    rcm = _eval(capsys, out / "rig", out / "expert", *extra, "--ghost", "rcm")
-    assert expert["ghost"] == "expert" and rcm["ghost"] == "rcm"
+    rcm = _eval(capsys, out / "rig", out / "expert", "--setup", "C", "--play-seconds", "4", "--ghost", "rcm")
+    assert rcm["ghost"] == "rcm" and rcm["novice_api_correction"]
     for psm in ("PSM1", "PSM3"):
         r = rcm["rcm_reach"][psm]
-        assert r["frames"] > 0 and r["position_mm"]["max"] < 0.01, r
-        assert abs(rcm["tip_error_mm"][psm]["mean"] - expert["tip_error_mm"][psm]["mean"]) < 0.05
+        assert r["frames"] > 0 and r["position_mm"]["max"] < 0.01 and r["angle_deg"]["max"] < 0.01, r
         assert rcm["shaft_estimated_rcm_distance_mm"][psm] < 1e-3
-        assert rcm["shaft_rcm_distance_mm"][psm]["mean"] < expert["shaft_rcm_distance_mm"][psm]["mean"]
+        # the expert ghost's shaft on the same frames passes farther from this arm's pivot
+        assert rcm["shaft_rcm_distance_mm"][psm]["mean"] < rcm["expert_shaft_rcm_distance_mm"][psm]["mean"]
         assert rcm["rcm_estimate_error_mm"][psm] < 8.0, rcm["rcm_estimate_error_mm"]
-    assert rcm["novice_api_correction"] and not expert["novice_api_correction"]
 
 
 def test_follow_scoring_finds_the_followers_known_lag(demo_quick, capsys):
     """The twin's follower 1.0 s behind the ghosts and 3 mm above them (realistic errors, the
-    endoscope moving, its session's own API correction): the scorer finds the lag within 0.4 s and
-    the distance within 1.5 mm of the truth, and without the lag taken out it would say more. The
-    bounds are the twin's live kinematic error: 1-2 mm varying along the path, which at the wire
-    chaser's 5-10 mm/s reads as up to 0.4 s of lag (BENCHMARKS.md: 0.15-0.40 s over setups A-C;
-    0.00 s with the correction the kinematics were made on)."""
+    endoscope moving) on the rig's own setup and seed, so the rig's correction is the session's
+    (the session's own correction is exercised by the rcm test): the scorer finds the lag within
+    0.2 s and the distance within 1 mm of the truth, and without the lag taken out it would say
+    more. (BENCHMARKS.md: 0.00 s off here; 0.15-0.40 s with a new correction, whose 1-2 mm of error
+    along the path reads as lag at the wire chaser's 5-10 mm/s.)"""
     _doc, out = demo_quick
     args = ["eval", "follow", "--rig", str(out / "rig"), "--recording", str(out / "expert"), "--setup", "A"]
-    assert main([*args, "--lag", "1.0", "--offset-mm", "0,0,3", "--seconds", "25", "--json"]) == 0
+    assert main([*args, "--lag", "1.0", "--offset-mm", "0,0,3", "--seconds", "25", "--no-session-api", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert doc["true_lag_s"] == 1.0 and doc["ecm_moved"]
     s = doc["follow"]["PSM1"]
-    assert abs(s["lag_s"] - 1.0) <= 0.4, s
-    assert abs(s["error_mm"]["mean"] - doc["true_error_mm"]["PSM1"]) < 1.5, (s, doc["true_error_mm"])
-    assert doc["novice_api_correction"]
+    assert abs(s["lag_s"] - 1.0) <= 0.2, s
+    assert abs(s["error_mm"]["mean"] - doc["true_error_mm"]["PSM1"]) < 1.0, (s, doc["true_error_mm"])
+    assert not doc["novice_api_correction"]
     assert s["error_at_zero_lag_mm"] > s["error_mm"]["mean"]
 
 

@@ -138,7 +138,7 @@ def test_consensus_of_demonstrations_at_different_paces(demos, tmp_path):
 
 
 @pytest.mark.slow
-def test_the_spread_tube_is_drawn_where_the_tips_go_and_as_wide_as_the_spread(demos, tmp_path):
+def test_the_spread_tube_is_drawn_where_the_tips_go_and_as_wide_as_the_spread(demos):
     """The consensus's spread drawn along the tip path: pixels change along the projected path (and
     nowhere far from it), and a spread ten times wider covers several times more of the image. A
     recording that is not a consensus is refused with a message."""
@@ -148,9 +148,11 @@ def test_the_spread_tube_is_drawn_where_the_tips_go_and_as_wide_as_the_spread(de
     from dvstear.playback.trajectory import GhostTrajectory
     from dvstear.recording.reader import read_recording
 
-    _root, inputs = demos
-    assert main(["consensus", *map(str, inputs), "--out", str(tmp_path / "m.mcap")]) == 0
-    rec = read_recording(tmp_path / "m" / "m.mcap")
+    root, inputs = demos
+    mean = root / "mean" / "mean.mcap"  # written by the first test of this module (same worker)
+    if not mean.is_file():
+        assert main(["consensus", *map(str, inputs), "--out", str(root / "mean.mcap")]) == 0
+    rec = read_recording(mean)
     traj = GhostTrajectory.from_recording(rec)
     cam = CameraModel(640, 360, np.array([[500.0, 0, 320], [0, 500.0, 180], [0, 0, 1]]), np.zeros(5))
     c_T_s = np.eye(4)

@@ -199,6 +199,8 @@ def eval_ghost(
     if isinstance(shown, RcmGhostTrajectory):
         # the shaft passes through the RCM as the novice's kinematics place it (by construction);
         # how far that is from the true pivot is the kinematics' (and the correction's) error there
+        # the paper's ghost on the same frames, for comparison: where its shaft passes
+        doc["expert_shaft_rcm_distance_mm"] = shaft_rcm_distances(traj, cal, truth, frames)
         doc["rcm_estimate_error_mm"] = {
             p: float(np.linalg.norm(shown.s_T_rcm[p][:3, 3] - truth.s_p_rcm(p)) * 1e3) for p in shown.psms
         }

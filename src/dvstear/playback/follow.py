@@ -93,16 +93,22 @@ class FollowScorer:
         out = np.stack([np.interp(r, st, tips[:, k], left=np.nan, right=np.nan) for k in range(3)], axis=-1)
         return out
 
+    def due(self, psm: str, stamp_ns: int) -> bool:
+        """Whether a sample of ``psm`` at ``stamp_ns`` would be scored (at most ``rate_hz``)."""
+        recent = self._recent.get(psm)
+        return recent is not None and (not recent or stamp_ns - recent[-1][0] >= self.min_dt_ns)
+
     def add(self, psm: str, stamp_ns: int, rec_ns: int, cart_T_ecm: Array, measured_cp: Any, joints: Any) -> None:
         """One live sample of ``psm`` taken at ``stamp_ns`` while the ghost showed ``rec_ns``."""
         if psm not in self._grid:
             return
-        pose = self.chain.s_T_psm(psm, cart_T_ecm, measured_cp, joints)  # every sample: backlash state
+        if not self.due(psm, stamp_ns):
+            self.chain.track(psm, joints)  # every sample keeps the backlash state
+            return
+        pose = self.chain.s_T_psm(psm, cart_T_ecm, measured_cp, joints)
         if pose is None or not np.isfinite(pose).all():
             return
         recent = self._recent[psm]
-        if recent and stamp_ns - recent[-1][0] < self.min_dt_ns:
-            return
         row = (int(stamp_ns), int(rec_ns), (pose @ self.tip_psm[psm])[:3])
         self.samples[psm].append(row)
         recent.append(row)

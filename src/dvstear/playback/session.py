@@ -258,6 +258,9 @@ class PlaybackSession:
         """A live sample: scored against the ghost the clock showed at its stamp."""
         if self.follow is None or m.arm == "ECM" or not m.valid:
             return
+        if not self.follow.due(m.arm, m.stamp_ns):  # the scorer's rate: only the backlash state
+            self.follow.chain.track(m.arm, m.joint_positions)
+            return
         cart_T_ecm = self.player.ecm.at(m.stamp_ns)
         if cart_T_ecm is not None:
             self.follow.add(
