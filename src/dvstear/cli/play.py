@@ -261,6 +261,18 @@ def run_play(args: argparse.Namespace) -> int:
             f"{s['frames_without_ecm_pose']} without an ECM "
             f"pose); compositing {s['compose_ms_median']:.1f} ms median"
         )
+        for p, v in doc.get("follow", {}).items():
+            lag = "no lag: the ghost stood still" if v["lag_s"] is None else f"lag {v['lag_s']:.2f} s"
+            print(
+                f"follow {p}: {v['error_mm']['mean']:.1f} mm from the ghost on average ({lag}), "
+                f"p95 {v['error_mm']['p95']:.1f}"
+            )
+        if "tracking" in doc:
+            t = doc["tracking"]
+            print(
+                f"{doc['ecm_tracking']} ECM tracking: markers read on {100 * t['measured_fraction']:.0f} % of frames, "
+                f"held on {100 * t['held_fraction']:.0f} %, outliers {100 * t['rejected_fraction']:.0f} %"
+            )
         for p, v in doc.get("rcm_reach", {}).items():
             print(
                 f"rcm ghost {p}: out of reach by {v['angle_deg']['mean']:.1f} deg mean "
