@@ -71,6 +71,23 @@ def test_play_options_and_errors(recording, tmp_path, capsys):
     assert "neither a segment" in capsys.readouterr().err
     assert main(["play", str(tmp_path / "missing.mcap"), "--oracle"]) == 1
     assert "missing" in capsys.readouterr().err
+    # issue 18's options: said before anything is opened
+    with pytest.raises(SystemExit):
+        main([*base, "--spread"])
+    assert "not a consensus recording" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*base, "--ghost", "shadow"])
+    with pytest.raises(SystemExit):
+        main([*base, "--ecm-tracking", "magic"])
+    capsys.readouterr()
+    for bad, said in (
+        (["eval", "follow", "--rig", str(tmp_path), "--recording", str(recording), "--offset-mm", "1,2"], "x,y,z"),
+        (["eval", "follow", "--rig", str(tmp_path), "--recording", str(recording), "--lag", "5"], "between 0 and 3"),
+        (["eval", "tracking", "--rig", str(tmp_path), "--recording", str(recording), "--occlusion", "2"], "share"),
+    ):
+        with pytest.raises(SystemExit):
+            main(bad)
+        assert said in capsys.readouterr().err
 
 
 def test_bench_composite_json(capsys):

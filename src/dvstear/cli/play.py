@@ -204,6 +204,11 @@ def run_play(args: argparse.Namespace) -> int:
         start_of(args.start, GhostTrajectory.from_recording(rec))
     except DvstearError as exc:
         raise UsageError(f"--{exc}") from None
+    if args.spread and not any(t.endswith("/consensus_spread") for t in rec.joints):
+        raise UsageError(
+            f"--spread: {args.recording} is not a consensus recording (no /PSMx/consensus_spread); "
+            "make one with dvstear consensus"
+        )
     task = task_from_dict(rec.metadata["task"], source=f"{args.recording} (metadata)")  # the recorded task
     cfg.task = task if kind != "sim" else task.name
     if kind in ("ros1", "ros2") and cfg.psms is None:
