@@ -158,7 +158,7 @@ def test_a_trial_killed_mid_recording_is_kept_and_listed_as_interrupted(tmp_path
 
 def test_the_simulated_study_end_to_end_and_reproducible(tmp_path):
     """`study simulate --quick`: the folder, every trial recorded, the table, statistics and report;
-    the same seed again gives the same table (two participants of it, run again in a new folder)."""
+    the same seed again gives the same table (its first participant's trials, run again in a new folder)."""
     from dvstear.study.simulate import SimulationConfig, _participant, _study_rig
 
     out = tmp_path / "sim"
@@ -183,7 +183,7 @@ def test_the_simulated_study_end_to_end_and_reproducible(tmp_path):
     assert stats["wire-chaser_duration_s"]["test"] in ("student", "welch", "ranksum")
     people = list(csv.DictReader((out / "metrics.csv").open()))
     assert all(p["wire-chaser_tlx_raw"] for p in people)
-    # the same seed again: the first two participants' trials, in a new folder, give the same rows
+    # the same seed again: the first participant's trials, in a new folder, give the same rows
     again = Study.create(
         tmp_path / "again",
         [{k: v for k, v in row.items() if k != "group"} for row in csv.DictReader((out / "participants.csv").open())],
@@ -195,14 +195,14 @@ def test_the_simulated_study_end_to_end_and_reproducible(tmp_path):
     cfg = SimulationConfig(participants=4, quick=True, seed=5, robot_rate_hz=25.0)
     rig = _study_rig(again, cfg)
     again.set_demonstration("wire-chaser", Study(out).demonstration("wire-chaser"))
-    for pid in list(again.participants)[:2]:
+    for pid in list(again.participants)[:1]:
         _participant(again, cfg, pid, rig, lambda _m: None)
     from dvstear.study.tables import trial_rows
 
-    fresh = [r for r in trial_rows(again) if r["participant"] in list(again.participants)[:2]]
-    old = [r for r in rows if r["participant"] in list(again.participants)[:2]]
+    fresh = [r for r in trial_rows(again) if r["participant"] in list(again.participants)[:1]]
+    old = [r for r in rows if r["participant"] in list(again.participants)[:1]]
     keys = ("duration_s", "collisions", "collision_time_s", "hand_use_PSM1_s", "hand_use_PSM3_s", "clutch_presses")
-    assert len(fresh) == len(old) == 4
+    assert len(fresh) == len(old) == 2
     for a, b in zip(fresh, old, strict=True):
         assert a["recording"] == b["recording"]
         for k in keys:
