@@ -106,3 +106,12 @@ def demo_quick(tmp_path_factory):
             (root / "summary.stdout.part").rename(done)
         doc = json.loads(done.read_text())
     return doc, root / "demo"
+
+
+def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The modules with long cases (marked ``slow``) first, each module kept whole (its fixtures are
+    made once): with two workers taking cases as they free up, a long case started last keeps one
+    worker busy alone at the end (longest first packs them)."""
+    long_modules = {item.module for item in items if item.get_closest_marker("slow")}
+    order = {id(item): k for k, item in enumerate(items)}
+    items.sort(key=lambda item: (0 if item.module in long_modules else 1, order[id(item)]))
