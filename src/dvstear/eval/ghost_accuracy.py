@@ -93,7 +93,7 @@ def ghost_errors(
     res = out or GhostErrors()
     for psm in trajectory.psms:
         geo = trajectory.tracks[psm].geometry
-        tip_psm = geo.psm_T_w @ np.array([*geo.jaw_tip_w, 1.0])
+        tip_psm = np.append(geo.jaw_tip_psm, 1.0)
         for k, (video_ns, rec_ns, cart_T_ecm) in enumerate(frames):
             s_T_rec = trajectory.s_T_psm(psm, rec_ns)
             if s_T_rec is None:

@@ -74,7 +74,7 @@ class FollowScorer:
         for psm in self.psms:
             tr = trajectory.tracks[psm]
             geo = tr.geometry
-            self.tip_psm[psm] = geo.psm_T_w @ np.array([*geo.jaw_tip_w, 1.0])
+            self.tip_psm[psm] = np.append(geo.jaw_tip_psm, 1.0)
             st = np.arange(tr.poses.start_ns, tr.poses.end_ns, step, dtype=np.int64)
             tips = (tr.poses.at(st) @ self.tip_psm[psm])[:, :3]
             ok = np.array([trajectory.valid(psm, int(t)) for t in st])

@@ -147,7 +147,7 @@ class PlaybackSession:
         if not options.speed > 0:
             raise DvstearError("the playback speed must be positive")
         self.sources, self.options = sources, options
-        self.traj = traj = GhostTrajectory.from_recording(recording)
+        self.traj = traj = recorded = GhostTrajectory.from_recording(recording)
         self.psms = tuple(options.psms) if options.psms else traj.psms
         style = GhostStyle(hidden=set(options.hidden))
         if options.opacity_scale is not None:
@@ -199,7 +199,7 @@ class PlaybackSession:
         if options.spread:
             from dvstear.playback.spread import SpreadTube
 
-            self.spread = SpreadTube(recording, GhostTrajectory.from_recording(recording))
+            self.spread = SpreadTube(recording, recorded)  # the recorded tips (an rcm ghost keeps them)
         #: the tube drawn (the operator app toggles it)
         self.show_spread = True
         if options.ecm_tracking != "kinematic":

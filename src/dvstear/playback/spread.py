@@ -59,7 +59,7 @@ class SpreadTube:
         self.tip_psm = {}
         for psm in self.spread:
             geo = trajectory.tracks[psm].geometry
-            self.tip_psm[psm] = geo.psm_T_w @ np.array([*geo.jaw_tip_w, 1.0])
+            self.tip_psm[psm] = np.append(geo.jaw_tip_psm, 1.0)
 
     def path(self, psm: str, rec_ns: int) -> tuple[Array, Array]:
         """The tip path (N, 3) in the task frame and its radius (N,) m around ``rec_ns``."""

@@ -72,7 +72,7 @@ class LiveValidator:
 
     def tip_psm(self, psm: str) -> Array:
         g = self.geometries[psm]
-        return g.psm_T_w @ np.array([*g.jaw_tip_w, 1.0])
+        return np.append(g.jaw_tip_psm, 1.0)
 
     def s_T_psm(self, psm: str, cart_T_ecm: Array, state: ArmState) -> Array | None:
         if not state.valid or state.measured_cp is None:
