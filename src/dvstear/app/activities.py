@@ -648,6 +648,7 @@ class TouchActivity(_FitMixin, Activity):
     def start(self, engine: Engine) -> None:
         from dvstear.calibration.collect import TouchCollector, register_now
         from dvstear.calibration.kinematic_correction import spread_order
+        from dvstear.kinematics.correction import touch_rolls
 
         assert engine.sources is not None and engine.sources.task is not None
         names = self.names or spread_order(engine.sources.task.fiducials)[:16]
@@ -661,8 +662,13 @@ class TouchActivity(_FitMixin, Activity):
         self.cams = (self.rig.camera("left"), self.rig.camera("right"))
         reg = register_now(engine.video, self.task, self.cams, frames=10, lc_T_rc=self.rig.stereo_or_none())
         self.registration = reg[:2]
+        rolls = np.degrees(touch_rolls(len(self.names)))  # the protocol turns the instrument between touches
         self.collector = TouchCollector(
-            self.psm, self.names, prompt=lambda n, i, k: engine.emit("info", f"{i}/{k}: touch {n} with {self.psm}")
+            self.psm,
+            self.names,
+            prompt=lambda n, i, k: engine.emit(
+                "info", f"{i}/{k}: touch {n} with {self.psm}, roll {rolls[i - 1]:+.0f} deg from your usual grip"
+            ),
         )
         self.state = "touching"
 

@@ -4,9 +4,11 @@ Both are fitted from the same touches (the jaw tip held on known fiducials of th
 paper s. II-D). The **rigid** correction is the paper's: ``T_cor`` (``c_T_ck``) by Kabsch/Umeyama in
 RANSAC (:mod:`dvstear.calibration.api_correction`). The **pose** correction adds a
 :class:`~dvstear.kinematics.correction.JointCorrection` (offsets and scales of the outer yaw, pitch
-and insertion, the shaft's sag) and fits it together with ``T_cor``, by regularised least squares
-(scipy's ``least_squares``; the priors are the magnitudes a dVRK lab meets, so that 8 touches do
-not have to pin 13 parameters alone):
+and insertion, the shaft's sag, the control point, the backlash of the outer and wrist joints,
+the pivot's wobble) and fits it together with ``T_cor``, by regularised least squares (scipy's
+``least_squares``; the priors are the magnitudes a dVRK lab meets, so that 8 to 16 touches do not
+have to pin 26 parameters alone). The touches turn the instrument's roll over +-150 deg
+(:func:`~dvstear.kinematics.correction.touch_rolls`): what turns with the roll is seen.
 
     p_c = T_cor @ inv(ecm_T_c) @ J(ecm_T_psm, q, cart_T_ecm) @ tip     =   c_T_s @ p_s
 
@@ -53,11 +55,19 @@ __all__ = [
 CORRECTION_MODELS = ("rigid", "pose")
 
 #: prior standard deviations of the joint correction: offsets (yaw rad, pitch rad, insertion m),
-#: scales, sag (1/m), control point (m). The dVRK docs: insertion offsets "often 5-10 mm", joint
-#: offsets of about a degree; scales of a few percent; a sag of about 1 mm at 15 cm of shaft; a
-#: control point within a millimetre or two of the tool file's; backlash of half a degree.
+#: scales, sag (1/m), control point (m), backlash of the outer and of the wrist joints (rad), the
+#: pivot's wobble (m/rad). The dVRK docs: insertion offsets "often 5-10 mm", joint offsets of about
+#: a degree; scales of a few percent; a sag of about 1 mm at 15 cm of shaft; a control point within
+#: a millimetre or two of the tool file's; backlash of half a degree (capstans) and 1.5 degrees
+#: (the wrist's cables: the first-pass potentiometer corrections, up to 1.5 deg); a pivot that
+#: moves a few millimetres over a radian of the outer joints (unverified: no dVRK figure).
 PRIOR_STD = np.concatenate(
-    [np.deg2rad([1.0, 1.0]), [0.008, 0.05, 0.05, 0.05, 0.1, 0.0015, 0.0015, 0.0015], np.deg2rad([0.5, 0.5])]
+    [
+        np.deg2rad([1.0, 1.0]),
+        [0.008, 0.05, 0.05, 0.05, 0.1, 0.0015, 0.0015, 0.0015],
+        np.deg2rad([0.5, 0.5, 1.5, 1.5]),
+        [0.003] * 6,
+    ]
 )
 #: what one touch is worth: the operator's touch error and the registration's (m)
 TOUCH_STD_M = 0.0006
@@ -136,7 +146,7 @@ def fit_pose_correction(
 ) -> PoseCorrectionResult:
     """Fit ``T_cor`` and the joint correction on the ``fit`` touches; residuals on ``test``.
 
-    18 parameters (6 of ``T_cor``, 12 of the joint correction) with their priors: a few touches
+    26 parameters (6 of ``T_cor``, 20 of the joint correction) with their priors: a few touches
     give the prior back where they say nothing (a control point seen from one orientation only).
     """
     X = np.asarray(ecm_T_c, dtype=np.float64)

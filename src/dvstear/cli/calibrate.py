@@ -582,6 +582,7 @@ def run_collect_api(args: argparse.Namespace) -> int:
     from dvstear.calibration.collect import collect_touches, register_now
     from dvstear.calibration.kinematic_correction import spread_order
     from dvstear.calibration.workflow import api_correction_from_touches
+    from dvstear.kinematics.correction import touch_rolls
     from dvstear.tasks.definition import load_task
 
     if not args.psm or len(args.psm) != 1:
@@ -600,13 +601,17 @@ def run_collect_api(args: argparse.Namespace) -> int:
     with sources:
         reg_l, reg_r, _ = register_now(sources.require_video(), task, cams, lc_T_rc=rig.stereo_or_none())
         print(f"touch {len(names)} fiducials with the {psm} jaw tip; a quick camera-pedal tap on each", flush=True)
-        print("  (vary the instrument's orientation from touch to touch: the pose correction learns from it)")
+        print(
+            "  (turn the instrument's roll as asked for each touch, from your usual grip; vary its tilt a little: "
+            "the pose correction learns what turns with the instrument from it)"
+        )
+        rolls = np.degrees(touch_rolls(len(names)))
         until = sources.robot.clock.now_ns() + int(args.timeout * 1e9)
         collector = collect_touches(
             sources.robot,
             psm,
             names,
-            prompt=lambda name, i, k: print(f"  {i}/{k}: touch {name}", flush=True),
+            prompt=lambda name, i, k: print(f"  {i}/{k}: touch {name}, roll {rolls[i - 1]:+.0f} deg", flush=True),
             until_ns=until,
         )
         tool = sources.tools.get(psm, args.tool)

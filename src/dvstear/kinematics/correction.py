@@ -12,17 +12,23 @@ kinematic calibration estimates:
 ``d`` is where the instrument's control point really is against its tool file (wear, tolerances,
 a shaft that is not straight): with touches at several orientations it is seen, at one it is not.
 
-Backlash: the outer yaw and pitch are cable and capstan drives, and the motors' encoders lead the
-links by half the dead band in the direction of the last motion. The play operator run on the
-reported joints (:class:`BacklashTracker`, with the fitted half-widths) gives that lead, which the
-correction subtracts:
+Backlash: the outer yaw and pitch are cable and capstan drives, the wrist's pitch and yaw are
+cables, and the motors' encoders lead the links by half the dead band in the direction of the last
+motion. The play operator run on the reported joints (:class:`BacklashTracker`, with the fitted
+half-widths of the outer and the wrist joints) gives that lead, which the correction subtracts:
 
-    q_true[:2] -= lead(history of q_reported[:2], backlash)
+    q_true[:2]  -= lead(history of q_reported[:2],  backlash)
+    q_true[4:6] -= lead(history of q_reported[4:6], wrist_backlash)
+
+The pivot: a parallelogram is never perfect, so the mechanical RCM moves a little with the outer
+joints. To first order the tool is displaced in the RCM frame by ``W @ q_true[:2]`` (``wobble``,
+a 3x2 matrix, metres per radian of yaw and pitch), which no joint offset represents (an offset of
+yaw turns the shaft about the pivot: its displacement grows with insertion, the pivot's does not).
 
 ``centre`` is where a scale error does nothing (the outer joints at 0, 12 cm of insertion, the
 middle of the workspace; any other centre is the same model with another offset). The rigid rest
 (setup joints, hand-eye) stays in the paper's ``T_cor``. What it cannot represent (the links' lag,
-the wrist's errors, the pivot's wobble, a bent shaft) is what it leaves.
+the wrist's offsets, a bent shaft) is what it leaves.
 """
 
 from __future__ import annotations
@@ -39,7 +45,16 @@ from dvstear.kinematics.compliance import sagged_pose
 
 Array = NDArray[np.float64]
 
-__all__ = ["CENTRE", "GRAVITY_CART", "BacklashTracker", "JointCorrection", "play_operator"]
+__all__ = [
+    "BACKLASH_JOINTS",
+    "CENTRE",
+    "GRAVITY_CART",
+    "TOUCH_ROLL_SPREAD_RAD",
+    "BacklashTracker",
+    "JointCorrection",
+    "play_operator",
+    "touch_rolls",
+]
 
 #: where the scale errors vanish: outer yaw (rad), outer pitch (rad), insertion (m)
 CENTRE = np.array([0.0, 0.0, 0.12])
@@ -67,19 +82,52 @@ def play_operator(x: ArrayLike, half_width: ArrayLike) -> Array:
     return out
 
 
+#: the roll range the API-correction protocol asks of the touches: +-150 deg from the usual grip
+#: (a PSM's roll spans +-260 deg)
+TOUCH_ROLL_SPREAD_RAD = float(np.deg2rad(150.0))
+#: the joints with backlash, in :meth:`JointCorrection.leads` order: outer yaw, outer pitch, wrist pitch, wrist yaw
+BACKLASH_JOINTS = (0, 1, 4, 5)
+
+
+def touch_rolls(n: int, spread_rad: float = TOUCH_ROLL_SPREAD_RAD) -> Array:
+    """The API-correction protocol's roll for each of ``n`` touches (rad, from the operator's usual
+    grip): spread over +-``spread_rad`` in van der Corput order, so that any first k touches (the
+    fit set, then the held-out ones) turn the instrument over the whole range.
+
+    Why: a control point off the tool file, a bent shaft and the wrist all displace the tip in
+    directions that turn with the roll; touches at one roll cannot tell these from a joint offset,
+    and a tool that works at another roll (the twin's wire chaser: about 200 deg from the touches'
+    grip) then carries a wrong correction (measured: 2.69 -> 1.96 mm on one robot's run with
+    noise-free touches)."""
+
+    def radical_inverse(i: int) -> float:  # base 2: 1/2, 1/4, 3/4, 1/8, ...
+        f, denom = 0.0, 1.0
+        while i:
+            denom *= 2.0
+            f += (i % 2) / denom
+            i //= 2
+        return f
+
+    # the two ends of the range first, then the middle, the quarters, the eighths...
+    out = np.array([0.0, 1.0, *(radical_inverse(k - 1) for k in range(2, n))])[:n]
+    return (2.0 * out - 1.0) * spread_rad
+
+
 class BacklashTracker:
-    """The play operator run on a PSM's reported outer yaw and pitch, sample by sample in time order.
+    """The play operator run on a PSM's reported outer yaw and pitch and wrist pitch and yaw, sample
+    by sample in time order.
 
     The reported joints lead the links by the backlash in the direction of the last motion; fed
     the reported joints, it returns that lead (the follower of the reported signal is the link).
     """
 
     def __init__(self, backlash: ArrayLike) -> None:
-        self.backlash = np.abs(np.asarray(backlash, dtype=np.float64).reshape(2))
+        b = np.abs(np.asarray(backlash, dtype=np.float64).ravel())
+        self.backlash = np.r_[b, np.zeros(4 - b.size)] if b.size < 4 else b[:4]
         self.follower: Array | None = None
 
     def update(self, q_reported: ArrayLike) -> Array:
-        q = np.asarray(q_reported, dtype=np.float64)[:2]
+        q = np.asarray(q_reported, dtype=np.float64)[list(BACKLASH_JOINTS)]
         self.follower = (
             q.copy() if self.follower is None else np.clip(self.follower, q - self.backlash, q + self.backlash)
         )
@@ -88,8 +136,9 @@ class BacklashTracker:
 
 @dataclass(frozen=True)
 class JointCorrection:
-    """Offsets (rad, rad, m) and scales of yaw, pitch and insertion, the sag ``k`` (1/m) and the
-    control point's offset ``tip_offset`` (m, tool frame)."""
+    """Offsets (rad, rad, m) and scales of yaw, pitch and insertion, the sag ``k`` (1/m), the
+    control point's offset ``tip_offset`` (m, tool frame), the backlash of the outer and wrist
+    joints and the pivot's wobble (see the module docstring)."""
 
     kinematics: PSMKinematics
     offset: Array
@@ -98,34 +147,68 @@ class JointCorrection:
     tip_offset: Array = field(default_factory=lambda: np.zeros(3))
     #: half the dead band of the outer yaw and pitch (rad)
     backlash: Array = field(default_factory=lambda: np.zeros(2))
+    #: half the dead band of the wrist pitch and yaw (rad)
+    wrist_backlash: Array = field(default_factory=lambda: np.zeros(2))
+    #: (3, 2) the tool's displacement in the RCM frame per radian of outer yaw and pitch (m/rad)
+    wobble: Array = field(default_factory=lambda: np.zeros((3, 2)))
 
     #: parameters in :meth:`vector` order
-    SIZE = 12
+    SIZE = 20
+    #: the parameters of a correction written before the wrist backlash and the wobble (read as zero)
+    SIZE_V1 = 12
 
     @staticmethod
     def identity(kinematics: PSMKinematics) -> JointCorrection:
-        return JointCorrection(kinematics, np.zeros(3), np.zeros(3), 0.0, np.zeros(3), np.zeros(2))
+        return JointCorrection(kinematics, np.zeros(3), np.zeros(3), 0.0)
 
     @staticmethod
     def from_vector(kinematics: PSMKinematics, x: ArrayLike) -> JointCorrection:
         v = np.asarray(x, dtype=np.float64)
-        return JointCorrection(kinematics, v[:3].copy(), v[3:6].copy(), float(v[6]), v[7:10].copy(), v[10:12].copy())
+        if v.size == JointCorrection.SIZE_V1:
+            v = np.r_[v, np.zeros(JointCorrection.SIZE - JointCorrection.SIZE_V1)]
+        return JointCorrection(
+            kinematics,
+            v[:3].copy(),
+            v[3:6].copy(),
+            float(v[6]),
+            v[7:10].copy(),
+            v[10:12].copy(),
+            v[12:14].copy(),
+            v[14:20].reshape(3, 2).copy(),
+        )
 
     def vector(self) -> Array:
-        return np.r_[self.offset, self.scale, self.sag_per_m, self.tip_offset, self.backlash]
+        return np.r_[
+            self.offset,
+            self.scale,
+            self.sag_per_m,
+            self.tip_offset,
+            self.backlash,
+            self.wrist_backlash,
+            self.wobble.ravel(),
+        ]
+
+    @property
+    def half_widths(self) -> Array:
+        """The four dead bands' half-widths in :data:`BACKLASH_JOINTS` order (rad)."""
+        return np.abs(np.r_[self.backlash, self.wrist_backlash])
 
     def tracker(self) -> BacklashTracker:
-        return BacklashTracker(self.backlash)
+        return BacklashTracker(self.half_widths)
 
     def leads(self, q_reported_stream: ArrayLike) -> Array:
-        """(N, 2) backlash leads along a reported joint stream (N, >=2) in time order."""
+        """(N, 4) backlash leads (outer yaw, pitch, wrist pitch, yaw) along a reported joint stream
+        (N, 6) in time order."""
         q = np.asarray(q_reported_stream, dtype=np.float64)
-        return play_operator(q[:, :2], np.abs(self.backlash))
+        return play_operator(q[:, list(BACKLASH_JOINTS)], self.half_widths)
 
     def true_joints(self, q_reported: ArrayLike, lead: ArrayLike | None = None) -> Array:
         q = np.array(q_reported, dtype=np.float64)
         if lead is not None:
-            q[:2] -= np.asarray(lead, dtype=np.float64)[:2]
+            d = np.asarray(lead, dtype=np.float64).ravel()
+            q[:2] -= d[:2]
+            if d.size >= 4:
+                q[4:6] -= d[2:4]
         q[:3] = CENTRE + (q[:3] - self.offset - CENTRE) / (1.0 + self.scale)
         return q
 
@@ -145,31 +228,36 @@ class JointCorrection:
         ecm_T_rcm = T @ invert(kin.fk(q))
         g_ecm = np.asarray(cart_T_ecm, dtype=np.float64)[:3, :3].T @ GRAVITY_CART
         g_rcm = ecm_T_rcm[:3, :3].T @ g_ecm
-        rcm_T_tool, _ = sagged_pose(kin, self.true_joints(q, lead), g_rcm, self.sag_per_m)
-        if self.tip_offset.any():
+        q_true = self.true_joints(q, lead)
+        rcm_T_tool, _ = sagged_pose(kin, q_true, g_rcm, self.sag_per_m)
+        if self.tip_offset.any() or self.wobble.any():
             rcm_T_tool = rcm_T_tool.copy()
-            rcm_T_tool[:3, 3] += rcm_T_tool[:3, :3] @ self.tip_offset
+            rcm_T_tool[:3, 3] += rcm_T_tool[:3, :3] @ self.tip_offset + self.wobble @ q_true[:2]
         return ecm_T_rcm @ rcm_T_tool
 
     def ecm_T_psm_many(
         self, ecm_T_psm: ArrayLike, q_reported: ArrayLike, cart_T_ecm: ArrayLike, lead: ArrayLike | None = None
     ) -> Array:
-        """:meth:`ecm_T_psm` over stacks (N, 4, 4), (N, 6), (N, 4, 4) or one ``cart_T_ecm``, (N, 2)."""
+        """:meth:`ecm_T_psm` over stacks (N, 4, 4), (N, 6), (N, 4, 4) or one ``cart_T_ecm``, (N, 4)
+        leads ((N, 2): the outer joints' only)."""
         T = np.asarray(ecm_T_psm, dtype=np.float64).reshape(-1, 4, 4)
         Q = np.asarray(q_reported, dtype=np.float64).reshape(len(T), -1)
         C = np.asarray(cart_T_ecm, dtype=np.float64)
         C = np.broadcast_to(C, (len(T), 4, 4)) if C.ndim == 2 else C
-        D = None if lead is None else np.asarray(lead, dtype=np.float64).reshape(len(T), 2)
+        D = None if lead is None else np.asarray(lead, dtype=np.float64).reshape(len(T), -1)
         return np.stack([self.ecm_T_psm(T[i], Q[i], C[i], None if D is None else D[i]) for i in range(len(T))])
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "model": "joint offsets and scales (yaw, pitch, insertion), shaft sag, control point offset",
+            "model": "joint offsets and scales (yaw, pitch, insertion), shaft sag, control point offset, "
+            "backlash (outer and wrist), pivot wobble",
             "offset": [float(v) for v in self.offset],
             "scale": [float(v) for v in self.scale],
             "sag_per_m": float(self.sag_per_m),
             "tip_offset": [float(v) for v in self.tip_offset],
             "backlash": [float(v) for v in self.backlash],
+            "wrist_backlash": [float(v) for v in self.wrist_backlash],
+            "wobble": [[float(v) for v in row] for row in self.wobble],
             "centre": [float(v) for v in CENTRE],
         }
 
@@ -183,6 +271,8 @@ class JointCorrection:
                 float(data["sag_per_m"]),
                 np.asarray(data.get("tip_offset", [0.0, 0.0, 0.0]), dtype=np.float64).reshape(3),
                 np.asarray(data.get("backlash", [0.0, 0.0]), dtype=np.float64).reshape(2),
+                np.asarray(data.get("wrist_backlash", [0.0, 0.0]), dtype=np.float64).reshape(2),
+                np.asarray(data.get("wobble", np.zeros((3, 2))), dtype=np.float64).reshape(3, 2),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"malformed joint correction ({exc})") from exc
@@ -191,6 +281,8 @@ class JointCorrection:
             or np.any(np.abs(out.scale) > 0.5)
             or np.abs(out.tip_offset).max() > 0.02
             or np.abs(out.backlash).max() > 0.05
+            or np.abs(out.wrist_backlash).max() > 0.1
+            or np.abs(out.wobble).max() > 0.05
         ):
             raise ValueError(f"joint correction out of range: {out.to_dict()}")
         return out

@@ -36,8 +36,9 @@ The sources, with the parameter names of :class:`ErrorModel`:
    ``true * (1 + gain) + bias``; first-pass potentiometer corrections of -1.48 to +0.07 deg
    (``potentiometers.rst``).
 5. **Backlash and cable hysteresis** (``backlash_outer_rad``, ``backlash_wrist_rad``): the reported
-   joint leads the true one by half the dead band in the direction of the last motion (a play
-   operator: it stays when the joint stops, flips when it reverses). Whole-PSM tracking error
+   joint (the motor) leads the true one (the link) by half the dead band in the direction of the
+   last motion; after a reversal the link waits while the motor crosses the band
+   (:func:`backlash_lead`). Whole-PSM tracking error
    "2.96 mm, 0.65 mm with compensation" (Hwang et al., RA-L 2020) bounds it; half-widths 0.15 deg
    (outer, capstan drives) and 1.2 deg (wrist cables) are chosen inside that bound (**unverified**
    split).
@@ -378,9 +379,24 @@ def reported_psm_joints(
     return q_rep
 
 
+#: how much faster the motor crosses the dead band than the link moves meanwhile (error model 5)
+BACKLASH_CROSSING = 20.0
+
+
 def backlash_lead(q: Array, model: ErrorModel, level: float = 1.0) -> Array:
-    """(N, 6) backlash leads along a joint trajectory ``q`` (N, 6) sampled densely in time."""
+    """(N, 6) backlash leads along a true joint trajectory ``q`` (N, 6) sampled densely in time:
+    how far the motor (what the console reports) is ahead of the link (error model 5).
+
+    A dead band: the link stays where it is while the motor crosses the gap after a reversal, then
+    is pushed along half the band behind it (the classic backlash model: the load is still while the
+    motor traverses the gap; Nordin and Gutman, Automatica 2002). So the link is the play operator's
+    follower of the motor, which is what the correction runs on the reported joints. The twin plans
+    the links (where the tools really go), so it needs the motor from the link: the lead swings
+    across the band while the link moves ``1/BACKLASH_CROSSING`` of its width (a link that stood
+    exactly still would need the motor to jump); the link then follows the motor to within that.
+    """
     lead = np.zeros_like(q)
-    lead[:, :2] = play_operator(q[:, :2], model.backlash_outer_rad * level)
-    lead[:, 4:6] = play_operator(q[:, 4:6], model.backlash_wrist_rad * level)
+    c = BACKLASH_CROSSING
+    lead[:, :2] = c * play_operator(q[:, :2], model.backlash_outer_rad * level / c)
+    lead[:, 4:6] = c * play_operator(q[:, 4:6], model.backlash_wrist_rad * level / c)
     return lead

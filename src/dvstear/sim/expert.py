@@ -17,7 +17,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from dvstear.errors import DvstearError
@@ -406,6 +406,7 @@ def touch_script(
     touch_press_m: float = 0.0,
     tilt_rad: float = 0.0,
     roll_rad: float = 0.0,
+    protocol_rolls: ArrayLike | None = None,
 ) -> ScriptedRun:
     """The operator touches ``fiducials`` (task fiducial names) in turn with ``arm``'s closed jaw tips,
     tapping the camera pedal while each touch is held (the API-correction collection, paper s. II-D).
@@ -415,7 +416,9 @@ def touch_script(
     ``touch_error_m`` per axis across the tool (kept within 1.2 mm) and presses into the pad by
     0.1 mm to ``touch_press_m`` along the tool (``outcome["touch_offsets_s"]`` keeps each offset).
     Nor does the operator hold one orientation: each touch tilts the tool by up to ``tilt_rad`` and
-    rolls it by up to ``roll_rad`` from the rest orientation.
+    rolls it by up to ``roll_rad`` from the roll the protocol asks for that touch
+    (``protocol_rolls``, rad from the rest orientation, one per fiducial: the API-correction
+    protocol's :func:`~dvstear.kinematics.correction.touch_rolls`; None: the rest orientation).
     """
     unknown = [f for f in fiducials if f not in task.fiducials]
     if unknown:
@@ -428,15 +431,19 @@ def touch_script(
     touch_rng = np.random.default_rng([seed, 17])
     t = 1.0
     keys.append(Key(t, rest, 0.0))
-    for name in fiducials:
+    asked = np.zeros(len(fiducials)) if protocol_rolls is None else np.asarray(protocol_rolls, dtype=np.float64)
+    if asked.shape != (len(fiducials),):
+        raise DvstearError(f"{asked.size} protocol rolls for {len(fiducials)} fiducials")
+    for name, asked_roll in zip(fiducials, asked, strict=True):
         touch = rest.copy()
+        touch[:3, :3] = Rotation.from_rotvec(asked_roll * rest[:3, 2]).as_matrix() @ rest[:3, :3]
         if tilt_rad > 0.0 or roll_rad > 0.0:
             axis = touch_rng.normal(0.0, 1.0, 2)
             axis = axis / max(float(np.linalg.norm(axis)), 1e-12)
             tilt = touch_rng.uniform(0.0, tilt_rad) * (axis[0] * rest[:3, 0] + axis[1] * rest[:3, 1])
             roll = touch_rng.uniform(-roll_rad, roll_rad) * rest[:3, 2]
             touch[:3, :3] = (
-                Rotation.from_rotvec(tilt).as_matrix() @ Rotation.from_rotvec(roll).as_matrix() @ rest[:3, :3]
+                Rotation.from_rotvec(tilt).as_matrix() @ Rotation.from_rotvec(roll).as_matrix() @ touch[:3, :3]
             )
         miss = np.zeros(3)
         if touch_error_m > 0.0 or touch_press_m > 0.0:

@@ -34,6 +34,7 @@ from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import invert
 from dvstear.kinematics.arms import PSMKinematics
 from dvstear.kinematics.cart import PatientCart
+from dvstear.kinematics.correction import touch_rolls
 from dvstear.kinematics.ik import psm_ik, psm_ik_near
 from dvstear.kinematics.tools import InstrumentGeometry, instrument_geometry
 from dvstear.sim.collision import ring_wire_clearance
@@ -345,6 +346,8 @@ class DVRKTwin:
                 touch_press_m=em.touch_press_m,
                 tilt_rad=em.touch_tilt_rad,
                 roll_rad=em.touch_roll_rad,
+                # the operator turns the instrument as the protocol asks for each touch
+                protocol_rolls=touch_rolls(len(names)),
             )
         return script_run(self.task, self.performer, self.seed)
 
