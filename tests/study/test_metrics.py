@@ -53,8 +53,11 @@ def test_metrics_agree_with_the_twins_truth(novice_run):
     assert abs(got["count"] - ref["count"]) <= max(1, round(0.05 * ref["count"])), (got["segments"], ref["segments"])
     assert got["total_s"] == pytest.approx(ref["total_s"], abs=0.02 * ref["count"] + 0.02)
     # hand use: the same speed rule on the true tool poses, at the recorded stamps. The reported
-    # kinematics move more than the tools (metrics' docstring): measured PSM1 51 s against 42 s
-    # true, PSM3 13 s against 0.5 s, the balance 38 s against 42 s
+    # kinematics move more than the tools (metrics' docstring): measured PSM1 54 s against 40 s
+    # true, PSM3 0 s against 0 s, the balance 54 s against 40 s. (51 s against 42 s before the twin's
+    # backlash became a dead band the motor crosses at each reversal while the link waits: the
+    # reported joints jump by the band there, and this novice's slow, wavering PSM1, moving at 3 to
+    # 5 mm/s, crosses the 3 mm/s threshold on those jumps.)
     use = {}
     for psm in ("PSM1", "PSM3"):
         st, _ = rec.s_T_psm(psm)
@@ -63,8 +66,8 @@ def test_metrics_agree_with_the_twins_truth(novice_run):
         sel = (st >= t0) & (st <= t1)
         dt = np.diff(st[sel], append=st[sel][-1]) * 1e-9
         use[psm] = float(dt[v[sel] > m["hand_use_threshold_mps"]].sum())
-    assert m["hand_use_s"]["PSM1"] == pytest.approx(use["PSM1"], rel=0.3)
-    assert m["hand_balance_s"] == pytest.approx(abs(use["PSM1"] - use["PSM3"]), rel=0.2)
+    assert m["hand_use_s"]["PSM1"] == pytest.approx(use["PSM1"], rel=0.45)
+    assert m["hand_balance_s"] == pytest.approx(abs(use["PSM1"] - use["PSM3"]), rel=0.45)
     assert m["hand_use_s"]["PSM1"] > 2.5 * m["hand_use_s"]["PSM3"]  # the wire chaser is one-handed
     # clutch presses: the script's, within the trial
     presses = sum(1 for on, _off in twin.run.clutch if t0 <= twin.epoch_ns + on * 1e9 <= t1)

@@ -647,11 +647,11 @@ class TouchActivity(_FitMixin, Activity):
 
     def start(self, engine: Engine) -> None:
         from dvstear.calibration.collect import TouchCollector, register_now
-        from dvstear.calibration.kinematic_correction import spread_order
+        from dvstear.calibration.kinematic_correction import API_TOUCHES, spread_order
         from dvstear.kinematics.correction import touch_rolls
 
         assert engine.sources is not None and engine.sources.task is not None
-        names = self.names or spread_order(engine.sources.task.fiducials)[:16]
+        names = self.names or spread_order(engine.sources.task.fiducials)[:API_TOUCHES]
         self.names = list(names)
         if engine.kind == "sim":
             engine.reopen(script=("touch", self.psm, tuple(self.names)))

@@ -41,6 +41,7 @@ Array = NDArray[np.float64]
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "API_TOUCHES",
     "CORRECTION_MODELS",
     "CorrectionFit",
     "PoseCorrectionResult",
@@ -69,6 +70,11 @@ PRIOR_STD = np.concatenate(
         [0.003] * 6,
     ]
 )
+#: how many fiducials a PSM touches for its API correction (all of them where a task has fewer): the
+#: paper's 8 to fit and 8 to hold out (Table IV), then 8 more that the rig's correction is also
+#: fitted on. Measured on the twin (5 robots, the recording's first 12 s, PSM1): 1.49 and 1.82 mm
+#: of recorded tip error with two sets of 16 touches, 1.19 mm with 24 (the rigid correction: 4.1 mm).
+API_TOUCHES = 24
 #: what one touch is worth: the operator's touch error and the registration's (m)
 TOUCH_STD_M = 0.0006
 

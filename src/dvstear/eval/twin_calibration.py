@@ -28,6 +28,7 @@ from dvstear.calibration.collect import (
 from dvstear.calibration.handeye import HandEyeResult, fit_hand_eye
 from dvstear.calibration.intrinsics import Board, BoardView, StereoResult, calibrate_stereo, detect_board
 from dvstear.calibration.kinematic_correction import (
+    API_TOUCHES,
     PoseCorrectionResult,
     fit_corrections,
     save_corrections,
@@ -282,8 +283,9 @@ def calibrate_twin(
     api_pose: dict[tuple[str, str], PoseCorrectionResult] = {}
     api_truth: dict[tuple[str, str], float] = {}
     api_pose_truth: dict[tuple[str, str], float] = {}
-    # 16 fiducials spread over the task: the first 8 fit, the 8 between them are held out
-    chosen = spread_order(truth_twin.task.fiducials)[:16]
+    # the fiducials spread over the task: the first 8 fit, the next 8 held out (the paper's Table IV);
+    # the rig's corrections are fitted on all of them
+    chosen = spread_order(truth_twin.task.fiducials)[:API_TOUCHES]
     for psm in ("PSM1", "PSM3"):
         say(f"API correction: {psm} touches {len(chosen)} fiducials")
         touch = DVRKTwin(
@@ -310,7 +312,7 @@ def calibrate_twin(
             tip,
             psm_for_tool(tool),
             fit=range(8),
-            test=range(8, len(touches)),
+            test=range(8, min(16, len(touches))),
         )
         ev = touch.evaluation()
         # truth: the corrected held-out tips against where the tips really were
@@ -326,14 +328,16 @@ def calibrate_twin(
             api[(psm, eye)], api_pose[(psm, eye)] = r, pr
             rep = p_ck_reported(X, touches.ecm_T_psm, tip)
             corrected = rep @ r.T_cor[:3, :3].T + r.T_cor[:3, 3]
-            api_truth[(psm, eye)] = float(np.linalg.norm(corrected[8:] - true_tips[eye][8:], axis=1).mean() * 1e3)
+            api_truth[(psm, eye)] = float(np.linalg.norm(corrected[8:16] - true_tips[eye][8:16], axis=1).mean() * 1e3)
             leads = None
             if touches.joint_stream is not None and touches.stream_index is not None:
-                leads = pr.joint.leads(touches.joint_stream)[touches.stream_index[8:]]
-            poses = pr.joint.ecm_T_psm_many(touches.ecm_T_psm[8:], touches.joints[8:], touches.cart_T_ecm[8:], leads)
+                leads = pr.joint.leads(touches.joint_stream)[touches.stream_index[8:16]]
+            poses = pr.joint.ecm_T_psm_many(
+                touches.ecm_T_psm[8:16], touches.joints[8:16], touches.cart_T_ecm[8:16], leads
+            )
             rep_p = p_ck_reported(X, poses, tip)
             corr_p = rep_p @ pr.T_cor[:3, :3].T + pr.T_cor[:3, 3]
-            api_pose_truth[(psm, eye)] = float(np.linalg.norm(corr_p - true_tips[eye][8:], axis=1).mean() * 1e3)
+            api_pose_truth[(psm, eye)] = float(np.linalg.norm(corr_p - true_tips[eye][8:16], axis=1).mean() * 1e3)
         if rig:
             save_corrections(rig, fit, f"twin setup {setup}: {len(touches)} touches, tool {tool}")
     return TwinCalibrationReport(
@@ -440,7 +444,7 @@ def twin_session_api_correction(
     twin: DVRKTwin,
     psms: tuple[str, ...] = ("PSM1", "PSM3"),
     n_fit: int = 8,
-    n_touch: int = 16,
+    n_touch: int = API_TOUCHES,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, str]:
     """The API correction of ``twin``'s session (its setup and seed: its setup joints' errors) made

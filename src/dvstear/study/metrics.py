@@ -14,11 +14,10 @@
   task frame, the position smoothed over ``window_s`` (0.5 s). The speed and not the arm's
   engagement, because on a dVRK both arms are engaged for the whole trial whether the hand works or
   rests. The reported kinematics move more than the tool does (on the twin under the realistic
-  profile, a novice's resting PSM3 whose tremor truly exceeds 3 mm/s for 0.5 s of a 71 s run
-  reports 13 s; its working PSM1, truly 42 s, reports 51 s), so the threshold sits well above the
-  resting arm's reported motion; hand balance (``|t(PSM1) - t(PSM3)|``, seconds) came out within
-  10 % of the truth's there (38 s against 42 s). A measure to read as a comparison between
-  participants on the same robot, not as absolute seconds;
+  profile, a novice's working PSM1, truly 40 s over 3 mm/s in a 71 s run, reports 54 s: its
+  joints' backlash jumps by the dead band at each reversal in the reported kinematics, not in the
+  tool), so the threshold sits above the resting arm's reported motion. A measure to read as a
+  comparison between participants on the same robot, not as absolute seconds;
 * **clutch presses**: the presses (rising edges) of ``/console/clutch`` within the trial.
 
 Pure functions of a :class:`~dvstear.recording.reader.Recording`.
