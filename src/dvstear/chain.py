@@ -177,7 +177,9 @@ class TaskCalibration:
         """Where ``psm``'s remote centre of motion is in the task frame: eq. 1 for its base frame
         ``ecm_T_rcm = ecm_T_psm @ inv(rcm_T_psm)`` (``measured_cp`` and ``local/measured_cp`` of one
         sample). The rigid ``T_cor`` applies to the whole arm; a pose-dependent correction redoes the
-        arm's joints and keeps the RCM (:meth:`JointCorrection.ecm_T_psm`), so it has nothing to add."""
+        arm's joints and keeps the RCM (:meth:`JointCorrection.ecm_T_psm`), so it adds only its pivot's
+        wobble with the outer joints, which this leaves out (a few millimetres per radian: about a
+        millimetre over a task's range of yaw and pitch)."""
         ecm_T_rcm = np.asarray(ecm_T_psm, dtype=np.float64) @ invert(np.asarray(rcm_T_psm, dtype=np.float64))
         T_cor = self.T_cor_left.get(psm, np.eye(4))
         return s_T_psm(self.lci_T_s, T_cor, self.ecm_T_lc, ecmi_T_ecm(self.cart_T_ecmi, cart_T_ecm), ecm_T_rcm)

@@ -170,12 +170,30 @@ def fit_pose_correction(
         sub_stream = touches.joint_stream[keep]
         sub_index = np.searchsorted(keep, touches.stream_index)
 
+    # what no parameter changes, once: each touch's RCM in the ECM frame and gravity there
+    kept = [
+        JointCorrection.identity(kinematics).reported_rcm(
+            touches.ecm_T_psm[i], touches.joints[i], touches.cart_T_ecm[i]
+        )
+        for i in range(len(touches))
+    ]
+    lead_cache: dict[tuple[float, ...], Array] = {}  # the play operator's leads per set of dead bands
+
     def predicted(x: Array, idx: NDArray[np.int64]) -> Array:
         joint = JointCorrection.from_vector(kinematics, x[6:])
         leads = None
         if sub_stream is not None and sub_index is not None:
-            leads = joint.leads(sub_stream)[sub_index[idx]]
-        poses = joint.ecm_T_psm_many(touches.ecm_T_psm[idx], touches.joints[idx], touches.cart_T_ecm[idx], leads)
+            key = tuple(joint.half_widths)
+            if key not in lead_cache:
+                lead_cache.clear()  # (the optimiser moves on: only the latest few are worth keeping)
+                lead_cache[key] = joint.leads(sub_stream)[sub_index]
+            leads = lead_cache[key]
+        poses = np.stack(
+            [
+                kept[i][0] @ joint.rcm_T_tool(touches.joints[i], kept[i][1], None if leads is None else leads[i])
+                for i in idx
+            ]
+        ).reshape(-1, 4, 4)
         ck = p_ck_reported(X, poses, tip).reshape(-1, 3)
         T = np.eye(4)
         T[:3, :3] = Rotation.from_rotvec(x[:3]).as_matrix()

@@ -222,18 +222,26 @@ class JointCorrection:
         ``lead``: the backlash lead of this sample (:class:`BacklashTracker` with :attr:`backlash`;
         None: no backlash term).
         """
-        T = np.asarray(ecm_T_psm, dtype=np.float64)
-        q = np.asarray(q_reported, dtype=np.float64)
-        kin = self.kinematics
-        ecm_T_rcm = T @ invert(kin.fk(q))
-        g_ecm = np.asarray(cart_T_ecm, dtype=np.float64)[:3, :3].T @ GRAVITY_CART
-        g_rcm = ecm_T_rcm[:3, :3].T @ g_ecm
-        q_true = self.true_joints(q, lead)
-        rcm_T_tool, _ = sagged_pose(kin, q_true, g_rcm, self.sag_per_m)
-        if self.tip_offset.any() or self.wobble.any():
-            rcm_T_tool = rcm_T_tool.copy()
-            rcm_T_tool[:3, 3] += rcm_T_tool[:3, :3] @ self.tip_offset + self.wobble @ q_true[:2]
+        ecm_T_rcm, g_rcm = self.reported_rcm(ecm_T_psm, q_reported, cart_T_ecm)
+        rcm_T_tool = self.rcm_T_tool(q_reported, g_rcm, lead)
         return ecm_T_rcm @ rcm_T_tool
+
+    def reported_rcm(self, ecm_T_psm: ArrayLike, q_reported: ArrayLike, cart_T_ecm: ArrayLike) -> tuple[Array, Array]:
+        """What the correction keeps of a sample: the RCM's pose in the ECM frame and gravity in the
+        RCM frame (from the reported ``cart_T_ecm``)."""
+        T = np.asarray(ecm_T_psm, dtype=np.float64)
+        ecm_T_rcm = T @ invert(self.kinematics.fk(np.asarray(q_reported, dtype=np.float64)))
+        g_ecm = np.asarray(cart_T_ecm, dtype=np.float64)[:3, :3].T @ GRAVITY_CART
+        return ecm_T_rcm, ecm_T_rcm[:3, :3].T @ g_ecm
+
+    def rcm_T_tool(self, q_reported: ArrayLike, g_rcm: ArrayLike, lead: ArrayLike | None = None) -> Array:
+        """The corrected tool pose in the RCM frame (the arm's part of :meth:`ecm_T_psm`)."""
+        q_true = self.true_joints(q_reported, lead)
+        out, _ = sagged_pose(self.kinematics, q_true, np.asarray(g_rcm, dtype=np.float64), self.sag_per_m)
+        if self.tip_offset.any() or self.wobble.any():
+            out = out.copy()
+            out[:3, 3] += out[:3, :3] @ self.tip_offset + self.wobble @ q_true[:2]
+        return out
 
     def ecm_T_psm_many(
         self, ecm_T_psm: ArrayLike, q_reported: ArrayLike, cart_T_ecm: ArrayLike, lead: ArrayLike | None = None
