@@ -18,6 +18,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from dvstear.app.engine import Engine, EngineEvent
 from dvstear.app.widgets import EyeWindow, LatencyProbe, StereoView, Timeline
+from dvstear.calibration.kinematic_correction import API_TOUCHES
 
 log = logging.getLogger(__name__)
 
@@ -448,7 +449,7 @@ class CalibrationTab(_Tab):
         self.test_poses.setValue(10)
         self.touches = QtWidgets.QSpinBox()
         self.touches.setRange(4, 40)
-        self.touches.setValue(16)
+        self.touches.setValue(API_TOUCHES)  # the protocol's: 8 to fit, 8 held out, 8 more for the rig's fit
         # frames registered at each still pose: the twin's operator holds each still, pedal up, for
         # 1 s (the app's twin video: 15 Hz); at a robot, hold still as long as the frames take (10: 1/3 s at 30 Hz)
         self.frames_per_pose = QtWidgets.QSpinBox()
@@ -531,7 +532,7 @@ class CalibrationTab(_Tab):
 
                 assert eng.sources is not None and eng.sources.task is not None
                 names = spread_order(eng.sources.task.fiducials)[:touches]
-                eng.add(TouchActivity(rig, key.split()[1], names, n_fit=max(3, touches // 2)))
+                eng.add(TouchActivity(rig, key.split()[1], names, n_fit=max(3, min(8, touches // 2))))
 
         eng.call(run)
 
