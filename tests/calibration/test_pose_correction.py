@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from dvstear.calibration.api_correction import api_correction
 from dvstear.calibration.kinematic_correction import Touches, fit_pose_correction
 from dvstear.chain import p_ck_reported
 from dvstear.kinematics.correction import (
@@ -50,7 +51,7 @@ def _robot(rng: np.random.Generator) -> tuple[ErrorModel, object]:
 
 
 def _session(rng: np.random.Generator, n_poses: int, rolls: np.ndarray):
-    """A smooth joint path through ``n_poses`` held poses (touch-like), its true and reported joints."""
+    """A smooth true joint path through ``n_poses`` held poses (touch-like), and where each is held."""
     goals = np.column_stack(
         [
             rng.uniform(-0.4, 0.3, n_poses),
@@ -108,12 +109,10 @@ def test_the_correction_holds_where_it_was_not_fitted(rng):
     res = fit_pose_correction(np.eye(4), np.eye(4), touches, tip, kin, fit=fit, test=test)
     uncorrected = res.uncorrected_heldout_mm.mean()
     # the rigid fit on the same touches, held out the same way
-    from dvstear.calibration.api_correction import api_correction
-
     rep = p_ck_reported(np.eye(4), touches.ecm_T_psm, tip)
     rigid = api_correction(rep, touches.p_s, fit=fit, test=test)
     # measured over six seeds: held out 0.24-0.42 mm (the true parameters leave 0.045 mm; the priors
-    # hold the fit back from the last few tenths), rigid 2.3-2.4 mm, uncorrected 20-30 mm
+    # hold the fit back from the last few tenths); on two of them rigid 2.3 and 2.4 mm, uncorrected about 20 mm
     assert res.heldout_mean_mm < 0.6, (res.heldout_mean_mm, rigid.heldout_mean_mm)
     assert rigid.heldout_mean_mm > 4 * res.heldout_mean_mm
     assert uncorrected > 5.0

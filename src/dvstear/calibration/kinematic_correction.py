@@ -185,7 +185,7 @@ def fit_pose_correction(
         if sub_stream is not None and sub_index is not None:
             key = tuple(joint.half_widths)
             if key not in lead_cache:
-                lead_cache.clear()  # (the optimiser moves on: only the latest few are worth keeping)
+                lead_cache.clear()  # (the optimiser moves on: only the latest is worth keeping)
                 lead_cache[key] = joint.leads(sub_stream)[sub_index]
             leads = lead_cache[key]
         poses = np.stack(
@@ -193,7 +193,7 @@ def fit_pose_correction(
                 kept[i][0] @ joint.rcm_T_tool(touches.joints[i], kept[i][1], None if leads is None else leads[i])
                 for i in idx
             ]
-        ).reshape(-1, 4, 4)
+        )
         ck = p_ck_reported(X, poses, tip).reshape(-1, 3)
         T = np.eye(4)
         T[:3, :3] = Rotation.from_rotvec(x[:3]).as_matrix()

@@ -219,8 +219,8 @@ class JointCorrection:
 
         The console's pose is ``ecm_T_rcm @ fk(q)``; the RCM pose is kept and the arm's part redone
         with the corrected joints and the sag (gravity from the reported ``cart_T_ecm``).
-        ``lead``: the backlash lead of this sample (:class:`BacklashTracker` with :attr:`backlash`;
-        None: no backlash term).
+        ``lead``: the backlash leads of this sample (:class:`BacklashTracker` with
+        :attr:`half_widths`: four values, or two for the outer joints only; None: no backlash term).
         """
         ecm_T_rcm, g_rcm = self.reported_rcm(ecm_T_psm, q_reported, cart_T_ecm)
         rcm_T_tool = self.rcm_T_tool(q_reported, g_rcm, lead)
