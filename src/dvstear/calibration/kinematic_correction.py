@@ -211,7 +211,19 @@ def fit_pose_correction(
         else kabsch_umeyama(rep[fit_idx], act[fit_idx])
     )
     x0 = np.r_[Rotation.from_matrix(T0[:3, :3]).as_rotvec(), T0[:3, 3], np.zeros(JointCorrection.SIZE)]
-    sol = least_squares(residual, x0, x_scale=np.r_[[0.01] * 3, [0.001] * 3, PRIOR_STD], method="trf")
+    # The dead bands make the cost kinked in their half-widths (the play operator's leads are
+    # piecewise in them), so at the minimum scipy's default tolerances (1e-8) are never met and the
+    # solver crawls to its 2600 evaluations: measured on one PSM's 8 touches, 27 evaluations reached
+    # a cost within 1e-4 of where 2600 (92 s) got, the held-out error the same to 0.0001 mm.
+    sol = least_squares(
+        residual,
+        x0,
+        x_scale=np.r_[[0.01] * 3, [0.001] * 3, PRIOR_STD],
+        method="trf",
+        ftol=1e-6,
+        xtol=1e-6,
+        max_nfev=400,
+    )
     x = sol.x
     T_cor = np.eye(4)
     T_cor[:3, :3] = Rotation.from_rotvec(x[:3]).as_matrix()
