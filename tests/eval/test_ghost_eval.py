@@ -30,35 +30,46 @@ def _split_mean(doc, part):
     return float(np.mean([doc["tip_error_split_mm"][p][part]["mean"] for p in doc["tip_error_split_mm"]]))
 
 
-def test_a_bad_hand_eye_shows(demo_quick, tmp_path, capsys):
-    """Moving both cameras' hand-eye by 5 mm raises the tip error clearly: with the endoscope
-    moving, the headline figure can see a bad hand-eye (it could not when it stood still).
+def _moved_hand_eye(rig, folder, shift_c):
+    """A copy of ``rig`` with both cameras' hand-eye moved by ``shift_c`` (metres, camera frame)."""
+    shutil.copytree(rig, folder)
+    data = yaml.safe_load((folder / "hand_eye.yaml").read_text())
+    for key in ("ecm_T_lc", "ecm_T_rc"):
+        T = np.asarray(data[key])
+        T[:3, 3] += T[:3, :3] @ np.asarray(shift_c, dtype=np.float64)
+        data[key] = T.tolist()
+    (folder / "hand_eye.yaml").write_text(yaml.safe_dump(data))
+    return folder
 
-    Issue 13 asks for 1 mm. The hand-eye enters the playback's part of the error, which rises by
-    1.0 to 1.3 mm for a 5 mm move in any of the four directions across the optical axis (measured
-    on this rig and recording; along the axis, about which the endoscope mostly rolls, 0.0 to
-    0.2 mm). The whole tip error is that part added as a vector to the recording's own 1.6 mm, so
-    it rises by 0.3 to 1.0 mm depending on the direction (0.48 along +x, 0.94 along -x): the test
-    moves the hand-eye both ways along x and asks the mean rise to be over 0.5 mm."""
+
+def test_a_bad_hand_eye_shows(demo_quick, tmp_path, capsys, caplog):
+    """Issue 13: moving both cameras' hand-eye in the rig by 5 mm raises the mean tip error by at
+    least 1 mm, the endoscope moving at least 30 deg; the rig says its corrections were fitted
+    through another hand-eye.
+
+    The rig is the robot's calibration in both sessions, so the recording's poses are made again
+    with the moved hand-eye, whose 5 mm the corrections (fitted through the right one) cannot take
+    out: rises of 2.9 to 4.1 mm in six directions, along the optical axis too (BENCHMARKS.md). With
+    ``--as-recorded`` only the playback sees it, through the endoscope's moves (eq. 3): its part of
+    the error rises by 1.3 mm along x, the recording's part stays as it was."""
     _doc, out = demo_quick
     base = _eval(capsys, out / "rig", out / "expert")
     assert base["ecm_rotation_deg"] >= 30.0 and base["ecm_moved"] and base["errors"] == "realistic"
     assert set(base["tip_error_mm"]) == {"PSM1", "PSM3"} and base["correction"] == "pose"
-    rises = []
-    for sign in (1.0, -1.0):
-        bad = tmp_path / f"rig{sign:+.0f}"
-        shutil.copytree(out / "rig", bad)
-        data = yaml.safe_load((bad / "hand_eye.yaml").read_text())
-        for key in ("ecm_T_lc", "ecm_T_rc"):
-            T = np.asarray(data[key])
-            T[:3, 3] += T[:3, :3] @ np.array([0.005 * sign, 0.0, 0.0])  # 5 mm along the camera's x
-            data[key] = T.tolist()
-        (bad / "hand_eye.yaml").write_text(yaml.safe_dump(data))
+    assert base["recording_poses"] == "made again with the rig"
+    # the rig the recording was made with makes its poses again: what it stored
+    stored = _eval(capsys, out / "rig", out / "expert", "--as-recorded")
+    assert _pooled_mean(stored) == pytest.approx(_pooled_mean(base), abs=1e-6)
+    for name, shift in (("x", (0.005, 0.0, 0.0)), ("z", (0.0, 0.0, 0.005))):
+        caplog.clear()
+        bad = _moved_hand_eye(out / "rig", tmp_path / f"rig-{name}", shift)
         worse = _eval(capsys, bad, out / "expert")
-        playback_rise = _split_mean(worse, "playback") - _split_mean(base, "playback")
-        assert playback_rise >= 0.8, (sign, base["tip_error_split_mm"], worse["tip_error_split_mm"])
-        rises.append(_pooled_mean(worse) - _pooled_mean(base))
-    assert np.mean(rises) >= 0.5, (rises, base["tip_error_mm"])
+        assert _pooled_mean(worse) - _pooled_mean(base) >= 1.0, (name, base["tip_error_mm"], worse["tip_error_mm"])
+        assert "hand-eye is 5.0 mm" in caplog.text and "touch the fiducials again" in caplog.text
+    # as recorded: the playback's part alone, through the endoscope's moves
+    only_play = _eval(capsys, tmp_path / "rig-x", out / "expert", "--as-recorded")
+    assert _split_mean(only_play, "recording") == pytest.approx(_split_mean(base, "recording"), abs=1e-6)
+    assert _split_mean(only_play, "playback") - _split_mean(base, "playback") >= 0.8, only_play["tip_error_split_mm"]
 
 
 def test_the_pose_correction_beats_the_papers(demo_quick, capsys):

@@ -33,6 +33,7 @@ from dvstear.calibration.api_correction import ApiCorrectionResult, api_correcti
 from dvstear.calibration.intrinsics import CalibrationError
 from dvstear.calibration.rig import Rig, RigError
 from dvstear.chain import carry_T_cor, p_c_actual, p_ck_reported
+from dvstear.geometry.transforms import rotation_angle_between
 from dvstear.kinematics.arms import PSMKinematics
 from dvstear.kinematics.correction import JointCorrection
 
@@ -54,6 +55,12 @@ __all__ = [
 ]
 
 CORRECTION_MODELS = ("rigid", "pose")
+
+#: a hand-eye further than this from the one a correction was fitted with (hand-eye calibrated
+#: again after the touches) is said: the correction measured the robot through the old one
+HAND_EYE_CHANGED_MM = 0.5
+HAND_EYE_CHANGED_DEG = 0.25
+_SAID: set[tuple[str, str, str, float, float]] = set()
 
 #: prior standard deviations of the joint correction: offsets (yaw rad, pitch rad, insertion m),
 #: scales, sag (1/m), control point (m), backlash of the outer and of the wrist joints (rad), the
@@ -384,6 +391,21 @@ def rig_corrections_at(
                 out[psm] = corr.T_cor
             else:
                 X_fit = corr.ecm_T_c if corr.ecm_T_c is not None else X_now
+                moved_mm = float(np.linalg.norm(X_fit[:3, 3] - X_now[:3, 3]) * 1e3)
+                turned_deg = float(np.degrees(rotation_angle_between(X_fit[:3, :3], X_now[:3, :3])))
+                said = (str(rig.path), psm, eye, round(moved_mm, 1), round(turned_deg, 2))
+                if (moved_mm > HAND_EYE_CHANGED_MM or turned_deg > HAND_EYE_CHANGED_DEG) and said not in _SAID:
+                    _SAID.add(said)  # once per rig and change, not at every registration
+                    log.warning(
+                        "%s: the %s hand-eye is %.1f mm / %.2f deg from the one the %s API correction was "
+                        "fitted with: the touches measured the robot through the old one, so the correction "
+                        "carries its error; touch the fiducials again (dvstear calibrate collect api)",
+                        rig.path,
+                        eye,
+                        moved_mm,
+                        turned_deg,
+                        psm,
+                    )
                 out[psm] = carry_T_cor(corr.T_cor, X_fit, corr.cart_T_ecm, cart_T_ecmi, X_now)
             if eye == "left" and corr.joint is not None:
                 joints[psm] = JointCorrection.from_dict(psm_for_tool(tools[psm]), corr.joint)

@@ -64,7 +64,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "robot: the task is registered with the rig, the endoscope is moved during the playback (two clutch-and-"
         "camera-pedal moves, tens of degrees) and the ghost's jaw tips are compared with the expert's true ones.",
     )
-    g.add_argument("--rig", type=Path, required=True, help="the rig the recording was made with")
+    g.add_argument(
+        "--rig",
+        type=Path,
+        required=True,
+        help="the robot's calibration in both sessions: the recording's poses are made again with it "
+        "(its hand-eye and corrections) and the playback uses it",
+    )
     g.add_argument("--recording", type=Path, required=True, help="a recording made on the twin (dvstear record/demo)")
     g.add_argument("--setup", default="B", help="the novice's setup (A, B, C; default B)")
     g.add_argument("--seed", type=int, default=1, help="the novice session's seed (the endoscope's moves)")
@@ -72,8 +78,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument(
         "--correction",
         choices=(*CORRECTION_MODELS, "none"),
-        help="recompute the ghosts with the rig's rigid (the paper's) or pose-dependent correction "
-        "(default: as recorded)",
+        help="the rig's correction to make the recording's poses with: rigid (the paper's), pose-dependent, "
+        "or none (default: the rig's choice, the one recordings use)",
+    )
+    g.add_argument(
+        "--as-recorded",
+        action="store_true",
+        help="replay the task-frame poses the recording stored (made with the rig of its day) instead of "
+        "making them again with --rig; only the playback then uses --rig",
     )
     g.add_argument(
         "--ghost",
@@ -238,6 +250,7 @@ def run_ghost(args: argparse.Namespace) -> int:
         temporal=not args.no_temporal,
         ghost=args.ghost,
         novice_api=None if args.session_api == "auto" else args.session_api == "yes",
+        as_recorded=args.as_recorded,
     )
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
     if args.ablation:

@@ -10,8 +10,12 @@ drawn on are late by the video's latency, which the rig's temporal calibration c
 has one.
 
 Only the registration frames are rendered: the geometry of a ghost does not depend on drawing it
-(``dvstear demo`` draws them). The recording's own corrections are used, or (``correction``) the
-rig's ``rigid`` or ``pose`` correction carried to the recording's registration.
+(``dvstear demo`` draws them). The rig is the robot's calibration in both sessions: the
+recording's task-frame poses are made again from its raw kinematics with the rig's hand-eye and
+corrections (its choice, or ``correction``: ``rigid``, ``pose``, ``none``) carried to the
+recording's registration, so a rig whose hand-eye or correction is off shows it in the recording's
+part of the error too, as it would have recorded with it. ``as_recorded`` replays the poses the
+recording stored instead.
 """
 
 from __future__ import annotations
@@ -75,6 +79,9 @@ class GhostEvalConfig:
     play_s: float | None = None
     #: ``expert`` (the paper's ghost) or ``rcm`` (held by the novice's arm, :mod:`dvstear.playback.rcm`)
     ghost: str = "expert"
+    #: replay the task-frame poses the recording stored instead of making them again with the rig
+    #: (the recording's hand-eye; only ``correction``, where given, from the rig)
+    as_recorded: bool = False
     #: the novice's session makes its own API correction first (its setup joints are not the
     #: expert's): what the live arm's kinematics need (the rcm ghost); None: only for ``rcm``
     novice_api: bool | None = None
@@ -142,12 +149,19 @@ def eval_ghost(
     rec = read_recording(recording)
     expert = expert_twin(rec)
     calibration: TaskCalibration | None = None
-    if cfg.correction == "none":
-        calibration = calibration_from_metadata(rec, api_correction=False)
+    if cfg.as_recorded:
+        # the poses the recording stored (made with the rig of its day), only the playback's rig given
+        if cfg.correction == "none":
+            calibration = calibration_from_metadata(rec, api_correction=False)
+        elif cfg.correction:
+            calibration = calibration_from_rig(rec, rig, cfg.correction)
     else:
-        calibration = calibration_from_rig(rec, rig, cfg.correction) if cfg.correction else None
+        # the rig is this dVRK's calibration in both sessions: its hand-eye and corrections make
+        # the recording's task-frame poses again from the raw kinematics (the same poses where it
+        # is the rig the recording was made with)
+        calibration = calibration_from_rig(rec, rig, cfg.correction)
     traj = GhostTrajectory.from_recording(rec, calibration=calibration)
-    model = cfg.correction or str(rec.metadata.get("correction_model", "rigid"))
+    model = cfg.correction or _rig_model(rig, traj.psms, str(rec.metadata.get("correction_model", "rigid")))
     play_s = cfg.play_s if cfg.play_s is not None else (12.0 if cfg.quick else None)
     duration_ns = traj.duration_ns if play_s is None else min(traj.duration_ns, int(play_s * 1e9 * cfg.speed))
     wall_s = duration_ns * 1e-9 / cfg.speed
@@ -237,6 +251,7 @@ def eval_ghost(
             "errors": cfg.errors,
             "novice_api_correction": novice_api,
             "correction": model,
+            "recording_poses": "as recorded" if cfg.as_recorded else "made again with the rig",
             "setup": cfg.setup,
             "seed": cfg.seed,
             "frames": n,
@@ -249,6 +264,18 @@ def eval_ghost(
         }
     )
     return doc
+
+
+def _rig_model(rig: Rig, psms: tuple[str, ...], fallback: str) -> str:
+    """The correction the rig chooses for ``psms`` (one name, or each PSM's)."""
+    from dvstear.calibration.rig import RigError
+
+    try:
+        used = {p: rig.correction_model(p) for p in psms}
+    except RigError:
+        return fallback
+    names = set(used.values())
+    return names.pop() if len(names) == 1 else ", ".join(f"{p} {m}" for p, m in used.items())
 
 
 def novice_session_rig(rig: Rig, novice: DVRKTwin, say: Callable[[str], None]) -> Rig:

@@ -63,11 +63,18 @@ def calibration_from_metadata(rec: Recording, api_correction: bool = True) -> Ta
 
 
 def calibration_from_rig(rec: Recording, rig: Rig, model: str | None = None) -> TaskCalibration:
-    """The recording's registration with the rig's corrections (``model``: rigid, pose, or the rig's
-    choice), carried to the recording's ECM pose: to replay one recording with another correction."""
+    """The constants of eq. 1 for ``rec`` with ``rig``'s calibration: the recording's registration
+    (what its cameras measured), the rig's hand-eye, and the rig's corrections (``model``: rigid,
+    pose, ``none`` for no API correction, or None for the rig's choice per PSM) carried to the
+    recording's ECM pose with that hand-eye. With the rig the recording was made with, this gives
+    back what it recorded; with another one (another correction, a hand-eye calibrated again), the
+    recording as that rig would have made it."""
     from dvstear.calibration.kinematic_correction import rig_corrections_at
 
     base = calibration_from_metadata(rec, api_correction=False)
+    base = dataclasses.replace(base, ecm_T_lc=rig.ecm_T_c("left"), ecm_T_rc=rig.ecm_T_c("right"))
+    if model == "none":
+        return base
     tools = rec.metadata.get("tools", {})
     psms = tuple(sorted(t.split("/")[1] for t in rec.poses if t.endswith("/task_cp")))
     T_left, _, joint, _ = rig_corrections_at(
