@@ -221,3 +221,27 @@ def test_the_robot_draw_is_kept_between_processes_and_read_back_unchanged(tmp_pa
     assert tw._robot_draw(0, model) == value and len(calls) == 2  # damaged: drawn again
     monkeypatch.setenv("DVSTEAR_CACHE_DIR", "off")
     assert tw._draw_cache_file(key) is None
+
+
+def test_the_planned_trajectories_are_kept_between_processes_and_read_back_unchanged(tmp_path, monkeypatch):
+    """A twin's joint trajectories (seconds of inverse kinematics) are cached on disk by the plan's
+    inputs and code: read back, the same joints to the bit; a damaged entry is planned again."""
+    import dataclasses
+
+    import dvstear.sim.twin as tw
+
+    monkeypatch.setenv("DVSTEAR_CACHE_DIR", str(tmp_path))
+    twin = DVRKTwin(task="wire-chaser", setup="B", seed=11, performer=NOVICE, error_model=ErrorModel.profile("rigid"))
+    t = np.linspace(0.0, twin.run.duration_s, 301)
+    planned = {n: twin._make_plans()[n].spline(t) for n in ("PSM1", "PSM3")}
+    (entry,) = (tmp_path / "twin-plans").glob("*.npz")
+    monkeypatch.setattr(tw, "psm_ik_near", lambda *a: (_ for _ in ()).throw(AssertionError("planned again")))
+    monkeypatch.setattr(tw, "psm_ik", lambda *a, **k: (_ for _ in ()).throw(AssertionError("planned again")))
+    again = twin._make_plans()  # from the file: no inverse kinematics
+    for n, q in planned.items():
+        assert np.array_equal(again[n].spline(t), q)
+    assert tw._plan_cache_file(dataclasses.replace(twin, seed=12)._plan_key) != entry  # another run
+    entry.write_bytes(b"not an npz")
+    assert tw._plan_cache_read(twin._plan_key, again["PSM1"].t_nodes, ("PSM1", "PSM3")) is None  # planned again
+    monkeypatch.setenv("DVSTEAR_CACHE_DIR", "off")
+    assert tw._plan_cache_file(twin._plan_key) is None

@@ -56,8 +56,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _cache_root() -> Path | None:
-    root = os.environ.get("DVSTEAR_CACHE_DIR") or str(Path.home() / ".cache" / "dvstear")
-    return None if root.lower() in ("off", "0", "none") else Path(root)
+    from dvstear.sim.twin import cache_root
+
+    return cache_root()
 
 
 def demonstration(args: argparse.Namespace, out_root: Path | None = None) -> tuple[Path, list[str]]:

@@ -187,12 +187,70 @@ def _draw_cache_file(key: tuple[int, str]) -> Path | None:
     the twin makes it): ``$DVSTEAR_CACHE_DIR`` or ``~/.cache/dvstear``, named by the draw's inputs
     and by the code and data it is computed from (any change to them is a new name). Off with
     ``DVSTEAR_CACHE_DIR=off``."""
-    root = os.environ.get("DVSTEAR_CACHE_DIR") or str(Path.home() / ".cache" / "dvstear")
-    if root.lower() in ("off", "0", "none"):
+    root = cache_root()
+    if root is None:
         return None
     h = hashlib.sha256(repr(key).encode())
     h.update(_code_digest())
-    return Path(root) / "robot-draws" / f"{h.hexdigest()[:32]}.json"
+    return root / "robot-draws" / f"{h.hexdigest()[:32]}.json"
+
+
+def cache_root() -> Path | None:
+    """``$DVSTEAR_CACHE_DIR`` or ``~/.cache/dvstear``; None with ``DVSTEAR_CACHE_DIR=off``."""
+    root = os.environ.get("DVSTEAR_CACHE_DIR") or str(Path.home() / ".cache" / "dvstear")
+    return None if root.lower() in ("off", "0", "none") else Path(root)
+
+
+#: planned runs kept on disk (the newest)
+PLAN_CACHE_ENTRIES = 400
+
+
+def _plan_cache_file(plan_key: str) -> Path | None:
+    """Where a twin's planned joint trajectories are kept between processes (seconds of inverse
+    kinematics per twin, and every command and test process on the twin plans its own): named by
+    :attr:`DVRKTwin._plan_key` and the code it is computed from, like the robot draws."""
+    root = cache_root()
+    if root is None:
+        return None
+    h = hashlib.sha256(plan_key.encode())
+    h.update(_code_digest())
+    return root / "twin-plans" / f"{h.hexdigest()[:32]}.npz"
+
+
+def _plan_cache_read(plan_key: str, t_nodes: Array, names: tuple[str, ...]) -> dict[str, Array] | None:
+    """The joint nodes of each PSM, or None where there is no entry or it does not fit (damaged,
+    another node grid: planned again)."""
+    f = _plan_cache_file(plan_key)
+    if f is None or not f.is_file():
+        return None
+    try:
+        with np.load(f, allow_pickle=False) as z:
+            if not np.array_equal(z["t_nodes"], t_nodes):
+                return None
+            out = {n: np.asarray(z[n], dtype=np.float64) for n in names}
+    except (OSError, ValueError, KeyError, EOFError) as exc:
+        log.debug("twin plan cache entry %s unreadable (%s): planned again", f, exc)
+        return None
+    if any(q.shape != (t_nodes.size, 6) or not np.isfinite(q).all() for q in out.values()):
+        return None
+    return out
+
+
+def _plan_cache_write(plan_key: str, t_nodes: Array, nodes: dict[str, Array]) -> None:
+    f = _plan_cache_file(plan_key)
+    if f is None:
+        return
+    try:
+        f.parent.mkdir(parents=True, exist_ok=True)
+        tmp = f.with_name(f"{f.stem}.{os.getpid()}.{threading.get_ident()}.tmp.npz")
+        arrays: dict[str, Any] = {"t_nodes": t_nodes, **nodes}
+        np.savez(tmp, **arrays)
+        os.replace(tmp, f)  # whole or not at all: a reader never sees half an entry
+        entries = sorted(f.parent.glob("*.npz"), key=lambda e: e.stat().st_mtime)
+        for old in entries[:-PLAN_CACHE_ENTRIES]:  # about 0.3 MB each: the oldest go
+            old.unlink(missing_ok=True)
+    except OSError as exc:  # a read-only home, a race with another pruner: nothing else changes
+        log.debug("twin plan not cached: %s", exc)
 
 
 @functools.lru_cache(maxsize=1)
@@ -389,6 +447,14 @@ class DVRKTwin:
         plans = {}
         step = max(1, round(len(run.t_s) / (run.duration_s * PLAN_RATE_HZ)))
         idx = np.unique(np.r_[np.arange(0, len(run.t_s), step), len(run.t_s) - 1])
+        t_nodes = np.asarray(run.t_s[idx], dtype=np.float64)
+        cached = _plan_cache_read(self._plan_key, t_nodes, PSM_NAMES)
+        if cached is not None:
+            return {
+                name: _Plan(PchipInterpolator(t_nodes, cached[name], axis=0), t_nodes, run.t_s, run.jaw[name])
+                for name in PSM_NAMES
+            }
+        nodes = {}
         for name in PSM_NAMES:
             psm = self.cart.psm(name)
             rcm_T_s = invert(self.cart_T_rcm_true[name]) @ self.setup.cart_T_s
@@ -415,7 +481,9 @@ class DVRKTwin:
                 q_nodes[j] = q
                 q_prev = q
             # PCHIP: smooth, and exactly still where the script holds still (no spline ringing)
-            plans[name] = _Plan(PchipInterpolator(run.t_s[idx], q_nodes, axis=0), run.t_s[idx], run.t_s, run.jaw[name])
+            plans[name] = _Plan(PchipInterpolator(t_nodes, q_nodes, axis=0), t_nodes, run.t_s, run.jaw[name])
+            nodes[name] = q_nodes
+        _plan_cache_write(self._plan_key, t_nodes, nodes)
         return plans
 
     def _complied(self, name: str, psm: PSMKinematics, q: Array) -> Array:
