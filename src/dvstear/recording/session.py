@@ -54,14 +54,19 @@ def bag_path(out: str | Path) -> Path:
     return p.with_suffix("") if p.suffix == ".mcap" else p
 
 
-def latest_ecm(robot: RobotSource, tries: int = 50) -> ArmState:
-    """The newest valid ECM sample, reading the source for up to ``tries`` short waits."""
-    for _ in range(tries):
+def latest_ecm(robot: RobotSource, tries: int = 50, wait_s: float = 10.0) -> ArmState:
+    """The newest valid ECM sample, reading the source for at least ``tries`` short waits and
+    ``wait_s`` seconds (a ROS subscription just made can take seconds to connect on a busy machine)."""
+    deadline = time.monotonic() + wait_s
+    n = 0
+    while True:
         robot.read(timeout_s=0.05)
         ecm = robot.latest("ECM")
         if ecm is not None and ecm.measured_cp is not None:
             return ecm
-    raise SourceError("no valid /ECM/measured_cp from the robot; is the console running?")
+        n += 1
+        if n >= tries and time.monotonic() >= deadline:
+            raise SourceError(f"no valid /ECM/measured_cp from the robot in {wait_s:g} s; is the console running?")
 
 
 class _Prepended(RobotSource):
