@@ -70,6 +70,11 @@ def test_a_bad_hand_eye_shows(demo_quick, tmp_path, capsys, caplog):
     only_play = _eval(capsys, tmp_path / "rig-x", out / "expert", "--as-recorded")
     assert _split_mean(only_play, "recording") == pytest.approx(_split_mean(base, "recording"), abs=1e-6)
     assert _split_mean(only_play, "playback") - _split_mean(base, "playback") >= 0.8, only_play["tip_error_split_mm"]
+    assert only_play["recording_poses"] == "as recorded" and only_play["correction"] == "pose"
+    # stored poses keep their correction: asking for another one as well is refused, and says why
+    args = ["eval", "ghost", "--rig", str(out / "rig"), "--recording", str(out / "expert"), "--quick"]
+    assert main([*args, "--as-recorded", "--correction", "rigid"]) == 1
+    assert "leave out --as-recorded" in capsys.readouterr().err
 
 
 def test_the_pose_correction_beats_the_papers(demo_quick, capsys):

@@ -85,7 +85,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--as-recorded",
         action="store_true",
         help="replay the task-frame poses the recording stored (made with the rig of its day) instead of "
-        "making them again with --rig; only the playback then uses --rig",
+        "making them again with --rig; only the playback then uses --rig (with --correction none: the "
+        "recording's own constants without their correction)",
     )
     g.add_argument(
         "--ghost",

@@ -80,7 +80,7 @@ class GhostEvalConfig:
     #: ``expert`` (the paper's ghost) or ``rcm`` (held by the novice's arm, :mod:`dvstear.playback.rcm`)
     ghost: str = "expert"
     #: replay the task-frame poses the recording stored instead of making them again with the rig
-    #: (the recording's hand-eye; only ``correction``, where given, from the rig)
+    #: (with ``correction="none"``: its own constants without their correction)
     as_recorded: bool = False
     #: the novice's session makes its own API correction first (its setup joints are not the
     #: expert's): what the live arm's kinematics need (the rcm ghost); None: only for ``rcm``
@@ -149,19 +149,24 @@ def eval_ghost(
     rec = read_recording(recording)
     expert = expert_twin(rec)
     calibration: TaskCalibration | None = None
+    recorded_model = str(rec.metadata.get("correction_model", "rigid"))
     if cfg.as_recorded:
-        # the poses the recording stored (made with the rig of its day), only the playback's rig given
-        if cfg.correction == "none":
+        # the poses the recording stored (made with the rig of its day); the rig for the playback
+        if cfg.correction == "none":  # its own constants without their correction
             calibration = calibration_from_metadata(rec, api_correction=False)
         elif cfg.correction:
-            calibration = calibration_from_rig(rec, rig, cfg.correction)
+            raise DvstearError(
+                "as recorded, the recording's poses keep the correction they were made with "
+                f"({recorded_model}); to make them again with the rig's {cfg.correction} one, leave out --as-recorded"
+            )
+        model = cfg.correction or recorded_model
     else:
         # the rig is this dVRK's calibration in both sessions: its hand-eye and corrections make
         # the recording's task-frame poses again from the raw kinematics (the same poses where it
         # is the rig the recording was made with)
         calibration = calibration_from_rig(rec, rig, cfg.correction)
+        model = cfg.correction or _rig_model(rig, tuple(calibration.T_cor_left), recorded_model)
     traj = GhostTrajectory.from_recording(rec, calibration=calibration)
-    model = cfg.correction or _rig_model(rig, traj.psms, str(rec.metadata.get("correction_model", "rigid")))
     play_s = cfg.play_s if cfg.play_s is not None else (12.0 if cfg.quick else None)
     duration_ns = traj.duration_ns if play_s is None else min(traj.duration_ns, int(play_s * 1e9 * cfg.speed))
     wall_s = duration_ns * 1e-9 / cfg.speed
