@@ -55,18 +55,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_app)
 
 
-def _cache_root() -> Path | None:
-    from dvstear.sim.twin import cache_root
-
-    return cache_root()
-
-
 def demonstration(args: argparse.Namespace, out_root: Path | None = None) -> tuple[Path, list[str]]:
     """Where the twin's expert demonstration for this task and twin is kept, and the ``dvstear record``
     command that records it (the oracle calibration, started and ended by the expert's pedal taps)."""
     from dvstear import __version__
+    from dvstear.sim.twin import cache_root
 
-    root = out_root or _cache_root() or Path(args.recordings)
+    root = out_root or cache_root() or Path(args.recordings)
     key = f"{args.task}-{args.setup}-{args.seed}-{args.errors.replace(':', '_')}-{args.resolution}-{__version__}"
     path = root / "demonstrations" / f"expert-{key}"
     cmd = [

@@ -187,18 +187,37 @@ def _draw_cache_file(key: tuple[int, str]) -> Path | None:
     the twin makes it): ``$DVSTEAR_CACHE_DIR`` or ``~/.cache/dvstear``, named by the draw's inputs
     and by the code and data it is computed from (any change to them is a new name). Off with
     ``DVSTEAR_CACHE_DIR=off``."""
-    root = cache_root()
-    if root is None:
-        return None
-    h = hashlib.sha256(repr(key).encode())
-    h.update(_code_digest())
-    return root / "robot-draws" / f"{h.hexdigest()[:32]}.json"
+    return _cache_file("robot-draws", repr(key), ".json")
 
 
 def cache_root() -> Path | None:
     """``$DVSTEAR_CACHE_DIR`` or ``~/.cache/dvstear``; None with ``DVSTEAR_CACHE_DIR=off``."""
     root = os.environ.get("DVSTEAR_CACHE_DIR") or str(Path.home() / ".cache" / "dvstear")
     return None if root.lower() in ("off", "0", "none") else Path(root)
+
+
+def _cache_file(kind: str, key: str, suffix: str) -> Path | None:
+    """A cache entry's path: named by ``key`` and by the code it is computed from."""
+    root = cache_root()
+    if root is None:
+        return None
+    h = hashlib.sha256(key.encode())
+    h.update(_code_digest())
+    return root / kind / f"{h.hexdigest()[:32]}{suffix}"
+
+
+def _cache_put(f: Path, write: Callable[[Path], object], what: str) -> bool:
+    """Write a cache entry whole or not at all (a temporary file renamed over it: a reader never
+    sees half an entry). An unwritable cache (a read-only home) leaves it to be made again."""
+    try:
+        f.parent.mkdir(parents=True, exist_ok=True)
+        tmp = f.with_name(f"{f.stem}.{os.getpid()}.{threading.get_ident()}.tmp{f.suffix}")
+        write(tmp)
+        os.replace(tmp, f)
+        return True
+    except OSError as exc:
+        log.debug("%s not cached: %s", what, exc)
+        return False
 
 
 #: planned runs kept on disk (the newest)
@@ -209,12 +228,7 @@ def _plan_cache_file(plan_key: str) -> Path | None:
     """Where a twin's planned joint trajectories are kept between processes (seconds of inverse
     kinematics per twin, and every command and test process on the twin plans its own): named by
     :attr:`DVRKTwin._plan_key` and the code it is computed from, like the robot draws."""
-    root = cache_root()
-    if root is None:
-        return None
-    h = hashlib.sha256(plan_key.encode())
-    h.update(_code_digest())
-    return root / "twin-plans" / f"{h.hexdigest()[:32]}.npz"
+    return _cache_file("twin-plans", plan_key, ".npz")
 
 
 def _plan_cache_read(plan_key: str, t_nodes: Array, names: tuple[str, ...]) -> dict[str, Array] | None:
@@ -238,19 +252,15 @@ def _plan_cache_read(plan_key: str, t_nodes: Array, names: tuple[str, ...]) -> d
 
 def _plan_cache_write(plan_key: str, t_nodes: Array, nodes: dict[str, Array]) -> None:
     f = _plan_cache_file(plan_key)
-    if f is None:
+    arrays: dict[str, Any] = {"t_nodes": t_nodes, **nodes}
+    if f is None or not _cache_put(f, lambda tmp: np.savez(tmp, **arrays), "twin plan"):
         return
     try:
-        f.parent.mkdir(parents=True, exist_ok=True)
-        tmp = f.with_name(f"{f.stem}.{os.getpid()}.{threading.get_ident()}.tmp.npz")
-        arrays: dict[str, Any] = {"t_nodes": t_nodes, **nodes}
-        np.savez(tmp, **arrays)
-        os.replace(tmp, f)  # whole or not at all: a reader never sees half an entry
         entries = sorted(f.parent.glob("*.npz"), key=lambda e: e.stat().st_mtime)
         for old in entries[:-PLAN_CACHE_ENTRIES]:  # about 0.3 MB each: the oldest go
             old.unlink(missing_ok=True)
-    except OSError as exc:  # a read-only home, a race with another pruner: nothing else changes
-        log.debug("twin plan not cached: %s", exc)
+    except OSError as exc:  # a race with another process pruning: nothing else changes
+        log.debug("twin plan cache not pruned: %s", exc)
 
 
 @functools.lru_cache(maxsize=1)
@@ -300,15 +310,9 @@ def _draw_cache_read(key: tuple[int, str]) -> tuple[int, dict[str, float]] | Non
 
 def _draw_cache_write(key: tuple[int, str], value: tuple[int, dict[str, float]]) -> None:
     f = _draw_cache_file(key)
-    if f is None:
-        return
-    try:
-        f.parent.mkdir(parents=True, exist_ok=True)
-        tmp = f.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(json.dumps({"robot_seed": key[0], "draw": value[0], "levels": value[1]}))
-        os.replace(tmp, f)
-    except OSError as exc:  # a read-only home: the draw is made again next time, nothing else changes
-        log.debug("robot draw not cached: %s", exc)
+    if f is not None:
+        text = json.dumps({"robot_seed": key[0], "draw": value[0], "levels": value[1]})
+        _cache_put(f, lambda tmp: tmp.write_text(text), "robot draw")
 
 
 def _seed_ints(*parts: object) -> list[int]:
