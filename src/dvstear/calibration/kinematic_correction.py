@@ -140,7 +140,7 @@ class Touches:
     #: (M, 6) the reported joints of the arm over the whole collection, in order (backlash), and
     #: (N,) where each touch is in it; None: no history, no backlash term
     joint_stream: Array | None = None
-    stream_index: Array | None = None
+    stream_index: NDArray[np.int64] | None = None
 
     def __post_init__(self) -> None:
         n = len(self.p_s)

@@ -334,9 +334,16 @@ def run_paper_command(args: argparse.Namespace) -> int:
         print_json({k: v for k, v in doc.items() if k != "calibration_tables"})
         return 0
     t1 = doc["table_i"]
-    print(f"\nTable I (L2 mm, mean): paper PSM1 3.06, PSM3 4.66; twin ({doc['errors']} errors, endoscope moving):")
+    print(
+        f"\nTable I (L2 mm, mean; against the held marker's PnP, as the paper): paper PSM1 3.06, PSM3 4.66; "
+        f"twin ({doc['errors']} errors, endoscope moving):"
+    )
     for model in ("rigid", "pose"):
         print(f"  {model:5s} PSM1 {t1[model]['PSM1']['l2']['mean']:.2f}, PSM3 {t1[model]['PSM3']['l2']['mean']:.2f}")
+    print(
+        f"  (the recorded tool against where it really was, rigid: PSM1 {t1['rigid']['PSM1']['truth_l2']['mean']:.2f}, "
+        f"PSM3 {t1['rigid']['PSM3']['truth_l2']['mean']:.2f})"
+    )
     print(doc["calibration_tables"])
     for eye in ("left", "right"):
         t5 = doc["table_v"][eye]

@@ -1,7 +1,9 @@
 """``dvstear eval paper``: every measurement of the paper, reproduced on the twin with its protocol.
 
-Table I   pose estimation: the expert's recorded tool (eq. 1) against where it really was, seen
-          from the left camera, N = 26 poses per PSM (the paper: an ArUco object in the jaws);
+Table I   pose estimation: an ArUco marker on a block in each PSM's jaws, its pose from the
+          pipeline (eq. 1 and the registration) against its pose by PnP in the rendered left
+          image, N = 26 poses per PSM over the expert's recording (and, beside it, the recorded
+          tool against where it really was);
 Table II  camera calibration from 40 checkerboard views;
 Table III hand-eye, 31 ECM motions to fit, 10 to test;
 Table IV  API correction, 8 touches to fit, 8 to test;
@@ -10,8 +12,10 @@ then the ghosts (eq. 3) over setups B and C with the endoscope moving, for the p
 correction and the pose-dependent one, and the temporal calibration.
 
 Everything is estimated from rendered images and reported kinematics; the twin's truth is only
-the reference the estimates are compared with (the optical tracker of Table V adds its own noise:
-0.25 mm and 0.1 deg RMS, an NDI Polaris' specification). The paper's figures sit beside the twin's.
+the reference the estimates are compared with, through the paper's own references: Table I's
+visual baseline (a small marker's PnP, the block a little off its CAD pose in the jaws), Table V's
+optical tracker (its noise, an NDI Polaris' specification, and its rigid body's mount off the CAD).
+The paper's figures sit beside the twin's.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from dvstear.calibration.rig import Rig
 from dvstear.eval.ghost_eval import GhostEvalConfig, eval_ghost, expert_twin
@@ -33,6 +38,8 @@ from dvstear.recording.reader import read_recording
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.errors import ErrorModel
 from dvstear.sim.twin import DVRKTwin
+
+Array = NDArray[np.float64]
 
 __all__ = [
     "EVALUATION_SEED_BASE",
@@ -70,9 +77,15 @@ PAPER: dict[str, Any] = {
     },
 }
 
-#: a simulated NDI Polaris: position and orientation noise (RMS)
+#: a simulated NDI Polaris: position and orientation noise of its rigid body (RMS; 0.25 mm is the
+#: Polaris' position specification, the orientation of a ~50 mm marker tool UNVERIFIED)
 TRACKER_NOISE_M = 0.00025
-TRACKER_NOISE_RAD = np.deg2rad(0.1)
+TRACKER_NOISE_RAD = np.deg2rad(0.25)
+#: the rigid body's mount on the registration target (the paper: ``track_T_s`` "known from the CAD
+#: model"): where the CAD puts the target's origin in the tracker's frame, and how far the printed
+#: and assembled mount is from it (per axis, RMS; UNVERIFIED: printing and assembly tolerances)
+TRACKER_MOUNT_M = (0.08, 0.0, -0.03)
+TRACKER_MOUNT_ERROR_M, TRACKER_MOUNT_ERROR_RAD = 0.0005, np.deg2rad(0.5)
 
 
 @dataclass(frozen=True)
@@ -97,33 +110,166 @@ def _ms(values: Any) -> dict[str, float]:
     )
 
 
-def table_i(rig: Rig, recording: str | Path, n: int = 26) -> dict[str, Any]:
-    """The recorded tool against the truth, in the left camera at each moment, for both corrections."""
+#: Table I's object in the jaws: the side of its ArUco marker, and how far the object as grasped
+#: sits from where its CAD says (per axis, RMS). UNVERIFIED: the paper gives neither (the Stable
+#: Grasp object of Avinash et al. 2019 carries a marker of about a centimetre).
+HELD_MARKER_M = 0.010
+GRASP_ERROR_M, GRASP_ERROR_RAD = 0.0005, np.deg2rad(2.0)
+#: an id no task uses (the twin's tasks number theirs from 0)
+HELD_MARKER_ID = 49
+
+
+def held_marker_pose(side: Array) -> Array:
+    """``psm_T_ar``: the marker on a block held by its edge in the jaws, 9 mm to ``side`` (a unit
+    axis of the tool frame across the jaws) of the tool's axis, its face tilted 45 degrees from
+    the jaws' direction back towards the shaft, so the endoscope sees it past the instrument."""
+    a = np.asarray(side, dtype=np.float64)
+    n = (a - np.array([0.0, 0.0, 1.0])) / np.sqrt(2.0)
+    x = np.cross(np.array([0.0, 0.0, 1.0]), a)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, np.cross(n, x), n])
+    T[:3, 3] = 0.009 * a + 0.004 * np.array([0.0, 0.0, 1.0])
+    return T
+
+
+def _facing_side(truth: Any, psm: str, stamps: Any) -> Array:
+    """The side of the jaws to hold the block on that faces the left camera most of the time (the
+    lab mounts the object so that the camera sees its marker)."""
+    sides = [np.array(a, dtype=np.float64) for a in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0))]
+    score = np.zeros(len(sides))
+    for s in stamps:
+        c_T_psm = truth.lc_T_s(int(s)) @ truth.s_T_psm(psm, int(s))
+        to_cam = -c_T_psm[:3, 3] / np.linalg.norm(c_T_psm[:3, 3])
+        score += [float((c_T_psm[:3, :3] @ held_marker_pose(a)[:3, 2]) @ to_cam) for a in sides]
+    return sides[int(np.argmax(score))]
+
+
+def _grasp_error(rng: np.random.Generator) -> Array:
+    from scipy.spatial.transform import Rotation
+
+    E = np.eye(4)
+    E[:3, :3] = Rotation.from_rotvec(rng.normal(0.0, GRASP_ERROR_RAD, 3)).as_matrix()
+    E[:3, 3] = rng.normal(0.0, GRASP_ERROR_M, 3)
+    return E
+
+
+def _marker_pnp(camera: Any, corners_px: Array, side_m: float) -> Array | None:
+    """``c_T_ar`` from a marker's four corners: OpenCV's IPPE for a square (the paper: MAGSAC PnP)."""
+    import cv2
+
+    h = side_m / 2.0
+    obj = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+    ok, rvec, tvec = cv2.solvePnP(obj, corners_px.reshape(4, 1, 2), camera.K, camera.D, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+    if not ok:
+        return None
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(rvec)[0]
+    T[:3, 3] = tvec.ravel()
+    return T
+
+
+def table_i(
+    rig: Rig, recording: str | Path, n: int = 26, progress: Callable[[str], None] | None = None
+) -> dict[str, Any]:
+    """The paper's protocol for Table I, for both corrections.
+
+    Each PSM holds a block with an ArUco marker (as grasped: a little off its CAD pose); at ``n``
+    moments spread over the expert's recording where the left camera sees the marker, the marker's
+    pose from the pipeline, ``lc_T_s(t) @ s_T_psm(t) @ psm_T_ar`` (the registration carried by the
+    reported ECM motion, the recorded tool, the block's CAD pose), is compared with its pose by PnP
+    on its four corners in the rendered left image, solved with the rig's left intrinsics (the
+    paper's baseline, with its own error). ``truth_l2``/``truth_angle``: the recorded tool against
+    where it really was (the twin's truth, in the left camera), for comparison.
+    """
+    from dvstear.chain import TaskCalibration
+    from dvstear.geometry.interpolation import PoseSeries
+    from dvstear.registration.aruco import MarkerDetector
+    from dvstear.sim.render import EndoscopeRenderer
+
+    say = progress or (lambda _m: None)
     rec = read_recording(recording)
     expert = expert_twin(rec)
     truth = expert.evaluation()
-    out: dict[str, Any] = {}
-    for model in ("rigid", "pose"):
-        traj = GhostTrajectory.from_recording(rec, calibration=calibration_from_rig(rec, rig, model))
-        doc: dict[str, Any] = {}
-        for psm in traj.psms:
-            stamps = traj.tracks[psm].poses.stamps_ns
-            pick = stamps[np.linspace(0, len(stamps) - 1, n).round().astype(int)]
-            axes, l2, ang = [], [], []
-            for s in pick:
-                est = traj.s_T_psm(psm, int(s))
-                if est is None:
+    camera = rig.camera("left")
+    ecm = PoseSeries(rec.stamps["/ECM/measured_cp"], rec.poses["/ECM/measured_cp"])
+    dictionary = expert.task.aruco_dictionary_object()
+    detector = MarkerDetector(dictionary)
+    cals: dict[str, TaskCalibration] = {m: calibration_from_rig(rec, rig, m) for m in ("rigid", "pose")}
+    trajs = {m: GhostTrajectory.from_recording(rec, calibration=c) for m, c in cals.items()}
+    psms = trajs["rigid"].psms
+    renderer = EndoscopeRenderer(expert)
+    grasp_rng = np.random.default_rng([expert.seed, 43])
+    rows: dict[str, dict[str, list[Any]]] = {}
+    try:
+        for psm in psms:
+            stamps = trajs["rigid"].tracks[psm].poses.stamps_ns
+            probe = stamps[np.linspace(0, len(stamps) - 1, 4 * n).round().astype(int)]
+            psm_T_ar = held_marker_pose(_facing_side(truth, psm, probe[::8]))
+            held = renderer.hold_marker(
+                psm, dictionary, HELD_MARKER_ID, HELD_MARKER_M, psm_T_ar @ _grasp_error(grasp_rng)
+            )
+            got: dict[str, list[Any]] = {"stamps": [], "rigid": [], "pose": [], "truth": []}
+            order = np.argsort(np.arange(len(probe)) % 4, kind="stable")  # every 4th first: spread over the run
+            for i in order:
+                if len(got["stamps"]) >= n:
+                    break
+                s = int(probe[i])
+                if not all(trajs[m].valid(psm, s) for m in trajs):
                     continue
-                c_T_s = truth.lc_T_s(int(s))  # seen from where the left camera really was
-                a, b = c_T_s @ est, c_T_s @ truth.s_T_psm(psm, int(s))
-                d = np.abs(a[:3, 3] - b[:3, 3]) * 1e3
-                axes.append(d)
-                l2.append(float(np.linalg.norm(d)))
-                ang.append(float(np.degrees(rotation_angle_between(a[:3, :3], b[:3, :3]))))
-            ax = np.asarray(axes)
-            doc[psm] = {"x": _ms(ax[:, 0]), "y": _ms(ax[:, 1]), "z": _ms(ax[:, 2]), "l2": _ms(l2), "angle": _ms(ang)}
-        doc["combined_l2"] = _ms([doc[p]["l2"]["mean"] for p in traj.psms])
-        out[model] = doc
+                left, _ = renderer.render(s, frame_index=int(i))
+                seen = detector.detect(left).as_dict().get(HELD_MARKER_ID)
+                if seen is None:
+                    continue
+                c_T_ar = _marker_pnp(camera, seen, HELD_MARKER_M)
+                if c_T_ar is None:
+                    continue
+                cart_T_ecm = ecm.at(np.array([s]), extrapolate="clamp")[0]
+                got["stamps"].append(s)
+                recorded = {m: trajs[m].s_T_psm(psm, s) for m in trajs}
+                for m in ("rigid", "pose"):
+                    got[m].append((cals[m].lc_T_s(cart_T_ecm) @ recorded[m] @ psm_T_ar, c_T_ar))  # type: ignore[operator]
+                got["truth"].append(
+                    (truth.lc_T_s(s) @ recorded["rigid"], truth.lc_T_s(s) @ truth.s_T_psm(psm, s))  # type: ignore[operator]
+                )
+            for eye in renderer.eyes:
+                eye.scene.remove(held)
+            renderer._held.pop(held, None)
+            say(f"  table I: {psm}, the marker seen at {len(got['stamps'])} of {len(probe)} moments")
+            rows[psm] = got
+    finally:
+        renderer.release()
+
+    def stats(pairs: list[tuple[Array, Array]]) -> dict[str, Any]:
+        if not pairs:
+            nan = _ms([])
+            return {"x": nan, "y": nan, "z": nan, "l2": nan, "angle": nan}
+        d = np.array([np.abs(a[:3, 3] - b[:3, 3]) * 1e3 for a, b in pairs])
+        ang = [float(np.degrees(rotation_angle_between(a[:3, :3], b[:3, :3]))) for a, b in pairs]
+        return {
+            "x": _ms(d[:, 0]),
+            "y": _ms(d[:, 1]),
+            "z": _ms(d[:, 2]),
+            "l2": _ms(np.linalg.norm(d, axis=1)),
+            "angle": _ms(ang),
+        }
+
+    out: dict[str, Any] = {}
+    for m in ("rigid", "pose"):
+        doc: dict[str, Any] = {}
+        for psm in psms:
+            doc[psm] = stats(rows[psm][m])
+            if m == "rigid":
+                t = stats(rows[psm]["truth"])
+                doc[psm].update({"truth_l2": t["l2"], "truth_angle": t["angle"]})
+            doc[psm]["n"] = len(rows[psm]["stamps"])
+        doc["combined_l2"] = _ms([doc[p]["l2"]["mean"] for p in psms])
+        out[m] = doc
+    out["protocol"] = {
+        "marker_m": HELD_MARKER_M,
+        "grasp_error_m": GRASP_ERROR_M,
+        "grasp_error_deg": float(np.degrees(GRASP_ERROR_RAD)),
+        "baseline": "PnP (IPPE, square) of the held marker's corners in the rendered left image, rig's left intrinsics",
+    }
     return out
 
 
@@ -164,20 +310,38 @@ def table_v(
         )
     truth = twin.evaluation()
     noise = np.random.default_rng([seed, 41])
-    out: dict[str, Any] = {"n": len(samples)}
+    from scipy.spatial.transform import Rotation
+
+    # the tracker's rigid body on the target, where the CAD says (track_T_s) and where it was built
+    track_T_s_cad = np.eye(4)
+    track_T_s_cad[:3, 3] = TRACKER_MOUNT_M
+    built = np.eye(4)
+    built[:3, :3] = Rotation.from_rotvec(noise.normal(0.0, TRACKER_MOUNT_ERROR_RAD, 3)).as_matrix()
+    built[:3, 3] = noise.normal(0.0, TRACKER_MOUNT_ERROR_M, 3)
+    s_T_track_true = invert(track_T_s_cad @ built)
+    out: dict[str, Any] = {
+        "n": len(samples),
+        "tracker": {
+            "noise_mm": TRACKER_NOISE_M * 1e3,
+            "noise_deg": float(np.degrees(TRACKER_NOISE_RAD)),
+            "mount_error_mm": TRACKER_MOUNT_ERROR_M * 1e3,
+            "mount_error_deg": float(np.degrees(TRACKER_MOUNT_ERROR_RAD)),
+        },
+    }
     for eye in ("left", "right"):
         true_of = truth.lc_T_s if eye == "left" else truth.rc_T_s
         seen = [getattr(s, eye).c_T_s for s in samples]
         real = []
         for s in samples:
-            T = true_of(s.stamp_ns).copy()
-            T[:3, 3] += noise.normal(0.0, TRACKER_NOISE_M / np.sqrt(3), 3)
-            from scipy.spatial.transform import Rotation
-
-            T[:3, :3] = (
-                Rotation.from_rotvec(noise.normal(0.0, TRACKER_NOISE_RAD / np.sqrt(3), 3)).as_matrix() @ T[:3, :3]
+            # what the tracker reports: its rigid body (noisy, RMS position and orientation), then
+            # the CAD's track_T_s (the paper's NDI_T_track @ track_T_s)
+            nd_T_track = true_of(s.stamp_ns) @ s_T_track_true
+            nd_T_track[:3, 3] += noise.normal(0.0, TRACKER_NOISE_M / np.sqrt(3), 3)
+            nd_T_track[:3, :3] = (
+                Rotation.from_rotvec(noise.normal(0.0, TRACKER_NOISE_RAD / np.sqrt(3), 3)).as_matrix()
+                @ nd_T_track[:3, :3]
             )
-            real.append(T)
+            real.append(nd_T_track @ track_T_s_cad)
         axes, l2, ang = [], [], []
         for k in range(1, len(samples)):
             a = invert(seen[0]) @ seen[k]  # the task's motion relative to the base pose, as registered
@@ -228,7 +392,7 @@ def run_paper(cfg: PaperConfig, progress: Callable[[str], None] | None = None) -
 
         shutil.rmtree(bag)
     _record(demo, rig, bag, say)
-    t1 = table_i(rig, bag)
+    t1 = table_i(rig, bag, n=8 if cfg.quick else 26, progress=say)
     say("Table V: registration against a simulated optical tracker")
     t5 = table_v(rig, cfg.setup, cfg.seed, cfg.errors, resolution, n=8 if cfg.quick else 29, progress=say)
     ghosts: dict[str, Any] = {}
@@ -394,7 +558,14 @@ def _html(out: Path, doc: dict[str, Any]) -> Path:
 <p>Twin error profile <b>{doc["errors"]}</b>, setup {doc["setup"]}, seed {doc["seed"]}{quick};
 the endoscope moved before and during the recording and during the playbacks. Every calibration is estimated from
 rendered images and reported kinematics; the twin's truth is only the reference. Paper: real dVRK.</p>
-<h2>Table I: pose estimation (left camera)</h2><table><tr><th>PSM</th><th></th><th>paper</th>
+<h2>Table I: pose estimation (left camera)</h2>
+<p>The paper's protocol: a {1000 * doc["table_i"]["protocol"]["marker_m"]:.0f} mm ArUco marker on a block in the jaws
+(as grasped, {1000 * doc["table_i"]["protocol"]["grasp_error_m"]:.1f} mm and
+{doc["table_i"]["protocol"]["grasp_error_deg"]:.1f} deg per axis off its CAD pose), the pipeline's pose of it against
+its PnP in the rendered left image. The recorded tool against where it really was (rigid correction): PSM1
+{doc["table_i"]["rigid"]["PSM1"]["truth_l2"]["mean"]:.2f} mm,
+PSM3 {doc["table_i"]["rigid"]["PSM3"]["truth_l2"]["mean"]:.2f} mm.</p>
+<table><tr><th>PSM</th><th></th><th>paper</th>
 <th>twin, rigid (paper's)</th><th>twin, pose-dependent</th></tr>{t1}</table>
 <h2>Table II: camera calibration, reprojection error (px)</h2>
 <table><tr><th>eye</th><th>paper</th><th>twin</th></tr>{t2}</table>
@@ -403,6 +574,10 @@ rendered images and reported kinematics; the twin's truth is only the reference.
 <h2>Table IV: API correction on held-out touches (mm)</h2>
 <table><tr><th>PSM / eye</th><th>paper</th><th>twin, rigid</th><th>twin, pose-dependent</th></tr>{t4}</table>
 <h2>Table V: scene registration against an optical tracker</h2>
+<p>The tracker: {doc["table_v"]["tracker"]["noise_mm"]:.2f} mm /
+{doc["table_v"]["tracker"]["noise_deg"]:.2f} deg RMS noise, its rigid body's mount
+{doc["table_v"]["tracker"]["mount_error_mm"]:.1f} mm / {doc["table_v"]["tracker"]["mount_error_deg"]:.1f} deg
+per axis off the CAD's <code>track_T_s</code>.</p>
 <table><tr><th>eye</th><th></th><th>paper</th><th>twin</th></tr>{t5}</table>
 <h2>Temporal calibration</h2><p>video latency estimated {temporal["latency_ms"]:.1f} ms
 (the twin's mean {temporal["true_mean_ms"]:.1f} ms).</p>

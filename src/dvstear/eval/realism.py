@@ -62,7 +62,7 @@ def _stats(e_mm: Array) -> dict[str, float]:
     }
 
 
-def _path(q_poses: Array) -> tuple[Array, Array, Array]:
+def _path(q_poses: Array) -> tuple[Array, Array, NDArray[np.intp]]:
     """Minimum-jerk moves through ``q_poses`` with a hold at each: (t, q, index of each hold's end)."""
     dt = 1.0 / REPORT_RATE_HZ
     ts, qs, rec = [0.0], [q_poses[0]], []

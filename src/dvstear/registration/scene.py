@@ -254,7 +254,7 @@ def register_stereo(
     def pose(x: Array) -> Array:
         return transform_from_rotation_translation(Rotation.from_rotvec(x[:3]).as_matrix(), x[3:])
 
-    def fit(x0: Array, keep: list[Array], loss: str) -> Array:
+    def fit(x0: Array, keep: list[NDArray[np.bool_]], loss: str) -> Array:
         def residuals(x: Array) -> Array:
             T = pose(x)
             parts = [

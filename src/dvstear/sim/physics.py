@@ -1217,7 +1217,9 @@ TRACKER_BOX_M = (0.217, 0.105, 0.191)
 TRACKER_NOISE_M = 0.15e-3
 
 
-def _min_jerk_path(q_poses: Array, v_max: Array, rate_hz: float, dwell_s: float) -> tuple[Array, Array, Array]:
+def _min_jerk_path(
+    q_poses: Array, v_max: Array, rate_hz: float, dwell_s: float
+) -> tuple[Array, Array, NDArray[np.intp]]:
     """Minimum-jerk moves from pose to pose with a dwell at each; returns t, q and recorded indices."""
     segs, rec = [q_poses[:1].repeat(int(dwell_s * rate_hz), axis=0)], []
     count = segs[0].shape[0]

@@ -270,6 +270,7 @@ class EndoscopeRenderer:
                 polygon_offset=-4.0,  # over its block without moving (per-vertex lens: depth is approximate)
             )
         self._objects: list[str] = []
+        self._held: dict[str, tuple[str, Array]] = {}
         wc = task.wire_chaser
         if wc is not None:
             self._add(
@@ -338,7 +339,29 @@ class EndoscopeRenderer:
                 self._pose(f"{arm}/{part}", pose)
         for obj in self._objects:
             self._pose(f"object/{obj}", self.cart_T_s @ twin.object_pose_s(obj, stamp_ns))
+        for name, (arm, psm_T_obj) in self._held.items():
+            self._pose(name, twin.true_cart_T_psm(arm, stamp_ns) @ psm_T_obj)
         return twin.true_cart_T_ecm(stamp_ns)
+
+    def hold_marker(self, arm: str, dictionary: Any, marker_id: int, side_m: float, psm_T_marker: Array) -> str:
+        """A flat ArUco marker of ``side_m`` (its black square) carried by ``arm``'s tool at
+        ``psm_T_marker`` (the marker's frame: centred, facing +z, corners TL, TR, BR, BL at
+        (-+s/2, +s/2)... as OpenCV orders them): an object in the jaws, as the paper's Table I.
+        Returns the object's name (:meth:`SceneRenderer.remove` it to let go)."""
+        if arm not in self.twin.psm_names:
+            raise ValueError(f"no arm {arm!r} on this twin ({self.twin.psm_names})")
+        name = f"held/{arm}/{marker_id}"
+        side = side_m * (1.0 + 2.0 * MARKER_MARGIN)
+        self._add(
+            name,
+            quad(side, side),
+            color=(1, 1, 1),
+            texture_rgb=marker_texture(dictionary, marker_id),
+            specular=0.1,
+            edge_m=side / 8.0,
+        )
+        self._held[name] = (arm, np.asarray(psm_T_marker, dtype=np.float64))
+        return name
 
     def render(self, stamp_ns: int, frame_index: int = 0) -> tuple[U8, U8]:
         """(left, right) RGB images at ``stamp_ns``."""
@@ -358,7 +381,9 @@ class EndoscopeRenderer:
         wire cannot be expected where the camera model projects it.
         """
         cart_T_ecm = self._update(stamp_ns)
-        movers = [n for n in self.eyes[0].scene._objects if n.startswith(("PSM", "object/")) or n == "task/wire"]
+        movers = [
+            n for n in self.eyes[0].scene._objects if n.startswith(("PSM", "object/", "held/")) or n == "task/wire"
+        ]
         masks = []
         for eye, ecm_T_c in zip(self.eyes, (self.ecm_T_lc, self.ecm_T_rc), strict=True):
             shown = [n for n in movers if eye.scene._objects[n].visible]

@@ -1,0 +1,85 @@
+"""The paper's own references on the twin: Table I's visual baseline (a marker held in the jaws,
+its PnP in the rendered left image) and Table V's tracker (noise and its mount off the CAD)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dvstear.eval import paper
+from dvstear.geometry.transforms import rotation_angle_between
+
+
+def test_a_held_marker_is_rendered_where_the_tool_holds_it_and_its_pnp_finds_it():
+    """With the true intrinsics and no grasp error, the baseline's PnP of the rendered marker
+    lands near the marker's true pose: across the view within 1 mm, in depth within 3 mm, 5 deg
+    (a 1 cm marker spans about 60 px at 12 cm on a 960x540 image: a pixel of its size is 2 % of
+    the depth; the paper's baseline has this weakness too)."""
+    from dvstear.registration.aruco import MarkerDetector
+    from dvstear.sim.endoscope import EndoscopeConfig
+    from dvstear.sim.errors import ErrorModel
+    from dvstear.sim.render import EndoscopeRenderer
+    from dvstear.sim.twin import DVRKTwin
+
+    twin = DVRKTwin(
+        task="wire-chaser",
+        setup="A",
+        seed=3,
+        endoscope=EndoscopeConfig(width=960, height=540),
+        error_model=ErrorModel.profile("realistic"),
+    )
+    truth = twin.evaluation()
+    renderer = EndoscopeRenderer(twin)
+    camera = twin.endoscope.stereo().left
+    detector = MarkerDetector(twin.task.aruco_dictionary_object())
+    try:
+        stamps = np.linspace(twin.epoch_ns + 2e9, twin.end_ns - 1e9, 12).astype(np.int64)
+        for psm in twin.psm_names:
+            psm_T_ar = paper.held_marker_pose(paper._facing_side(truth, psm, stamps))
+            renderer.hold_marker(psm, twin.task.aruco_dictionary_object(), paper.HELD_MARKER_ID, 0.01, psm_T_ar)
+        seen = 0
+        for k, s in enumerate(stamps):
+            left, _ = renderer.render(int(s), frame_index=k)
+            found = detector.detect(left).as_dict()
+            corners = found.get(paper.HELD_MARKER_ID)
+            if corners is None:
+                continue
+            c_T_ar = paper._marker_pnp(camera, corners, 0.01)
+            assert c_T_ar is not None
+            # the marker is on one of the two tools: compare with the nearer
+            best = min(
+                (
+                    truth.lc_T_s(int(s))
+                    @ truth.s_T_psm(psm, int(s))
+                    @ paper.held_marker_pose(paper._facing_side(truth, psm, stamps))
+                    for psm in twin.psm_names
+                ),
+                key=lambda T: np.linalg.norm(T[:3, 3] - c_T_ar[:3, 3]),
+            )
+            d = c_T_ar[:3, 3] - best[:3, 3]
+            along = best[:3, 3] / np.linalg.norm(best[:3, 3])
+            assert abs(d @ along) < 3e-3
+            assert np.linalg.norm(d - (d @ along) * along) < 1e-3
+            assert np.degrees(rotation_angle_between(best[:3, :3], c_T_ar[:3, :3])) < 5.0
+            seen += 1
+        assert seen >= 3, "the held markers should be seen at a few of the 12 moments"
+    finally:
+        renderer.release()
+
+
+@pytest.mark.xdist_group("demo-quick")
+def test_table_i_follows_the_papers_protocol_on_the_demos_recording(demo_quick):
+    """Table I from the demo's rig and expert: the held marker seen at n moments per PSM, errors
+    finite and of a dVRK's size (under 15 mm, 25 deg), the comparison with the truth beside them."""
+    from dvstear.calibration.rig import Rig
+
+    _, out = demo_quick
+    t = paper.table_i(Rig(out / "rig"), out / "expert", n=6)
+    for psm in ("PSM1", "PSM3"):
+        row = t["rigid"][psm]
+        assert row["n"] == 6
+        assert 0.0 < row["l2"]["mean"] < 15.0
+        assert 0.0 < row["angle"]["mean"] < 25.0
+        assert np.isfinite(row["truth_l2"]["mean"])
+        assert t["pose"][psm]["n"] == 6
+    assert t["protocol"]["marker_m"] == paper.HELD_MARKER_M
