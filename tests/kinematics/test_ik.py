@@ -8,6 +8,7 @@ import pytest
 from dvstear.errors import GeometryError, KinematicsError, UnreachablePoseError
 from dvstear.geometry import transform_error
 from dvstear.kinematics import load_psm, psm_ik, psm_ik_all
+from dvstear.kinematics.ik import psm_ik_near
 from dvstear.kinematics.dh import DHChain
 from tests.conftest import shared_data
 
@@ -88,3 +89,42 @@ def test_ik_rejects_other_chains():
     odd = type(psm)(name="X", generation="Si", source="x.json", chain=DHChain(psm.chain.links[:5]), tool=psm.tool)
     with pytest.raises(KinematicsError, match="closed-form IK supports the dVRK PSM"):
         odd.ik(np.eye(4))
+
+
+def test_ik_along_a_trajectory_is_psm_ik_near_node_after_node():
+    """``psm_ik_track`` (anchors in order, the rest polished together) gives the joints that
+    ``psm_ik_near`` finds node after node, to 1e-9; from a guess (the same poses a little moved) too;
+    a pose out of reach is refused with its index."""
+    from dvstear.errors import DvstearError
+    from dvstear.kinematics.ik import psm_ik_track
+
+    psm = load_psm("psm-si")
+    t = np.linspace(0.0, 20.0, 700)
+    q = np.stack(
+        [
+            0.3 * np.sin(0.3 * t),
+            0.2 * np.cos(0.2 * t),
+            0.12 + 0.03 * np.sin(0.5 * t),
+            0.8 * np.sin(0.4 * t),
+            0.5 * np.sin(0.7 * t),
+            0.4 * np.cos(0.6 * t),
+        ],
+        axis=1,
+    )
+    poses = psm.fk(q)
+    seq, prev = [], None
+    for T in poses:
+        prev = psm_ik(psm, T) if prev is None else psm_ik_near(psm, T, prev)
+        seq.append(prev)
+    track = psm_ik_track(psm, poses)
+    np.testing.assert_allclose(track, np.array(seq), atol=1e-9)
+    np.testing.assert_allclose(psm.fk(track), poses, atol=1e-9)
+    moved = poses.copy()
+    moved[:, :3, 3] += 0.001  # a millimetre: the sag's size
+    again = psm_ik_track(psm, moved, q_guess=track)
+    np.testing.assert_allclose(psm.fk(again), moved, atol=1e-9)
+    far = poses.copy()
+    far[350, :3, 3] += 1.0  # a metre off: out of reach
+    with pytest.raises(DvstearError) as err:
+        psm_ik_track(psm, far)
+    assert getattr(err.value, "node", None) == 350

@@ -213,8 +213,7 @@ def test_the_planned_trajectories_are_kept_between_processes_and_read_back_uncha
     t = np.linspace(0.0, twin.run.duration_s, 301)
     planned = {n: twin._make_plans()[n].spline(t) for n in ("PSM1", "PSM3")}
     (entry,) = (tmp_path / "twin-plans").glob("*.npz")
-    monkeypatch.setattr(tw, "psm_ik_near", lambda *a: (_ for _ in ()).throw(AssertionError("planned again")))
-    monkeypatch.setattr(tw, "psm_ik", lambda *a, **k: (_ for _ in ()).throw(AssertionError("planned again")))
+    monkeypatch.setattr(tw, "psm_ik_track", lambda *a, **k: (_ for _ in ()).throw(AssertionError("planned again")))
     again = twin._make_plans()  # from the file: no inverse kinematics
     for n, q in planned.items():
         assert np.array_equal(again[n].spline(t), q)

@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 
 Array = NDArray[np.float64]
 
-__all__ = ["IK_TOL_M", "IK_TOL_RAD", "psm_ik", "psm_ik_all", "psm_ik_closest", "psm_ik_near"]
+__all__ = ["IK_TOL_M", "IK_TOL_RAD", "psm_ik", "psm_ik_all", "psm_ik_closest", "psm_ik_near", "psm_ik_track"]
 
 #: Residual below which an IK solution is accepted (metres, radians).
 IK_TOL_M = 1e-10
@@ -343,3 +343,117 @@ def psm_ik_closest(
         float(np.linalg.norm(cur[:3, 3] - target[:3, 3])),
         float(np.linalg.norm(_rotation_error(target[:3, :3], cur[:3, :3]))),
     )
+
+
+def _pose_errors(targets: Array, cur: Array) -> Array:
+    """(N, 6): position error and rotation vector of ``target @ cur.T`` for stacks of poses."""
+    e_p = targets[:, :3, 3] - cur[:, :3, 3]
+    e_w = Rotation.from_matrix(targets[:, :3, :3] @ np.transpose(cur[:, :3, :3], (0, 2, 1))).as_rotvec()
+    return np.concatenate([e_p, e_w], axis=1)
+
+
+def _polish_many(psm: PSMKinematics, q: Array, targets: Array, iterations: int = 8) -> tuple[Array, Array]:
+    """:func:`_polish` on stacks: Newton steps for every row at once, each row's Jacobian by central
+    differences of the batched forward kinematics (the chain's own Jacobian is per vector; a
+    Python loop over thousands of vectors is what this avoids). Returns q and the final (N, 6)
+    errors. Newton converges to the exact root with an approximate Jacobian, so the accuracy is
+    :func:`_polish`'s."""
+    q = q.copy()
+    h = 1e-6
+    eye = np.eye(6) * h
+    err = _pose_errors(targets, psm.fk(q))
+    for _ in range(iterations):
+        active = np.einsum("ij,ij->i", err, err) > 1e-28
+        if not active.any():
+            break
+        qa = q[active]
+        # (6, m, 6): column k of each Jacobian from q +- h e_k
+        plus = psm.fk((qa[None, :, :] + eye[:, None, :]).reshape(-1, 6)).reshape(6, -1, 4, 4)
+        minus = psm.fk((qa[None, :, :] - eye[:, None, :]).reshape(-1, 6)).reshape(6, -1, 4, 4)
+        cur = psm.fk(qa)
+        m = qa.shape[0]
+        cols = np.empty((6, m, 6))
+        for k in range(6):
+            dp = (plus[k, :, :3, 3] - minus[k, :, :3, 3]) / (2 * h)
+            dr = Rotation.from_matrix(plus[k, :, :3, :3] @ np.transpose(minus[k, :, :3, :3], (0, 2, 1))).as_rotvec() / (
+                2 * h
+            )
+            cols[k] = np.concatenate([dp, dr], axis=1)
+        jac = np.transpose(cols, (1, 2, 0))  # (m, 6 rows, 6 joints)
+        e = _pose_errors(targets[active], cur)
+        try:
+            step = np.linalg.solve(jac, e[:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:  # a row at a singularity: least squares, row by row
+            step = np.stack([np.linalg.lstsq(jac[i], e[i], rcond=None)[0] for i in range(m)])
+        q[active] = qa + step
+        err = _pose_errors(targets, psm.fk(q))
+    return q, err
+
+
+def psm_ik_track(
+    psm: PSMKinematics,
+    rcm_T_psm: ArrayLike,
+    q_start: ArrayLike | None = None,
+    stride: int = 16,
+    q_guess: ArrayLike | None = None,
+) -> Array:
+    """IK along a smooth trajectory of tool poses (N, 4, 4): the (N, 6) joints that
+    :func:`psm_ik_near` would find node after node from the previous one, at a fraction of its cost.
+
+    Every ``stride``-th node is solved in order (the first with :func:`psm_ik`, seeded with
+    ``q_start``; the others with :func:`psm_ik_near` from the previous anchor); the nodes between
+    anchors start from the anchors' joints interpolated and are polished together; any that does not
+    converge within the limits near its start is solved in order from its neighbour, as
+    :func:`psm_ik_near` would. ``q_guess`` (N, 6), the solution of nearby poses (the same
+    trajectory a little moved): every node starts from it, no anchors. Same accuracy as
+    :func:`psm_ik`. A pose out of reach raises the error of :func:`psm_ik` with its index in the
+    trajectory as ``error.node``.
+    """
+    targets = np.asarray(rcm_T_psm, dtype=np.float64)
+    if targets.ndim != 3 or targets.shape[1:] != (4, 4):
+        raise KinematicsError(f"psm_ik_track wants poses of shape (N, 4, 4), got {targets.shape}")
+    n = targets.shape[0]
+    out = np.empty((n, 6))
+    if n == 0:
+        return out
+
+    def solve(i: int, near: Array | None, ref: Array | None = None) -> Array:
+        try:
+            return psm_ik(psm, targets[i], q_ref=ref) if near is None else psm_ik_near(psm, targets[i], near)
+        except KinematicsError as exc:
+            exc.node = int(i)  # type: ignore[attr-defined]
+            raise
+
+    if q_guess is not None:
+        guess_all = np.asarray(q_guess, dtype=np.float64)
+        if guess_all.shape != (n, 6):
+            raise KinematicsError(f"q_guess must have shape ({n}, 6), got {guess_all.shape}")
+        done = np.zeros(0, dtype=np.int64)
+        rest = np.arange(n)
+        guess = guess_all
+    else:
+        stride = max(1, int(stride))
+        done = np.unique(np.r_[np.arange(0, n, stride), n - 1])
+        prev: Array | None = None
+        for i in done:
+            prev = solve(int(i), prev, None if q_start is None else np.asarray(q_start, dtype=np.float64))
+            out[i] = prev
+        rest = np.setdiff1d(np.arange(n), done)
+        guess = np.empty((rest.size, 6))
+        for k in range(6):
+            guess[:, k] = np.interp(rest, done, out[done, k])
+    if rest.size:
+        q, err = _polish_many(psm, guess, targets[rest])
+        lo, hi = psm.chain.lower, psm.chain.upper
+        ok = (
+            (np.linalg.norm(err[:, :3], axis=1) <= IK_TOL_M)
+            & (np.linalg.norm(err[:, 3:], axis=1) <= IK_TOL_RAD)
+            & np.all(q >= lo - 1e-9, axis=1)
+            & np.all(q <= hi + 1e-9, axis=1)
+            & (np.max(np.abs(q - guess), axis=1) < 0.5)
+        )
+        out[rest[ok]] = q[ok]
+        for j in np.flatnonzero(~ok):  # in order: each from its neighbour before it, already solved
+            i = int(rest[j])
+            out[i] = solve(i, None, guess[j]) if i == 0 else solve(i, out[i - 1])
+    return out

@@ -35,7 +35,7 @@ from dvstear.geometry.transforms import invert
 from dvstear.kinematics.arms import PSMKinematics
 from dvstear.kinematics.cart import PatientCart
 from dvstear.kinematics.correction import touch_rolls
-from dvstear.kinematics.ik import psm_ik, psm_ik_near
+from dvstear.kinematics.ik import psm_ik_track
 from dvstear.kinematics.tools import InstrumentGeometry, instrument_geometry
 from dvstear.sim import physics
 from dvstear.sim.collision import ring_wire_clearance
@@ -363,28 +363,29 @@ class DVRKTwin:
         for name in PSM_NAMES:
             psm = self.cart.psm(name)
             rcm_T_s = invert(self.cart_T_rcm_true[name]) @ self.setup.cart_T_s
-            q_nodes = np.empty((idx.size, 6))
-            q_prev: Array | None = None
-            sag_t, sag_r = np.zeros(3), np.eye(3)  # the shaft's sag at the previous node
-            for j, i in enumerate(idx):
-                script = rcm_T_s @ run.s_T_psm[name][i]
-                for _ in range(3 if q_prev is None else 1):  # the first node: iterate the sag
-                    goal = script.copy()
-                    goal[:3, :3] = sag_r.T @ script[:3, :3]
-                    goal[:3, 3] = script[:3, 3] - sag_t
-                    try:
-                        q = psm_ik(psm, goal) if q_prev is None else psm_ik_near(psm, goal, q_prev)
-                    except DvstearError as exc:
-                        raise DvstearError(
-                            f"setup {self.setup.name}: {name} cannot follow the {run.task.name} script "
-                            f"at t = {run.t_s[i]:.2f} s ({exc})"
-                        ) from exc
-                    rigid = psm.fk(q)
-                    true_pose = self._complied(name, psm, q)
-                    sag_t = true_pose[:3, 3] - rigid[:3, 3]
-                    sag_r = true_pose[:3, :3] @ rigid[:3, :3].T
-                q_nodes[j] = q
-                q_prev = q
+            script = rcm_T_s @ run.s_T_psm[name][idx]
+            goals = script.copy()
+            q_nodes: Array | None = None
+            # the sag seen where the tool is, taken out of the goal (the first pass: none); a few
+            # passes make it consistent with the joints that reach the goal
+            for sag_pass in range(3):
+                if q_nodes is not None:
+                    rigid = psm.fk(q_nodes)
+                    true_pose = self._complied(name, psm, q_nodes)
+                    sag_r = true_pose[:, :3, :3] @ np.transpose(rigid[:, :3, :3], (0, 2, 1))
+                    goals = script.copy()
+                    goals[:, :3, :3] = np.transpose(sag_r, (0, 2, 1)) @ script[:, :3, :3]
+                    goals[:, :3, 3] = script[:, :3, 3] - (true_pose[:, :3, 3] - rigid[:, :3, 3])
+                try:
+                    q_nodes = psm_ik_track(psm, goals, q_guess=q_nodes)  # then from the last pass's joints
+                except DvstearError as exc:
+                    at = getattr(exc, "node", None)
+                    when = f"at t = {run.t_s[idx[at]]:.2f} s " if at is not None else ""
+                    raise DvstearError(
+                        f"setup {self.setup.name}: {name} cannot follow the {run.task.name} script {when}"
+                        f"(pass {sag_pass + 1} of the sag's compensation: {exc})"
+                    ) from exc
+            assert q_nodes is not None
             # PCHIP: smooth, and exactly still where the script holds still (no spline ringing)
             plans[name] = _Plan(PchipInterpolator(t_nodes, q_nodes, axis=0), t_nodes, run.t_s, run.jaw[name])
             nodes[name] = q_nodes
