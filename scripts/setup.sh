@@ -14,8 +14,10 @@ ROS2_WHEELS=${ROS2_WHEELS:-1}
 if [[ "$ROS2_WHEELS" == 0 ]]; then EXTRAS=${EXTRAS:-test,dev}; else EXTRAS=${EXTRAS:-test,dev,ros2}; fi
 
 log() { printf '[setup] %s\n' "$*"; }
+SETUP_START=$SECONDS
 
 # --- apt packages -----------------------------------------------------------------------------
+log "1/4 Debian packages (scripts/apt-packages.txt)"
 mapfile -t wanted < <(grep -v '^\s*#' scripts/apt-packages.txt | awk 'NF {print $1}')
 missing=()
 for pkg in "${wanted[@]}"; do
@@ -37,6 +39,7 @@ fi
 [[ -x "$PYTHON" ]] || PYTHON=$(command -v python3)
 
 # --- virtual environment --------------------------------------------------------------------
+log "2/4 Python environment $VENV"
 if [[ ! -x "$VENV/bin/python" ]]; then
     log "creating virtual environment $VENV with $PYTHON"
     "$PYTHON" -m venv "$VENV"
@@ -44,12 +47,13 @@ if [[ ! -x "$VENV/bin/python" ]]; then
 fi
 # Reinstall when the project's dependencies changed since the last install.
 if [[ ! -f "$STAMP" || pyproject.toml -nt "$STAMP" || scripts/setup.sh -nt "$STAMP" || "$(cat "$STAMP")" != "$EXTRAS" ]]; then
-    log "installing dvstear (editable) with extras [$EXTRAS]"
+    log "installing dvstear (editable) with extras [$EXTRAS] (the first time: about 5 minutes)"
     "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
     "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -e ".[$EXTRAS]"
     echo "$EXTRAS" > "$STAMP"
 fi
 
+log "3/4 compositing kernel"
 # --- compiled compositing kernel (optional: without it compositing uses OpenCV, at half the speed)
 KSRC=src/dvstear/render/csrc/composite.c
 KLIB=src/dvstear/render/_composite.so
@@ -65,8 +69,10 @@ if [[ ! -f "$KLIB" || "$KSRC" -nt "$KLIB" ]]; then
     fi
 fi
 
+log "4/4 Debian's ROS 1 packages in the environment"
 # --- Debian's ROS 1 packages, visible from the venv (appended: the venv's own packages win) ------
 PTH=$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/dvstear-debian-ros1.pth
 if [[ -d /usr/lib/python3/dist-packages && ! -f "$PTH" ]]; then
     echo "import sys; p = '/usr/lib/python3/dist-packages'; p in sys.path or sys.path.append(p)" > "$PTH"
 fi
+log "ready ($((SECONDS - SETUP_START)) s)"

@@ -108,6 +108,46 @@ def demo_quick(tmp_path_factory):
     return doc, root / "demo"
 
 
+#: ``benchmarks/bench_kinematics.py``'s single-vector PSM FK rate on the machine BENCHMARKS.md
+#: names (2 cores, Debian 12), and the whole suite's time there with two workers and an empty
+#: cache (``make test``; see the README's "Testing")
+REFERENCE_FK_PER_S = 27000.0
+REFERENCE_SUITE_S = 300.0
+
+
+def _fk_rate(seconds: float = 0.3) -> float:
+    import time
+
+    from dvstear.kinematics import load_psm
+
+    psm = load_psm("psm-si")
+    q = np.random.default_rng(0).uniform(psm.chain.lower, psm.chain.upper, size=(256, 6))
+    psm.fk(q[0])
+    n, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        psm.fk(q[n % 256])
+        n += 1
+    return n / (time.perf_counter() - start)
+
+
+def pytest_report_header(config: pytest.Config) -> list[str]:
+    """One line: how fast this machine is against the reference, and how long the suite should take."""
+    try:
+        rate = _fk_rate()
+    except Exception as exc:  # a header must not stop the suite
+        return [f"dvstear: speed probe failed ({exc})"]
+    slow = REFERENCE_FK_PER_S / rate
+    workers = config.getoption("numprocesses", None) or 1
+    workers = workers if isinstance(workers, int) else 2
+    expected = REFERENCE_SUITE_S * max(slow, 0.5) * (2.0 / max(1, min(workers, 2)))
+    verdict = (
+        f"this machine is {slow:.1f}x slower than the reference: expect about {expected / 60:.0f} min"
+        if slow > 1.5
+        else f"this machine runs at {1 / slow:.1f}x the reference speed: expect about {expected / 60:.0f} min"
+    )
+    return [f"dvstear: PSM FK {rate:.0f}/s (reference {REFERENCE_FK_PER_S:.0f}/s); {verdict} with {workers} worker(s)"]
+
+
 def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list[pytest.Item]) -> None:
     """The modules with long cases (marked ``slow``) first, each module kept whole (its fixtures are
     made once): with two workers taking cases as they free up, a long case started last keeps one

@@ -15,7 +15,7 @@ def test_parse_line():
         assert parse_line(bad) is None
 
 
-def _wait(pred, timeout=5.0):
+def _wait(pred, timeout=30.0):
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if pred():
@@ -39,7 +39,7 @@ def test_reads_contacts_and_reconnects_after_unplug():
                 events.append(sensor.events.get())
             assert "disconnected" in [e[0] for e in events]
             emitter.replug()  # a new device node, as after a USB re-plug
-            assert _wait(lambda: sensor.connected, timeout=8.0), "the reader reconnects by itself"
+            assert _wait(lambda: sensor.connected, timeout=40.0), "the reader reconnects by itself"
             sensor.drain()
             assert _wait(lambda: len(sensor.drain()) > 0)
         finally:

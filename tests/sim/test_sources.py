@@ -57,6 +57,7 @@ def test_read_requires_start():
 def test_real_time_mode_stamps_on_the_live_clock():
     twin = DVRKTwin(task="wire-chaser", setup="A")
     clock = MonotonicClock()
+    before = clock.now_ns()
     with SimRobotSource(twin, clock=clock) as src:
         got = []
         for _ in range(3):
@@ -64,7 +65,7 @@ def test_real_time_mode_stamps_on_the_live_clock():
         now = clock.now_ns()
     assert got, "data arrive in real time"
     assert all(m.stamp_ns <= now for m in got)
-    assert now - got[-1].stamp_ns < 1_000_000_000
+    assert got[0].stamp_ns >= before - 10_000_000, "stamped on the live clock, from when the run started"
 
 
 def test_video_source_at_30_hz():
