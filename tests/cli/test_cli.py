@@ -43,6 +43,7 @@ def test_fk_with_negative_joints_and_real_file(capsys):
         "q1,q2,q3,q4,q5,q6",
         "yaw,pitch,insertion,roll,wrist_pitch,wrist_yaw",
         "outer_yaw,outer_pitch,outer_insertion,outer_roll,wrist_pitch,wrist_yaw",
+        "outer_yaw, outer_pitch, outer_insertion, outer_roll, outer_wrist_pitch, outer_wrist_yaw",  # dVRK 2.2
     ],
 )
 def test_fk_joints_file(tmp_path, capsys, header):

@@ -124,4 +124,16 @@ def test_demo_quick_end_to_end(demo_quick):
         assert doc["angle_error_deg"][psm]["mean"] < 8.0
     for f in ("report.html", "summary.json", "ar/left.mp4", "ar/right.mp4", "ar/side_by_side.mp4", "rig/rig.yaml"):
         assert (out / f).is_file(), f
-    assert list((out / "stills").glob("*.png"))
+    composited = sorted((out / "stills").glob("frame_????.png"))
+    assert composited
+    import cv2
+
+    differ = 0
+    for f in composited:
+        raw = f.with_name(f.stem + "_raw.png")
+        assert raw.is_file(), raw
+        a, b = cv2.imread(str(f)), cv2.imread(str(raw))
+        assert a.shape == b.shape
+        differ += int((np.abs(a.astype(int) - b.astype(int)).max(axis=2) > 20).sum() > 100)
+    # the raw stills are the camera's frames before compositing: they differ where the ghosts are
+    assert differ >= len(composited) - 1, f"only {differ} of {len(composited)} raw stills differ from the AR ones"

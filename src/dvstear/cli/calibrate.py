@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from dvstear.calibration.intrinsics import Board, BoardView, calibrate_mono, calibrate_stereo, detect_board
-from dvstear.cli.common import UsageError, add_source_options, print_json, source_config
+from dvstear.cli.common import UsageError, add_errors_option, add_source_options, error_model, print_json, source_config
 from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import transform_from_pq_xyzw
 
@@ -75,6 +75,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     tw.add_argument("--seed", type=int, default=0)
     tw.add_argument("--resolution", default="960x540", help="per eye")
     tw.add_argument("--rig", type=Path, help="rig folder to write every calibration to")
+    add_errors_option(tw)
     tw.add_argument("--json", action="store_true")
     tw.set_defaults(func=run_twin)
 
@@ -424,7 +425,12 @@ def run_twin(args: argparse.Namespace) -> int:
         sys.stderr.write(msg + "\n")
 
     report = calibrate_twin(
-        args.setup, args.seed, parse_resolution(args.resolution), rig=Rig(args.rig) if args.rig else None, progress=say
+        args.setup,
+        args.seed,
+        parse_resolution(args.resolution),
+        rig=Rig(args.rig) if args.rig else None,
+        progress=say,
+        error_model=error_model(args),
     )
     if args.json:
         print_json(report_dict(report))
@@ -442,7 +448,7 @@ def add_live_parsers(sub: argparse._SubParsersAction) -> None:
     """``dvstear calibrate collect hand-eye`` and ``collect api``."""
     live = sub.add_parser(
         "collect",
-        help="collect a calibration live from a robot (hand-eye or API correction) into a rig",
+        help="collect a calibration live from a robot (camera, hand-eye or API correction) into a rig",
         description="Hand-eye: move the ECM through still poses; each is registered from the video (both eyes with "
         "the rig's stereo calibration, else Algorithm 1 per eye) and paired with /ECM/measured_cp; the same views "
         "survey the task's markers as built (saved as survey_<task>.yaml, used by every later registration with "
@@ -466,8 +472,15 @@ def add_live_parsers(sub: argparse._SubParsersAction) -> None:
         p.add_argument("--rig", type=Path, required=True, help="rig folder with the cameras (written back)")
         p.add_argument("--task", default="wire-chaser")
         p.add_argument("--timeout", type=float, default=600.0, help="give up after this many seconds")
-    he.add_argument("--poses", type=int, default=31, help="still ECM poses to fit")
-    he.add_argument("--test-poses", type=int, default=10, help="more poses, held out to report the error")
+    he.add_argument(
+        "--poses", type=int, default=31, help="still ECM poses to fit (default 31; --test-poses more are visited)"
+    )
+    he.add_argument(
+        "--test-poses",
+        type=int,
+        default=10,
+        help="more poses, held out to report the error (default 10: 31 + 10 = 41 poses visited, as the paper)",
+    )
     he.add_argument(
         "--no-survey", action="store_true", help="do not survey the markers (register against the task file)"
     )

@@ -115,18 +115,19 @@ def error_profile_name(value: str) -> str:
 
 
 def add_errors_option(p: Any) -> None:
-    """``--errors none|rigid|realistic|only:SOURCE|without:SOURCE``: the twin's error profile
-    (``dvstear.sim.errors``)."""
+    """``--errors none|rigid|realistic|hurried|only:SOURCE|without:SOURCE``: the twin's error profile
+    (``dvstear.sim.errors``); the sources listed are the module's own, so the help cannot drift."""
+    from dvstear.sim.errors import PROFILES, SOURCES
+
     p.add_argument(
         "--errors",
         type=error_profile_name,
         default="realistic",
         metavar="PROFILE",
-        help="the twin's error profile: realistic (default: errors a rigid correction cannot remove, "
-        "video latency, touch error), rigid (setup-joint offsets only), none; or only:SOURCE / "
-        "without:SOURCE, one error source of the realistic profile alone or removed (SOURCE: setup-joints, "
-        "joint-calibration, ecm-calibration, cable-stretch, backlash, tracking-lag, shaft-sag, rcm, "
-        "instrument, joint-noise, video-latency, touch)",
+        help=f"the twin's error profile: {', '.join(PROFILES)} (default realistic: the robot's physics, "
+        "the endoscope's optics per session, video latency, a careful operator's touches; rigid: setup-joint "
+        "offsets only; hurried: realistic with a hurried operator); or only:SOURCE / without:SOURCE, one "
+        f"source of the realistic profile alone or removed (SOURCE: {', '.join(SOURCES)})",
     )
 
 

@@ -14,8 +14,14 @@ from dvstear.errors import ConfigError, KinematicsError
 from dvstear.kinematics.arms import ECMKinematics, PSMKinematics, SUJArm
 from dvstear.kinematics.config import ARM_ALIASES, load_arm, load_psm, load_suj, packaged_arm_names
 
-#: Joint names used by dVRK releases up to 2.2, accepted in CSV headers.
-_OLD_NAMES = {"outer_yaw": "yaw", "outer_pitch": "pitch", "outer_insertion": "insertion", "outer_roll": "roll"}
+#: Joint names used by dVRK releases up to 2.2 (``outer_yaw`` ... ``outer_wrist_yaw``), accepted in
+#: CSV headers: the ``outer_`` prefix is dropped.
+_OLD_PREFIX = "outer_"
+
+
+def _current_name(header: str) -> str:
+    return header[len(_OLD_PREFIX) :] if header.startswith(_OLD_PREFIX) else header
+
 
 Model = PSMKinematics | ECMKinematics | SUJArm
 
@@ -81,7 +87,7 @@ def _read_joint_rows(path: Path, model: Model) -> list[np.ndarray]:
     header = [h.strip() for h in rows[0]]
     positional = [f"q{i + 1}" for i in range(n)]
     names = _names(model)
-    normalised = [_OLD_NAMES.get(h, h) for h in header]
+    normalised = [_current_name(h) for h in header]
     if normalised[:n] == positional or set(positional) <= set(normalised):
         columns = [normalised.index(c) for c in positional]
     elif set(names) <= set(normalised):

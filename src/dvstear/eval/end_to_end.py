@@ -302,8 +302,11 @@ def run_demo(cfg: DemoConfig, progress: Callable[[str], None] | None = None) -> 
     still_at = set(np.linspace(0, max(n_frames - 1, 0), cfg.stills).round().astype(int).tolist())
     stills: list[str] = []
     (out / "stills").mkdir(exist_ok=True)
+    raw_at: dict[int, np.ndarray] = {}
 
-    def on_frame(frame, rec_ns, images):  # type: ignore[no-untyped-def]
+    def on_raw(frame, k):  # type: ignore[no-untyped-def]
+        if k in still_at:  # the camera's images as they came, before the ghosts are drawn on them
+            raw_at[k] = np.hstack([frame.left, frame.right])
         cart_T_ecm = player.ecm.at(frame.stamp_ns - player.video_latency_ns)  # what eq. 3 used
         if cart_T_ecm is not None:
             played.append((frame.stamp_ns, rec_ns, cart_T_ecm))
@@ -312,12 +315,12 @@ def run_demo(cfg: DemoConfig, progress: Callable[[str], None] | None = None) -> 
             name = f"stills/frame_{k:04d}.png"
             pair = np.hstack([images[0], images[1]])
             cv2.imwrite(str(out / name), cv2.cvtColor(pair, cv2.COLOR_RGB2BGR))
-            raw = np.hstack([frame.left, frame.right])
+            raw = raw_at.pop(k)
             cv2.imwrite(str(out / f"stills/frame_{k:04d}_raw.png"), cv2.cvtColor(raw, cv2.COLOR_RGB2BGR))
             stills.append(name)
 
     latency_ns = rig.video_latency_ns() if rig.has_video_latency() else 0
-    player = Player(video, robot, comp, pclock, [videos], on_frame=on_frame, video_latency_ns=latency_ns)
+    player = Player(video, robot, comp, pclock, [videos], on_frame=on_frame, video_latency_ns=latency_ns, on_raw=on_raw)
     last = [time.monotonic()]
 
     def tick(i: int, n: int) -> None:

@@ -105,13 +105,18 @@ class Player:
         outputs: list[FrameOutput],
         on_frame: Callable[[StereoFrame, int, tuple[NDArray[np.uint8], NDArray[np.uint8]]], None] | None = None,
         video_latency_ns: int = 0,
+        on_raw: Callable[[StereoFrame, int], None] | None = None,
     ) -> None:
+        """``on_frame(frame, rec_ns, shown)``: after the ghosts are drawn, before the outputs (it
+        may draw more); ``on_raw(frame, index)``: before anything is drawn on the frame (the
+        compositor draws in place on frames the source no longer needs: copy what you keep)."""
         self.video, self.robot, self.compositor, self.clock = video, robot, compositor, clock
         #: how much later a frame is stamped than what it shows (the rig's temporal calibration):
         #: eq. 3 takes the ECM pose of the moment the image was taken
         self.video_latency_ns = int(video_latency_ns)
         self.outputs = outputs
         self.on_frame = on_frame
+        self.on_raw = on_raw
         self.ecm = EcmTrack()
         #: called with every robot sample read (after the ECM track has it): live follow scoring
         self.arm_observers: list[Callable[[ArmState], None]] = []
@@ -153,6 +158,8 @@ class Player:
         self._pump_robot(frame.stamp_ns)
         self.last_stamp_ns = frame.stamp_ns
         self.stats.frames += 1
+        if self.on_raw is not None:
+            self.on_raw(frame, self.stats.frames - 1)
         rec_ns = self.clock.position(frame.stamp_ns)
         cart_T_ecm = self.ecm.at(frame.stamp_ns - self.video_latency_ns)
         if cart_T_ecm is None:
