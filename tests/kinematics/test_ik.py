@@ -8,8 +8,8 @@ import pytest
 from dvstear.errors import GeometryError, KinematicsError, UnreachablePoseError
 from dvstear.geometry import transform_error
 from dvstear.kinematics import load_psm, psm_ik, psm_ik_all
-from dvstear.kinematics.ik import psm_ik_near
 from dvstear.kinematics.dh import DHChain
+from dvstear.kinematics.ik import psm_ik_near
 from tests.conftest import shared_data
 
 TOL_M = 1e-9
