@@ -307,6 +307,8 @@ def run_demo(cfg: DemoConfig, progress: Callable[[str], None] | None = None) -> 
     def on_raw(frame, k):  # type: ignore[no-untyped-def]
         if k in still_at:  # the camera's images as they came, before the ghosts are drawn on them
             raw_at[k] = np.hstack([frame.left, frame.right])
+
+    def on_frame(frame, rec_ns, images):  # type: ignore[no-untyped-def]
         cart_T_ecm = player.ecm.at(frame.stamp_ns - player.video_latency_ns)  # what eq. 3 used
         if cart_T_ecm is not None:
             played.append((frame.stamp_ns, rec_ns, cart_T_ecm))

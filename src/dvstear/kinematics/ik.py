@@ -454,6 +454,6 @@ def psm_ik_track(
         )
         out[rest[ok]] = q[ok]
         for j in np.flatnonzero(~ok):  # in order: each from its neighbour before it, already solved
-            i = int(rest[j])
-            out[i] = solve(i, None, guess[j]) if i == 0 else solve(i, out[i - 1])
+            node = int(rest[j])
+            out[node] = solve(node, None, guess[j]) if node == 0 else solve(node, out[node - 1])
     return out
