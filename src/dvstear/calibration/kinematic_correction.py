@@ -241,12 +241,9 @@ def fit_pose_correction(
         sub_index = np.searchsorted(keep, touches.stream_index)
 
     # what no parameter changes, once: each touch's RCM in the ECM frame and gravity there
-    kept = [
-        JointCorrection.identity(kinematics).reported_rcm(
-            touches.ecm_T_psm[i], touches.joints[i], touches.cart_T_ecm[i]
-        )
-        for i in range(len(touches))
-    ]
+    kept_T, kept_g = JointCorrection.identity(kinematics).reported_rcm(
+        touches.ecm_T_psm, touches.joints, touches.cart_T_ecm
+    )
     lead_cache: dict[tuple[float, ...], Array] = {}  # the play operator's leads per set of dead bands
 
     def predicted(x: Array, idx: NDArray[np.int64]) -> Array:
@@ -258,11 +255,8 @@ def fit_pose_correction(
                 lead_cache.clear()  # (the optimiser moves on: only the latest is worth keeping)
                 lead_cache[key] = joint.leads(sub_stream)[sub_index]
             leads = lead_cache[key]
-        poses = np.stack(
-            [
-                kept[i][0] @ joint.rcm_T_tool(touches.joints[i], kept[i][1], None if leads is None else leads[i])
-                for i in idx
-            ]
+        poses = kept_T[idx] @ joint.rcm_T_tool_many(
+            touches.joints[idx], kept_g[idx], None if leads is None else leads[idx]
         )
         ck = p_ck_reported(X, poses, tip).reshape(-1, 3)
         return _apply(t_cor(x), ck)

@@ -98,14 +98,14 @@ def extrapolation(
     ecm_T_psm = np.empty((n, 4, 4))
     joints = np.empty((n, 6))
     cart_T_ecm = np.empty((n, 4, 4))
-    true_tip = np.empty((n, 3))
     for i, stamp in enumerate(stamps):
         state = twin.reported_arm(psm, int(stamp), i)
         ecm = twin.reported_arm("ECM", int(stamp), i)
         assert state.measured_cp is not None and ecm.measured_cp is not None
         ecm_T_psm[i], joints[i], cart_T_ecm[i] = state.measured_cp, state.joint_positions, ecm.measured_cp
-        # where the tip really was, in the ECM frame the console reports (the camera frame here)
-        true_tip[i] = (truth.ecm_T_psm(psm, int(stamp)) @ np.append(tip, 1.0))[:3]
+    # where the tip really was, in the ECM frame the console reports (the camera frame here)
+    true_T = truth.ecm_T_psm_many(psm, stamps)
+    true_tip = true_T[:, :3, :3] @ tip + true_T[:, :3, 3]
     centre = true_tip.mean(axis=0)
     axis = np.linalg.svd(true_tip - centre)[2][0]
     along = (true_tip - centre) @ axis

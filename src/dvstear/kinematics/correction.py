@@ -50,7 +50,7 @@ from scipy.spatial.transform import Rotation
 
 from dvstear.geometry.transforms import invert
 from dvstear.kinematics.arms import PSMKinematics
-from dvstear.kinematics.compliance import sagged_pose
+from dvstear.kinematics.compliance import sagged_pose_many
 
 Array = NDArray[np.float64]
 
@@ -172,18 +172,23 @@ class Support:
         local = (p - centre) @ vt.T
         return Support(centre, vt, np.abs(local).max(axis=0))
 
+    def distances(self, p_rcm: ArrayLike) -> Array:
+        """How far each of the points (N, 3) is outside the box (0 inside), metres."""
+        local = (np.asarray(p_rcm, dtype=np.float64).reshape(-1, 3) - self.centre) @ self.axes.T
+        return np.linalg.norm(np.maximum(np.abs(local) - self.half, 0.0), axis=1)
+
+    def weights(self, p_rcm: ArrayLike) -> Array:
+        """Per point (N, 3): 1 within the margin, 0 beyond the fade, smooth (a cubic) between."""
+        t = np.clip((self.distances(p_rcm) - self.margin_m) / max(self.fade_m, 1e-9), 0.0, 1.0)
+        return 1.0 - t * t * (3.0 - 2.0 * t)
+
     def distance(self, p_rcm: ArrayLike) -> float:
         """How far ``p_rcm`` is outside the box (0 inside), metres."""
-        local = self.axes @ (np.asarray(p_rcm, dtype=np.float64) - self.centre)
-        return float(np.linalg.norm(np.maximum(np.abs(local) - self.half, 0.0)))
+        return float(self.distances(p_rcm)[0])
 
     def weight(self, p_rcm: ArrayLike) -> float:
         """1 within the margin, 0 beyond the fade, smooth (a cubic) between."""
-        d = self.distance(p_rcm) - self.margin_m
-        if d <= 0.0:
-            return 1.0
-        t = min(d / max(self.fade_m, 1e-9), 1.0)
-        return float(1.0 - t * t * (3.0 - 2.0 * t))
+        return float(self.weights(p_rcm)[0])
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -281,14 +286,18 @@ class JointCorrection:
         return play_operator(q[:, list(BACKLASH_JOINTS)], self.half_widths)
 
     def true_joints(self, q_reported: ArrayLike, lead: ArrayLike | None = None) -> Array:
+        """The corrected joints of one sample (6,) or of many (N, 6) (``lead``: (4,) / (N, 4), or the
+        outer joints' two)."""
         q = np.array(q_reported, dtype=np.float64)
+        single = q.ndim == 1
+        q = q.reshape(-1, 6)
         if lead is not None:
-            d = np.asarray(lead, dtype=np.float64).ravel()
-            q[:2] -= d[:2]
-            if d.size >= 4:
-                q[4:6] -= d[2:4]
-        q[:3] = CENTRE + (q[:3] - self.offset - CENTRE) / (1.0 + self.scale)
-        return q
+            d = np.asarray(lead, dtype=np.float64).reshape(q.shape[0], -1)
+            q[:, :2] -= d[:, :2]
+            if d.shape[1] >= 4:
+                q[:, 4:6] -= d[:, 2:4]
+        q[:, :3] = CENTRE + (q[:, :3] - self.offset - CENTRE) / (1.0 + self.scale)
+        return q[0] if single else q
 
     def ecm_T_psm(
         self, ecm_T_psm: ArrayLike, q_reported: ArrayLike, cart_T_ecm: ArrayLike, lead: ArrayLike | None = None
@@ -300,38 +309,50 @@ class JointCorrection:
         ``lead``: the backlash leads of this sample (:class:`BacklashTracker` with
         :attr:`half_widths`: four values, or two for the outer joints only; None: no backlash term).
         """
-        ecm_T_rcm, g_rcm = self.reported_rcm(ecm_T_psm, q_reported, cart_T_ecm)
-        rcm_T_tool = self.rcm_T_tool(q_reported, g_rcm, lead)
-        return ecm_T_rcm @ rcm_T_tool
+        one = None if lead is None else np.asarray(lead, dtype=np.float64)[None]
+        T = np.asarray(ecm_T_psm, dtype=np.float64)[None]
+        return self.ecm_T_psm_many(T, np.asarray(q_reported, dtype=np.float64)[None], cart_T_ecm, one)[0]
 
     def reported_rcm(self, ecm_T_psm: ArrayLike, q_reported: ArrayLike, cart_T_ecm: ArrayLike) -> tuple[Array, Array]:
-        """What the correction keeps of a sample: the RCM's pose in the ECM frame and gravity in the
-        RCM frame (from the reported ``cart_T_ecm``)."""
+        """What the correction keeps of a sample (or of stacks: (N, 4, 4), (N, 6), one or (N, 4, 4)
+        ``cart_T_ecm``): the RCM's pose in the ECM frame and gravity in the RCM frame (from the
+        reported ``cart_T_ecm``)."""
         T = np.asarray(ecm_T_psm, dtype=np.float64)
         ecm_T_rcm = T @ invert(self.kinematics.fk(np.asarray(q_reported, dtype=np.float64)))
-        g_ecm = np.asarray(cart_T_ecm, dtype=np.float64)[:3, :3].T @ GRAVITY_CART
-        return ecm_T_rcm, ecm_T_rcm[:3, :3].T @ g_ecm
+        C = np.asarray(cart_T_ecm, dtype=np.float64)
+        g_ecm = np.swapaxes(C[..., :3, :3], -1, -2) @ GRAVITY_CART
+        g_rcm = (np.swapaxes(ecm_T_rcm[..., :3, :3], -1, -2) @ g_ecm[..., None])[..., 0]
+        return ecm_T_rcm, g_rcm
 
     def rcm_T_tool(self, q_reported: ArrayLike, g_rcm: ArrayLike, lead: ArrayLike | None = None) -> Array:
         """The corrected tool pose in the RCM frame (the arm's part of :meth:`ecm_T_psm`); away from
         the touches (:attr:`support`) faded to the rigid correction."""
-        q_true = self.true_joints(q_reported, lead)
-        out, _ = sagged_pose(self.kinematics, q_true, np.asarray(g_rcm, dtype=np.float64), self.sag_per_m)
+        one = None if lead is None else np.asarray(lead, dtype=np.float64)[None]
+        Q = np.asarray(q_reported, dtype=np.float64)[None]
+        return self.rcm_T_tool_many(Q, np.asarray(g_rcm, dtype=np.float64)[None], one)[0]
+
+    def rcm_T_tool_many(self, q_reported: ArrayLike, g_rcm: ArrayLike, lead: ArrayLike | None = None) -> Array:
+        """:meth:`rcm_T_tool` over stacks: joints (N, 6), gravity (N, 3), leads (N, 4) or (N, 2)."""
+        Q = np.asarray(q_reported, dtype=np.float64).reshape(-1, 6)
+        q_true = self.true_joints(Q, lead)
+        out, _ = sagged_pose_many(self.kinematics, q_true, np.asarray(g_rcm, dtype=np.float64), self.sag_per_m)
         if self.tip_offset.any() or self.wobble.any():
-            out = out.copy()
-            out[:3, 3] += out[:3, :3] @ self.tip_offset + self.wobble @ q_true[:2]
+            out[:, :3, 3] += out[:, :3, :3] @ self.tip_offset + q_true[:, :2] @ self.wobble.T
         if self.support is None or self.rigid_rcm is None:
             return out
-        nominal = self.kinematics.fk(np.asarray(q_reported, dtype=np.float64))
-        w = self.support.weight(nominal[:3, 3])
-        if w >= 1.0:
+        nominal = self.kinematics.fk(Q)
+        w = self.support.weights(nominal[:, :3, 3])
+        fade = w < 1.0
+        if not fade.any():
             return out
-        rigid = self.rigid_rcm @ nominal
-        blended = np.eye(4)
-        turn = Rotation.from_matrix(rigid[:3, :3].T @ out[:3, :3]).as_rotvec()
-        blended[:3, :3] = rigid[:3, :3] @ Rotation.from_rotvec(w * turn).as_matrix()
-        blended[:3, 3] = w * out[:3, 3] + (1.0 - w) * rigid[:3, 3]
-        return blended
+        rigid = self.rigid_rcm @ nominal[fade]
+        wf = w[fade]
+        turn = Rotation.from_matrix(np.swapaxes(rigid[:, :3, :3], -1, -2) @ out[fade, :3, :3]).as_rotvec()
+        blended = np.broadcast_to(np.eye(4), (int(fade.sum()), 4, 4)).copy()
+        blended[:, :3, :3] = rigid[:, :3, :3] @ Rotation.from_rotvec(wf[:, None] * turn).as_matrix()
+        blended[:, :3, 3] = wf[:, None] * out[fade, :3, 3] + (1.0 - wf[:, None]) * rigid[:, :3, 3]
+        out[fade] = blended
+        return out
 
     def guarded(self, touched_rcm: ArrayLike, rigid_rcm: ArrayLike) -> JointCorrection:
         """This correction held where it was fitted: over the box of the touched tool positions
@@ -351,7 +372,8 @@ class JointCorrection:
         C = np.asarray(cart_T_ecm, dtype=np.float64)
         C = np.broadcast_to(C, (len(T), 4, 4)) if C.ndim == 2 else C
         D = None if lead is None else np.asarray(lead, dtype=np.float64).reshape(len(T), -1)
-        return np.stack([self.ecm_T_psm(T[i], Q[i], C[i], None if D is None else D[i]) for i in range(len(T))])
+        ecm_T_rcm, g_rcm = self.reported_rcm(T, Q, C)
+        return ecm_T_rcm @ self.rcm_T_tool_many(Q, g_rcm, D)
 
     def to_dict(self) -> dict[str, Any]:
         return {

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import PchipInterpolator
 
 from dvstear.errors import DvstearError
@@ -490,6 +490,21 @@ class DVRKTwin:
         q, _ = self.true_psm_joints(name, stamp_ns)
         return self.cart_T_rcm_true[name] @ self._complied(name, self.cart.psm(name), q)
 
+    def true_cart_T_psm_many(self, name: str, stamps_ns: ArrayLike) -> Array:
+        """:meth:`true_cart_T_psm` at many stamps (N,) at once: (N, 4, 4)."""
+        t = np.clip((np.asarray(stamps_ns, dtype=np.float64) - self.epoch_ns) * 1e-9, 0.0, self.run.duration_s)
+        q = np.asarray(self._plans[name].spline(t)).reshape(-1, 6)
+        return self.cart_T_rcm_true[name] @ self._complied(name, self.cart.psm(name), q)
+
+    def true_cart_T_ecm_many(self, stamps_ns: ArrayLike) -> Array:
+        """:meth:`true_cart_T_ecm` at many stamps (N,) at once: (N, 4, 4)."""
+        assert isinstance(self.setup, Setup)
+        t = (np.asarray(stamps_ns, dtype=np.float64).reshape(-1) - self.epoch_ns) * 1e-9
+        q = np.broadcast_to(self.setup.ecm_joints, (t.size, 4)).copy()
+        for move in self.ecm_moves:
+            q += np.asarray(move.delta)[None, :] * min_jerk((t - move.t_s) / move.duration_s)[:, None]
+        return self._cart_T_ecm_base_true @ np.asarray(self.robot_physics.ecm.true_pose(q, self.gravity_rcm("ECM")))
+
     def object_pose_s(self, obj: str, stamp_ns: int) -> Array:
         """``s_T_obj`` of a task object (ring, bead) at ``stamp_ns``: held objects follow the true tool."""
         assert isinstance(self.setup, Setup)
@@ -682,6 +697,10 @@ class TwinTruth:
 
     def ecm_T_psm(self, name: str, stamp_ns: int) -> Array:
         return invert(self.cart_T_ecm(stamp_ns)) @ self._twin.true_cart_T_psm(name, stamp_ns)
+
+    def ecm_T_psm_many(self, name: str, stamps_ns: ArrayLike) -> Array:
+        """:meth:`ecm_T_psm` at many stamps at once: (N, 4, 4)."""
+        return invert(self._twin.true_cart_T_ecm_many(stamps_ns)) @ self._twin.true_cart_T_psm_many(name, stamps_ns)
 
     def s_T_psm(self, name: str, stamp_ns: int) -> Array:
         return invert(self.cart_T_s) @ self._twin.true_cart_T_psm(name, stamp_ns)
