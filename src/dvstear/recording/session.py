@@ -357,7 +357,9 @@ class RecordingSession:
 
             twin = s.twin
             # the emulated Arduino lives in the twin's time (100 Hz of it, however fast the twin runs)
-            self._emitter = SerialCollisionEmitter(twin.in_contact, clock=now_ns).start()
+            self._emitter = SerialCollisionEmitter(
+                twin.in_contact, clock=now_ns, contact_many=twin.in_contact_many
+            ).start()
             self._sensor = CollisionSensor(
                 self.collision_port or self._emitter.port, now_ns=now_ns, millis_on_clock=not self.collision_port
             ).start()

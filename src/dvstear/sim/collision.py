@@ -75,10 +75,18 @@ class SerialCollisionEmitter:
     *of that clock*, ``contact(stamp_ns)`` asked at each of them and ``millis`` counted on it, so a
     twin running faster than real time still gives a 100 Hz ``/collision`` in its own time (written
     in bursts, which the reader spreads by ``millis`` as it does for a real USB serial port).
+    ``contact_many(stamps_ns)`` (optional, with ``clock``): the contacts of many ticks at once (the
+    twin's geometry is cheaper in batches), the same as ``contact`` asked at each.
     """
 
-    def __init__(self, contact: Callable[..., bool], clock: Callable[[], int] | None = None) -> None:
+    def __init__(
+        self,
+        contact: Callable[..., bool],
+        clock: Callable[[], int] | None = None,
+        contact_many: Callable[[np.ndarray], np.ndarray] | None = None,
+    ) -> None:
         self._contact = contact
+        self._contact_many = contact_many
         self._clock = clock
         self._next_ns: int | None = None
         self._last_line = b""
@@ -146,10 +154,18 @@ class SerialCollisionEmitter:
             self._next_ns = now
         data = b""
         ticks = 0
+        period = int(PERIOD_S * 1e9)
+        if self._contact_many is not None and self._next_ns <= now:
+            stamps = self._next_ns + period * np.arange(min(200, (now - self._next_ns) // period + 1), dtype=np.int64)
+            for stamp, hit in zip(stamps.tolist(), self._contact_many(stamps).tolist(), strict=True):
+                self._last_line = format_line(stamp // 1_000_000, bool(hit))
+                data += self._last_line
+            self._next_ns += period * len(stamps)
+            ticks = len(stamps)
         while self._next_ns <= now and ticks < 200:
             self._last_line = format_line(self._next_ns // 1_000_000, bool(self._contact(self._next_ns)))
             data += self._last_line
-            self._next_ns += int(PERIOD_S * 1e9)
+            self._next_ns += period
             ticks += 1
         if not ticks:
             # the twin's clock stands still (it waits for something): the last line again, so a

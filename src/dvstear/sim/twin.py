@@ -527,6 +527,28 @@ class DVRKTwin:
         gap = self.ring_clearance_m(stamp_ns)
         return gap is not None and gap <= 0.0
 
+    def in_contact_many(self, stamps_ns: ArrayLike) -> NDArray[np.bool_]:
+        """:meth:`in_contact` at many stamps (N,) at once (the collision sensor's 100 Hz ticks)."""
+        assert isinstance(self.task, TaskDefinition) and isinstance(self.setup, Setup)
+        st = np.asarray(stamps_ns, dtype=np.int64).reshape(-1)
+        wire = self.task.wire_chaser
+        if wire is None or "ring" not in self.run.objects:
+            return np.zeros(st.size, dtype=bool)
+        phases = self.run.objects["ring"]
+        t = np.clip((st - self.epoch_ns) * 1e-9, 0.0, self.run.duration_s)
+        which = np.searchsorted([p.t_s for p in phases], t + 1e-12, side="right") - 1
+        poses = np.empty((st.size, 4, 4))
+        s_T_cart = invert(self.setup.cart_T_s)
+        for k in np.unique(which):
+            sel = which == k
+            phase = phases[max(int(k), 0)]
+            if phase.mode == "fixed":
+                poses[sel] = phase.pose
+            else:
+                assert phase.arm is not None
+                poses[sel] = s_T_cart @ self.true_cart_T_psm_many(phase.arm, st[sel]) @ phase.pose
+        return np.array([ring_wire_clearance(P, wire) <= 0.0 for P in poses], dtype=bool)
+
     # --- reported state (what the console publishes) -----------------------------------------
 
     @cached_property
