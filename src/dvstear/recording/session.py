@@ -421,7 +421,7 @@ class RecordingSession:
                 samples=dict(rec.stats.samples),
             )
 
-    def _pace_twin_sensor(self, lag_ns: int = 100_000_000, wait_s: float = 5.0) -> None:
+    def _pace_twin_sensor(self, lag_ns: int = 500_000_000, wait_s: float = 5.0) -> None:
         """The twin in simulated time waits for its emulated Arduino.
 
         The emulator is a thread of this process computing the ring-wire contact for every 10 ms of
