@@ -138,6 +138,9 @@ class TaskCalibration:
     T_cor_left: dict[str, Array]  # per PSM
     #: per PSM with a pose-dependent correction: its joint correction (applied before ``T_cor``)
     joint: dict[str, JointCorrection] = field(default_factory=dict)
+    #: the rig's calibrations written although implausible (``--accept-implausible``): every
+    #: recording made with this calibration says so (:func:`~dvstear.recording.recorder.recording_metadata`)
+    accepted_implausible: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("lci_T_s", "rci_T_s", "ecm_T_lc", "ecm_T_rc", "cart_T_ecmi"):

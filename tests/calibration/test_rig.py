@@ -16,7 +16,7 @@ def test_round_trip(tmp_path, rng):
     rig.save_camera("left", cam, "20 views", {"rms_px": 0.05})
     X = random_transform(rng, 0.01)
     rig.save_hand_eye("left", X, "31 poses", {"heldout_mm": 0.4})
-    T = random_transform(rng, 0.02)
+    T = small_correction(rng)
     rig.save_api_correction("PSM1", "left", T, "16 touches", {"heldout_mm": 0.3})
     again = Rig(tmp_path / "rig")
     np.testing.assert_allclose(again.camera("left").K, cam.K)
@@ -25,6 +25,43 @@ def test_round_trip(tmp_path, rng):
     meta = again.metadata()["calibrations"]
     assert meta["hand_eye_left"]["source"] == "31 poses" and meta["intrinsics_left"]["errors"]["rms_px"] == 0.05
     assert (tmp_path / "rig" / "left.yaml").read_text().startswith("image_width")
+
+
+def small_correction(rng):
+    """A correction a dVRK's setup joints could need (centimetres, degrees)."""
+    from scipy.spatial.transform import Rotation
+
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(rng.normal(0.0, 0.05, 3)).as_matrix()
+    T[:3, 3] = rng.uniform(-0.02, 0.02, 3)
+    return T
+
+
+def test_what_no_dvrk_gives_is_refused_by_the_rig_and_nothing_written(tmp_path, rng):
+    """Every save judges its estimate (calibration.plausibility): refused with the cause, nothing
+    written; accepted on request and marked so."""
+    from dvstear.calibration.plausibility import ImplausibleError
+
+    rig = Rig(tmp_path / "rig")
+    far = random_transform(rng, 0.01)
+    far[:3, 3] = [0.0, 0.2, 0.0]
+    with pytest.raises(ImplausibleError, match="from the ECM's tip frame"):
+        rig.save_hand_eye("left", far, "31 poses", {"fit_rms_mm": 1.0})
+    assert not (tmp_path / "rig" / "hand_eye.yaml").exists()
+    wide = np.eye(4)
+    wide[0, 3] = 0.0417  # the 41.7 mm baseline of a board read with the wrong square size
+    with pytest.raises(ImplausibleError, match="stereo baseline"):
+        rig.save_stereo(wide, "views", {"rms_px": 0.1})
+    swapped = np.eye(4)
+    swapped[0, 3] = -0.005
+    with pytest.raises(ImplausibleError, match="swapped"):
+        rig.save_stereo(swapped, "views", {"rms_px": 0.1})
+    other = CameraModel(640, 480, [[1450, 0, 960], [0, 1450, 540], [0, 0, 1]], [0, 0, 0, 0, 0])  # a 1080p K
+    with pytest.raises(ImplausibleError, match="principal point"):
+        rig.save_camera("left", other, "views", {"rms_px": 0.1})
+    rig.save_hand_eye("left", far, "31 poses", {"fit_rms_mm": 1.0}, accept_implausible=True)
+    entry = rig.metadata()["calibrations"]["hand_eye_left"]["errors"]
+    assert entry["accepted_implausible"] is True and entry["implausible"]
 
 
 def test_missing_calibrations_say_what_to_run(tmp_path):
@@ -36,3 +73,19 @@ def test_missing_calibrations_say_what_to_run(tmp_path):
         rig.ecm_T_c("right")
     with pytest.raises(RigError, match="no API correction"):
         rig.T_cor("PSM3", "left")
+
+
+def test_a_recording_made_with_an_accepted_implausible_rig_says_so(tmp_path, rng):
+    from dvstear.chain import TaskCalibration
+    from dvstear.recording.recorder import recording_metadata
+
+    rig = Rig(tmp_path / "rig")
+    far = np.eye(4)
+    far[1, 3] = 0.2
+    rig.save_hand_eye("left", far, "31 poses", {"fit_rms_mm": 1.0}, accept_implausible=True)
+    assert rig.accepted_implausible() == ("hand_eye_left",)
+    eye = np.eye(4)
+    cal = TaskCalibration(eye, eye, far, far, eye, {}, accepted_implausible=rig.accepted_implausible())
+    assert recording_metadata(cal, {}, {}, "A", 1)["accepted_implausible"] == ["hand_eye_left"]
+    plain = TaskCalibration(eye, eye, eye, eye, eye, {})
+    assert "accepted_implausible" not in recording_metadata(plain, {}, {}, "A", 1)

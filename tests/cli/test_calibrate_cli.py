@@ -72,7 +72,11 @@ def test_calibrate_hand_eye_csv(capsys, tmp_path, rng):
 
 
 def test_calibrate_api_csv(capsys, tmp_path, rng):
-    T = random_transform(rng, 0.03)
+    from scipy.spatial.transform import Rotation
+
+    T = np.eye(4)  # a correction a dVRK's setup joints could need: centimetres, degrees
+    T[:3, :3] = Rotation.from_rotvec(rng.normal(0.0, 0.05, 3)).as_matrix()
+    T[:3, 3] = rng.uniform(-0.03, 0.03, 3)
     rep = rng.uniform(-0.04, 0.04, (16, 3))
     act = rep @ T[:3, :3].T + T[:3, 3]
     lines = ["reported_x,reported_y,reported_z,actual_x,actual_y,actual_z,set"]

@@ -33,7 +33,7 @@ def _pairs(path, rng, order="xyzw"):
 
 def test_hand_eye_pairs_in_wxyz_order_are_refused_with_a_hint(tmp_path, capsys, rng):
     _pairs(tmp_path / "wxyz.csv", rng, order="wxyz")
-    assert main(["calibrate", "hand-eye", "--pairs", str(tmp_path / "wxyz.csv")]) == 1
+    assert main(["calibrate", "hand-eye", "--pairs", str(tmp_path / "wxyz.csv")]) == 2  # implausible: refused
     err = capsys.readouterr().err
     assert "w, x, y, z order" in err and "qx, qy, qz, qw" in err
     _pairs(tmp_path / "xyzw.csv", rng)

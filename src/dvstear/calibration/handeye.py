@@ -278,7 +278,12 @@ def hand_eye(
             best_med, best_r = med, r
     if best_r is None:
         raise CalibrationError("hand-eye calibration failed on every sample of poses (degenerate motions?)")
-    bound = max(1.0, 3.0 * 1.4826 * best_med)
+    # ... but never beyond what a calibration can leave (an absolute ceiling from the physics: when
+    # every pose is hundreds of millimetres off, consensus among them is no calibration)
+    from dvstear.calibration.plausibility import LIMITS
+
+    ceiling = LIMITS["hand_eye_rms_mm"] / threshold_mm
+    bound = min(max(1.0, 3.0 * 1.4826 * best_med), max(1.0, ceiling))
     poses = [i for i in range(n) if best_r[i] < bound]
     if len(poses) < 3:
         raise CalibrationError(

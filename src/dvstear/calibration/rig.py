@@ -33,6 +33,7 @@ import numpy as np
 import yaml
 
 from dvstear import __version__
+from dvstear.calibration import plausibility
 from dvstear.camera.io import read_ros_camera, write_ros_camera
 from dvstear.camera.model import CameraModel
 from dvstear.errors import DvstearError
@@ -103,6 +104,13 @@ class Rig:
         data.setdefault("calibrations", {})
         return data
 
+    def accepted_implausible(self) -> tuple[str, ...]:
+        """The calibrations in this rig written although no dVRK could give them (``--accept-implausible``)."""
+        if not (self.path / "rig.yaml").is_file():
+            return ()
+        cals = self.metadata().get("calibrations", {})
+        return tuple(sorted(k for k, v in cals.items() if (v.get("errors") or {}).get("accepted_implausible")))
+
     def _record(self, kind: str, source: str, errors: dict[str, Any]) -> None:
         meta = self.metadata()
         meta["dvstear_version"] = __version__
@@ -139,9 +147,21 @@ class Rig:
 
     # --- cameras --------------------------------------------------------------------------
 
-    def save_camera(self, eye: str, camera: CameraModel, source: str, errors: dict[str, Any]) -> None:
+    def save_camera(
+        self, eye: str, camera: CameraModel, source: str, errors: dict[str, Any], accept_implausible: bool = False
+    ) -> None:
+        """Every ``save_*`` holds the estimate against what a dVRK can produce first
+        (:mod:`dvstear.calibration.plausibility`): an impossible one is refused, nothing written,
+        unless ``accept_implausible`` (then it is marked so in ``rig.yaml``)."""
         if eye not in EYES:
             raise RigError(f"eye must be left or right, got {eye}")
+        errors = {
+            **errors,
+            **plausibility.refuse(
+                plausibility.intrinsics(eye, camera.K, (camera.width, camera.height), float(errors.get("rms_px", 0.0))),
+                accept_implausible,
+            ),
+        }
         named = CameraModel(camera.width, camera.height, camera.K, camera.D, camera.R, camera.P, eye)
         self.path.mkdir(parents=True, exist_ok=True)
         write_ros_camera(self.path / f"{eye}.yaml", named)
@@ -156,9 +176,10 @@ class Rig:
             )
         return read_ros_camera(f)
 
-    def save_stereo(self, lc_T_rc: Any, source: str, errors: dict[str, Any]) -> None:
+    def save_stereo(self, lc_T_rc: Any, source: str, errors: dict[str, Any], accept_implausible: bool = False) -> None:
         """``lc_T_rc``; with both cameras in the rig, their files get the stereo rectification (``R``, ``P``)."""
         lc_T_rc = check_transform(lc_T_rc, name="lc_T_rc")
+        errors = {**errors, **plausibility.refuse(plausibility.stereo(lc_T_rc), accept_implausible)}
         self._write("stereo.yaml", {"lc_T_rc": _mat(lc_T_rc)})
         self._record("stereo", source, errors)
         if (self.path / "left.yaml").is_file() and (self.path / "right.yaml").is_file():
@@ -212,7 +233,11 @@ class Rig:
 
     # --- hand-eye -------------------------------------------------------------------------
 
-    def save_hand_eye(self, eye: str, ecm_T_c: Any, source: str, errors: dict[str, Any]) -> None:
+    def save_hand_eye(
+        self, eye: str, ecm_T_c: Any, source: str, errors: dict[str, Any], accept_implausible: bool = False
+    ) -> None:
+        rms = float(errors.get("fit_rms_mm", 0.0))
+        errors = {**errors, **plausibility.refuse(plausibility.hand_eye(ecm_T_c, rms), accept_implausible)}
         data = self._read("hand_eye.yaml", "hand-eye") if (self.path / "hand_eye.yaml").is_file() else {}
         data[f"ecm_T_{eye[0]}c"] = _mat(check_transform(ecm_T_c, tol=1e-5, name="ecm_T_c"))
         self._write("hand_eye.yaml", data)
@@ -238,6 +263,7 @@ class Rig:
         ecm_T_c: Any | None = None,
         pose: dict[str, Any] | None = None,
         model: str | None = None,
+        accept_implausible: bool = False,
     ) -> None:
         """Store the API correction of ``psm`` for ``eye``.
 
@@ -248,6 +274,8 @@ class Rig:
         let a later registration at another ECM pose carry it over; ``pose`` is the pose-dependent
         correction: ``{"T_cor": 4x4, "joint": JointCorrection.to_dict()}``. Recordings then use it.
         """
+        fit = float(errors.get("fit_mm", errors.get("fit_rms_mm", 0.0)))
+        errors = {**errors, **plausibility.refuse(plausibility.rigid_correction(T_cor, fit), accept_implausible)}
         data = (
             self._read("api_correction.yaml", "API correction") if (self.path / "api_correction.yaml").is_file() else {}
         )

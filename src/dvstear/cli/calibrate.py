@@ -31,7 +31,17 @@ def board_options(p: argparse.ArgumentParser, live: bool = False) -> None:
     p.add_argument("--dictionary", default="DICT_6X6_250", help="ChArUco dictionary")
     if not live:  # the live collection has its own --rig (required) and prints its verdict
         p.add_argument("--rig", type=Path, help="rig folder to write the result to")
+        accept_option(p)
         p.add_argument("--json", action="store_true")
+
+
+def accept_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--accept-implausible",
+        action="store_true",
+        help="write an estimate no dVRK could produce anyway (marked as such in the rig); without it such an "
+        "estimate is refused with exit code 2",
+    )
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -55,6 +65,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     he.add_argument("--eye-to-hand", action="store_true", help="fixed camera, target on the hand: solve cart_T_c")
     he.add_argument("--threshold-mm", type=float, default=5.0)
     he.add_argument("--threshold-deg", type=float, default=1.5)
+    he.add_argument("--rig", type=Path, help="rig folder to store the hand-eye in (eye in hand: the ECM's camera)")
+    he.add_argument("--eye", choices=("left", "right"), default="left", help="which camera (for --rig)")
+    accept_option(he)
     he.add_argument("--json", action="store_true")
     he.set_defaults(func=run_hand_eye)
 
@@ -67,6 +80,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="a point further than this from the others' rigid fit is set aside as a mistouch (default 8: "
         "more than a real PSM's non-rigid error leaves); one over 3 mm and 4x the others' is, too",
     )
+    api.add_argument("--rig", type=Path, help="rig folder to store the correction in (with --psm and --eye)")
+    api.add_argument("--psm", choices=("PSM1", "PSM2", "PSM3"), help="which PSM (for --rig)")
+    api.add_argument("--eye", choices=("left", "right"), default="left", help="which camera's frame (for --rig)")
+    accept_option(api)
     api.add_argument("--json", action="store_true")
     api.set_defaults(func=run_api)
 
@@ -154,7 +171,11 @@ def run_camera(args: argparse.Namespace) -> int:
         from dvstear.calibration.rig import Rig
 
         Rig(args.rig).save_camera(
-            args.eye, result.camera, f"{len(views)} views of {args.images}", {"rms_px": result.rms_px}
+            args.eye,
+            result.camera,
+            f"{len(views)} views of {args.images}",
+            {"rms_px": result.rms_px},
+            accept_implausible=args.accept_implausible,
         )
     if args.json:
         print_json(doc)
@@ -192,12 +213,19 @@ def run_stereo(args: argparse.Namespace) -> int:
         "stereo_rms_px": result.rms_px,
     }
     if args.rig:
+        from dvstear.calibration import plausibility
         from dvstear.calibration.rig import Rig
 
+        # what enters a dVRK's rig must be a dVRK's: judged before anything is written (the rig judges
+        # every save too; here first, for the board's square size as the likely cause)
+        accept = args.accept_implausible
+        plausibility.refuse(plausibility.stereo(result.lc_T_rc, args.square), accept)
+        for eye, r in (("left", result.left), ("right", result.right)):
+            plausibility.refuse(plausibility.intrinsics(eye, r.camera.K, size, r.rms_px), accept)
         rig = Rig(args.rig)
-        rig.save_camera("left", result.left.camera, args.left, {"rms_px": result.left.rms_px})
-        rig.save_camera("right", result.right.camera, args.right, {"rms_px": result.right.rms_px})
-        rig.save_stereo(result.lc_T_rc, f"{args.left} + {args.right}", {"rms_px": result.rms_px})
+        rig.save_camera("left", result.left.camera, args.left, {"rms_px": result.left.rms_px}, accept)
+        rig.save_camera("right", result.right.camera, args.right, {"rms_px": result.right.rms_px}, accept)
+        rig.save_stereo(result.lc_T_rc, f"{args.left} + {args.right}", {"rms_px": result.rms_px}, accept)
     if args.json:
         print_json(doc)
     else:
@@ -264,7 +292,21 @@ def run_hand_eye(args: argparse.Namespace) -> int:
             ),
         )
 
-    robot, _target, result = fit("xyzw")
+    try:
+        robot, _target, result = fit("xyzw")
+    except DvstearError as first:
+        # nothing agrees read as the columns say: is it the other quaternion order?
+        try:
+            _, _, other = fit("wxyz")
+        except DvstearError:
+            raise first from None
+        from dvstear.calibration.plausibility import ImplausibleError
+
+        raise ImplausibleError(
+            f"{args.pairs}: read as the columns say (qx, qy, qz, qw) no poses agree ({first}); read as w, x, y, z "
+            f"the fit leaves {other.rms_mm:.2f} mm RMS: the quaternions look like w, x, y, z order. Write them as "
+            "qx, qy, qz, qw (ROS's order) and run again"
+        ) from None
     if result.rms_mm > 10.0 or len(result.inlier_poses) < 0.8 * len(robot):
         # implausible for a dVRK: try the other quaternion order before fitting garbage
         try:
@@ -276,12 +318,42 @@ def run_hand_eye(args: argparse.Namespace) -> int:
             and other.rms_mm < 0.2 * result.rms_mm
             and len(other.inlier_poses) >= len(result.inlier_poses)
         ):
-            raise DvstearError(
+            from dvstear.calibration.plausibility import ImplausibleError
+
+            raise ImplausibleError(
                 f"{args.pairs}: the quaternions look like w, x, y, z order: read as the columns say "
                 f"(qx, qy, qz, qw) the fit leaves {result.rms_mm:.1f} mm RMS, read as w, x, y, z "
                 f"{other.rms_mm:.2f} mm. Write them as qx, qy, qz, qw (ROS's order) and run again"
             )
+    from dvstear.calibration import plausibility
+
+    verdict = plausibility.hand_eye(result.hand_T_cam, result.rms_mm, eye_to_hand=args.eye_to_hand or not args.rig)
+    if not verdict.ok and not args.accept_implausible:
+        # name the quaternion order when the other one is the answer
+        try:
+            _, _, other = fit("wxyz")
+            if other.rms_mm < 0.5 * result.rms_mm:
+                verdict.causes.insert(
+                    0,
+                    f"the quaternions in w, x, y, z order (read so, the fit leaves {other.rms_mm:.1f} mm RMS): "
+                    "write them as qx, qy, qz, qw",
+                )
+        except DvstearError:
+            pass
+    plausibility.refuse(verdict, args.accept_implausible)
     name = "cart_T_c" if args.eye_to_hand else "ecm_T_c"
+    if args.rig:
+        if args.eye_to_hand:
+            raise UsageError("--rig stores the ECM's camera (eye in hand): not with --eye-to-hand")
+        from dvstear.calibration.rig import Rig
+
+        Rig(args.rig).save_hand_eye(
+            args.eye,
+            result.hand_T_cam,
+            f"{args.pairs}: {len(result.inlier_poses)} of {len(robot)} poses",
+            {"fit_rms_mm": result.rms_mm, "fit_rms_deg": result.rms_deg},
+            accept_implausible=args.accept_implausible,
+        )
     doc = {
         name: result.hand_T_cam.tolist(),
         "inliers": result.inlier_poses,
@@ -318,6 +390,25 @@ def run_api(args: argparse.Namespace) -> int:
     fit = [i for i, s in enumerate(sets) if s == "fit"]
     test = [i for i, s in enumerate(sets) if s == "test"]
     result = api_correction(data[:, :3], data[:, 3:], fit, test, threshold_mm=args.threshold_mm)
+    from dvstear.calibration import plausibility
+
+    plausibility.refuse(plausibility.rigid_correction(result.T_cor, result.fit_residual_mm), args.accept_implausible)
+    if args.rig:
+        if not args.psm:
+            raise UsageError("--rig needs --psm (which PSM's correction this is)")
+        from dvstear.calibration.rig import Rig
+
+        errors: dict[str, float] = {"fit_mm": float(result.fit_residual_mm.mean())}
+        if test:
+            errors["heldout_mm"] = float(result.heldout_mean_mm)
+        Rig(args.rig).save_api_correction(
+            args.psm,
+            args.eye,
+            result.T_cor,
+            f"{args.points}: {len(result.inliers)} of {len(fit)} points",
+            errors,
+            accept_implausible=args.accept_implausible,
+        )
     doc = {
         "T_cor": result.T_cor.tolist(),
         "inliers": result.inliers,

@@ -69,7 +69,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.exit(2, f"dvstear: error: {exc}\n")
     except DvstearError as exc:
         sys.stderr.write(f"dvstear: error: {exc}\n")
-        return 1
+        # an estimate no dVRK could produce (calibration.plausibility): 2, as a usage error
+        return int(getattr(exc, "exit_code", 1))
     except BrokenPipeError:  # output piped into head & co.
         sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - silence the flush at exit
         return 0

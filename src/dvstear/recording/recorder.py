@@ -294,7 +294,9 @@ def recording_metadata(
     def m(T: Any) -> list[list[float]]:
         return np.asarray(T, dtype=np.float64).tolist()
 
+    marks = {"accepted_implausible": list(cal.accepted_implausible)} if cal.accepted_implausible else {}
     return {
+        **marks,
         "software_version": __version__,
         "start_ns": int(start_ns),
         "setup": setup,

@@ -134,7 +134,14 @@ def session_registration(
     tool_of = {p: (tools or {}).get(p, "LARGE_NEEDLE_DRIVER:420006[1]") for p in psms}
     T_left, T_right, joints, _ = rig_corrections_at(rig, psms, tool_of, ecm.measured_cp, model)
     cal = TaskCalibration(
-        left.c_T_s, right.c_T_s, rig.ecm_T_c("left"), rig.ecm_T_c("right"), ecm.measured_cp, T_left, joints
+        left.c_T_s,
+        right.c_T_s,
+        rig.ecm_T_c("left"),
+        rig.ecm_T_c("right"),
+        ecm.measured_cp,
+        T_left,
+        joints,
+        accepted_implausible=rig.accepted_implausible(),
     )
     return SessionRegistration(cal, T_right, left, right, stamp, use_stereo)
 
