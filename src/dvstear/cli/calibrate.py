@@ -604,7 +604,11 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
 
         overrides["ecm_moves"] = twin_ecm_tour(args.setup, args.seed, n)
     rig, cams, sources = _live_sources(args, overrides)
-    print(f"move the ECM through {n} still poses with the task's markers in view", flush=True)
+    print(
+        f"move the ECM through {n} still poses with the task's markers in view ({args.poses} to fit, "
+        f"{args.test_poses} held out to measure the error)",
+        flush=True,
+    )
     with sources:
         assert sources.task is not None
         until = sources.robot.clock.now_ns() + int(args.timeout * 1e9)
