@@ -49,6 +49,28 @@ def main() -> None:
     series = PoseSeries(stamps, np.repeat(poses[:1], stamps.size, axis=0))
     queries = rng.integers(0, stamps[-1], size=1)
     print(f"PoseSeries.at, one query (60 s @ 100 Hz): {_rate(lambda: series.at(queries[0]), 3000):5.0f} /s")
+    # the twin's planning: IK along a smooth trajectory, node after node against psm_ik_track
+    from dvstear.kinematics.ik import psm_ik_near, psm_ik_track
+
+    t = np.linspace(0.0, 20.0, 2000)
+    q_path = np.stack(
+        [0.3 * np.sin(0.3 * t), 0.2 * np.cos(0.2 * t), 0.12 + 0.03 * np.sin(0.5 * t)]
+        + [0.8 * np.sin(0.4 * t), 0.5 * np.sin(0.7 * t), 0.4 * np.cos(0.6 * t)],
+        axis=1,
+    )
+    path = psm.fk(q_path)
+    start = time.perf_counter()
+    prev = psm.ik(path[0])
+    for pose in path[1:]:
+        prev = psm_ik_near(psm, pose, prev)
+    seq = time.perf_counter() - start
+    start = time.perf_counter()
+    psm_ik_track(psm, path)
+    batched = time.perf_counter() - start
+    print(
+        f"PSM IK along 2000 poses: node by node {2000 / seq:7.0f} /s, psm_ik_track {2000 / batched:7.0f} /s "
+        f"({seq / batched:.1f}x)"
+    )
 
 
 if __name__ == "__main__":
