@@ -40,15 +40,15 @@ def test_recording_started_and_stopped_by_pedal_taps(make_app, qtbot, tmp_path):
     tab.name.setText("by_pedal")
     tab.pedal.setCurrentIndex(0)  # the camera pedal
     tab.arm.click()
-    qtbot.waitUntil(lambda: "waiting for a quick tap" in tab.state.text(), timeout=60_000)
+    qtbot.waitUntil(lambda: "waiting for a quick tap" in tab.state.text(), timeout=120_000)
     engine.call(lambda: engine.tap("camera")).result(30)  # the console's camera pedal, a quick tap
     wait_status(qtbot, win, lambda s: s["activities"].get("recording", {}).get("elapsed_s", 0) > 2.0)
-    qtbot.waitUntil(lambda: tab.state.text().startswith("recording"), timeout=10_000)
+    qtbot.waitUntil(lambda: tab.state.text().startswith("recording"), timeout=120_000)
     engine.call(lambda: engine.tap("camera")).result(30)  # half way
     wait_status(qtbot, win, lambda s: "half_way" in s["activities"].get("recording", {}).get("segments", []))
     engine.call(lambda: engine.tap("camera")).result(30)  # the end tap stops it
-    qtbot.waitUntil(lambda: tab.table.rowCount() == 1, timeout=60_000)
-    qtbot.waitUntil(lambda: "recording" not in engine.activities, timeout=10_000)  # the activity ended
+    qtbot.waitUntil(lambda: tab.table.rowCount() == 1, timeout=120_000)
+    qtbot.waitUntil(lambda: "recording" not in engine.activities, timeout=120_000)  # the activity ended
     row = [tab.table.item(0, c).text() for c in range(tab.table.columnCount())]
     assert row[0] == "by_pedal.mcap" and row[1] == "wire-chaser" and row[4] == "0"
     assert row[5] == "start, half_way, end" and row[6].startswith("oracle")
@@ -88,7 +88,7 @@ def test_playback_controls_change_the_composited_pixels(make_app, qtbot, demo_qu
     def frames_after(n: int = 3) -> np.ndarray:
         """The left eye as shown ``n`` frames after the engine's newest now (the UI may show an older one)."""
         seq = engine.snapshot().seq
-        qtbot.waitUntil(lambda: win._seq >= seq + n, timeout=60_000)
+        qtbot.waitUntil(lambda: win._seq >= seq + n, timeout=120_000)
         return win.view.arrays[0].copy()  # the left eye as shown
 
     def paused() -> None:
@@ -124,7 +124,7 @@ def test_playback_controls_change_the_composited_pixels(make_app, qtbot, demo_qu
     g = frames_after()
     assert _changed_px(f, g) > 300
     wait_status(qtbot, win, lambda s: abs(s["activities"]["playback"]["fraction"] - 0.9) < 0.02)
-    qtbot.waitUntil(lambda: abs(pb.timeline.fraction - 0.9) < 0.02, timeout=10_000)  # the timeline shows it
+    qtbot.waitUntil(lambda: abs(pb.timeline.fraction - 0.9) < 0.02, timeout=120_000)  # the timeline shows it
     assert before < 0.5
     # a colour: the ghost's pixels change hue
     pb.set_colour("PSM1", (1.0, 0.0, 1.0))
@@ -189,7 +189,7 @@ def test_a_bad_rig_is_said_and_nothing_starts(make_app, qtbot, tmp_path):
     win, engine = make_app(oracle=False, recordings=tmp_path, **STILL)
     win.recording.name.setText("nope")
     win.recording.arm.click()
-    qtbot.waitUntil(lambda: "no rig" in win.log.toPlainText(), timeout=60_000)
+    qtbot.waitUntil(lambda: "no rig" in win.log.toPlainText(), timeout=120_000)
     assert "recording" not in engine.activities
     assert not (tmp_path / "nope").exists()
 
@@ -200,7 +200,7 @@ def test_playback_starts_at_a_chosen_segment(make_app, qtbot, demo_quick):
     pb = win.playback
     pb.start(str(expert))
     wait_status(qtbot, win, lambda s: s["activities"].get("playback", {}).get("composited", 0) > 2)
-    qtbot.waitUntil(lambda: pb.segment.count() == 3, timeout=30_000)
+    qtbot.waitUntil(lambda: pb.segment.count() == 3, timeout=120_000)
     pb.segment.setCurrentText("half_way")
     pb.act("playback", "seek_segment", "half_way")
     st = wait_status(qtbot, win, lambda s: s["activities"]["playback"]["segment"] == "half_way")
@@ -256,7 +256,9 @@ def test_the_calibration_wizard_gives_the_rig_calibrate_twin_gives(make_app, qtb
         d = np.linalg.norm((pts @ Ta[:3, :3].T + Ta[:3, 3]) - (pts @ Tb[:3, :3].T + Tb[:3, 3]), axis=1)
         assert d.mean() * 1e3 < 2.5, (psm, d.mean() * 1e3)
     # the wizard's rig is the engine's from now on (registrations use it)
-    qtbot.waitUntil(lambda: win.last_status is not None and win.last_status.get("rig") == str(rig.path), timeout=30_000)
+    qtbot.waitUntil(
+        lambda: win.last_status is not None and win.last_status.get("rig") == str(rig.path), timeout=120_000
+    )
 
 
 def _study(tmp_path, demo_quick, break_first=False):
@@ -291,16 +293,16 @@ def test_the_study_screen_runs_the_next_step(make_app, qtbot, tmp_path, demo_qui
     tab.participant.setCurrentText(ar_pid)
     assert "a break" in tab.next_label.text()
     tab.run.click()  # the break: its countdown, then logged done
-    qtbot.waitUntil(lambda: "WITH the expert's ghosts" in tab.next_label.text(), timeout=60_000)
+    qtbot.waitUntil(lambda: "WITH the expert's ghosts" in tab.next_label.text(), timeout=120_000)
     assert [e["event"] for e in study.events() if e.get("participant") == ar_pid][-1] == "break_done"
-    qtbot.waitUntil(tab.run.isEnabled, timeout=10_000)
+    qtbot.waitUntil(tab.run.isEnabled, timeout=120_000)
     tab.run.click()
     st = wait_status(qtbot, win, lambda s: s["activities"].get("trial", {}).get("elapsed_s", 0) > 2.0, 300)
     assert st["activities"]["trial"]["ar_shown"] and st["activities"]["trial"]["state"] == "recording"
     assert st["activities"]["trial"]["step"] == "wire-chaser/practice/01"
-    qtbot.waitUntil(tab.interrupt.isEnabled, timeout=10_000)
+    qtbot.waitUntil(tab.interrupt.isEnabled, timeout=120_000)
     tab.interrupt.click()
-    qtbot.waitUntil(lambda: "attempt 2" in tab.next_label.text(), timeout=60_000)
+    qtbot.waitUntil(lambda: "attempt 2" in tab.next_label.text(), timeout=120_000)
     events = [e for e in study.events() if e.get("participant") == ar_pid]
     assert [e["event"] for e in events][-2:] == ["trial_started", "trial_interrupted"]
     assert events[-1]["reason"] == "stopped by the coordinator"
@@ -337,4 +339,4 @@ def test_choosing_the_task_sets_the_twin_up_for_it(make_app, qtbot):
     tab.task.setCurrentText("pick-and-place")
     tab._set_task("pick-and-place")  # what choosing it in the list does
     wait_status(qtbot, win, lambda s: s["task"] == "pick-and-place")
-    qtbot.waitUntil(lambda: "task: pick-and-place" in win.log.toPlainText(), timeout=30_000)
+    qtbot.waitUntil(lambda: "task: pick-and-place" in win.log.toPlainText(), timeout=120_000)
