@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from dvstear.calibration.collect import TouchCollector, collect_board_views
 from dvstear.calibration.intrinsics import Board, calibrate_stereo
@@ -95,3 +96,28 @@ def test_hand_eye_guidance_names_the_rotation_the_poses_lack():
     assert "roll" in advice([[0, 0, 0], [0.3, 0, 0], [0, 0.3, 0]])  # pitched and yawed, never rolled
     assert "pitch" in advice([[0, 0, 0], [0, 0.3, 0], [0, 0, 0.3]])  # about x: the view tilts
     assert "well spread" in advice([[0, 0, 0], [0.3, 0, 0], [0, 0.3, 0], [0, 0, 0.3]])
+
+
+def test_registration_tries_new_frames_when_the_first_ones_disagree(monkeypatch):
+    """The endoscope moves while the first frames are taken: they disagree, the next ones (still) register."""
+    import dvstear.calibration.collect as collect
+    from dvstear.registration.aruco import RegistrationError
+    from dvstear.sim import DVRKTwin, SimVideoSource
+    from dvstear.sim.endoscope import EndoscopeConfig
+    from dvstear.sim.twin import EcmMove
+
+    def twin():
+        move = EcmMove(0.05, 0.25, (0.12, -0.08, 0.0, 0.1))  # during the first 10 frames at 30 Hz
+        return DVRKTwin(
+            task="wire-chaser", setup="A", endoscope=EndoscopeConfig(width=640, height=360), ecm_moves=(move,)
+        )
+
+    tw = twin()
+    cams = (tw.endoscope.stereo().left, tw.endoscope.stereo().right)
+    with SimVideoSource(tw) as video:
+        left, _right, stamp = collect.register_now(video, tw.task, cams)
+    assert stamp > tw.epoch_ns + 0.3e9 and left.rms_px < 1.0  # from frames after the move
+    monkeypatch.setattr(collect, "REGISTRATION_ATTEMPTS", 1)
+    tw = twin()
+    with SimVideoSource(tw) as video, pytest.raises(RegistrationError, match="frames disagree"):
+        collect.register_now(video, tw.task, cams)

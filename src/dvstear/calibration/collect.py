@@ -31,6 +31,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+#: how many sets of frames :func:`register_now` tries when a set's frames disagree with each other
+REGISTRATION_ATTEMPTS = 3
+
 Array = NDArray[np.float64]
 
 __all__ = [
@@ -73,9 +76,18 @@ def register_now(
     With the stereo calibration ``lc_T_rc``, one pose from both eyes' corners
     (:func:`~dvstear.registration.scene.register_stereo`); without it, each eye on its own (Algorithm 1).
     """
-    view, stamp = capture_view(video, task, cameras, frames, wait_s)
-    left, right = register_view(view, task, n_detect, lc_T_rc)
-    return left, right, stamp
+    # frames that disagree (something moved while they were taken, or a frame came late on a busy
+    # machine) are no registration: the next frames are, up to REGISTRATION_ATTEMPTS times
+    for attempt in range(1, REGISTRATION_ATTEMPTS + 1):
+        view, stamp = capture_view(video, task, cameras, frames, wait_s)
+        try:
+            left, right = register_view(view, task, n_detect, lc_T_rc)
+            return left, right, stamp
+        except RegistrationError as exc:
+            if "frames disagree" not in str(exc) or attempt == REGISTRATION_ATTEMPTS:
+                raise
+            log.warning("registration, attempt %d of %d: %s; trying new frames", attempt, REGISTRATION_ATTEMPTS, exc)
+    raise AssertionError("unreachable")
 
 
 def register_view(
