@@ -36,6 +36,30 @@ def random_transform(rng: np.random.Generator, scale_m: float = 0.5) -> np.ndarr
     return out
 
 
+def write_hand_eye_pairs(
+    path: Path, rng: np.random.Generator, X: np.ndarray, n: int = 12, misreading: str = "none"
+) -> None:
+    """``calibrate hand-eye``'s CSV of ``n`` exact pose pairs with hand-eye ``X`` (eye in hand), the
+    quaternions in ``w, x, y, z`` order (``misreading="wxyz"``) or positions in mm (``"mm"``) if asked."""
+    from dvstear.cli.calibrate import HAND_EYE_COLUMNS
+    from dvstear.geometry.transforms import invert, pq_xyzw_from_transform
+
+    Y = random_transform(rng, 0.3)
+    lines = [",".join(HAND_EYE_COLUMNS)]
+    for _ in range(n):
+        h = random_transform(rng, 0.2)
+        row: list[float] = []
+        for T in (h, invert(X) @ invert(h) @ Y):
+            t, q = pq_xyzw_from_transform(T)
+            if misreading == "wxyz":
+                q = np.r_[q[3], q[:3]]
+            if misreading == "mm":
+                t = t * 1000.0
+            row += [*t, *q]
+        lines.append(",".join(repr(float(v)) for v in row))
+    path.write_text("\n".join(lines) + "\n")
+
+
 def session_shared_dir(tmp_path_factory: pytest.TempPathFactory, name: str) -> Path:
     """A folder shared by every worker of this test session (xdist), and by nothing else."""
     base = tmp_path_factory.getbasetemp()

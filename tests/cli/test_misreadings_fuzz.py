@@ -10,27 +10,9 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dvstear.cli.calibrate import HAND_EYE_COLUMNS
 from dvstear.cli.main import main
-from dvstear.geometry.transforms import invert, pq_xyzw_from_transform, transform_error
-from tests.conftest import random_transform
-
-
-def _write(path, rng, X, misreading: str) -> None:
-    Y = random_transform(rng, 0.3)
-    lines = [",".join(HAND_EYE_COLUMNS)]
-    for _ in range(12):
-        h = random_transform(rng, 0.2)
-        row = []
-        for T in (h, invert(X) @ invert(h) @ Y):
-            t, q = pq_xyzw_from_transform(T)
-            if misreading == "wxyz":
-                q = np.r_[q[3], q[:3]]
-            if misreading == "mm":
-                t = t * 1000.0
-            row += [*t, *q]
-        lines.append(",".join(repr(float(v)) for v in row))
-    path.write_text("\n".join(lines) + "\n")
+from dvstear.geometry.transforms import transform_error
+from tests.conftest import random_transform, write_hand_eye_pairs
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -39,7 +21,7 @@ def test_a_hand_eye_csv_is_read_right_or_refused_with_its_misreading_named(tmp_p
     rng = np.random.default_rng(seed)
     X = random_transform(rng, 0.01)
     f = tmp_path / f"pairs_{seed}_{misreading}.csv"
-    _write(f, rng, X, misreading)
+    write_hand_eye_pairs(f, rng, X, misreading=misreading)
     capsys.readouterr()
     rc = main(["calibrate", "hand-eye", "--pairs", str(f), "--json"])
     out, err = capsys.readouterr()

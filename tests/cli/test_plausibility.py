@@ -48,20 +48,10 @@ def test_real_hand_eye_pairs_in_wxyz_order_are_refused_and_the_right_order_gives
 
 def test_hand_eye_into_a_rig_and_a_camera_far_from_the_scope_refused(tmp_path, capsys, rng):
     from dvstear.calibration.rig import Rig
-    from dvstear.geometry.transforms import invert
-    from tests.conftest import random_transform
+    from tests.conftest import random_transform, write_hand_eye_pairs
 
     def pairs(path, X):
-        Y = random_transform(rng, 0.3)
-        lines = [",".join(HAND_EYE_COLUMNS)]
-        for _ in range(12):
-            h = random_transform(rng, 0.2)
-            row = []
-            for T in (h, invert(X) @ invert(h) @ Y):
-                t, q = pq_xyzw_from_transform(T)
-                row += [*t, *q]
-            lines.append(",".join(repr(float(v)) for v in row))
-        path.write_text("\n".join(lines) + "\n")
+        write_hand_eye_pairs(path, rng, X)
 
     near = random_transform(rng, 0.01)
     pairs(tmp_path / "near.csv", near)

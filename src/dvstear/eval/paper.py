@@ -231,9 +231,7 @@ def table_i(
                 got["truth"].append(
                     (truth.lc_T_s(s) @ recorded["rigid"], truth.lc_T_s(s) @ truth.s_T_psm(psm, s))  # type: ignore[operator]
                 )
-            for eye in renderer.eyes:
-                eye.scene.remove(held)
-            renderer._held.pop(held, None)
+            renderer.let_go(held)
             say(f"  table I: {psm}, the marker seen at {len(got['stamps'])} of {len(probe)} moments")
             rows[psm] = got
     finally:

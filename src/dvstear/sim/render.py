@@ -347,7 +347,7 @@ class EndoscopeRenderer:
         """A flat ArUco marker of ``side_m`` (its black square) carried by ``arm``'s tool at
         ``psm_T_marker`` (the marker's frame: centred, facing +z, corners TL, TR, BR, BL at
         (-+s/2, +s/2)... as OpenCV orders them): an object in the jaws, as the paper's Table I.
-        Returns the object's name (:meth:`SceneRenderer.remove` it to let go)."""
+        Returns the object's name (:meth:`let_go` takes it away)."""
         if arm not in self.twin.psm_names:
             raise ValueError(f"no arm {arm!r} on this twin ({self.twin.psm_names})")
         name = f"held/{arm}/{marker_id}"
@@ -362,6 +362,13 @@ class EndoscopeRenderer:
         )
         self._held[name] = (arm, np.asarray(psm_T_marker, dtype=np.float64))
         return name
+
+    def let_go(self, name: str) -> None:
+        """Take a held object (:meth:`hold_marker`) out of the scene."""
+        self._held.pop(name, None)
+        for eye in self.eyes:
+            if name in eye.scene:
+                eye.scene.remove(name)
 
     def render(self, stamp_ns: int, frame_index: int = 0) -> tuple[U8, U8]:
         """(left, right) RGB images at ``stamp_ns``."""

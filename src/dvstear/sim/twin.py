@@ -473,37 +473,34 @@ class DVRKTwin:
         return np.asarray(plan.spline(t)), float(np.interp(t, plan.jaw_t, plan.jaw))
 
     def true_ecm_joints(self, stamp_ns: int) -> Array:
+        return self._true_ecm_joints_many(np.array([stamp_ns], dtype=np.int64))[0]
+
+    def _true_ecm_joints_many(self, stamps_ns: ArrayLike) -> Array:
+        """(N, 4) true ECM joints: the setup's, plus the operator's moves."""
         assert isinstance(self.setup, Setup)
-        q = self.setup.ecm_joints.copy()
-        t = (stamp_ns - self.epoch_ns) * 1e-9
+        t = (np.asarray(stamps_ns, dtype=np.int64).reshape(-1) - self.epoch_ns) * 1e-9  # exact in int64 first
+        q = np.broadcast_to(self.setup.ecm_joints, (t.size, 4)).copy()
         for move in self.ecm_moves:
-            q = q + np.asarray(move.delta) * float(min_jerk(np.array((t - move.t_s) / move.duration_s)))
+            q += np.asarray(move.delta)[None, :] * min_jerk((t - move.t_s) / move.duration_s)[:, None]
         return q
 
     def true_cart_T_ecm(self, stamp_ns: int) -> Array:
         """Where the endoscope's tip really is: the true setup joints and the ECM's physics."""
-        return self._cart_T_ecm_base_true @ np.asarray(
-            self.robot_physics.ecm.true_pose(self.true_ecm_joints(stamp_ns), self.gravity_rcm("ECM"))
-        )
-
-    def true_cart_T_psm(self, name: str, stamp_ns: int) -> Array:
-        q, _ = self.true_psm_joints(name, stamp_ns)
-        return self.cart_T_rcm_true[name] @ self._complied(name, self.cart.psm(name), q)
-
-    def true_cart_T_psm_many(self, name: str, stamps_ns: ArrayLike) -> Array:
-        """:meth:`true_cart_T_psm` at many stamps (N,) at once: (N, 4, 4)."""
-        t = np.clip((np.asarray(stamps_ns, dtype=np.float64) - self.epoch_ns) * 1e-9, 0.0, self.run.duration_s)
-        q = np.asarray(self._plans[name].spline(t)).reshape(-1, 6)
-        return self.cart_T_rcm_true[name] @ self._complied(name, self.cart.psm(name), q)
+        return self.true_cart_T_ecm_many(np.array([stamp_ns], dtype=np.int64))[0]
 
     def true_cart_T_ecm_many(self, stamps_ns: ArrayLike) -> Array:
         """:meth:`true_cart_T_ecm` at many stamps (N,) at once: (N, 4, 4)."""
-        assert isinstance(self.setup, Setup)
-        t = (np.asarray(stamps_ns, dtype=np.float64).reshape(-1) - self.epoch_ns) * 1e-9
-        q = np.broadcast_to(self.setup.ecm_joints, (t.size, 4)).copy()
-        for move in self.ecm_moves:
-            q += np.asarray(move.delta)[None, :] * min_jerk((t - move.t_s) / move.duration_s)[:, None]
+        q = self._true_ecm_joints_many(stamps_ns)
         return self._cart_T_ecm_base_true @ np.asarray(self.robot_physics.ecm.true_pose(q, self.gravity_rcm("ECM")))
+
+    def true_cart_T_psm(self, name: str, stamp_ns: int) -> Array:
+        return self.true_cart_T_psm_many(name, np.array([stamp_ns], dtype=np.int64))[0]
+
+    def true_cart_T_psm_many(self, name: str, stamps_ns: ArrayLike) -> Array:
+        """:meth:`true_cart_T_psm` at many stamps (N,) at once: (N, 4, 4)."""
+        dt = (np.asarray(stamps_ns, dtype=np.int64).reshape(-1) - self.epoch_ns) * 1e-9
+        q = np.asarray(self._plans[name].spline(np.clip(dt, 0.0, self.run.duration_s))).reshape(-1, 6)
+        return self.cart_T_rcm_true[name] @ self._complied(name, self.cart.psm(name), q)
 
     def object_pose_s(self, obj: str, stamp_ns: int) -> Array:
         """``s_T_obj`` of a task object (ring, bead) at ``stamp_ns``: held objects follow the true tool."""
