@@ -89,3 +89,63 @@ def test_a_recording_made_with_an_accepted_implausible_rig_says_so(tmp_path, rng
     assert recording_metadata(cal, {}, {}, "A", 1)["accepted_implausible"] == ["hand_eye_left"]
     plain = TaskCalibration(eye, eye, eye, eye, eye, {})
     assert "accepted_implausible" not in recording_metadata(plain, {}, {}, "A", 1)
+
+
+def test_a_rig_is_of_one_robot(tmp_path, caplog):
+    """The rig records the robot it is calibrated on (serials, instruments); a rig of another robot or
+    with other instruments is refused unless told (--other-robot); unknown serials pass, said in the log."""
+    from dvstear.calibration.rig import RigError
+
+    rig = Rig(tmp_path / "rig")
+    rig.bind_robot({"ECM": "31245", "PSM1": "28007"}, {"PSM1": "LARGE_NEEDLE_DRIVER:420006[1]"})
+    assert rig.robot()["serials"] == {"ECM": "31245", "PSM1": "28007"}
+    rig.check_robot({"ECM": "31245", "PSM1": "28007", "PSM3": "27374"})  # the same robot, one arm more
+    with pytest.raises(RigError, match=r"PSM1: serial 28007 in the rig, 29999 now.*--other-robot"):
+        rig.check_robot({"ECM": "31245", "PSM1": "29999"})
+    with pytest.raises(RigError, match=r"made with LARGE_NEEDLE_DRIVER:420006.*holds MARYLAND_BIPOLAR"):
+        rig.check_robot({}, {"PSM1": "MARYLAND_BIPOLAR_FORCEPS:420172[1]"})
+    with caplog.at_level("WARNING"):
+        rig.check_robot({"PSM1": "29999"}, other=True)
+    assert "used anyway" in caplog.text
+    with pytest.raises(RigError):  # nothing recorded of the refused robot
+        rig.bind_robot({"ECM": "11111"})
+    assert rig.robot()["serials"]["ECM"] == "31245"
+    with caplog.at_level("INFO"):
+        rig.check_robot({})
+    assert "serial numbers are unknown" in caplog.text
+
+
+def test_the_twins_robot_is_its_robot_seed_and_a_session_checks_it(tmp_path):
+    """A rig bound to the twin with robot seed 0, used with the twin of robot seed 5: refused before the
+    registration (nothing is recorded with another robot's calibration)."""
+    from dvstear.calibration.rig import RigError
+    from dvstear.recording.session import session_calibration
+    from dvstear.sources.factory import SourceConfig, open_sources
+
+    rig = Rig(tmp_path / "rig")
+    with open_sources("sim", SourceConfig(seed=0, video=False)) as src:
+        assert set(src.robot.serials.values()) == {"twin-0"}
+        rig.bind_robot(src.robot.serials)
+    with (
+        open_sources("sim", SourceConfig(seed=5, video=False)) as src,
+        pytest.raises(RigError, match="ECM: serial twin-0 in the rig, twin-5 now"),
+    ):
+        session_calibration(rig, src.robot, None, src.task, src.psms, src.tools)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        '// dVRK 2.x\n{"arms": [{"name": "PSM1", "type": "PSM", "serial": "28007"},\n'
+        ' {"name": "ECM", "type": "ECM", "serial": 31245}]}',
+        '{"arms": [{"name": "PSM1", "io": "sawRobotIO1394-PSM1-28007.xml", "kinematic": "psm-lnd.json"},'
+        ' {"name": "ECM", "arm": "ECM-31245.json"}]}',
+    ],
+    ids=["2.x", "1.x"],
+)
+def test_console_serials(tmp_path, text):
+    from dvstear.kinematics.config import console_serials
+
+    f = tmp_path / "console-PSM1-ECM.json"
+    f.write_text(text)
+    assert console_serials(f) == {"PSM1": "28007", "ECM": "31245"}

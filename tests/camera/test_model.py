@@ -36,3 +36,19 @@ def test_bad_intrinsics():
         CameraModel(640, 480, np.eye(3), np.zeros(3))
     with pytest.raises(CameraError, match="NaN"):
         CameraModel(640, 480, [[500, 0, 320], [0, 500, np.nan], [0, 0, 1]], np.zeros(5))
+
+
+def test_a_calibration_for_another_resolution_is_scaled_and_said_or_refused(caplog):
+    """Video at half the calibration's resolution: scaled (the same field of view), said once; video of
+    another aspect ratio (a cropping mode, another camera): refused, with both sizes named."""
+    from dvstear.camera.model import for_video
+
+    K = np.array([[1000.0, 0, 639.5], [0, 1000.0, 359.5], [0, 0, 1]])
+    pair = (CameraModel(1280, 720, K, np.zeros(5), name="left"), CameraModel(1280, 720, K, np.zeros(5), name="right"))
+    assert for_video(pair, (1280, 720)) is pair
+    with caplog.at_level("WARNING"):
+        half = for_video(pair, (640, 360))
+    assert half[0].size == (640, 360) and half[0].K[0, 0] == pytest.approx(500.0)
+    assert "for 1280x720 images, the video is 640x360: intrinsics scaled" in caplog.text
+    with pytest.raises(CameraError, match=r"for 1280x720 images, the video is 640x480 \(another aspect ratio"):
+        for_video(pair, (640, 480))

@@ -96,3 +96,22 @@ def test_moved_between_frames_is_refused(frames):
     moved[5] = Detection(moved[5].ids, moved[5].corners + 6.0)  # the camera jumped in frame 5
     with pytest.raises(RegistrationError, match=r"frames disagree|reprojection error"):
         register_scene(moved, twin.task, left, threshold_px=8.0)
+
+
+def test_a_task_in_other_units_is_refused_not_registered(frames):
+    """The task's coordinates read ten times too large (centimetres for millimetres in a task file
+    whose magnitudes still pass its unit check): PnP fits the corners perfectly with the task 10x
+    farther than any endoscope sees. Refused as implausible, with the marker size named."""
+    import dataclasses
+
+    from dvstear.calibration.plausibility import ImplausibleError
+    from dvstear.tasks.definition import Marker
+
+    twin, dets, (left, _) = frames
+    scaled = dataclasses.replace(
+        twin.task, markers={m: Marker(mk.id, mk.corners_s * 10.0) for m, mk in twin.task.markers.items()}
+    )
+    good = register_scene([d[0] for d in dets], twin.task, left)
+    with pytest.raises(ImplausibleError, match=r"from the camera.*marker size in other units"):
+        register_scene([d[0] for d in dets], scaled, left)
+    assert 0.02 < np.linalg.norm(good.c_T_s[:3, 3]) < 0.4

@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from dvstear.app.engine import Activity, Engine, Images
+from dvstear.camera.model import for_video
 from dvstear.errors import DvstearError
 from dvstear.sources.base import StereoFrame
 
@@ -371,6 +372,13 @@ class _FitMixin:
     def _fit(self, engine: Engine, fn: Any, *args: Any) -> None:
         self.fit_future = engine.workers.submit(fn, *args)
 
+    @staticmethod
+    def _bind_robot(engine: Engine, rig: Any, tools: dict[str, str] | None = None) -> None:
+        """The rig records the robot it is calibrated on; a rig of another robot is refused here,
+        before anything is collected (:meth:`~dvstear.calibration.rig.Rig.bind_robot`)."""
+        assert engine.sources is not None
+        rig.bind_robot(engine.sources.robot.serials, tools)
+
     def _verdict(self, doc: dict[str, Any]) -> dict[str, Any]:
         """``doc`` with the verdict of the fit (or of its error)."""
         if self.outcome is not None:
@@ -428,6 +436,7 @@ class IntrinsicsActivity(_FitMixin, Activity):
 
     def start(self, engine: Engine) -> None:
         assert engine.sources is not None
+        self._bind_robot(engine, self.rig)
         for slot in list(engine.activities):  # a calibration step runs alone (no ghosts over the board)
             engine.remove(slot)
         if engine.sources.twin is not None:
@@ -560,6 +569,7 @@ class HandEyeActivity(_FitMixin, Activity):
                 "info", "the twin's operator moves the ECM through still poses (camera pedal held while moving)"
             )
         assert engine.sources is not None and engine.sources.task is not None
+        self._bind_robot(engine, self.rig)
         cams = (self.rig.camera("left"), self.rig.camera("right"))
         extra = {} if self.frames_per_pose is None else {"frames_per_pose": self.frames_per_pose}
         self.collector = HandEyeCollector(
@@ -657,6 +667,8 @@ class TouchActivity(_FitMixin, Activity):
             engine.reopen(script=("touch", self.psm, tuple(self.names)))
             engine.emit("info", f"the twin's operator touches {len(self.names)} fiducials with {self.psm}")
         assert engine.sources is not None and engine.sources.task is not None
+        tool = engine.sources.tools.get(self.psm)
+        self._bind_robot(engine, self.rig, {self.psm: tool} if tool else None)
         self.task = self.rig.as_built(engine.sources.task)
         self._sources = engine.branch_sources()  # from now on every touch is seen
         self.cams = (self.rig.camera("left"), self.rig.camera("right"))
@@ -690,9 +702,7 @@ class TouchActivity(_FitMixin, Activity):
         if self.state != "touching" or self.collector.current is None:
             return images
         left = images[0] if frame.owned else images[0].copy()
-        cam = self.cams[0]
-        if (left.shape[1], left.shape[0]) != cam.size:
-            cam = cam.scaled(left.shape[1], left.shape[0])
+        cam = for_video(self.cams, (left.shape[1], left.shape[0]))[0]
         c_T_s = self.registration[0].c_T_s
         for name, p in self.task.fiducials.items():
             uv = cam.project_from(c_T_s, np.asarray(p, dtype=np.float64).reshape(1, 3))[0]

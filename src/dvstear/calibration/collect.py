@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dvstear.calibration.intrinsics import Board, BoardView, CalibrationError
-from dvstear.camera.model import CameraModel
+from dvstear.camera.model import CameraModel, for_video
 from dvstear.registration.aruco import Detection, MarkerDetector, RegistrationError
 from dvstear.registration.scene import N_DETECT, N_FRAME, RegistrationResult, register_scene, register_stereo
 from dvstear.registration.survey import SurveyResult, SurveyView, survey_markers
@@ -125,9 +125,7 @@ def capture_view(
                 raise RegistrationError(f"no video frame for {wait_s:.0f} s during registration (is the camera on?)")
             continue
         waited_since = time.monotonic()
-        if (frame.left.shape[1], frame.left.shape[0]) != cameras[0].size:
-            w, h = frame.left.shape[1], frame.left.shape[0]
-            cameras = (cameras[0].scaled(w, h), cameras[1].scaled(w, h))  # calibrated at another resolution
+        cameras = for_video(cameras, (frame.left.shape[1], frame.left.shape[0]))
         dl.append(detector.detect(frame.left))
         dr.append(detector.detect(frame.right))
         stamp = frame.stamp_ns

@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
+from dvstear.calibration import plausibility
 from dvstear.calibration.api_correction import ApiCorrectionResult, api_correction_from_touches, kabsch_umeyama
 from dvstear.calibration.intrinsics import CalibrationError
 from dvstear.calibration.rig import Rig, RigError
@@ -409,13 +410,18 @@ def chosen_model(fit: CorrectionFit) -> str:
     return "pose" if float(np.mean(pose)) <= float(np.mean(rigid)) else "rigid"
 
 
-def save_corrections(rig: Rig, fit: CorrectionFit, source: str) -> str:
+def save_corrections(rig: Rig, fit: CorrectionFit, source: str, accept_implausible: bool = False) -> str:
     """Write both models of ``fit`` (fitted on every touch) into the rig, with where they were fitted,
-    and choose for recordings the one with the smaller held-out error (returned)."""
+    and choose for recordings the one with the smaller held-out error (returned); an implausible
+    correction is refused (:mod:`~dvstear.calibration.plausibility`) unless ``accept_implausible``."""
     model = chosen_model(fit)
+    # both eyes judged before either is written: a refusal leaves the rig as it was
+    for r in fit.rigid_all.values():
+        plausibility.refuse(plausibility.rigid_correction(r.T_cor, r.fit_residual_mm), accept_implausible)
     for eye in fit.rigid_all:
         r, p = fit.rigid_all[eye], fit.pose_all[eye]
         errors = {
+            "fit_rms_mm": float(np.sqrt(np.mean(np.square(r.fit_residual_mm)))) if r.fit_residual_mm.size else 0.0,
             "heldout_mm": fit.rigid[eye].heldout_mean_mm,
             "pose_heldout_mm": fit.pose[eye].heldout_mean_mm,
             "inliers": len(r.inliers),
@@ -431,6 +437,7 @@ def save_corrections(rig: Rig, fit: CorrectionFit, source: str) -> str:
             ecm_T_c=fit.ecm_T_c[eye],
             pose={"T_cor": p.T_cor, "joint": p.joint.to_dict()},
             model=model,
+            accept_implausible=accept_implausible,
         )
     return model
 

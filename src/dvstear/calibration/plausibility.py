@@ -27,9 +27,12 @@ __all__ = [
     "Plausibility",
     "hand_eye",
     "intrinsics",
+    "latency",
     "refuse",
+    "registration",
     "rigid_correction",
     "stereo",
+    "survey",
 ]
 
 #: Ceilings from the hardware (metres, pixels, degrees).
@@ -55,6 +58,18 @@ LIMITS: dict[str, Any] = {
     "api_rotation_deg": 20.0,
     # a rigid fit of touches that leaves more than this is not touches of the same points
     "api_fit_rms_mm": 15.0,
+    # the task in view: the endoscopes' working distance is 2-15 cm; nothing is seen in focus
+    # nearer than 1 cm, and the ECM's reach puts nothing farther than 40 cm
+    "registration_distance_m": (0.01, 0.40),
+    # video latency, kinematics as the clock: 62 ms photon to photon on a da Vinci S, 147 ms through
+    # CPU memory (Kibsgaard and Kraus 2017); a frame cannot be stamped before it was exposed (a few ms
+    # of clock jitter aside), and a pipeline half a second late is not one a console can be used with
+    "video_latency_ms": (-20.0, 500.0),
+    # a marker survey: markers glued a few tenths of a mm off (a marker 10 mm off its place is another
+    # task), printed at the printer's scale (a few per mille; 5 % is another print), corners found
+    "survey_moved_mm": 10.0,
+    "survey_scale": (0.95, 1.05),
+    "survey_rms_px": 3.0,
 }
 
 
@@ -76,11 +91,15 @@ class Plausibility:
     def ok(self) -> bool:
         return not self.problems
 
-    def message(self) -> str:
+    def message(self, stored: bool = True) -> str:
+        """What is wrong and its likeliest causes; ``stored``: an estimate the rig would have stored
+        (the message says that nothing was written, and how to write it anyway)."""
         text = f"{self.what}: no dVRK gives this: " + "; ".join(self.problems)
         if self.causes:
             text += ". Likely: " + "; ".join(dict.fromkeys(self.causes))
-        return text + ". Nothing was written (--accept-implausible writes it anyway, marked as such)"
+        if stored:
+            return text + ". Nothing was written (--accept-implausible writes it anyway, marked as such)"
+        return text + ". Not used"
 
     def record(self) -> dict[str, Any]:
         """What a rig stores of an accepted implausible estimate."""
@@ -183,4 +202,64 @@ def rigid_correction(T_cor: ArrayLike, fit_rms_mm: ArrayLike) -> Plausibility:
     if rms > LIMITS["api_fit_rms_mm"]:
         p.problems.append(f"a fit that leaves {rms:.0f} mm RMS")
         p.causes += ["points of different fiducials paired", "millimetres where metres are expected"]
+    return p
+
+
+def latency(latency_ns: int, search_ms: tuple[float, float] | None = None) -> Plausibility:
+    """A video latency (ns): within what a video pipeline can have, and not at the edge of the search."""
+    ms = float(latency_ns) * 1e-6
+    p = Plausibility("temporal calibration")
+    lo, hi = LIMITS["video_latency_ms"]
+    if not np.isfinite(ms) or not lo <= ms <= hi:
+        p.problems.append(f"a video latency of {ms:.0f} ms (a dVRK's video pipeline: 0-{hi:.0f} ms)")
+        p.causes += [
+            "the video and the kinematics stamped by two computers whose clocks disagree (chrony/NTP)",
+            "the hand-eye of another camera, or of another ECM",
+        ]
+    elif search_ms is not None and min(abs(ms - search_ms[0]), abs(ms - search_ms[1])) < 1.0:
+        p.problems.append(f"a latency of {ms:.0f} ms at the edge of the search ({search_ms[0]:g} to {search_ms[1]:g})")
+        p.causes += ["the endoscope moved too little or too fast for the frames to tell", "the clocks disagree"]
+    return p
+
+
+def survey(moved_mm: dict[int, float], scale: float, rms_px: float) -> Plausibility:
+    """A marker survey: how far each marker moved from the task file, the print scale, the fit."""
+    p = Plausibility("marker survey")
+    if moved_mm:
+        mid, worst = max(moved_mm.items(), key=lambda kv: kv[1])
+        if not np.isfinite(worst) or worst > LIMITS["survey_moved_mm"]:
+            p.problems.append(
+                f"marker {mid} {worst:.1f} mm from where the task file puts it (a build: a few tenths of a mm)"
+            )
+            p.causes += ["a task file of another build or version of the task", "a marker that came loose"]
+    lo, hi = LIMITS["survey_scale"]
+    if not lo <= scale <= hi:
+        p.problems.append(f"a print scale of {scale:.3f} (a printer: within a few per mille)")
+        p.causes.append("the task file's marker size in other units, or the markers printed scaled to fit a page")
+    if not rms_px <= LIMITS["survey_rms_px"]:
+        p.problems.append(f"a reprojection error of {rms_px:.1f} px with the surveyed map")
+        p.causes.append("the stereo calibration of another endoscope, or views in which the task moved")
+    return p
+
+
+def registration(c_T_s: ArrayLike, marker_centres_s: ArrayLike) -> Plausibility:
+    """A task registration ``c_T_s``: the markers it rests on within the endoscope's working range."""
+    T = np.asarray(c_T_s, dtype=np.float64)
+    centres = np.asarray(marker_centres_s, dtype=np.float64).reshape(-1, 3)
+    p = Plausibility("task registration")
+    if not np.all(np.isfinite(T)):
+        p.problems.append("a pose with non-finite entries")
+        return p
+    depth = centres @ T[:3, :3].T + T[:3, 3]
+    d = float(np.median(np.linalg.norm(depth, axis=1))) if len(depth) else float(np.linalg.norm(T[:3, 3]))
+    lo, hi = LIMITS["registration_distance_m"]
+    if not lo <= d <= hi:
+        p.problems.append(
+            f"the task's markers {d * 1e3:.0f} mm from the camera (the endoscope's working range: "
+            f"{lo * 1e3:.0f}-{hi * 1e3:.0f} mm)"
+        )
+        p.causes += [
+            "the task file's marker size in other units (millimetres for metres), or markers printed at another size",
+            "a camera calibration for another resolution than the video",
+        ]
     return p

@@ -23,6 +23,7 @@ Writing one calibration never touches the others; a missing one reads as a clear
 from __future__ import annotations
 
 import datetime as _dt
+import logging
 import os
 import re
 from dataclasses import dataclass
@@ -40,6 +41,8 @@ from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import check_transform
 
 __all__ = ["Rig", "RigCorrection", "RigError"]
+
+log = logging.getLogger(__name__)
 
 EYES = ("left", "right")
 
@@ -110,6 +113,56 @@ class Rig:
             return ()
         cals = self.metadata().get("calibrations", {})
         return tuple(sorted(k for k, v in cals.items() if (v.get("errors") or {}).get("accepted_implausible")))
+
+    # --- the robot the rig belongs to ----------------------------------------------------------
+
+    def robot(self) -> dict[str, dict[str, str]]:
+        """``{"serials": {arm: serial}, "tools": {psm: tool}}`` of the robot this rig was made on
+        (empty where the source did not know them)."""
+        data = self.metadata().get("robot") or {}
+        return {k: {str(a): str(v) for a, v in (data.get(k) or {}).items()} for k in ("serials", "tools")}
+
+    def robot_mismatch(self, serials: dict[str, str], tools: dict[str, str] | None = None) -> list[str]:
+        """What differs between this rig's robot and ``serials``/``tools`` (arms both know only)."""
+        mine, tools = self.robot(), tools or {}
+        out = [
+            f"{arm}: serial {mine['serials'][arm]} in the rig, {serials[arm]} now"
+            for arm in sorted(set(mine["serials"]) & set(serials))
+            if mine["serials"][arm] != serials[arm]
+        ]
+        out += [
+            f"{psm}: the rig's API correction was made with {mine['tools'][psm]}, the arm holds {tools[psm]} now"
+            for psm in sorted(set(mine["tools"]) & set(tools))
+            if tools[psm] != mine["tools"][psm]
+        ]
+        return out
+
+    def check_robot(self, serials: dict[str, str], tools: dict[str, str] | None = None, other: bool = False) -> None:
+        """Refuse (:class:`RigError`) a rig made on another robot, or with other instruments, unless
+        ``other`` (then it is said in the log). Arms whose serial is unknown on either side pass."""
+        problems = self.robot_mismatch(serials, tools)
+        if not problems:
+            if not serials:
+                log.info("%s: the robot's serial numbers are unknown (--console): the rig is not checked", self.path)
+            return
+        text = f"{self.path} was made on another robot or with other instruments: " + "; ".join(problems)
+        if not other:
+            raise RigError(
+                text + ". Its hand-eye and API corrections belong to that robot: calibrate this one into a new rig, "
+                "or pass --other-robot to use it anyway"
+            )
+        log.warning("%s (used anyway: --other-robot)", text)
+
+    def bind_robot(self, serials: dict[str, str], tools: dict[str, str] | None = None, other: bool = False) -> None:
+        """Before a calibration is written: the rig records the robot it is of (its arms' serials, the
+        PSMs' instruments); a rig of another robot is refused unless ``other``."""
+        self.check_robot(serials, tools, other)
+        meta = self.metadata()
+        robot = meta.get("robot") or {}
+        for key, value in (("serials", serials), ("tools", tools or {})):
+            robot[key] = {**(robot.get(key) or {}), **{str(k): str(v) for k, v in value.items()}}
+        meta["robot"] = robot
+        self._write("rig.yaml", meta)
 
     def _record(self, kind: str, source: str, errors: dict[str, Any]) -> None:
         meta = self.metadata()
@@ -199,15 +252,25 @@ class Rig:
         """The survey's file name in the rig folder."""
         return "survey_" + re.sub(r"[^A-Za-z0-9_.-]+", "_", task_name) + ".yaml"
 
-    def save_survey(self, survey: Any, source: str) -> None:
-        """Store a :class:`~dvstear.registration.survey.SurveyResult` (one per task)."""
+    def save_survey(self, survey: Any, source: str, accept_implausible: bool = False) -> None:
+        """Store a :class:`~dvstear.registration.survey.SurveyResult` (one per task); a survey no
+        task build gives (a marker centimetres off, another print scale) is refused."""
+        marks = plausibility.refuse(
+            plausibility.survey(survey.moved_mm, survey.scale, survey.rms_px), accept_implausible
+        )
         name = self.survey_file(survey.task_name)
         self._write(name, survey.to_dict())
         moved = max(survey.moved_mm.values()) if survey.moved_mm else 0.0
         self._record(
             f"survey_{survey.task_name}",
             source,
-            {"views": survey.views, "rms_px": survey.rms_px, "rms_px_file": survey.rms_px_file, "max_moved_mm": moved},
+            {
+                "views": survey.views,
+                "rms_px": survey.rms_px,
+                "rms_px_file": survey.rms_px_file,
+                "max_moved_mm": moved,
+                **marks,
+            },
         )
 
     def survey(self, task_name: str) -> Any:
@@ -346,10 +409,17 @@ class Rig:
 
     # --- temporal calibration ------------------------------------------------------------
 
-    def save_video_latency(self, latency_ns: int, source: str, errors: dict[str, Any]) -> None:
-        """How much later a video frame is stamped than the moment it shows (ns; kinematics as the clock)."""
-        if not -1_000_000_000 < int(latency_ns) < 2_000_000_000:
-            raise RigError(f"a video latency of {latency_ns * 1e-6:.0f} ms is not plausible; recalibrate")
+    def save_video_latency(
+        self,
+        latency_ns: int,
+        source: str,
+        errors: dict[str, Any],
+        accept_implausible: bool = False,
+        search_ms: tuple[float, float] | None = None,
+    ) -> None:
+        """How much later a video frame is stamped than the moment it shows (ns; kinematics as the
+        clock). A latency no video pipeline has (or one at the edge of ``search_ms``) is refused."""
+        errors = {**errors, **plausibility.refuse(plausibility.latency(latency_ns, search_ms), accept_implausible)}
         self._write("timing.yaml", {"video_latency_ns": int(latency_ns)})
         self._record("video_latency", source, errors)
 

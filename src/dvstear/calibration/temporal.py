@@ -41,6 +41,7 @@ class LatencyEstimate:
     rms_deg_at_zero: float
     frames: int
     motion_deg: float  # the largest camera rotation among the frames (how well it was excited)
+    search_ms: tuple[float, float] = (-100.0, 400.0)  # the latencies scanned
 
 
 def estimate_video_latency(
@@ -93,6 +94,7 @@ def estimate_video_latency(
         float(np.degrees(spread(0.0))),
         len(t),
         motion,
+        (float(search_ms[0]), float(search_ms[1])),
     )
 
 

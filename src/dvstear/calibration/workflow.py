@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from dvstear.calibration import plausibility
 from dvstear.calibration.collect import HandEyeSample, TouchSample, register_view, touches_from_samples
 from dvstear.calibration.handeye import HandEyeFit, check_motion_axes, fit_hand_eye, motion_axis_scatter
 from dvstear.calibration.intrinsics import (
@@ -30,7 +31,7 @@ from dvstear.calibration.intrinsics import (
     detect_board,
 )
 from dvstear.calibration.rig import Rig
-from dvstear.camera.model import CameraModel
+from dvstear.camera.model import CameraModel, for_video
 from dvstear.registration.aruco import Detection, MarkerDetector, RegistrationError
 from dvstear.registration.scene import N_DETECT, N_FRAME, RegistrationResult
 from dvstear.registration.survey import SurveyResult, SurveyView
@@ -164,19 +165,26 @@ def intrinsics_from_views(
     size: tuple[int, int],
     source: str,
     coverage: float | None = None,
+    accept_implausible: bool = False,
 ) -> IntrinsicsOutcome:
     """Both cameras and their stereo pose from paired views; written into ``rig`` (as ``calibrate stereo``)."""
     if len(left) < 3:
         raise CalibrationError(f"{len(left)} board views: the intrinsics need at least 3 (10 or more to be good)")
     stereo = calibrate_stereo(list(left), list(right), size)
     if rig is not None:
-        rig.save_camera(
-            "left", stereo.left.camera, f"{source}: {len(stereo.left.used)} views", {"rms_px": stereo.left.rms_px}
-        )
-        rig.save_camera(
-            "right", stereo.right.camera, f"{source}: {len(stereo.right.used)} views", {"rms_px": stereo.right.rms_px}
-        )
-        rig.save_stereo(stereo.lc_T_rc, source, {"rms_px": stereo.rms_px})
+        # judged all three before any is written: an implausible stereo pose leaves the rig as it was
+        for eye, cam in (("left", stereo.left), ("right", stereo.right)):
+            plausibility.refuse(plausibility.intrinsics(eye, cam.camera.K, size, cam.rms_px), accept_implausible)
+        plausibility.refuse(plausibility.stereo(stereo.lc_T_rc), accept_implausible)
+        for eye, cam in (("left", stereo.left), ("right", stereo.right)):
+            rig.save_camera(
+                eye,
+                cam.camera,
+                f"{source}: {len(cam.used)} views",
+                {"rms_px": cam.rms_px},
+                accept_implausible=accept_implausible,
+            )
+        rig.save_stereo(stereo.lc_T_rc, source, {"rms_px": stereo.rms_px}, accept_implausible=accept_implausible)
     t = THRESHOLDS
     v = Verdict()
     worst = max(stereo.left.rms_px, stereo.right.rms_px)
@@ -285,8 +293,7 @@ class HandEyeCollector:
         self._taken_here = True
         w, h = frame.left.shape[1], frame.left.shape[0]
         cams = self.cameras
-        if (w, h) != cams[0].size:
-            cams = (cams[0].scaled(w, h), cams[1].scaled(w, h))
+        cams = for_video(cams, (w, h))
         view = SurveyView(self._dl, self._dr, cams)
         self._dl, self._dr = [], []
         try:
@@ -343,6 +350,7 @@ def hand_eye_from_samples(
     n_fit: int,
     source: str,
     survey: bool = True,
+    accept_implausible: bool = False,
 ) -> HandEyeOutcome:
     """Survey the markers from the fit poses' views (with the rig's stereo calibration), then both eyes'
     hand-eye from the first ``n_fit`` samples, the rest held out; written into ``rig``.
@@ -358,7 +366,9 @@ def hand_eye_from_samples(
         from dvstear.calibration.collect import survey_hand_eye_samples
 
         result_survey, _built, samples = survey_hand_eye_samples(samples, task, lc_T_rc, n_fit=n_fit)
-        rig.save_survey(result_survey, f"{source}, {result_survey.views} hand-eye views")
+        rig.save_survey(
+            result_survey, f"{source}, {result_survey.views} hand-eye views", accept_implausible=accept_implausible
+        )
         if len(samples) < n_fit:
             raise CalibrationError(f"only {len(samples)} ECM poses register against the surveyed markers")
     elif survey:
@@ -368,14 +378,19 @@ def hand_eye_from_samples(
     v = Verdict()
     t = THRESHOLDS
     for eye in ("left", "right"):
-        res = fit_hand_eye(
+        fits[eye] = fit_hand_eye(
             np.stack([s.cart_T_ecm for s in fit]),
             np.stack([getattr(s, eye).c_T_s for s in fit]),
             np.stack([s.cart_T_ecm for s in test]) if len(test) >= 2 else None,
             np.stack([getattr(s, eye).c_T_s for s in test]) if len(test) >= 2 else None,
         )
-        fits[eye] = res
-        rig.save_hand_eye(eye, res.hand_T_cam, f"{source}, {len(fit)} ECM poses", res.errors())
+    # both eyes judged before either is written: a refusal leaves the rig's hand-eye as it was
+    for res in fits.values():
+        plausibility.refuse(plausibility.hand_eye(res.hand_T_cam, res.result.rms_mm), accept_implausible)
+    for eye, res in fits.items():
+        rig.save_hand_eye(
+            eye, res.hand_T_cam, f"{source}, {len(fit)} ECM poses", res.errors(), accept_implausible=accept_implausible
+        )
         if res.heldout_mm.size == 0:
             v.fail(f"{eye}: no held-out poses, so no error to judge by (collect 2 or more beyond the fit)")
             continue
@@ -419,6 +434,7 @@ def api_correction_from_touches(
     registrations: tuple[RegistrationResult, RegistrationResult],
     n_fit: int,
     source: str,
+    accept_implausible: bool = False,
 ) -> ApiOutcome:
     """The paper's rigid ``T_cor`` and the pose-dependent correction of ``psm`` from its touches (the
     first ``n_fit`` fit, the rest held out), both written into ``rig`` with the model recordings use."""
@@ -439,7 +455,9 @@ def api_correction_from_touches(
         fit=range(n_fit),
         test=range(n_fit, len(samples)),
     )
-    model = save_corrections(rig, fit, f"{source}, {len(samples)} fiducials, tool {tool}")
+    model = save_corrections(
+        rig, fit, f"{source}, {len(samples)} fiducials, tool {tool}", accept_implausible=accept_implausible
+    )
     v = Verdict()
     limit = THRESHOLDS["api_heldout_mm"]
     for eye in ("left", "right"):

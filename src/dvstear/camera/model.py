@@ -6,6 +6,7 @@ have the centre of the top-left pixel at (0, 0), as in OpenCV. Lengths in metres
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import cv2
@@ -15,9 +16,11 @@ from numpy.typing import ArrayLike, NDArray
 from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import check_transform
 
+log = logging.getLogger(__name__)
+
 Array = NDArray[np.float64]
 
-__all__ = ["CameraError", "CameraModel", "StereoCamera"]
+__all__ = ["CameraError", "CameraModel", "StereoCamera", "for_video"]
 
 
 class CameraError(DvstearError):
@@ -159,3 +162,31 @@ class StereoCamera:
 
     def scaled(self, width: int, height: int) -> StereoCamera:
         return StereoCamera(self.left.scaled(width, height), self.right.scaled(width, height), self.lc_T_rc)
+
+
+#: aspect ratios that differ by more than this are another camera mode or a crop, not a scale
+_ASPECT_TOLERANCE = 0.01
+_said: set[tuple[tuple[int, int], tuple[int, int]]] = set()
+
+
+def for_video(cameras: tuple[CameraModel, CameraModel], size: tuple[int, int]) -> tuple[CameraModel, CameraModel]:
+    """The stereo pair's intrinsics for video frames of ``size`` (width, height).
+
+    The same size: as they are. The same aspect ratio (a camera that streams scaled down, the
+    twin rendering smaller): scaled, and said once per pair of sizes. Another aspect ratio: refused
+    (:class:`CameraError`): a camera mode that crops, or a calibration of another camera; scaling
+    it would give intrinsics that are wrong everywhere but the centre.
+    """
+    w, h = int(size[0]), int(size[1])
+    cw, ch = cameras[0].size
+    if (cw, ch) == (w, h):
+        return cameras
+    if abs((w / h) / (cw / ch) - 1.0) > _ASPECT_TOLERANCE:
+        raise CameraError(
+            f"the camera calibration is for {cw}x{ch} images, the video is {w}x{h} (another aspect ratio: a "
+            "cropping camera mode, or the calibration of another camera); calibrate at the video's resolution"
+        )
+    if ((cw, ch), (w, h)) not in _said:
+        _said.add(((cw, ch), (w, h)))
+        log.warning("the camera calibration is for %dx%d images, the video is %dx%d: intrinsics scaled", cw, ch, w, h)
+    return (cameras[0].scaled(w, h), cameras[1].scaled(w, h))

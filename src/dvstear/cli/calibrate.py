@@ -11,7 +11,15 @@ import cv2
 import numpy as np
 
 from dvstear.calibration.intrinsics import Board, BoardView, calibrate_mono, calibrate_stereo, detect_board
-from dvstear.cli.common import UsageError, add_errors_option, add_source_options, error_model, print_json, source_config
+from dvstear.cli.common import (
+    UsageError,
+    add_errors_option,
+    add_source_options,
+    error_model,
+    other_robot_option,
+    print_json,
+    source_config,
+)
 from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import transform_from_pq_xyzw
 
@@ -555,6 +563,8 @@ def add_live_parsers(sub: argparse._SubParsersAction) -> None:
     cam.add_argument("--min-motion", type=float, default=30.0, help="px the board moves between kept views")
     cam.add_argument("--task", default="wire-chaser")
     cam.add_argument("--timeout", type=float, default=600.0, help="give up after this many seconds")
+    accept_option(cam)
+    other_robot_option(cam)
     cam.set_defaults(func=run_collect_camera)
     he = lsub.add_parser("hand-eye", help="hand-eye of both eyes from still ECM poses")
     api = lsub.add_parser("api", help="API correction of one PSM from fiducial touches")
@@ -563,6 +573,8 @@ def add_live_parsers(sub: argparse._SubParsersAction) -> None:
         p.add_argument("--rig", type=Path, required=True, help="rig folder with the cameras (written back)")
         p.add_argument("--task", default="wire-chaser")
         p.add_argument("--timeout", type=float, default=600.0, help="give up after this many seconds")
+        accept_option(p)
+        other_robot_option(p)
     he.add_argument(
         "--poses", type=int, default=31, help="still ECM poses to fit (default 31; --test-poses more are visited)"
     )
@@ -588,7 +600,13 @@ def _live_sources(args: argparse.Namespace, twin_overrides: dict):  # type: igno
     rig = Rig(args.rig)
     cams = (rig.camera("left"), rig.camera("right"))
     kind, cfg = source_config(args, task=args.task, twin_overrides=twin_overrides, resolution=cams[0].size)
-    return rig, cams, open_sources(kind, cfg)
+    sources = open_sources(kind, cfg)
+    try:  # the rig records the robot it is of; a rig of another robot is refused (--other-robot)
+        rig.bind_robot(sources.robot.serials, None, args.other_robot)
+    except BaseException:
+        sources.stop()
+        raise
+    return rig, cams, sources
 
 
 def run_collect_hand_eye(args: argparse.Namespace) -> int:
@@ -625,7 +643,13 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
     if len(samples) < args.poses:
         raise DvstearError(f"only {len(samples)} still ECM poses were registered (needed {args.poses})")
     out = hand_eye_from_samples(
-        rig, samples, sources.task, args.poses, f"live collection ({args.source})", survey=not args.no_survey
+        rig,
+        samples,
+        sources.task,
+        args.poses,
+        f"live collection ({args.source})",
+        survey=not args.no_survey,
+        accept_implausible=args.accept_implausible,
     )
     if out.survey is not None:
         sv = out.survey
@@ -657,6 +681,7 @@ def run_collect_camera(args: argparse.Namespace) -> int:
     rig = Rig(args.rig)
     collector = BoardViewCollector(board, args.views, min_motion_px=args.min_motion)
     with open_sources(kind, cfg) as sources:
+        rig.bind_robot(sources.robot.serials, None, args.other_robot)
         video = sources.require_video()
         if sources.twin is not None:
             from dvstear.sim.calibration_views import BoardSpec, BoardVideoSource
@@ -681,7 +706,13 @@ def run_collect_camera(args: argparse.Namespace) -> int:
     if collector.size is None:
         raise DvstearError("no video frame came from the source")
     out = intrinsics_from_views(
-        rig, collector.left, collector.right, collector.size, f"live collection ({args.source})", collector.coverage
+        rig,
+        collector.left,
+        collector.right,
+        collector.size,
+        f"live collection ({args.source})",
+        collector.coverage,
+        accept_implausible=args.accept_implausible,
     )
     st = out.stereo
     print(
@@ -713,6 +744,7 @@ def run_collect_api(args: argparse.Namespace) -> int:
     rig, cams, sources = _live_sources(args, overrides)
     task = rig.as_built(task)  # the markers and fiducials where the rig's survey found them
     with sources:
+        rig.bind_robot(sources.robot.serials, {psm: sources.tools.get(psm, args.tool)}, args.other_robot)
         reg_l, reg_r, _ = register_now(sources.require_video(), task, cams, lc_T_rc=rig.stereo_or_none())
         print(f"touch {len(names)} fiducials with the {psm} jaw tip; a quick camera-pedal tap on each", flush=True)
         print(
@@ -739,6 +771,7 @@ def run_collect_api(args: argparse.Namespace) -> int:
         (reg_l, reg_r),
         args.fit,
         f"live touches ({args.source})",
+        accept_implausible=args.accept_implausible,
     )
     for line in out.lines():
         print(line)

@@ -85,6 +85,12 @@ def add_source_options(
     g.add_argument("--psm", action="append", help="a PSM to use (repeatable; default PSM1 and PSM3)")
     g.add_argument("--tool", default="LARGE_NEEDLE_DRIVER:420006[1]", help="the instruments' tool key")
     g.add_argument("--setup-name", default="lab", help="a name for this cart setup, kept in recordings")
+    g.add_argument(
+        "--console",
+        type=Path,
+        help="the dVRK console's configuration (console-*.json): its arms' serial numbers are kept in the rig and "
+        "in recordings, and a rig made on another robot is refused",
+    )
     t = p.add_argument_group("the simulated twin (sim)")
     t.add_argument("--setup", default=twin_setup, help=f"twin cart setup (A, B, C; default {twin_setup})")
     t.add_argument("--seed", type=int, default=twin_seed, help="twin seed")
@@ -97,6 +103,16 @@ def add_source_options(
     r.add_argument("--from", dest="from_recording", type=Path, help="the recording to replay as the robot")
     r.add_argument(
         "--replay-speed", type=float, help="replay at this multiple of real time (default: as fast as it is read)"
+    )
+
+
+def other_robot_option(p: Any) -> None:
+    """``--other-robot``: use a rig made on another robot (other serial numbers, other instruments)."""
+    p.add_argument(
+        "--other-robot",
+        action="store_true",
+        help="use (or write into) a rig made on another robot or with other instruments; without it such a rig "
+        "is refused (the serials come from --console on ROS, the twin's robot seed on sim)",
     )
 
 
@@ -156,6 +172,7 @@ def source_config(args: Any, **overrides: Any) -> tuple[str, Any]:
     cfg = SourceConfig(
         psms=tuple(args.psm) if args.psm else None,
         ecm=args.ecm_name,
+        console=getattr(args, "console", None),
         rig_name=args.rig_name,
         compressed=args.compressed,
         tool=args.tool,

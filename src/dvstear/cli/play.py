@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from dvstear.cli.common import UsageError, add_source_options, print_json, source_config
+from dvstear.cli.common import UsageError, add_source_options, other_robot_option, print_json, source_config
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -20,6 +20,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     add_source_options(p, twin_setup="B", twin_seed=1, fps=15.0, performer="novice")
     p.add_argument("--no-publish", action="store_true", help="ROS: do not publish /<rig>/{left,right}/image_ar")
     p.add_argument("--rig", type=Path, help="rig folder (cameras, hand-eye, API correction) for the registration")
+    other_robot_option(p)
     p.add_argument(
         "--oracle",
         action="store_true",
@@ -214,6 +215,7 @@ def run_play(args: argparse.Namespace) -> int:
     if kind in ("ros1", "ros2") and cfg.psms is None:
         cfg.psms = GhostTrajectory.from_recording(rec).psms
     options = PlaybackOptions(
+        other_robot=args.other_robot,
         speed=args.speed,
         loop=args.loop,
         start=args.start,

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from dvstear.calibration.kinematic_correction import CORRECTION_MODELS
-from dvstear.cli.common import UsageError, add_source_options, print_json, source_config
+from dvstear.cli.common import UsageError, add_source_options, other_robot_option, print_json, source_config
 from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import pq_xyzw_from_transform
 
@@ -24,6 +24,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "--out", type=Path, required=True, help="recording name, e.g. run1.mcap (a bag folder run1/ holding run1.mcap)"
     )
     rec.add_argument("--rig", type=Path, help="rig folder with the calibrations (see `dvstear calibrate`)")
+    other_robot_option(rec)
     rec.add_argument(
         "--oracle",
         action="store_true",
@@ -119,7 +120,14 @@ def run_record(args: argparse.Namespace) -> int:
         assert sources.task is not None
         if not oracle:
             cal, T_right = session_calibration(
-                Rig(args.rig), sources.robot, video, sources.task, sources.psms, sources.tools, args.correction
+                Rig(args.rig),
+                sources.robot,
+                video,
+                sources.task,
+                sources.psms,
+                sources.tools,
+                args.correction,
+                other_robot=args.other_robot,
             )
         else:
             sys.stderr.write(
@@ -171,7 +179,7 @@ def run_record(args: argparse.Namespace) -> int:
 def _print_event(event) -> None:  # type: ignore[no-untyped-def]
     if event.kind in ("waiting", "progress", "segment"):
         print(event.message, flush=True)
-    elif event.kind in ("sensor", "gap") and not event.data.get("connected", False):
+    elif event.kind in ("sensor", "gap", "shortfall") and not event.data.get("connected", False):
         sys.stderr.write(event.message + "\n")
 
 

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from dvstear.calibration.rig import Rig
+from dvstear.camera.model import for_video
 from dvstear.chain import TaskCalibration
 from dvstear.errors import DvstearError
 from dvstear.eval.ghost_accuracy import GhostErrors, ghost_errors, summary
@@ -180,8 +181,7 @@ def eval_ghost(
         f"then {wall_s:.0f} s of playback at {cfg.fps:g} fps"
     )
     cams = (rig.camera("left"), rig.camera("right"))
-    if cams[0].size != (width, height):
-        cams = (cams[0].scaled(width, height), cams[1].scaled(width, height))
+    cams = for_video(cams, (width, height))
     latency_ns = rig.video_latency_ns() if cfg.temporal and rig.has_video_latency() else 0
     novice_api = cfg.ghost == "rcm" if cfg.novice_api is None else cfg.novice_api
     session_rig = novice_session_rig(rig, novice, say) if novice_api else rig

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from dvstear.calibration.rig import Rig
+from dvstear.camera.model import for_video
 from dvstear.eval.ghost_accuracy import ghost_errors, summary
 from dvstear.eval.ghost_eval import GhostEvalConfig, expert_twin, novice_twin
 from dvstear.geometry.transforms import rotation_angle_between
@@ -82,8 +83,7 @@ def eval_tracking(
     width, height = (min(v, w) for v, w in zip(rig.camera("left").size, (640, 360), strict=True))
     novice = novice_twin(expert, gcfg, cfg.seconds, (width, height))
     cams = (rig.camera("left"), rig.camera("right"))
-    if cams[0].size != (width, height):
-        cams = (cams[0].scaled(width, height), cams[1].scaled(width, height))
+    cams = for_video(cams, (width, height))
     latency = rig.video_latency_ns() if rig.has_video_latency() else 0
     truth, task = novice.evaluation(), novice.task
     rng = np.random.default_rng([cfg.seed, 37])

@@ -36,6 +36,7 @@ from dvstear.calibration.kinematic_correction import (
 )
 from dvstear.calibration.rig import Rig
 from dvstear.calibration.temporal import LatencyEstimate, estimate_video_latency, frame_registrations
+from dvstear.camera.model import for_video
 from dvstear.chain import p_ck_reported
 from dvstear.geometry.transforms import transform_error
 from dvstear.kinematics.tools import jaw_tip_psm, psm_for_tool
@@ -206,6 +207,8 @@ def calibrate_twin(
     endoscope = EndoscopeConfig(width=resolution[0], height=resolution[1])
     truth_twin = DVRKTwin(task="wire-chaser", setup=setup, seed=seed, endoscope=endoscope, error_model=error_model)
     truth = truth_twin.evaluation()
+    if rig:  # the rig is of this robot (a rig of another is refused)
+        rig.bind_robot(truth_twin.serials, {p: truth_twin.cart.psm(p).tool.key for p in truth_twin.psm_names})
 
     # 1. intrinsics (Table II)
     say(f"intrinsics: rendering {board_views} stereo checkerboard views")
@@ -312,6 +315,7 @@ def calibrate_twin(
             latency.latency_ns,
             f"twin setup {setup}: {latency.frames} frames over a {latency.motion_deg:.0f} deg endoscope sweep",
             {"rms_deg": latency.rms_deg, "rms_deg_without": latency.rms_deg_at_zero},
+            search_ms=latency.search_ms,
         )
 
     # 3. API correction (Table IV): the paper's rigid T_cor and the pose-dependent correction
@@ -514,9 +518,7 @@ def twin_session_api_correction(
         with open_sources("sim", SourceConfig(twin=touch)) as src:
             video = src.require_video()
             live = video.cameras
-            use = (
-                cams if cams[0].size == live[0].size else (cams[0].scaled(*live[0].size), cams[1].scaled(*live[0].size))
-            )
+            use = for_video(cams, live[0].size)
             reg_l, reg_r, _ = register_now(video, task, use, frames=10, lc_T_rc=rig.stereo_or_none())
             collector = collect_touches(src.robot, psm, names, until_ns=touch.end_ns + 1_000_000_000)
             tool = src.tools[psm]

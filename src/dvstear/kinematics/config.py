@@ -61,6 +61,7 @@ _TOOL_KEY = re.compile(r"^(?P<name>[A-Za-z0-9_\-]+):(?P<model>[0-9]+)(\[(?P<vers
 __all__ = [
     "ARM_ALIASES",
     "PACKAGED_SHARE",
+    "console_serials",
     "find_arm_file",
     "load_arm",
     "load_ecm",
@@ -321,3 +322,35 @@ def load_suj(spec: PathLike) -> SUJKinematics:
             simulated_position=sim_arr,
         )
     return SUJKinematics(source=src, generation=generation, arms=arms)
+
+
+def console_serials(path: PathLike) -> dict[str, str]:
+    """The serial number of each arm of a dVRK console configuration (``console-*.json``).
+
+    dVRK 2.x lists ``"arms": [{"name": "PSM1", "type": "PSM", "serial": "28007"}, ...]``; older files
+    name each arm's files after its serial (``"io": "sawRobotIO1394-PSM1-28007.xml"``,
+    ``"arm": "PSM1-28007.json"``), which is read where no ``serial`` is given.
+    """
+    import re
+
+    from dvstear.kinematics.jsonc import load_jsonc
+
+    data = load_jsonc(path)
+    arms = data.get("arms")
+    if not isinstance(arms, list) or not arms:
+        raise ConfigError(f'{path}: no arms (a dVRK console configuration lists them under "arms")')
+    out: dict[str, str] = {}
+    for arm in arms:
+        if not isinstance(arm, dict) or not isinstance(arm.get("name"), str):
+            raise ConfigError(f"{path}: each arm needs a name")
+        name = arm["name"]
+        serial = arm.get("serial")
+        if serial is None:
+            for key in ("io", "arm", "kinematic"):
+                m = re.search(rf"{re.escape(name)}-(\w+?)\.(?:xml|json)$", str(arm.get(key, "")))
+                if m:
+                    serial = m.group(1)
+                    break
+        if serial is not None:
+            out[name] = str(serial)
+    return out

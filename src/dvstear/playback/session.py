@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from dvstear.calibration.rig import Rig
+from dvstear.camera.model import for_video
 from dvstear.chain import TaskCalibration
 from dvstear.errors import DvstearError
 from dvstear.playback.clock import PlaybackClock
@@ -59,6 +60,8 @@ class PlaybackOptions:
     spread: bool = False
     #: score the live instruments against the ghosts (:mod:`dvstear.playback.follow`) and show the cue
     follow: bool = True
+    #: use a rig made on another robot (``--other-robot``)
+    other_robot: bool = False
 
 
 def start_of(arg: str | None, traj: GhostTrajectory) -> int | None:
@@ -162,7 +165,9 @@ class PlaybackSession:
             cal, self.oracle = calibration
             cams = (rig.camera("left"), rig.camera("right")) if rig is not None and not self.oracle else video.cameras
         elif rig is not None:
-            cal, _ = session_calibration(rig, sources.robot, video, task, live_psms, sources.tools)
+            cal, _ = session_calibration(
+                rig, sources.robot, video, task, live_psms, sources.tools, other_robot=options.other_robot
+            )
             cams = (rig.camera("left"), rig.camera("right"))
         else:
             if sources.twin is None:
@@ -179,8 +184,7 @@ class PlaybackSession:
             self.traj = traj = rcm_trajectory(traj, cal, sources, self.psms)
         live = video.cameras
         w, h = live[0].size
-        if cams[0].size != (w, h):
-            cams = (cams[0].scaled(w, h), cams[1].scaled(w, h))
+        cams = for_video(cams, (w, h))
         self.size = (w, h)
         self.clock = PlaybackClock(
             traj.start_ns, traj.end_ns, speed=options.speed, loop=options.loop, segments=tuple(traj.segments)

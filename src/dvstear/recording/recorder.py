@@ -35,6 +35,8 @@ ECM_PAIR_NS = 20_000_000
 class RecorderStats:
     samples: dict[str, int] = field(default_factory=dict)
     gaps: list[dict[str, Any]] = field(default_factory=list)
+    #: per arm, the stamps of its first and its last valid sample recorded
+    span_ns: dict[str, list[int]] = field(default_factory=dict)
 
 
 @dataclass
@@ -225,6 +227,8 @@ class Recorder:
             else:
                 self._task_pose(m, ecm)
         self.stats.samples[m.arm] += 1
+        span = self.stats.span_ns.setdefault(m.arm, [m.stamp_ns, m.stamp_ns])
+        span[1] = max(span[1], m.stamp_ns)
 
     def _pair_pending(self, ecm: ArmState) -> None:
         """The waiting PSM samples this ECM pose is for (within :data:`ECM_PAIR_NS`); those it has
@@ -284,6 +288,7 @@ def recording_metadata(
     start_ns: int,
     T_cor_right: dict[str, Any] | None = None,
     extra: dict[str, Any] | None = None,
+    serials: dict[str, str] | None = None,
 ) -> dict[str, Any]:
     """The constants a recording carries (so it can be re-processed or replayed anywhere).
 
@@ -301,6 +306,7 @@ def recording_metadata(
         "start_ns": int(start_ns),
         "setup": setup,
         "tools": tools,
+        **({"serials": dict(serials)} if serials else {}),
         "task": task_raw,
         "lci_T_s": m(cal.lci_T_s),
         "rci_T_s": m(cal.rci_T_s),

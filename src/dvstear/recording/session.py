@@ -75,6 +75,7 @@ class _Prepended(RobotSource):
     def __init__(self, source: RobotSource, first: list[RobotMessage]) -> None:
         super().__init__()
         self.source, self._first = source, list(first)
+        self.serials = source.serials
 
     @property
     def clock(self) -> Any:
@@ -120,10 +121,14 @@ def session_registration(
     tools: dict[str, str] | None = None,
     model: str | None = None,
     stereo: bool = True,
+    other_robot: bool = False,
 ) -> SessionRegistration:
     """:func:`session_calibration` with the registrations themselves (markers, inliers, reprojection
     error): what the operator app shows."""
     from dvstear.calibration.kinematic_correction import rig_corrections_at
+
+    # a rig of another robot (its arms' serials) or other instruments is refused before anything is used
+    rig.check_robot(robot.serials, tools, other_robot)
 
     cams = (rig.camera("left"), rig.camera("right"))
     task = rig.as_built(task)  # the markers where the rig's survey found them, when it has one
@@ -155,6 +160,7 @@ def session_calibration(
     tools: dict[str, str] | None = None,
     model: str | None = None,
     stereo: bool = True,
+    other_robot: bool = False,
 ) -> tuple[TaskCalibration, dict[str, np.ndarray]]:
     """Register the task now and combine it with the rig's calibrations.
 
@@ -165,9 +171,10 @@ def session_calibration(
     The rig's API corrections (``model``: ``rigid``, ``pose`` or the rig's choice) are carried from
     the ECM pose of their touches to the ECM pose now. Returns the calibration (left-camera chain,
     as recorded) and the right-eye ``T_cor`` per PSM. A PSM without an API correction in the rig
-    gets the identity (and a warning).
+    gets the identity (and a warning). A rig made on another robot (:meth:`~dvstear.calibration.rig.Rig.check_robot`)
+    is refused unless ``other_robot``.
     """
-    reg = session_registration(rig, robot, video, task, psms, tools, model, stereo)
+    reg = session_registration(rig, robot, video, task, psms, tools, model, stereo, other_robot)
     return reg.calibration, reg.T_cor_right
 
 
@@ -195,6 +202,8 @@ class SessionSummary:
     segments: list[str]
     timing: dict[str, dict[str, float]]
     video_frames: int = 0
+    #: why a stream covers less than the duration asked (empty: each covers it), also in the metadata
+    shortfalls: list[str] = field(default_factory=list)
 
     @property
     def mcap(self) -> Path:
@@ -319,7 +328,9 @@ class RecordingSession:
         s = self.sources
         assert s.task is not None
         self.start_ns = start_ns
-        meta = recording_metadata(self.cal, s.task.raw, s.tools, s.setup_name, start_ns, self.T_cor_right)
+        meta = recording_metadata(
+            self.cal, s.task.raw, s.tools, s.setup_name, start_ns, self.T_cor_right, serials=s.robot.serials
+        )
         meta.update(self.extra_metadata)
         meta["source"] = s.kind
         if s.twin is not None:  # what a figure made from this recording was measured on
@@ -467,7 +478,12 @@ class RecordingSession:
             deadline = time.monotonic() + 5.0
             while self._sensor.connected and self._sensor.last_ns < now - 10_000_000 and time.monotonic() < deadline:
                 time.sleep(0.01)
+        shortfalls = self._shortfalls(rec.stats, now)
+        for text in shortfalls:
+            self._emit("shortfall", text)
         try:
+            if shortfalls:
+                rec.writer.update_metadata(shortfall=shortfalls)
             if self.segments_by is None and self.pedal_control is None:
                 rec.mark_segment("end", now)
             timing = self.robot.timing()
@@ -481,10 +497,52 @@ class RecordingSession:
                 self._emitter.stop()
         stats: RecorderStats = rec.stats
         summary = SessionSummary(
-            self.path, self.start_ns, now, dict(stats.samples), list(stats.gaps), [], timing, self.video_frames
+            self.path,
+            self.start_ns,
+            now,
+            dict(stats.samples),
+            list(stats.gaps),
+            [],
+            timing,
+            self.video_frames,
+            shortfalls,
         )
         self._emit("closed", f"wrote {summary.mcap}", path=str(summary.mcap))
         return summary
+
+    #: a stream may start and end this much inside the duration without a word (one stale period)
+    SHORTFALL_S = 0.25
+
+    def _shortfalls(self, stats: RecorderStats, end_ns: int) -> list[str]:
+        """Each arm that covers less of the duration than asked, and why (its first valid sample came
+        late, its last early, gaps inside). Only for a recording that ran its duration (a stop or the
+        end tap make it as long as it was meant to be)."""
+        if self.stop_requested or self.pedal_control or end_ns < self.start_ns + self.duration_ns:
+            return []
+        asked_s, slack = self.duration_ns * 1e-9, int(self.SHORTFALL_S * 1e9)
+        out = []
+        for arm in ("ECM", *self.sources.psms):
+            span = stats.span_ns.get(arm)
+            if span is None:
+                out.append(f"{arm}: no valid sample in the {asked_s:.1f} s asked")
+                continue
+            missing = [g for g in stats.gaps if g.get("stream") == arm]
+            covered = span[1] - span[0] - sum(int(g["end_ns"]) - int(g["start_ns"]) for g in missing)
+            if covered >= self.duration_ns - 2 * slack:
+                continue
+            why = []
+            if span[0] - self.start_ns > slack:
+                why.append(f"its first valid sample came {(span[0] - self.start_ns) * 1e-9:.1f} s after the start")
+            if end_ns - span[1] > slack:
+                why.append(f"its last {(end_ns - span[1]) * 1e-9:.1f} s before the end")
+            if missing:
+                why.append(f"{len(missing)} gaps inside (see `dvstear info`)")
+            out.append(
+                f"{arm}: {covered * 1e-9:.1f} s of the {asked_s:.1f} s asked: "
+                + ("; ".join(why) or "samples missing")
+                + " (a source that started late, or a machine too busy to keep up)"
+            )
+        return out
 
     def run(self) -> SessionSummary:
         """The whole session: wait for the start, record until done, close (also on an exception)."""

@@ -264,6 +264,11 @@ class DVRKTwin:
         self.ecm_moves, self.epoch_ns, self.script = tuple(ecm_moves), int(epoch_ns), script
         self.cart = PatientCart.si_default(PSM_NAMES)
 
+    @property
+    def serials(self) -> dict[str, str]:
+        """The arms' "serial numbers": the simulated robot is its robot seed (its error draws)."""
+        return {arm: f"twin-{self.robot_seed}" for arm in ("ECM", *self.psm_names)}
+
     # --- the script and its joint trajectories ---------------------------------------------
 
     @cached_property

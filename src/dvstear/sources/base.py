@@ -248,6 +248,9 @@ class RobotSource(_Lifecycle, abc.ABC):
 
     #: Arm names this source provides (``"ECM"``, ``"PSM1"``, ``"PSM3"``...).
     arms: tuple[str, ...] = ()
+    #: The arms' serial numbers, where the source knows them (the dVRK console's configuration,
+    #: the twin's robot, a recording's metadata): a rig is checked against them. Empty: unknown.
+    serials: dict[str, str] = {}  # noqa: RUF012 - replaced per instance by the factory, never mutated
 
     def __init__(self) -> None:
         self._latest: dict[str, ArmState] = {}

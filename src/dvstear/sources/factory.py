@@ -67,6 +67,8 @@ class SourceConfig:
 
     psms: tuple[str, ...] | None = None
     ecm: str = "ECM"
+    #: the dVRK console's configuration file (its arms' serial numbers): a rig is checked against them
+    console: str | os.PathLike[str] | None = None
     rig_name: str = "jhu_daVinci"
     compressed: bool = False
     tool: str = "LARGE_NEEDLE_DRIVER:420006[1]"
@@ -204,6 +206,7 @@ def _sim(cfg: SourceConfig) -> Sources:
     video = SimVideoSource(twin, clock=clock, rate_hz=cfg.video_fps) if cfg.video else None
     psms = twin.psm_names if cfg.psms is None else tuple(cfg.psms)
     tools = {p: twin.cart.psm(p).tool.key for p in twin.psm_names}
+    robot.serials = twin.serials
     return Sources("sim", robot, video, psms, tools, twin.setup.name, task=twin.task, twin=twin)
 
 
@@ -224,6 +227,7 @@ def _recording(cfg: SourceConfig) -> Sources:
         task_from_dict(rec.metadata["task"], source=f"{cfg.recording} (metadata)") if "task" in rec.metadata else None
     )
     tools = dict(rec.metadata.get("tools") or {})
+    robot.serials = {str(k): str(v) for k, v in (rec.metadata.get("serials") or {}).items()}
     setup = str(rec.metadata.get("setup") or Path(str(cfg.recording)).stem)
     return Sources("recording", robot, video, psms, tools, setup, task=task)
 
@@ -234,6 +238,10 @@ def _ros(kind: str, cfg: SourceConfig) -> Sources:
     client = ros_client(kind)
     psms = tuple(cfg.psms or ("PSM1", "PSM3"))
     robot = RosRobotSource(client, psms=psms, ecm=cfg.ecm)
+    if cfg.console is not None:
+        from dvstear.kinematics.config import console_serials
+
+        robot.serials = console_serials(cfg.console)
     video = RosVideoSource(client, rig=cfg.rig_name, compressed=cfg.compressed) if cfg.video else None
     task = _task(cfg) if cfg.task is not None else None
     return Sources(
