@@ -385,6 +385,12 @@ def run_api(args: argparse.Namespace) -> int:
     from dvstear.calibration.api_correction import api_correction
 
     data, rows = _read_csv(args.points, API_COLUMNS)
+    far = float(np.abs(data).max())
+    if far > 3.0:
+        raise DvstearError(
+            f"{args.points}: points reach {far:g}, more than a dVRK's 3 m: points are in metres "
+            f"(in millimetres this would be {far / 1000:g} m)"
+        )
     sets = [(r.get("set") or "fit").strip().lower() or "fit" for r in rows]
     from dvstear.validate import nearest
 

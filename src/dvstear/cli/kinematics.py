@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from dvstear.cli.common import UsageError, format_pose, parse_numbers, parse_pose, pose_dict, print_json
-from dvstear.errors import ConfigError, KinematicsError
+from dvstear.errors import ConfigError, KinematicsError, UnreachablePoseError
 from dvstear.kinematics.arms import ECMKinematics, PSMKinematics, SUJArm
 from dvstear.kinematics.config import ARM_ALIASES, load_arm, load_psm, load_suj, packaged_arm_names
 
@@ -153,7 +153,21 @@ def run_ik(args: argparse.Namespace) -> int:
         seed = parse_numbers(args.seed, "--seed")
         if seed.size != model.n_joints:
             raise UsageError(f"--seed: expected {model.n_joints} values, got {seed.size}")
-    q = model.ik(pose, q_ref=seed)
+    try:
+        q = model.ik(pose, q_ref=seed)
+    except UnreachablePoseError as exc:
+        values = parse_numbers(args.pose, "--pose")
+        if values.size == 7:  # x, y, z and a quaternion: was it w, x, y, z?
+            swapped = ",".join(repr(float(v)) for v in (*values[:3], *values[4:], values[3]))
+            try:
+                model.ik(parse_pose(swapped), q_ref=seed)
+            except UnreachablePoseError:
+                raise exc from None
+            raise UsageError(
+                f"{exc}; read as x, y, z, qw, qx, qy, qz the pose is within reach: the quaternion looks like "
+                f"w, x, y, z order; --pose takes qx, qy, qz, qw (ROS's order): --pose {swapped}"
+            ) from None
+        raise
     if args.json:
         print_json({"joints": q.tolist(), "names": model.joint_names})
     else:
