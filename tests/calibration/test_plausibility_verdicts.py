@@ -78,3 +78,11 @@ def test_rig_refuses_a_survey_no_build_gives(tmp_path, change, message):
     rig.save_survey(bad, "second", accept_implausible=True)
     assert "survey_wire-chaser" in rig.accepted_implausible()
     assert dataclasses.asdict(rig.survey("wire-chaser"))["scale"] == pytest.approx(bad.scale)
+
+
+def test_an_api_correction_that_misses_its_held_out_touches_by_centimetres_is_refused():
+    T = np.eye(4)
+    T[:3, 3] = [0.004, -0.002, 0.003]
+    assert plausibility.rigid_correction(T, [0.8, 1.1], [1.5, 2.0]).ok
+    v = plausibility.rigid_correction(T, [0.8, 1.1], [31.0, 40.0])
+    assert not v.ok and "held-out touches 36 mm off" in v.message()

@@ -416,8 +416,9 @@ def save_corrections(rig: Rig, fit: CorrectionFit, source: str, accept_implausib
     correction is refused (:mod:`~dvstear.calibration.plausibility`) unless ``accept_implausible``."""
     model = chosen_model(fit)
     # both eyes judged before either is written: a refusal leaves the rig as it was
-    for r in fit.rigid_all.values():
-        plausibility.refuse(plausibility.rigid_correction(r.T_cor, r.fit_residual_mm), accept_implausible)
+    for eye, r in fit.rigid_all.items():
+        held = fit.rigid[eye].heldout_residual_mm if eye in fit.rigid else None
+        plausibility.refuse(plausibility.rigid_correction(r.T_cor, r.fit_residual_mm, held), accept_implausible)
     for eye in fit.rigid_all:
         r, p = fit.rigid_all[eye], fit.pose_all[eye]
         errors = {

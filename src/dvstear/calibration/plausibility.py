@@ -58,6 +58,9 @@ LIMITS: dict[str, Any] = {
     "api_rotation_deg": 20.0,
     # a rigid fit of touches that leaves more than this is not touches of the same points
     "api_fit_rms_mm": 15.0,
+    # held-out touches after the correction: a robot whose rigid correction misses its own fiducials
+    # by more than this has not been corrected (the paper's uncorrected error is 4-12 mm)
+    "api_heldout_mm": 25.0,
     # the task in view: the endoscopes' working distance is 2-15 cm; nothing is seen in focus
     # nearer than 1 cm, and the ECM's reach puts nothing farther than 40 cm
     "registration_distance_m": (0.01, 0.40),
@@ -187,8 +190,9 @@ def hand_eye(hand_T_cam: ArrayLike, rms_mm: float, eye_to_hand: bool = False) ->
     return p
 
 
-def rigid_correction(T_cor: ArrayLike, fit_rms_mm: ArrayLike) -> Plausibility:
-    """A rigid API correction ``T_cor``: its size against the setup joints' errors, and its fit."""
+def rigid_correction(T_cor: ArrayLike, fit_rms_mm: ArrayLike, heldout_mm: ArrayLike | None = None) -> Plausibility:
+    """A rigid API correction ``T_cor``: its size against the setup joints' errors, its fit, and
+    (where given) its error on the held-out touches."""
     T = np.asarray(T_cor, dtype=np.float64)
     p = Plausibility("API correction")
     t = float(np.linalg.norm(T[:3, 3]))
@@ -202,6 +206,10 @@ def rigid_correction(T_cor: ArrayLike, fit_rms_mm: ArrayLike) -> Plausibility:
     if rms > LIMITS["api_fit_rms_mm"]:
         p.problems.append(f"a fit that leaves {rms:.0f} mm RMS")
         p.causes += ["points of different fiducials paired", "millimetres where metres are expected"]
+    held = np.asarray([] if heldout_mm is None else heldout_mm, dtype=np.float64).ravel()
+    if held.size and not float(np.mean(held)) <= LIMITS["api_heldout_mm"]:
+        p.problems.append(f"held-out touches {float(np.mean(held)):.0f} mm off after the correction")
+        p.causes += ["the held-out rows of other fiducials, or touched with another instrument"]
     return p
 
 

@@ -406,7 +406,10 @@ def run_api(args: argparse.Namespace) -> int:
     result = api_correction(data[:, :3], data[:, 3:], fit, test, threshold_mm=args.threshold_mm)
     from dvstear.calibration import plausibility
 
-    plausibility.refuse(plausibility.rigid_correction(result.T_cor, result.fit_residual_mm), args.accept_implausible)
+    plausibility.refuse(
+        plausibility.rigid_correction(result.T_cor, result.fit_residual_mm, result.heldout_residual_mm),
+        args.accept_implausible,
+    )
     if args.rig:
         if not args.psm:
             raise UsageError("--rig needs --psm (which PSM's correction this is)")
