@@ -106,6 +106,29 @@ def add_source_options(
     )
 
 
+def add_executor_options(p: Any) -> None:
+    """``--workers N`` (local Dask worker processes) and ``--scheduler tcp://HOST:8786`` (a cluster)."""
+    p.add_argument("--workers", type=int, help="local Dask worker processes (default: one per core)")
+    p.add_argument(
+        "--scheduler",
+        help="run on the Dask cluster of this scheduler (tcp://HOST:8786: `dask scheduler`, `dask worker ...`); "
+        "the output folder must be one every worker sees",
+    )
+
+
+def executor_config(args: Any) -> Any:
+    """The :class:`~dvstear.parallel.ExecutorConfig` of :func:`add_executor_options`."""
+    from dvstear.parallel import ExecutorConfig
+
+    workers = getattr(args, "workers", None)
+    if workers is not None and workers < 1:
+        raise UsageError("--workers must be at least 1")
+    scheduler = getattr(args, "scheduler", None)
+    if scheduler is not None and "://" not in scheduler:
+        raise UsageError(f"--scheduler: {scheduler!r} is not an address (tcp://HOST:8786)")
+    return ExecutorConfig(workers=workers, scheduler=scheduler)
+
+
 def other_robot_option(p: Any) -> None:
     """``--other-robot``: use a rig made on another robot (other serial numbers, other instruments)."""
     p.add_argument(

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from dvstear.calibration.kinematic_correction import CORRECTION_MODELS
-from dvstear.cli.common import UsageError, add_errors_option, print_json
+from dvstear.cli.common import UsageError, add_errors_option, add_executor_options, executor_config, print_json
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -32,6 +32,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     sa.add_argument("--setups", default="B", help="the novice's setups, comma-separated")
     sa.add_argument("--mode", choices=("only", "without"), default="only")
     sa.add_argument("--sources", help="comma-separated sources (default: all of dvstear.sim.errors.SOURCES)")
+    add_executor_options(sa)
     sa.add_argument("--json", action="store_true")
     sa.set_defaults(func=run_sources_command)
     ex = esub.add_parser(
@@ -66,8 +67,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="the first robot seed (default 1000: seeds 0-9 chose the method's priors and thresholds; refused)",
     )
     mc.add_argument("--setups", default="B,C", help="the novice's setups, comma-separated")
+    mc.add_argument(
+        "--corrections",
+        default="rig,rigid,pose",
+        help="the corrections compared, comma-separated: rig (the rig's choice per PSM), rigid (the paper's), pose",
+    )
     add_errors_option(mc)
     mc.add_argument("--full", action="store_true", help="the full demo protocol instead of the quick one")
+    add_executor_options(mc)
     mc.add_argument("--json", action="store_true")
     mc.set_defaults(func=run_montecarlo_command)
     pp = esub.add_parser(
@@ -386,7 +393,13 @@ def run_extrapolation_command(args: argparse.Namespace) -> int:
 
 
 def run_montecarlo_command(args: argparse.Namespace) -> int:
-    from dvstear.eval.paper import EVALUATION_SEED_BASE, WORKING_ARM, evaluation_seeds, run_montecarlo
+    from dvstear.eval.montecarlo import (
+        EVALUATION_SEED_BASE,
+        MC_MODELS,
+        WORKING_ARM,
+        evaluation_seeds,
+        run_montecarlo,
+    )
 
     if args.robots < 1:
         raise UsageError("--robots must be at least 1")
@@ -396,7 +409,20 @@ def run_montecarlo_command(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
     setups = tuple(s.strip() for s in args.setups.split(",") if s.strip())
-    doc = run_montecarlo(args.out, seeds, setups, args.errors, not args.full, progress=say)
+    models = tuple(s.strip() for s in args.corrections.split(",") if s.strip())
+    unknown = [m for m in models if m not in MC_MODELS]
+    if unknown or not models:
+        raise UsageError(f"--corrections: {', '.join(unknown) or 'none given'} (known: {', '.join(MC_MODELS)})")
+    doc = run_montecarlo(
+        args.out,
+        seeds,
+        setups,
+        args.errors,
+        not args.full,
+        progress=say,
+        models=models,
+        executor=executor_config(args),
+    )
     if args.json:
         print_json(doc)
         return 0
@@ -427,7 +453,7 @@ def run_montecarlo_command(args: argparse.Namespace) -> int:
 
 
 def run_sources_command(args: argparse.Namespace) -> int:
-    from dvstear.eval.paper import run_source_ablation
+    from dvstear.eval.montecarlo import run_source_ablation
     from dvstear.sim.errors import SOURCES
 
     sources = None
@@ -438,7 +464,9 @@ def run_sources_command(args: argparse.Namespace) -> int:
             raise UsageError(f"unknown error source(s) {', '.join(unknown)} (known: {', '.join(SOURCES)})")
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
     setups = tuple(s.strip() for s in args.setups.split(",") if s.strip())
-    doc = run_source_ablation(args.out, args.seed, setups, args.mode, sources, progress=say)
+    doc = run_source_ablation(
+        args.out, args.seed, setups, args.mode, sources, progress=say, executor=executor_config(args)
+    )
     if args.json:
         print_json(doc)
         return 0

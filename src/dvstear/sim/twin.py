@@ -166,7 +166,8 @@ def _plan_cache_write(plan_key: str, t_nodes: Array, nodes: dict[str, Array]) ->
     if f is None or not _cache_put(f, lambda tmp: np.savez(tmp, **arrays), "twin plan"):
         return
     try:
-        entries = sorted(f.parent.glob("*.npz"), key=lambda e: e.stat().st_mtime)
+        # entries only: another process's file being written (``.tmp``) is not one to prune
+        entries = sorted((e for e in f.parent.glob("*.npz") if ".tmp" not in e.name), key=lambda e: e.stat().st_mtime)
         for old in entries[:-PLAN_CACHE_ENTRIES]:  # about 0.3 MB each: the oldest go
             old.unlink(missing_ok=True)
     except OSError as exc:  # a race with another process pruning: nothing else changes
