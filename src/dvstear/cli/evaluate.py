@@ -96,6 +96,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="rigid: the paper's method alone (its rigid correction and one-eye registration in the playback); "
         "default: both corrections, stereo registration",
     )
+    add_executor_options(pp)
     pp.add_argument("--json", action="store_true")
     pp.set_defaults(func=run_paper_command)
     g = esub.add_parser(
@@ -336,7 +337,7 @@ def run_paper_command(args: argparse.Namespace) -> int:
 
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
     cfg = PaperConfig(args.out, args.setup, args.seed, args.errors, args.quick, correction=args.correction)
-    doc = run_paper(cfg, progress=say)
+    doc = run_paper(cfg, progress=say, executor=executor_config(args))
     if args.json:
         print_json({k: v for k, v in doc.items() if k != "calibration_tables"})
         return 0

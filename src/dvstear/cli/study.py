@@ -6,7 +6,15 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from dvstear.cli.common import UsageError, add_errors_option, add_source_options, print_json, source_config
+from dvstear.cli.common import (
+    UsageError,
+    add_errors_option,
+    add_executor_options,
+    add_source_options,
+    executor_config,
+    print_json,
+    source_config,
+)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -94,7 +102,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     sm.add_argument("--rig", type=Path, help="a calibrated rig (default: the twin's truth, marked as such)")
     sm.add_argument("--rate", type=float, help="the twin's kinematics rate, Hz (default 50; 25 with --quick)")
     add_errors_option(sm)
-    sm.add_argument("--workers", type=int, default=1, help="processes running participants side by side")
+    add_executor_options(sm)
     sm.add_argument("--json", action="store_true")
     sm.set_defaults(func=run_simulate)
     tl = ssub.add_parser(
@@ -380,9 +388,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     cfg = SimulationConfig(participants=n, quick=args.quick, seed=args.seed, errors=args.errors, robot_rate_hz=rate)
     cfg.rig = args.rig
     say = (lambda _m: None) if args.json else (lambda m: print(m, flush=True))
-    if args.workers < 1:
-        raise UsageError("--workers: 1 or more")
-    doc = simulate_study(args.out, cfg, say=say, workers=args.workers)
+    doc = simulate_study(args.out, cfg, say=say, executor=executor_config(args))
     if args.json:
         print_json(doc)
     return 0

@@ -33,6 +33,7 @@ from dvstear.calibration.rig import Rig
 from dvstear.eval.ghost_eval import GhostEvalConfig, eval_ghost, expert_twin
 from dvstear.eval.twin_calibration import calibrate_twin, ecm_tour, report_dict, tour_end_s
 from dvstear.geometry.transforms import invert, rotation_angle_between
+from dvstear.parallel import ExecutorConfig, Job, run_jobs
 from dvstear.playback.trajectory import GhostTrajectory, calibration_from_rig
 from dvstear.recording.reader import read_recording
 from dvstear.sim.endoscope import EndoscopeConfig
@@ -347,66 +348,123 @@ def table_v(
     return out
 
 
-def run_paper(cfg: PaperConfig, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Tables I-V, the ghosts over other setups with the endoscope moving, and an HTML report."""
+def _protocol(quick: bool) -> dict[str, Any]:
+    return (
+        {"board_views": 10, "n_fit": 10, "n_test": 4, "frames_per_pose": 1}
+        if quick
+        else {"board_views": 40, "n_fit": 31, "n_test": 10, "frames_per_pose": 3}
+    )
+
+
+def _resolution(quick: bool) -> tuple[int, int]:
+    return (640, 360) if quick else (960, 540)
+
+
+def paper_calibration(out: str, setup: str, seed: int, errors: str, quick: bool) -> dict[str, Any]:
+    """Tables II-IV: the twin calibrated with the paper's protocol into ``out/rig`` (a task)."""
+    import shutil
+
+    rig_path = Path(out) / "rig"
+    if rig_path.exists():  # a task run again starts from nothing
+        shutil.rmtree(rig_path)
+    report = calibrate_twin(
+        setup=setup,
+        seed=seed,
+        resolution=_resolution(quick),
+        rig=Rig(rig_path),
+        error_model=ErrorModel.profile(errors),
+        **_protocol(quick),
+    )
+    return {
+        "calibration": report_dict(report),
+        "latency_ms": report.latency.latency_ns * 1e-6 if report.latency else None,
+        "true_latency_ms": report.true_latency_ms,
+        "tables": report.tables(),
+    }
+
+
+def paper_recording(out: str, seed: int, errors: str, quick: bool, upstream: dict[str, Any]) -> str:
+    """The expert recorded with the endoscope moving before and during it (a task, after the calibration)."""
+    import shutil
+
     from dvstear.eval.end_to_end import DemoConfig, _record
 
+    path = Path(out)
+    demo = DemoConfig.quick(path, seed=seed, errors=errors) if quick else DemoConfig(out=path, seed=seed, errors=errors)
+    bag = path / "expert"
+    if bag.exists():
+        shutil.rmtree(bag)
+    _record(demo, Rig(path / "rig"), bag, lambda _m: None)
+    return str(bag)
+
+
+def paper_table_i(out: str, quick: bool, upstream: dict[str, Any]) -> dict[str, Any]:
+    (bag,) = upstream.values()
+    return table_i(Rig(Path(out) / "rig"), Path(bag), n=8 if quick else 26)
+
+
+def paper_table_v(
+    out: str, setup: str, seed: int, errors: str, quick: bool, upstream: dict[str, Any]
+) -> dict[str, Any]:
+    return table_v(Rig(Path(out) / "rig"), setup, seed, errors, _resolution(quick), n=8 if quick else 29)
+
+
+def paper_ghosts(
+    out: str, setup: str, model: str, seed: int, errors: str, quick: bool, stereo: bool, upstream: dict[str, Any]
+) -> dict[str, Any]:
+    """The ghosts over ``setup`` with ``model``'s correction, the endoscope moving (a task)."""
+    (bag,) = upstream.values()
+    g = eval_ghost(
+        Rig(Path(out) / "rig"),
+        Path(bag),
+        GhostEvalConfig(setup=setup, seed=seed + 1, errors=errors, correction=model, quick=quick, stereo=stereo),
+    )
+    return {k: g[k] for k in ("tip_error_mm", "angle_error_deg", "image_error_px", "ecm_rotation_deg")}
+
+
+def paper_jobs(cfg: PaperConfig) -> list[Job]:
+    """The paper's measurements as tasks: the calibration; the recording and Table V after it; Table I
+    and each setup's ghosts after the recording."""
+    out, q = str(cfg.out), cfg.quick
+    who = {"robot": cfg.seed, "setup": cfg.setup, "errors": cfg.errors}
+    models = ("rigid",) if cfg.correction == "rigid" else ("rigid", "pose")
+    jobs = [
+        Job("calibration", paper_calibration, (out, cfg.setup, cfg.seed, cfg.errors, q), identity=who),
+        Job("expert", paper_recording, (out, cfg.seed, cfg.errors, q), deps=("calibration",), identity=who),
+        Job("table_i", paper_table_i, (out, q), deps=("expert",), identity=who),
+        Job("table_v", paper_table_v, (out, cfg.setup, cfg.seed, cfg.errors, q), deps=("calibration",), identity=who),
+    ]
+    jobs += [
+        Job(
+            f"ghosts/{setup}/{model}",
+            paper_ghosts,
+            (out, setup, model, cfg.seed, cfg.errors, q, cfg.correction != "rigid"),
+            deps=("expert",),
+            identity={**who, "novice_setup": setup, "correction": model},
+        )
+        for setup in cfg.ghost_setups
+        for model in models
+    ]
+    return jobs
+
+
+def run_paper(
+    cfg: PaperConfig, progress: Callable[[str], None] | None = None, executor: ExecutorConfig | None = None
+) -> dict[str, Any]:
+    """Tables I-V, the ghosts over other setups with the endoscope moving, and an HTML report; the
+    independent measurements as tasks on a Dask cluster (:func:`paper_jobs`)."""
     say = progress or (lambda _m: None)
     out = cfg.out
     out.mkdir(parents=True, exist_ok=True)
-    resolution = (640, 360) if cfg.quick else (960, 540)
-    rig = Rig(out / "rig")
-    say(f"Tables II-IV: calibrating the twin (setup {cfg.setup}, {cfg.errors} errors, paper protocol)")
-    protocol = (
-        {"board_views": 10, "n_fit": 10, "n_test": 4, "frames_per_pose": 1}
-        if cfg.quick
-        else {"board_views": 40, "n_fit": 31, "n_test": 10, "frames_per_pose": 3}
+    say(
+        f"the paper's measurements on the twin (setup {cfg.setup}, {cfg.errors} errors, "
+        f"{'quick' if cfg.quick else 'paper'} protocol): calibration, the expert's recording, Tables I and V, ghosts"
     )
-    report = calibrate_twin(
-        setup=cfg.setup,
-        seed=cfg.seed,
-        resolution=resolution,
-        rig=rig,
-        progress=lambda m: say("  " + m.strip()),
-        error_model=ErrorModel.profile(cfg.errors),
-        **protocol,
-    )
-    cal = report_dict(report)
-    say("Table I: recording the expert (the endoscope moved before and during it)")
-    demo = (
-        DemoConfig.quick(out, seed=cfg.seed, errors=cfg.errors)
-        if cfg.quick
-        else DemoConfig(out=out, seed=cfg.seed, errors=cfg.errors)
-    )
-    bag = out / "expert"
-    if bag.exists():
-        import shutil
-
-        shutil.rmtree(bag)
-    _record(demo, rig, bag, say)
-    t1 = table_i(rig, bag, n=8 if cfg.quick else 26, progress=say)
-    say("Table V: registration against a simulated optical tracker")
-    t5 = table_v(rig, cfg.setup, cfg.seed, cfg.errors, resolution, n=8 if cfg.quick else 29, progress=say)
-    ghosts: dict[str, Any] = {}
-    models = ("rigid",) if cfg.correction == "rigid" else ("rigid", "pose")
-    for setup in cfg.ghost_setups:
-        for model in models:
-            say(f"ghosts over setup {setup}, {model} correction")
-            g = eval_ghost(
-                rig,
-                bag,
-                GhostEvalConfig(
-                    setup=setup,
-                    seed=cfg.seed + 1,
-                    errors=cfg.errors,
-                    correction=model,
-                    quick=cfg.quick,
-                    stereo=cfg.correction != "rigid",
-                ),
-            )
-            ghosts[f"{setup}/{model}"] = {
-                k: g[k] for k in ("tip_error_mm", "angle_error_deg", "image_error_px", "ecm_rotation_deg")
-            }
+    report = run_jobs(paper_jobs(cfg), out, executor, say, name="paper")
+    report.raise_for_failures()
+    r = report.results
+    cal = r["calibration"]["calibration"]
+    say(r["calibration"]["tables"])
     doc = {
         "errors": cfg.errors,
         "error_model": ErrorModel.profile(cfg.errors).describe(),
@@ -414,7 +472,7 @@ def run_paper(cfg: PaperConfig, progress: Callable[[str], None] | None = None) -
         "seed": cfg.seed,
         "quick": cfg.quick,
         "endoscope_moved": True,
-        "table_i": t1,
+        "table_i": r["table_i"],
         "table_ii": {eye: cal["intrinsics"][eye]["rms_px"] for eye in ("left", "right")},
         "table_iii": {
             eye: {"l2": _ms(cal["hand_eye"][eye]["heldout_mm"]), "angle": _ms(cal["hand_eye"][eye]["heldout_deg"])}
@@ -424,15 +482,13 @@ def run_paper(cfg: PaperConfig, progress: Callable[[str], None] | None = None) -
             key: {"rigid": _ms(v["heldout_mm"]), "pose": _ms(v.get("pose_heldout_mm", []))}
             for key, v in cal["api_correction"].items()
         },
-        "table_v": t5,
-        "temporal": {
-            "latency_ms": report.latency.latency_ns * 1e-6 if report.latency else None,
-            "true_mean_ms": report.true_latency_ms,
-        },
-        "ghosts": ghosts,
+        "table_v": r["table_v"],
+        "temporal": {"latency_ms": r["calibration"]["latency_ms"], "true_mean_ms": r["calibration"]["true_latency_ms"]},
+        "ghosts": {k[len("ghosts/") :]: v for k, v in sorted(r.items()) if k.startswith("ghosts/")},
         "paper": PAPER,
-        "calibration_tables": report.tables(),
+        "calibration_tables": r["calibration"]["tables"],
         "method": "the paper's (rigid correction, one-eye registration)" if cfg.correction == "rigid" else "both",
+        "execution": report.to_dict(),
     }
     doc.update(beside_the_paper(doc))
     (out / "paper.json").write_text(json.dumps(doc, indent=2, default=float), encoding="utf-8")

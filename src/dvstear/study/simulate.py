@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from dvstear.parallel import ExecutorConfig
 from dvstear.sim.expert import EXPERT, NOVICE, Performer
 from dvstear.study.folder import Study, StudyError
 from dvstear.study.protocol import PAPER_PROTOCOL, Step
@@ -277,11 +278,14 @@ def step_ar_group(study: Study, pid: str) -> bool:
 
 
 def simulate_study(
-    out: str | Path, cfg: SimulationConfig | None = None, say: Callable[[str], None] = print, workers: int = 1
+    out: str | Path,
+    cfg: SimulationConfig | None = None,
+    say: Callable[[str], None] = print,
+    executor: ExecutorConfig | None = None,
 ) -> dict[str, Any]:
     """Create the study in ``out`` (or continue the one there), run every participant's session on
-    the twin (``workers`` processes, whole participants each), then the table, statistics and report
-    (``out/report/report.html``). Returns a summary (paths, counts)."""
+    the twin (one task per participant on a Dask cluster: :mod:`dvstear.parallel`), then the table,
+    statistics and report (``out/report/report.html``). Returns a summary (paths, counts)."""
     c = cfg or SimulationConfig()
     root = Path(out)
     if (root / "study.yaml").exists():
@@ -311,32 +315,26 @@ def simulate_study(
             say(f"recording the expert's demonstration of {task}")
             _record_demonstration(study, c, task, rig)
     todo = [p for p in study.participants if study.next_step(p) is not None]
-    if workers > 1 and len(todo) > 1:
-        import concurrent.futures
-        import multiprocessing
+    if todo:
+        # participants are independent: one task each on the cluster, whole sessions into the same
+        # folder (the log's lines are appended whole, O_APPEND; every trial's recording has its own
+        # name); a participant stopped half way goes on from its next step when run again
+        from dvstear.parallel import Job, run_jobs
 
-        # participants are independent: each worker runs whole sessions into the same folder (the
-        # log's lines are appended whole, O_APPEND; every trial's recording has its own name)
-        ctx = multiprocessing.get_context("spawn")
-        total = sum(1 for pid in study.participants for st in study.schedule(pid) if st.kind == "trial")
-        with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = {pool.submit(_participant_in_worker, str(study.path), c, pid, str(rig.path)): pid for pid in todo}
-            pending = set(futures)
-            t0, last = time.monotonic(), -1
-            while pending:
-                done, pending = concurrent.futures.wait(pending, timeout=10.0)
-                for f in done:
-                    for line in f.result():
-                        say(line)
-                n = sum(1 for e in study.events() if e["event"] == "trial_done")
-                if n != last:
-                    last = n
-                    rate = n / max(time.monotonic() - t0, 1e-9)
-                    eta = f", about {(total - n) / rate / 60:.0f} min left" if 0 < n < total else ""
-                    say(f"{n} of {total} trials recorded{eta}")
-    else:
-        for pid in todo:
-            _participant(study, c, pid, rig, say)
+        jobs = [
+            Job(
+                f"participant/{pid}",
+                _participant_in_worker,
+                (str(study.path), c, pid, str(rig.path)),
+                identity={"participant": pid, "seed": c.seed},
+            )
+            for pid in todo
+        ]
+        report = run_jobs(jobs, root, executor, say, name="study")
+        for key in sorted(report.ran):
+            for line in report.results[key]:
+                say(line)
+        report.raise_for_failures()
     return finish_study(Study(study.path), say)
 
 
