@@ -95,3 +95,44 @@ def test_an_interrupted_run_continues_from_what_was_done(tmp_path):
     runs = log.read_text().splitlines()
     for x in done:  # a finished task never ran again
         assert sum(line.startswith(f"square {x} ") for line in runs) == 1
+
+
+WRITER = """
+import sys
+import numpy as np
+from dvstear.sim import twin as tw
+key, n = sys.argv[1], int(sys.argv[2])
+t = np.linspace(0.0, 1.0, 50)
+for k in range(n):
+    tw._plan_cache_write(key, t, {"PSM1": np.full((50, 6), float(k % 7)), "PSM3": np.zeros((50, 6))})
+    got = tw._plan_cache_read(key, t, ("PSM1", "PSM3"))
+    assert got is None or np.unique(got["PSM1"]).size == 1, "half an entry"  # whole, or not there
+"""
+
+
+def test_the_twins_plan_cache_is_safe_with_several_workers_writing_at_once(tmp_path):
+    """Two worker processes write and read the same plan entries at once (and prune): every entry
+    read is whole, nothing fails."""
+    env = {**os.environ, "DVSTEAR_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT / "src")}
+    procs = [
+        subprocess.Popen([sys.executable, "-c", WRITER, "same-run", "150"], env=env, stderr=subprocess.PIPE, text=True)
+        for _ in range(2)
+    ]
+    for p in procs:
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err[-2000:]
+    assert not list((tmp_path / "cache").rglob("*.tmp*"))  # no temporary left behind
+
+
+def test_the_papers_measurements_are_a_graph_of_tasks(tmp_path):
+    from dvstear.eval.paper import PaperConfig, paper_jobs
+
+    jobs_ = {j.key: j for j in paper_jobs(PaperConfig(out=tmp_path, quick=True))}
+    assert set(jobs_) == {
+        "calibration", "expert", "table_i", "table_v",
+        "ghosts/B/rigid", "ghosts/B/pose", "ghosts/C/rigid", "ghosts/C/pose",
+    }  # fmt: skip
+    assert jobs_["table_v"].deps == ("calibration",) and jobs_["table_i"].deps == ("expert",)
+    assert all(jobs_[k].deps == ("expert",) for k in jobs_ if k.startswith("ghosts/"))
+    rigid = paper_jobs(PaperConfig(out=tmp_path, quick=True, correction="rigid"))
+    assert sorted(j.key for j in rigid if j.key.startswith("ghosts/")) == ["ghosts/B/rigid", "ghosts/C/rigid"]
