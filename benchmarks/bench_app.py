@@ -60,7 +60,7 @@ def main() -> int:
     from dvstear.app.engine import Engine
     from dvstear.app.window import MainWindow
     from dvstear.sim.endoscope import parse_resolution
-    from dvstear.sources.factory import SourceConfig
+    from dvstear.backends import SourceConfig
 
     demo = _demonstration(args)
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(["bench"])

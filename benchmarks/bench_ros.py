@@ -29,7 +29,7 @@ import time
 
 def _measure(kind: str, executor: str, seconds: float, warmup_s: float, video: bool = False) -> dict:
     from dvstear.sources import ros2
-    from dvstear.sources.factory import SourceConfig, open_sources
+    from dvstear.backends import SourceConfig, open_sources
 
     if executor == "multi":
 

@@ -14,7 +14,7 @@ def make_app(qtbot):
     """A started :class:`~dvstear.app.engine.Engine` on the twin and its :class:`MainWindow` (closed at the end)."""
     from dvstear.app.engine import Engine
     from dvstear.app.window import MainWindow
-    from dvstear.sources.factory import SourceConfig
+    from dvstear.backends import SourceConfig
 
     made = []
 

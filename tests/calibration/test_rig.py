@@ -120,7 +120,7 @@ def test_the_twins_robot_is_its_robot_seed_and_a_session_checks_it(tmp_path):
     registration (nothing is recorded with another robot's calibration)."""
     from dvstear.calibration.rig import RigError
     from dvstear.recording.session import session_calibration
-    from dvstear.sources.factory import SourceConfig, open_sources
+    from dvstear.backends import SourceConfig, open_sources
 
     rig = Rig(tmp_path / "rig")
     with open_sources("sim", SourceConfig(seed=0, video=False)) as src:

@@ -101,17 +101,22 @@ def test_moved_between_frames_is_refused(frames):
 def test_a_task_in_other_units_is_refused_not_registered(frames):
     """The task's coordinates read ten times too large (centimetres for millimetres in a task file
     whose magnitudes still pass its unit check): PnP fits the corners perfectly with the task 10x
-    farther than any endoscope sees. Refused as implausible, with the marker size named."""
+    farther than any endoscope sees. Every registration of a session (``register_view``, under
+    ``register_now``) refuses it as implausible, with the marker size named."""
     import dataclasses
 
+    from dvstear.calibration.collect import register_view
     from dvstear.calibration.plausibility import ImplausibleError
+    from dvstear.registration.survey import SurveyView
     from dvstear.tasks.definition import Marker
 
-    twin, dets, (left, _) = frames
+    twin, dets, cams = frames
     scaled = dataclasses.replace(
         twin.task, markers={m: Marker(mk.id, mk.corners_s * 10.0) for m, mk in twin.task.markers.items()}
     )
-    good = register_scene([d[0] for d in dets], twin.task, left)
-    with pytest.raises(ImplausibleError, match=r"from the camera.*marker size in other units"):
-        register_scene([d[0] for d in dets], scaled, left)
+    view = SurveyView([d[0] for d in dets], [d[1] for d in dets], cams)
+    good, _ = register_view(view, twin.task)
     assert 0.02 < np.linalg.norm(good.c_T_s[:3, 3]) < 0.4
+    assert np.linalg.norm(register_scene(view.left, scaled, cams[0]).c_T_s[:3, 3]) > 1.0  # it fits, 10x away
+    with pytest.raises(ImplausibleError, match=r"from the camera.*marker size in other units"):
+        register_view(view, scaled)

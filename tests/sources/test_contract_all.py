@@ -101,7 +101,7 @@ def _check(doc, epoch_ns: int, live: bool) -> None:
 
 
 def test_contract_sim():
-    from dvstear.sources.factory import SourceConfig, open_sources
+    from dvstear.backends import SourceConfig, open_sources
 
     with open_sources("sim", SourceConfig(resolution=RES)) as src:
         epoch = src.twin.epoch_ns
@@ -114,7 +114,7 @@ def test_contract_sim():
 
 def test_contract_recording(tmp_path):
     from dvstear.cli.main import main
-    from dvstear.sources.factory import SourceConfig, open_sources
+    from dvstear.backends import SourceConfig, open_sources
 
     out = tmp_path / "rec.mcap"
     assert (
@@ -145,8 +145,8 @@ def test_contract_recording(tmp_path):
 def test_recording_without_video_has_no_video_source(tmp_path):
     from dvstear.cli.main import main
     from dvstear.sources.base import SourceError
-    from dvstear.sources.factory import SourceConfig, open_sources
-    from dvstear.sources.recording import RecordingVideoSource
+    from dvstear.backends import SourceConfig, open_sources
+    from dvstear.recording.source import RecordingVideoSource
 
     out = tmp_path / "novideo.mcap"
     assert (
@@ -164,7 +164,7 @@ def test_recording_without_video_has_no_video_source(tmp_path):
 def test_recording_replays_in_real_time_when_asked(tmp_path):
     """``replay_speed=2``: a second of recording takes about half a second (checked loosely: never faster)."""
     from dvstear.cli.main import main
-    from dvstear.sources.factory import SourceConfig, open_sources
+    from dvstear.backends import SourceConfig, open_sources
 
     out = tmp_path / "rt.mcap"
     assert (
@@ -187,7 +187,7 @@ def test_recording_replays_in_real_time_when_asked(tmp_path):
 
 def _ros_contract(kind, epoch_ns):
     from dvstear.sources.contract import contract
-    from dvstear.sources.factory import SourceConfig, open_sources
+    from dvstear.backends import SourceConfig, open_sources
     from tests.sources.test_ros import _start_twin, _stop
 
     def probe(src):

@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from dvstear.sources.base import SourceError
-from dvstear.sources.factory import SOURCE_KINDS, SourceConfig, check_kind, open_sources
+from dvstear.backends import SOURCE_KINDS, SourceConfig, check_kind, open_sources
 
 
 def test_kinds_and_the_unknown_one():

@@ -79,7 +79,7 @@ def _wait_for_video(kind, timeout_s: float = 120.0) -> None:
 
 
 def _sources(kind, **kw):
-    from dvstear.sources.factory import SourceConfig, open_sources
+    from dvstear.backends import SourceConfig, open_sources
 
     return open_sources(kind, SourceConfig(task="wire-chaser", **kw))
 
@@ -280,7 +280,7 @@ def _play(kind, rig, recording):
 
     from dvstear.cli.main import main
     from dvstear.sources.contract import contract, stamp_ns
-    from dvstear.sources.factory import ros_client
+    from dvstear.backends import ros_client
 
     client = ros_client(kind, node_name="dvstear_test")
     table = {t.name: t for t in contract()}

@@ -58,7 +58,7 @@ def test_an_ar_trial_plays_the_demonstration_and_a_noar_trial_does_not(tmp_path)
 
     from dvstear.recording.reader import read_recording
     from dvstear.sim.oracle import oracle_calibration
-    from dvstear.sources.factory import SourceConfig, open_sources
+    from dvstear.backends import SourceConfig, open_sources
     from dvstear.study.runner import TrialOptions, run_trial
     from dvstear.study.simulate import simulated_participant
 

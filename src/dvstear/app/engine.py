@@ -34,10 +34,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from dvstear.backends import SourceConfig, Sources, open_sources
 from dvstear.calibration.rig import Rig
 from dvstear.errors import DvstearError
 from dvstear.sources.base import ArmState, ButtonEvent, FrameSink, RobotMessage, StereoFrame
-from dvstear.sources.factory import SourceConfig, Sources, open_sources
 
 log = logging.getLogger(__name__)
 
@@ -127,7 +127,7 @@ class _RateMeter:
 class Engine:
     """The console's sources and everything that runs on them (see the module's docstring).
 
-    ``kind`` and ``config``: the sources (:func:`~dvstear.sources.factory.open_sources`). ``rig``:
+    ``kind`` and ``config``: the sources (:func:`~dvstear.backends.open_sources`). ``rig``:
     the calibration folder (registrations use it); ``oracle``: without a rig on the twin, its true
     calibration (said wherever it is used). ``study``: a study folder (the study screen).
     """

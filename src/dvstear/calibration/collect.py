@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from dvstear.calibration import plausibility
 from dvstear.calibration.intrinsics import Board, BoardView, CalibrationError
 from dvstear.camera.model import CameraModel, for_video
 from dvstear.registration.aruco import Detection, MarkerDetector, RegistrationError
@@ -93,13 +94,18 @@ def register_now(
 def register_view(
     view: SurveyView, task: TaskDefinition, n_detect: int = N_DETECT, lc_T_rc: Array | None = None
 ) -> tuple[RegistrationResult, RegistrationResult]:
-    """:func:`register_now` on detections already made."""
+    """:func:`register_now` on detections already made; a pose no endoscope could see the task at is
+    refused (:func:`~dvstear.calibration.plausibility.refuse_registration`)."""
     if lc_T_rc is not None:
-        return register_stereo(view.left, view.right, task, view.cameras, lc_T_rc, n_detect=n_detect)
-    return (
-        register_scene(view.left, task, view.cameras[0], n_detect=n_detect),
-        register_scene(view.right, task, view.cameras[1], n_detect=n_detect),
-    )
+        results = register_stereo(view.left, view.right, task, view.cameras, lc_T_rc, n_detect=n_detect)
+    else:
+        results = (
+            register_scene(view.left, task, view.cameras[0], n_detect=n_detect),
+            register_scene(view.right, task, view.cameras[1], n_detect=n_detect),
+        )
+    for result in results:
+        plausibility.refuse_registration(result, task)
+    return results
 
 
 def capture_view(

@@ -29,6 +29,7 @@ __all__ = [
     "intrinsics",
     "latency",
     "refuse",
+    "refuse_registration",
     "registration",
     "rigid_correction",
     "stereo",
@@ -248,6 +249,15 @@ def survey(moved_mm: dict[int, float], scale: float, rms_px: float) -> Plausibil
         p.problems.append(f"a reprojection error of {rms_px:.1f} px with the surveyed map")
         p.causes.append("the stereo calibration of another endoscope, or views in which the task moved")
     return p
+
+
+def refuse_registration(result: Any, task: Any) -> None:
+    """Raise :class:`ImplausibleError` for a :class:`~dvstear.registration.scene.RegistrationResult`
+    that fits its corners but puts the task where no endoscope sees it (a misread input: the task
+    file's marker size in another unit, a calibration of another resolution), whatever the frames."""
+    verdict = registration(result.c_T_s, [task.markers[m].center_s for m in result.marker_ids])
+    if not verdict.ok:
+        raise ImplausibleError(verdict.message(stored=False))
 
 
 def registration(c_T_s: ArrayLike, marker_centres_s: ArrayLike) -> Plausibility:

@@ -451,10 +451,10 @@ def run_api(args: argparse.Namespace) -> int:
 
 def _register_live(args: argparse.Namespace, task):  # type: ignore[no-untyped-def]
     """Algorithm 1 on the next frames of a live source (left eye; both eyes are registered)."""
+    from dvstear.backends import open_sources
     from dvstear.calibration.collect import register_now
     from dvstear.calibration.rig import Rig
     from dvstear.camera.io import read_camera
-    from dvstear.sources.factory import open_sources
 
     if args.source is None:
         raise UsageError("give --images (files) or --source (live video)")
@@ -499,6 +499,9 @@ def run_register(args: argparse.Namespace) -> int:
                 raise DvstearError(f"{p}: not an image OpenCV can read")
             detections.append(detector.detect(img))
         result = register_scene(detections, task, camera, n_detect=args.min_detections)
+        from dvstear.calibration.plausibility import refuse_registration
+
+        refuse_registration(result, task)
     else:
         result = _register_live(args, task)
     doc = {
@@ -603,8 +606,8 @@ def add_live_parsers(sub: argparse._SubParsersAction) -> None:
 
 
 def _live_sources(args: argparse.Namespace, twin_overrides: dict):  # type: ignore[no-untyped-def]
+    from dvstear.backends import open_sources
     from dvstear.calibration.rig import Rig
-    from dvstear.sources.factory import open_sources
 
     rig = Rig(args.rig)
     cams = (rig.camera("left"), rig.camera("right"))
@@ -681,9 +684,9 @@ def run_collect_camera(args: argparse.Namespace) -> int:
     """Both cameras and the stereo pose from board views collected live (on the twin: a board held in view)."""
     import dataclasses
 
+    from dvstear.backends import open_sources
     from dvstear.calibration.rig import Rig
     from dvstear.calibration.workflow import BoardViewCollector, intrinsics_from_views
-    from dvstear.sources.factory import open_sources
 
     board = _board(args)
     kind, cfg = source_config(args, task=args.task)

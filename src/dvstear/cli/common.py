@@ -75,7 +75,7 @@ def add_source_options(
     performer: str = "expert",
 ) -> None:
     """``--source`` and the options of each kind (ROS names, the twin's setup, a recording's path)."""
-    from dvstear.sources.factory import SOURCE_KINDS
+    from dvstear.backends import SOURCE_KINDS
 
     p.add_argument("--source", default="sim", help=f"robot and video source: {', '.join(SOURCE_KINDS)}")
     g = p.add_argument_group("ROS sources (ros1, ros2)")
@@ -177,10 +177,10 @@ def error_model(args: Any) -> Any:
 
 
 def source_config(args: Any, **overrides: Any) -> tuple[str, Any]:
-    """(kind, :class:`~dvstear.sources.factory.SourceConfig`) from the options of :func:`add_source_options`."""
+    """(kind, :class:`~dvstear.backends.SourceConfig`) from the options of :func:`add_source_options`."""
+    from dvstear.backends import SourceConfig, check_kind
     from dvstear.sim.endoscope import parse_resolution
     from dvstear.sources.base import SourceError
-    from dvstear.sources.factory import SourceConfig, check_kind
 
     try:
         kind = check_kind(args.source)

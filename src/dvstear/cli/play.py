@@ -178,10 +178,10 @@ def run_bench_composite(args: argparse.Namespace) -> int:
 
 
 def run_play(args: argparse.Namespace) -> int:
+    from dvstear.backends import open_sources
     from dvstear.calibration.rig import Rig
     from dvstear.playback.session import PlaybackOptions, PlaybackSession
     from dvstear.recording.reader import read_recording
-    from dvstear.sources.factory import open_sources
     from dvstear.tasks.definition import task_from_dict
 
     if not args.speed > 0:

@@ -105,10 +105,10 @@ def check_rig_or_oracle(args: argparse.Namespace, kind: str) -> bool:
 
 
 def run_record(args: argparse.Namespace) -> int:
+    from dvstear.backends import open_sources
     from dvstear.calibration.rig import Rig
     from dvstear.recording.session import RecordingSession, session_calibration
     from dvstear.sim.oracle import oracle_calibration
-    from dvstear.sources.factory import open_sources
 
     if not args.duration > 0:
         raise UsageError("--duration must be positive")

@@ -239,8 +239,8 @@ def run_sim_node(args: argparse.Namespace) -> int:
     import sys
     import time
 
+    from dvstear.backends import ros_client
     from dvstear.sim.ros_node import TwinRosNode
-    from dvstear.sources.factory import ros_client
 
     flag = "--ros2" if args.ros2 else "--ros1"
     client = ros_client("ros2" if args.ros2 else "ros1", node_name="dvstear_twin")

@@ -433,10 +433,10 @@ def run_next(args: argparse.Namespace) -> int:
 
 
 def _next_trial(study: Any, args: argparse.Namespace, kind: str, cfg: Any, oracle: bool) -> int:
+    from dvstear.backends import open_sources
     from dvstear.calibration.rig import Rig
     from dvstear.cli.record import _print_event
     from dvstear.signals import stop_on_signals
-    from dvstear.sources.factory import open_sources
     from dvstear.study.runner import TrialOptions, calibrate_with, run_trial
 
     show = "window" if args.window else (None if args.show_ar == "none" else args.show_ar)

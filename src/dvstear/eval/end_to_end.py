@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from dvstear.backends import SourceConfig, open_sources
 from dvstear.calibration.rig import Rig
 from dvstear.eval.ghost_accuracy import GhostErrors, ghost_errors, summary
 from dvstear.eval.ghost_eval import GhostEvalConfig, camera_moves, novice_twin
@@ -39,7 +40,6 @@ from dvstear.recording.session import RecordingSession, SessionEvent, session_ca
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.errors import ErrorModel
 from dvstear.sim.twin import DVRKTwin
-from dvstear.sources.factory import SourceConfig, open_sources
 
 __all__ = ["DemoConfig", "run_demo"]
 

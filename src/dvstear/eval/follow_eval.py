@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from dvstear.backends import SourceConfig, open_sources
 from dvstear.calibration.rig import Rig
 from dvstear.eval.ghost_eval import camera_moves, expert_twin, novice_session_rig
 from dvstear.playback.follow import FollowScorer
@@ -31,7 +32,6 @@ from dvstear.sim.errors import ErrorModel
 from dvstear.sim.expert import follower
 from dvstear.sim.twin import DVRKTwin
 from dvstear.sources.base import ArmState
-from dvstear.sources.factory import SourceConfig, open_sources
 
 __all__ = ["FollowEvalConfig", "eval_follow"]
 

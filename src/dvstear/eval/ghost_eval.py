@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from dvstear.backends import SourceConfig, open_sources
 from dvstear.calibration.rig import Rig
 from dvstear.camera.model import for_video
 from dvstear.chain import TaskCalibration
@@ -45,7 +46,6 @@ from dvstear.sim.errors import ErrorModel
 from dvstear.sim.expert import NOVICE
 from dvstear.sim.twin import DVRKTwin, EcmMove, TwinTruth
 from dvstear.sources.base import ArmState
-from dvstear.sources.factory import SourceConfig, open_sources
 from dvstear.tasks.definition import task_from_dict
 
 __all__ = ["ABLATIONS", "GhostEvalConfig", "ablation", "camera_moves", "eval_ghost", "expert_twin", "novice_twin"]

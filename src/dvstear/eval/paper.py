@@ -276,8 +276,8 @@ def table_v(
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Registration motion relative to the first pose against a tracker's, ``n`` poses, both eyes."""
+    from dvstear.backends import SourceConfig, open_sources
     from dvstear.calibration.collect import collect_hand_eye_samples
-    from dvstear.sources.factory import SourceConfig, open_sources
 
     rng = np.random.default_rng([seed, 37])
     base = DVRKTwin(task="wire-chaser", setup=setup, seed=seed, error_model=ErrorModel.profile(errors))

@@ -20,6 +20,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from dvstear.backends import SourceConfig, open_sources
 from dvstear.calibration.rig import Rig
 from dvstear.camera.model import for_video
 from dvstear.eval.ghost_accuracy import ghost_errors, summary
@@ -32,7 +33,6 @@ from dvstear.recording.session import session_calibration
 from dvstear.registration.tracking import ECM_TRACKING, TaskTracker
 from dvstear.sim.twin import TwinTruth
 from dvstear.sources.base import ArmState
-from dvstear.sources.factory import SourceConfig, open_sources
 from dvstear.tasks.definition import TaskDefinition
 
 __all__ = ["TrackingEvalConfig", "eval_tracking", "occlude_markers"]

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from dvstear.backends import SourceConfig, open_sources
 from dvstear.calibration.api_correction import ApiCorrectionResult
 from dvstear.calibration.collect import (
     collect_hand_eye_samples,
@@ -45,7 +46,6 @@ from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.errors import ErrorModel
 from dvstear.sim.render import EndoscopeRenderer
 from dvstear.sim.twin import DVRKTwin, EcmMove
-from dvstear.sources.factory import SourceConfig, open_sources
 
 Array = NDArray[np.float64]
 

@@ -25,7 +25,7 @@ from dvstear.playback.controls import PlaybackControls
 from dvstear.playback.trajectory import GhostTrajectory
 from dvstear.recording.reader import Recording
 from dvstear.sources.base import FrameSink, StereoFrame
-from dvstear.sources.factory import Sources
+from dvstear.sources.bundle import Sources
 
 log = logging.getLogger(__name__)
 

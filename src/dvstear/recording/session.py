@@ -26,7 +26,7 @@ from dvstear.recording.recorder import Recorder, RecorderStats, recording_metada
 from dvstear.recording.writer import RecordingWriter
 from dvstear.registration.scene import RegistrationResult
 from dvstear.sources.base import ArmState, ButtonEvent, RobotMessage, RobotSource, SourceError, VideoSource
-from dvstear.sources.factory import Sources
+from dvstear.sources.bundle import Sources
 from dvstear.tasks.definition import TaskDefinition
 
 log = logging.getLogger(__name__)
@@ -211,7 +211,7 @@ class SessionSummary:
 
 
 class RecordingSession:
-    """One recording from opened :class:`~dvstear.sources.factory.Sources`.
+    """One recording from opened :class:`~dvstear.backends.Sources`.
 
     Parameters
     ----------

@@ -30,7 +30,6 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from dvstear.calibration import plausibility
 from dvstear.camera.model import CameraModel
 from dvstear.geometry.transforms import transform_from_rotation_translation
 from dvstear.registration.aruco import Detection, RegistrationError
@@ -146,11 +145,6 @@ def register_scene(
             f"frames disagree: one frame's median error with the pooled pose is {max(per_frame):.2f} px "
             f"(> {max_frame_rms_px} px); the camera or the task moved during registration?"
         )
-    # a pose that fits its corners but puts the task where no endoscope sees it: a misread input
-    # (the task file's marker size in mm, a calibration of another resolution), refused whatever the frames
-    verdict = plausibility.registration(c_T_s, [task.markers[m].center_s for m in inlier_markers])
-    if not verdict.ok:
-        raise plausibility.ImplausibleError(verdict.message(stored=False))
     second = _planar_second_solution_px(obj[idx], img[idx], camera)
     ratio = None if second is None else second / max(rms, 1e-9)
     # coplanar points: refuse when the other pose of the planar ambiguity also fits the corners

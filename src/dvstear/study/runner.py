@@ -38,9 +38,9 @@ from typing import Any
 
 import numpy as np
 
+from dvstear.backends import Sources
 from dvstear.chain import TaskCalibration
 from dvstear.sources.base import Clock, RobotMessage, RobotSource
-from dvstear.sources.factory import Sources
 from dvstear.study.folder import Study, StudyError
 from dvstear.study.protocol import Step
 

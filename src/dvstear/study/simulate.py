@@ -169,7 +169,7 @@ class SimulationConfig:
 
 
 def _twin_sources(cfg: SimulationConfig, task: str, performer: Performer) -> Any:
-    from dvstear.sources.factory import SourceConfig, open_sources
+    from dvstear.backends import SourceConfig, open_sources
 
     w, h = cfg.resolution
     sc = SourceConfig(
