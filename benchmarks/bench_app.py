@@ -59,8 +59,8 @@ def main() -> int:
     from dvstear.app.activities import PlaybackActivity
     from dvstear.app.engine import Engine
     from dvstear.app.window import MainWindow
-    from dvstear.sim.endoscope import parse_resolution
     from dvstear.backends import SourceConfig
+    from dvstear.sim.endoscope import parse_resolution
 
     demo = _demonstration(args)
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(["bench"])

@@ -28,8 +28,8 @@ import time
 
 
 def _measure(kind: str, executor: str, seconds: float, warmup_s: float, video: bool = False) -> dict:
-    from dvstear.sources import ros2
     from dvstear.backends import SourceConfig, open_sources
+    from dvstear.sources import ros2
 
     if executor == "multi":
 

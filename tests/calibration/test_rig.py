@@ -118,9 +118,9 @@ def test_a_rig_is_of_one_robot(tmp_path, caplog):
 def test_the_twins_robot_is_its_robot_seed_and_a_session_checks_it(tmp_path):
     """A rig bound to the twin with robot seed 0, used with the twin of robot seed 5: refused before the
     registration (nothing is recorded with another robot's calibration)."""
+    from dvstear.backends import SourceConfig, open_sources
     from dvstear.calibration.rig import RigError
     from dvstear.recording.session import session_calibration
-    from dvstear.backends import SourceConfig, open_sources
 
     rig = Rig(tmp_path / "rig")
     with open_sources("sim", SourceConfig(seed=0, video=False)) as src:

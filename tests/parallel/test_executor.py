@@ -100,7 +100,7 @@ def test_an_interrupted_run_continues_from_what_was_done(tmp_path):
 WRITER = """
 import sys
 import numpy as np
-from dvstear.sim import twin as tw
+from dvstear.sim import cache as tw
 key, n = sys.argv[1], int(sys.argv[2])
 t = np.linspace(0.0, 1.0, 50)
 for k in range(n):

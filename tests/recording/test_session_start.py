@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from dvstear.backends import SourceConfig, open_sources
 from dvstear.recording.reader import read_recording
 from dvstear.recording.session import RecordingSession
 from dvstear.sim.oracle import oracle_calibration
-from dvstear.backends import SourceConfig, open_sources
 
 
 def test_samples_after_a_start_tap_read_late_are_recorded_not_dropped(tmp_path):

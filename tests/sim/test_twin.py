@@ -206,6 +206,7 @@ def test_the_planned_trajectories_are_kept_between_processes_and_read_back_uncha
     inputs and code: read back, the same joints to the bit; a damaged entry is planned again."""
     import dataclasses
 
+    import dvstear.sim.cache as cache
     import dvstear.sim.twin as tw
 
     monkeypatch.setenv("DVSTEAR_CACHE_DIR", str(tmp_path))
@@ -217,11 +218,11 @@ def test_the_planned_trajectories_are_kept_between_processes_and_read_back_uncha
     again = twin._make_plans()  # from the file: no inverse kinematics
     for n, q in planned.items():
         assert np.array_equal(again[n].spline(t), q)
-    assert tw._plan_cache_file(dataclasses.replace(twin, seed=12)._plan_key) != entry  # another run
+    assert cache._plan_cache_file(dataclasses.replace(twin, seed=12)._plan_key) != entry  # another run
     entry.write_bytes(b"not an npz")
-    assert tw._plan_cache_read(twin._plan_key, again["PSM1"].t_nodes, ("PSM1", "PSM3")) is None  # planned again
+    assert cache._plan_cache_read(twin._plan_key, again["PSM1"].t_nodes, ("PSM1", "PSM3")) is None  # planned again
     monkeypatch.setenv("DVSTEAR_CACHE_DIR", "off")
-    assert tw._plan_cache_file(twin._plan_key) is None
+    assert cache._plan_cache_file(twin._plan_key) is None
 
 
 def test_one_setup_joint_draw_per_robot_setup_and_session():

@@ -113,8 +113,8 @@ def test_contract_sim():
 
 
 def test_contract_recording(tmp_path):
-    from dvstear.cli.main import main
     from dvstear.backends import SourceConfig, open_sources
+    from dvstear.cli.main import main
 
     out = tmp_path / "rec.mcap"
     assert (
@@ -143,10 +143,10 @@ def test_contract_recording(tmp_path):
 
 
 def test_recording_without_video_has_no_video_source(tmp_path):
-    from dvstear.cli.main import main
-    from dvstear.sources.base import SourceError
     from dvstear.backends import SourceConfig, open_sources
+    from dvstear.cli.main import main
     from dvstear.recording.source import RecordingVideoSource
+    from dvstear.sources.base import SourceError
 
     out = tmp_path / "novideo.mcap"
     assert (
@@ -163,8 +163,8 @@ def test_recording_without_video_has_no_video_source(tmp_path):
 
 def test_recording_replays_in_real_time_when_asked(tmp_path):
     """``replay_speed=2``: a second of recording takes about half a second (checked loosely: never faster)."""
-    from dvstear.cli.main import main
     from dvstear.backends import SourceConfig, open_sources
+    from dvstear.cli.main import main
 
     out = tmp_path / "rt.mcap"
     assert (
@@ -186,8 +186,8 @@ def test_recording_replays_in_real_time_when_asked(tmp_path):
 
 
 def _ros_contract(kind, epoch_ns):
-    from dvstear.sources.contract import contract
     from dvstear.backends import SourceConfig, open_sources
+    from dvstear.sources.contract import contract
     from tests.sources.test_ros import _start_twin, _stop
 
     def probe(src):

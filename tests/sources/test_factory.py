@@ -7,8 +7,8 @@ import sys
 
 import pytest
 
-from dvstear.sources.base import SourceError
 from dvstear.backends import SOURCE_KINDS, SourceConfig, check_kind, open_sources
+from dvstear.sources.base import SourceError
 
 
 def test_kinds_and_the_unknown_one():

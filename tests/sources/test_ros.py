@@ -278,9 +278,9 @@ def _play(kind, rig, recording):
     import io
     from contextlib import redirect_stdout
 
+    from dvstear.backends import ros_client
     from dvstear.cli.main import main
     from dvstear.sources.contract import contract, stamp_ns
-    from dvstear.backends import ros_client
 
     client = ros_client(kind, node_name="dvstear_test")
     table = {t.name: t for t in contract()}

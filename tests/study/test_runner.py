@@ -56,9 +56,9 @@ def test_an_ar_trial_plays_the_demonstration_and_a_noar_trial_does_not(tmp_path)
     pixels of the video it wrote) while the trial is recorded; the No AR group's trial shows none."""
     import cv2
 
+    from dvstear.backends import SourceConfig, open_sources
     from dvstear.recording.reader import read_recording
     from dvstear.sim.oracle import oracle_calibration
-    from dvstear.backends import SourceConfig, open_sources
     from dvstear.study.runner import TrialOptions, run_trial
     from dvstear.study.simulate import simulated_participant
 

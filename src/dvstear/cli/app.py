@@ -59,7 +59,7 @@ def demonstration(args: argparse.Namespace, out_root: Path | None = None) -> tup
     """Where the twin's expert demonstration for this task and twin is kept, and the ``dvstear record``
     command that records it (the oracle calibration, started and ended by the expert's pedal taps)."""
     from dvstear import __version__
-    from dvstear.sim.twin import cache_root
+    from dvstear.sim.cache import cache_root
 
     root = out_root or cache_root() or Path(args.recordings)
     key = f"{args.task}-{args.setup}-{args.seed}-{args.errors.replace(':', '_')}-{args.resolution}-{__version__}"

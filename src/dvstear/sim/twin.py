@@ -13,17 +13,14 @@ Before the start the arms wait at their first pose; after the end they hold the 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import hashlib
 import json
 import logging
-import os
 import threading
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -38,6 +35,7 @@ from dvstear.kinematics.correction import touch_rolls
 from dvstear.kinematics.ik import psm_ik_track
 from dvstear.kinematics.tools import InstrumentGeometry, instrument_geometry
 from dvstear.sim import physics
+from dvstear.sim.cache import _plan_cache_read, _plan_cache_write
 from dvstear.sim.collision import ring_wire_clearance
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.errors import ErrorModel, built_task, session_optics
@@ -98,92 +96,6 @@ def _shared_entry(key: str) -> dict[str, Any]:
         else:
             _shared.move_to_end(key)
         return entry
-
-
-def cache_root() -> Path | None:
-    """``$DVSTEAR_CACHE_DIR`` or ``~/.cache/dvstear``; None with ``DVSTEAR_CACHE_DIR=off``."""
-    root = os.environ.get("DVSTEAR_CACHE_DIR") or str(Path.home() / ".cache" / "dvstear")
-    return None if root.lower() in ("off", "0", "none") else Path(root)
-
-
-def _cache_file(kind: str, key: str, suffix: str) -> Path | None:
-    """A cache entry's path: named by ``key`` and by the code it is computed from."""
-    root = cache_root()
-    if root is None:
-        return None
-    h = hashlib.sha256(key.encode())
-    h.update(_code_digest())
-    return root / kind / f"{h.hexdigest()[:32]}{suffix}"
-
-
-def _cache_put(f: Path, write: Callable[[Path], object], what: str) -> bool:
-    """Write a cache entry whole or not at all (a temporary file renamed over it: a reader never
-    sees half an entry). An unwritable cache (a read-only home) leaves it to be made again."""
-    try:
-        f.parent.mkdir(parents=True, exist_ok=True)
-        tmp = f.with_name(f"{f.stem}.{os.getpid()}.{threading.get_ident()}.tmp{f.suffix}")
-        write(tmp)
-        os.replace(tmp, f)
-        return True
-    except OSError as exc:
-        log.debug("%s not cached: %s", what, exc)
-        return False
-
-
-#: planned runs kept on disk (the newest)
-PLAN_CACHE_ENTRIES = 400
-
-
-def _plan_cache_file(plan_key: str) -> Path | None:
-    """Where a twin's planned joint trajectories are kept between processes (seconds of inverse
-    kinematics per twin, and every command and test process on the twin plans its own): named by
-    :attr:`DVRKTwin._plan_key` and the code it is computed from, like the robot draws."""
-    return _cache_file("twin-plans", plan_key, ".npz")
-
-
-def _plan_cache_read(plan_key: str, t_nodes: Array, names: tuple[str, ...]) -> dict[str, Array] | None:
-    """The joint nodes of each PSM, or None where there is no entry or it does not fit (damaged,
-    another node grid: planned again)."""
-    f = _plan_cache_file(plan_key)
-    if f is None or not f.is_file():
-        return None
-    try:
-        with np.load(f, allow_pickle=False) as z:
-            if not np.array_equal(z["t_nodes"], t_nodes):
-                return None
-            out = {n: np.asarray(z[n], dtype=np.float64) for n in names}
-    except (OSError, ValueError, KeyError, EOFError) as exc:
-        log.debug("twin plan cache entry %s unreadable (%s): planned again", f, exc)
-        return None
-    if any(q.shape != (t_nodes.size, 6) or not np.isfinite(q).all() for q in out.values()):
-        return None
-    return out
-
-
-def _plan_cache_write(plan_key: str, t_nodes: Array, nodes: dict[str, Array]) -> None:
-    f = _plan_cache_file(plan_key)
-    arrays: dict[str, Any] = {"t_nodes": t_nodes, **nodes}
-    if f is None or not _cache_put(f, lambda tmp: np.savez(tmp, **arrays), "twin plan"):
-        return
-    try:
-        # entries only: another process's file being written (``.tmp``) is not one to prune
-        entries = sorted((e for e in f.parent.glob("*.npz") if ".tmp" not in e.name), key=lambda e: e.stat().st_mtime)
-        for old in entries[:-PLAN_CACHE_ENTRIES]:  # about 0.3 MB each: the oldest go
-            old.unlink(missing_ok=True)
-    except OSError as exc:  # a race with another process pruning: nothing else changes
-        log.debug("twin plan cache not pruned: %s", exc)
-
-
-@functools.lru_cache(maxsize=1)
-def _code_digest() -> bytes:
-    pkg = Path(__file__).resolve().parent.parent
-    h = hashlib.sha256()
-    for sub in ("sim", "kinematics", "tasks", "geometry"):
-        for f in sorted((pkg / sub).rglob("*")):
-            if f.is_file() and f.suffix in (".py", ".yaml", ".json", ".jsonc"):
-                h.update(f.relative_to(pkg).as_posix().encode())
-                h.update(f.read_bytes())
-    return h.digest()
 
 
 def _seed_ints(*parts: object) -> list[int]:
