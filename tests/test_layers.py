@@ -33,12 +33,9 @@ LAYERS: list[set[str]] = [
     {"cli"},
 ]
 
-#: the upward imports left (module -> module): the twin's oracle calibration and its tools live in
-#: sim/ but are used by recording and playback (issue 31: supplied by the twin's backend instead)
-KNOWN_UPWARD: set[tuple[str, str]] = {
-    ("dvstear.playback.session", "dvstear.sim.oracle"),
-    ("dvstear.recording.session", "dvstear.sim.collision"),
-}
+#: the upward imports left (module -> module), each with what would remove it: none (the twin's
+#: oracle calibration and its collision circuit come with its ``Sources``, from ``backends``)
+KNOWN_UPWARD: set[tuple[str, str]] = set()
 
 
 def _package(module: str) -> str:

@@ -70,7 +70,27 @@ def _sim(cfg: SourceConfig) -> Sources:
     psms = twin.psm_names if cfg.psms is None else tuple(cfg.psms)
     tools = {p: twin.cart.psm(p).tool.key for p in twin.psm_names}
     robot.serials = twin.serials
-    return Sources("sim", robot, video, psms, tools, twin.setup.name, task=twin.task, twin=twin)
+    from functools import partial
+
+    from dvstear.sim.collision import SerialCollisionEmitter
+    from dvstear.sim.oracle import oracle_calibration
+
+    def circuit(now_ns: Any) -> SerialCollisionEmitter:
+        # the emulated Arduino lives in the twin's time (100 Hz of it, however fast the twin runs)
+        return SerialCollisionEmitter(twin.in_contact, clock=now_ns, contact_many=twin.in_contact_many)
+
+    return Sources(
+        "sim",
+        robot,
+        video,
+        psms,
+        tools,
+        twin.setup.name,
+        task=twin.task,
+        twin=twin,
+        oracle=partial(oracle_calibration, twin),
+        collision_circuit=circuit if twin.task.wire_chaser is not None else None,
+    )
 
 
 def _recording(cfg: SourceConfig) -> Sources:

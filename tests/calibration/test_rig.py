@@ -120,7 +120,7 @@ def test_the_twins_robot_is_its_robot_seed_and_a_session_checks_it(tmp_path):
     registration (nothing is recorded with another robot's calibration)."""
     from dvstear.backends import SourceConfig, open_sources
     from dvstear.calibration.rig import RigError
-    from dvstear.recording.session import session_calibration
+    from dvstear.calibration.session import session_calibration
 
     rig = Rig(tmp_path / "rig")
     with open_sources("sim", SourceConfig(seed=0, video=False)) as src:
@@ -131,6 +131,29 @@ def test_the_twins_robot_is_its_robot_seed_and_a_session_checks_it(tmp_path):
         pytest.raises(RigError, match="ECM: serial twin-0 in the rig, twin-5 now"),
     ):
         session_calibration(rig, src.robot, None, src.task, src.psms, src.tools)  # type: ignore[arg-type]
+    from dvstear.study.runner import RobotTee
+
+    with open_sources("sim", SourceConfig(seed=5, video=False)) as src:
+        # the study's and the app's branches of the robot stream are the same robot
+        assert RobotTee(src.robot).branch().serials == src.robot.serials
+
+
+def test_a_session_without_a_rig_is_the_twins_oracle_or_refused(tmp_path):
+    """``calibrate_session``: no rig on the twin gives its oracle (marked); no rig on a source that is
+    not the twin is refused, saying what to give."""
+    import dataclasses
+
+    from dvstear.backends import SourceConfig, open_sources
+    from dvstear.calibration.session import calibrate_session
+    from dvstear.errors import DvstearError
+
+    with open_sources("sim", SourceConfig(resolution=(640, 360))) as src:
+        session = calibrate_session(src, None)
+        assert session.oracle and session.registration is None and session.T_cor_right is None
+        assert session.cameras == tuple(src.require_video().cameras)
+        not_the_twin = dataclasses.replace(src, kind="ros2", oracle=None)
+        with pytest.raises(DvstearError, match="--source ros2 needs a rig"):
+            calibrate_session(not_the_twin, None)
 
 
 @pytest.mark.parametrize(

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dvstear.calibration.session import session_calibration
 from dvstear.geometry import rotation_angle_between
 from dvstear.recording.reader import read_recording
 from dvstear.recording.recorder import Recorder, recording_metadata
-from dvstear.recording.session import session_calibration
 from dvstear.recording.writer import RecordingWriter
 from dvstear.sim import DVRKTwin, SimRobotSource, SimVideoSource
 from dvstear.sim.endoscope import EndoscopeConfig

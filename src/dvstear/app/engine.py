@@ -304,22 +304,15 @@ class Engine:
         s = self.sources
         if s.task is None:
             raise DvstearError("no task is set up: choose one (--task)")
+        if self.rig is None and not self.oracle:
+            raise DvstearError("no rig: give --rig DIR (or calibrate one in the wizard)")
         branch = self.branch_sources()
         try:
-            if self.rig is not None:
-                from dvstear.recording.session import session_registration
+            from dvstear.calibration.session import calibrate_session
 
-                self.registration = session_registration(self.rig, branch.robot, self.video, s.task, s.psms, s.tools)
-                self.registration_oracle = False
-            elif self.oracle:
-                from dvstear.sim.oracle import oracle_calibration
-
-                assert s.twin is not None
-                cal = oracle_calibration(s.twin, branch.robot, self.video, s.psms)
-                self.registration = _OracleRegistration(cal, self.now_ns)
-                self.registration_oracle = True
-            else:
-                raise DvstearError("no rig: give --rig DIR (or calibrate one in the wizard)")
+            session = calibrate_session(s, self.rig, robot=branch.robot, video=self.video)
+            self.registration = session.registration or _OracleRegistration(session.calibration, self.now_ns)
+            self.registration_oracle = session.oracle
         finally:
             self.drop_branch(branch)
         self.emit("info", "task registered" + (" (the twin's true calibration: oracle)" if self.oracle else ""))

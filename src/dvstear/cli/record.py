@@ -107,8 +107,8 @@ def check_rig_or_oracle(args: argparse.Namespace, kind: str) -> bool:
 def run_record(args: argparse.Namespace) -> int:
     from dvstear.backends import open_sources
     from dvstear.calibration.rig import Rig
-    from dvstear.recording.session import RecordingSession, session_calibration
-    from dvstear.sim.oracle import oracle_calibration
+    from dvstear.calibration.session import calibrate_session
+    from dvstear.recording.session import RecordingSession
 
     if not args.duration > 0:
         raise UsageError("--duration must be positive")
@@ -116,25 +116,16 @@ def run_record(args: argparse.Namespace) -> int:
     oracle = check_rig_or_oracle(args, kind)
     sources = open_sources(kind, cfg)
     with sources:
-        video = sources.require_video()
+        sources.require_video()  # a recording is registered from the video: a source without one says so now
         assert sources.task is not None
-        if not oracle:
-            cal, T_right = session_calibration(
-                Rig(args.rig),
-                sources.robot,
-                video,
-                sources.task,
-                sources.psms,
-                sources.tools,
-                args.correction,
-                other_robot=args.other_robot,
-            )
-        else:
+        if oracle:
             sys.stderr.write(
                 "--oracle: the twin's true hand-eye and an ideal API correction (marked in the recording)\n"
             )
-            assert sources.twin is not None
-            cal, T_right = oracle_calibration(sources.twin, sources.robot, video, sources.psms), None
+        session_cal = calibrate_session(
+            sources, None if oracle else Rig(args.rig), model=args.correction, other_robot=args.other_robot
+        )
+        cal, T_right = session_cal.calibration, session_cal.T_cor_right
         session = RecordingSession(
             sources,
             cal,

@@ -26,6 +26,7 @@ import numpy as np
 
 from dvstear.backends import SourceConfig, open_sources
 from dvstear.calibration.rig import Rig
+from dvstear.calibration.session import session_calibration
 from dvstear.eval.ghost_accuracy import GhostErrors, ghost_errors, summary
 from dvstear.eval.ghost_eval import GhostEvalConfig, camera_moves, novice_twin
 from dvstear.eval.twin_calibration import calibrate_twin, report_dict
@@ -36,7 +37,7 @@ from dvstear.playback.outputs import StereoMp4Output
 from dvstear.playback.player import Player
 from dvstear.playback.trajectory import GhostTrajectory, calibration_from_rig
 from dvstear.recording.reader import read_recording
-from dvstear.recording.session import RecordingSession, SessionEvent, session_calibration
+from dvstear.recording.session import RecordingSession, SessionEvent
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.errors import ErrorModel
 from dvstear.sim.twin import DVRKTwin

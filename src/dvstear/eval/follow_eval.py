@@ -21,12 +21,12 @@ import numpy as np
 
 from dvstear.backends import SourceConfig, open_sources
 from dvstear.calibration.rig import Rig
+from dvstear.calibration.session import session_calibration
 from dvstear.eval.ghost_eval import camera_moves, expert_twin, novice_session_rig
 from dvstear.playback.follow import FollowScorer
 from dvstear.playback.player import EcmTrack
 from dvstear.playback.trajectory import GhostTrajectory
 from dvstear.recording.reader import read_recording
-from dvstear.recording.session import session_calibration
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.errors import ErrorModel
 from dvstear.sim.expert import follower

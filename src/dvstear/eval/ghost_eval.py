@@ -29,6 +29,7 @@ import numpy as np
 
 from dvstear.backends import SourceConfig, open_sources
 from dvstear.calibration.rig import Rig
+from dvstear.calibration.session import session_calibration
 from dvstear.camera.model import for_video
 from dvstear.chain import TaskCalibration
 from dvstear.errors import DvstearError
@@ -39,7 +40,6 @@ from dvstear.playback.rcm import RcmGhostTrajectory, shaft_rcm_distance_m
 from dvstear.playback.session import rcm_trajectory
 from dvstear.playback.trajectory import GhostTrajectory, calibration_from_metadata, calibration_from_rig
 from dvstear.recording.reader import Recording, read_recording
-from dvstear.recording.session import session_calibration
 from dvstear.registration.scene import N_FRAME
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.errors import ErrorModel

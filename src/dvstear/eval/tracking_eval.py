@@ -22,6 +22,7 @@ import numpy as np
 
 from dvstear.backends import SourceConfig, open_sources
 from dvstear.calibration.rig import Rig
+from dvstear.calibration.session import session_calibration
 from dvstear.camera.model import for_video
 from dvstear.eval.ghost_accuracy import ghost_errors, summary
 from dvstear.eval.ghost_eval import GhostEvalConfig, expert_twin, novice_twin
@@ -29,7 +30,6 @@ from dvstear.geometry.transforms import rotation_angle_between
 from dvstear.playback.player import EcmTrack
 from dvstear.playback.trajectory import GhostTrajectory
 from dvstear.recording.reader import read_recording
-from dvstear.recording.session import session_calibration
 from dvstear.registration.tracking import ECM_TRACKING, TaskTracker
 from dvstear.sim.twin import TwinTruth
 from dvstear.sources.base import ArmState

@@ -141,10 +141,10 @@ class PlaybackSession:
         """``calibration``: a registration already made on these sources (the operator app registers
         once for the live view, the validation and every playback): eq. 1's constants and whether
         they are the twin's truth. Without it the task is registered now."""
+        from dvstear.calibration.session import calibrate_session
         from dvstear.playback.compositor import Compositor
         from dvstear.playback.outputs import StereoMp4Output, WindowOutput
         from dvstear.playback.player import Player
-        from dvstear.recording.session import session_calibration
         from dvstear.render.ghost import GhostStyle
 
         if not options.speed > 0:
@@ -164,19 +164,11 @@ class PlaybackSession:
         if calibration is not None:
             cal, self.oracle = calibration
             cams = (rig.camera("left"), rig.camera("right")) if rig is not None and not self.oracle else video.cameras
-        elif rig is not None:
-            cal, _ = session_calibration(
-                rig, sources.robot, video, task, live_psms, sources.tools, other_robot=options.other_robot
-            )
-            cams = (rig.camera("left"), rig.camera("right"))
         else:
-            if sources.twin is None:
-                raise DvstearError(f"--source {sources.kind} needs a rig (its cameras, hand-eye and API correction)")
-            from dvstear.sim.oracle import oracle_calibration
-
-            log.warning("no rig: using the twin's true calibration (demo only)")
-            cal = oracle_calibration(sources.twin, sources.robot, video, live_psms)
-            cams = video.cameras
+            if rig is None and sources.oracle is not None:
+                log.warning("no rig: using the twin's true calibration (demo only)")
+            session = calibrate_session(sources, rig, video=video, other_robot=options.other_robot)
+            cal, cams = session.calibration, session.cameras
         self.calibration = cal
         if options.ghost not in ("expert", "rcm"):
             raise DvstearError(f"unknown ghost {options.ghost!r} (expert or rcm)")

@@ -1,7 +1,7 @@
-"""A recording session: the constants of eq. 1 from a rig and a registration now, then the recording.
+"""A recording session: the recording, with eq. 1's constants from the session's calibration.
 
-:func:`session_calibration` registers the task (Algorithm 1, both eyes) and combines it with the
-rig's hand-eye and API correction. :class:`RecordingSession` is the whole session the CLI, the
+The calibration of a session (the task registered now, with a rig or the twin's oracle) is
+:func:`dvstear.calibration.session.calibrate_session`. :class:`RecordingSession` is the whole session the CLI, the
 evaluation, the study and the UI run: wait for the start pedal (if asked), the collision sensor's
 handshake, the loop, the segment marks, the timing statistics and a clean close, reporting what
 happens as :class:`SessionEvent` objects instead of printing.
@@ -18,16 +18,12 @@ from typing import Any
 
 import numpy as np
 
-from dvstear.calibration.collect import register_now
-from dvstear.calibration.rig import Rig
 from dvstear.chain import TaskCalibration
 from dvstear.errors import DvstearError
 from dvstear.recording.recorder import Recorder, RecorderStats, recording_metadata
 from dvstear.recording.writer import RecordingWriter
-from dvstear.registration.scene import RegistrationResult
-from dvstear.sources.base import ArmState, ButtonEvent, RobotMessage, RobotSource, SourceError, VideoSource
+from dvstear.sources.base import ArmState, ButtonEvent, RobotMessage, RobotSource
 from dvstear.sources.bundle import Sources
-from dvstear.tasks.definition import TaskDefinition
 
 log = logging.getLogger(__name__)
 
@@ -35,12 +31,8 @@ __all__ = [
     "RecordingSession",
     "SessionError",
     "SessionEvent",
-    "SessionRegistration",
     "SessionSummary",
     "bag_path",
-    "latest_ecm",
-    "session_calibration",
-    "session_registration",
 ]
 
 
@@ -52,21 +44,6 @@ def bag_path(out: str | Path) -> Path:
     """``run1.mcap`` -> the bag folder ``run1/`` (holding ``run1.mcap``); a folder name stays as it is."""
     p = Path(out)
     return p.with_suffix("") if p.suffix == ".mcap" else p
-
-
-def latest_ecm(robot: RobotSource, tries: int = 50, wait_s: float = 10.0) -> ArmState:
-    """The newest valid ECM sample, reading the source for at least ``tries`` short waits and
-    ``wait_s`` seconds (a ROS subscription just made can take seconds to connect on a busy machine)."""
-    deadline = time.monotonic() + wait_s
-    n = 0
-    while True:
-        robot.read(timeout_s=0.05)
-        ecm = robot.latest("ECM")
-        if ecm is not None and ecm.measured_cp is not None:
-            return ecm
-        n += 1
-        if n >= tries and time.monotonic() >= deadline:
-            raise SourceError(f"no valid /ECM/measured_cp from the robot in {wait_s:g} s; is the console running?")
 
 
 class _Prepended(RobotSource):
@@ -98,84 +75,6 @@ class _Prepended(RobotSource):
 
     def latest(self, arm: str) -> ArmState | None:
         return self.source.latest(arm)
-
-
-@dataclass(frozen=True)
-class SessionRegistration:
-    """The task registered now, combined with the rig: eq. 1's constants and how the registration went."""
-
-    calibration: TaskCalibration
-    T_cor_right: dict[str, np.ndarray]
-    left: RegistrationResult
-    right: RegistrationResult
-    stamp_ns: int  # the last frame registered
-    stereo: bool
-
-
-def session_registration(
-    rig: Rig,
-    robot: RobotSource,
-    video: VideoSource,
-    task: TaskDefinition,
-    psms: tuple[str, ...],
-    tools: dict[str, str] | None = None,
-    model: str | None = None,
-    stereo: bool = True,
-    other_robot: bool = False,
-) -> SessionRegistration:
-    """:func:`session_calibration` with the registrations themselves (markers, inliers, reprojection
-    error): what the operator app shows."""
-    from dvstear.calibration.kinematic_correction import rig_corrections_at
-
-    # a rig of another robot (its arms' serials) or other instruments is refused before anything is used
-    rig.check_robot(robot.serials, tools, other_robot)
-
-    cams = (rig.camera("left"), rig.camera("right"))
-    task = rig.as_built(task)  # the markers where the rig's survey found them, when it has one
-    use_stereo = stereo and rig.has_stereo()
-    left, right, stamp = register_now(video, task, cams, lc_T_rc=rig.stereo_or_none() if use_stereo else None)
-    ecm = latest_ecm(robot)
-    assert ecm.measured_cp is not None
-    tool_of = {p: (tools or {}).get(p, "LARGE_NEEDLE_DRIVER:420006[1]") for p in psms}
-    T_left, T_right, joints, _ = rig_corrections_at(rig, psms, tool_of, ecm.measured_cp, model)
-    cal = TaskCalibration(
-        left.c_T_s,
-        right.c_T_s,
-        rig.ecm_T_c("left"),
-        rig.ecm_T_c("right"),
-        ecm.measured_cp,
-        T_left,
-        joints,
-        accepted_implausible=rig.accepted_implausible(),
-    )
-    return SessionRegistration(cal, T_right, left, right, stamp, use_stereo)
-
-
-def session_calibration(
-    rig: Rig,
-    robot: RobotSource,
-    video: VideoSource,
-    task: TaskDefinition,
-    psms: tuple[str, ...],
-    tools: dict[str, str] | None = None,
-    model: str | None = None,
-    stereo: bool = True,
-    other_robot: bool = False,
-) -> tuple[TaskCalibration, dict[str, np.ndarray]]:
-    """Register the task now and combine it with the rig's calibrations.
-
-    The registration is stereo (one pose from both eyes, :func:`~dvstear.registration.scene.register_stereo`)
-    when the rig has a stereo calibration and ``stereo``, else Algorithm 1 per eye; against the
-    rig's survey of the task's markers when it has one (:meth:`~dvstear.calibration.rig.Rig.as_built`).
-
-    The rig's API corrections (``model``: ``rigid``, ``pose`` or the rig's choice) are carried from
-    the ECM pose of their touches to the ECM pose now. Returns the calibration (left-camera chain,
-    as recorded) and the right-eye ``T_cor`` per PSM. A PSM without an API correction in the rig
-    gets the identity (and a warning). A rig made on another robot (:meth:`~dvstear.calibration.rig.Rig.check_robot`)
-    is refused unless ``other_robot``.
-    """
-    reg = session_registration(rig, robot, video, task, psms, tools, model, stereo, other_robot)
-    return reg.calibration, reg.T_cor_right
 
 
 @dataclass(frozen=True)
@@ -369,15 +268,9 @@ class RecordingSession:
         from dvstear.recording.collision_sensor import CollisionSensor
 
         now_ns = self.robot.clock.now_ns
-        if s.twin is not None and s.twin.task.wire_chaser is not None:
+        if s.collision_circuit is not None:
             # the twin's circuit on a pseudo-terminal, read by the same code as a real Arduino
-            from dvstear.sim.collision import SerialCollisionEmitter
-
-            twin = s.twin
-            # the emulated Arduino lives in the twin's time (100 Hz of it, however fast the twin runs)
-            self._emitter = SerialCollisionEmitter(
-                twin.in_contact, clock=now_ns, contact_many=twin.in_contact_many
-            ).start()
+            self._emitter = s.collision_circuit(now_ns).start()
             self._sensor = CollisionSensor(
                 self.collision_port or self._emitter.port, now_ns=now_ns, millis_on_clock=not self.collision_port
             ).start()

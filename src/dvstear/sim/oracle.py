@@ -48,7 +48,7 @@ def oracle_api_correction(twin: DVRKTwin, psm: str, eye: str = "left") -> np.nda
 
 
 def _latest_ecm_pose(robot: RobotSource) -> np.ndarray:
-    from dvstear.recording.session import latest_ecm
+    from dvstear.calibration.session import latest_ecm
 
     return latest_ecm(robot).measured_cp  # type: ignore[return-value]
 

@@ -8,6 +8,7 @@ above every backend.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
@@ -15,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 from dvstear.sources.base import FrameSink, RobotSource, SourceError, VideoSource
 
 if TYPE_CHECKING:
+    from dvstear.chain import TaskCalibration
     from dvstear.sim.twin import DVRKTwin
     from dvstear.sources.ros_common import RosClient
     from dvstear.tasks.definition import TaskDefinition
@@ -104,6 +106,12 @@ class Sources:
     task: TaskDefinition | None = None
     twin: DVRKTwin | None = None
     client: RosClient | None = None
+    #: the twin's true calibration for a session without a rig (``--oracle``), supplied by the
+    #: twin's backend: ``oracle(robot, video, psms) -> TaskCalibration``; None for every other source
+    oracle: Callable[[RobotSource, VideoSource, tuple[str, ...]], TaskCalibration] | None = None
+    #: the twin's collision circuit as an emulated Arduino on a pseudo-terminal (a wire chaser on
+    #: the twin): ``collision_circuit(now_ns) -> emitter`` (``.start()``, ``.port``, ``.stop()``)
+    collision_circuit: Callable[[Callable[[], int]], Any] | None = None
     rig_name: str = "jhu_daVinci"
     _outputs: list[FrameSink] = field(default_factory=list, repr=False)
 

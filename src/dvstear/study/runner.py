@@ -91,6 +91,7 @@ class _Branch(RobotSource):
         super().__init__()
         self._tee, self._q = tee, queue
         self.arms = tee.source.arms
+        self.serials = tee.source.serials  # the same robot: a rig is checked against it
 
     @property
     def clock(self) -> Clock:
@@ -165,17 +166,10 @@ def calibrate_with(rig: Any) -> Calibrate:
     """A trial's calibration: the task registered now with ``rig`` (None: the twin's oracle)."""
 
     def calibrate(s: Sources) -> tuple[TaskCalibration, dict[str, np.ndarray] | None]:
-        from dvstear.recording.session import session_calibration
+        from dvstear.calibration.session import calibrate_session
 
-        video = s.require_video()
-        assert s.task is not None  # given: the step's task
-        if rig is not None:
-            return session_calibration(rig, s.robot, video, s.task, s.psms, s.tools)
-        from dvstear.sim.oracle import oracle_calibration
-
-        if s.twin is None:
-            raise StudyError(f"--source {s.kind} needs a rig (the oracle is the twin's)")
-        return oracle_calibration(s.twin, s.robot, video, s.psms), None
+        session = calibrate_session(s, rig)
+        return session.calibration, session.T_cor_right
 
     return calibrate
 
