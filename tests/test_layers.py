@@ -95,3 +95,13 @@ def test_the_check_sees_an_upward_import(tmp_path):
         "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from dvstear.sim.twin import DVRKTwin\n"
     )
     assert upward(import_edges(pkg)) == {("dvstear.geometry.bad", "dvstear.recording.recorder")}
+
+
+def test_no_two_modules_import_each_other():
+    """Within a package too: a module pair that imports each other (lazily or not) is one room in two
+    files; annotations (``TYPE_CHECKING``) aside."""
+    edges = import_edges()
+    pairs = sorted({tuple(sorted((a, b))) for a, b in edges if (b, a) in edges and a != b})
+    # a package's __init__ importing its modules, which import a sibling through the package, is no room
+    pairs = [(a, b) for a, b in pairs if not (b.startswith(a + ".") or a.startswith(b + "."))]
+    assert not pairs, f"modules importing each other: {pairs}"

@@ -80,8 +80,8 @@ def test_hand_eye_guidance_names_the_rotation_the_poses_lack():
     """The wizard's advice for the next ECM pose: the direction rotated least so far, as an ECM move."""
     from scipy.spatial.transform import Rotation
 
+    from dvstear.calibration.collect import rotation_advice
     from dvstear.calibration.handeye import motion_axis_scatter
-    from dvstear.calibration.workflow import rotation_advice
 
     def pose(rv):
         t = np.eye(4)

@@ -424,8 +424,8 @@ class IntrinsicsActivity(_FitMixin, Activity):
     def __init__(
         self, rig: Any, board: Any = None, views: int = 20, min_motion_px: float = 30.0, seed: int = 0
     ) -> None:
+        from dvstear.calibration.collect import BoardViewCollector
         from dvstear.calibration.intrinsics import Board
-        from dvstear.calibration.workflow import BoardViewCollector
 
         self.rig = rig
         self.board = board or Board("checkerboard", 9, 6, 0.003)
@@ -554,7 +554,7 @@ class HandEyeActivity(_FitMixin, Activity):
         self.deadline_ns: int | None = None
 
     def start(self, engine: Engine) -> None:
-        from dvstear.calibration.workflow import HandEyeCollector
+        from dvstear.calibration.collect import HandEyeCollector
 
         if engine.kind == "sim":
             from dvstear.eval.twin_calibration import tour_end_s, twin_ecm_tour
@@ -774,7 +774,8 @@ class TrialActivity(Activity):
         self.outcome: dict[str, Any] = {}
 
     def start(self, engine: Engine) -> None:
-        from dvstear.study.runner import Trial, TrialOptions, calibrate_with, twin_participant
+        from dvstear.study.runner import Trial, TrialOptions, calibrate_with
+        from dvstear.study.simulate import twin_participant
 
         nxt = self.study.next_step(self.participant)
         if nxt is None or nxt[0].kind != "trial":

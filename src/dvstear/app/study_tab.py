@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import threading
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from PySide6 import QtCore, QtWidgets
 
 from dvstear.app.engine import EngineEvent
-from dvstear.app.window import MainWindow, _Tab
+from dvstear.app.tab import Tab as _Tab
+
+if TYPE_CHECKING:
+    from dvstear.app.window import MainWindow
 
 __all__ = ["StudyTab", "SuccessDialog", "TlxDialog"]
 

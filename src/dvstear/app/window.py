@@ -17,6 +17,7 @@ from typing import Any
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from dvstear.app.engine import Engine, EngineEvent
+from dvstear.app.tab import Tab as _Tab
 from dvstear.app.widgets import EyeWindow, LatencyProbe, StereoView, Timeline
 from dvstear.calibration.kinematic_correction import API_TOUCHES
 
@@ -31,30 +32,6 @@ PARTS = ("shaft", "body", "jaw_left", "jaw_right")
 def _fmt_s(s: float) -> str:
     m, sec = divmod(max(0.0, s), 60)
     return f"{int(m):02d}:{sec:04.1f}"
-
-
-class _Tab(QtWidgets.QWidget):
-    def __init__(self, win: MainWindow) -> None:
-        super().__init__()
-        self.win = win
-        self.engine: Engine = win.engine
-
-    def act(self, slot: str, method: str, *args: Any) -> None:
-        """Call ``method`` of the engine's activity in ``slot`` (on the engine thread)."""
-
-        def run() -> None:
-            a = self.engine.activities.get(slot)
-            if a is None:
-                raise RuntimeError(f"no {slot} is running")
-            getattr(a, method)(*args)
-
-        self.engine.call(run)
-
-    def update_status(self, status: dict[str, Any]) -> None:
-        pass
-
-    def on_event(self, event: EngineEvent) -> None:
-        pass
 
 
 # --- recording ----------------------------------------------------------------------------------------

@@ -15,16 +15,18 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from dvstear.calibration import plausibility
-from dvstear.calibration.intrinsics import Board, BoardView, CalibrationError
+from dvstear.calibration.handeye import check_motion_axes, motion_axis_scatter
+from dvstear.calibration.intrinsics import Board, BoardView, CalibrationError, detect_board
 from dvstear.camera.model import CameraModel, for_video
 from dvstear.registration.aruco import Detection, MarkerDetector, RegistrationError
 from dvstear.registration.scene import N_DETECT, N_FRAME, RegistrationResult, register_scene, register_stereo
 from dvstear.registration.survey import SurveyResult, SurveyView, survey_markers
-from dvstear.sources.base import ArmState, ButtonEvent, RobotSource, VideoSource
+from dvstear.sources.base import ArmState, ButtonEvent, RobotMessage, RobotSource, StereoFrame, VideoSource
 from dvstear.tasks.definition import TaskDefinition
 
 if TYPE_CHECKING:
@@ -38,6 +40,8 @@ REGISTRATION_ATTEMPTS = 3
 Array = NDArray[np.float64]
 
 __all__ = [
+    "BoardViewCollector",
+    "HandEyeCollector",
     "HandEyeSample",
     "TouchCollector",
     "TouchSample",
@@ -48,6 +52,7 @@ __all__ = [
     "collect_touches",
     "register_now",
     "register_view",
+    "rotation_advice",
     "survey_hand_eye_samples",
     "touches_from_samples",
 ]
@@ -153,11 +158,10 @@ def collect_hand_eye_samples(
 ) -> list[HandEyeSample]:
     """One sample per still ECM pose, ``poses`` of them (fewer if the sources end or ``until_ns`` passes).
 
-    A blocking loop over :class:`~dvstear.calibration.workflow.HandEyeCollector` (what the operator
+    A blocking loop over :class:`HandEyeCollector` (what the operator
     app feeds from its own loop): the ECM still for ``settle_s`` with the camera pedal up, the next
     ``frames_per_pose`` frames registered (both eyes with the stereo calibration ``lc_T_rc``).
     """
-    from dvstear.calibration.workflow import HandEyeCollector
 
     c = HandEyeCollector(task, cameras, poses, frames_per_pose, settle_s, still_rad, lc_T_rc)
     while not c.done:
@@ -346,12 +350,11 @@ def collect_board_views(
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[list[BoardView], list[BoardView]]:
     """Board views from a live stereo source: a blocking loop over
-    :class:`~dvstear.calibration.workflow.BoardViewCollector` (a frame is kept when both eyes see the
+    :class:`BoardViewCollector` (a frame is kept when both eyes see the
     whole board and it moved by ``min_motion_px`` since the last kept view).
 
     Returns (left views, right views), paired by name, for :func:`calibrate_stereo`.
     """
-    from dvstear.calibration.workflow import BoardViewCollector
 
     c = BoardViewCollector(board, views, min_motion_px)
     for _ in range(max_frames):
@@ -363,3 +366,195 @@ def collect_board_views(
         if c.feed(frame) is not None and progress:
             progress(len(c.left), views)
     return c.left, c.right
+
+
+# --- live collection, one message and one frame at a time (the wizard's and collect's) ---
+
+
+class BoardViewCollector:
+    """Board views from live stereo frames: a frame is kept when both eyes see the whole board and it
+    moved by ``min_motion_px`` (mean corner displacement) since the last kept view.
+
+    :attr:`coverage` is the image area the kept views' corners covered (a ``grid`` of cells per eye):
+    what the wizard shows, and what :func:`intrinsics_from_views` judges.
+    """
+
+    def __init__(self, board: Board, views: int, min_motion_px: float = 30.0, grid: tuple[int, int] = (8, 6)) -> None:
+        self.board, self.wanted, self.min_motion_px, self.grid = board, int(views), float(min_motion_px), grid
+        self.left: list[BoardView] = []
+        self.right: list[BoardView] = []
+        self.size: tuple[int, int] | None = None
+        self.cells = np.zeros((2, grid[1], grid[0]), dtype=np.int32)  # eye, row, column: corners seen
+        self.frames = 0
+        self._last: Array | None = None
+
+    @property
+    def done(self) -> bool:
+        return len(self.left) >= self.wanted
+
+    @property
+    def coverage(self) -> float:
+        """The fraction of the image's cells where a kept view had a corner (the worse eye)."""
+        return float(min((self.cells[e] > 0).mean() for e in range(2)))
+
+    def feed(self, frame: StereoFrame) -> BoardView | None:
+        """Look at one frame; the left view if it was kept."""
+        if self.done:
+            return None
+        self.frames += 1
+        h, w = frame.left.shape[:2]
+        self.size = (w, h)
+        name = f"{len(self.left):03d}"
+        lv = detect_board(cv2.cvtColor(frame.left, cv2.COLOR_RGB2GRAY), self.board, name)
+        if lv is None:
+            return None
+        last = self._last
+        if (
+            last is not None
+            and lv.image_points.shape == last.shape
+            and float(np.mean(np.linalg.norm(lv.image_points - last, axis=1))) < self.min_motion_px
+        ):
+            return None
+        rv = detect_board(cv2.cvtColor(frame.right, cv2.COLOR_RGB2GRAY), self.board, name)
+        if rv is None or len(rv.image_points) != len(lv.image_points):
+            return None
+        self.left.append(lv)
+        self.right.append(rv)
+        self._last = lv.image_points
+        for e, v in enumerate((lv, rv)):
+            gx = np.clip((v.image_points[:, 0] / w * self.grid[0]).astype(int), 0, self.grid[0] - 1)
+            gy = np.clip((v.image_points[:, 1] / h * self.grid[1]).astype(int), 0, self.grid[1] - 1)
+            np.add.at(self.cells[e], (gy, gx), 1)
+        return lv
+
+
+class HandEyeCollector:
+    """:func:`~dvstear.calibration.collect.collect_hand_eye_samples` one message and one frame at a time.
+
+    Feed it the robot's messages (:meth:`feed_robot`) and the video's frames (:meth:`feed_frame`):
+    whenever the ECM has been still for ``settle_s`` with the camera pedal up, the next
+    ``frames_per_pose`` frames are registered (both eyes, stereo with ``lc_T_rc``) and kept with
+    the reported ``cart_T_ecm``. :attr:`spread` is the motion set's conditioning so far (the rotation
+    axes' spread of :func:`~dvstear.calibration.handeye.check_motion_axes`; 0 to 1, 0.02 the least).
+    """
+
+    def __init__(
+        self,
+        task: TaskDefinition,
+        cameras: tuple[CameraModel, CameraModel],
+        poses: int,
+        frames_per_pose: int = N_FRAME,
+        settle_s: float = 0.3,
+        still_rad: float = 2e-3,
+        lc_T_rc: Array | None = None,
+    ) -> None:
+        self.task, self.cameras, self.wanted = task, cameras, int(poses)
+        self.frames_per_pose, self.settle_ns, self.still_rad = frames_per_pose, int(settle_s * 1e9), still_rad
+        self.lc_T_rc = lc_T_rc
+        self.samples: list[HandEyeSample] = []
+        self.detector = MarkerDetector(task.aruco_dictionary)
+        self.failed = 0
+        self.spread = 0.0
+        #: what the next pose should add (the least rotated direction so far), for the person at the console
+        self.advice = "move the endoscope to a still pose with the markers in view"
+        self.state = "moving"  # moving | capturing
+        self._pedal = False
+        self._still_since: int | None = None
+        self._last_q: Array | None = None
+        self._taken_here = False
+        self._now = 0
+        self._ecm: ArmState | None = None
+        self._dl: list[Detection] = []
+        self._dr: list[Detection] = []
+
+    @property
+    def done(self) -> bool:
+        return len(self.samples) >= self.wanted
+
+    def feed_robot(self, messages: Sequence[RobotMessage]) -> None:
+        for m in messages:
+            self._now = max(self._now, m.stamp_ns)
+            if isinstance(m, ButtonEvent) and m.button == "camera":
+                self._pedal = m.pressed
+                if self._pedal:
+                    self._still_since, self._taken_here = None, False
+                    self._abort_capture()
+            elif isinstance(m, ArmState) and m.arm == "ECM" and m.valid:
+                self._ecm = m
+                q = m.joint_positions
+                if self._last_q is None or np.max(np.abs(q - self._last_q)) > self.still_rad:
+                    self._still_since, self._taken_here = (None if self._pedal else m.stamp_ns), False
+                    self._last_q = q
+                    self._abort_capture()
+                elif self._still_since is None and not self._pedal:
+                    self._still_since = m.stamp_ns
+
+    def _abort_capture(self) -> None:
+        if self.state == "capturing":
+            self.state, self._dl, self._dr = "moving", [], []
+
+    @property
+    def ready(self) -> bool:
+        """Still long enough at a pose not yet taken: the next frames are registered."""
+        return (
+            not self.done
+            and not self._pedal
+            and not self._taken_here
+            and self._still_since is not None
+            and self._now - self._still_since >= self.settle_ns
+        )
+
+    def feed_frame(self, frame: StereoFrame) -> HandEyeSample | None:
+        """A frame; the new sample when this frame completed a pose's registration."""
+        if self.state == "moving":
+            if not self.ready or frame.stamp_ns < (self._still_since or 0) + self.settle_ns:
+                return None
+            self.state, self._dl, self._dr = "capturing", [], []
+        self._dl.append(self.detector.detect(frame.left))
+        self._dr.append(self.detector.detect(frame.right))
+        if len(self._dl) < self.frames_per_pose:
+            return None
+        self.state = "moving"
+        self._taken_here = True
+        w, h = frame.left.shape[1], frame.left.shape[0]
+        cams = self.cameras
+        cams = for_video(cams, (w, h))
+        view = SurveyView(self._dl, self._dr, cams)
+        self._dl, self._dr = [], []
+        try:
+            left, right = register_view(view, self.task, min(N_DETECT, 2 * self.frames_per_pose), self.lc_T_rc)
+        except RegistrationError as exc:
+            self.failed += 1
+            log.warning("no registration at this ECM pose (%s); move the endoscope on", exc)
+            return None
+        if self._ecm is None or self._ecm.measured_cp is None:
+            raise CalibrationError("no valid /ECM/measured_cp received")
+        sample = HandEyeSample(frame.stamp_ns, self._ecm.measured_cp.copy(), left, right, view)
+        self.samples.append(sample)
+        if len(self.samples) >= 2:
+            poses = np.stack([s.cart_T_ecm for s in self.samples])
+            n = len(poses)
+            pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+            try:
+                self.spread = check_motion_axes(poses, pairs)
+            except CalibrationError:
+                self.spread = 0.0
+            self.advice = rotation_advice(*motion_axis_scatter(poses, pairs))
+        return sample
+
+
+#: the ECM tip's axes (dVRK camera convention: x left, y up, z along the view) as the moves that rotate about them
+_ECM_MOVES = ("tilt the view up or down (ECM pitch)", "pan it left or right (ECM yaw)", "roll the endoscope")
+
+
+def rotation_advice(eigenvalues: Array, eigenvectors: Array) -> str:
+    """The next pose that conditions the hand-eye best: a rotation about the direction rotated least so
+    far (the scatter's smallest eigenvalue), named as the ECM move that makes it."""
+    if eigenvalues[-1] <= 0.0:
+        return "rotate the endoscope: no pose so far differs in orientation"
+    axis = np.abs(eigenvectors[:, 0])
+    k = int(np.argmax(axis))
+    share = float(eigenvalues[0] / eigenvalues[-1])
+    if share > 0.3:
+        return "the rotations are well spread: vary any of pitch, yaw and roll"
+    return f"next: {_ECM_MOVES[k]} (least rotated so far: {100 * share:.0f} % of the most)"

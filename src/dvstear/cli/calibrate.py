@@ -685,8 +685,9 @@ def run_collect_camera(args: argparse.Namespace) -> int:
     import dataclasses
 
     from dvstear.backends import open_sources
+    from dvstear.calibration.collect import BoardViewCollector
     from dvstear.calibration.rig import Rig
-    from dvstear.calibration.workflow import BoardViewCollector, intrinsics_from_views
+    from dvstear.calibration.workflow import intrinsics_from_views
 
     board = _board(args)
     kind, cfg = source_config(args, task=args.task)

@@ -419,7 +419,7 @@ def run_next(args: argparse.Namespace) -> int:
     kind, cfg = source_config(args, task=step.task)
     oracle = check_rig_or_oracle(args, kind)
     if kind == "sim":
-        from dvstear.study.runner import twin_participant
+        from dvstear.study.simulate import twin_participant
 
         cfg.seed = study.seed  # the study's robot
         cfg.twin_overrides = twin_participant(study, args.participant, step, attempt)

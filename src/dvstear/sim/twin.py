@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import PchipInterpolator
 
+import dvstear.sim.physics as physics
 from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import invert
 from dvstear.kinematics.arms import PSMKinematics
@@ -34,7 +35,6 @@ from dvstear.kinematics.cart import PatientCart
 from dvstear.kinematics.correction import touch_rolls
 from dvstear.kinematics.ik import psm_ik_track
 from dvstear.kinematics.tools import InstrumentGeometry, instrument_geometry
-from dvstear.sim import physics
 from dvstear.sim.cache import _plan_cache_read, _plan_cache_write
 from dvstear.sim.collision import ring_wire_clearance
 from dvstear.sim.endoscope import EndoscopeConfig

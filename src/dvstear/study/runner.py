@@ -54,7 +54,6 @@ __all__ = [
     "calibrate_with",
     "run_break",
     "run_trial",
-    "twin_participant",
 ]
 
 
@@ -174,21 +173,12 @@ def calibrate_with(rig: Any) -> Calibrate:
     return calibrate
 
 
-def twin_participant(study: Study, participant: str, step: Step, attempt: int) -> dict[str, Any]:
-    """On the twin, the simulated participant who stands in for ``participant`` at this step (the
-    study's robot, the participant's skill and practice): the twin's overrides."""
-    from dvstear.study.simulate import simulated_participant
-
-    performer = simulated_participant(study, participant, step, attempt)
-    return {"performer": performer, "robot_seed": study.seed}
-
-
 class Trial:
     """One trial of ``participant`` on ``sources`` (started), step by step: what :func:`run_trial` runs in
     a loop and the operator app steps from its engine (which hands it the video frames it reads).
 
     ``calibrate(sources)`` gives eq. 1's constants and the right eye's corrections (the rig's
-    :func:`~dvstear.recording.session.session_calibration`, or the twin's oracle); it runs on its
+    :func:`~dvstear.calibration.session.calibrate_session`, or the twin's oracle); it runs on its
     own branch of the robot stream, so a start tap made while the task is being registered still
     starts the trial. ``rig``: what the AR playback registers with (as ``dvstear play``; None: the
     twin's truth). ``oracle``: the calibration is the twin's truth (said in the recording's

@@ -61,6 +61,7 @@ __all__ = [
     "simulated_answers",
     "simulated_participant",
     "simulated_tlx",
+    "twin_participant",
 ]
 
 #: ``--quick``: one task, one practice and one evaluation trial (for tests and a first look)
@@ -220,6 +221,13 @@ def simulated_participant(
     rng = np.random.default_rng(_ints("trial", study.seed, pid, step.key, attempt))
     variant = int.from_bytes(hashlib.sha256(repr((pid, step.key, attempt)).encode()).digest()[:4], "little") or 1
     return performer_for(m, skill_of(study.seed, pid), experience_of(study, pid, step.task, m), variant, rng)
+
+
+def twin_participant(study: Study, participant: str, step: Step, attempt: int) -> dict[str, Any]:
+    """On the twin, the simulated participant who stands in for ``participant`` at this step (the
+    study's robot, the participant's skill and practice): the twin's overrides."""
+    performer = simulated_participant(study, participant, step, attempt)
+    return {"performer": performer, "robot_seed": study.seed}
 
 
 def simulated_answers(
