@@ -55,7 +55,8 @@ def test_collect_hand_eye_saves_into_the_rig(rig, capsys):
     # error moves the best hand-eye millimetres off the camera's mounting on the scope)
     import dataclasses
 
-    from dvstear.eval.twin_calibration import effective_hand_eye, tour_pose_stamps_ns, twin_ecm_tour
+    from dvstear.eval.twin_calibration import effective_hand_eye
+    from dvstear.sim.calibration_script import tour_pose_stamps_ns, twin_ecm_tour
 
     toured = dataclasses.replace(twin, ecm_moves=twin_ecm_tour("A", 0, 11))  # the command's tour, 8 + 3 poses
     d, a = transform_error(r.ecm_T_c("left"), effective_hand_eye(toured, "left", tour_pose_stamps_ns(toured, 8)))

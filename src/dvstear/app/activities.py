@@ -440,14 +440,16 @@ class IntrinsicsActivity(_FitMixin, Activity):
         for slot in list(engine.activities):  # a calibration step runs alone (no ghosts over the board)
             engine.remove(slot)
         if engine.sources.twin is not None:
-            from dvstear.sim.calibration_views import BoardSpec, BoardVideoSource
+            from dvstear.sim.calibration_script import board_video
 
             b = self.board
-            video = BoardVideoSource(
+            video = board_video(
                 engine.sources.twin,
                 engine.sources.robot.clock,
-                BoardSpec(b.columns, b.rows, b.square_m),
-                poses=3 * self.collector.wanted,
+                b.columns,
+                b.rows,
+                b.square_m,
+                self.collector.wanted,
                 seed=self.seed,
             )
             video.start()
@@ -557,7 +559,7 @@ class HandEyeActivity(_FitMixin, Activity):
         from dvstear.calibration.collect import HandEyeCollector
 
         if engine.kind == "sim":
-            from dvstear.eval.twin_calibration import tour_end_s, twin_ecm_tour
+            from dvstear.sim.calibration_script import tour_end_s, twin_ecm_tour
 
             cfg = engine.config
             n = self.n_fit + self.n_test

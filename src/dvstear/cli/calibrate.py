@@ -630,7 +630,7 @@ def run_collect_hand_eye(args: argparse.Namespace) -> int:
         raise UsageError("--poses must be at least 3 and --test-poses not negative")
     overrides: dict = {}
     if args.source == "sim":
-        from dvstear.eval.twin_calibration import twin_ecm_tour
+        from dvstear.sim.calibration_script import twin_ecm_tour
 
         overrides["ecm_moves"] = twin_ecm_tour(args.setup, args.seed, n)
     rig, cams, sources = _live_sources(args, overrides)
@@ -697,10 +697,11 @@ def run_collect_camera(args: argparse.Namespace) -> int:
         rig.bind_robot(sources.robot.serials, None, args.other_robot)
         video = sources.require_video()
         if sources.twin is not None:
-            from dvstear.sim.calibration_views import BoardSpec, BoardVideoSource
+            from dvstear.sim.calibration_script import board_video
 
-            spec = BoardSpec(board.columns, board.rows, board.square_m)
-            video = BoardVideoSource(sources.twin, sources.robot.clock, spec, poses=2 * args.views, seed=args.seed)
+            video = board_video(
+                sources.twin, sources.robot.clock, board.columns, board.rows, board.square_m, args.views, args.seed
+            )
             sources = dataclasses.replace(sources, video=video)
             video.start()
         print(f"show the board to the endoscope: {args.views} views, still, all over the image", flush=True)

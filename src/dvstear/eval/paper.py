@@ -31,11 +31,12 @@ from numpy.typing import NDArray
 
 from dvstear.calibration.rig import Rig
 from dvstear.eval.ghost_eval import GhostEvalConfig, eval_ghost, expert_twin
-from dvstear.eval.twin_calibration import calibrate_twin, ecm_tour, report_dict, tour_end_s
+from dvstear.eval.twin_calibration import calibrate_twin, report_dict
 from dvstear.geometry.transforms import invert, rotation_angle_between
 from dvstear.parallel import ExecutorConfig, Job, run_jobs
 from dvstear.playback.trajectory import GhostTrajectory, calibration_from_rig
 from dvstear.recording.reader import read_recording
+from dvstear.sim.calibration_script import ecm_tour, tour_end_s
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.errors import ErrorModel
 from dvstear.sim.twin import DVRKTwin

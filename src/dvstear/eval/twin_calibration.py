@@ -41,6 +41,10 @@ from dvstear.camera.model import for_video
 from dvstear.chain import p_ck_reported
 from dvstear.geometry.transforms import transform_error
 from dvstear.kinematics.tools import jaw_tip_psm, psm_for_tool
+from dvstear.sim.calibration_script import (
+    ecm_tour,
+    tour_end_s,
+)
 from dvstear.sim.calibration_views import BoardSpec, calibration_views
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.errors import ErrorModel
@@ -50,14 +54,9 @@ from dvstear.sim.twin import DVRKTwin, EcmMove
 Array = NDArray[np.float64]
 
 __all__ = [
-    "TOUR_PERIOD_S",
     "TwinCalibrationReport",
     "calibrate_twin",
-    "ecm_tour",
     "effective_hand_eye",
-    "tour_end_s",
-    "tour_pose_stamps_ns",
-    "twin_ecm_tour",
 ]
 
 
@@ -134,13 +133,6 @@ class TwinCalibrationReport:
         return "\n".join(L)
 
 
-#: The twin's operator during a hand-eye collection: a move of TOUR_MOVE_S every TOUR_PERIOD_S with the
-#: camera pedal held (from 0.2 s before to 0.2 s after), so each pose is held still, pedal up, for 1 s:
-#: the settle time and ten frames at 30 Hz, as a person holds the endoscope for the registration.
-TOUR_PERIOD_S = 2.0
-TOUR_MOVE_S = 0.6
-
-
 def effective_hand_eye(twin: DVRKTwin, eye: str, stamps_ns: Sequence[int]) -> Array:
     """The hand-eye a perfect registration finds over the ECM poses at ``stamps_ns``: ``A X = X B``
     (:func:`~dvstear.calibration.handeye.hand_eye`) with the console's reported ECM poses and where
@@ -158,36 +150,6 @@ def effective_hand_eye(twin: DVRKTwin, eye: str, stamps_ns: Sequence[int]) -> Ar
         base_T_hand.append(cp)
     cam = np.stack([(truth.lc_T_s if eye == "left" else truth.rc_T_s)(int(s)) for s in stamps_ns])
     return hand_eye(np.stack(base_T_hand), cam).hand_T_cam
-
-
-def ecm_tour(twin: DVRKTwin, n: int, rng: np.random.Generator, start_s: float) -> tuple[EcmMove, ...]:
-    """n still ECM poses reached by moves of TOUR_MOVE_S every TOUR_PERIOD_S (varied rotations for hand-eye)."""
-    moves, current = [], np.zeros(4)
-    t = start_s
-    for _ in range(n):
-        goal = np.array(
-            [rng.uniform(-0.10, 0.10), rng.uniform(-0.08, 0.08), rng.uniform(-0.015, 0.015), rng.uniform(-0.35, 0.35)]
-        )
-        moves.append(EcmMove(t, TOUR_MOVE_S, tuple(goal - current)))
-        current = goal
-        t += TOUR_PERIOD_S
-    return tuple(moves)
-
-
-def tour_end_s(n: int, start_s: float = 1.0) -> float:
-    """When a tour of ``n`` poses from ``start_s`` is over (its last pose held, with a margin)."""
-    return start_s + TOUR_PERIOD_S * n + 2.0
-
-
-def tour_pose_stamps_ns(twin: DVRKTwin, n: int, start_s: float = 1.0) -> list[int]:
-    """When each of a tour's ``n`` poses is held still (the middle of its hold), on ``twin``'s clock."""
-    hold = start_s + TOUR_MOVE_S + 0.5 * (TOUR_PERIOD_S - TOUR_MOVE_S)
-    return [twin.epoch_ns + round((hold + k * TOUR_PERIOD_S) * 1e9) for k in range(n)]
-
-
-def twin_ecm_tour(setup: str, seed: int, n: int) -> tuple[EcmMove, ...]:
-    """The twin's operator moving the ECM through ``n`` still poses (a hand-eye collection on the twin)."""
-    return ecm_tour(DVRKTwin(setup=setup), n, np.random.default_rng([seed, 11]), 1.0)
 
 
 def calibrate_twin(
