@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dvstear.errors import DvstearError
-from dvstear.geometry.transforms import check_transform, invert
+from dvstear.geometry.transforms import check_transform, invert, transform_points
 
 if TYPE_CHECKING:
     from dvstear.kinematics.correction import JointCorrection
@@ -120,7 +120,7 @@ def p_ck_reported(ecm_T_c: ArrayLike, ecm_T_psm: ArrayLike, p_psm: ArrayLike) ->
 def p_c_actual(c_T_s: ArrayLike, p_s: ArrayLike) -> Array:
     """Task points ``p_s`` (N, 3), metres, in the camera frame through the registration ``c_T_s``."""
     T = np.asarray(c_T_s, dtype=np.float64)
-    return np.asarray(p_s, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+    return transform_points(T, np.asarray(p_s, dtype=np.float64))
 
 
 @dataclass(frozen=True)

@@ -719,7 +719,7 @@ class TouchActivity(_FitMixin, Activity):
         return left, images[1]
 
     def finish_now(self, engine: Engine) -> None:
-        from dvstear.calibration.workflow import api_correction_from_touches
+        from dvstear.calibration.workflow import corrections_from_touches
 
         if self.state != "touching":
             return
@@ -728,7 +728,7 @@ class TouchActivity(_FitMixin, Activity):
         tool = engine.sources.tools.get(self.psm, "LARGE_NEEDLE_DRIVER:420006[1]")
         self._fit(
             engine,
-            api_correction_from_touches,
+            corrections_from_touches,
             self.rig,
             self.psm,
             tool,

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dvstear.calibration.intrinsics import CalibrationError
+from dvstear.geometry.transforms import transform_points
 
 Array = NDArray[np.float64]
 
@@ -65,7 +66,7 @@ class ApiCorrectionResult:
 
 
 def _apply(T: Array, p: Array) -> Array:
-    return p @ T[:3, :3].T + T[:3, 3]
+    return transform_points(T, p)
 
 
 #: a touch further than this from where the other touches' rigid fit puts it (leave-one-out, mm)

@@ -34,7 +34,7 @@ from dvstear.calibration.api_correction import ApiCorrectionResult, api_correcti
 from dvstear.calibration.intrinsics import CalibrationError
 from dvstear.calibration.rig import Rig, RigError
 from dvstear.chain import carry_T_cor, p_c_actual, p_ck_reported
-from dvstear.geometry.transforms import rotation_angle_between
+from dvstear.geometry.transforms import rotation_angle_between, transform_points
 from dvstear.kinematics.arms import PSMKinematics
 from dvstear.kinematics.correction import JointCorrection
 
@@ -191,7 +191,7 @@ def parameter_flags(x: ArrayLike) -> tuple[str, ...]:
 
 
 def _apply(T: Array, p: Array) -> Array:
-    return p @ T[:3, :3].T + T[:3, 3]
+    return transform_points(T, p)
 
 
 def spread_order(fiducials: Mapping[str, ArrayLike]) -> list[str]:

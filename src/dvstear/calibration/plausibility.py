@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from dvstear.errors import DvstearError
+from dvstear.geometry.transforms import transform_points
 
 __all__ = [
     "LIMITS",
@@ -268,7 +269,7 @@ def registration(c_T_s: ArrayLike, marker_centres_s: ArrayLike) -> Plausibility:
     if not np.all(np.isfinite(T)):
         p.problems.append("a pose with non-finite entries")
         return p
-    depth = centres @ T[:3, :3].T + T[:3, 3]
+    depth = transform_points(T, centres)
     d = float(np.median(np.linalg.norm(depth, axis=1))) if len(depth) else float(np.linalg.norm(T[:3, 3]))
     lo, hi = LIMITS["registration_distance_m"]
     if not lo <= d <= hi:

@@ -42,7 +42,7 @@ __all__ = [
     "HandEyeOutcome",
     "IntrinsicsOutcome",
     "Verdict",
-    "api_correction_from_touches",
+    "corrections_from_touches",
     "hand_eye_from_samples",
     "intrinsics_from_views",
 ]
@@ -226,7 +226,7 @@ class ApiOutcome:
         return out
 
 
-def api_correction_from_touches(
+def corrections_from_touches(
     rig: Rig,
     psm: str,
     tool: str,

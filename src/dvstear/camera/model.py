@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dvstear.errors import DvstearError
-from dvstear.geometry.transforms import check_transform
+from dvstear.geometry.transforms import check_transform, transform_points
 
 log = logging.getLogger(__name__)
 
@@ -124,7 +124,7 @@ class CameraModel:
         """Pixel coordinates of points given in frame ``x``, with ``c_T_x`` the pose of ``x`` in the camera."""
         T = check_transform(c_T_x, name="c_T_x")
         pts = np.asarray(p_x, dtype=np.float64).reshape(-1, 3)
-        return self.project(pts @ T[:3, :3].T + T[:3, 3])
+        return self.project(transform_points(T, pts))
 
     def undistort_pixels(self, uv: ArrayLike) -> Array:
         """Normalised image coordinates (N, 2) (x/z, y/z) of distorted pixel coordinates (N, 2)."""

@@ -740,7 +740,7 @@ def run_collect_camera(args: argparse.Namespace) -> int:
 def run_collect_api(args: argparse.Namespace) -> int:
     from dvstear.calibration.collect import collect_touches, register_now
     from dvstear.calibration.kinematic_correction import spread_order
-    from dvstear.calibration.workflow import api_correction_from_touches
+    from dvstear.calibration.workflow import corrections_from_touches
     from dvstear.kinematics.correction import touch_rolls
     from dvstear.tasks.definition import load_task
 
@@ -775,7 +775,7 @@ def run_collect_api(args: argparse.Namespace) -> int:
             until_ns=until,
         )
         tool = sources.tools.get(psm, args.tool)
-    out = api_correction_from_touches(
+    out = corrections_from_touches(
         rig,
         psm,
         tool,

@@ -31,6 +31,7 @@ from dvstear.calibration.kinematic_correction import (
     spread_order,
 )
 from dvstear.chain import p_ck_reported
+from dvstear.geometry.transforms import transform_points
 from dvstear.sim.errors import ErrorModel
 from dvstear.sim.twin import DVRKTwin
 
@@ -126,12 +127,12 @@ def extrapolation(
     def err(mask: Array) -> tuple[float, float, float]:
         idx = np.flatnonzero(mask)
         rep = p_ck_reported(eye, ecm_T_psm[idx], tip)
-        e_rigid = np.linalg.norm(rep @ rigid.T_cor[:3, :3].T + rigid.T_cor[:3, 3] - true_tip[idx], axis=1)
+        e_rigid = np.linalg.norm(transform_points(rigid.T_cor, rep) - true_tip[idx], axis=1)
         out = []
         for corr in (pose, rig):
             leads = corr.joint.leads(joints)[idx]
             poses = corr.joint.ecm_T_psm_many(ecm_T_psm[idx], joints[idx], cart_T_ecm[idx], leads)
-            p = p_ck_reported(eye, poses, tip) @ corr.T_cor[:3, :3].T + corr.T_cor[:3, 3]
+            p = transform_points(corr.T_cor, p_ck_reported(eye, poses, tip))
             out.append(float(np.linalg.norm(p - true_tip[idx], axis=1).mean() * 1e3))
         return float(e_rigid.mean() * 1e3), out[0], out[1]
 

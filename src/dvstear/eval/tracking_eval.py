@@ -26,7 +26,7 @@ from dvstear.calibration.session import session_calibration
 from dvstear.camera.model import for_video
 from dvstear.eval.ghost_accuracy import ghost_errors, summary
 from dvstear.eval.ghost_eval import GhostEvalConfig, expert_twin, novice_twin
-from dvstear.geometry.transforms import rotation_angle_between
+from dvstear.geometry.transforms import rotation_angle_between, transform_points
 from dvstear.playback.player import EcmTrack
 from dvstear.playback.trajectory import GhostTrajectory
 from dvstear.recording.reader import read_recording
@@ -60,7 +60,7 @@ def occlude_markers(
     ):
         for mid in hidden:
             m = task.markers[mid]
-            pts = m.corners_s @ c_T_s[:3, :3].T + c_T_s[:3, 3]
+            pts = transform_points(c_T_s, m.corners_s)
             if np.any(pts[:, 2] <= 0):
                 continue
             px = cam.project(pts)

@@ -39,7 +39,7 @@ from dvstear.calibration.rig import Rig
 from dvstear.calibration.temporal import LatencyEstimate, estimate_video_latency, frame_registrations
 from dvstear.camera.model import for_video
 from dvstear.chain import p_ck_reported
-from dvstear.geometry.transforms import transform_error
+from dvstear.geometry.transforms import transform_error, transform_points
 from dvstear.kinematics.tools import jaw_tip_psm, psm_for_tool
 from dvstear.sim.calibration_script import (
     ecm_tour,
@@ -329,7 +329,7 @@ def calibrate_twin(
             r, pr = fit.rigid[eye], fit.pose[eye]
             api[(psm, eye)], api_pose[(psm, eye)] = r, pr
             rep = p_ck_reported(X, touches.ecm_T_psm, tip)
-            corrected = rep @ r.T_cor[:3, :3].T + r.T_cor[:3, 3]
+            corrected = transform_points(r.T_cor, rep)
             api_truth[(psm, eye)] = float(np.linalg.norm(corrected[8:16] - true_tips[eye][8:16], axis=1).mean() * 1e3)
             leads = None
             if touches.joint_stream is not None and touches.stream_index is not None:
@@ -338,7 +338,7 @@ def calibrate_twin(
                 touches.ecm_T_psm[8:16], touches.joints[8:16], touches.cart_T_ecm[8:16], leads
             )
             rep_p = p_ck_reported(X, poses, tip)
-            corr_p = rep_p @ pr.T_cor[:3, :3].T + pr.T_cor[:3, 3]
+            corr_p = transform_points(pr.T_cor, rep_p)
             api_pose_truth[(psm, eye)] = float(np.linalg.norm(corr_p - true_tips[eye][8:16], axis=1).mean() * 1e3)
         if rig:
             save_corrections(rig, fit, f"twin setup {setup}: {len(touches)} touches, tool {tool}")
@@ -452,13 +452,13 @@ def twin_session_api_correction(
     """The API correction of ``twin``'s session (its setup and seed: its setup joints' errors) made
     as an operator makes it, written into ``rig`` (a copy, usually): the task registered with the
     rig's cameras, ``n_touch`` fiducials touched by the twin's operator per PSM, the first ``n_fit``
-    fitted (:func:`~dvstear.calibration.workflow.api_correction_from_touches`). A correction holds
+    fitted (:func:`~dvstear.calibration.workflow.corrections_from_touches`). A correction holds
     for the setup joints it was made at; live kinematics on another session need their own.
     Returns the model each PSM's recordings would use."""
     import dataclasses as _dc
 
     from dvstear.calibration.kinematic_correction import spread_order
-    from dvstear.calibration.workflow import api_correction_from_touches
+    from dvstear.calibration.workflow import corrections_from_touches
 
     say = progress or (lambda _m: None)
     task = rig.as_built(twin.task)
@@ -484,7 +484,7 @@ def twin_session_api_correction(
             reg_l, reg_r, _ = register_now(video, task, use, frames=10, lc_T_rc=rig.stereo_or_none())
             collector = collect_touches(src.robot, psm, names, until_ns=touch.end_ns + 1_000_000_000)
             tool = src.tools[psm]
-        out = api_correction_from_touches(
+        out = corrections_from_touches(
             rig, psm, tool, collector.samples, collector.joint_stream, task, (reg_l, reg_r), n_fit, "the twin's session"
         )
         models[psm] = out.model

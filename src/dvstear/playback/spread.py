@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from dvstear.camera.model import CameraModel
 from dvstear.errors import DvstearError
+from dvstear.geometry.transforms import transform_points
 from dvstear.playback.trajectory import GhostTrajectory
 from dvstear.recording.reader import Recording
 
@@ -84,7 +85,7 @@ class SpreadTube:
                 tips, radius = self.path(psm, rec_ns)
                 if len(tips) < 2:
                     continue
-                p_c = tips @ c_T_s[:3, :3].T + c_T_s[:3, 3]
+                p_c = transform_points(c_T_s, tips)
                 ok = p_c[:, 2] > 1e-3
                 if ok.sum() < 2:
                     continue

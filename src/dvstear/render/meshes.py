@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dvstear.errors import DvstearError
+from dvstear.geometry.transforms import transform_points
 
 F32 = NDArray[np.float32]
 
@@ -37,7 +38,7 @@ class Mesh:
 
     def transformed(self, a_T_mesh: ArrayLike) -> Mesh:
         T = np.asarray(a_T_mesh, dtype=np.float64)
-        pos = self.positions @ T[:3, :3].T + T[:3, 3]
+        pos = transform_points(T, self.positions)
         nrm = self.normals @ np.linalg.inv(T[:3, :3]).T
         nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
         return Mesh(pos.astype(np.float32), nrm.astype(np.float32), self.uvs, self.triangles)

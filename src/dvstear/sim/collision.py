@@ -22,6 +22,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
+from dvstear.geometry.transforms import transform_points
 from dvstear.tasks.definition import WireChaser
 
 Array = NDArray[np.float64]
@@ -42,7 +43,7 @@ def ring_wire_clearance(s_T_ring: Array, wire: WireChaser) -> float:
     The ring is a torus in its xy plane (axis z); the wire a tube along a polyline.
     """
     circle = np.stack([np.cos(_CIRCLE), np.sin(_CIRCLE), np.zeros_like(_CIRCLE)], axis=1) * wire.ring_major_radius_m
-    pts = circle @ s_T_ring[:3, :3].T + s_T_ring[:3, 3]
+    pts = transform_points(s_T_ring, circle)
     a = wire.wire_points_s[:-1]
     b = wire.wire_points_s[1:]
     ab = b - a

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dvstear.camera.model import CameraModel
-from dvstear.geometry.transforms import invert
+from dvstear.geometry.transforms import invert, transform_points
 from dvstear.render.instrument import instrument_meshes
 from dvstear.render.meshes import Mesh, box, cylinder, quad, sphere, torus, tube
 from dvstear.render.scene import SceneRenderer
@@ -302,7 +302,7 @@ class EndoscopeRenderer:
             held = twin.run.objects["ring"][0].pose  # psm_T_ring while held
             ring_T_psm = invert(held)
             stem = np.array([[0.0, 0.0, 0.002], [0.0, 0.0, held[2, 3] - wc.ring_major_radius_m * 0.9]])
-            stem_ring = stem @ ring_T_psm[:3, :3].T + ring_T_psm[:3, 3]
+            stem_ring = transform_points(ring_T_psm, stem)
             ring_mesh = Mesh.merge(
                 torus(wc.ring_major_radius_m, wc.ring_minor_radius_m, segments=40, sides=12),
                 tube(
