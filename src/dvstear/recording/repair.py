@@ -1,6 +1,6 @@
 """``dvstear repair``: the readable part of a damaged or truncated recording, written clean.
 
-Every message the reader accepts (:func:`dvstear.recording.reader._raw`: complete chunks whose CRC
+Every message the reader accepts (:func:`dvstear.recording.mcap_scan._raw`: complete chunks whose CRC
 holds, messages that decode) is copied as it was stored into a new recording that is closed
 properly; every damaged span becomes a gap on ``/dvstear/gaps`` of every stream (reason
 ``damaged``), and the metadata says where it came from and what was lost. The input is only read.
@@ -12,7 +12,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-from dvstear.recording.reader import MAGIC, _mcap_file, _raw, read_recording
+from dvstear.recording.mcap_scan import MAGIC, _mcap_file, _raw
+from dvstear.recording.reader import read_recording
 from dvstear.recording.topics import PSMS, topic_table
 from dvstear.recording.writer import RecordingError, RecordingWriter
 
