@@ -100,11 +100,11 @@ def carry_T_cor(
     ``T_cor`` turns with the camera: the correction in the cart frame,
     ``K = cart_T_ecmf @ ecm_T_c @ T_cor @ inv(ecm_T_c) @ inv(cart_T_ecmf)``, seen from the camera now.
     """
-    Xf = np.asarray(ecm_T_c, dtype=np.float64)
-    Xi = Xf if ecm_T_c_now is None else np.asarray(ecm_T_c_now, dtype=np.float64)
+    ecm_T_cf = np.asarray(ecm_T_c, dtype=np.float64)  # the hand-eye the correction was fitted with
+    ecm_T_ci = ecm_T_cf if ecm_T_c_now is None else np.asarray(ecm_T_c_now, dtype=np.float64)
     Ef, Ei = np.asarray(cart_T_ecmf, dtype=np.float64), np.asarray(cart_T_ecmi, dtype=np.float64)
-    K = Ef @ Xf @ np.asarray(T_cor, dtype=np.float64) @ invert(Xf) @ invert(Ef)
-    return invert(Xi) @ invert(Ei) @ K @ Ei @ Xi
+    K = Ef @ ecm_T_cf @ np.asarray(T_cor, dtype=np.float64) @ invert(ecm_T_cf) @ invert(Ef)
+    return invert(ecm_T_ci) @ invert(Ei) @ K @ Ei @ ecm_T_ci
 
 
 def p_ck_reported(ecm_T_c: ArrayLike, ecm_T_psm: ArrayLike, p_psm: ArrayLike) -> Array:

@@ -226,7 +226,7 @@ def fit_pose_correction(
     26 parameters (6 of ``T_cor``, 20 of the joint correction) with their priors: a few touches
     give the prior back where they say nothing (a control point seen from one orientation only).
     """
-    X = np.asarray(ecm_T_c, dtype=np.float64)
+    ecm_T_c = np.asarray(ecm_T_c, dtype=np.float64)
     tip = np.asarray(tip_psm, dtype=np.float64).reshape(3)
     act = p_c_actual(c_T_s, touches.p_s)
     fit_idx = np.arange(len(touches)) if fit is None else np.asarray(list(fit), dtype=int)
@@ -259,14 +259,14 @@ def fit_pose_correction(
         poses = kept_T[idx] @ joint.rcm_T_tool_many(
             touches.joints[idx], kept_g[idx], None if leads is None else leads[idx]
         )
-        ck = p_ck_reported(X, poses, tip).reshape(-1, 3)
+        ck = p_ck_reported(ecm_T_c, poses, tip).reshape(-1, 3)
         return _apply(t_cor(x), ck)
 
     def residual(x: Array) -> Array:
         data = (predicted(x, fit_idx) - act[fit_idx]).ravel() / TOUCH_STD_M
         return np.r_[data, x[6:] / PRIOR_STD]
 
-    rep = p_ck_reported(X, touches.ecm_T_psm, tip).reshape(-1, 3)
+    rep = p_ck_reported(ecm_T_c, touches.ecm_T_psm, tip).reshape(-1, 3)
     T0 = (
         np.asarray(start_T_cor, dtype=np.float64)
         if start_T_cor is not None
@@ -323,15 +323,22 @@ def guard_pose_correction(
     pose correction's RCM frame (``E`` below), so that far from the touches it gives the rigid
     correction's pose exactly::
 
-        T_pose @ inv(X) @ ecm_T_rcm @ E @ fk(q)  =  T_rigid @ inv(X) @ ecm_T_rcm @ fk(q)
-        E = inv(ecm_T_rcm) @ X @ inv(T_pose) @ T_rigid @ inv(X) @ ecm_T_rcm
+        T_pose @ inv(ecm_T_c) @ ecm_T_rcm @ E @ fk(q)  =  T_rigid @ inv(ecm_T_c) @ ecm_T_rcm @ fk(q)
+        E = inv(ecm_T_rcm) @ ecm_T_c @ inv(T_pose) @ T_rigid @ inv(ecm_T_c) @ ecm_T_rcm
     """
     from dvstear.geometry.transforms import invert
 
     kin = pose.joint.kinematics
-    X = np.asarray(ecm_T_c, dtype=np.float64)
+    ecm_T_c = np.asarray(ecm_T_c, dtype=np.float64)
     ecm_T_rcm = touches.ecm_T_psm[0] @ invert(kin.fk(touches.joints[0]))
-    E = invert(ecm_T_rcm) @ X @ invert(pose.T_cor) @ np.asarray(rigid_T_cor, dtype=np.float64) @ invert(X) @ ecm_T_rcm
+    E = (
+        invert(ecm_T_rcm)
+        @ ecm_T_c
+        @ invert(pose.T_cor)
+        @ np.asarray(rigid_T_cor, dtype=np.float64)
+        @ invert(ecm_T_c)
+        @ ecm_T_rcm
+    )
     touched = kin.fk(touches.joints)[:, :3, 3]
     return replace(pose, joint=pose.joint.guarded(touched, E))
 
@@ -385,17 +392,21 @@ def fit_corrections(
             f"the ECM moved by {motion.max() * 1e3:.1f} mm during the touches; keep the endoscope still "
             "from the registration to the last touch"
         )
-    out = CorrectionFit(psm, tool, touches.cart_T_ecm[0].copy(), {e: np.asarray(X) for e, X in hand_eye.items()})
+    out = CorrectionFit(
+        psm, tool, touches.cart_T_ecm[0].copy(), {e: np.asarray(ecm_T_c) for e, ecm_T_c in hand_eye.items()}
+    )
     for eye, c_T_s in registrations.items():
-        X = hand_eye[eye]
+        ecm_T_c = hand_eye[eye]
         # the paper's rigid fit, in its one place
-        out.rigid[eye] = api_correction_from_touches(X, c_T_s, touches.ecm_T_psm, touches.p_s, tip_psm, fit, test)
-        pose = fit_pose_correction(X, c_T_s, touches, tip_psm, kinematics, fit, test, out.rigid[eye].T_cor)
-        out.pose[eye] = guard_pose_correction(pose, out.rigid[eye].T_cor, X, touches)
+        out.rigid[eye] = api_correction_from_touches(ecm_T_c, c_T_s, touches.ecm_T_psm, touches.p_s, tip_psm, fit, test)
+        pose = fit_pose_correction(ecm_T_c, c_T_s, touches, tip_psm, kinematics, fit, test, out.rigid[eye].T_cor)
+        out.pose[eye] = guard_pose_correction(pose, out.rigid[eye].T_cor, ecm_T_c, touches)
         if test is not None and len(list(test)):
-            out.rigid_all[eye] = api_correction_from_touches(X, c_T_s, touches.ecm_T_psm, touches.p_s, tip_psm)
-            pose_all = fit_pose_correction(X, c_T_s, touches, tip_psm, kinematics, None, None, out.rigid_all[eye].T_cor)
-            out.pose_all[eye] = guard_pose_correction(pose_all, out.rigid_all[eye].T_cor, X, touches)
+            out.rigid_all[eye] = api_correction_from_touches(ecm_T_c, c_T_s, touches.ecm_T_psm, touches.p_s, tip_psm)
+            pose_all = fit_pose_correction(
+                ecm_T_c, c_T_s, touches, tip_psm, kinematics, None, None, out.rigid_all[eye].T_cor
+            )
+            out.pose_all[eye] = guard_pose_correction(pose_all, out.rigid_all[eye].T_cor, ecm_T_c, touches)
         else:
             out.rigid_all[eye], out.pose_all[eye] = out.rigid[eye], out.pose[eye]
     return out
@@ -481,7 +492,7 @@ def rig_corrections_at(
                 log.warning("%s; recording %s uncorrected", exc, psm)
                 out[psm] = np.eye(4)
                 continue
-            X_now = rig.ecm_T_c(eye)
+            ecm_T_c_now = rig.ecm_T_c(eye)
             if corr.cart_T_ecm is None:
                 log.warning(
                     "%s: the %s correction of %s does not say at which ECM pose it was fitted; it is right "
@@ -492,9 +503,9 @@ def rig_corrections_at(
                 )
                 out[psm] = corr.T_cor
             else:
-                X_fit = corr.ecm_T_c if corr.ecm_T_c is not None else X_now
-                moved_mm = float(np.linalg.norm(X_fit[:3, 3] - X_now[:3, 3]) * 1e3)
-                turned_deg = float(np.degrees(rotation_angle_between(X_fit[:3, :3], X_now[:3, :3])))
+                ecm_T_c_fit = corr.ecm_T_c if corr.ecm_T_c is not None else ecm_T_c_now
+                moved_mm = float(np.linalg.norm(ecm_T_c_fit[:3, 3] - ecm_T_c_now[:3, 3]) * 1e3)
+                turned_deg = float(np.degrees(rotation_angle_between(ecm_T_c_fit[:3, :3], ecm_T_c_now[:3, :3])))
                 said = (str(rig.path), psm, eye, round(moved_mm, 1), round(turned_deg, 2))
                 if (moved_mm > HAND_EYE_CHANGED_MM or turned_deg > HAND_EYE_CHANGED_DEG) and said not in _SAID:
                     _SAID.add(said)  # once per rig and change, not at every registration
@@ -508,7 +519,7 @@ def rig_corrections_at(
                         turned_deg,
                         psm,
                     )
-                out[psm] = carry_T_cor(corr.T_cor, X_fit, corr.cart_T_ecm, cart_T_ecmi, X_now)
+                out[psm] = carry_T_cor(corr.T_cor, ecm_T_c_fit, corr.cart_T_ecm, cart_T_ecmi, ecm_T_c_now)
             if eye == "left" and corr.joint is not None:
                 joints[psm] = JointCorrection.from_dict(psm_for_tool(tools[psm]), corr.joint)
     names = set(used.values())

@@ -396,12 +396,12 @@ class Rig:
             else:
                 raise RigError(f"unknown correction model {chosen!r} (rigid or pose)")
             cart = check_transform(entry["cart_T_ecm"], tol=1e-5, name="cart_T_ecm") if "cart_T_ecm" in entry else None
-            X = check_transform(entry["ecm_T_c"], tol=1e-5, name="ecm_T_c") if "ecm_T_c" in entry else None
+            ecm_T_c = check_transform(entry["ecm_T_c"], tol=1e-5, name="ecm_T_c") if "ecm_T_c" in entry else None
         except (KeyError, TypeError, ValueError, DvstearError) as exc:
             if isinstance(exc, RigError):
                 raise
             raise RigError(f"{where}: {psm} / {eye} is malformed ({exc})") from exc
-        return RigCorrection(chosen, T, cart, X, joint)
+        return RigCorrection(chosen, T, cart, ecm_T_c, joint)
 
     def T_cor(self, psm: str, eye: str) -> np.ndarray:
         """The paper's rigid ``T_cor`` of ``psm`` / ``eye`` as fitted (at its ECM pose)."""

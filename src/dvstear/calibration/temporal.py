@@ -62,7 +62,7 @@ def estimate_video_latency(
     """
     t = np.asarray(frame_stamps_ns, dtype=np.int64)
     seen = np.asarray(c_T_s, dtype=np.float64).reshape(-1, 4, 4)
-    X = np.asarray(ecm_T_c, dtype=np.float64)
+    ecm_T_c = np.asarray(ecm_T_c, dtype=np.float64)
     if len(t) != len(seen) or len(t) < 5:
         raise CalibrationError(f"need at least 5 registered frames with stamps, got {len(seen)}")
     rel = Rotation.from_matrix(seen[:, :3, :3]).inv() * Rotation.from_matrix(seen[0, :3, :3])
@@ -74,7 +74,7 @@ def estimate_video_latency(
         )
 
     def spread(latency_ms: float) -> float:
-        cart_T_c = ecm.at(t - round(latency_ms * 1e6), extrapolate="clamp") @ X
+        cart_T_c = ecm.at(t - round(latency_ms * 1e6), extrapolate="clamp") @ ecm_T_c
         R = Rotation.from_matrix((cart_T_c @ seen)[:, :3, :3])
         mean = R.mean()
         value = float(np.sqrt(np.mean((R * mean.inv()).magnitude() ** 2)))

@@ -325,10 +325,10 @@ def calibrate_twin(
             for eye, f in (("left", ev.lc_T_s), ("right", ev.rc_T_s))
         }
         for eye in ("left", "right"):
-            X = fit.ecm_T_c[eye]
+            ecm_T_c = fit.ecm_T_c[eye]
             r, pr = fit.rigid[eye], fit.pose[eye]
             api[(psm, eye)], api_pose[(psm, eye)] = r, pr
-            rep = p_ck_reported(X, touches.ecm_T_psm, tip)
+            rep = p_ck_reported(ecm_T_c, touches.ecm_T_psm, tip)
             corrected = transform_points(r.T_cor, rep)
             api_truth[(psm, eye)] = float(np.linalg.norm(corrected[8:16] - true_tips[eye][8:16], axis=1).mean() * 1e3)
             leads = None
@@ -337,7 +337,7 @@ def calibrate_twin(
             poses = pr.joint.ecm_T_psm_many(
                 touches.ecm_T_psm[8:16], touches.joints[8:16], touches.cart_T_ecm[8:16], leads
             )
-            rep_p = p_ck_reported(X, poses, tip)
+            rep_p = p_ck_reported(ecm_T_c, poses, tip)
             corr_p = transform_points(pr.T_cor, rep_p)
             api_pose_truth[(psm, eye)] = float(np.linalg.norm(corr_p - true_tips[eye][8:16], axis=1).mean() * 1e3)
         if rig:

@@ -71,9 +71,12 @@ def write_truth_rig(twin: DVRKTwin, path: str | Path) -> Rig:
     truth = twin.evaluation()
     rig = Rig(path)
     src = f"the twin's ground truth (setup {twin.setup.name})"
-    for eye, cam, X in (("left", truth.stereo.left, truth.ecm_T_lc), ("right", truth.stereo.right, truth.ecm_T_rc)):
+    for eye, cam, ecm_T_c in (
+        ("left", truth.stereo.left, truth.ecm_T_lc),
+        ("right", truth.stereo.right, truth.ecm_T_rc),
+    ):
         rig.save_camera(eye, cam, src, {"rms_px": 0.0})
-        rig.save_hand_eye(eye, X, src, {"heldout_mm": 0.0, "heldout_deg": 0.0})
+        rig.save_hand_eye(eye, ecm_T_c, src, {"heldout_mm": 0.0, "heldout_deg": 0.0})
         # fitted with the ECM at the setup's pose (the oracle's touches), as the console reports it
         cart_T_ecm = dataclasses.replace(twin, ecm_moves=()).reported_arm("ECM", twin.epoch_ns, 0).measured_cp
         for psm in twin.psm_names:
@@ -84,7 +87,7 @@ def write_truth_rig(twin: DVRKTwin, path: str | Path) -> Rig:
                 src,
                 {"heldout_mm": 0.0},
                 cart_T_ecm=cart_T_ecm,
-                ecm_T_c=X,
+                ecm_T_c=ecm_T_c,
             )
     rig.save_stereo(truth.stereo.lc_T_rc, src, {"rms_px": 0.0})
     return rig
