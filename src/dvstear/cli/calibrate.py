@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import glob
 from pathlib import Path
 
@@ -11,6 +10,7 @@ import cv2
 import numpy as np
 
 from dvstear.calibration.intrinsics import Board, BoardView, calibrate_mono, calibrate_stereo, detect_board
+from dvstear.calibration.lab_files import API_COLUMNS, HAND_EYE_COLUMNS  # the parsers' help names them
 from dvstear.cli.common import (
     UsageError,
     add_errors_option,
@@ -21,12 +21,6 @@ from dvstear.cli.common import (
     source_config,
 )
 from dvstear.errors import DvstearError
-from dvstear.geometry.transforms import transform_from_pq_xyzw
-
-HAND_EYE_COLUMNS = [f"robot_{k}" for k in ("x", "y", "z", "qx", "qy", "qz", "qw")] + [
-    f"target_{k}" for k in ("x", "y", "z", "qx", "qy", "qz", "qw")
-]
-API_COLUMNS = ["reported_x", "reported_y", "reported_z", "actual_x", "actual_y", "actual_z"]
 
 
 def board_options(p: argparse.ArgumentParser, live: bool = False) -> None:
@@ -248,107 +242,17 @@ def run_stereo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _read_csv(path: Path, columns: list[str]) -> tuple[np.ndarray, list[dict[str, str]]]:
-    try:
-        rows = list(csv.DictReader(path.read_text(encoding="utf-8").splitlines()))
-    except OSError as exc:
-        raise DvstearError(f"{path}: cannot read ({exc.strerror})") from exc
-    if not rows:
-        raise DvstearError(f"{path}: no data rows")
-    missing = [c for c in columns if c not in rows[0]]
-    if missing:
-        raise DvstearError(f"{path}: missing columns {', '.join(missing)}")
-    try:
-        data = np.array([[float(r[c]) for c in columns] for r in rows])
-    except ValueError as exc:
-        raise DvstearError(f"{path}: not a number ({exc})") from exc
-    if not np.isfinite(data).all():
-        raise DvstearError(f"{path}: NaN or infinite values")
-    return data, rows
-
-
 def run_hand_eye(args: argparse.Namespace) -> int:
-    from dvstear.calibration.handeye import hand_eye
+    from dvstear.calibration.lab_files import hand_eye_from_csv
 
-    data, _ = _read_csv(args.pairs, HAND_EYE_COLUMNS)
-    for name, cols in (("robot", slice(0, 3)), ("target", slice(7, 10))):
-        far = float(np.abs(data[:, cols]).max())
-        if far > 3.0:
-            raise DvstearError(
-                f"{args.pairs}: {name} translations reach {far:g}, more than a dVRK's 3 m: poses are in metres "
-                f"(in millimetres this would be {far / 1000:g} m)"
-            )
-    for name, cols in (("robot", slice(3, 7)), ("target", slice(10, 14))):
-        norms = np.linalg.norm(data[:, cols], axis=1)
-        if np.any(np.abs(norms - 1.0) > 1e-3):
-            k = int(np.argmax(np.abs(norms - 1.0)))
-            raise DvstearError(f"{args.pairs}: row {k + 1}: the {name} quaternion has norm {norms[k]:.4f}, not 1")
-
-    def fit(order: str):  # type: ignore[no-untyped-def]
-        q = [3, 4, 5, 6] if order == "xyzw" else [4, 5, 6, 3]  # wxyz columns read as x, y, z, w
-        robot = transform_from_pq_xyzw(data[:, 0:3], data[:, q])
-        target = transform_from_pq_xyzw(data[:, 7:10], data[:, [i + 7 for i in q]])
-        return (
-            robot,
-            target,
-            hand_eye(
-                robot,
-                target,
-                eye_to_hand=args.eye_to_hand,
-                threshold_mm=args.threshold_mm,
-                threshold_deg=args.threshold_deg,
-            ),
-        )
-
-    try:
-        robot, _target, result = fit("xyzw")
-    except DvstearError as first:
-        # nothing agrees read as the columns say: is it the other quaternion order?
-        try:
-            _, _, other = fit("wxyz")
-        except DvstearError:
-            raise first from None
-        from dvstear.calibration.plausibility import ImplausibleError
-
-        raise ImplausibleError(
-            f"{args.pairs}: read as the columns say (qx, qy, qz, qw) no poses agree ({first}); read as w, x, y, z "
-            f"the fit leaves {other.rms_mm:.2f} mm RMS: the quaternions look like w, x, y, z order. Write them as "
-            "qx, qy, qz, qw (ROS's order) and run again"
-        ) from None
-    if result.rms_mm > 10.0 or len(result.inlier_poses) < 0.8 * len(robot):
-        # implausible for a dVRK: try the other quaternion order before fitting garbage
-        try:
-            _, _, other = fit("wxyz")
-        except DvstearError:
-            other = None
-        if (
-            other is not None
-            and other.rms_mm < 0.2 * result.rms_mm
-            and len(other.inlier_poses) >= len(result.inlier_poses)
-        ):
-            from dvstear.calibration.plausibility import ImplausibleError
-
-            raise ImplausibleError(
-                f"{args.pairs}: the quaternions look like w, x, y, z order: read as the columns say "
-                f"(qx, qy, qz, qw) the fit leaves {result.rms_mm:.1f} mm RMS, read as w, x, y, z "
-                f"{other.rms_mm:.2f} mm. Write them as qx, qy, qz, qw (ROS's order) and run again"
-            )
-    from dvstear.calibration import plausibility
-
-    verdict = plausibility.hand_eye(result.hand_T_cam, result.rms_mm, eye_to_hand=args.eye_to_hand or not args.rig)
-    if not verdict.ok and not args.accept_implausible:
-        # name the quaternion order when the other one is the answer
-        try:
-            _, _, other = fit("wxyz")
-            if other.rms_mm < 0.5 * result.rms_mm:
-                verdict.causes.insert(
-                    0,
-                    f"the quaternions in w, x, y, z order (read so, the fit leaves {other.rms_mm:.1f} mm RMS): "
-                    "write them as qx, qy, qz, qw",
-                )
-        except DvstearError:
-            pass
-    plausibility.refuse(verdict, args.accept_implausible)
+    result, robot = hand_eye_from_csv(
+        args.pairs,
+        eye_to_hand=args.eye_to_hand,
+        threshold_mm=args.threshold_mm,
+        threshold_deg=args.threshold_deg,
+        camera_at_the_scope_tip=bool(args.rig) and not args.eye_to_hand,
+        accept_implausible=args.accept_implausible,
+    )
     name = "cart_T_c" if args.eye_to_hand else "ecm_T_c"
     if args.rig:
         if args.eye_to_hand:
@@ -383,14 +287,9 @@ def run_hand_eye(args: argparse.Namespace) -> int:
 
 def run_api(args: argparse.Namespace) -> int:
     from dvstear.calibration.api_correction import api_correction
+    from dvstear.calibration.lab_files import read_api_points
 
-    data, rows = _read_csv(args.points, API_COLUMNS)
-    far = float(np.abs(data).max())
-    if far > 3.0:
-        raise DvstearError(
-            f"{args.points}: points reach {far:g}, more than a dVRK's 3 m: points are in metres "
-            f"(in millimetres this would be {far / 1000:g} m)"
-        )
+    data, rows = read_api_points(args.points)
     sets = [(r.get("set") or "fit").strip().lower() or "fit" for r in rows]
     from dvstear.validate import nearest
 
