@@ -19,6 +19,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 from dvstear.app.engine import Engine, EngineEvent
 from dvstear.app.tab import Tab as _Tab
 from dvstear.app.widgets import EyeWindow, LatencyProbe, StereoView, Timeline
+from dvstear.calibration.handeye import axis_spread_condition
 from dvstear.calibration.kinematic_correction import API_TOUCHES
 
 log = logging.getLogger(__name__)
@@ -505,11 +506,11 @@ class CalibrationTab(_Tab):
             elif key == "hand-eye":
                 eng.add(HandEyeActivity(rig, poses=n_fit, test_poses=n_test, frames_per_pose=per_pose))
             else:
-                from dvstear.calibration.kinematic_correction import spread_order
+                from dvstear.calibration.kinematic_correction import spread_order, touches_to_fit
 
                 assert eng.sources is not None and eng.sources.task is not None
                 names = spread_order(eng.sources.task.fiducials)[:touches]
-                eng.add(TouchActivity(rig, key.split()[1], names, n_fit=max(3, min(8, touches // 2))))
+                eng.add(TouchActivity(rig, key.split()[1], names, n_fit=touches_to_fit(touches)))
 
         eng.call(run)
 
@@ -537,13 +538,7 @@ class CalibrationTab(_Tab):
             self.progress.setRange(0, max(1, c.get("wanted", 1)))
             self.progress.setValue(c.get("poses", 0))
             spread = c.get("spread", 0.0)
-            cond = (
-                "good"
-                if spread >= 0.2
-                else "weak: rotate about another axis"
-                if spread >= 0.02
-                else "degenerate so far"
-            )
+            cond = axis_spread_condition(spread)
             txt = (
                 f"hand-eye: {state}; {c.get('poses', 0)}/{c.get('wanted', 0)} still poses registered "
                 f"({c.get('fit_poses', 0)} to fit, the rest held out), {c.get('failed', 0)} failed; "

@@ -42,8 +42,11 @@ from dvstear.geometry.transforms import (
 Array = NDArray[np.float64]
 
 __all__ = [
+    "GOOD_AXIS_SPREAD",
+    "MIN_AXIS_SPREAD",
     "HandEyeFit",
     "HandEyeResult",
+    "axis_spread_condition",
     "chain_spread",
     "check_motion_axes",
     "fit_hand_eye",
@@ -155,6 +158,17 @@ def chain_spread(X: Array, hand: Sequence[Array], cam: Sequence[Array]) -> tuple
 #: angle-weighted scatter; 0.02 is about 8 degrees between two axes). Below it noise decides the
 #: translation along the common axis: 0.5 mm of noise on parallel axes gave a hand-eye 104 mm off.
 MIN_AXIS_SPREAD = 0.02
+#: rotation axes spread this much or more (about 25 degrees between two): a well-posed hand-eye
+GOOD_AXIS_SPREAD = 0.2
+
+
+def axis_spread_condition(spread: float) -> str:
+    """What an operator is told of a collection's rotation-axis spread so far."""
+    if spread >= GOOD_AXIS_SPREAD:
+        return "good"
+    if spread >= MIN_AXIS_SPREAD:
+        return "weak: rotate about another axis"
+    return "degenerate so far"
 
 
 def motion_axis_scatter(base_T_hand: Sequence[Array] | Array, pairs: Sequence[tuple[int, int]]) -> tuple[Array, Array]:

@@ -56,6 +56,7 @@ __all__ = [
     "rig_corrections_at",
     "save_corrections",
     "spread_order",
+    "touches_to_fit",
 ]
 
 CORRECTION_MODELS = ("rigid", "pose")
@@ -126,6 +127,14 @@ PRIOR_SIGMAS = 3.0
 #: fitted on. Measured on the twin (5 robots, the recording's first 12 s, PSM1): 1.49 and 1.82 mm
 #: of recorded tip error with two sets of 16 touches, 1.19 mm with 24 (the rigid correction: 4.1 mm).
 API_TOUCHES = 24
+
+
+def touches_to_fit(touches: int) -> int:
+    """Of ``touches`` fiducials touched, how many the rigid correction is fitted on (the rest held
+    out): half, the paper's 8 at most, 3 at least."""
+    return max(3, min(8, touches // 2))
+
+
 #: what one touch is worth: the operator's touch error and the registration's (m)
 TOUCH_STD_M = 0.0006
 
