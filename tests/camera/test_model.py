@@ -38,10 +38,13 @@ def test_bad_intrinsics():
         CameraModel(640, 480, [[500, 0, 320], [0, 500, np.nan], [0, 0, 1]], np.zeros(5))
 
 
-def test_a_calibration_for_another_resolution_is_scaled_and_said_or_refused(caplog):
+def test_a_calibration_for_another_resolution_is_scaled_and_said_or_refused(caplog, monkeypatch):
     """Video at half the calibration's resolution: scaled (the same field of view), said once; video of
     another aspect ratio (a cropping mode, another camera): refused, with both sizes named."""
+    import dvstear.camera.model as model
     from dvstear.camera.model import for_video
+
+    monkeypatch.setattr(model, "_said", set())  # said once per process: not yet in this test's
 
     K = np.array([[1000.0, 0, 639.5], [0, 1000.0, 359.5], [0, 0, 1]])
     pair = (CameraModel(1280, 720, K, np.zeros(5), name="left"), CameraModel(1280, 720, K, np.zeros(5), name="right"))

@@ -83,9 +83,6 @@ class Recorder:
         self._ecm: ArmState | None = source.latest("ECM")
         #: PSM samples waiting for the ECM pose of their time (see :meth:`_write`)
         self._pending: list[ArmState] = []
-        #: eq. 1's inputs of the samples paired this step, computed together at its end (one batched
-        #: chain per arm instead of one per sample: most of a recording's cost)
-        self._task_batch: list[tuple[str, int, Any, Any, Any, Any]] = []
         self.stats = RecorderStats(samples=dict.fromkeys(("ECM", *psms), 0))
         self._collision_gap: tuple[int, str] | None = None
         if collision is not None and not collision.connected:
@@ -174,7 +171,6 @@ class Recorder:
                 tr.gap_detected = now
         if self.collision is not None:
             self._collision(now)
-        self._flush_task_poses()
         return len(msgs)
 
     def _collision(self, now: int) -> None:
@@ -262,23 +258,12 @@ class Recorder:
             if tracker is None:
                 tracker = self._backlash[m.arm] = self.cal.joint[m.arm].tracker()
             lead = tracker.update(joints)
-        self._task_batch.append((m.arm, m.stamp_ns, ecm.measured_cp, m.measured_cp, joints, lead))
-
-    def _flush_task_poses(self) -> None:
-        """Eq. 1 for the samples paired since the last flush, per arm in one batched call, written in
-        their order."""
-        batch, self._task_batch = self._task_batch, []
-        for arm in dict.fromkeys(b[0] for b in batch):
-            mine = [b for b in batch if b[0] == arm]
-            joints = None if mine[0][4] is None else np.stack([b[4] for b in mine])
-            leads = None if mine[0][5] is None else np.stack([b[5] for b in mine])
-            poses = self.cal.s_T_psm(arm, np.stack([b[2] for b in mine]), np.stack([b[3] for b in mine]), joints, leads)
-            for b, pose in zip(mine, poses, strict=True):
-                self.writer.write_pose(f"/{arm}/task_cp", b[1], pose, self.task_frame)
+        s_T_psm = self.cal.s_T_psm(m.arm, ecm.measured_cp, m.measured_cp, joints, lead)
+        # written with its sample (a chunk flushed mid-step holds the task poses of its samples)
+        self.writer.write_pose(f"/{m.arm}/task_cp", m.stamp_ns, s_T_psm, self.task_frame)
 
     def close(self) -> None:
         now = self.source.clock.now_ns()
-        self._flush_task_poses()
         for p in self._pending:  # the recording ended before their ECM pose came
             self._bad(p.arm, p.stamp_ns, "no ECM pose at this time")
         self._pending = []
