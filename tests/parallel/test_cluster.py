@@ -1,6 +1,7 @@
 """The Monte Carlo on a real Dask cluster (a ``dask scheduler`` and two ``dask worker`` processes on
-localhost, started as a lab would), one worker SIGKILLed in the middle of a robot's session: the
-run completes, and its JSON equals the same run on one local worker to the last digit."""
+localhost, started as a lab would), one worker SIGKILLed in the middle of a robot's session (and a
+new one started, as a supervisor would): the run completes, each task counted once, and its JSON
+equals the same run on one local worker to the last digit."""
 
 from __future__ import annotations
 
@@ -49,15 +50,16 @@ def test_montecarlo_on_a_cluster_with_a_worker_killed_equals_one_local_worker(tm
             assert time.monotonic() < deadline, "the dask scheduler did not start"
             time.sleep(0.2)
         address = json.loads(sf.read_text())["address"]
-        workers = [
-            subprocess.Popen(
-                [str(DASK), "worker", address, "--nthreads", "1", "--no-nanny", "--no-dashboard", "--name", f"w{k}"],
+
+        def worker(name: str) -> subprocess.Popen:
+            return subprocess.Popen(
+                [str(DASK), "worker", address, "--nthreads", "1", "--no-nanny", "--no-dashboard", "--name", name],
                 env=env,
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,
             )
-            for k in range(2)
-        ]
+
+        workers = [worker("w0"), worker("w1")]
         procs += workers
         out = tmp_path / "cluster"
         run = subprocess.Popen(
@@ -75,6 +77,7 @@ def test_montecarlo_on_a_cluster_with_a_worker_killed_equals_one_local_worker(tm
             time.sleep(0.2)
         workers[0].send_signal(signal.SIGKILL)
         workers[0].wait(timeout=30)
+        procs.append(worker("w2"))  # started again, as a nanny or a lab's supervisor would
         stdout, stderr = run.communicate(timeout=900)
         assert run.returncode == 0, stderr[-3000:]
         on_cluster = json.loads(stdout)
