@@ -83,7 +83,8 @@ def test_a_registration_of_a_task_in_other_units_is_refused(depth_m, factor):
     T[2, 3] = depth_m * factor
     centres = np.array([[0.0, 0.0, 0.0], [0.02, 0.01, 0.0]]) * factor
     v = plausibility.registration(T, centres)
-    if depth_m * factor <= plausibility.LIMITS["registration_distance_m"][1]:
+    distance = float(np.median(np.linalg.norm(centres + T[:3, 3], axis=1)))  # the markers', from the camera
+    if distance <= plausibility.LIMITS["registration_distance_m"][1]:
         assert v.ok, v.message()
     else:
         assert not v.ok and "marker size in other units" in v.message()
