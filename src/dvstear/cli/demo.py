@@ -55,7 +55,7 @@ def run_demo_command(args: argparse.Namespace) -> int:
         kw["fps"] = args.fps
     if args.play_seconds:
         kw["play_s"] = args.play_seconds
-    cfg = DemoConfig.quick(args.out, **kw) if args.quick else DemoConfig(out=args.out, **kw)
+    cfg = DemoConfig.protocol(args.out, args.quick, **kw)
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print(m, flush=True))
     doc = run_demo(cfg, progress=say)
     if args.json:

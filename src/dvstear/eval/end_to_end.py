@@ -29,7 +29,7 @@ from dvstear.calibration.rig import Rig
 from dvstear.calibration.session import session_calibration
 from dvstear.eval.ghost_accuracy import GhostErrors, ghost_errors, summary
 from dvstear.eval.ghost_eval import GhostEvalConfig, camera_moves, novice_twin
-from dvstear.eval.twin_calibration import calibrate_twin, report_dict
+from dvstear.eval.twin_calibration import TwinCalibrationReport, calibrate_twin, report_dict
 from dvstear.geometry.transforms import rotation_angle_between
 from dvstear.playback.clock import PlaybackClock
 from dvstear.playback.compositor import Compositor
@@ -60,6 +60,26 @@ class DemoConfig:
     frames_per_pose: int = 2
     stills: int = 4
     errors: str = "realistic"
+
+    @staticmethod
+    def protocol(out: Path, quick: bool, **kw: Any) -> DemoConfig:
+        """The quick protocol (``quick``) or the demo's, in ``out``."""
+        return DemoConfig.quick(out, **kw) if quick else DemoConfig(out=out, **kw)
+
+    def calibrate(self, rig: Rig, progress: Callable[[str], None] | None = None) -> TwinCalibrationReport:
+        """The twin calibrated with this protocol (setup A, this seed and error profile) into ``rig``."""
+        return calibrate_twin(
+            setup="A",
+            seed=self.seed,
+            resolution=self.resolution,
+            board_views=self.board_views,
+            n_fit=self.n_fit,
+            n_test=self.n_test,
+            frames_per_pose=self.frames_per_pose,
+            rig=rig,
+            progress=progress,
+            error_model=ErrorModel.profile(self.errors),
+        )
 
     @staticmethod
     def quick(out: Path, **kw: Any) -> DemoConfig:
@@ -241,18 +261,7 @@ def run_demo(cfg: DemoConfig, progress: Callable[[str], None] | None = None) -> 
     )
     t0 = time.monotonic()
     rig = Rig(out / "rig")
-    report = calibrate_twin(
-        setup="A",
-        seed=cfg.seed,
-        resolution=cfg.resolution,
-        board_views=cfg.board_views,
-        n_fit=cfg.n_fit,
-        n_test=cfg.n_test,
-        frames_per_pose=cfg.frames_per_pose,
-        rig=rig,
-        progress=lambda m: say("  " + m.strip()),
-        error_model=ErrorModel.profile(cfg.errors),
-    )
+    report = cfg.calibrate(rig, progress=lambda m: say("  " + m.strip()))
     timings["calibration_s"] = time.monotonic() - t0
     for line in report.tables().splitlines():
         say("  " + line)

@@ -18,9 +18,7 @@ import numpy as np
 
 from dvstear.calibration.rig import Rig
 from dvstear.eval.ghost_eval import GhostEvalConfig, eval_ghost
-from dvstear.eval.twin_calibration import calibrate_twin
 from dvstear.parallel import ExecutorConfig, Job, run_jobs
-from dvstear.sim.errors import ErrorModel
 
 __all__ = [
     "EVALUATION_SEED_BASE",
@@ -50,19 +48,9 @@ def robot_session(out: str, seed: int, errors: str, quick: bool) -> dict[str, st
     if path.exists():  # a task run again (its worker died, a run resumed) starts from nothing
         shutil.rmtree(path)
     path.mkdir(parents=True)
-    demo = DemoConfig.quick(path, seed=seed, errors=errors) if quick else DemoConfig(out=path, seed=seed, errors=errors)
+    demo = DemoConfig.protocol(path, quick, seed=seed, errors=errors)
     rig = Rig(path / "rig")
-    calibrate_twin(
-        setup="A",
-        seed=seed,
-        resolution=demo.resolution,
-        board_views=demo.board_views,
-        n_fit=demo.n_fit,
-        n_test=demo.n_test,
-        frames_per_pose=demo.frames_per_pose,
-        rig=rig,
-        error_model=ErrorModel.profile(errors),
-    )
+    demo.calibrate(rig)
     bag = path / "expert"
     _record(demo, rig, bag, lambda _m: None)
     return {"rig": str(rig.path), "recording": str(bag)}

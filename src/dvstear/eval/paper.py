@@ -391,7 +391,7 @@ def paper_recording(out: str, seed: int, errors: str, quick: bool, upstream: dic
     from dvstear.eval.end_to_end import DemoConfig, _record
 
     path = Path(out)
-    demo = DemoConfig.quick(path, seed=seed, errors=errors) if quick else DemoConfig(out=path, seed=seed, errors=errors)
+    demo = DemoConfig.protocol(path, quick, seed=seed, errors=errors)
     bag = path / "expert"
     if bag.exists():
         shutil.rmtree(bag)
