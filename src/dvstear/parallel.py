@@ -90,14 +90,14 @@ class JobsReport:
     elapsed_s: float
     where: str
     dashboard: str | None = None
+    #: the tasks this run ran (not reused from an earlier one)
+    ran: set[str] = field(default_factory=set)
 
     @property
     def speedup(self) -> float | None:
         """The tasks' summed wall time over the run's (what one worker would have taken, roughly)."""
         ran = [v for k, v in self.wall_s.items() if k in self.ran]
         return sum(ran) / self.elapsed_s if ran and self.elapsed_s > 0 else None
-
-    ran: set[str] = field(default_factory=set)
 
     def to_dict(self) -> dict[str, Any]:
         """What the JSON of a run keeps of its execution (beside its figures, never in them)."""
