@@ -24,7 +24,7 @@ def test_eq1_and_eq3_against_truth_with_the_ecm_moving():
         ecm_T_lc=truth.ecm_T_lc,
         ecm_T_rc=truth.ecm_T_rc,
         cart_T_ecmi=truth.cart_T_ecm(t_reg),
-        T_cor_left={"PSM1": np.eye(4)},
+        c_T_ck_left={"PSM1": np.eye(4)},
     )
     for t in (t_reg, t_reg + 6_000_000_000, t_reg + 20_000_000_000):  # before, during, after the ECM move
         cart_T_ecm = twin.reported_arm("ECM", t, 0).measured_cp

@@ -3,7 +3,7 @@
 Recording (paper eq. 1), the tool in the task frame::
 
     ecmi_T_ecm = inv(cart_T_ecmi) @ cart_T_ecm
-    s_T_psm    = inv(lci_T_s) @ T_cor @ inv(ecm_T_lc) @ ecmi_T_ecm @ ecm_T_psm
+    s_T_psm    = inv(lci_T_s) @ c_T_ck @ inv(ecm_T_lc) @ ecmi_T_ecm @ ecm_T_psm
 
 Playback (paper eq. 3), the task seen from each camera now::
 
@@ -14,17 +14,17 @@ put it in the camera frame, and where the registration says the touched fiducial
 
     p_ck = inv(ecm_T_c) @ ecm_T_psm @ p_psm        (reported; ``ck``: the camera frame as the kinematics see it)
     p_c  = c_T_s @ p_s                             (actual)
-    T_cor = c_T_ck                                 (fitted so that p_c = T_cor @ p_ck)
+    c_T_ck                                         (the paper's T_cor: fitted so that p_c = c_T_ck @ p_ck)
 
 The correction holds at the ECM pose where it was fitted (``cart_T_ecmf``); at another (the
 registration's, ``cart_T_ecmi``) it is the same correction seen from the moved camera
-(:func:`carry_T_cor`)::
+(:func:`carry_c_T_ck`)::
 
     cf_T_ci   = inv(ecm_T_c) @ inv(cart_T_ecmf) @ cart_T_ecmi @ ecm_T_c
-    T_cor(i)  = inv(cf_T_ci) @ T_cor(f) @ cf_T_ci
+    c_T_ck(i) = inv(cf_T_ci) @ c_T_ck(f) @ cf_T_ci
 
 A pose-dependent correction first redoes the arm's part of ``ecm_T_psm`` from corrected joints
-(:class:`~dvstear.kinematics.correction.JointCorrection`), then applies ``T_cor`` as above.
+(:class:`~dvstear.kinematics.correction.JointCorrection`), then applies ``c_T_ck`` as above.
 
 ``i`` marks the moment of scene registration. Recording, playback, calibration, evaluation and the
 UI all call these functions; nobody else multiplies these matrices.
@@ -49,7 +49,7 @@ Array = NDArray[np.float64]
 __all__ = [
     "LiveChain",
     "TaskCalibration",
-    "carry_T_cor",
+    "carry_c_T_ck",
     "ecmi_T_ecm",
     "eye_T_s",
     "p_c_actual",
@@ -64,12 +64,12 @@ def ecmi_T_ecm(cart_T_ecmi: ArrayLike, cart_T_ecm: ArrayLike) -> Array:
 
 
 def s_T_psm(
-    lci_T_s: ArrayLike, T_cor: ArrayLike, ecm_T_lc: ArrayLike, ecmi_T_ecm_: ArrayLike, ecm_T_psm: ArrayLike
+    lci_T_s: ArrayLike, c_T_ck: ArrayLike, ecm_T_lc: ArrayLike, ecmi_T_ecm_: ArrayLike, ecm_T_psm: ArrayLike
 ) -> Array:
     """Paper eq. 1: the PSM tool frame in the task frame (stacks of the last two are fine)."""
     fixed = (
         invert(np.asarray(lci_T_s, dtype=np.float64))
-        @ np.asarray(T_cor, dtype=np.float64)
+        @ np.asarray(c_T_ck, dtype=np.float64)
         @ invert(np.asarray(ecm_T_lc, dtype=np.float64))
     )
     return fixed @ np.asarray(ecmi_T_ecm_, dtype=np.float64) @ np.asarray(ecm_T_psm, dtype=np.float64)
@@ -86,8 +86,8 @@ def eye_T_s(ecm_T_eye: ArrayLike, ecmi_T_ecm_: ArrayLike, eyei_T_s: ArrayLike) -
     )
 
 
-def carry_T_cor(
-    T_cor: ArrayLike,
+def carry_c_T_ck(
+    c_T_ck: ArrayLike,
     ecm_T_c: ArrayLike,
     cart_T_ecmf: ArrayLike,
     cart_T_ecmi: ArrayLike,
@@ -97,13 +97,13 @@ def carry_T_cor(
     camera with the ECM at ``cart_T_ecmi`` (and hand-eye ``ecm_T_c_now``, default the same).
 
     The robot's error lives in the cart (setup joints, arms), not in the camera, so the camera-frame
-    ``T_cor`` turns with the camera: the correction in the cart frame,
-    ``K = cart_T_ecmf @ ecm_T_c @ T_cor @ inv(ecm_T_c) @ inv(cart_T_ecmf)``, seen from the camera now.
+    ``c_T_ck`` turns with the camera: the correction in the cart frame,
+    ``K = cart_T_ecmf @ ecm_T_c @ c_T_ck @ inv(ecm_T_c) @ inv(cart_T_ecmf)``, seen from the camera now.
     """
     ecm_T_cf = np.asarray(ecm_T_c, dtype=np.float64)  # the hand-eye the correction was fitted with
     ecm_T_ci = ecm_T_cf if ecm_T_c_now is None else np.asarray(ecm_T_c_now, dtype=np.float64)
     Ef, Ei = np.asarray(cart_T_ecmf, dtype=np.float64), np.asarray(cart_T_ecmi, dtype=np.float64)
-    K = Ef @ ecm_T_cf @ np.asarray(T_cor, dtype=np.float64) @ invert(ecm_T_cf) @ invert(Ef)
+    K = Ef @ ecm_T_cf @ np.asarray(c_T_ck, dtype=np.float64) @ invert(ecm_T_cf) @ invert(Ef)
     return invert(ecm_T_ci) @ invert(Ei) @ K @ Ei @ ecm_T_ci
 
 
@@ -127,7 +127,7 @@ def p_c_actual(c_T_s: ArrayLike, p_s: ArrayLike) -> Array:
 class TaskCalibration:
     """Everything constant in eq. 1 and eq. 3 for one session: registration, hand-eye, API correction.
 
-    ``T_cor_left[psm]`` is that PSM's ``c_T_ck`` for the left camera (see the module docstring).
+    ``c_T_ck_left[psm]`` is that PSM's ``c_T_ck`` for the left camera (see the module docstring).
     """
 
     lci_T_s: Array
@@ -135,8 +135,8 @@ class TaskCalibration:
     ecm_T_lc: Array
     ecm_T_rc: Array
     cart_T_ecmi: Array
-    T_cor_left: dict[str, Array]  # per PSM
-    #: per PSM with a pose-dependent correction: its joint correction (applied before ``T_cor``)
+    c_T_ck_left: dict[str, Array]  # per PSM
+    #: per PSM with a pose-dependent correction: its joint correction (applied before ``c_T_ck``)
     joint: dict[str, JointCorrection] = field(default_factory=dict)
     #: the rig's calibrations written although implausible (``--accept-implausible``): every
     #: recording made with this calibration says so (:func:`~dvstear.recording.recorder.recording_metadata`)
@@ -146,7 +146,9 @@ class TaskCalibration:
         for name in ("lci_T_s", "rci_T_s", "ecm_T_lc", "ecm_T_rc", "cart_T_ecmi"):
             object.__setattr__(self, name, check_transform(getattr(self, name), tol=1e-5, name=name))
         object.__setattr__(
-            self, "T_cor_left", {k: check_transform(v, tol=1e-5, name=f"T_cor {k}") for k, v in self.T_cor_left.items()}
+            self,
+            "c_T_ck_left",
+            {k: check_transform(v, tol=1e-5, name=f"c_T_ck {k}") for k, v in self.c_T_ck_left.items()},
         )
 
     def s_T_psm(
@@ -163,7 +165,7 @@ class TaskCalibration:
         pose-dependent correction; ``leads`` (its backlash leads, from
         :meth:`~dvstear.kinematics.correction.JointCorrection.tracker`) for its backlash term.
         """
-        T_cor = self.T_cor_left.get(psm, np.eye(4))
+        c_T_ck = self.c_T_ck_left.get(psm, np.eye(4))
         pose = np.asarray(ecm_T_psm, dtype=np.float64)
         joint = self.joint.get(psm)
         if joint is not None:
@@ -174,18 +176,18 @@ class TaskCalibration:
                 if pose.ndim == 2
                 else joint.ecm_T_psm_many(pose, joints, cart_T_ecm, leads)
             )
-        return s_T_psm(self.lci_T_s, T_cor, self.ecm_T_lc, ecmi_T_ecm(self.cart_T_ecmi, cart_T_ecm), pose)
+        return s_T_psm(self.lci_T_s, c_T_ck, self.ecm_T_lc, ecmi_T_ecm(self.cart_T_ecmi, cart_T_ecm), pose)
 
     def s_T_rcm(self, psm: str, cart_T_ecm: ArrayLike, ecm_T_psm: ArrayLike, rcm_T_psm: ArrayLike) -> Array:
         """Where ``psm``'s remote centre of motion is in the task frame: eq. 1 for its base frame
         ``ecm_T_rcm = ecm_T_psm @ inv(rcm_T_psm)`` (``measured_cp`` and ``local/measured_cp`` of one
-        sample). The rigid ``T_cor`` applies to the whole arm; a pose-dependent correction redoes the
+        sample). The rigid ``c_T_ck`` applies to the whole arm; a pose-dependent correction redoes the
         arm's joints and keeps the RCM (:meth:`JointCorrection.ecm_T_psm`), so it adds only its pivot's
         wobble with the outer joints, which this leaves out (a few millimetres per radian: about a
         millimetre over a task's range of yaw and pitch)."""
         ecm_T_rcm = np.asarray(ecm_T_psm, dtype=np.float64) @ invert(np.asarray(rcm_T_psm, dtype=np.float64))
-        T_cor = self.T_cor_left.get(psm, np.eye(4))
-        return s_T_psm(self.lci_T_s, T_cor, self.ecm_T_lc, ecmi_T_ecm(self.cart_T_ecmi, cart_T_ecm), ecm_T_rcm)
+        c_T_ck = self.c_T_ck_left.get(psm, np.eye(4))
+        return s_T_psm(self.lci_T_s, c_T_ck, self.ecm_T_lc, ecmi_T_ecm(self.cart_T_ecmi, cart_T_ecm), ecm_T_rcm)
 
     def live(self) -> LiveChain:
         """Eq. 1 sample by sample on a live stream (keeps each PSM's backlash state)."""

@@ -20,16 +20,22 @@ What this module adds to Dask, and nothing else:
   others finish, and the tasks that needed it are reported as not run;
 - **what a user sees**: one line per change (tasks done of all, running, the slowest running with
   its time so far), the dashboard's address once, each task's wall time, and at the end the
-  speed-up against one worker (the sum of the tasks' times over the wall time).
+  speed-up against one worker (the sum of the tasks' times over the wall time);
+- **Ctrl-C**: stops the run at once (the running tasks cancelled, the workers closed); what
+  finished is on disk and the same command again continues from it.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import contextlib
 import os
+import signal
+import threading
 import time
 import traceback
+from collections.abc import Iterator
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -219,11 +225,16 @@ def run_jobs(
     try:
         report.dashboard = client.dashboard_link
         say(f"{name}: {len(todo)} tasks on {cfg.describe()}; dashboard {client.dashboard_link}")
-        _drive(client, todo, by_key, root, report, say, name, cfg.progress_s)
+        with _interruptible() as interrupted:
+            try:
+                _drive(client, todo, by_key, root, report, say, name, cfg.progress_s, interrupted)
+            except KeyboardInterrupt:
+                say(f"{name}: interrupted; {len(report.results)} of {len(jobs)} tasks done are kept in {root}")
+                raise
     finally:
         client.close()
         if cluster is not None:
-            cluster.close()
+            cluster.close(timeout=20)
     report.elapsed_s = time.monotonic() - start
     speed = report.speedup
     say(
@@ -232,6 +243,23 @@ def run_jobs(
         + (f"; {len(report.failed)} failed" if report.failed else "")
     )
     return report
+
+
+@contextlib.contextmanager
+def _interruptible() -> Iterator[threading.Event]:
+    """Ctrl-C (SIGINT) as an event the driving loop checks: a KeyboardInterrupt raised inside a
+    Dask client call can be caught there (seen: the run went on waiting for its last task), so the
+    signal only sets the event and the loop raises the interrupt in our own code."""
+    event = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield event
+        return
+    previous = signal.getsignal(signal.SIGINT)
+    signal.signal(signal.SIGINT, lambda _sig, _frame: event.set())
+    try:
+        yield event
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _drive(
@@ -243,6 +271,7 @@ def _drive(
     say: Callable[[str], None],
     name: str,
     progress_s: float,
+    interrupted: threading.Event | None = None,
 ) -> None:
     from distributed import as_completed
 
@@ -275,6 +304,10 @@ def _drive(
     done = 0
     ac = as_completed(list(futures.values()), with_results=False)
     while not ac.is_empty():
+        if interrupted is not None and interrupted.is_set():
+            with contextlib.suppress(Exception):  # stop what runs; closing the workers follows
+                client.cancel(list(futures.values()), force=True)
+            raise KeyboardInterrupt
         batch = ac.next_batch(block=False) or []
         if not batch:
             time.sleep(0.2)

@@ -252,7 +252,7 @@ def test_the_calibration_wizard_gives_the_rig_calibrate_twin_gives(make_app, qtb
     # the rigid API corrections move points of the task's workspace to within 2.5 mm of each other
     pts = np.array([[x, y, z] for x in (-0.02, 0.02) for y in (-0.02, 0.02) for z in (0.08, 0.12)])
     for psm in ("PSM1", "PSM3"):
-        Ta, Tb = rig.T_cor(psm, "left"), ref.T_cor(psm, "left")
+        Ta, Tb = rig.c_T_ck(psm, "left"), ref.c_T_ck(psm, "left")
         d = np.linalg.norm((pts @ Ta[:3, :3].T + Ta[:3, 3]) - (pts @ Tb[:3, :3].T + Tb[:3, 3]), axis=1)
         assert d.mean() * 1e3 < 2.5, (psm, d.mean() * 1e3)
     # the wizard's rig is the engine's from now on (registrations use it)

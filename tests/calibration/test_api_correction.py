@@ -48,7 +48,7 @@ def test_errors():
 
 
 def test_api_correction_from_touches_uses_the_tools_own_tip(rng):
-    """Touches of fiducials -> T_cor through chain.p_ck_reported with the instrument's jaw tip, exactly."""
+    """Touches of fiducials -> c_T_ck through chain.p_ck_reported with the instrument's jaw tip, exactly."""
     from dvstear.calibration.api_correction import api_correction_from_touches
     from dvstear.chain import p_c_actual, p_ck_reported
     from dvstear.geometry.transforms import invert
@@ -59,22 +59,22 @@ def test_api_correction_from_touches_uses_the_tools_own_tip(rng):
     np.testing.assert_allclose(tip, [0.0, 0.0, 0.0102])  # dvrk_model's tool_tip for family 006
     ecm_T_c = random_transform(rng, 0.02)
     c_T_s = random_transform(rng, 0.1)
-    T_cor_true = random_transform(rng, 0.004)  # the kinematics' error, in the camera frame
+    c_T_ck_true = random_transform(rng, 0.004)  # the kinematics' error, in the camera frame
     p_s = rng.uniform(-0.04, 0.04, (16, 3))
     # the PSM poses that put the (truly) touching tip on each fiducial, as the kinematics report them
     ecm_T_psm = []
     for p in p_s:
         true_tip_c = p_c_actual(c_T_s, p[None])[0]
-        reported_tip_c = invert(T_cor_true) @ np.append(true_tip_c, 1.0)
+        reported_tip_c = invert(c_T_ck_true) @ np.append(true_tip_c, 1.0)
         c_T_psm = random_transform(rng, 0.0)
         c_T_psm[:3, 3] = reported_tip_c[:3] - c_T_psm[:3, :3] @ tip
         ecm_T_psm.append(ecm_T_c @ c_T_psm)
     ecm_T_psm = np.stack(ecm_T_psm)
     np.testing.assert_allclose(
         p_ck_reported(ecm_T_c, ecm_T_psm, tip),
-        (invert(T_cor_true)[None, :3, :3] @ p_c_actual(c_T_s, p_s)[..., None])[..., 0] + invert(T_cor_true)[:3, 3],
+        (invert(c_T_ck_true)[None, :3, :3] @ p_c_actual(c_T_s, p_s)[..., None])[..., 0] + invert(c_T_ck_true)[:3, 3],
         atol=1e-12,
     )
     r = api_correction_from_touches(ecm_T_c, c_T_s, ecm_T_psm, p_s, tip, fit=range(8), test=range(8, 16))
-    np.testing.assert_allclose(r.c_T_ck, T_cor_true, atol=1e-9)
+    np.testing.assert_allclose(r.c_T_ck, c_T_ck_true, atol=1e-9)
     assert r.heldout_mean_mm < 1e-6 and r.uncorrected_heldout_mm.mean() > 0.1

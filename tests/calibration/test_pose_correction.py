@@ -99,7 +99,7 @@ def test_the_correction_holds_where_it_was_not_fitted(rng):
     truth = _robot(rng)
     ecm_T_rcm = random_transform(rng, 0.01)
     ecm_T_rcm[:3, 3] += [0.0, 0.0, 0.08]
-    T_setup = np.eye(4)  # the setup joints' rigid error (the paper's T_cor): 2 deg, 20 mm
+    T_setup = np.eye(4)  # the setup joints' rigid error (the paper's c_T_ck): 2 deg, 20 mm
     T_setup[:3, :3] = Rotation.from_rotvec(np.deg2rad(2.0) * _unit(rng)).as_matrix()
     T_setup[:3, 3] = 0.02 * _unit(rng)
     touches, kin, tip = _touches(rng, truth, ecm_T_rcm, T_setup, 40, touch_rolls(40))
@@ -161,7 +161,7 @@ def test_a_start_at_the_identity_is_fitted_not_returned(rng):
     from dvstear.calibration.api_correction import kabsch_umeyama
 
     start = kabsch_umeyama(rep, rep)  # the identity to rounding (1e-17), as such a registration gives
-    res = fit_pose_correction(np.eye(4), np.eye(4), touches, tip, kin, fit=fit, test=test, start_T_cor=start)
+    res = fit_pose_correction(np.eye(4), np.eye(4), touches, tip, kin, fit=fit, test=test, start_c_T_ck=start)
     assert np.abs(res.joint.vector()).max() > 0.0
     assert res.heldout_mean_mm < 0.5 * rigid.heldout_mean_mm, (res.heldout_mean_mm, rigid.heldout_mean_mm)
 
@@ -194,26 +194,26 @@ def test_the_guard_holds_the_correction_at_the_touches_and_gives_the_rigid_one_f
     touches, kin, tip = _touches(rng, truth, ecm_T_rcm, np.eye(4), 24, touch_rolls(24))
     rep = p_ck_reported(np.eye(4), touches.ecm_T_psm, tip)
     rigid = api_correction(rep, touches.p_s)
-    pose = fit_pose_correction(np.eye(4), np.eye(4), touches, tip, kin, start_T_cor=rigid.T_cor)
-    guarded = guard_pose_correction(pose, rigid.T_cor, np.eye(4), touches)
+    pose = fit_pose_correction(np.eye(4), np.eye(4), touches, tip, kin, start_c_T_ck=rigid.c_T_ck)
+    guarded = guard_pose_correction(pose, rigid.c_T_ck, np.eye(4), touches)
     cart = np.eye(4)
 
-    def corrected(corr, T_cor, q):
+    def corrected(corr, c_T_ck, q):
         ecm_T_psm = ecm_T_rcm @ kin.fk(q)
-        return T_cor @ corr.ecm_T_psm(ecm_T_psm, q, cart)
+        return c_T_ck @ corr.ecm_T_psm(ecm_T_psm, q, cart)
 
     for i in range(0, len(touches), 5):  # at the touches: unchanged
         q = touches.joints[i]
-        np.testing.assert_allclose(corrected(guarded.joint, pose.T_cor, q), corrected(pose.joint, pose.T_cor, q))
+        np.testing.assert_allclose(corrected(guarded.joint, pose.c_T_ck, q), corrected(pose.joint, pose.c_T_ck, q))
     far = touches.joints[0].copy()
     far[2] += 0.2  # 20 cm further in: beyond the region, its margin and the fade
     assert guarded.joint.support is not None and guarded.joint.support.weight(kin.fk(far)[:3, 3]) == 0.0
     np.testing.assert_allclose(
-        corrected(guarded.joint, pose.T_cor, far), rigid.T_cor @ ecm_T_rcm @ kin.fk(far), atol=1e-12
+        corrected(guarded.joint, pose.c_T_ck, far), rigid.c_T_ck @ ecm_T_rcm @ kin.fk(far), atol=1e-12
     )
     # written into a rig and read back: the same guard
     back = JointCorrection.from_dict(kin, guarded.joint.to_dict())
-    np.testing.assert_allclose(corrected(back, pose.T_cor, far), corrected(guarded.joint, pose.T_cor, far))
+    np.testing.assert_allclose(corrected(back, pose.c_T_ck, far), corrected(guarded.joint, pose.c_T_ck, far))
     assert invert(back.rigid_rcm) is not None
 
 

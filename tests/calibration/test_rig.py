@@ -21,7 +21,7 @@ def test_round_trip(tmp_path, rng):
     again = Rig(tmp_path / "rig")
     np.testing.assert_allclose(again.camera("left").K, cam.K)
     np.testing.assert_allclose(again.ecm_T_c("left"), X, atol=1e-12)
-    np.testing.assert_allclose(again.T_cor("PSM1", "left"), T, atol=1e-12)
+    np.testing.assert_allclose(again.c_T_ck("PSM1", "left"), T, atol=1e-12)
     meta = again.metadata()["calibrations"]
     assert meta["hand_eye_left"]["source"] == "31 poses" and meta["intrinsics_left"]["errors"]["rms_px"] == 0.05
     assert (tmp_path / "rig" / "left.yaml").read_text().startswith("image_width")
@@ -72,7 +72,7 @@ def test_missing_calibrations_say_what_to_run(tmp_path):
     with pytest.raises(RigError, match="no hand-eye"):
         rig.ecm_T_c("right")
     with pytest.raises(RigError, match="no API correction"):
-        rig.T_cor("PSM3", "left")
+        rig.c_T_ck("PSM3", "left")
 
 
 def test_a_recording_made_with_an_accepted_implausible_rig_says_so(tmp_path, rng):
@@ -149,7 +149,7 @@ def test_a_session_without_a_rig_is_the_twins_oracle_or_refused(tmp_path):
 
     with open_sources("sim", SourceConfig(resolution=(640, 360))) as src:
         session = calibrate_session(src, None)
-        assert session.oracle and session.registration is None and session.T_cor_right is None
+        assert session.oracle and session.registration is None and session.c_T_ck_right is None
         assert session.cameras == tuple(src.require_video().cameras)
         not_the_twin = dataclasses.replace(src, kind="ros2", oracle=None)
         with pytest.raises(DvstearError, match="--source ros2 needs a rig"):

@@ -85,7 +85,7 @@ def test_calibrate_api_csv(capsys, tmp_path, rng):
     (tmp_path / "p.csv").write_text("\n".join(lines) + "\n")
     assert main(["calibrate", "api", "--points", str(tmp_path / "p.csv"), "--json"]) == 0
     doc = _json(capsys)
-    np.testing.assert_allclose(doc["T_cor"], T, atol=1e-9)
+    np.testing.assert_allclose(doc["c_T_ck"], T, atol=1e-9)
     assert len(doc["heldout_residual_mm"]) == 8 and max(doc["heldout_residual_mm"]) < 1e-6
 
 

@@ -22,7 +22,7 @@ def test_collect_api_correction_saves_into_the_rig(rig, capsys):
     """Both corrections from the twin operator's touches (realistic profile: it misses, it varies its
     wrist); the pose-dependent one puts the held-out tips closer to the truth than the paper's."""
     from dvstear.calibration.rig import Rig
-    from dvstear.chain import carry_T_cor
+    from dvstear.chain import carry_c_T_ck
 
     _twin, r = rig
     assert main(["calibrate", "collect", "api", "--rig", str(r.path), "--psm", "PSM3"]) == 0
@@ -34,7 +34,7 @@ def test_collect_api_correction_saves_into_the_rig(rig, capsys):
     assert rigid.cart_T_ecm is not None and pose.joint is not None
     # carrying to the ECM pose it was fitted at changes nothing
     np.testing.assert_allclose(
-        carry_T_cor(rigid.T_cor, rigid.ecm_T_c, rigid.cart_T_ecm, rigid.cart_T_ecm), rigid.T_cor, atol=1e-12
+        carry_c_T_ck(rigid.c_T_ck, rigid.ecm_T_c, rigid.cart_T_ecm, rigid.cart_T_ecm), rigid.c_T_ck, atol=1e-12
     )
     import re
 

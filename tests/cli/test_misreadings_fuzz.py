@@ -59,7 +59,7 @@ def test_an_api_points_csv_is_read_right_or_refused_with_its_misreading_named(tm
     out, err = capsys.readouterr()
     if misreading == "none":
         assert rc == 0, err
-        T = np.asarray(json.loads(out)["T_cor"])
+        T = np.asarray(json.loads(out)["c_T_ck"])
         np.testing.assert_allclose(T[:3, :3], R, atol=1e-9)
         np.testing.assert_allclose(T[:3, 3], t, atol=1e-9)
     else:

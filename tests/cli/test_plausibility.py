@@ -91,7 +91,7 @@ def test_api_correction_into_a_rig_and_an_impossible_one_refused(tmp_path, capsy
     points(tmp_path / "p.csv", small)
     args = ["calibrate", "api", "--points", str(tmp_path / "p.csv"), "--rig", str(tmp_path / "rig"), "--psm", "PSM1"]
     assert main(args) == 0
-    np.testing.assert_allclose(Rig(tmp_path / "rig").T_cor("PSM1", "left"), small, atol=1e-9)
+    np.testing.assert_allclose(Rig(tmp_path / "rig").c_T_ck("PSM1", "left"), small, atol=1e-9)
     huge = random_transform(rng, 0.01)
     huge[:3, 3] = [0.5, 0.0, 0.0]  # half a metre: no setup joint is that wrong
     points(tmp_path / "q.csv", huge)

@@ -110,6 +110,24 @@ def test_same_seed_same_trajectories():
     np.testing.assert_array_equal(a.run.s_T_psm["PSM1"], b.run.s_T_psm["PSM1"])
 
 
+def test_a_batch_of_ticks_is_the_ticks_one_by_one():
+    """The sources read the twin many ticks at a time; each message is the same as read alone,
+    whichever batch (and noise block) it falls in."""
+    twin = DVRKTwin(task="wire-chaser", setup="B", seed=3)
+    samples = np.array([0, 1, 255, 256, 257, 1000, 3001])
+    stamps = twin.epoch_ns + samples * 10_000_000
+    many = twin.reported_arms(stamps, samples)
+    alone = DVRKTwin(task="wire-chaser", setup="B", seed=3)
+    for arm in ("ECM", *twin.psm_names):
+        for i, (stamp, k) in enumerate(zip(stamps, samples, strict=True)):
+            one = alone.reported_arm(arm, int(stamp), int(k))
+            np.testing.assert_allclose(many[arm][i].measured_cp, one.measured_cp, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(many[arm][i].joint_positions, one.joint_positions, rtol=0, atol=1e-12)
+            assert many[arm][i].stamp_ns == one.stamp_ns == stamp and many[arm][i].jaw == one.jaw
+    # and the noise differs from sample to sample
+    assert not np.allclose(many["PSM1"][0].joint_positions, many["PSM1"][1].joint_positions, atol=0, rtol=0)
+
+
 def test_expert_wire_chaser():
     twin = DVRKTwin(task="wire-chaser", setup="A")
     run = twin.run

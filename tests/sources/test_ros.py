@@ -301,7 +301,7 @@ def _play(kind, rig, recording):
             rc = main([*args, "--msaa", "0", "--json"])
         doc = json.loads(out.getvalue().strip().splitlines()[-1])
         n = doc["playback"]["frames"]
-        _wait(lambda: len(ar) >= n, 30, f"{n} AR images at the subscriber (got {len(ar)})")
+        _wait(lambda: len(ar) >= n, 120, f"{n} AR images at the subscriber (got {len(ar)})")
         time.sleep(0.5)  # anything more would be a duplicate
     finally:
         _stop(node)

@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from dvstear.app.engine import Activity, Engine, Images
+from dvstear.calibration.correction_model import CorrectionModel
 from dvstear.camera.model import for_video
 from dvstear.errors import DvstearError
 from dvstear.sources.base import StereoFrame
@@ -264,7 +265,7 @@ class RecordingActivity(Activity):
             cal,
             self.out,
             duration_s=self.duration_s,
-            T_cor_right=T_right,
+            c_T_ck_right=T_right,
             pedal_control=self.pedal,
             on_event=self._event,
             extra_metadata={"oracle_calibration": oracle, "recorded_with": "dvstear app", **self.extra_metadata},
@@ -748,9 +749,7 @@ class TouchActivity(_FitMixin, Activity):
         if self.outcome is not None:
             fit = self.outcome.fit
             doc.update(
-                heldout_mm={
-                    e: {"rigid": fit.rigid[e].heldout_mean_mm, "pose": fit.pose[e].heldout_mean_mm} for e in fit.rigid
-                },
+                heldout_mm={e: {str(m): fit.heldout_mm(m, e) for m in CorrectionModel} for e in fit.eyes},
                 fit_mm={e: float(np.mean(fit.rigid[e].fit_residual_mm)) for e in fit.rigid},
                 model=self.outcome.model,
             )

@@ -319,11 +319,11 @@ class Engine:
         return self.registration
 
     def calibration(self) -> tuple[Any, Any, bool]:
-        """(eq. 1's constants, the right eye's T_cor, oracle) of the current registration; registers if none."""
+        """(eq. 1's constants, the right eye's c_T_ck, oracle) of the current registration; registers if none."""
         if self.registration is None:
             self.register()
         reg = self.registration
-        return reg.calibration, reg.T_cor_right, self.registration_oracle
+        return reg.calibration, reg.c_T_ck_right, self.registration_oracle
 
     def _open(self, cfg: SourceConfig) -> None:
         from dvstear.study.runner import RobotTee
@@ -533,7 +533,7 @@ class GhostLayerOutput:
 class _OracleRegistration:
     calibration: Any
     stamp_ns: int
-    T_cor_right: Any = None
+    c_T_ck_right: Any = None
 
     def summary(self, now_ns: int) -> dict[str, Any]:
         return {"markers": [], "rms_px": 0.0, "age_s": (now_ns - self.stamp_ns) * 1e-9, "stereo": False}

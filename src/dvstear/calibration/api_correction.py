@@ -1,9 +1,9 @@
-"""API error correction (paper section II-D): a rigid ``T_cor`` in camera coordinates from touched fiducials.
+"""API error correction (paper section II-D): a rigid ``c_T_ck`` in camera coordinates from touched fiducials.
 
 The tool tip touches known fiducials; their actual positions come from scene registration
 (``p_c_actual = c_T_s @ p_s``) and the robot's reported ones from its kinematics
-(``p_c_reported = inv(ecm_T_c) @ ecm_T_psm @ p_psm``). ``T_cor`` solves
-``p_c_actual = T_cor @ p_c_reported`` in the least-squares sense (Kabsch 1976 / Umeyama 1991,
+(``p_c_reported = inv(ecm_T_c) @ ecm_T_psm @ p_psm``). ``c_T_ck`` solves
+``p_c_actual = c_T_ck @ p_c_reported`` in the least-squares sense (Kabsch 1976 / Umeyama 1991,
 without scale) over every touch, less those that a slip or a wrong fiducial put further off than
 the robot's physics can (:func:`api_correction`). The paper fits 8
 points and tests on 8 others; :func:`api_correction` does the same when given a split.
@@ -47,18 +47,14 @@ def kabsch_umeyama(p_from: ArrayLike, p_to: ArrayLike) -> Array:
 
 @dataclass(frozen=True)
 class ApiCorrectionResult:
-    """``T_cor`` = ``c_T_ck`` (maps points of the camera frame as the kinematics see it, ``ck``, into
-    the camera frame ``c``: reported onto actual), inliers and errors (mm)."""
+    """``c_T_ck`` (the paper's ``T_cor``: maps points of the camera frame as the kinematics see it,
+    ``ck``, into the camera frame ``c``: reported onto actual), inliers and errors (mm)."""
 
-    T_cor: Array
+    c_T_ck: Array
     inliers: list[int]
     fit_residual_mm: Array
     heldout_residual_mm: Array
     uncorrected_heldout_mm: Array
-
-    @property
-    def c_T_ck(self) -> Array:
-        return self.T_cor
 
     @property
     def heldout_mean_mm(self) -> float:
@@ -103,7 +99,7 @@ def api_correction(
     iterations: int | None = None,
     seed: int | None = None,
 ) -> ApiCorrectionResult:
-    """Fit ``T_cor`` on the ``fit`` points (default: all), report residuals on the ``test`` points.
+    """Fit ``c_T_ck`` on the ``fit`` points (default: all), report residuals on the ``test`` points.
 
     Every fit point is kept unless it is an outlier by the physics: its distance from the rigid fit
     of the other points (leave-one-out) exceeds ``threshold_mm`` (:data:`OUTLIER_MM`: more than a
@@ -133,7 +129,7 @@ def api_correction(
     if spread[1] < 1e-3:  # under a millimetre across the line through them
         raise CalibrationError(
             f"the {fit_idx.size} fit points lie on a line (spread {spread[0] * 1e3:.1f} mm along it, "
-            f"{spread[1] * 1e3:.2f} mm across): the rotation of T_cor is not determined. Touch fiducials "
+            f"{spread[1] * 1e3:.2f} mm across): the rotation of c_T_ck is not determined. Touch fiducials "
             "spread over the task, not along one edge"
         )
     thr = threshold_mm * 1e-3
@@ -155,11 +151,11 @@ def api_correction(
                 "the right fiducial touched, the ECM still?)"
             )
         inl = np.delete(inl, k)
-    T_cor = kabsch_umeyama(a[inl], b[inl])
-    fit_res = np.linalg.norm(_apply(T_cor, a) - b, axis=1) * 1e3
-    held = np.linalg.norm(_apply(T_cor, rep[test_idx]) - act[test_idx], axis=1) * 1e3
+    c_T_ck = kabsch_umeyama(a[inl], b[inl])
+    fit_res = np.linalg.norm(_apply(c_T_ck, a) - b, axis=1) * 1e3
+    held = np.linalg.norm(_apply(c_T_ck, rep[test_idx]) - act[test_idx], axis=1) * 1e3
     raw = np.linalg.norm(rep[test_idx] - act[test_idx], axis=1) * 1e3
-    return ApiCorrectionResult(T_cor, [int(fit_idx[i]) for i in inl], fit_res, held, raw)
+    return ApiCorrectionResult(c_T_ck, [int(fit_idx[i]) for i in inl], fit_res, held, raw)
 
 
 def api_correction_from_touches(

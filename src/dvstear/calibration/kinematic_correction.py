@@ -1,26 +1,26 @@
-"""Kinematic corrections from fiducial touches: the paper's rigid ``T_cor`` and a pose-dependent one.
+"""Kinematic corrections from fiducial touches: the paper's rigid ``c_T_ck`` and a pose-dependent one.
 
 Both are fitted from the same touches (the jaw tip held on known fiducials of the registered task,
-paper s. II-D). The **rigid** correction is the paper's: ``T_cor`` (``c_T_ck``) by Kabsch/Umeyama over
+paper s. II-D). The **rigid** correction is the paper's: ``c_T_ck`` (its ``T_cor``) by Kabsch/Umeyama over
 the touches, mistouches set aside (:mod:`dvstear.calibration.api_correction`). The **pose** correction adds a
 :class:`~dvstear.kinematics.correction.JointCorrection` (offsets and scales of the outer yaw, pitch
 and insertion, the shaft's sag, the control point, the backlash of the outer and wrist joints,
-the pivot's wobble) and fits it together with ``T_cor``, by regularised least squares (scipy's
+the pivot's wobble) and fits it together with ``c_T_ck``, by regularised least squares (scipy's
 ``least_squares``; the priors are the magnitudes a dVRK lab meets, so that 8 to 16 touches do not
 have to pin 26 parameters alone). The touches turn the instrument's roll over +-150 deg
 (:func:`~dvstear.kinematics.correction.touch_rolls`): what turns with the roll is seen.
 
-    p_c = T_cor @ inv(ecm_T_c) @ J(ecm_T_psm, q, cart_T_ecm) @ tip     =   c_T_s @ p_s
+    p_c = c_T_ck @ inv(ecm_T_c) @ J(ecm_T_psm, q, cart_T_ecm) @ tip     =   c_T_s @ p_s
 
 A correction holds for the ECM pose it was fitted at: it is stored with that pose (the reported
-``cart_T_ecm``) and the hand-eye it used, and :func:`dvstear.chain.carry_T_cor` moves it to the
+``cart_T_ecm``) and the hand-eye it used, and :func:`dvstear.chain.carry_c_T_ck` moves it to the
 ECM pose of a later registration.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -31,9 +31,10 @@ from scipy.spatial.transform import Rotation
 
 from dvstear.calibration import plausibility
 from dvstear.calibration.api_correction import ApiCorrectionResult, api_correction_from_touches, kabsch_umeyama
+from dvstear.calibration.correction_model import CORRECTION_MODELS, CorrectionModel
 from dvstear.calibration.intrinsics import CalibrationError
-from dvstear.calibration.rig import Rig, RigError
-from dvstear.chain import carry_T_cor, p_c_actual, p_ck_reported
+from dvstear.calibration.rig import MissingCorrectionError, Rig, RigError
+from dvstear.chain import carry_c_T_ck, p_c_actual, p_ck_reported
 from dvstear.geometry.transforms import rotation_angle_between, transform_points
 from dvstear.kinematics.arms import PSMKinematics
 from dvstear.kinematics.correction import JointCorrection
@@ -45,10 +46,13 @@ log = logging.getLogger(__name__)
 __all__ = [
     "API_TOUCHES",
     "CORRECTION_MODELS",
+    "JOINT_FITS",
     "PARAM_BOUNDS",
     "CorrectionFit",
+    "CorrectionModel",
     "PoseCorrectionResult",
     "Touches",
+    "chosen_model",
     "fit_corrections",
     "fit_pose_correction",
     "guard_pose_correction",
@@ -58,8 +62,6 @@ __all__ = [
     "spread_order",
     "touches_to_fit",
 ]
-
-CORRECTION_MODELS = ("rigid", "pose")
 
 #: a hand-eye further than this from the one a correction was fitted with (hand-eye calibrated
 #: again after the touches) is said: the correction measured the robot through the old one
@@ -166,9 +168,9 @@ class Touches:
 
 @dataclass(frozen=True)
 class PoseCorrectionResult:
-    """The pose-dependent correction of one camera: ``T_cor`` with the joint correction (mm errors)."""
+    """The pose-dependent correction of one camera: ``c_T_ck`` with the joint correction (mm errors)."""
 
-    T_cor: Array
+    c_T_ck: Array
     joint: JointCorrection
     fit_residual_mm: Array
     heldout_residual_mm: Array
@@ -228,11 +230,11 @@ def fit_pose_correction(
     kinematics: PSMKinematics,
     fit: Sequence[int] | None = None,
     test: Sequence[int] | None = None,
-    start_T_cor: ArrayLike | None = None,
+    start_c_T_ck: ArrayLike | None = None,
 ) -> PoseCorrectionResult:
-    """Fit ``T_cor`` and the joint correction on the ``fit`` touches; residuals on ``test``.
+    """Fit ``c_T_ck`` and the joint correction on the ``fit`` touches; residuals on ``test``.
 
-    26 parameters (6 of ``T_cor``, 20 of the joint correction) with their priors: a few touches
+    26 parameters (6 of ``c_T_ck``, 20 of the joint correction) with their priors: a few touches
     give the prior back where they say nothing (a control point seen from one orientation only).
     """
     ecm_T_c = np.asarray(ecm_T_c, dtype=np.float64)
@@ -277,13 +279,13 @@ def fit_pose_correction(
 
     rep = p_ck_reported(ecm_T_c, touches.ecm_T_psm, tip).reshape(-1, 3)
     T0 = (
-        np.asarray(start_T_cor, dtype=np.float64)
-        if start_T_cor is not None
+        np.asarray(start_c_T_ck, dtype=np.float64)
+        if start_c_T_ck is not None
         else kabsch_umeyama(rep[fit_idx], act[fit_idx])
     )
-    # T_cor is solved for as a small motion of the start, applied about the touches' centroid
-    # (``T_cor = T0 @ exp(x[:6])`` there): its parameters start at exactly zero. Solved for as
-    # T_cor itself, a start at the identity (a registration made from the touches themselves) left
+    # c_T_ck is solved for as a small motion of the start, applied about the touches' centroid
+    # (``c_T_ck = T0 @ exp(x[:6])`` there): its parameters start at exactly zero. Solved for as
+    # c_T_ck itself, a start at the identity (a registration made from the touches themselves) left
     # scipy's first trust region at the start's scaled size, about 1e-13, and the fit stopped after
     # 2 evaluations with the rigid result.
     centre = rep[fit_idx].mean(axis=0)
@@ -313,7 +315,7 @@ def fit_pose_correction(
         max_nfev=400,
     )
     x = sol.x
-    T_cor = t_cor(x)
+    c_T_ck = t_cor(x)
     joint = JointCorrection.from_vector(kinematics, x[6:])
     fit_res = np.linalg.norm(predicted(x, fit_idx) - act[fit_idx], axis=1) * 1e3
     held = np.linalg.norm(predicted(x, test_idx) - act[test_idx], axis=1) * 1e3 if test_idx.size else np.zeros(0)
@@ -321,14 +323,14 @@ def fit_pose_correction(
     flags = parameter_flags(x[6:])
     if flags:
         log.warning("the pose-dependent correction's fit is not physical: %s", "; ".join(flags))
-    return PoseCorrectionResult(T_cor, joint, fit_res, held, raw, flags)
+    return PoseCorrectionResult(c_T_ck, joint, fit_res, held, raw, flags)
 
 
 def guard_pose_correction(
-    pose: PoseCorrectionResult, rigid_T_cor: ArrayLike, ecm_T_c: ArrayLike, touches: Touches
+    pose: PoseCorrectionResult, rigid_c_T_ck: ArrayLike, ecm_T_c: ArrayLike, touches: Touches
 ) -> PoseCorrectionResult:
     """``pose`` held where its touches were (:meth:`JointCorrection.guarded`): beyond the touched
-    region it fades to the rigid correction ``rigid_T_cor`` of the same camera, expressed in the
+    region it fades to the rigid correction ``rigid_c_T_ck`` of the same camera, expressed in the
     pose correction's RCM frame (``E`` below), so that far from the touches it gives the rigid
     correction's pose exactly::
 
@@ -343,8 +345,8 @@ def guard_pose_correction(
     E = (
         invert(ecm_T_rcm)
         @ ecm_T_c
-        @ invert(pose.T_cor)
-        @ np.asarray(rigid_T_cor, dtype=np.float64)
+        @ invert(pose.c_T_ck)
+        @ np.asarray(rigid_c_T_ck, dtype=np.float64)
         @ invert(ecm_T_c)
         @ ecm_T_rcm
     )
@@ -352,30 +354,81 @@ def guard_pose_correction(
     return replace(pose, joint=pose.joint.guarded(touched, E))
 
 
+#: the fit of each joint-dependent model from the touches and the rigid fit of the same camera (its
+#: start and what it falls back to away from the touches): the one table a new model is added to
+JointFit = Callable[
+    [
+        Array,
+        Array,
+        "Touches",
+        Array,
+        PSMKinematics,
+        "Sequence[int] | None",
+        "Sequence[int] | None",
+        ApiCorrectionResult,
+    ],
+    Any,
+]
+
+
+def _fit_pose(
+    ecm_T_c: Array,
+    c_T_s: Array,
+    touches: Touches,
+    tip_psm: Array,
+    kinematics: PSMKinematics,
+    fit: Sequence[int] | None,
+    test: Sequence[int] | None,
+    rigid: ApiCorrectionResult,
+) -> PoseCorrectionResult:
+    pose = fit_pose_correction(ecm_T_c, c_T_s, touches, tip_psm, kinematics, fit, test, rigid.c_T_ck)
+    return guard_pose_correction(pose, rigid.c_T_ck, ecm_T_c, touches)
+
+
+JOINT_FITS: dict[CorrectionModel, JointFit] = {CorrectionModel.POSE: _fit_pose}
+
+
 @dataclass
 class CorrectionFit:
-    """Both corrections of one PSM for both eyes, with where they were fitted."""
+    """Every model's correction of one PSM for both eyes, with where they were fitted.
+
+    ``held[model][eye]``: fitted on the fit split, its errors on the held-out touches;
+    ``kept[model][eye]``: fitted on every touch (what a rig keeps). Each result has ``c_T_ck``,
+    ``fit_residual_mm``, ``heldout_mean_mm``; a joint-dependent model's has ``joint`` and ``flags``.
+    """
 
     psm: str
     tool: str
     cart_T_ecm: Array  # the reported ECM pose of the touches (their mean; the ECM is still)
     ecm_T_c: dict[str, Array]  # eye -> the hand-eye used
-    rigid: dict[str, ApiCorrectionResult] = field(default_factory=dict)
-    pose: dict[str, PoseCorrectionResult] = field(default_factory=dict)
-    #: fitted on every touch (what a rig keeps); ``rigid``/``pose`` hold the fit/test split's results
-    rigid_all: dict[str, ApiCorrectionResult] = field(default_factory=dict)
-    pose_all: dict[str, PoseCorrectionResult] = field(default_factory=dict)
+    held: dict[CorrectionModel, dict[str, Any]] = field(default_factory=lambda: {m: {} for m in CorrectionModel})
+    kept: dict[CorrectionModel, dict[str, Any]] = field(default_factory=lambda: {m: {} for m in CorrectionModel})
+
+    @property
+    def rigid(self) -> dict[str, ApiCorrectionResult]:
+        return self.held[CorrectionModel.RIGID]
+
+    @property
+    def pose(self) -> dict[str, PoseCorrectionResult]:
+        return self.held[CorrectionModel.POSE]
+
+    @property
+    def eyes(self) -> list[str]:
+        return list(self.rigid)
+
+    def heldout_mm(self, model: str, eye: str) -> float:
+        """Mean held-out error of ``model`` for ``eye`` (NaN when nothing was held out)."""
+        return float(self.held[CorrectionModel.parse(model)][eye].heldout_mean_mm)
 
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
-        for eye in self.rigid:
-            r, p = self.rigid[eye], self.pose[eye]
-            out[eye] = {
-                "rigid_heldout_mm": r.heldout_mean_mm,
-                "pose_heldout_mm": p.heldout_mean_mm,
-                "uncorrected_mm": float(np.mean(r.uncorrected_heldout_mm)) if r.uncorrected_heldout_mm.size else None,
-                "joint": p.joint.to_dict(),
-            }
+        for eye in self.eyes:
+            r = self.rigid[eye]
+            out[eye] = {f"{m}_heldout_mm": self.heldout_mm(m, eye) for m in CorrectionModel}
+            out[eye]["uncorrected_mm"] = (
+                float(np.mean(r.uncorrected_heldout_mm)) if r.uncorrected_heldout_mm.size else None
+            )
+            out[eye].update({f"{m}_joint": self.held[m][eye].joint.to_dict() for m in JOINT_FITS})
         return out
 
 
@@ -390,10 +443,10 @@ def fit_corrections(
     fit: Sequence[int] | None = None,
     test: Sequence[int] | None = None,
 ) -> CorrectionFit:
-    """Both models for each eye (``registrations[eye]`` = ``c_T_s`` at the touches, ``hand_eye[eye]`` = ``ecm_T_c``).
+    """Every model for each eye (``registrations[eye]`` = ``c_T_s`` at the touches, ``hand_eye[eye]`` = ``ecm_T_c``).
 
     With a ``fit``/``test`` split, the held-out errors of each model are measured on ``test``, and
-    each model is fitted again on every touch for the rig (``rigid_all``, ``pose_all``).
+    each model is fitted again on every touch for the rig (:attr:`CorrectionFit.kept`).
     """
     motion = np.linalg.norm(touches.cart_T_ecm[:, :3, 3] - touches.cart_T_ecm[0, :3, 3], axis=1)
     if float(motion.max()) > 0.002:
@@ -404,59 +457,63 @@ def fit_corrections(
     out = CorrectionFit(
         psm, tool, touches.cart_T_ecm[0].copy(), {e: np.asarray(ecm_T_c) for e, ecm_T_c in hand_eye.items()}
     )
+    tip = np.asarray(tip_psm, dtype=np.float64)
+    split = test is not None and len(list(test)) > 0
     for eye, c_T_s in registrations.items():
         ecm_T_c = hand_eye[eye]
-        # the paper's rigid fit, in its one place
-        out.rigid[eye] = api_correction_from_touches(ecm_T_c, c_T_s, touches.ecm_T_psm, touches.p_s, tip_psm, fit, test)
-        pose = fit_pose_correction(ecm_T_c, c_T_s, touches, tip_psm, kinematics, fit, test, out.rigid[eye].T_cor)
-        out.pose[eye] = guard_pose_correction(pose, out.rigid[eye].T_cor, ecm_T_c, touches)
-        if test is not None and len(list(test)):
-            out.rigid_all[eye] = api_correction_from_touches(ecm_T_c, c_T_s, touches.ecm_T_psm, touches.p_s, tip_psm)
-            pose_all = fit_pose_correction(
-                ecm_T_c, c_T_s, touches, tip_psm, kinematics, None, None, out.rigid_all[eye].T_cor
-            )
-            out.pose_all[eye] = guard_pose_correction(pose_all, out.rigid_all[eye].T_cor, ecm_T_c, touches)
-        else:
-            out.rigid_all[eye], out.pose_all[eye] = out.rigid[eye], out.pose[eye]
+        # the paper's rigid fit, in its one place; then each joint-dependent model from it
+        rigid = api_correction_from_touches(ecm_T_c, c_T_s, touches.ecm_T_psm, touches.p_s, tip, fit, test)
+        rigid_all = api_correction_from_touches(ecm_T_c, c_T_s, touches.ecm_T_psm, touches.p_s, tip) if split else rigid
+        out.held[CorrectionModel.RIGID][eye], out.kept[CorrectionModel.RIGID][eye] = rigid, rigid_all
+        for model, fit_model in JOINT_FITS.items():
+            held = fit_model(ecm_T_c, c_T_s, touches, tip, kinematics, fit, test, rigid)
+            kept = fit_model(ecm_T_c, c_T_s, touches, tip, kinematics, None, None, rigid_all) if split else held
+            out.held[model][eye], out.kept[model][eye] = held, kept
     return out
 
 
-def chosen_model(fit: CorrectionFit) -> str:
-    """``pose`` unless the paper's rigid correction did better on the held-out touches (both eyes)."""
-    rigid = [fit.rigid[e].heldout_mean_mm for e in fit.rigid]
-    pose = [fit.pose[e].heldout_mean_mm for e in fit.pose]
-    if not (np.isfinite(rigid).all() and np.isfinite(pose).all()) or not rigid:
-        return "pose"  # nothing held out: the richer model
-    return "pose" if float(np.mean(pose)) <= float(np.mean(rigid)) else "rigid"
+def chosen_model(fit: CorrectionFit) -> CorrectionModel:
+    """The model with the smallest mean held-out error over both eyes (a tie goes to the richer one);
+    with nothing held out, the richest."""
+    means = {m: [fit.heldout_mm(m, e) for e in fit.eyes] for m in CorrectionModel}
+    richest = list(CorrectionModel)[-1]
+    if not fit.eyes or not all(np.isfinite(v).all() for v in means.values()):
+        return richest
+    return min(reversed(list(CorrectionModel)), key=lambda m: float(np.mean(means[m])))
 
 
-def save_corrections(rig: Rig, fit: CorrectionFit, source: str, accept_implausible: bool = False) -> str:
-    """Write both models of ``fit`` (fitted on every touch) into the rig, with where they were fitted,
-    and choose for recordings the one with the smaller held-out error (returned); an implausible
-    correction is refused (:mod:`~dvstear.calibration.plausibility`) unless ``accept_implausible``."""
+def save_corrections(rig: Rig, fit: CorrectionFit, source: str, accept_implausible: bool = False) -> CorrectionModel:
+    """Write every model of ``fit`` (fitted on every touch) into the rig, with where they were
+    fitted, and choose for recordings the one with the smaller held-out error (returned); an
+    implausible correction is refused (:mod:`~dvstear.calibration.plausibility`) unless
+    ``accept_implausible``."""
     model = chosen_model(fit)
+    kept_rigid = fit.kept[CorrectionModel.RIGID]
     # both eyes judged before either is written: a refusal leaves the rig as it was
-    for eye, r in fit.rigid_all.items():
+    for eye, r in kept_rigid.items():
         held = fit.rigid[eye].heldout_residual_mm if eye in fit.rigid else None
-        plausibility.refuse(plausibility.rigid_correction(r.T_cor, r.fit_residual_mm, held), accept_implausible)
-    for eye in fit.rigid_all:
-        r, p = fit.rigid_all[eye], fit.pose_all[eye]
-        errors = {
+        plausibility.refuse(plausibility.rigid_correction(r.c_T_ck, r.fit_residual_mm, held), accept_implausible)
+    for eye, r in kept_rigid.items():
+        errors: dict[str, Any] = {
             "fit_rms_mm": float(np.sqrt(np.mean(np.square(r.fit_residual_mm)))) if r.fit_residual_mm.size else 0.0,
             "heldout_mm": fit.rigid[eye].heldout_mean_mm,
-            "pose_heldout_mm": fit.pose[eye].heldout_mean_mm,
             "inliers": len(r.inliers),
-            "pose_flags": list(p.flags),
         }
+        for m in JOINT_FITS:
+            errors[f"{m}_heldout_mm"] = fit.held[m][eye].heldout_mean_mm
+            errors[f"{m}_flags"] = list(fit.kept[m][eye].flags)
         rig.save_api_correction(
             fit.psm,
             eye,
-            r.T_cor,
+            r.c_T_ck,
             source,
             {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in errors.items()},
             cart_T_ecm=fit.cart_T_ecm,
             ecm_T_c=fit.ecm_T_c[eye],
-            pose={"T_cor": p.T_cor, "joint": p.joint.to_dict()},
+            joint_models={
+                str(m): {"c_T_ck": fit.kept[m][eye].c_T_ck, "joint": fit.kept[m][eye].joint.to_dict()}
+                for m in JOINT_FITS
+            },
             model=model,
             accept_implausible=accept_implausible,
         )
@@ -472,8 +529,8 @@ def rig_corrections_at(
 ) -> tuple[dict[str, Array], dict[str, Array], dict[str, JointCorrection], str]:
     """The rig's corrections for a registration with the ECM at ``cart_T_ecmi``.
 
-    Returns (left ``T_cor`` per PSM, right ``T_cor`` per PSM, joint corrections per PSM, the model
-    used). Each ``T_cor`` is carried from the ECM pose of its touches to ``cart_T_ecmi`` with the
+    Returns (left ``c_T_ck`` per PSM, right ``c_T_ck`` per PSM, joint corrections per PSM, the model
+    used). Each ``c_T_ck`` is carried from the ECM pose of its touches to ``cart_T_ecmi`` with the
     rig's hand-eye now. A PSM without a correction gets the identity and a warning; an older rig
     without the ECM pose of its touches is used as it is, with a warning that it holds only if the
     endoscope has not moved since.
@@ -490,14 +547,14 @@ def rig_corrections_at(
             try:
                 chosen = rig.correction_model(psm)
             except RigError:
-                chosen = "rigid"
+                chosen = CorrectionModel.RIGID
         used[psm] = chosen
         for eye, out in (("left", T_left), ("right", T_right)):
             try:
                 corr = rig.correction(psm, eye, chosen)
             except RigError as exc:
-                if model is not None and "no pose-dependent" in str(exc):
-                    raise
+                if model is not None and isinstance(exc, MissingCorrectionError):
+                    raise  # the model asked for by name: not silently uncorrected
                 log.warning("%s; recording %s uncorrected", exc, psm)
                 out[psm] = np.eye(4)
                 continue
@@ -510,7 +567,7 @@ def rig_corrections_at(
                     eye,
                     psm,
                 )
-                out[psm] = corr.T_cor
+                out[psm] = corr.c_T_ck
             else:
                 ecm_T_c_fit = corr.ecm_T_c if corr.ecm_T_c is not None else ecm_T_c_now
                 moved_mm = float(np.linalg.norm(ecm_T_c_fit[:3, 3] - ecm_T_c_now[:3, 3]) * 1e3)
@@ -528,7 +585,7 @@ def rig_corrections_at(
                         turned_deg,
                         psm,
                     )
-                out[psm] = carry_T_cor(corr.T_cor, ecm_T_c_fit, corr.cart_T_ecm, cart_T_ecmi, ecm_T_c_now)
+                out[psm] = carry_c_T_ck(corr.c_T_ck, ecm_T_c_fit, corr.cart_T_ecm, cart_T_ecmi, ecm_T_c_now)
             if eye == "left" and corr.joint is not None:
                 joints[psm] = JointCorrection.from_dict(psm_for_tool(tools[psm]), corr.joint)
     names = set(used.values())

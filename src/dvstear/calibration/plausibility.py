@@ -192,10 +192,10 @@ def hand_eye(hand_T_cam: ArrayLike, rms_mm: float, eye_to_hand: bool = False) ->
     return p
 
 
-def rigid_correction(T_cor: ArrayLike, fit_rms_mm: ArrayLike, heldout_mm: ArrayLike | None = None) -> Plausibility:
-    """A rigid API correction ``T_cor``: its size against the setup joints' errors, its fit, and
+def rigid_correction(c_T_ck: ArrayLike, fit_rms_mm: ArrayLike, heldout_mm: ArrayLike | None = None) -> Plausibility:
+    """A rigid API correction ``c_T_ck``: its size against the setup joints' errors, its fit, and
     (where given) its error on the held-out touches."""
-    T = np.asarray(T_cor, dtype=np.float64)
+    T = np.asarray(c_T_ck, dtype=np.float64)
     p = Plausibility("API correction")
     t = float(np.linalg.norm(T[:3, 3]))
     angle = float(np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))

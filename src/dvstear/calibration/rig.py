@@ -8,8 +8,8 @@ Layout (all YAML, human-readable)::
       right.yaml        the right eye
       stereo.yaml       lc_T_rc
       hand_eye.yaml     ecm_T_lc, ecm_T_rc (the cameras in the ECM tip frame)
-      api_correction.yaml   per PSM and eye: the paper's rigid T_cor (camera coordinates), the
-                        pose-dependent correction (T_cor with joint offsets, scales and sag),
+      api_correction.yaml   per PSM and eye: the paper's rigid c_T_ck (camera coordinates), the
+                        pose-dependent correction (c_T_ck with joint offsets, scales and sag),
                         the ECM pose and hand-eye they were fitted with; ``model`` says which
                         one recordings use (``pose`` when fitted)
       timing.yaml       video_latency_ns: how late the video's stamps are against the kinematics
@@ -26,6 +26,7 @@ import datetime as _dt
 import logging
 import os
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,12 +36,13 @@ import yaml
 
 from dvstear import __version__
 from dvstear.calibration import plausibility
+from dvstear.calibration.correction_model import CorrectionModel
 from dvstear.camera.io import read_ros_camera, write_ros_camera
 from dvstear.camera.model import CameraModel
 from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import check_transform
 
-__all__ = ["Rig", "RigCorrection", "RigError"]
+__all__ = ["MissingCorrectionError", "Rig", "RigCorrection", "RigError"]
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +55,20 @@ _RIG_KEYS: dict[str, tuple[str, ...]] = {
     "stereo.yaml": ("lc_T_rc",),
     "timing.yaml": ("video_latency_ns",),
 }
-_CORRECTION_KEYS = ("T_cor", "cart_T_ecm", "ecm_T_c", "pose")
+#: an eye's correction: the rigid ``c_T_ck`` (``T_cor`` in rigs written before dvstear 0.16), where it
+#: was fitted, and each joint-dependent model under its name (``{"c_T_ck", "joint"}``)
+_CORRECTION_KEYS = (
+    "c_T_ck",
+    "T_cor",
+    "cart_T_ecm",
+    "ecm_T_c",
+    *(m.value for m in CorrectionModel if m.joint_dependent),
+)
+
+
+def _c_T_ck(entry: dict[str, Any]) -> Any:
+    """An entry's ``c_T_ck`` (older rigs: ``T_cor``, the paper's name)."""
+    return entry["c_T_ck"] if "c_T_ck" in entry else entry["T_cor"]
 
 
 def _check_rig_keys(f: Path, name: str, data: dict[str, Any]) -> None:
@@ -73,15 +88,20 @@ def _check_rig_keys(f: Path, name: str, data: dict[str, Any]) -> None:
             for eye in ("left", "right"):
                 if isinstance(entry.get(eye), dict):
                     problem = problem or unknown_keys(entry[eye], _CORRECTION_KEYS, f"{psm}.{eye}")
-                    pose = entry[eye].get("pose")
-                    if isinstance(pose, dict):
-                        problem = problem or unknown_keys(pose, ("T_cor", "joint"), f"{psm}.{eye}.pose")
+                    for m in CorrectionModel:
+                        part = entry[eye].get(m.value) if m.joint_dependent else None
+                        if isinstance(part, dict):
+                            problem = problem or unknown_keys(part, ("c_T_ck", "T_cor", "joint"), f"{psm}.{eye}.{m}")
     if problem:
         raise RigError(f"{f}: {problem}")
 
 
 class RigError(DvstearError):
     """A calibration is missing from the rig folder, or a rig file is malformed."""
+
+
+class MissingCorrectionError(RigError):
+    """The rig has no correction of the model asked for (an older rig, or one fitted rigid only)."""
 
 
 def _mat(T: Any) -> list[list[float]]:
@@ -319,57 +339,65 @@ class Rig:
         self,
         psm: str,
         eye: str,
-        T_cor: Any,
+        c_T_ck: Any,
         source: str,
         errors: dict[str, Any],
         cart_T_ecm: Any | None = None,
         ecm_T_c: Any | None = None,
-        pose: dict[str, Any] | None = None,
+        joint_models: Mapping[str, dict[str, Any]] | None = None,
         model: str | None = None,
         accept_implausible: bool = False,
     ) -> None:
         """Store the API correction of ``psm`` for ``eye``.
 
-        ``model``: which of the two recordings of ``psm`` use (``rigid`` or ``pose``; default: ``pose``
-        when it is given).
+        ``c_T_ck`` is the rigid correction (the paper's); ``joint_models`` the joint-dependent ones
+        by model name, each ``{"c_T_ck": 4x4, "joint": JointCorrection.to_dict()}``. ``model``: which
+        one recordings of ``psm`` use (default: the pose-dependent one when it is given, else rigid).
 
         ``cart_T_ecm`` (the reported ECM pose of the touches) and ``ecm_T_c`` (the hand-eye used)
-        let a later registration at another ECM pose carry it over; ``pose`` is the pose-dependent
-        correction: ``{"T_cor": 4x4, "joint": JointCorrection.to_dict()}``. Recordings then use it.
+        let a later registration at another ECM pose carry it over.
         """
         fit = float(errors.get("fit_mm", errors.get("fit_rms_mm", 0.0)))
-        errors = {**errors, **plausibility.refuse(plausibility.rigid_correction(T_cor, fit), accept_implausible)}
+        errors = {**errors, **plausibility.refuse(plausibility.rigid_correction(c_T_ck, fit), accept_implausible)}
+        given = {CorrectionModel.parse(k, f"{psm} / {eye}: "): v for k, v in (joint_models or {}).items()}
+        if CorrectionModel.RIGID in given:
+            raise RigError("the rigid correction is c_T_ck itself, not one of joint_models")
+        default = CorrectionModel.POSE if CorrectionModel.POSE in given else CorrectionModel.RIGID
+        try:
+            chosen = CorrectionModel.parse(model, f"the model of {psm}: ") if model is not None else default
+        except DvstearError as exc:
+            raise RigError(str(exc)) from None
+        if chosen.joint_dependent and chosen not in given:
+            raise RigError(f"the model of {psm} is {chosen} but no {chosen} correction is given")
         data = (
             self._read("api_correction.yaml", "API correction") if (self.path / "api_correction.yaml").is_file() else {}
         )
-        entry: dict[str, Any] = {"T_cor": _mat(check_transform(T_cor, tol=1e-5, name="T_cor"))}
+        entry: dict[str, Any] = {"c_T_ck": _mat(check_transform(c_T_ck, tol=1e-5, name="c_T_ck"))}
         if cart_T_ecm is not None:
             entry["cart_T_ecm"] = _mat(check_transform(cart_T_ecm, tol=1e-5, name="cart_T_ecm"))
         if ecm_T_c is not None:
             entry["ecm_T_c"] = _mat(check_transform(ecm_T_c, tol=1e-5, name="ecm_T_c"))
-        if pose is not None:
-            entry["pose"] = {
-                "T_cor": _mat(check_transform(pose["T_cor"], tol=1e-5, name="pose T_cor")),
-                "joint": dict(pose["joint"]),
+        for m, part in given.items():
+            entry[m.value] = {
+                "c_T_ck": _mat(check_transform(part["c_T_ck"], tol=1e-5, name=f"{m} c_T_ck")),
+                "joint": dict(part["joint"]),
             }
         data.setdefault(psm, {})[eye] = entry
-        chosen = model or ("pose" if pose is not None else "rigid")
-        if chosen not in ("rigid", "pose") or (chosen == "pose" and pose is None):
-            raise RigError(f"the model of {psm} must be rigid or pose (with a pose correction given), not {chosen!r}")
-        data["model"] = "pose" if pose is not None else data.get("model", "rigid")
-        data.setdefault("models", {})[psm] = chosen
+        data["model"] = str(default if given else data.get("model", CorrectionModel.RIGID.value))
+        data.setdefault("models", {})[psm] = str(chosen)
         self._write("api_correction.yaml", data)
         self._record(f"api_correction_{psm}_{eye}", source, errors)
 
-    def correction_model(self, psm: str | None = None) -> str:
-        """Which correction recordings of ``psm`` use: ``pose`` or ``rigid`` (the paper's), as chosen
-        when the corrections were fitted (the one with the smaller held-out error)."""
+    def correction_model(self, psm: str | None = None) -> CorrectionModel:
+        """Which correction recordings of ``psm`` use (:class:`CorrectionModel`), as chosen when the
+        corrections were fitted (the one with the smaller held-out error)."""
         data = self._read("api_correction.yaml", "API correction")
         models = data.get("models") or {}
-        model = str(models.get(psm, data.get("model", "rigid")) if psm is not None else data.get("model", "rigid"))
-        if model not in ("rigid", "pose"):
-            raise RigError(f"{self.path}/api_correction.yaml: model must be rigid or pose, not {model!r}")
-        return model
+        model = models.get(psm, data.get("model", "rigid")) if psm is not None else data.get("model", "rigid")
+        try:
+            return CorrectionModel.parse(model, f"{self.path}/api_correction.yaml: ")
+        except DvstearError as exc:
+            raise RigError(str(exc)) from None
 
     def correction(self, psm: str, eye: str, model: str | None = None) -> RigCorrection:
         """The stored correction of ``psm`` / ``eye``, as ``model`` (default: the rig's choice)."""
@@ -380,21 +408,22 @@ class Rig:
         except (KeyError, TypeError):
             raise RigError(f"{where}: no correction for {psm} / {eye} camera") from None
         if isinstance(entry, list):  # written by dvstear 0.1 before the pose correction: a plain matrix
-            entry = {"T_cor": entry}
-        chosen = model or self.correction_model(psm)
+            entry = {"c_T_ck": entry}
         try:
-            if chosen == "pose":
-                if "pose" not in entry:
-                    raise RigError(
-                        f"{where}: {psm} / {eye} has no pose-dependent correction; refit it "
+            chosen = CorrectionModel.parse(model, "") if model is not None else self.correction_model(psm)
+        except DvstearError as exc:
+            raise RigError(str(exc)) from None
+        try:
+            if chosen.joint_dependent:
+                if chosen.value not in entry:
+                    raise MissingCorrectionError(
+                        f"{where}: {psm} / {eye} has no {chosen} correction ({chosen.description}); refit it "
                         "(dvstear calibrate api) or use --correction rigid"
                     )
-                T = check_transform(entry["pose"]["T_cor"], tol=1e-5, name=f"pose T_cor {psm} {eye}")
-                joint = dict(entry["pose"]["joint"])
-            elif chosen == "rigid":
-                T, joint = check_transform(entry["T_cor"], tol=1e-5, name=f"T_cor {psm} {eye}"), None
+                T = check_transform(_c_T_ck(entry[chosen.value]), tol=1e-5, name=f"{chosen} c_T_ck {psm} {eye}")
+                joint = dict(entry[chosen.value]["joint"])
             else:
-                raise RigError(f"unknown correction model {chosen!r} (rigid or pose)")
+                T, joint = check_transform(_c_T_ck(entry), tol=1e-5, name=f"c_T_ck {psm} {eye}"), None
             cart = check_transform(entry["cart_T_ecm"], tol=1e-5, name="cart_T_ecm") if "cart_T_ecm" in entry else None
             ecm_T_c = check_transform(entry["ecm_T_c"], tol=1e-5, name="ecm_T_c") if "ecm_T_c" in entry else None
         except (KeyError, TypeError, ValueError, DvstearError) as exc:
@@ -403,9 +432,9 @@ class Rig:
             raise RigError(f"{where}: {psm} / {eye} is malformed ({exc})") from exc
         return RigCorrection(chosen, T, cart, ecm_T_c, joint)
 
-    def T_cor(self, psm: str, eye: str) -> np.ndarray:
-        """The paper's rigid ``T_cor`` of ``psm`` / ``eye`` as fitted (at its ECM pose)."""
-        return self.correction(psm, eye, "rigid").T_cor
+    def c_T_ck(self, psm: str, eye: str) -> np.ndarray:
+        """The paper's rigid ``c_T_ck`` of ``psm`` / ``eye`` as fitted (at its ECM pose)."""
+        return self.correction(psm, eye, "rigid").c_T_ck
 
     # --- temporal calibration ------------------------------------------------------------
 
@@ -436,10 +465,10 @@ class Rig:
 
 @dataclass(frozen=True)
 class RigCorrection:
-    """One stored correction: ``model``, ``T_cor`` at the fit, where it was fitted, the joint part."""
+    """One stored correction: ``model``, ``c_T_ck`` at the fit, where it was fitted, the joint part."""
 
-    model: str
-    T_cor: np.ndarray
+    model: CorrectionModel
+    c_T_ck: np.ndarray
     cart_T_ecm: np.ndarray | None  # the reported ECM pose of the touches (None: an older rig)
     ecm_T_c: np.ndarray | None
     joint: dict[str, Any] | None  # JointCorrection.to_dict() for the pose model

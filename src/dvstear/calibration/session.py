@@ -54,7 +54,7 @@ class SessionRegistration:
     """The task registered now, combined with the rig: eq. 1's constants and how the registration went."""
 
     calibration: TaskCalibration
-    T_cor_right: dict[str, np.ndarray]
+    c_T_ck_right: dict[str, np.ndarray]
     left: RegistrationResult
     right: RegistrationResult
     stamp_ns: int  # the last frame registered
@@ -119,12 +119,12 @@ def session_calibration(
 
     The rig's API corrections (``model``: ``rigid``, ``pose`` or the rig's choice) are carried from
     the ECM pose of their touches to the ECM pose now. Returns the calibration (left-camera chain,
-    as recorded) and the right-eye ``T_cor`` per PSM. A PSM without an API correction in the rig
+    as recorded) and the right-eye ``c_T_ck`` per PSM. A PSM without an API correction in the rig
     gets the identity (and a warning). A rig made on another robot (:meth:`~dvstear.calibration.rig.Rig.check_robot`)
     is refused unless ``other_robot``.
     """
     reg = session_registration(rig, robot, video, task, psms, tools, model, stereo, other_robot)
-    return reg.calibration, reg.T_cor_right
+    return reg.calibration, reg.c_T_ck_right
 
 
 @dataclass(frozen=True)
@@ -133,7 +133,7 @@ class SessionCalibration:
     registered with, and whether it is the twin's oracle (no figure about calibration may come from it)."""
 
     calibration: TaskCalibration
-    T_cor_right: dict[str, np.ndarray] | None
+    c_T_ck_right: dict[str, np.ndarray] | None
     cameras: tuple[CameraModel, CameraModel]
     oracle: bool
     #: the registration itself (markers, inliers, reprojection error): a rig's session only
@@ -163,7 +163,7 @@ def calibrate_session(
             rig, robot, video, task, sources.psms, sources.tools, model, stereo, other_robot=other_robot
         )
         return SessionCalibration(
-            reg.calibration, reg.T_cor_right, (rig.camera("left"), rig.camera("right")), False, reg
+            reg.calibration, reg.c_T_ck_right, (rig.camera("left"), rig.camera("right")), False, reg
         )
     if sources.oracle is None:
         raise DvstearError(

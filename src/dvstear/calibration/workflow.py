@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from dvstear.calibration import plausibility
 from dvstear.calibration.collect import HandEyeSample, TouchSample, touches_from_samples
+from dvstear.calibration.correction_model import CorrectionModel
 from dvstear.calibration.handeye import HandEyeFit, fit_hand_eye
 from dvstear.calibration.intrinsics import (
     BoardView,
@@ -211,17 +212,17 @@ def hand_eye_from_samples(
 @dataclass
 class ApiOutcome:
     fit: Any  # kinematic_correction.CorrectionFit
-    model: str  # what recordings of this PSM use: rigid or pose
+    model: CorrectionModel  # what recordings of this PSM use
     verdict: Verdict
 
     def lines(self) -> list[str]:
         out = []
         for eye in ("left", "right"):
-            r, p = self.fit.rigid[eye], self.fit.pose[eye]
+            r = self.fit.rigid[eye]
+            held = ", ".join(f"{self.fit.heldout_mm(m, eye):.3f} mm {m}" for m in CorrectionModel)
             out.append(
-                f"{self.fit.psm} {eye}: held-out error {r.heldout_mean_mm:.3f} mm rigid (the paper's), "
-                f"{p.heldout_mean_mm:.3f} mm pose-dependent (uncorrected {r.uncorrected_heldout_mm.mean():.1f} mm); "
-                f"fit {np.mean(r.fit_residual_mm):.3f} mm"
+                f"{self.fit.psm} {eye}: held-out error {held} (rigid: the paper's; uncorrected "
+                f"{r.uncorrected_heldout_mm.mean():.1f} mm); fit {np.mean(r.fit_residual_mm):.3f} mm"
             )
         return out
 
@@ -238,7 +239,7 @@ def corrections_from_touches(
     source: str,
     accept_implausible: bool = False,
 ) -> ApiOutcome:
-    """The paper's rigid ``T_cor`` and the pose-dependent correction of ``psm`` from its touches (the
+    """The paper's rigid ``c_T_ck`` and the pose-dependent correction of ``psm`` from its touches (the
     first ``n_fit`` fit, the rest held out), both written into ``rig`` with the model recordings use."""
     from dvstear.calibration.kinematic_correction import fit_corrections, save_corrections
     from dvstear.kinematics.tools import jaw_tip_psm, psm_for_tool
@@ -263,16 +264,17 @@ def corrections_from_touches(
     v = Verdict()
     limit = THRESHOLDS["api_heldout_mm"]
     for eye in ("left", "right"):
-        best = min(fit.rigid[eye].heldout_mean_mm, fit.pose[eye].heldout_mean_mm)
+        best = min(fit.heldout_mm(m, eye) for m in CorrectionModel)
         if not best <= limit:
             v.fail(
                 f"{eye}: held-out error {best:.2f} mm > {limit} mm: touch each fiducial with the closed jaw tip, "
                 "still, and vary the instrument's orientation between touches"
             )
-        flags = fit.pose_all[eye].flags
-        if flags:
-            v.note(
-                f"{eye}: the pose-dependent correction is not physical ({'; '.join(flags)}): it absorbs an error "
-                "it does not model; the rig keeps it, recorded as such"
-            )
+        for m in CorrectionModel:
+            flags = getattr(fit.kept[m][eye], "flags", ())
+            if flags:
+                v.note(
+                    f"{eye}: {m.description} is not physical ({'; '.join(flags)}): it absorbs an error it does not "
+                    "model; the rig keeps it, recorded as such"
+                )
     return ApiOutcome(fit, model, v)

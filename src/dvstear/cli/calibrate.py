@@ -306,7 +306,7 @@ def run_api(args: argparse.Namespace) -> int:
     from dvstear.calibration import plausibility
 
     plausibility.refuse(
-        plausibility.rigid_correction(result.T_cor, result.fit_residual_mm, result.heldout_residual_mm),
+        plausibility.rigid_correction(result.c_T_ck, result.fit_residual_mm, result.heldout_residual_mm),
         args.accept_implausible,
     )
     if args.rig:
@@ -320,13 +320,13 @@ def run_api(args: argparse.Namespace) -> int:
         Rig(args.rig).save_api_correction(
             args.psm,
             args.eye,
-            result.T_cor,
+            result.c_T_ck,
             f"{args.points}: {len(result.inliers)} of {len(fit)} points",
             errors,
             accept_implausible=args.accept_implausible,
         )
     doc = {
-        "T_cor": result.T_cor.tolist(),
+        "c_T_ck": result.c_T_ck.tolist(),
         "inliers": result.inliers,
         "fit_residual_mm": result.fit_residual_mm.tolist(),
         "heldout_residual_mm": result.heldout_residual_mm.tolist(),
@@ -336,7 +336,7 @@ def run_api(args: argparse.Namespace) -> int:
         print_json(doc)
     else:
         print(
-            f"T_cor from {len(result.inliers)} of {len(fit)} fitted points; fit residual mean "
+            f"c_T_ck from {len(result.inliers)} of {len(fit)} fitted points; fit residual mean "
             f"{result.fit_residual_mm.mean():.3f} mm"
         )
         if test:
@@ -344,7 +344,7 @@ def run_api(args: argparse.Namespace) -> int:
                 f"held-out points: {result.heldout_mean_mm:.3f} mm after correction "
                 f"(before: {result.uncorrected_heldout_mm.mean():.3f} mm)"
             )
-        print(np.array2string(result.T_cor, precision=6, suppress_small=True))
+        print(np.array2string(result.c_T_ck, precision=6, suppress_small=True))
     return 0
 
 
@@ -688,9 +688,9 @@ def run_collect_api(args: argparse.Namespace) -> int:
     )
     for line in out.lines():
         print(line)
-    which = "the pose-dependent one" if out.model == "pose" else "the rigid one (it held out better)"
     print(
-        f"saved both, fitted on all {len(collector.samples)} touches, into {rig.path}; recordings of {psm} use {which}"
+        f"saved every model, fitted on all {len(collector.samples)} touches, into {rig.path}; recordings of {psm} "
+        f"use {out.model.description} (it held out best)"
     )
     print(f"verdict: {out.verdict.text()}")
     return 0

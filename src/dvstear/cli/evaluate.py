@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from dvstear.calibration.kinematic_correction import CORRECTION_MODELS
+from dvstear.calibration.correction_model import CORRECTION_MODELS
 from dvstear.cli.common import UsageError, add_errors_option, add_executor_options, executor_config, print_json
 
 
@@ -346,7 +346,7 @@ def run_paper_command(args: argparse.Namespace) -> int:
         f"\nTable I (L2 mm, mean; against the held marker's PnP, as the paper): paper PSM1 3.06, PSM3 4.66; "
         f"twin ({doc['errors']} errors, endoscope moving):"
     )
-    for model in ("rigid", "pose"):
+    for model in CORRECTION_MODELS:
         print(f"  {model:5s} PSM1 {t1[model]['PSM1']['l2']['mean']:.2f}, PSM3 {t1[model]['PSM3']['l2']['mean']:.2f}")
     print(
         f"  (the recorded tool against where it really was, rigid: PSM1 {t1['rigid']['PSM1']['truth_l2']['mean']:.2f}, "

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dvstear.calibration.kinematic_correction import CORRECTION_MODELS
+from dvstear.calibration.correction_model import CORRECTION_MODELS
 from dvstear.cli.common import UsageError, add_source_options, other_robot_option, print_json, source_config
 from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import pq_xyzw_from_transform
@@ -125,13 +125,13 @@ def run_record(args: argparse.Namespace) -> int:
         session_cal = calibrate_session(
             sources, None if oracle else Rig(args.rig), model=args.correction, other_robot=args.other_robot
         )
-        cal, T_right = session_cal.calibration, session_cal.T_cor_right
+        cal, T_right = session_cal.calibration, session_cal.c_T_ck_right
         session = RecordingSession(
             sources,
             cal,
             args.out,
             duration_s=args.duration,
-            T_cor_right=T_right,
+            c_T_ck_right=T_right,
             pedal_control=args.pedal_control,
             segments_by=args.segments_by,
             stale_s=args.stale_ms / 1e3,

@@ -121,7 +121,7 @@ def _record(cfg: DemoConfig, rig: Rig, bag: Path, say: Callable[[str], None]) ->
             cal,
             bag,
             duration_s=(twin.end_ns - start) * 1e-9,
-            T_cor_right=T_right,
+            c_T_ck_right=T_right,
             # the expert taps the camera pedal at the start, half way and at the end: the segments
             segments_by="camera",
             # (no collision circuit here: simulated time runs faster than the serial line; `dvstear record` has it)

@@ -121,18 +121,18 @@ def extrapolation(
     t = Touches(p_meas, ecm_T_psm[chosen], joints[chosen], cart_T_ecm[chosen], joints, chosen)
     eye = np.eye(4)
     rigid = api_correction_from_touches(eye, eye, t.ecm_T_psm, t.p_s, tip)
-    pose = fit_pose_correction(eye, eye, t, tip, kin, start_T_cor=rigid.T_cor)
-    rig = guard_pose_correction(pose, rigid.T_cor, eye, t)
+    pose = fit_pose_correction(eye, eye, t, tip, kin, start_c_T_ck=rigid.c_T_ck)
+    rig = guard_pose_correction(pose, rigid.c_T_ck, eye, t)
 
     def err(mask: Array) -> tuple[float, float, float]:
         idx = np.flatnonzero(mask)
         rep = p_ck_reported(eye, ecm_T_psm[idx], tip)
-        e_rigid = np.linalg.norm(transform_points(rigid.T_cor, rep) - true_tip[idx], axis=1)
+        e_rigid = np.linalg.norm(transform_points(rigid.c_T_ck, rep) - true_tip[idx], axis=1)
         out = []
         for corr in (pose, rig):
             leads = corr.joint.leads(joints)[idx]
             poses = corr.joint.ecm_T_psm_many(ecm_T_psm[idx], joints[idx], cart_T_ecm[idx], leads)
-            p = transform_points(corr.T_cor, p_ck_reported(eye, poses, tip))
+            p = transform_points(corr.c_T_ck, p_ck_reported(eye, poses, tip))
             out.append(float(np.linalg.norm(p - true_tip[idx], axis=1).mean() * 1e3))
         return float(e_rigid.mean() * 1e3), out[0], out[1]
 

@@ -166,7 +166,7 @@ def eval_ghost(
         # the recording's task-frame poses again from the raw kinematics (the same poses where it
         # is the rig the recording was made with)
         calibration = calibration_from_rig(rec, rig, cfg.correction)
-        model = cfg.correction or _rig_model(rig, tuple(calibration.T_cor_left), recorded_model)
+        model = cfg.correction or _rig_model(rig, tuple(calibration.c_T_ck_left), recorded_model)
     traj = GhostTrajectory.from_recording(rec, calibration=calibration)
     play_s = cfg.play_s if cfg.play_s is not None else (12.0 if cfg.quick else None)
     duration_ns = traj.duration_ns if play_s is None else min(traj.duration_ns, int(play_s * 1e9 * cfg.speed))

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from dvstear.calibration.correction_model import CORRECTION_MODELS
 from dvstear.calibration.rig import Rig
 from dvstear.eval.ghost_eval import GhostEvalConfig, eval_ghost
 from dvstear.parallel import ExecutorConfig, Job, run_jobs
@@ -34,7 +35,7 @@ __all__ = [
 
 #: the corrections a Monte Carlo run compares: the rig's own choice per PSM (by the touches' held-out
 #: error: what a recording uses), the paper's rigid one and the pose-dependent one
-MC_MODELS = ("rig", "rigid", "pose")
+MC_MODELS = ("rig", *CORRECTION_MODELS)
 
 
 def robot_session(out: str, seed: int, errors: str, quick: bool) -> dict[str, str]:

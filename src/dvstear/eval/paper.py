@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from dvstear.calibration.correction_model import CorrectionModel
 from dvstear.calibration.rig import Rig
 from dvstear.eval.ghost_eval import GhostEvalConfig, eval_ghost, expert_twin
 from dvstear.eval.twin_calibration import calibrate_twin, report_dict
@@ -82,6 +83,9 @@ TRACKER_NOISE_RAD = np.deg2rad(0.25)
 #: and assembled mount is from it (per axis, RMS; UNVERIFIED: printing and assembly tolerances)
 TRACKER_MOUNT_M = (0.08, 0.0, -0.03)
 TRACKER_MOUNT_ERROR_M, TRACKER_MOUNT_ERROR_RAD = 0.0005, np.deg2rad(0.5)
+
+#: the correction models every table is made with
+MODELS = tuple(str(m) for m in CorrectionModel)
 
 
 @dataclass(frozen=True)
@@ -190,7 +194,7 @@ def table_i(
     ecm = PoseSeries(rec.stamps["/ECM/measured_cp"], rec.poses["/ECM/measured_cp"])
     dictionary = expert.task.aruco_dictionary_object()
     detector = MarkerDetector(dictionary)
-    cals: dict[str, TaskCalibration] = {m: calibration_from_rig(rec, rig, m) for m in ("rigid", "pose")}
+    cals: dict[str, TaskCalibration] = {m: calibration_from_rig(rec, rig, m) for m in MODELS}
     trajs = {m: GhostTrajectory.from_recording(rec, calibration=c) for m, c in cals.items()}
     psms = trajs["rigid"].psms
     renderer = EndoscopeRenderer(expert)
@@ -204,7 +208,7 @@ def table_i(
             held = renderer.hold_marker(
                 psm, dictionary, HELD_MARKER_ID, HELD_MARKER_M, psm_T_ar @ _grasp_error(grasp_rng)
             )
-            got: dict[str, list[Any]] = {"stamps": [], "rigid": [], "pose": [], "truth": []}
+            got: dict[str, list[Any]] = {"stamps": [], "truth": [], **{m: [] for m in MODELS}}
             order = np.argsort(np.arange(len(probe)) % 4, kind="stable")  # every 4th first: spread over the run
             for i in order:
                 if len(got["stamps"]) >= n:
@@ -222,7 +226,7 @@ def table_i(
                 cart_T_ecm = ecm.at(np.array([s]), extrapolate="clamp")[0]
                 got["stamps"].append(s)
                 recorded = {m: trajs[m].s_T_psm(psm, s) for m in trajs}
-                for m in ("rigid", "pose"):
+                for m in MODELS:
                     got[m].append((cals[m].lc_T_s(cart_T_ecm) @ recorded[m] @ psm_T_ar, c_T_ar))  # type: ignore[operator]
                 got["truth"].append(
                     (truth.lc_T_s(s) @ recorded["rigid"], truth.lc_T_s(s) @ truth.s_T_psm(psm, s))  # type: ignore[operator]
@@ -248,7 +252,7 @@ def table_i(
         }
 
     out: dict[str, Any] = {}
-    for m in ("rigid", "pose"):
+    for m in MODELS:
         doc: dict[str, Any] = {}
         for psm in psms:
             doc[psm] = stats(rows[psm][m])
@@ -428,7 +432,7 @@ def paper_jobs(cfg: PaperConfig) -> list[Job]:
     and each setup's ghosts after the recording."""
     out, q = str(cfg.out), cfg.quick
     who = {"robot": cfg.seed, "setup": cfg.setup, "errors": cfg.errors}
-    models = ("rigid",) if cfg.correction == "rigid" else ("rigid", "pose")
+    models = ("rigid",) if cfg.correction == "rigid" else MODELS
     jobs = [
         Job("calibration", paper_calibration, (out, cfg.setup, cfg.seed, cfg.errors, q), identity=who),
         Job("expert", paper_recording, (out, cfg.seed, cfg.errors, q), deps=("calibration",), identity=who),
@@ -480,7 +484,7 @@ def run_paper(
             for eye in ("left", "right")
         },
         "table_iv": {
-            key: {"rigid": _ms(v["heldout_mm"]), "pose": _ms(v.get("pose_heldout_mm", []))}
+            key: {m: _ms(v["heldout_mm"] if m == "rigid" else v.get(f"{m}_heldout_mm", [])) for m in MODELS}
             for key, v in cal["api_correction"].items()
         },
         "table_v": r["table_v"],

@@ -129,7 +129,7 @@ def tracker_study(twin: DVRKTwin, arm: str, poses: int = 507, family_poses: int 
     from dvstear.calibration.api_correction import kabsch_umeyama
 
     start = kabsch_umeyama(rep_poses[pick][:, :3, :3] @ tip + rep_poses[pick][:, :3, 3], true_tip[pick])
-    family = fit_pose_correction(eye, eye, touches, tip, kin, start_T_cor=start)
+    family = fit_pose_correction(eye, eye, touches, tip, kin, start_c_T_ck=start)
     fam = _stats(family.fit_residual_mm)
     return {
         "robot_seed": robot_seed,

@@ -68,7 +68,7 @@ class TwinCalibrationReport:
     hand_eye: dict[str, HandEyeResult]
     hand_eye_heldout: dict[str, tuple[Array, Array]]  # eye -> (mm, deg) per held-out motion
     hand_eye_vs_truth: dict[str, tuple[float, float]]  # eye -> (mm, deg)
-    api: dict[tuple[str, str], ApiCorrectionResult]  # (psm, eye): the paper's rigid T_cor
+    api: dict[tuple[str, str], ApiCorrectionResult]  # (psm, eye): the paper's rigid c_T_ck
     api_vs_truth_mm: dict[tuple[str, str], float] = field(default_factory=dict)
     api_pose: dict[tuple[str, str], PoseCorrectionResult] = field(default_factory=dict)
     api_pose_vs_truth_mm: dict[tuple[str, str], float] = field(default_factory=dict)
@@ -280,7 +280,7 @@ def calibrate_twin(
             search_ms=latency.search_ms,
         )
 
-    # 3. API correction (Table IV): the paper's rigid T_cor and the pose-dependent correction
+    # 3. API correction (Table IV): the paper's rigid c_T_ck and the pose-dependent correction
     api: dict[tuple[str, str], ApiCorrectionResult] = {}
     api_pose: dict[tuple[str, str], PoseCorrectionResult] = {}
     api_truth: dict[tuple[str, str], float] = {}
@@ -329,7 +329,7 @@ def calibrate_twin(
             r, pr = fit.rigid[eye], fit.pose[eye]
             api[(psm, eye)], api_pose[(psm, eye)] = r, pr
             rep = p_ck_reported(ecm_T_c, touches.ecm_T_psm, tip)
-            corrected = transform_points(r.T_cor, rep)
+            corrected = transform_points(r.c_T_ck, rep)
             api_truth[(psm, eye)] = float(np.linalg.norm(corrected[8:16] - true_tips[eye][8:16], axis=1).mean() * 1e3)
             leads = None
             if touches.joint_stream is not None and touches.stream_index is not None:
@@ -338,7 +338,7 @@ def calibrate_twin(
                 touches.ecm_T_psm[8:16], touches.joints[8:16], touches.cart_T_ecm[8:16], leads
             )
             rep_p = p_ck_reported(ecm_T_c, poses, tip)
-            corr_p = transform_points(pr.T_cor, rep_p)
+            corr_p = transform_points(pr.c_T_ck, rep_p)
             api_pose_truth[(psm, eye)] = float(np.linalg.norm(corr_p - true_tips[eye][8:16], axis=1).mean() * 1e3)
         if rig:
             save_corrections(rig, fit, f"twin setup {setup}: {len(touches)} touches, tool {tool}")
@@ -421,7 +421,7 @@ def report_dict(report: TwinCalibrationReport) -> dict[str, Any]:
         "errors": report.errors,
         "api_correction": {
             f"{psm}/{eye}": {
-                "T_cor": r.T_cor.tolist(),
+                "c_T_ck": r.c_T_ck.tolist(),
                 "heldout_mm": r.heldout_residual_mm.tolist(),
                 "uncorrected_mm": r.uncorrected_heldout_mm.tolist(),
                 "vs_truth_mm": report.api_vs_truth_mm[(psm, eye)],
@@ -487,5 +487,5 @@ def twin_session_api_correction(
         out = corrections_from_touches(
             rig, psm, tool, collector.samples, collector.joint_stream, task, (reg_l, reg_r), n_fit, "the twin's session"
         )
-        models[psm] = out.model
+        models[psm] = str(out.model)
     return models

@@ -35,7 +35,7 @@ is the rigid one.
 
 ``centre`` is where a scale error does nothing (the outer joints at 0, 12 cm of insertion, the
 middle of the workspace; any other centre is the same model with another offset). The rigid rest
-(setup joints, hand-eye) stays in the paper's ``T_cor``. What it cannot represent (the links' lag,
+(setup joints, hand-eye) stays in the paper's ``c_T_ck``. What it cannot represent (the links' lag,
 the wrist's offsets, a bent shaft) is what it leaves.
 """
 

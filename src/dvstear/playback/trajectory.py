@@ -40,20 +40,22 @@ def calibration_from_metadata(rec: Recording, api_correction: bool = True) -> Ta
 
     md = rec.metadata
     try:
-        T_cor = {p: np.asarray(v["left"]) for p, v in md.get("T_cor", {}).items()}
+        c_T_ck = {
+            p: np.asarray(v["left"]) for p, v in md.get("c_T_ck", md.get("T_cor", {})).items()
+        }  # T_cor: before 0.16
         joint = {}
         tools = md.get("tools", {})
         for psm, data in (md.get("joint_correction") or {}).items():
             joint[psm] = JointCorrection.from_dict(psm_for_tool(tools.get(psm, DEFAULT_TOOL)), data)
         if not api_correction:
-            T_cor, joint = {p: np.eye(4) for p in T_cor}, {}
+            c_T_ck, joint = {p: np.eye(4) for p in c_T_ck}, {}
         return TaskCalibration(
             np.asarray(md["lci_T_s"]),
             np.asarray(md["rci_T_s"]),
             np.asarray(md["ecm_T_lc"]),
             np.asarray(md["ecm_T_rc"]),
             np.asarray(md["cart_T_ecmi"]),
-            T_cor,
+            c_T_ck,
             joint,
         )
     except KeyError as exc:
@@ -80,7 +82,7 @@ def calibration_from_rig(rec: Recording, rig: Rig, model: str | None = None) -> 
     T_left, _, joint, _ = rig_corrections_at(
         rig, psms, {p: tools.get(p, DEFAULT_TOOL) for p in psms}, base.cart_T_ecmi, model
     )
-    return dataclasses.replace(base, T_cor_left=T_left, joint=joint)
+    return dataclasses.replace(base, c_T_ck_left=T_left, joint=joint)
 
 
 @dataclass

@@ -287,7 +287,7 @@ def recording_metadata(
     tools: dict[str, str],
     setup: str,
     start_ns: int,
-    T_cor_right: dict[str, Any] | None = None,
+    c_T_ck_right: dict[str, Any] | None = None,
     extra: dict[str, Any] | None = None,
     serials: dict[str, str] | None = None,
 ) -> dict[str, Any]:
@@ -314,16 +314,16 @@ def recording_metadata(
         "ecm_T_lc": m(cal.ecm_T_lc),
         "ecm_T_rc": m(cal.ecm_T_rc),
         "cart_T_ecmi": m(cal.cart_T_ecmi),
-        "T_cor": {
-            psm: {"left": m(T), **({"right": m(T_cor_right[psm])} if T_cor_right and psm in T_cor_right else {})}
-            for psm, T in cal.T_cor_left.items()
+        "c_T_ck": {
+            psm: {"left": m(T), **({"right": m(c_T_ck_right[psm])} if c_T_ck_right and psm in c_T_ck_right else {})}
+            for psm, T in cal.c_T_ck_left.items()
         },
-        # the pose-dependent correction per PSM (absent: the paper's rigid T_cor alone)
+        # the pose-dependent correction per PSM (absent: the paper's rigid c_T_ck alone)
         "joint_correction": {psm: jc.to_dict() for psm, jc in cal.joint.items()},
         "correction_model": (
             "pose"
-            if cal.joint and set(cal.joint) >= set(cal.T_cor_left)
-            else ", ".join(f"{p} {'pose' if p in cal.joint else 'rigid'}" for p in cal.T_cor_left)
+            if cal.joint and set(cal.joint) >= set(cal.c_T_ck_left)
+            else ", ".join(f"{p} {'pose' if p in cal.joint else 'rigid'}" for p in cal.c_T_ck_left)
             if cal.joint
             else "rigid"
         ),

@@ -137,7 +137,7 @@ class RecordingSession:
         out: str | Path,
         *,
         duration_s: float,
-        T_cor_right: dict[str, np.ndarray] | None = None,
+        c_T_ck_right: dict[str, np.ndarray] | None = None,
         pedal_control: str | None = None,
         segments_by: str | None = None,
         stale_s: float = 0.1,
@@ -158,7 +158,7 @@ class RecordingSession:
             raise SessionError(f"the {sources.kind} source has no video to record")
         self.sources, self.cal, self.path = sources, calibration, bag_path(out)
         self.duration_ns = int(duration_s * 1e9)
-        self.T_cor_right = T_cor_right
+        self.c_T_ck_right = c_T_ck_right
         self.pedal_control, self.segments_by = pedal_control, segments_by
         self.stale_s, self.collision_port, self.record_video = stale_s, collision_port, record_video
         self.collision = collision
@@ -228,7 +228,7 @@ class RecordingSession:
         assert s.task is not None
         self.start_ns = start_ns
         meta = recording_metadata(
-            self.cal, s.task.raw, s.tools, s.setup_name, start_ns, self.T_cor_right, serials=s.robot.serials
+            self.cal, s.task.raw, s.tools, s.setup_name, start_ns, self.c_T_ck_right, serials=s.robot.serials
         )
         meta.update(self.extra_metadata)
         meta["source"] = s.kind

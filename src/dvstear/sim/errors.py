@@ -14,7 +14,7 @@ Profiles (:data:`PROFILES`, :meth:`ErrorModel.profile`):
 ``none``
     Reported equals true, video has no latency, touches land exactly: for tests of the algebra.
 ``rigid``
-    The setup joints' per-session errors (a rigid error per arm, which the paper's ``T_cor``
+    The setup joints' per-session errors (a rigid error per arm, which the paper's ``c_T_ck``
     removes) and joint noise.
 ``realistic`` (the default of every twin command)
     Every source of :mod:`dvstear.sim.physics`, video latency, a careful operator's touches and the

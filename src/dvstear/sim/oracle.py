@@ -62,8 +62,8 @@ def oracle_calibration(
     cams = (truth.stereo.left, truth.stereo.right)
     left, right, _ = register_now(video, twin.task, cams)
     cart_T_ecm = _latest_ecm_pose(robot)
-    T_cor = {psm: oracle_api_correction(twin, psm) for psm in psms}
-    return TaskCalibration(left.c_T_s, right.c_T_s, truth.ecm_T_lc, truth.ecm_T_rc, cart_T_ecm, T_cor)
+    c_T_ck = {psm: oracle_api_correction(twin, psm) for psm in psms}
+    return TaskCalibration(left.c_T_s, right.c_T_s, truth.ecm_T_lc, truth.ecm_T_rc, cart_T_ecm, c_T_ck)
 
 
 def write_truth_rig(twin: DVRKTwin, path: str | Path) -> Rig:

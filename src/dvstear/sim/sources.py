@@ -11,6 +11,8 @@ from __future__ import annotations
 import heapq
 import itertools
 
+import numpy as np
+
 from dvstear.sim.twin import DVRKTwin
 from dvstear.sources.base import (
     ButtonEvent,
@@ -26,6 +28,9 @@ from dvstear.sources.base import (
 )
 
 __all__ = ["SimRobotSource", "SimVideoSource"]
+
+#: robot ticks computed at once (0.25 s at 100 Hz): the twin's messages are batched arrays
+TICKS_PER_BATCH = 25
 
 
 class SimRobotSource(RobotSource):
@@ -43,6 +48,8 @@ class SimRobotSource(RobotSource):
         self._tap_order = itertools.count(1 << 40)
         self._started = False
         self._timing = StreamTiming()
+        self._batch: list[dict[str, RobotMessage]] = []
+        self._batch_first = 0
 
     @property
     def clock(self) -> Clock:
@@ -86,11 +93,23 @@ class SimRobotSource(RobotSource):
             stamp = self.twin.epoch_ns + self._next * self.period_ns
             while self._buttons_pending and self._buttons_pending[0][0] <= stamp:
                 out.append(heapq.heappop(self._buttons_pending)[2])
+            tick = self._tick(self._next)
             for arm in self.arms:
-                out.append(self.twin.reported_arm(arm, stamp, self._next))
+                out.append(tick[arm])
                 self._timing.note(f"/{arm}/measured_cp", stamp, now, self.period_ns)
             self._next += 1
         return out
+
+    def _tick(self, n: int) -> dict[str, RobotMessage]:
+        """Tick ``n``'s messages, computed :data:`TICKS_PER_BATCH` ticks ahead at a time (each
+        message is a pure function of its stamp and number, so computing ahead changes nothing)."""
+        first = self._batch_first
+        if not first <= n < first + len(self._batch):
+            samples = np.arange(n, n + TICKS_PER_BATCH)
+            arms = self.twin.reported_arms(self.twin.epoch_ns + samples * self.period_ns, samples)
+            self._batch = [{arm: arms[arm][i] for arm in self.arms} for i in range(samples.size)]
+            self._batch_first = first = n
+        return self._batch[n - first]
 
     def timing(self) -> dict[str, dict[str, float]]:
         """Per stream: messages, missed samples (none: the twin never drops), latency (simulated: 0 or more)."""

@@ -98,6 +98,19 @@ def _shared_entry(key: str) -> dict[str, Any]:
         return entry
 
 
+#: samples per block of the reported joints' noise (:meth:`DVRKTwin._sample_noise`)
+NOISE_BLOCK = 256
+
+
+def _offsets_at(t: Array, d: Array, t_s: ArrayLike) -> Array:
+    """Linear interpolation of the physics' offsets ``d`` (M, n), tabulated at the evenly spaced
+    times ``t`` (M,), at the times ``t_s`` (N,): (N, n), held at the ends."""
+    k = np.clip((np.asarray(t_s, dtype=float).reshape(-1) - t[0]) * REPORT_RATE_HZ, 0.0, t.size - 1.0)
+    i = np.minimum(k.astype(np.int64), t.size - 2)
+    f = (k - i)[:, None]
+    return np.asarray((1.0 - f) * d[i] + f * d[i + 1])
+
+
 def _seed_ints(*parts: object) -> list[int]:
     digest = hashlib.sha256(repr(parts).encode()).digest()
     return [int.from_bytes(digest[i : i + 4], "little") for i in range(0, 16, 4)]
@@ -360,15 +373,9 @@ class DVRKTwin:
         lo = min([0.0, *(m.t_s for m in self.ecm_moves)]) - 1.0
         hi = max([self.run.duration_s, *(m.t_s + m.duration_s for m in self.ecm_moves)]) + 1.0
         t = np.arange(lo, hi, 1.0 / REPORT_RATE_HZ)
-        q = np.stack([self.true_ecm_joints(self.epoch_ns + round(v * 1e9)) for v in t])
+        q = self._true_ecm_joints_many(self.epoch_ns + np.round(t * 1e9).astype(np.int64))
         rep = self.robot_physics.ecm.reported_joints(t, q, self.gravity_rcm("ECM"))
         return t, rep - q
-
-    def _offset_at(self, t: Array, d: Array, t_s: float) -> Array:
-        k = float(np.clip((t_s - t[0]) * REPORT_RATE_HZ, 0.0, t.size - 1.0))
-        i = min(int(k), t.size - 2)
-        f = k - i
-        return np.asarray((1.0 - f) * d[i] + f * d[i + 1])
 
     def capture_ns(self, stamp_ns: int) -> int:
         """When the scene of the video frame stamped ``stamp_ns`` was imaged (error model 9)."""
@@ -484,20 +491,47 @@ class DVRKTwin:
     def _noise(self, *key: object) -> np.random.Generator:
         return np.random.default_rng(_seed_ints("noise", self.seed, *key))
 
-    def reported_ecm_joints(self, stamp_ns: int, sample: int) -> Array:
+    def _sample_noise(self, arm: str, samples: NDArray[np.int64], width: int) -> Array:
+        """Standard normal draws (N, ``width``) for the numbered samples of ``arm``: a pure function
+        of (seed, arm, sample), drawn a block of :data:`NOISE_BLOCK` samples at a time (a generator
+        per sample cost more than the rest of a message)."""
+        blocks: dict[int, Array] = self.__dict__.setdefault("_noise_blocks", {})
+        out = np.empty((samples.size, width))
+        for b in np.unique(samples // NOISE_BLOCK):
+            key = (arm, int(b))
+            block = blocks.get(key)  # type: ignore[call-overload]
+            if block is None:
+                if len(blocks) > 64:
+                    blocks.clear()
+                block = blocks[key] = self._noise(arm, "block", int(b)).normal(0.0, 1.0, (NOISE_BLOCK, width))  # type: ignore[index]
+            sel = samples // NOISE_BLOCK == b
+            out[sel] = block[samples[sel] % NOISE_BLOCK]
+        return out
+
+    def _reported_ecm_joints_many(self, stamps_ns: NDArray[np.int64], samples: NDArray[np.int64]) -> Array:
         em = self.error_model
-        q = self.true_ecm_joints(stamp_ns - em.latency_ns)
-        noise = self._noise("ECM", sample).normal(0.0, 1.0, 4) * np.array(
-            [em.joint_noise_rad, em.joint_noise_rad, em.joint_noise_m, em.joint_noise_rad]
+        at = stamps_ns - em.latency_ns
+        scale = np.array([em.joint_noise_rad, em.joint_noise_rad, em.joint_noise_m, em.joint_noise_rad])
+        return (
+            self._true_ecm_joints_many(at)
+            + self._ecm_joint_error_many(at)
+            + self._sample_noise("ECM", samples, 4) * scale
         )
-        return q + self.ecm_joint_error(stamp_ns - em.latency_ns) + noise
+
+    def reported_ecm_joints(self, stamp_ns: int, sample: int) -> Array:
+        """The ECM's reported joints of sample ``sample`` at ``stamp_ns`` (truth, physics, noise)."""
+        return self._reported_ecm_joints_many(np.array([stamp_ns], np.int64), np.array([sample], np.int64))[0]
+
+    def _ecm_joint_error_many(self, stamps_ns: ArrayLike) -> Array:
+        t, d = self._ecm_reported_offsets
+        return _offsets_at(t, d, (np.asarray(stamps_ns, np.int64) - self.epoch_ns) * 1e-9)
 
     def ecm_joint_error(self, stamp_ns: int) -> Array:
         """Reported minus true ECM joints at ``stamp_ns`` from the ECM's physics (noise aside)."""
-        t, d = self._ecm_reported_offsets
-        return self._offset_at(t, d, (stamp_ns - self.epoch_ns) * 1e-9)
+        return self._ecm_joint_error_many(np.array([stamp_ns], np.int64))[0]
 
     def reported_cart_T_ecm(self, q_ecm_reported: Array) -> Array:
+        """``cart_T_ecm`` of reported ECM joints (4,) or (N, 4)."""
         return self._cart_T_ecm_base_reported @ self.cart.ecm.fk(q_ecm_reported)
 
     @cached_property
@@ -505,35 +539,50 @@ class DVRKTwin:
         """The ECM's setup joints as reported (fixed for the run): :meth:`PatientCart.cart_T_ecm`'s first factor."""
         return self.cart.suj["ECM"].fk(self._suj_true("ECM") + self.suj_offsets["ECM"])
 
+    def reported_arms(self, stamps_ns: ArrayLike, samples: ArrayLike) -> dict[str, list[ArmState]]:
+        """The console's messages of every arm (``ECM``, ``PSM1``, ``PSM3``) at many ticks at once.
+
+        ``samples`` number the messages (they seed the noise, so the same sample is always the
+        same, whichever batch it was computed in). Equal to :meth:`reported_arm` tick by tick.
+        """
+        em = self.error_model
+        st = np.asarray(stamps_ns, dtype=np.int64).reshape(-1)
+        k = np.asarray(samples, dtype=np.int64).reshape(-1)
+        q_ecm = self._reported_ecm_joints_many(st, k)
+        cart_T_ecm = np.asarray(self.reported_cart_T_ecm(q_ecm)).reshape(-1, 4, 4)
+        out = {"ECM": [ArmState("ECM", int(s), cart_T_ecm[i], ECM_JOINTS, q_ecm[i], None) for i, s in enumerate(st)]}
+        ecm_T_cart = invert(cart_T_ecm)
+        at = st - em.latency_ns
+        t_s = np.clip((at - self.epoch_ns) * 1e-9, 0.0, self.run.duration_s)
+        joint_scale = np.array([em.joint_noise_rad, em.joint_noise_rad, em.joint_noise_m, *([em.joint_noise_rad] * 3)])
+        for arm in PSM_NAMES:
+            plan = self._plans[arm]
+            q = np.asarray(plan.spline(t_s)).reshape(-1, 6)
+            jaw = np.interp(t_s, plan.jaw_t, plan.jaw)
+            noise = self._sample_noise(arm, k, 7)
+            t, d, d_jaw = self._reported_offsets[arm]
+            q_rep = q + _offsets_at(t, d, t_s) + noise[:, :6] * joint_scale
+            jaw_rep = jaw + _offsets_at(t, d_jaw[:, None], t_s)[:, 0] + noise[:, 6] * em.jaw_noise_rad
+            ecm_T_psm = (
+                ecm_T_cart @ self._cart_T_rcm_reported[arm] @ np.asarray(self.cart.psm(arm).fk(q_rep)).reshape(-1, 4, 4)
+            )
+            out[arm] = [
+                ArmState(arm, int(s), ecm_T_psm[i], PSM_JOINTS, q_rep[i], float(jaw_rep[i])) for i, s in enumerate(st)
+            ]
+        return out
+
     def reported_arm(self, arm: str, stamp_ns: int, sample: int) -> ArmState:
         """The console's message for ``arm`` (``ECM``, ``PSM1``, ``PSM3``) at ``stamp_ns``.
 
         ``sample`` numbers the message (it seeds the noise, so the same sample is always the same).
         """
-        em = self.error_model
-        cached = self.__dict__.get("_ecm_sample")
-        if cached is not None and cached[0] == (stamp_ns, sample):
-            q_ecm, cart_T_ecm = cached[1], cached[2]
-        else:  # the ECM sample is shared by the three arms' messages of one tick
-            q_ecm = self.reported_ecm_joints(stamp_ns, sample)
-            cart_T_ecm = self.reported_cart_T_ecm(q_ecm)
-            self.__dict__["_ecm_sample"] = ((stamp_ns, sample), q_ecm, cart_T_ecm)
-        if arm == "ECM":
-            return ArmState("ECM", stamp_ns, cart_T_ecm, ECM_JOINTS, q_ecm, None)
-        if arm not in PSM_NAMES:
+        if arm != "ECM" and arm not in PSM_NAMES:
             raise DvstearError(f"the twin has no arm {arm} (has ECM, {', '.join(PSM_NAMES)})")
-        q, jaw = self.true_psm_joints(arm, stamp_ns - em.latency_ns)
-        rng = self._noise(arm, sample)
-        noise = rng.normal(0.0, 1.0, 7)
-        t, d, d_jaw = self._reported_offsets[arm]
-        t_s = self._t_s(stamp_ns - em.latency_ns)
-        q_rep = q + self._offset_at(t, d, t_s)
-        q_rep += noise[:6] * np.array(
-            [em.joint_noise_rad, em.joint_noise_rad, em.joint_noise_m, *([em.joint_noise_rad] * 3)]
-        )
-        jaw_rep = jaw + float(self._offset_at(t, d_jaw[:, None], t_s)[0]) + noise[6] * em.jaw_noise_rad
-        ecm_T_psm = invert(cart_T_ecm) @ self._cart_T_rcm_reported[arm] @ self.cart.psm(arm).fk(q_rep)
-        return ArmState(arm, stamp_ns, ecm_T_psm, PSM_JOINTS, q_rep, float(jaw_rep))
+        cached = self.__dict__.get("_tick")
+        if cached is None or cached[0] != (stamp_ns, sample):  # one tick's messages come together
+            cached = ((stamp_ns, sample), self.reported_arms([stamp_ns], [sample]))
+            self.__dict__["_tick"] = cached
+        return cached[1][arm][0]
 
     def button_events(self) -> list[ButtonEvent]:
         """The console's button timeline for the whole run, in stamp order."""

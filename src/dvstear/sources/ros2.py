@@ -162,13 +162,14 @@ class Ros2Client(RosClient):
 
     def unadvertise(self, handle: Any) -> None:
         # a reliable publisher destroyed at once may take its last messages with it: wait (bounded)
-        # until every subscriber has acknowledged them
+        # until every subscriber has acknowledged them (at once when they have; a subscriber on a
+        # starved machine took over 2 s for the last AR frame)
         import contextlib
 
         from rclpy.duration import Duration
 
         with contextlib.suppress(Exception):  # best effort (a best-effort QoS publisher has nothing to wait for)
-            handle.wait_for_all_acked(Duration(seconds=2))
+            handle.wait_for_all_acked(Duration(seconds=10))
         self.node.destroy_publisher(handle)
 
     def publish(self, handle: Any, msg: Any) -> None:

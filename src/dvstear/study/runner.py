@@ -168,7 +168,7 @@ def calibrate_with(rig: Any) -> Calibrate:
         from dvstear.calibration.session import calibrate_session
 
         session = calibrate_session(s, rig)
-        return session.calibration, session.T_cor_right
+        return session.calibration, session.c_T_ck_right
 
     return calibrate
 
@@ -239,7 +239,7 @@ class Trial:
         self.tee = tee = RobotTee(sources.robot)
         rec_sources = dataclasses.replace(sources, robot=tee.branch())  # from now on: nothing is missed
         cal_branch = tee.branch()
-        calibration, T_cor_right = self.calibrate(dataclasses.replace(sources, robot=cal_branch))
+        calibration, c_T_ck_right = self.calibrate(dataclasses.replace(sources, robot=cal_branch))
         tee.drop(cal_branch)
         if step.ar and opts.show_ar is not None:
             self.playback = _playback(sources, tee, self.demo, self.rig, opts)
@@ -249,7 +249,7 @@ class Trial:
             calibration,
             self.path,
             duration_s=opts.max_duration_s,
-            T_cor_right=T_cor_right,
+            c_T_ck_right=c_T_ck_right,
             pedal_control=opts.pedal,
             record_video=opts.record_video,
             on_event=opts.on_event,

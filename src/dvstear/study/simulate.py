@@ -198,7 +198,7 @@ def _record_demonstration(study: Study, cfg: SimulationConfig, task: str, rig: A
                 cal,
                 path,
                 duration_s=600.0,
-                T_cor_right=T_right,
+                c_T_ck_right=T_right,
                 pedal_control="camera",
                 extra_metadata={"study_demonstration": True, "performer": "expert"},
             ).run()
