@@ -29,6 +29,10 @@ __all__ = ["Recorder", "RecorderStats"]
 
 #: a PSM sample pairs with an ECM pose at most this far from it in stamps (two 100 Hz ticks)
 ECM_PAIR_NS = 20_000_000
+#: task poses are computed this many samples of an arm at a time (eq. 1 with a pose-dependent
+#: correction costs 200 times more sample by sample than in a stack); written before the chunk of
+#: their samples is closed, so a chunk on disk holds the task poses of its samples
+TASK_BATCH = 16
 
 
 @dataclass
@@ -83,6 +87,9 @@ class Recorder:
         self._ecm: ArmState | None = source.latest("ECM")
         #: PSM samples waiting for the ECM pose of their time (see :meth:`_write`)
         self._pending: list[ArmState] = []
+        #: per PSM, samples paired with their ECM pose whose task pose is not written yet
+        self._ready: dict[str, list[tuple[int, Any, Any, Any, Any]]] = {arm: [] for arm in psms}
+        writer.before_flush.append(self._write_task_poses)
         self.stats = RecorderStats(samples=dict.fromkeys(("ECM", *psms), 0))
         self._collision_gap: tuple[int, str] | None = None
         if collision is not None and not collision.connected:
@@ -258,9 +265,29 @@ class Recorder:
             if tracker is None:
                 tracker = self._backlash[m.arm] = self.cal.joint[m.arm].tracker()
             lead = tracker.update(joints)
-        s_T_psm = self.cal.s_T_psm(m.arm, ecm.measured_cp, m.measured_cp, joints, lead)
-        # written with its sample (a chunk flushed mid-step holds the task poses of its samples)
-        self.writer.write_pose(f"/{m.arm}/task_cp", m.stamp_ns, s_T_psm, self.task_frame)
+        ready = self._ready[m.arm]
+        ready.append((m.stamp_ns, ecm.measured_cp, m.measured_cp, joints, lead))
+        if len(ready) >= TASK_BATCH:
+            self._write_task_poses(m.arm)
+
+    def _write_task_poses(self, arm: str | None = None) -> None:
+        """The task poses of the samples waiting (of ``arm``, or all), eq. 1 on their stack."""
+        for psm in (arm,) if arm is not None else self.psms:
+            ready = self._ready[psm]
+            if not ready:
+                continue
+            self._ready[psm] = []
+            stamps, cart_T_ecm, ecm_T_psm, joints, leads = zip(*ready, strict=True)
+            with_joints = psm in self.cal.joint
+            poses = self.cal.s_T_psm(
+                psm,
+                np.stack(cart_T_ecm),
+                np.stack(ecm_T_psm),
+                np.stack(joints) if with_joints else None,
+                np.stack(leads) if with_joints and leads[0] is not None else None,
+            )
+            for stamp, s_T_psm in zip(stamps, poses, strict=True):
+                self.writer.write_pose(f"/{psm}/task_cp", stamp, s_T_psm, self.task_frame)
 
     def close(self) -> None:
         now = self.source.clock.now_ns()

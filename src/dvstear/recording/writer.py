@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -98,6 +99,10 @@ class RecordingWriter:
         #: the latest stamp written before the last flush: everything up to it is on disk
         self.flushed_ns = 0
         self.counts: dict[str, int] = dict.fromkeys(self._conns, 0)
+        #: called before each chunk is closed, to write what belongs with the messages in it (the
+        #: recorder's task poses, computed a few samples at a time)
+        self.before_flush: list[Callable[[], None]] = []
+        self._flushing = False
         self._w.set_custom_data("dvstear", json.dumps({"version": metadata.get("software_version", "")}))
         self._metadata = metadata
         self.write_json("/dvstear/metadata", int(metadata.get("start_ns", 0)), metadata)
@@ -116,7 +121,7 @@ class RecordingWriter:
         self._max_ns = max(self._max_ns, int(stamp_ns))
         if self._last_flush_ns is None:
             self._last_flush_ns = stamp_ns
-        elif stamp_ns - self._last_flush_ns >= self.flush_interval_ns:
+        elif stamp_ns - self._last_flush_ns >= self.flush_interval_ns and not self._flushing:
             self.flush()
             self._last_flush_ns = stamp_ns
 
@@ -196,6 +201,12 @@ class RecordingWriter:
 
     def flush(self) -> None:
         """Close the pending MCAP chunk and push it to disk (relies on rosbags' McapWriter storage)."""
+        self._flushing = True
+        try:
+            for hook in self.before_flush:
+                hook()
+        finally:
+            self._flushing = False
         storage = self._w.storage
         if storage is not None and hasattr(storage, "close_chunk") and storage.chunk.bio.tell():
             storage.close_chunk()
@@ -213,6 +224,8 @@ class RecordingWriter:
         """Close the file. The metadata is written once more in the last chunk: a recording whose first
         chunk is damaged still says what it is."""
         if self._w.storage is not None:
+            for hook in self.before_flush:
+                hook()
             self.write_json(
                 "/dvstear/metadata", max(self._max_ns, int(self._metadata.get("start_ns", 0))), self._metadata
             )
