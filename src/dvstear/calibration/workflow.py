@@ -144,6 +144,8 @@ class HandEyeOutcome:
     survey: SurveyResult | None
     samples: list[HandEyeSample]
     verdict: Verdict
+    #: the task with its markers where the survey found them (None without a survey)
+    built: TaskDefinition | None = None
 
 
 def hand_eye_from_samples(
@@ -164,11 +166,11 @@ def hand_eye_from_samples(
     if len(samples) < max(3, n_fit):
         raise CalibrationError(f"only {len(samples)} still ECM poses were registered (needed {n_fit})")
     lc_T_rc = rig.stereo_or_none()
-    result_survey = None
+    result_survey = built = None
     if survey and lc_T_rc is not None:
         from dvstear.calibration.collect import survey_hand_eye_samples
 
-        result_survey, _built, samples = survey_hand_eye_samples(samples, task, lc_T_rc, n_fit=n_fit)
+        result_survey, built, samples = survey_hand_eye_samples(samples, task, lc_T_rc, n_fit=n_fit)
         rig.save_survey(
             result_survey, f"{source}, {result_survey.views} hand-eye views", accept_implausible=accept_implausible
         )
@@ -203,7 +205,7 @@ def hand_eye_from_samples(
                 f"{eye}: held-out error {mm:.2f} mm / {deg:.2f} deg (good: <= {t['hand_eye_heldout_mm']} mm, "
                 f"<= {t['hand_eye_heldout_deg']} deg): add poses with larger rotations about different axes"
             )
-    return HandEyeOutcome(fits, result_survey, samples, v)
+    return HandEyeOutcome(fits, result_survey, samples, v, built)
 
 
 # --- API correction -----------------------------------------------------------------------------------
@@ -238,9 +240,11 @@ def corrections_from_touches(
     n_fit: int,
     source: str,
     accept_implausible: bool = False,
+    n_test: int | None = None,
 ) -> ApiOutcome:
-    """The paper's rigid ``c_T_ck`` and the pose-dependent correction of ``psm`` from its touches (the
-    first ``n_fit`` fit, the rest held out), both written into ``rig`` with the model recordings use."""
+    """Every correction model of ``psm`` from its touches (the first ``n_fit`` fit, the next
+    ``n_test`` held out: default the rest), each refitted on every touch and written into ``rig`` with
+    the model recordings use."""
     from dvstear.calibration.kinematic_correction import fit_corrections, save_corrections
     from dvstear.kinematics.tools import jaw_tip_psm, psm_for_tool
 
@@ -256,7 +260,7 @@ def corrections_from_touches(
         jaw_tip_psm(tool),  # the touching point of the instrument this PSM holds
         psm_for_tool(tool),
         fit=range(n_fit),
-        test=range(n_fit, len(samples)),
+        test=range(n_fit, len(samples) if n_test is None else min(len(samples), n_fit + n_test)),
     )
     model = save_corrections(
         rig, fit, f"{source}, {len(samples)} fiducials, tool {tool}", accept_implausible=accept_implausible

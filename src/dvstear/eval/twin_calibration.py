@@ -23,24 +23,22 @@ from dvstear.calibration.collect import (
     collect_hand_eye_samples,
     collect_touches,
     register_now,
-    survey_hand_eye_samples,
     touches_from_samples,
 )
-from dvstear.calibration.handeye import HandEyeResult, fit_hand_eye
-from dvstear.calibration.intrinsics import Board, BoardView, StereoResult, calibrate_stereo, detect_board
+from dvstear.calibration.handeye import HandEyeResult
+from dvstear.calibration.intrinsics import Board, BoardView, StereoResult, detect_board
 from dvstear.calibration.kinematic_correction import (
     API_TOUCHES,
     PoseCorrectionResult,
-    fit_corrections,
-    save_corrections,
     spread_order,
 )
 from dvstear.calibration.rig import Rig
 from dvstear.calibration.temporal import LatencyEstimate, estimate_video_latency, frame_registrations
+from dvstear.calibration.workflow import corrections_from_touches, hand_eye_from_samples, intrinsics_from_views
 from dvstear.camera.model import for_video
 from dvstear.chain import p_ck_reported
 from dvstear.geometry.transforms import transform_error, transform_points
-from dvstear.kinematics.tools import jaw_tip_psm, psm_for_tool
+from dvstear.kinematics.tools import jaw_tip_psm
 from dvstear.sim.calibration_script import (
     ecm_tour,
     tour_end_s,
@@ -164,13 +162,30 @@ def calibrate_twin(
     progress: Callable[[str], None] | None = None,
     error_model: ErrorModel | None = None,
 ) -> TwinCalibrationReport:
+    if rig is None:  # the operator's workflow writes into a rig: a scratch one, thrown away after
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="dvstear-rig-") as scratch:
+            return calibrate_twin(
+                setup,
+                seed,
+                resolution,
+                board_views,
+                n_fit,
+                n_test,
+                frames_per_pose,
+                Rig(scratch),
+                progress,
+                error_model,
+            )
     say = progress or (lambda _msg: None)
     error_model = error_model or ErrorModel.profile("realistic")
     endoscope = EndoscopeConfig(width=resolution[0], height=resolution[1])
     truth_twin = DVRKTwin(task="wire-chaser", setup=setup, seed=seed, endoscope=endoscope, error_model=error_model)
     truth = truth_twin.evaluation()
-    if rig:  # the rig is of this robot (a rig of another is refused)
-        rig.bind_robot(truth_twin.serials, {p: truth_twin.cart.psm(p).tool.key for p in truth_twin.psm_names})
+    rig.bind_robot(  # the rig is of this robot (a rig of another is refused)
+        truth_twin.serials, {p: truth_twin.cart.psm(p).tool.key for p in truth_twin.psm_names}
+    )
 
     # 1. intrinsics (Table II)
     say(f"intrinsics: rendering {board_views} stereo checkerboard views")
@@ -187,19 +202,16 @@ def calibrate_twin(
             if v is not None:
                 out.append(BoardView(v.name, v.image_points, v.object_points))
     renderer.release()
-    stereo = calibrate_stereo(left_views, right_views, resolution)
+    # what an operator's session does with its board views (plausibility, the rig, the verdict)
+    stereo = intrinsics_from_views(
+        rig, left_views, right_views, resolution, f"twin setup {setup}: rendered views"
+    ).stereo
     cams = (stereo.left.camera, stereo.right.camera)
     true_cams = (truth.stereo.left, truth.stereo.right)
     vs_truth = {
         eye: {"fx_pct": 100 * abs(c.fx - t.fx) / t.fx, "cx_px": abs(c.cx - t.cx), "cy_px": abs(c.cy - t.cy)}
         for eye, c, t in zip(("left", "right"), cams, true_cams, strict=True)
     }
-    if rig:
-        for eye, res in (("left", stereo.left), ("right", stereo.right)):
-            rig.save_camera(
-                eye, res.camera, f"twin setup {setup}: {len(res.used)} rendered board views", {"rms_px": res.rms_px}
-            )
-        rig.save_stereo(stereo.lc_T_rc, f"twin setup {setup}", {"rms_px": stereo.rms_px})
 
     # 2. hand-eye (Table III)
     n_poses = n_fit + n_test
@@ -228,9 +240,12 @@ def calibrate_twin(
         )
     if len(samples) < n_fit + 2:
         raise RuntimeError(f"only {len(samples)} ECM poses were registered")
-    # 2a. the task's markers as built, surveyed from the fit poses' views; every view registered again
-    say(f"survey: the task's markers as built, from {n_fit} hand-eye views")
-    survey, built, samples = survey_hand_eye_samples(samples, twin.task, stereo.lc_T_rc, n_fit=n_fit)
+    # 2a. the task's markers as built, surveyed from the fit poses' views, every view registered
+    # again, and both eyes' hand-eye: what an operator's session does with its samples
+    say(f"survey: the task's markers as built, from {n_fit} hand-eye views; the hand-eye")
+    outcome = hand_eye_from_samples(rig, samples, twin.task, n_fit, f"twin setup {setup}")
+    survey, built, samples = outcome.survey, outcome.built, outcome.samples
+    assert survey is not None and built is not None  # the rig has the stereo pose (step 1)
     physical = twin.physical_task
 
     def _corner_mm(markers: Any) -> float:
@@ -248,37 +263,27 @@ def calibrate_twin(
         "corner_error_mm": _corner_mm(survey.markers),
         "file_error_mm": _corner_mm({m: twin.task.markers[m].corners_s for m in survey.observed}),
     }
-    if rig:
-        rig.save_survey(survey, f"twin setup {setup}: {survey.views} hand-eye views")
-    fit_s, test_s = samples[:n_fit], samples[n_fit:]
+    fit_s = samples[:n_fit]
     results, heldout, he_truth = {}, {}, {}
-    for eye, attr in (("left", "left"), ("right", "right")):
+    for eye in ("left", "right"):
         # the truth a hand-eye is judged by: what a perfect registration gives over the same poses
         true_X = effective_hand_eye(twin, eye, [s.stamp_ns for s in fit_s])
-        fitted = fit_hand_eye(
-            np.stack([s.cart_T_ecm for s in fit_s]),
-            np.stack([getattr(s, attr).c_T_s for s in fit_s]),
-            np.stack([s.cart_T_ecm for s in test_s]),
-            np.stack([getattr(s, attr).c_T_s for s in test_s]),
-        )
+        fitted = outcome.fits[eye]
         results[eye] = fitted.result
         heldout[eye] = (fitted.heldout_mm, fitted.heldout_deg)
         d, a = transform_error(fitted.hand_T_cam, true_X)
         he_truth[eye] = (float(d) * 1e3, float(np.degrees(a)))
-        if rig:
-            rig.save_hand_eye(eye, fitted.hand_T_cam, f"twin setup {setup}: {len(fit_s)} ECM poses", fitted.errors())
 
     # 2b. temporal calibration: the endoscope swept with the markers in view
     say("temporal: sweeping the endoscope, registering every frame")
     latency = _temporal(setup, seed, endoscope, error_model, cams, results["left"].hand_T_cam, built)
     true_latency_ms = (error_model.video_latency_ns + 0.5 * error_model.video_jitter_ns) * 1e-6
-    if rig:
-        rig.save_video_latency(
-            latency.latency_ns,
-            f"twin setup {setup}: {latency.frames} frames over a {latency.motion_deg:.0f} deg endoscope sweep",
-            {"rms_deg": latency.rms_deg, "rms_deg_without": latency.rms_deg_at_zero},
-            search_ms=latency.search_ms,
-        )
+    rig.save_video_latency(
+        latency.latency_ns,
+        f"twin setup {setup}: {latency.frames} frames over a {latency.motion_deg:.0f} deg endoscope sweep",
+        {"rms_deg": latency.rms_deg, "rms_deg_without": latency.rms_deg_at_zero},
+        search_ms=latency.search_ms,
+    )
 
     # 3. API correction (Table IV): the paper's rigid c_T_ck and the pose-dependent correction
     api: dict[tuple[str, str], ApiCorrectionResult] = {}
@@ -305,17 +310,20 @@ def calibrate_twin(
             tool = src.tools[psm]
         touches = touches_from_samples(touch_samples, built, collector.joint_stream)
         tip = jaw_tip_psm(tool)
-        fit = fit_corrections(
+        # what an operator's session does with its touches: the paper's 8 fit and 8 held out (Table IV),
+        # every model refitted on all of them into the rig
+        fit = corrections_from_touches(
+            rig,
             psm,
             tool,
-            touches,
-            {"left": reg_l.c_T_s, "right": reg_r.c_T_s},
-            {"left": results["left"].hand_T_cam, "right": results["right"].hand_T_cam},
-            tip,
-            psm_for_tool(tool),
-            fit=range(8),
-            test=range(8, min(16, len(touches))),
-        )
+            touch_samples,
+            collector.joint_stream,
+            built,
+            (reg_l, reg_r),
+            8,
+            f"twin setup {setup}: {len(touch_samples)} touches, tool {tool}",
+            n_test=8,
+        ).fit
         ev = touch.evaluation()
         # truth: the corrected held-out tips against where the tips really were
         true_tips = {
@@ -340,8 +348,6 @@ def calibrate_twin(
             rep_p = p_ck_reported(ecm_T_c, poses, tip)
             corr_p = transform_points(pr.c_T_ck, rep_p)
             api_pose_truth[(psm, eye)] = float(np.linalg.norm(corr_p - true_tips[eye][8:16], axis=1).mean() * 1e3)
-        if rig:
-            save_corrections(rig, fit, f"twin setup {setup}: {len(touches)} touches, tool {tool}")
     return TwinCalibrationReport(
         setup,
         stereo,
