@@ -836,17 +836,18 @@ class TrialActivity(Activity):
         assert engine.sources is not None
         twin = engine.sources.twin
         self.outcome = dict(twin.run.outcome) if twin is not None else {}
-        if twin is not None and r.step.task == "pick-and-place" and r.status == "done":
+        entered = False
+        if twin is not None:
             from dvstear.study.simulate import enter_twin_success
 
-            enter_twin_success(self.study, self.participant, r.name, self.outcome)
+            entered = enter_twin_success(self.study, self.participant, r, self.outcome)
         engine.emit(
             "trial",
             f"{r.name}: {r.status}, {r.duration_s:.1f} s, {r.gaps} gaps",
             name=r.name,
             status=r.status,
             task=r.step.task,
-            success_entered=twin is not None and r.step.task == "pick-and-place",
+            success_entered=entered,
         )
 
     def status(self) -> dict[str, Any]:

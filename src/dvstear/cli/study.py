@@ -466,17 +466,18 @@ def _next_trial(study: Any, args: argparse.Namespace, kind: str, cfg: Any, oracl
             )
         outcome = src.twin.run.outcome if src.twin is not None else {}
     print(f"{res.name}: {res.status}, {res.duration_s:.1f} s, {res.gaps} gaps; in {res.path}")
-    if res.step.task == "pick-and-place" or "success" in outcome:
-        if kind == "sim":
-            from dvstear.study.simulate import enter_twin_success
+    entered = False
+    if kind == "sim":
+        from dvstear.study.simulate import enter_twin_success
 
-            enter_twin_success(study, args.participant, res.name, outcome)
+        entered = enter_twin_success(study, args.participant, res, outcome)
+        if entered:
             print("the twin's per-post success entered (a dropped bead misses its post)")
-        else:
-            print(
-                f"enter the per-post success: dvstear study success {study.path} --participant "
-                f"{args.participant} --trial {res.name} --posts F1=1,F2=0,..."
-            )
+    if not entered and res.step.task == "pick-and-place":
+        print(
+            f"enter the per-post success: dvstear study success {study.path} --participant "
+            f"{args.participant} --trial {res.name} --posts F1=1,F2=0,..."
+        )
     return 0 if res.status == "done" else 1
 
 

@@ -39,7 +39,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -81,6 +81,9 @@ QUICK_PROTOCOL: dict[str, Any] = {
         }
     ],
 }
+
+if TYPE_CHECKING:
+    from dvstear.study.runner import TrialResult
 
 
 @dataclass(frozen=True)
@@ -268,16 +271,21 @@ def _participant(study: Study, cfg: SimulationConfig, pid: str, rig: Any, say: C
             oracle = cfg.rig is None
             res = run_trial(study, pid, src, calibrate_with(rig), opts, rig=rig, oracle=oracle)
             outcome = src.twin.run.outcome if src.twin is not None else {}
-        enter_twin_success(study, pid, res.name, outcome)
+        enter_twin_success(study, pid, res, outcome)
         ar = " (AR)" if step.ar else ""
         say(f"{pid} {step.key}{ar}: {res.duration_s:.1f} s recorded in {time.monotonic() - t0:.0f} s")
 
 
-def enter_twin_success(study: Study, pid: str, recording: str, outcome: dict[str, Any]) -> None:
-    """A pick-and-place trial on the twin: the per-post success the coordinator would enter (a
-    dropped bead misses its post)."""
-    if isinstance(outcome.get("success"), dict):
-        study.record_success(pid, recording, {str(k): bool(v) for k, v in outcome["success"].items()})
+def enter_twin_success(study: Study, pid: str, result: TrialResult, outcome: dict[str, Any]) -> bool:
+    """A trial on the twin that ended as scripted: the per-post success the coordinator would enter
+    (a dropped bead misses its post), from the twin's script ``outcome``. Returns whether it was
+    entered: not for an interrupted trial (what happened is the coordinator's to judge) nor for a
+    task without posts. The one rule for the command line, the app and the simulated study."""
+    posts = outcome.get("success")
+    if result.status != "done" or not isinstance(posts, dict):
+        return False
+    study.record_success(pid, result.name, {str(k): bool(v) for k, v in posts.items()})
+    return True
 
 
 def step_ar_group(study: Study, pid: str) -> bool:
