@@ -14,6 +14,8 @@ import sys
 import numpy as np
 import pytest
 
+from dvstear.app.activities import PlaybackActivity
+
 from .conftest import wait_status
 
 STILL = {"script": ("touch", "PSM1", ())}  # the twin's instruments still after 2 s
@@ -95,7 +97,7 @@ def test_playback_controls_change_the_composited_pixels(make_app, qtbot, demo_qu
         wait_status(qtbot, win, lambda s: s["activities"]["playback"]["state"] == "paused")
 
     # into the task (the instruments over the board), then pause: the ghosts hold still
-    pb.act("playback", "seek_fraction", 0.3)
+    pb.act(PlaybackActivity, lambda a: a.seek_fraction(0.3))
     pb.buttons["toggle_pause"].click()
     paused()
     a = frames_after()
@@ -202,7 +204,7 @@ def test_playback_starts_at_a_chosen_segment(make_app, qtbot, demo_quick):
     wait_status(qtbot, win, lambda s: s["activities"].get("playback", {}).get("composited", 0) > 2)
     qtbot.waitUntil(lambda: pb.segment.count() == 3, timeout=120_000)
     pb.segment.setCurrentText("half_way")
-    pb.act("playback", "seek_segment", "half_way")
+    pb.act(PlaybackActivity, lambda a: a.seek_segment("half_way"))
     st = wait_status(qtbot, win, lambda s: s["activities"]["playback"]["segment"] == "half_way")
     half = dict(st["activities"]["playback"]["segments"])["half_way"]
     assert st["activities"]["playback"]["fraction"] >= half - 0.01
@@ -314,7 +316,7 @@ def test_the_study_screen_runs_the_next_step(make_app, qtbot, tmp_path, demo_qui
 
 def test_the_nasa_tlx_form(qtbot, tmp_path, demo_quick):
     """The questionnaire as the coordinator fills it: six ratings, one choice of every pair; stored raw and weighted."""
-    from dvstear.app.study_tab import TlxDialog
+    from dvstear.app.tabs.study import TlxDialog
     from dvstear.study.tlx import PAIRS, SUBSCALES
 
     study = _study(tmp_path, demo_quick)

@@ -39,7 +39,7 @@ def test_collect_api_correction_saves_into_the_rig(rig, capsys):
     import re
 
     for eye in ("left", "right"):
-        m = re.search(rf"PSM3 {eye}: held-out error ([0-9.]+) mm rigid .*, ([0-9.]+) mm pose-dependent", out)
+        m = re.search(rf"PSM3 {eye}: held-out error ([0-9.]+) mm rigid, ([0-9.]+) mm pose ", out)
         assert m, out
         rigid_mm, pose_mm = float(m.group(1)), float(m.group(2))
         assert pose_mm < rigid_mm and pose_mm < 2.0, (rigid_mm, pose_mm)

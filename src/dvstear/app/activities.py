@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from dvstear.app.engine import Activity, Engine, Images
+from dvstear.app.status import CalibrationStatus, PlaybackStatus, RecordingStatus, TrialStatus
 from dvstear.calibration.correction_model import CorrectionModel
 from dvstear.camera.model import for_video
 from dvstear.errors import DvstearError
@@ -150,7 +151,7 @@ class PlaybackActivity(Activity):
             raise DvstearError("the playback is still opening its recording")
         return self.session
 
-    def status(self) -> dict[str, Any]:
+    def status(self) -> PlaybackStatus:
         s = self.session
         if s is None:
             return {"state": "opening", "path": str(self.path)}
@@ -328,17 +329,19 @@ class RecordingActivity(Activity):
             listing=self.listing,
         )
 
-    def status(self) -> dict[str, Any]:
+    def status(self) -> RecordingStatus:
         s = self.session
-        doc: dict[str, Any] = {"state": self.state, "path": str(self.out), "gaps": len(self.gaps), "pedal": self.pedal}
+        doc: RecordingStatus = {"state": self.state, "path": str(self.out), "gaps": len(self.gaps), "pedal": self.pedal}
         if s is not None and s.recorder is not None and self._engine is not None:
             rec = s.recorder
             end = s.end_ns if self.state == "closed" else self._engine.now_ns
             doc.update(
-                elapsed_s=(end - s.start_ns) * 1e-9,
-                samples=dict(rec.stats.samples),
-                segments=list(rec.segment_names[: rec.segments_marked]),
-                last_gap=self.gaps[-1] if self.gaps else None,
+                {
+                    "elapsed_s": (end - s.start_ns) * 1e-9,
+                    "samples": dict(rec.stats.samples),
+                    "segments": list(rec.segment_names[: rec.segments_marked]),
+                    "last_gap": self.gaps[-1] if self.gaps else None,
+                }
             )
             sensor = s._sensor
             if sensor is not None:
@@ -380,12 +383,12 @@ class _FitMixin:
         assert engine.sources is not None
         rig.bind_robot(engine.sources.robot.serials, tools)
 
-    def _verdict(self, doc: dict[str, Any]) -> dict[str, Any]:
+    def _verdict(self, doc: CalibrationStatus) -> CalibrationStatus:
         """``doc`` with the verdict of the fit (or of its error)."""
         if self.outcome is not None:
-            doc.update(verdict=self.outcome.verdict.text(), good=self.outcome.verdict.good)
+            doc.update({"verdict": self.outcome.verdict.text(), "good": self.outcome.verdict.good})
         if self.error:
-            doc.update(verdict=f"redo: {self.error}", good=False)
+            doc.update({"verdict": f"redo: {self.error}", "good": False})
         return doc
 
     def close(self, engine: Engine) -> None:
@@ -501,9 +504,9 @@ class IntrinsicsActivity(_FitMixin, Activity):
             self.state = "done"
             self.finished = True
 
-    def status(self) -> dict[str, Any]:
+    def status(self) -> CalibrationStatus:
         c = self.collector
-        doc: dict[str, Any] = {
+        doc: CalibrationStatus = {
             "step": "intrinsics",
             "state": self.state,
             "views": len(c.left),
@@ -514,9 +517,11 @@ class IntrinsicsActivity(_FitMixin, Activity):
         if self.outcome is not None:
             st = self.outcome.stereo
             doc.update(
-                rms_px=[st.left.rms_px, st.right.rms_px],
-                stereo_rms_px=st.rms_px,
-                baseline_mm=st.baseline_m * 1e3,
+                {
+                    "rms_px": [st.left.rms_px, st.right.rms_px],
+                    "stereo_rms_px": st.rms_px,
+                    "baseline_mm": st.baseline_m * 1e3,
+                }
             )
         return self._verdict(doc)
 
@@ -619,26 +624,30 @@ class HandEyeActivity(_FitMixin, Activity):
             self.survey,
         )
 
-    def status(self) -> dict[str, Any]:
+    def status(self) -> CalibrationStatus:
         c = self.collector
-        doc: dict[str, Any] = {"step": "hand-eye", "state": self.state}
+        doc: CalibrationStatus = {"step": "hand-eye", "state": self.state}
         if c is not None:
             doc.update(
-                poses=len(c.samples),
-                wanted=c.wanted,
-                fit_poses=self.n_fit,
-                spread=c.spread,
-                advice=c.advice,
-                failed=c.failed,
-                phase=c.state if not c.ready else "capturing",
+                {
+                    "poses": len(c.samples),
+                    "wanted": c.wanted,
+                    "fit_poses": self.n_fit,
+                    "spread": c.spread,
+                    "advice": c.advice,
+                    "failed": c.failed,
+                    "phase": c.state if not c.ready else "capturing",
+                }
             )
         if self.outcome is not None:
             doc.update(
-                heldout={
-                    eye: {"mm": float(f.heldout_mm.mean()), "deg": float(f.heldout_deg.mean())}
-                    for eye, f in self.outcome.fits.items()
-                    if f.heldout_mm.size
-                },
+                {
+                    "heldout": {
+                        eye: {"mm": float(f.heldout_mm.mean()), "deg": float(f.heldout_deg.mean())}
+                        for eye, f in self.outcome.fits.items()
+                        if f.heldout_mm.size
+                    }
+                }
             )
         return self._verdict(doc)
 
@@ -741,17 +750,21 @@ class TouchActivity(_FitMixin, Activity):
             f"app touches ({engine.kind})",
         )
 
-    def status(self) -> dict[str, Any]:
-        doc: dict[str, Any] = {"step": f"api {self.psm}", "state": self.state, "psm": self.psm}
+    def status(self) -> CalibrationStatus:
+        doc: CalibrationStatus = {"step": f"api {self.psm}", "state": self.state, "psm": self.psm}
         c = self.collector
         if c is not None:
-            doc.update(touched=len(c.samples), wanted=len(c.fiducials), next=c.current, fit_touches=self.n_fit)
+            doc.update(
+                {"touched": len(c.samples), "wanted": len(c.fiducials), "next": c.current, "fit_touches": self.n_fit}
+            )
         if self.outcome is not None:
             fit = self.outcome.fit
             doc.update(
-                heldout_mm={e: {str(m): fit.heldout_mm(m, e) for m in CorrectionModel} for e in fit.eyes},
-                fit_mm={e: float(np.mean(fit.rigid[e].fit_residual_mm)) for e in fit.rigid},
-                model=self.outcome.model,
+                {
+                    "heldout_mm": {e: {str(m): fit.heldout_mm(m, e) for m in CorrectionModel} for e in fit.eyes},
+                    "fit_mm": {e: float(np.mean(fit.rigid[e].fit_residual_mm)) for e in fit.rigid},
+                    "model": self.outcome.model,
+                }
             )
         return self._verdict(doc)
 
@@ -850,11 +863,11 @@ class TrialActivity(Activity):
             success_entered=entered,
         )
 
-    def status(self) -> dict[str, Any]:
+    def status(self) -> TrialStatus:
         t = self.trial
         if t is None:
             return {"state": "starting", "participant": self.participant}
-        doc: dict[str, Any] = {
+        doc: TrialStatus = {
             "state": t.state,
             "participant": self.participant,
             "step": t.step.key,

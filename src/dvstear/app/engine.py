@@ -26,14 +26,15 @@ import queue
 import threading
 import time
 from collections import defaultdict, deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
+from dvstear.app.status import ActivitiesStatus, EngineStatus
 from dvstear.backends import SourceConfig, Sources, open_sources
 from dvstear.calibration.rig import Rig
 from dvstear.errors import DvstearError
@@ -69,7 +70,7 @@ class Snapshot:
     stamp_ns: int
     left: U8
     right: U8
-    status: dict[str, Any]
+    status: EngineStatus
 
 
 class Activity:
@@ -90,7 +91,8 @@ class Activity:
     def on_frame(self, engine: Engine, frame: StereoFrame, images: Images) -> Images:
         return images
 
-    def status(self) -> dict[str, Any]:
+    def status(self) -> Mapping[str, Any]:
+        """What the screens show of it (a typed dictionary of :mod:`dvstear.app.status`)."""
         return {}
 
     def close(self, engine: Engine) -> None:
@@ -158,7 +160,7 @@ class Engine:
         self._commands: queue.Queue[tuple[Callable[[], Any], concurrent.futures.Future[Any]]] = queue.Queue()
         self._events: queue.Queue[EngineEvent] = queue.Queue()
         self._snapshot: Snapshot | None = None
-        self._status: dict[str, Any] | None = None
+        self._status: EngineStatus | None = None
         self._status_at = 0.0
         self._seq = 0
         self._rates = _RateMeter()
@@ -467,6 +469,7 @@ class Engine:
         now = time.monotonic()
         if self._status is None or now - self._status_at >= 0.1:
             self._status, self._status_at = self.status(), now
+        assert self._status is not None
         self._snapshot = Snapshot(self._seq, frame.stamp_ns, left, right, self._status)
 
     def _ghost_layers(self, images: Images) -> Images:
@@ -478,7 +481,7 @@ class Engine:
         layers = None if session is None else session.compositor.last_layers
         return key_images(layers, w, h)
 
-    def status(self) -> dict[str, Any]:
+    def status(self) -> EngineStatus:
         """Everything the UI shows besides the frames (also what ``--screenshot`` prints)."""
         assert self.sources is not None
         now = self.now_ns
@@ -505,7 +508,10 @@ class Engine:
             "registration": registration,
             "rig": None if self.rig is None else str(self.rig.path),
             "oracle": self.oracle,
-            "activities": {slot: {"kind": type(a).__name__, **a.status()} for slot, a in self.activities.items()},
+            "activities": cast(
+                ActivitiesStatus,
+                {slot: {"kind": type(a).__name__, **a.status()} for slot, a in self.activities.items()},
+            ),
             "outputs": sorted(self.outputs),
             "engine": {"loop_ms_median": float(np.median(loop)), "frames": self.frames},
         }

@@ -8,8 +8,10 @@ from typing import TYPE_CHECKING, Any
 
 from PySide6 import QtCore, QtWidgets
 
+from dvstear.app.activities import TrialActivity
 from dvstear.app.engine import EngineEvent
-from dvstear.app.tab import Tab as _Tab
+from dvstear.app.status import EngineStatus
+from dvstear.app.tabs.base import Tab as _Tab
 
 if TYPE_CHECKING:
     from dvstear.app.window import MainWindow
@@ -126,7 +128,7 @@ class StudyTab(_Tab):
         self.run = QtWidgets.QPushButton("Run next step")
         self.run.clicked.connect(self.run_next)
         self.interrupt = QtWidgets.QPushButton("Interrupt trial")
-        self.interrupt.clicked.connect(lambda: self.act("trial", "interrupt"))
+        self.interrupt.clicked.connect(lambda: self.act(TrialActivity, lambda a: a.interrupt()))
         buttons.addWidget(self.run)
         buttons.addWidget(self.interrupt)
         left.addLayout(buttons)
@@ -184,9 +186,11 @@ class StudyTab(_Tab):
 
     def _enable(self) -> None:
         """One step at a time: the button waits for a running trial or break to end."""
-        busy = self._break is not None or "trial" in (self.win.last_status or {}).get("activities", {})
+        status = self.win.last_status
+        trial = status is not None and "trial" in status["activities"]
+        busy = self._break is not None or trial
         self.run.setEnabled(not busy and self.study.next_step(self.participant.currentText()) is not None)
-        self.interrupt.setEnabled("trial" in (self.win.last_status or {}).get("activities", {}))
+        self.interrupt.setEnabled(trial)
 
     def run_next(self) -> None:
         pid = self.participant.currentText()
@@ -195,8 +199,6 @@ class StudyTab(_Tab):
             return
         step, _attempt = nxt
         if step.kind == "trial":
-            from dvstear.app.activities import TrialActivity
-
             study = self.study
             self.run.setEnabled(False)
             self.engine.call(lambda: self.engine.add(TrialActivity(study, pid)))
@@ -260,7 +262,7 @@ class StudyTab(_Tab):
             self.study.record_success(pid, trial, dlg.posts())
             self.win.log.appendPlainText(f"{trial}: {sum(dlg.posts().values())} of {len(posts)} posts entered")
 
-    def update_status(self, status: dict[str, Any]) -> None:
+    def update_status(self, status: EngineStatus) -> None:
         b = self._break
         if b is not None:
             self.break_bar.setRange(0, max(1, int(b["total"])))
