@@ -136,7 +136,7 @@ def demo_quick(tmp_path_factory):
 #: names (2 cores, Debian 12), and the whole suite's time there with two workers and an empty
 #: cache (``make test``; see the README's "Testing")
 REFERENCE_FK_PER_S = 27000.0
-REFERENCE_SUITE_S = 950.0
+REFERENCE_SUITE_S = 760.0
 
 
 def _fk_rate(seconds: float = 0.3) -> float:
