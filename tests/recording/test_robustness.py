@@ -225,3 +225,36 @@ def test_a_psm_sample_before_its_ecm_pose_waits_for_it(tmp_path):
     stamps = list(r.stamps["/PSM1/task_cp"])
     assert stamps == [k * 10 * ms for k in range(1, 11)]
     assert any(g["stream"] == "PSM1" and "no ECM pose" in g["reason"] for g in r.gaps), r.gaps
+
+
+def test_a_topic_read_as_one_block_equals_it_read_message_by_message(tmp_path, monkeypatch):
+    """The reader's block path (a topic's messages share one layout) gives exactly what rosbags'
+    message-by-message reading gives; a topic whose messages differ in layout (another frame id
+    in one message, other joint names) is read message by message, right."""
+    import dvstear.recording.reader as reader
+
+    rng = np.random.default_rng(3)
+    w = RecordingWriter(tmp_path / "b", ("PSM1",), {"start_ns": 1})
+    for k in range(40):
+        R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R * np.sign(np.linalg.det(R)), rng.normal(0.0, 0.1, 3)
+        stamp = 1_000 + k * 10_000_000
+        w.write_pose("/PSM1/measured_cp", stamp, T, "ECM")
+        w.write_pose("/PSM1/task_cp", stamp, T, "task/wire-chaser" if k != 17 else "task/other")
+        w.write_joints("/PSM1/measured_js", stamp, PSM_NAMES if k != 5 else ("a",) * 6, rng.normal(size=6))
+    w.close()
+    fast = read_recording(tmp_path / "b")
+    calls = []
+    monkeypatch.setattr(reader, "_fast_arrays", lambda *a: calls.append(a[2]))
+    slow = read_recording(tmp_path / "b")
+    assert calls, "the message-by-message path was taken"
+    for topic in slow.poses:
+        np.testing.assert_array_equal(fast.poses[topic], slow.poses[topic])
+        np.testing.assert_array_equal(fast.stamps[topic], slow.stamps[topic])
+    for topic in slow.joints:
+        np.testing.assert_array_equal(fast.joints[topic], slow.joints[topic])
+    assert fast.joint_names == slow.joint_names and fast.gaps == slow.gaps
+    assert len(fast.poses["/PSM1/task_cp"]) == 40  # the odd message read too
+    # and the block path was the one that read the uniform topic
+    assert reader._fast_arrays(reader.typestore(), [], "geometry_msgs/msg/PoseStamped") is None

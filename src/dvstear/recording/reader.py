@@ -117,6 +117,10 @@ def _parse(p: Path, data: bytes) -> Recording:
         if msgtype.endswith("/Image") or msgtype.endswith("/CompressedImage"):
             rec.images[topic], rec.image_types[topic] = msgs, msgtype  # large: decoded frame by frame
             continue
+        fast = _fast_arrays(ts, msgs, msgtype)
+        if fast is not None:
+            _decode_arrays(rec, topic, msgtype, np.array([t for t, _ in msgs], dtype=np.int64), *fast)
+            continue
         decoded = []
         for t, b in msgs:
             try:
@@ -205,6 +209,103 @@ def _report_damage(
             )
 
 
+def _cdr_string_end(buf: bytes, at: int) -> int:
+    """Where the CDR string starting (its uint32 length, 4-aligned) at ``at`` ends."""
+    at = _align(at, 4)
+    return at + 4 + int.from_bytes(buf[at : at + 4], "little")
+
+
+def _align(at: int, n: int) -> int:
+    """``at`` (an offset in the message, after its 4-byte encapsulation header) aligned to ``n``."""
+    return 4 + -(-(at - 4) // n) * n
+
+
+def _fast_arrays(ts: Any, msgs: list[tuple[int, bytes]], msgtype: str) -> tuple[Any, ...] | None:
+    """The arrays of a pose or joint-state topic read from its messages as one block, or None.
+
+    rosbags' deserializer builds one Python object per field at about 0.1 ms a message, most of the
+    time it takes to read a recording; a topic's messages share one layout (the same frame and joint
+    names, so the same length), and then the values sit at the same offsets in each. This finds the
+    offsets from the first message's CDR layout and checks the block: the same length, little-endian
+    CDR, the same header strings, and the first and last message equal to rosbags' reading of them.
+    Anything else (a damaged or odd message) returns None and the topic is read message by message.
+    """
+    pose = msgtype.endswith("PoseStamped")
+    if not msgs or not (pose or msgtype.endswith("JointState")):
+        return None
+    first = msgs[0][1]
+    n = len(first)
+    if n < 16 or first[:2] != b"\x00\x01" or any(len(b) != n for _, b in msgs):
+        return None
+    at = _cdr_string_end(first, 12)  # header: stamp (8 bytes), then the frame id
+    try:
+        if pose:
+            start, width = _align(at, 8), 7
+        else:
+            count = int.from_bytes(first[_align(at, 4) : _align(at, 4) + 4], "little")  # the joint names
+            at = _align(at, 4) + 4
+            for _ in range(count):
+                at = _cdr_string_end(first, at)
+            at = _align(at, 4)
+            width = int.from_bytes(first[at : at + 4], "little")  # the positions
+            start = _align(at + 4, 8)
+        if start + 8 * width > n:
+            return None
+        block = np.frombuffer(b"".join(b for _, b in msgs), dtype=np.uint8).reshape(len(msgs), n)
+        if not (block[:, :start] == block[0, :start])[:, 12:].all():  # the same strings and counts
+            return None
+        values = np.ascontiguousarray(block[:, start : start + 8 * width]).view("<f8").reshape(len(msgs), width)
+        for k in (0, len(msgs) - 1):  # the layout as rosbags reads it
+            m = ts.deserialize_cdr(msgs[k][1], msgtype)
+            want = (
+                [
+                    m.pose.position.x,
+                    m.pose.position.y,
+                    m.pose.position.z,
+                    *(getattr(m.pose.orientation, c) for c in "xyzw"),
+                ]
+                if pose
+                else list(m.position)
+            )
+            if not np.array_equal(values[k], np.asarray(want, dtype=np.float64), equal_nan=True):
+                return None
+    except Exception:  # anything unexpected in the layout: the message-by-message reading decides
+        return None
+    if pose:
+        return values[:, :3], values[:, 3:]
+    return values, list(m.name)
+
+
+def _decode_arrays(rec: Recording, topic: str, msgtype: str, stamps: Any, *arrays: Any) -> None:
+    """:func:`_decode_topic` for a topic read as one block (:func:`_fast_arrays`)."""
+    rec.stamps[topic] = stamps
+    if msgtype.endswith("PoseStamped"):
+        _store_poses(rec, topic, *arrays)
+    else:
+        rec.joints[topic], rec.joint_names[topic] = arrays
+
+
+def _store_poses(rec: Recording, topic: str, xyz: Any, quat: Any) -> None:
+    """A topic's poses, corrupted samples (non-finite, not a unit quaternion) made a gap."""
+    # the writer stores unit quaternions and finite positions: anything else is damage
+    with np.errstate(all="ignore"):
+        ok = np.isfinite(xyz).all(axis=1) & np.isfinite(quat).all(axis=1)
+        ok &= np.abs(np.linalg.norm(np.where(np.isfinite(quat), quat, 0.0), axis=1) - 1.0) < 1e-6
+    if not ok.all():
+        bad = rec.stamps[topic][~ok]
+        rec.gaps.append(
+            {
+                "stream": topic,
+                "start_ns": int(bad.min()),
+                "end_ns": int(bad.max()),
+                "reason": f"{int((~ok).sum())} corrupted samples in the file",
+            }
+        )
+        rec.stamps[topic] = rec.stamps[topic][ok]
+        xyz, quat = xyz[ok], quat[ok]
+    rec.poses[topic] = transform_from_pq_xyzw(xyz, quat) if len(xyz) else np.zeros((0, 4, 4))
+
+
 def _decode_topic(
     rec: Recording, topic: str, msgtype: str, decoded: list[tuple[int, Any]], bad_msgs: dict[str, list[int]]
 ) -> None:
@@ -214,23 +315,7 @@ def _decode_topic(
         xyz = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in decoded]).reshape(-1, 3)
         o = [m.pose.orientation for _, m in decoded]
         quat = np.array([[q.x, q.y, q.z, q.w] for q in o]).reshape(-1, 4)
-        # the writer stores unit quaternions and finite positions: anything else is damage
-        with np.errstate(all="ignore"):
-            ok = np.isfinite(xyz).all(axis=1) & np.isfinite(quat).all(axis=1)
-            ok &= np.abs(np.linalg.norm(np.where(np.isfinite(quat), quat, 0.0), axis=1) - 1.0) < 1e-6
-        if not ok.all():
-            bad = rec.stamps[topic][~ok]
-            rec.gaps.append(
-                {
-                    "stream": topic,
-                    "start_ns": int(bad.min()),
-                    "end_ns": int(bad.max()),
-                    "reason": f"{int((~ok).sum())} corrupted samples in the file",
-                }
-            )
-            rec.stamps[topic] = rec.stamps[topic][ok]
-            xyz, quat = xyz[ok], quat[ok]
-        rec.poses[topic] = transform_from_pq_xyzw(xyz, quat) if len(xyz) else np.zeros((0, 4, 4))
+        _store_poses(rec, topic, xyz, quat)
     elif msgtype.endswith("JointState"):
         sizes = [len(m.position) for _, m in decoded]
         if sizes and len(set(sizes)) > 1:

@@ -36,10 +36,10 @@ def oracle_api_correction(twin: DVRKTwin, psm: str, eye: str = "left") -> np.nda
     ecm_T_c = truth.ecm_T_lc if eye == "left" else truth.ecm_T_rc
     c_T_s = truth.lc_T_s if eye == "left" else truth.rc_T_s
     tip = touch.geometry[psm].jaw_tip_psm
+    stamps = [touch.epoch_ns + int(frac * touch.duration_ns) for frac in np.linspace(0.0, 1.0, 48)]
+    states = touch.reported_arms(stamps, 10_000 + np.arange(len(stamps)))[psm]
     rep, act = [], []
-    for k, frac in enumerate(np.linspace(0.0, 1.0, 48)):
-        stamp = touch.epoch_ns + int(frac * touch.duration_ns)
-        state = touch.reported_arm(psm, stamp, 10_000 + k)
+    for stamp, state in zip(stamps, states, strict=True):
         assert state.measured_cp is not None  # the twin's reported samples always carry a pose
         rep.append(p_ck_reported(ecm_T_c, state.measured_cp, tip))
         p_s = (truth.s_T_psm(psm, stamp) @ np.append(tip, 1.0))[:3]
