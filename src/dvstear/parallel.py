@@ -261,6 +261,15 @@ def _interruptible() -> Iterator[threading.Event]:
         signal.signal(signal.SIGINT, previous)
 
 
+def _executing(client: Any, processing: set[str]) -> set[str]:
+    """The keys the workers are executing now (their call stacks), or ``processing`` if they cannot say."""
+    try:
+        stacks = client.call_stack()
+    except Exception:
+        return processing
+    return {k for keys in stacks.values() for k in keys} & processing or (processing if not stacks else set())
+
+
 def _drive(
     client: Any,
     todo: list[Job],
@@ -299,7 +308,9 @@ def _drive(
     key_of = {f.key: k for k, f in futures.items()}
     total = len(futures)
     seen_running: dict[str, float] = {}
-    last_line, last_t = "", 0.0
+    last_head, last_t = (-1, -1), 0.0
+    handed_out: set[str] = set()
+    running: list[str] = []
     done = 0
     ac = as_completed(list(futures.values()), with_results=False)
     while not ac.is_empty():
@@ -329,18 +340,23 @@ def _drive(
                 report.failed[key] = {"identity": by_key[key].identity, "error": err, "traceback": tb[-4000:]}
                 say(f"{name}: {key} ({_who(by_key[key].identity)}) failed: {err}")
         now = time.monotonic()
+        # what the scheduler has handed to workers (queued there or executing): cheap, each loop
         processing = {k for keys in client.processing().values() for k in keys}
-        running = [key_of[k] for k in processing if k in key_of]
-        for k in running:
-            seen_running.setdefault(k, now)
+        if not processing and done < total:
+            continue  # between a task's end and its result: no line
+        if processing != handed_out:  # a task started or ended: which are executing (a worker holds more than it runs)
+            handed_out = processing
+            running = [key_of[k] for k in _executing(client, processing) if k in key_of]
+            for k in running:
+                seen_running.setdefault(k, now)
+        head = (done, len(report.failed))
+        if head == last_head and now - last_t < max(progress_s, 30.0):
+            continue
         slowest = max(running, key=lambda k: now - seen_running[k], default=None)
         line = f"{name}: {done}/{total} done, {len(running)} running" + (
             f" (slowest: {slowest}, {now - seen_running[slowest]:.0f} s)" if slowest else ""
         )
         if report.failed:
             line += f", {len(report.failed)} failed"
-        if not running and done < total:
-            continue  # between a task's end and its result: no line
-        if (line.split(" (")[0] != last_line.split(" (")[0]) or now - last_t >= max(progress_s, 30.0):
-            say(line)
-            last_line, last_t = line, now
+        say(line)
+        last_head, last_t = head, now
