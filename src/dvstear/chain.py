@@ -138,6 +138,9 @@ class TaskCalibration:
     c_T_ck_left: dict[str, Array]  # per PSM
     #: per PSM with a pose-dependent correction: its joint correction (applied before ``c_T_ck``)
     joint: dict[str, JointCorrection] = field(default_factory=dict)
+    #: per PSM, the name of its correction model (:class:`~dvstear.calibration.correction_model.CorrectionModel`;
+    #: empty: ``pose`` where :attr:`joint` has the PSM, else ``rigid``), as recordings say it
+    models: dict[str, str] = field(default_factory=dict)
     #: the rig's calibrations written although implausible (``--accept-implausible``): every
     #: recording made with this calibration says so (:func:`~dvstear.recording.recorder.recording_metadata`)
     accepted_implausible: tuple[str, ...] = ()

@@ -526,11 +526,11 @@ def rig_corrections_at(
     tools: dict[str, str],
     cart_T_ecmi: ArrayLike,
     model: str | None = None,
-) -> tuple[dict[str, Array], dict[str, Array], dict[str, JointCorrection], str]:
+) -> tuple[dict[str, Array], dict[str, Array], dict[str, JointCorrection], dict[str, str]]:
     """The rig's corrections for a registration with the ECM at ``cart_T_ecmi``.
 
     Returns (left ``c_T_ck`` per PSM, right ``c_T_ck`` per PSM, joint corrections per PSM, the model
-    used). Each ``c_T_ck`` is carried from the ECM pose of its touches to ``cart_T_ecmi`` with the
+    used per PSM). Each ``c_T_ck`` is carried from the ECM pose of its touches to ``cart_T_ecmi`` with the
     rig's hand-eye now. A PSM without a correction gets the identity and a warning; an older rig
     without the ECM pose of its touches is used as it is, with a warning that it holds only if the
     endoscope has not moved since.
@@ -557,6 +557,8 @@ def rig_corrections_at(
                     raise  # the model asked for by name: not silently uncorrected
                 log.warning("%s; recording %s uncorrected", exc, psm)
                 out[psm] = np.eye(4)
+                if eye == "left":
+                    used[psm] = "none"  # what the recording says of it
                 continue
             ecm_T_c_now = rig.ecm_T_c(eye)
             if corr.cart_T_ecm is None:
@@ -588,5 +590,4 @@ def rig_corrections_at(
                 out[psm] = carry_c_T_ck(corr.c_T_ck, ecm_T_c_fit, corr.cart_T_ecm, cart_T_ecmi, ecm_T_c_now)
             if eye == "left" and corr.joint is not None:
                 joints[psm] = JointCorrection.from_dict(psm_for_tool(tools[psm]), corr.joint)
-    names = set(used.values())
-    return T_left, T_right, joints, names.pop() if len(names) == 1 else ", ".join(f"{p} {m}" for p, m in used.items())
+    return T_left, T_right, joints, used

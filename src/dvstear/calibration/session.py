@@ -86,7 +86,7 @@ def session_registration(
     ecm = latest_ecm(robot)
     assert ecm.measured_cp is not None
     tool_of = {p: (tools or {}).get(p, "LARGE_NEEDLE_DRIVER:420006[1]") for p in psms}
-    T_left, T_right, joints, _ = rig_corrections_at(rig, psms, tool_of, ecm.measured_cp, model)
+    T_left, T_right, joints, models = rig_corrections_at(rig, psms, tool_of, ecm.measured_cp, model)
     cal = TaskCalibration(
         left.c_T_s,
         right.c_T_s,
@@ -95,6 +95,7 @@ def session_registration(
         ecm.measured_cp,
         T_left,
         joints,
+        models={p: str(m) for p, m in models.items()},
         accepted_implausible=rig.accepted_implausible(),
     )
     return SessionRegistration(cal, T_right, left, right, stamp, use_stereo)

@@ -79,10 +79,10 @@ def calibration_from_rig(rec: Recording, rig: Rig, model: str | None = None) -> 
         return base
     tools = rec.metadata.get("tools", {})
     psms = tuple(sorted(t.split("/")[1] for t in rec.poses if t.endswith("/task_cp")))
-    T_left, _, joint, _ = rig_corrections_at(
+    T_left, _, joint, models = rig_corrections_at(
         rig, psms, {p: tools.get(p, DEFAULT_TOOL) for p in psms}, base.cart_T_ecmi, model
     )
-    return dataclasses.replace(base, c_T_ck_left=T_left, joint=joint)
+    return dataclasses.replace(base, c_T_ck_left=T_left, joint=joint, models={p: str(m) for p, m in models.items()})
 
 
 @dataclass

@@ -308,6 +308,15 @@ class Recorder:
         self.writer.close()
 
 
+def _models_said(cal: TaskCalibration) -> str:
+    """The correction model of the recording: one name when every PSM has the same, else per PSM."""
+    used = {p: cal.models.get(p, "pose" if p in cal.joint else "rigid") for p in cal.c_T_ck_left}
+    names = set(used.values())
+    if len(names) <= 1:
+        return names.pop() if names else "rigid"
+    return ", ".join(f"{p} {m}" for p, m in used.items())
+
+
 def recording_metadata(
     cal: TaskCalibration,
     task_raw: dict[str, Any],
@@ -347,13 +356,7 @@ def recording_metadata(
         },
         # the pose-dependent correction per PSM (absent: the paper's rigid c_T_ck alone)
         "joint_correction": {psm: jc.to_dict() for psm, jc in cal.joint.items()},
-        "correction_model": (
-            "pose"
-            if cal.joint and set(cal.joint) >= set(cal.c_T_ck_left)
-            else ", ".join(f"{p} {'pose' if p in cal.joint else 'rigid'}" for p in cal.c_T_ck_left)
-            if cal.joint
-            else "rigid"
-        ),
+        "correction_model": _models_said(cal),
         "oracle_calibration": False,
         **(extra or {}),
     }
