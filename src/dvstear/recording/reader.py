@@ -252,7 +252,8 @@ def _fast_arrays(ts: Any, msgs: list[tuple[int, bytes]], msgtype: str) -> tuple[
         if start + 8 * width > n:
             return None
         block = np.frombuffer(b"".join(b for _, b in msgs), dtype=np.uint8).reshape(len(msgs), n)
-        if not (block[:, :start] == block[0, :start])[:, 12:].all():  # the same strings and counts
+        same = block[:, :start] == block[0, :start]
+        if not (same[:, :4].all() and same[:, 12:].all()):  # the encapsulation, the strings and counts
             return None
         values = np.ascontiguousarray(block[:, start : start + 8 * width]).view("<f8").reshape(len(msgs), width)
         for k in (0, len(msgs) - 1):  # the layout as rosbags reads it

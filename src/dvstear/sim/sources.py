@@ -63,6 +63,7 @@ class SimRobotSource(RobotSource):
         self._buttons_pending = [(e.stamp_ns, i, e) for i, e in enumerate(self.twin.button_events())]
         heapq.heapify(self._buttons_pending)
         self._next = max(0, -(-(self._clock.now_ns() - self.twin.epoch_ns) // self.period_ns))
+        self._batch = []  # computed for the epoch of an earlier start
         self._started = True
 
     def stop(self) -> None:
