@@ -236,8 +236,8 @@ def _quat_xyzw_shepperd(R: Array) -> Array:
     else:
         s = 2.0 * math.sqrt(max(1.0 + m22 - m00 - m11, 0.0))
         q = (m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s
-    out = np.array(q)
-    return out / np.linalg.norm(out)
+    n = math.hypot(*q)  # (numpy's norm costs more than the rest on one quaternion)
+    return np.array([q[0] / n, q[1] / n, q[2] / n, q[3] / n])
 
 
 def pq_xyzw_from_transform(a_T_b: ArrayLike, canonical: bool = True) -> tuple[Array, Array]:
