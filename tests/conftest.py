@@ -137,6 +137,8 @@ def demo_quick(tmp_path_factory):
 #: cache (``make test``; see the README's "Testing")
 REFERENCE_FK_PER_S = 27000.0
 REFERENCE_SUITE_S = 760.0
+#: the same for ``make test-quick`` (the cases not marked slow)
+REFERENCE_QUICK_S = 465.0
 
 
 def _fk_rate(seconds: float = 0.3) -> float:
@@ -163,7 +165,8 @@ def pytest_report_header(config: pytest.Config) -> list[str]:
     slow = REFERENCE_FK_PER_S / rate
     workers = config.getoption("numprocesses", None) or 1
     workers = workers if isinstance(workers, int) else 2
-    expected = REFERENCE_SUITE_S * max(slow, 0.5) * (2.0 / max(1, min(workers, 2)))
+    reference = REFERENCE_QUICK_S if "not slow" in (config.getoption("markexpr", "") or "") else REFERENCE_SUITE_S
+    expected = reference * max(slow, 0.5) * (2.0 / max(1, min(workers, 2)))
     verdict = (
         f"this machine is {slow:.1f}x slower than the reference: expect about {expected / 60:.0f} min"
         if slow > 1.5
