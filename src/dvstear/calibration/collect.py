@@ -84,14 +84,19 @@ def register_now(
     """
     # frames that disagree (something moved while they were taken, or a frame came late on a busy
     # machine) are no registration: the next frames are, up to REGISTRATION_ATTEMPTS times
+    tried: list[str] = []
     for attempt in range(1, REGISTRATION_ATTEMPTS + 1):
         view, stamp = capture_view(video, task, cameras, frames, wait_s)
         try:
             left, right = register_view(view, task, n_detect, lc_T_rc)
             return left, right, stamp
         except RegistrationError as exc:
-            if "frames disagree" not in str(exc) or attempt == REGISTRATION_ATTEMPTS:
+            if "frames disagree" not in str(exc):
                 raise
+            tried.append(f"attempt {attempt} (the last frame stamped {stamp}): {exc}")
+            if attempt == REGISTRATION_ATTEMPTS:
+                # every set said in the error (a ROS 1 node's logging may not reach the terminal)
+                raise RegistrationError("; ".join(tried)) from exc
             log.warning("registration, attempt %d of %d: %s; trying new frames", attempt, REGISTRATION_ATTEMPTS, exc)
     raise AssertionError("unreachable")
 

@@ -135,15 +135,18 @@ def register_scene(
     # not: a frame whose corners were all rejected is exactly the one that moved).
     proj, _ = cv2.projectPoints(obj, rvec, tvec, camera.K, camera.D)
     err = np.linalg.norm(proj.reshape(-1, 2) - img, axis=1)
-    per_frame = []
+    per_frame: dict[int, float] = {}
     for f in range(len(detections)):
         sel = frames == f
         if np.any(sel):
-            per_frame.append(float(np.median(err[sel])))
-    if per_frame and max(per_frame) > max_frame_rms_px:
+            per_frame[f] = float(np.median(err[sel]))
+    worst = max(per_frame, key=per_frame.__getitem__, default=None)
+    if worst is not None and per_frame[worst] > max_frame_rms_px:
+        seen = sorted({int(m) for m in markers[frames == worst]})
         raise RegistrationError(
-            f"frames disagree: one frame's median error with the pooled pose is {max(per_frame):.2f} px "
-            f"(> {max_frame_rms_px} px); the camera or the task moved during registration?"
+            f"frames disagree: one frame's median error with the pooled pose is {per_frame[worst]:.2f} px "
+            f"(> {max_frame_rms_px} px; frame {worst + 1} of {len(detections)}, markers {seen}); the camera or "
+            "the task moved during registration?"
         )
     second = _planar_second_solution_px(obj[idx], img[idx], camera)
     ratio = None if second is None else second / max(rms, 1e-9)
@@ -161,7 +164,7 @@ def register_scene(
         frames=len(detections),
         rms_px=rms,
         marker_ids=inlier_markers,
-        per_frame_median_px=per_frame,
+        per_frame_median_px=list(per_frame.values()),
         ambiguity_ratio=ratio,
     )
 
