@@ -262,12 +262,13 @@ def _interruptible() -> Iterator[threading.Event]:
 
 
 def _executing(client: Any, processing: set[str]) -> set[str]:
-    """The keys the workers are executing now (their call stacks), or ``processing`` if they cannot say."""
+    """Of the keys handed to workers, those they are executing now (their call stacks); all of them
+    if the workers cannot say."""
     try:
         stacks = client.call_stack()
     except Exception:
         return processing
-    return {k for keys in stacks.values() for k in keys} & processing or (processing if not stacks else set())
+    return {k for keys in stacks.values() for k in keys} & processing
 
 
 def _drive(
@@ -344,7 +345,9 @@ def _drive(
         processing = {k for keys in client.processing().values() for k in keys}
         if not processing and done < total:
             continue  # between a task's end and its result: no line
-        if processing != handed_out:  # a task started or ended: which are executing (a worker holds more than it runs)
+        # a task handed out or ended, or one handed out but not started when last asked: which are
+        # executing (a worker holds more than it runs)
+        if processing != handed_out or not running:
             handed_out = processing
             running = [key_of[k] for k in _executing(client, processing) if k in key_of]
             for k in running:

@@ -495,15 +495,15 @@ class DVRKTwin:
         """Standard normal draws (N, ``width``) for the numbered samples of ``arm``: a pure function
         of (seed, arm, sample), drawn a block of :data:`NOISE_BLOCK` samples at a time (a generator
         per sample cost more than the rest of a message)."""
-        blocks: dict[int, Array] = self.__dict__.setdefault("_noise_blocks", {})
+        blocks: dict[tuple[str, int], Array] = self.__dict__.setdefault("_noise_blocks", {})
         out = np.empty((samples.size, width))
         for b in np.unique(samples // NOISE_BLOCK):
             key = (arm, int(b))
-            block = blocks.get(key)  # type: ignore[call-overload]
+            block = blocks.get(key)
             if block is None:
                 if len(blocks) > 64:
                     blocks.clear()
-                block = blocks[key] = self._noise(arm, "block", int(b)).normal(0.0, 1.0, (NOISE_BLOCK, width))  # type: ignore[index]
+                block = blocks[key] = self._noise(arm, "block", int(b)).normal(0.0, 1.0, (NOISE_BLOCK, width))
             sel = samples // NOISE_BLOCK == b
             out[sel] = block[samples[sel] % NOISE_BLOCK]
         return out
