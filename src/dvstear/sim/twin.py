@@ -329,8 +329,8 @@ class DVRKTwin:
 
     @cached_property
     def physical_task(self) -> TaskDefinition:
-        """The task as it stands on the table (error model 11): what the camera sees and the operator
-        touches. The pipeline gets :attr:`task`, the task file."""
+        """The task as it stands on the table (:mod:`dvstear.sim.errors`, source 4): what the camera
+        sees and the operator touches. The pipeline gets :attr:`task`, the task file."""
         assert isinstance(self.task, TaskDefinition)
         return built_task(self.task, self.error_model, np.random.default_rng(_seed_ints("build", self.robot_seed)))
 
