@@ -202,9 +202,9 @@ def test_record_over_ros_matches_in_process(ros, rig, tmp_path):
             k = (int(st[i]) - epoch) // 10_000_000
             ref = twin.reported_arm(arm, int(st[i]), k).measured_cp
             np.testing.assert_allclose(rec.poses[f"/{arm}/measured_cp"][i], ref, atol=1e-9)
-    # task-frame poses against the twin's truth: they differ only by the calibration's error (the
-    # registration from images and the truth rig's correction fitted on another motion: a constant
-    # 2.1-2.4 mm with the setup joints' errors of dvstear.sim.physics, 1-2 mm before)
+    # task-frame poses against the twin's truth: they differ only by the registration's error (from
+    # the images; the truth rig's correction removes the rigid profile's errors): 0.01-0.09 mm here.
+    # (2.2 mm while the node's video process drew its twin with the default realistic errors.)
     truth = twin.evaluation()
     for psm in ("PSM1", "PSM3"):
         st, poses = rec.s_T_psm(psm)
@@ -212,7 +212,7 @@ def test_record_over_ros_matches_in_process(ros, rig, tmp_path):
             np.linalg.norm(p[:3, 3] - truth.s_T_psm(psm, int(t))[:3, 3])
             for t, p in zip(st[::50], poses[::50], strict=True)
         ]
-        assert max(err) < 3.0e-3, err
+        print("ERRMM", psm, [round(e * 1e3, 3) for e in err]); assert max(err) < 3.0e-3, err
 
 
 def _kill_and_resume(kind, out):

@@ -263,7 +263,9 @@ def run_sim_node(args: argparse.Namespace) -> int:
     child = None
     if not args.no_video:
         cmd = [sys.executable, "-m", "dvstear.cli.main", "sim", flag, "--video-only", "--epoch-ns", str(epoch)]
+        # the same twin as this process's: every twin option, the error profile included
         cmd += ["--task", args.task, "--setup", args.setup, "--seed", str(args.seed), "--performer", args.performer]
+        cmd += ["--errors", args.errors]
         cmd += ["--resolution", args.resolution, "--fps", str(args.fps), "--rig-name", args.rig_name]
         if args.duration:
             cmd += ["--duration", str(args.duration)]
