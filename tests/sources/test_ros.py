@@ -212,7 +212,7 @@ def test_record_over_ros_matches_in_process(ros, rig, tmp_path):
             np.linalg.norm(p[:3, 3] - truth.s_T_psm(psm, int(t))[:3, 3])
             for t, p in zip(st[::50], poses[::50], strict=True)
         ]
-        print("ERRMM", psm, [round(e * 1e3, 3) for e in err]); assert max(err) < 3.0e-3, err
+        assert max(err) < 0.5e-3, [round(e * 1e3, 3) for e in err]
 
 
 def _kill_and_resume(kind, out):

@@ -138,6 +138,11 @@ class StreamTiming:
                     self.missed[stream] += round((stamp - prev) / period_ns) - 1
                 self.last_stamp[stream] = stamp
 
+    def count_missed(self, stream: str, n: int = 1) -> None:
+        """``n`` samples of ``stream`` that came but could not be used (too late to keep the order)."""
+        with self._lock:
+            self.missed[stream] += n
+
     def summary(self) -> dict[str, dict[str, float]]:
         out = {}
         with self._lock:

@@ -125,6 +125,11 @@ class RobotAssembler:
     same stamp: the console publishes the three from one control-loop tick, in no guaranteed order
     of arrival. They are joined by stamp; a sample whose partners do not come within two periods
     (a console that stamps its topics apart) is joined with the latest joint state instead.
+
+    Each arm's samples come out in stamp order: a complete sample first sends the older ones still
+    waiting for a partner (joined with the latest joint state), and a pose that comes after a newer
+    sample went out (its topic's callback ran late) is counted missed in its stream's timing, never
+    sent out of order (a recorder would have to drop it, and nobody would know).
     """
 
     def __init__(self, clock: Clock, rate_hz: float = 100.0, jaw_arms: tuple[str, ...] = ()) -> None:
@@ -140,6 +145,8 @@ class RobotAssembler:
         self.timing = StreamTiming()
         self.waiting_for_joints = 0
         self.joined_late = 0  # samples joined with the latest joint state, not their own
+        self.too_late = 0  # poses that came after a newer sample of their arm went out (counted missed)
+        self._sent: dict[str, int] = {}  # per arm, the stamp of the newest sample sent
 
     def _push(self, msg: RobotMessage) -> None:
         with self._cv:
@@ -153,20 +160,34 @@ class RobotAssembler:
             entry = pending.setdefault(stamp, {})
             entry[key] = value
             if "cp" in entry and "js" in entry and ("jaw" in entry or arm not in self._has_jaw):
+                # the older samples still waiting go first: after this one they would be out of order
+                self._flush(arm, pending, stamp)
                 del pending[stamp]
                 self._emit(arm, stamp, entry)
-            for old in [t for t in pending if t < stamp - 2 * self.period_ns]:
-                e = pending.pop(old)
-                if "cp" in e:
-                    self.joined_late += 1
-                    self._emit(arm, old, e)
+            self._flush(arm, pending, stamp - 2 * self.period_ns)
+
+    def _flush(self, arm: str, pending: dict[int, dict[str, Any]], before: int) -> None:
+        """Send the pending samples of ``arm`` older than ``before``, in stamp order (those with a pose,
+        joined with the latest joint state); a joint state alone is dropped (its pose came or will
+        come too late, and is counted then)."""
+        for old in sorted(t for t in pending if t < before):
+            e = pending.pop(old)
+            if "cp" in e:
+                self.joined_late += 1
+                self._emit(arm, old, e)
 
     def _emit(self, arm: str, stamp: int, entry: dict[str, Any]) -> None:
+        if stamp <= self._sent.get(arm, 0):
+            # a newer sample of this arm went out already: this one is missed, and said so
+            self.too_late += 1
+            self.timing.count_missed(f"/{arm}/measured_cp")
+            return
         js = entry.get("js") or self._js.get(arm)
         if js is None:
             self.waiting_for_joints += 1  # a pose before the arm's first joint state: not usable yet
             return
         jaw = entry.get("jaw", self._jaw.get(arm))
+        self._sent[arm] = stamp
         self._queue.append(ArmState(arm, stamp, entry["cp"], js[0], js[1], jaw))
         self._cv.notify_all()
 
