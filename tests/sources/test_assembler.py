@@ -90,3 +90,45 @@ def test_a_pose_waiting_for_its_joints_goes_before_a_newer_sample():
     assert out == ticks
     assert a.joined_late == 1
     assert a.timing.summary()["/ECM/measured_cp"]["missed"] == 0
+
+
+def _image(stamp, w, h, sender=None):
+    msg = SimpleNamespace(header=_header(stamp), height=h, width=w, encoding="rgb8", step=3 * w, data=bytes(3 * w * h))
+    if sender is not None:
+        msg._connection_header = {"callerid": sender}
+    return msg
+
+
+def _stereo():
+    from dvstear.camera.model import CameraModel
+    from dvstear.sources.ros_common import StereoAssembler
+
+    a = StereoAssembler(ManualClock(1))
+    K = np.array([[500.0, 0, 320], [0, 500.0, 180], [0, 0, 1]])
+    a.cameras = {eye: CameraModel(640, 360, K, np.zeros(5), name=eye) for eye in ("left", "right")}
+    return a
+
+
+def test_two_cameras_images_of_different_sizes_are_never_a_pair():
+    """A second camera on the topics (a 320x180 twin still winding down) whose image meets ours by stamp."""
+    a = _stereo()
+    t = 5_000_000_000
+    a.on_image("left", _image(t, 640, 360))
+    a.on_image("right", _image(t + 1_000_000, 320, 180))
+    assert a.read(0.0) is None
+    assert a.mismatched == 1
+    a.on_image("left", _image(t + 200_000_000, 640, 360))
+    a.on_image("right", _image(t + 200_000_000, 640, 360))
+    frame = a.read(0.0)
+    assert frame is not None and frame.left.shape == frame.right.shape == (360, 640, 3)
+
+
+def test_over_ros1_the_two_eyes_come_from_one_node():
+    a = _stereo()
+    t = 5_000_000_000
+    a.on_image("left", _image(t, 640, 360, "/dvstear_twin_1"))
+    a.on_image("right", _image(t + 2_000_000, 640, 360, "/dvstear_twin_2"))  # another twin's, within 5 ms
+    assert a.read(0.0) is None
+    a.on_image("right", _image(t, 640, 360, "/dvstear_twin_1"))
+    frame = a.read(0.0)
+    assert frame is not None and frame.stamp_ns == t

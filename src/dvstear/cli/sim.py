@@ -230,6 +230,19 @@ def run_errors(args: argparse.Namespace) -> int:
 REAL_RESIDUAL_MM = {"mean": 2.18, "median": 2.12, "p95": 3.87, "max": 4.97}
 
 
+def _die_with_parent() -> None:
+    """In the video process, before it runs: SIGTERM when the node that started it dies, however it
+    dies (killed, crashed). Otherwise an orphan would go on publishing another twin's images on the
+    same topics, and a reader would pair them with the next node's. Linux only (prctl); elsewhere
+    the node's own ``finally`` is all there is."""
+    import contextlib
+    import ctypes
+    import signal
+
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG = 1
+
+
 def run_sim_node(args: argparse.Namespace) -> int:
     from dvstear.cli.common import UsageError
 
@@ -269,7 +282,7 @@ def run_sim_node(args: argparse.Namespace) -> int:
         cmd += ["--resolution", args.resolution, "--fps", str(args.fps), "--rig-name", args.rig_name]
         if args.duration:
             cmd += ["--duration", str(args.duration)]
-        child = subprocess.Popen(cmd)
+        child = subprocess.Popen(cmd, preexec_fn=_die_with_parent)
     node = TwinRosNode(twin, client, rig=args.rig_name, video_fps=args.fps, video=False, roles=("robot", "button"))
     print(
         f"twin ({twin.task.name}, setup {twin.setup.name}) publishing the dVRK console's topics over "

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import abc
 import functools
+import logging
 import threading
 import time
 from collections import deque
@@ -44,6 +45,8 @@ from dvstear.sources.contract import (
     pose_from_msg,
     stamp_ns,
 )
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "RobotAssembler",
@@ -240,17 +243,27 @@ class RobotAssembler:
 
 
 class StereoAssembler:
-    """Left and right images (and camera infos) paired by stamp into :class:`StereoFrame` objects."""
+    """Left and right images (and camera infos) paired by stamp into :class:`StereoFrame` objects.
+
+    Never a pair of two cameras' images: over ROS 1 the two eyes of a pair come from one node (the
+    message's ``callerid``), and on any transport two images of different sizes are dropped (counted
+    in ``mismatched``): another camera, or a twin still winding down, may publish on the same topics.
+    """
 
     def __init__(self, clock: Clock, tolerance_ns: int = 5_000_000, keep: int = 2) -> None:
         self.clock = clock
         self.tolerance_ns = tolerance_ns
         self._cv = threading.Condition()
-        self._pending: dict[str, deque[tuple[int, Any]]] = {"left": deque(maxlen=8), "right": deque(maxlen=8)}
+        #: per eye, images waiting for their other eye: (stamp, message, the sending node or None)
+        self._pending: dict[str, deque[tuple[int, Any, str | None]]] = {
+            "left": deque(maxlen=8),
+            "right": deque(maxlen=8),
+        }
         self._frames: deque[StereoFrame] = deque()
         self._keep = keep
         self.cameras: dict[str, CameraModel] = {}
         self.dropped = 0
+        self.mismatched = 0  # pairs of images of different sizes (two cameras on the topics), dropped
         self.index = 0
         self.timing = StreamTiming()
 
@@ -267,14 +280,17 @@ class StereoAssembler:
         if not stamp:
             return
         other = "right" if eye == "left" else "left"
+        # ROS 1 says which node sent each message: the two eyes of a pair come from one publisher
+        header = getattr(msg, "_connection_header", None)
+        sender = header.get("callerid") if isinstance(header, dict) else None
         with self._cv:
             match = None
             for item in self._pending[other]:
-                if abs(item[0] - stamp) <= self.tolerance_ns:
+                if abs(item[0] - stamp) <= self.tolerance_ns and (sender is None or item[2] in (None, sender)):
                     match = item
                     break
             if match is None:
-                self._pending[eye].append((stamp, msg))
+                self._pending[eye].append((stamp, msg, sender))
                 return
             self._pending[other].remove(match)
             # anything older than this pair will never be paired
@@ -299,10 +315,21 @@ class StereoAssembler:
     def _frame(self, stamp: int, left: Any, right: Any) -> StereoFrame | None:
         if "left" not in self.cameras or "right" not in self.cameras:
             return None  # images before their camera_info: not usable yet
+        l_img, r_img = image_to_rgb(left), image_to_rgb(right)
+        if l_img.shape != r_img.shape:
+            # two eyes of one endoscope are the same size: these are two cameras' images that met by
+            # stamp (a second publisher on the topics, e.g. another twin still running); never a frame
+            self.mismatched += 1
+            if self.mismatched == 1:
+                log.warning(
+                    "left %s and right %s images of different sizes paired by stamp: is a second camera "
+                    "publishing on these topics? (such pairs are dropped)",
+                    l_img.shape[1::-1],
+                    r_img.shape[1::-1],
+                )
+            return None
         self.index += 1
-        return StereoFrame(
-            stamp, image_to_rgb(left), image_to_rgb(right), self.cameras["left"], self.cameras["right"], self.index
-        )
+        return StereoFrame(stamp, l_img, r_img, self.cameras["left"], self.cameras["right"], self.index)
 
     def wait_cameras(self, timeout_s: float, rig: str) -> tuple[CameraModel, CameraModel]:
         """(left, right) from the camera_info topics, waiting up to ``timeout_s`` for both."""
