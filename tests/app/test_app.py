@@ -33,6 +33,7 @@ def _demo(demo_quick):
     return Rig(out / "rig"), out / "expert" / "expert.mcap"
 
 
+@pytest.mark.slow
 def test_recording_started_and_stopped_by_pedal_taps(make_app, qtbot, tmp_path):
     from dvstear.recording.reader import read_recording
 
@@ -62,6 +63,7 @@ def test_recording_started_and_stopped_by_pedal_taps(make_app, qtbot, tmp_path):
     assert win.playback.recording.currentText().endswith("by_pedal.mcap")
 
 
+@pytest.mark.slow
 def test_closing_the_window_during_a_recording_closes_it_cleanly(make_app, qtbot, tmp_path):
     from dvstear.recording.reader import read_recording
 
@@ -76,6 +78,7 @@ def test_closing_the_window_during_a_recording_closes_it_cleanly(make_app, qtbot
     assert len(rec.stamps["/ECM/measured_cp"]) > 50
 
 
+@pytest.mark.slow
 def test_playback_controls_change_the_composited_pixels(make_app, qtbot, demo_quick):
     rig, expert = _demo(demo_quick)
     win, engine = make_app(rig=rig, **STILL)
@@ -164,6 +167,7 @@ def test_the_stereo_display_stream_runs_up_to_the_sink(tmp_path):
     assert (tmp_path / "right.raw").stat().st_size == 6 * 64 * 48 * 3
 
 
+@pytest.mark.slow
 def test_app_screenshot_command(demo_quick, tmp_path):
     """``dvstear app --source sim --screenshot FILE --after S`` with a demonstration playing: the window
     (at least 1280x720) saved, exit 0, and the UI's event-loop latency measured while it played."""
@@ -196,6 +200,7 @@ def test_a_bad_rig_is_said_and_nothing_starts(make_app, qtbot, tmp_path):
     assert not (tmp_path / "nope").exists()
 
 
+@pytest.mark.slow
 def test_playback_starts_at_a_chosen_segment(make_app, qtbot, demo_quick):
     rig, expert = _demo(demo_quick)
     win, _engine = make_app(rig=rig, **STILL)
@@ -280,6 +285,7 @@ def _study(tmp_path, demo_quick, break_first=False):
     return study
 
 
+@pytest.mark.slow
 def test_the_study_screen_runs_the_next_step(make_app, qtbot, tmp_path, demo_quick):
     """The next participant's next step as one button: a break's countdown (logged done), then an AR
     trial (the ghosts shown; the twin's participant starts it with the camera pedal) that the
@@ -335,6 +341,7 @@ def test_the_nasa_tlx_form(qtbot, tmp_path, demo_quick):
     assert scores["raw"] == pytest.approx(35.0)
 
 
+@pytest.mark.slow
 def test_choosing_the_task_sets_the_twin_up_for_it(make_app, qtbot):
     win, _engine = make_app(oracle=True)
     tab = win.recording

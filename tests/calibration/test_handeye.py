@@ -60,6 +60,7 @@ def test_direction_of_the_equation_on_ground_truth(rng):
         assert np.abs(A @ X - X @ B).max() > 1e-3  # the other reading is simply wrong
 
 
+@pytest.mark.slow
 def test_exact_recovery_and_linear_solver(rng):
     X, hand, cam = _synthetic(rng)
     result = hand_eye(hand, cam)
@@ -72,6 +73,7 @@ def test_exact_recovery_and_linear_solver(rng):
     assert dist < 1e-9 and ang < 1e-9
 
 
+@pytest.mark.slow
 def test_eye_to_hand(rng):
     base_T_cam = random_transform(rng, 0.5)
     hand_T_target = random_transform(rng, 0.05)
@@ -82,6 +84,7 @@ def test_eye_to_hand(rng):
     assert dist < 1e-9 and ang < 1e-9
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("outlier_fraction", [0.0, 0.1, 0.2, 0.3])
 def test_noise_and_outliers_ours_stays_accurate(rng, outlier_fraction):
     X, hand, cam = _synthetic(rng, 31)
@@ -97,6 +100,7 @@ def test_noise_and_outliers_ours_stays_accurate(rng, outlier_fraction):
         assert best > 2 * dist  # outliers break OpenCV's least-squares methods
 
 
+@pytest.mark.slow
 def test_held_out_motions(rng):
     _X, hand, cam = _synthetic(rng, 41)
     cam = np.stack([_perturb(rng, c, 0.2, 0.05) for c in cam])
@@ -138,6 +142,7 @@ def _assert_no_worse_than_opencv(hand, cam, eye_to_hand, capsys, name):
     assert o_deg <= best_deg + 5e-3
 
 
+@pytest.mark.slow
 def test_real_camodocal_pairs(capsys):
     root = shared_data("real", "handeye_camodocal_example")
     fs = cv2.FileStorage(str(root / "TransformPairsInput.yml"), cv2.FILE_STORAGE_READ)
@@ -149,6 +154,7 @@ def test_real_camodocal_pairs(capsys):
     _assert_no_worse_than_opencv(base_T_ee, cam_T_tag, True, capsys, "camodocal")
 
 
+@pytest.mark.slow
 def test_real_eth_robot_arm_with_time_interpolation(capsys):
     root = shared_data("real", "ethz_handeye_robot_arm_real")
     arm = np.loadtxt(root / "robot_arm_complete_bag_color_and_ir_base_link_sr300_hinge.csv", delimiter=",")
@@ -164,6 +170,7 @@ def test_real_eth_robot_arm_with_time_interpolation(capsys):
     _assert_no_worse_than_opencv(base_T_hand, cam_T_target, False, capsys, "ETH robot arm")
 
 
+@pytest.mark.slow
 def test_fit_hand_eye_with_its_one_definition_of_held_out(rng):
     """The workflow the CLI, the twin's calibration and the UI call: fit on 31, test on 10 motions."""
     from dvstear.calibration.handeye import fit_hand_eye, heldout_motions

@@ -77,6 +77,7 @@ def test_twin_truth_rig_is_rectified_for_ros(tmp_path):
     _check_rectified(tmp_path / "rig")
 
 
+@pytest.mark.slow
 def test_calibrate_stereo_rig_is_rectified_for_ros(tmp_path):
     """`dvstear calibrate stereo --rig` on the twin's rendered board views."""
     from dvstear.cli.main import main

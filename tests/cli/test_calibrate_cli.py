@@ -6,6 +6,7 @@ import json
 
 import cv2
 import numpy as np
+import pytest
 
 from dvstear.cli.main import main
 from dvstear.geometry import invert, pq_xyzw_from_transform, transform_error
@@ -51,6 +52,7 @@ def _pairs_csv(path, hand, cam):
     path.write_text("\n".join(lines) + "\n")
 
 
+@pytest.mark.slow
 def test_calibrate_hand_eye_csv(capsys, tmp_path, rng):
     X = random_transform(rng, 0.01)
     Y = random_transform(rng, 0.3)

@@ -107,6 +107,7 @@ def test_joints_file_errors(tmp_path, capsys):
     assert "line 2: expected 6 numbers" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_demo_smoke(capsys, tmp_path):
     assert main(["demo", "--walkthrough", "--samples", "50", "--no-render", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out

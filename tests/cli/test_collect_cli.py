@@ -18,6 +18,7 @@ def rig(tmp_path):
     return twin, write_truth_rig(twin, tmp_path / "rig")
 
 
+@pytest.mark.slow
 def test_collect_api_correction_saves_into_the_rig(rig, capsys):
     """Both corrections from the twin operator's touches (realistic profile: it misses, it varies its
     wrist); the pose-dependent one puts the held-out tips closer to the truth than the paper's."""

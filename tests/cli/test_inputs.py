@@ -31,6 +31,7 @@ def _pairs(path, rng, order="xyzw"):
     path.write_text("\n".join(lines) + "\n")
 
 
+@pytest.mark.slow
 def test_hand_eye_pairs_in_wxyz_order_are_refused_with_a_hint(tmp_path, capsys, rng):
     _pairs(tmp_path / "wxyz.csv", rng, order="wxyz")
     assert main(["calibrate", "hand-eye", "--pairs", str(tmp_path / "wxyz.csv")]) == 2  # implausible: refused

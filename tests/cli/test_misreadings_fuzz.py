@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -15,6 +16,7 @@ from dvstear.geometry.transforms import transform_error
 from tests.conftest import random_transform, write_hand_eye_pairs
 
 
+@pytest.mark.slow
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(seed=st.integers(0, 2**31 - 1), misreading=st.sampled_from(["none", "wxyz", "mm"]))
 def test_a_hand_eye_csv_is_read_right_or_refused_with_its_misreading_named(tmp_path, capsys, seed, misreading):

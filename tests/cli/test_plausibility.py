@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 import yaml
 
 from dvstear.cli.calibrate import API_COLUMNS, HAND_EYE_COLUMNS
@@ -32,6 +33,7 @@ def _camodocal_pairs(path, order: str, n: int = 15) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
+@pytest.mark.slow
 def test_real_hand_eye_pairs_in_wxyz_order_are_refused_and_the_right_order_gives_the_answer(tmp_path, capsys):
     _camodocal_pairs(tmp_path / "wxyz.csv", "wxyz")
     args = ["calibrate", "hand-eye", "--eye-to-hand", "--json"]
@@ -46,6 +48,7 @@ def test_real_hand_eye_pairs_in_wxyz_order_are_refused_and_the_right_order_gives
     assert doc["residual_mm"]["rms"] < 50.0 and len(doc["inliers"]) >= 8
 
 
+@pytest.mark.slow
 def test_hand_eye_into_a_rig_and_a_camera_far_from_the_scope_refused(tmp_path, capsys, rng):
     from dvstear.calibration.rig import Rig
     from tests.conftest import random_transform, write_hand_eye_pairs

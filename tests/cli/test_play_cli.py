@@ -35,6 +35,7 @@ def recording(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_play_writes_videos_and_reports(recording, tmp_path, capsys):
     args = [
         "play",
@@ -61,6 +62,7 @@ def test_play_writes_videos_and_reports(recording, tmp_path, capsys):
         assert doc["validation"][psm]["task_mm_mean"] < 1.0
 
 
+@pytest.mark.slow
 def test_play_options_and_errors(recording, tmp_path, capsys):
     base = ["play", str(recording), "--oracle", "--resolution", "320x180", "--fps", "5", "--duration", "0.4", "--json"]
     assert main([*base, "--psm", "PSM3", "--speed", "2", "--start", "1.0", "--hide", "PSM3/shaft"]) == 0
@@ -90,6 +92,7 @@ def test_play_options_and_errors(recording, tmp_path, capsys):
         assert said in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_bench_composite_json(capsys):
     args = ["bench", "composite", "--frames", "5", "--baseline-frames", "2", "--resolution", "640x360", "--json"]
     assert main(args) == 0
@@ -99,6 +102,7 @@ def test_bench_composite_json(capsys):
     assert set(doc["latency_ms"]) == {"median", "p99"}
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("demo-quick")
 def test_demo_quick_end_to_end(demo_quick):
     """The README's main job, small, under the realistic profile with the endoscope moving: the ghosts

@@ -10,6 +10,7 @@ import pytest
 from dvstear.cli.main import main
 
 
+@pytest.mark.slow
 def test_record_info_export(tmp_path, capsys):
     out = tmp_path / "run1.mcap"
     assert (
@@ -42,6 +43,7 @@ def test_record_refuses_to_overwrite(tmp_path, capsys):
         main(["record", "--oracle", "--duration", "-1", "--out", str(tmp_path / "x.mcap")])
 
 
+@pytest.mark.slow
 def test_pedal_controlled_wire_chaser_run(tmp_path, capsys):
     out = tmp_path / "run.mcap"
     # the twin's expert taps the camera pedal at the start, half-way and end marks of its 47 s run

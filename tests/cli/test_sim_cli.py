@@ -6,6 +6,7 @@ import json
 
 import cv2
 import numpy as np
+import pytest
 
 from dvstear.cli.main import main
 
@@ -50,6 +51,7 @@ def test_snapshot_rejects_a_time_outside_the_run(tmp_path, capsys):
     assert "--time must be within" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_errors_json(capsys):
     assert main(["sim", "errors", "--setup", "C", "--task", "wire-chaser", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)

@@ -12,7 +12,7 @@ import yaml
 
 from dvstear.cli.main import main
 
-pytestmark = pytest.mark.xdist_group("demo-quick")
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("demo-quick")]
 
 
 def _eval(capsys, rig, recording, *extra):

@@ -10,6 +10,7 @@ from dvstear.eval import paper
 from dvstear.geometry.transforms import rotation_angle_between
 
 
+@pytest.mark.slow
 def test_a_held_marker_is_rendered_where_the_tool_holds_it_and_its_pnp_finds_it():
     """With the true intrinsics and no grasp error, the baseline's PnP of the rendered marker
     lands near the marker's true pose: across the view within 1 mm, in depth within 3 mm, 5 deg
@@ -67,6 +68,7 @@ def test_a_held_marker_is_rendered_where_the_tool_holds_it_and_its_pnp_finds_it(
         renderer.release()
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("demo-quick")
 def test_table_i_follows_the_papers_protocol_on_the_demos_recording(demo_quick):
     """Table I from the demo's rig and expert: the held marker seen at n moments per PSM, errors

@@ -26,6 +26,7 @@ def _graph(log: Path) -> list[Job]:
     return [*squares, Job("total", jobs.total, deps=tuple(j.key for j in squares))]
 
 
+@pytest.mark.slow
 def test_a_graph_runs_its_results_are_kept_and_a_second_run_reuses_them(tmp_path):
     log = tmp_path / "runs.log"
     lines: list[str] = []
@@ -71,6 +72,7 @@ print("RESULTS", sorted(report.results.items()))
 """
 
 
+@pytest.mark.slow
 def test_an_interrupted_run_continues_from_what_was_done(tmp_path):
     """Ctrl-C (SIGINT) in the middle: what finished is on disk; the same command again reuses it and
     runs only the rest (each finished task ran once)."""

@@ -71,6 +71,7 @@ def test_consensus_of_three_demonstrations(demos, capsys):
     assert ok[::10].mean() >= 0.99, ok[::10].mean()
 
 
+@pytest.mark.slow
 def test_consensus_refuses_what_cannot_be_averaged(demos, capsys, tmp_path):
     _root, inputs = demos
     with pytest.raises(SystemExit):

@@ -48,6 +48,7 @@ def table_i(twin, recording, psm):
     return d, np.linalg.norm(d, axis=1), np.array(ang)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", ["wire-chaser", "pick-and-place"])
 def test_recorded_task_frame_pose_against_truth(tmp_path, task, capsys):
     twin, recording = record(tmp_path, task=task)
@@ -66,6 +67,7 @@ def test_recorded_task_frame_pose_against_truth(tmp_path, task, capsys):
     assert recording.gaps == [] and not recording.truncated
 
 
+@pytest.mark.slow
 def test_same_demonstration_in_three_setups_agrees(tmp_path):
     trajectories = []
     move = (EcmMove(9.0, 1.5, (0.08, -0.05, 0.01, 0.15)),)  # the ECM is moved during setup B's recording

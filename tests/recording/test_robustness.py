@@ -91,6 +91,7 @@ def test_bad_samples_become_gaps_never_samples(tmp_path):
     assert "stamp 0" in reasons and "stale" in reasons and "backwards" in reasons
 
 
+@pytest.mark.slow
 def test_sigkill_loses_at_most_the_last_second(tmp_path):
     out = tmp_path / "killed.mcap"
     proc = subprocess.Popen(
@@ -134,6 +135,7 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path):
     assert stamps[-1] >= last - 10_000_000
 
 
+@pytest.mark.slow
 def test_fuzzed_and_truncated_files_fail_cleanly(tmp_path):
     writer = RecordingWriter(tmp_path / "ok", ("PSM1",), {"start_ns": 1})
     for k in range(400):
@@ -171,6 +173,7 @@ def test_refuses_to_overwrite(tmp_path):
         read_recording(Path(tmp_path / "y.mcap"))
 
 
+@pytest.mark.slow
 def test_pedal_taps_mark_segments(tmp_path):
     from dvstear.sim import DVRKTwin, SimRobotSource
 

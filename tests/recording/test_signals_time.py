@@ -53,6 +53,7 @@ def _wait_for_progress(proc, seconds=2.0, deadline_s=180.0):
     raise AssertionError("the recorder never reported progress")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 143)])  # SIGINT: the same handler, tested below
 def test_a_signal_closes_the_recording_and_says_where(tmp_path, sig, code):
     out = tmp_path / "run.mcap"
@@ -70,6 +71,7 @@ def test_a_signal_closes_the_recording_and_says_where(tmp_path, sig, code):
     assert len(rec.stamps["/PSM1/task_cp"]) >= 150
 
 
+@pytest.mark.slow
 def test_a_second_signal_exits_at_once_and_the_file_is_still_readable(tmp_path):
     out = tmp_path / "run.mcap"
     proc = _start_recording(out)
@@ -83,6 +85,7 @@ def test_a_second_signal_exits_at_once_and_the_file_is_still_readable(tmp_path):
     assert rec.metadata  # readable up to its last flushed chunk
 
 
+@pytest.mark.slow
 def test_a_realtime_recording_holds_exactly_its_own_span(tmp_path):
     """The defect: an 8 s realtime recording held 12.25 s (samples queued during the registration)
     and 10 ms "stale" gaps on every arm although the samples were continuous."""

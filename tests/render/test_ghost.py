@@ -192,6 +192,7 @@ def test_cad_parts_load_with_their_frames(tmp_path):
         load_cad_parts(tmp_path / "junk.yaml", geo)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scale", [1, 2])
 def test_reused_target_gives_the_same_layer_as_a_cleared_one(scale, rng):
     """Without multisampling the target is never cleared whole per frame (tiles reset, depth in

@@ -84,6 +84,7 @@ def _corner_errors(renderer_kind: str, size: tuple[int, int]) -> np.ndarray:
     return np.array(errs)
 
 
+@pytest.mark.slow
 def test_marker_corners_are_as_accurate_as_on_the_canvas_renderer():
     # measured (960x540, setups A B C, 4 frames each): fast 0.241 px mean, 0.397 max over 456
     # corners; canvas 0.275 mean, 0.458 max over 444. 1920x1080: fast 0.177 / 0.452, canvas 0.188 / 0.402

@@ -370,6 +370,7 @@ def test_tracker_protocol_of_a_perfect_arm_leaves_only_tracker_noise(cart: Patie
     assert 0.15 < noisy["mean_mm"] < 0.35  # 0.15 mm per axis: mean of the 3D norm ~0.24 mm
 
 
+@pytest.mark.slow
 def test_psm_matches_the_tracked_real_psm(cart: PatientCart, psm_poses) -> None:
     """Real Classic PSM: 2.18 mm mean (median 2.12, p95 3.87, max 4.97) after the rigid fit."""
     results = [
@@ -384,6 +385,7 @@ def test_psm_matches_the_tracked_real_psm(cart: PatientCart, psm_poses) -> None:
         assert r["median_mm"] < r["p95_mm"] < r["max_mm"] < 5.0 * r["mean_mm"]
 
 
+@pytest.mark.slow
 def test_ecm_residual_is_plausible(cart: PatientCart) -> None:
     poses = tracker_protocol_poses(robot(cart, "none").ecm, np.random.default_rng(0), 300)
     results = [

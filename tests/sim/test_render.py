@@ -52,6 +52,7 @@ def _check(task: str, setup: str, fractions=(0.0, 0.5, 0.95)) -> dict:
     return {"found": found, "errors": np.array(errors), "ids": set(twin.task.markers)}
 
 
+@pytest.mark.slow
 def test_every_marker_found_within_a_pixel_setup_a():
     result = _check("wire-chaser", "A")
     assert result["found"] == result["ids"]
@@ -70,6 +71,7 @@ def test_every_marker_found_within_a_pixel_each_setup(task, setup):
     print(f"{task} {setup}: {len(err)} corners, mean {err.mean():.3f} px, max {err.max():.3f} px")
 
 
+@pytest.mark.slow
 def test_same_seed_same_frames_other_seed_other_noise():
     frames = []
     for seed in (3, 3, 4):

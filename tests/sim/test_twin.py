@@ -41,6 +41,7 @@ def test_rigid_error_profile_statistics(setup, capsys):
         assert s.instrument_mm_mean < 0.1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1])  # (seed 0: `sim errors --json` in tests/eval)
 def test_realistic_profile_is_as_far_from_rigid_as_a_real_dvrk(seed, capsys):
     """The tracker study's protocol (best rigid fit of both unknown transforms over 507 poses)
@@ -99,6 +100,7 @@ def test_latency_delays_the_report():
     assert dist < 1e-9 and rep.stamp_ns == stamp
 
 
+@pytest.mark.slow
 def test_same_seed_same_trajectories():
     a, b, c = (DVRKTwin(task="wire-chaser", setup="C", seed=s) for s in (5, 5, 6))
     for k in (0, 1234, 3333):
@@ -155,6 +157,7 @@ def test_expert_wire_chaser():
     assert np.ptp(run.s_T_psm["PSM3"][:, :3, 3], axis=0).max() < 0.003
 
 
+@pytest.mark.slow
 def test_novice_is_slower_and_touches_the_wire():
     expert = DVRKTwin(task="wire-chaser", setup="A")
     novice = DVRKTwin(task="wire-chaser", setup="A", performer=NOVICE)

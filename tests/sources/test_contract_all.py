@@ -112,6 +112,7 @@ def test_contract_sim():
 # --- a recording (made on the twin, with its video) ---------------------------------------------
 
 
+@pytest.mark.slow
 def test_contract_recording(tmp_path):
     from dvstear.backends import SourceConfig, open_sources
     from dvstear.cli.main import main
@@ -142,6 +143,7 @@ def test_contract_recording(tmp_path):
     _check(doc, _twin(1_000_000_000).epoch_ns, live=False)
 
 
+@pytest.mark.slow
 def test_recording_without_video_has_no_video_source(tmp_path):
     from dvstear.backends import SourceConfig, open_sources
     from dvstear.cli.main import main
@@ -161,6 +163,7 @@ def test_recording_without_video_has_no_video_source(tmp_path):
         RecordingVideoSource(tmp_path / "novideo")
 
 
+@pytest.mark.slow
 def test_recording_replays_in_real_time_when_asked(tmp_path):
     """``replay_speed=2``: a second of recording takes about half a second (checked loosely: never faster)."""
     from dvstear.backends import SourceConfig, open_sources
@@ -220,6 +223,7 @@ def _ros_contract(kind, epoch_ns):
         _stop(node)
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("ros-realtime")
 def test_contract_ros(ros):
     epoch = time.time_ns() + 6_000_000_000

@@ -22,7 +22,7 @@ RES = "640x360"
 
 # Real-time ROS nodes on two cores: one such test at a time (the twin's niced video process starves
 # when two of them run beside each other and the other worker's work).
-pytestmark = pytest.mark.xdist_group("ros-realtime")
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("ros-realtime")]
 
 
 def _twin(epoch_ns=None):

@@ -95,6 +95,7 @@ def test_a_study_folder_keeps_every_attempt_and_lists_a_killed_trial(tmp_path):
     assert len(study.events()) == 5
 
 
+@pytest.mark.slow
 def test_the_cli_creates_a_study_and_reports_where_everyone_stands(tmp_path):
     d = tmp_path / "study"
 
@@ -137,6 +138,7 @@ def test_nasa_tlx_raw_and_weighted_and_stored_once(tmp_path):
         study.record_tlx("P1", "wire-chaser", ratings, choices)
 
 
+@pytest.mark.slow
 def test_the_coordinators_entries_through_the_cli(tmp_path):
     from dvstear.study.tlx import PAIRS
 

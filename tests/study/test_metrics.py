@@ -25,6 +25,7 @@ def novice_run(tmp_path_factory):
     return rec, twin
 
 
+@pytest.mark.slow
 def test_metrics_agree_with_the_twins_truth(novice_run):
     rec, twin = novice_run
     m = trial_metrics(rec)

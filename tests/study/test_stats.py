@@ -134,6 +134,7 @@ def _csv(tmp_path, text: str):
     return p
 
 
+@pytest.mark.slow
 def test_the_cli_prints_the_issues_json(tmp_path):
     rng = np.random.default_rng(9)
     rows = ["participant,group,duration_s,collisions,nasa_tlx"]

@@ -64,6 +64,7 @@ def study(tmp_path_factory):
     return s
 
 
+@pytest.mark.slow
 def test_trial_rows_carry_metrics_and_their_recording(study):
     rows = trial_rows(study)
     done = [r for r in rows if r["phase"] == "evaluation"]
