@@ -116,7 +116,7 @@ def test_two_cameras_images_of_different_sizes_are_never_a_pair():
     a.on_image("left", _image(t, 640, 360))
     a.on_image("right", _image(t + 1_000_000, 320, 180))
     assert a.read(0.0) is None
-    assert a.mismatched == 1
+    assert a.foreign == 1
     a.on_image("left", _image(t + 200_000_000, 640, 360))
     a.on_image("right", _image(t + 200_000_000, 640, 360))
     frame = a.read(0.0)
@@ -132,3 +132,32 @@ def test_over_ros1_the_two_eyes_come_from_one_node():
     a.on_image("right", _image(t, 640, 360, "/dvstear_twin_1"))
     frame = a.read(0.0)
     assert frame is not None and frame.stamp_ns == t
+
+
+def test_a_second_camera_is_dropped_while_the_first_sends_and_followed_once_it_is_silent():
+    """The ROS 1 registration's "frames disagree ... 220 px": a 320x180 twin winding down beside the
+    640x360 one of the next test; its frames among ours were registered with our intrinsics."""
+    from dvstear.sources.base import ManualClock
+
+    a = _stereo()
+    clock = a.clock
+    assert isinstance(clock, ManualClock)
+    t = 5_000_000_000
+    got = []
+    for k in range(6):
+        s = t + k * 200_000_000
+        for eye in ("left", "right"):
+            a.on_image(eye, _image(s, 640, 360, "/twin_new"))
+        for eye in ("left", "right"):
+            a.on_image(eye, _image(s + 50_000_000, 320, 180, "/twin_old"))
+        while (f := a.read(0.0)) is not None:
+            got.append(f.left.shape[:2])
+    assert got == [(360, 640)] * 6
+    assert a.foreign == 6
+    # the first camera stops; once it has been silent for a second the other one is followed
+    clock.advance(2_000_000_000)
+    for eye in ("left", "right"):
+        a.on_image(eye, _image(t + 3_000_000_000, 320, 180, "/twin_old"))
+    f = a.read(0.0)
+    assert f is not None and f.left.shape[:2] == (180, 320)
+    assert a.camera_id == ("/twin_old", (320, 180))

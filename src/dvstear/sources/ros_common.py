@@ -245,10 +245,17 @@ class RobotAssembler:
 class StereoAssembler:
     """Left and right images (and camera infos) paired by stamp into :class:`StereoFrame` objects.
 
-    Never a pair of two cameras' images: over ROS 1 the two eyes of a pair come from one node (the
-    message's ``callerid``), and on any transport two images of different sizes are dropped (counted
-    in ``mismatched``): another camera, or a twin still winding down, may publish on the same topics.
+    One camera at a time: another camera, or a twin still winding down, may publish on the same
+    topics, and its frames among this one's are a registration that cannot agree with itself. A
+    camera is the node that sends (ROS 1 says it: the message's ``callerid``; ROS 2 does not) and its
+    image size. The first pair chooses it; pairs of another camera are dropped and counted
+    (``foreign``, with one warning naming both) while it is still sending, and become the camera once
+    it has been silent for :attr:`SWITCH_AFTER_NS` (a driver restarted under a new node name). The
+    two eyes of a pair are always one camera's; ``cameras`` are the chosen camera's infos.
     """
+
+    #: a camera silent this long gives way to another one on the topics
+    SWITCH_AFTER_NS = 1_000_000_000
 
     def __init__(self, clock: Clock, tolerance_ns: int = 5_000_000, keep: int = 2) -> None:
         self.clock = clock
@@ -262,17 +269,31 @@ class StereoAssembler:
         self._frames: deque[StereoFrame] = deque()
         self._keep = keep
         self.cameras: dict[str, CameraModel] = {}
+        self._infos: dict[str | None, dict[str, CameraModel]] = {}  # per sending node
+        #: the camera followed: (sending node or None, (width, height)), and when it last sent (clock ns)
+        self.camera_id: tuple[str | None, tuple[int, int]] | None = None
+        self._camera_seen_ns = 0
         self.dropped = 0
-        self.mismatched = 0  # pairs of images of different sizes (two cameras on the topics), dropped
+        self.foreign = 0  # pairs of another camera than the one followed, dropped
         self.index = 0
         self.timing = StreamTiming()
 
+    @staticmethod
+    def _sender(msg: Any) -> str | None:
+        header = getattr(msg, "_connection_header", None)
+        return header.get("callerid") if isinstance(header, dict) else None
+
     def on_info(self, eye: str, msg: Any) -> None:
-        if eye not in self.cameras:
+        sender = self._sender(msg)
+        infos = self._infos.setdefault(sender, {})
+        if eye not in infos:
             try:
-                self.cameras[eye] = camera_from_info(msg, eye)
+                infos[eye] = camera_from_info(msg, eye)
             except Exception:  # a malformed CameraInfo: keep waiting for a good one
                 return
+        followed = self.camera_id[0] if self.camera_id is not None else next(iter(self._infos))
+        if sender == followed:
+            self.cameras = dict(infos)
 
     def on_image(self, eye: str, msg: Any) -> None:
         stamp = stamp_ns(msg.header)
@@ -280,13 +301,11 @@ class StereoAssembler:
         if not stamp:
             return
         other = "right" if eye == "left" else "left"
-        # ROS 1 says which node sent each message: the two eyes of a pair come from one publisher
-        header = getattr(msg, "_connection_header", None)
-        sender = header.get("callerid") if isinstance(header, dict) else None
+        sender = self._sender(msg)  # the two eyes of a pair come from one node
         with self._cv:
             match = None
             for item in self._pending[other]:
-                if abs(item[0] - stamp) <= self.tolerance_ns and (sender is None or item[2] in (None, sender)):
+                if abs(item[0] - stamp) <= self.tolerance_ns and item[2] == sender:
                     match = item
                     break
             if match is None:
@@ -300,7 +319,7 @@ class StereoAssembler:
                     self.dropped += 1
             pair = {eye: msg, other: match[1]}
             try:
-                frame = self._frame(stamp, pair["left"], pair["right"])
+                frame = self._frame(stamp, pair["left"], pair["right"], sender)
             except SourceError:  # an undecodable image: count it, keep going
                 frame = None
             if frame is None:
@@ -312,22 +331,37 @@ class StereoAssembler:
                 self.dropped += 1
             self._cv.notify_all()
 
-    def _frame(self, stamp: int, left: Any, right: Any) -> StereoFrame | None:
-        if "left" not in self.cameras or "right" not in self.cameras:
-            return None  # images before their camera_info: not usable yet
+    def _follows(self, camera: tuple[str | None, tuple[int, int]]) -> bool:
+        """Whether a pair of ``camera`` is the followed camera's (choosing or switching as the class says)."""
+        now = self.clock.now_ns()
+        if self.camera_id is None or camera == self.camera_id:
+            self.camera_id, self._camera_seen_ns = camera, now
+        elif now - self._camera_seen_ns > self.SWITCH_AFTER_NS:
+            log.warning("the video now comes from %s (%s silent for more than 1 s)", camera, self.camera_id)
+            self.camera_id, self._camera_seen_ns = camera, now
+        else:
+            self.foreign += 1
+            if self.foreign == 1:
+                log.warning(
+                    "a second camera on the video topics: %s beside %s (its frames are dropped); "
+                    "is another camera or twin still publishing?",
+                    camera,
+                    self.camera_id,
+                )
+            return False
+        self.cameras = dict(self._infos.get(camera[0], self.cameras))
+        return True
+
+    def _frame(self, stamp: int, left: Any, right: Any, sender: str | None = None) -> StereoFrame | None:
         l_img, r_img = image_to_rgb(left), image_to_rgb(right)
         if l_img.shape != r_img.shape:
-            # two eyes of one endoscope are the same size: these are two cameras' images that met by
-            # stamp (a second publisher on the topics, e.g. another twin still running); never a frame
-            self.mismatched += 1
-            if self.mismatched == 1:
-                log.warning(
-                    "left %s and right %s images of different sizes paired by stamp: is a second camera "
-                    "publishing on these topics? (such pairs are dropped)",
-                    l_img.shape[1::-1],
-                    r_img.shape[1::-1],
-                )
+            # two eyes of one endoscope are the same size: two cameras' images that met by stamp
+            self.foreign += 1
             return None
+        if not self._follows((sender, (l_img.shape[1], l_img.shape[0]))):
+            return None
+        if "left" not in self.cameras or "right" not in self.cameras:
+            return None  # images before their camera_info: not usable yet
         self.index += 1
         return StereoFrame(stamp, l_img, r_img, self.cameras["left"], self.cameras["right"], self.index)
 
