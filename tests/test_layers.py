@@ -17,7 +17,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "dvstear"
 #: lowest first; a package may import its own modules and any package of a lower layer
 LAYERS: list[set[str]] = [
     {"errors"},
-    {"dvstear", "validate", "signals", "parallel"},
+    {"dvstear", "validate", "signals", "parallel", "yamlfile"},
     {"geometry"},
     {"kinematics", "camera", "tasks"},
     {"chain"},

@@ -62,23 +62,29 @@ def _skew(v: Array) -> Array:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
+def _motion_rows(a_T: Array, b_T: Array) -> Array:
+    """The 6 rows one motion ``(A, B)`` adds to Daniilidis' linear system (eq. 31): the scalar parts
+    are equal (same screw angle), the vector parts give
+    ``[a - b, [a + b]x, 0, 0; a' - b', [a' + b']x, a - b, [a + b]x] (q; q') = 0``."""
+    a = DualQuaternion.from_transform(a_T)
+    b = DualQuaternion.from_transform(b_T)
+    av, bv, adv, bdv = a.real[1:], b.real[1:], a.dual[1:], b.dual[1:]
+    top = np.hstack([(av - bv)[:, None], _skew(av + bv), np.zeros((3, 4))])
+    bot = np.hstack([(adv - bdv)[:, None], _skew(adv + bdv), (av - bv)[:, None], _skew(av + bv)])
+    return np.vstack([top, bot])
+
+
 def solve_ax_xb(A: Sequence[Array], B: Sequence[Array]) -> Array:
     """``X`` with ``A_k @ X = X @ B_k`` for all k (Daniilidis 1999, linear dual-quaternion solution).
 
     Needs at least two motions with non-parallel rotation axes.
     """
-    rows = []
-    for a_T, b_T in zip(A, B, strict=True):
-        a = DualQuaternion.from_transform(a_T)
-        b = DualQuaternion.from_transform(b_T)
-        # Daniilidis eq. 31: the scalar parts are equal (same screw angle), the vector parts give
-        # [a - b, [a + b]x, 0, 0; a' - b', [a' + b']x, a - b, [a + b]x] (q; q') = 0
-        av, bv, adv, bdv = a.real[1:], b.real[1:], a.dual[1:], b.dual[1:]
-        top = np.hstack([(av - bv)[:, None], _skew(av + bv), np.zeros((3, 4))])
-        bot = np.hstack([(adv - bdv)[:, None], _skew(adv + bdv), (av - bv)[:, None], _skew(av + bv)])
-        rows += [top, bot]
-    T = np.vstack(rows)
-    _, s, vt = np.linalg.svd(T)
+    return _solve_rows(np.vstack([_motion_rows(a_T, b_T) for a_T, b_T in zip(A, B, strict=True)]))
+
+
+def _solve_rows(T: Array) -> Array:
+    """``X`` from the stacked rows of :func:`_motion_rows` (the null space of eqs. 34-35)."""
+    _, s, vt = np.linalg.svd(T, full_matrices=False)
     if s.size >= 7 and s[5] < 1e-9 * max(s[0], 1e-300):
         raise CalibrationError("hand-eye motions are degenerate (rotations about parallel axes?)")
     v7, v8 = vt[6], vt[7]
@@ -134,23 +140,23 @@ def motion_errors(
 ) -> tuple[Array, Array]:
     """Per motion: translation (mm) and rotation (deg) mismatch between ``A X`` and ``X B``
     (``A`` the hand's motion, ``B`` the camera's, ``X = hand_T_cam``)."""
-    mm, deg = [], []
-    for i, j in motions:
-        A = invert(hand[i]) @ hand[j]
-        B = cam[i] @ invert(cam[j])
-        lhs, rhs = A @ X, X @ B
-        mm.append(np.linalg.norm(lhs[:3, 3] - rhs[:3, 3]) * 1e3)
-        deg.append(np.degrees(rotation_angle_between(lhs, rhs)))
-    return np.array(mm), np.array(deg)
+    if len(motions) == 0:
+        return np.zeros(0), np.zeros(0)
+    h, c = np.asarray(hand, dtype=np.float64), np.asarray(cam, dtype=np.float64)
+    i, j = np.array(motions, dtype=np.intp).T
+    lhs = invert(h[i]) @ h[j] @ X  # A X
+    rhs = X @ (c[i] @ invert(c[j]))  # X B
+    mm = np.linalg.norm(lhs[:, :3, 3] - rhs[:, :3, 3], axis=1) * 1e3
+    return mm, np.degrees(np.asarray(rotation_angle_between(lhs, rhs)))
 
 
 def chain_spread(X: Array, hand: Sequence[Array], cam: Sequence[Array]) -> tuple[float, float]:
     """Spread of the transform that must stay constant, ``base_T_hand @ X @ cam_T_target``:
     RMS distance (mm) and RMS angle (deg) of the per-pose transforms from their mean."""
-    chain = np.stack([h @ X @ c for h, c in zip(hand, cam, strict=True)])
+    chain = np.asarray(hand, dtype=np.float64) @ X @ np.asarray(cam, dtype=np.float64)
     mean = average_transforms(chain)
     d = np.linalg.norm(chain[:, :3, 3] - mean[:3, 3], axis=1) * 1e3
-    a = np.degrees(np.array([rotation_angle_between(c, mean) for c in chain]))
+    a = np.degrees(np.asarray(rotation_angle_between(chain, mean)))
     return float(np.sqrt(np.mean(d**2))), float(np.sqrt(np.mean(a**2)))
 
 
@@ -217,14 +223,15 @@ def _refine(
         y = transform_from_rotation_translation(Rotation.from_rotvec(p[6:9]).as_matrix(), p[9:12])
         return x, y
 
+    h, c = np.asarray(hand, dtype=np.float64), np.asarray(cam, dtype=np.float64)
+
     def residual(p: Array) -> Array:
         x, y = unpack(p)
-        out = []
-        for h, c in zip(hand, cam, strict=True):
-            pred = h @ x @ c
-            out.append((pred[:3, 3] - y[:3, 3]) * 1e3 / scale_mm)
-            out.append(np.degrees(Rotation.from_matrix(y[:3, :3].T @ pred[:3, :3]).as_rotvec()) / scale_deg)
-        return np.concatenate(out)
+        pred = h @ x @ c
+        dt = (pred[:, :3, 3] - y[:3, 3]) * 1e3 / scale_mm
+        dr = np.degrees(Rotation.from_matrix(y[:3, :3].T @ pred[:, :3, :3]).as_rotvec()) / scale_deg
+        # per pose its translation then its rotation, as the residual has always been ordered
+        return np.hstack([dt, dr]).ravel()
 
     p0 = np.concatenate(
         [Rotation.from_matrix(X[:3, :3]).as_rotvec(), X[:3, 3], Rotation.from_matrix(Y[:3, :3]).as_rotvec(), Y[:3, 3]]
@@ -261,17 +268,23 @@ def hand_eye(
         hand = invert(hand)  # hand_T_base: the camera is then "on" the moving base
     motions = _motions(n)
 
+    # each motion's rows of the linear system, made once: RANSAC's samples share their motions
+    rows: dict[tuple[int, int], Array] = {}
+
+    def motion_rows(a: int, b: int) -> Array:
+        if (a, b) not in rows:
+            rows[(a, b)] = _motion_rows(invert(hand[a]) @ hand[b], cam[a] @ invert(cam[b]))
+        return rows[(a, b)]
+
     def fit(pairs: Sequence[tuple[int, int]]) -> Array:
-        A = [invert(hand[a]) @ hand[b] for a, b in pairs]
-        B = [cam[a] @ invert(cam[b]) for a, b in pairs]
-        return solve_ax_xb(A, B)
+        return _solve_rows(np.vstack([motion_rows(a, b) for a, b in pairs]))
 
     def pose_residuals(X: Array, ref: Sequence[int]) -> Array:
         """How far each pose's chain base_T_hand X cam_T_target is from the reference poses' mean."""
-        chain = np.stack([h @ X @ c for h, c in zip(hand, cam, strict=True)])
+        chain = hand @ X @ cam
         Y = average_transforms(chain[list(ref)])
         mm = np.linalg.norm(chain[:, :3, 3] - Y[:3, 3], axis=1) * 1e3
-        deg = np.degrees(np.array([rotation_angle_between(c, Y) for c in chain]))
+        deg = np.degrees(np.asarray(rotation_angle_between(chain, Y)))
         return np.hypot(mm / threshold_mm, deg / threshold_deg)  # 1.0 = at both thresholds
 
     # LMedS-style RANSAC over poses (an outlier pose spoils every motion it is part of): keep the
@@ -280,8 +293,12 @@ def hand_eye(
     # the given thresholds.
     rng = np.random.default_rng(seed)
     best_med, best_r = np.inf, None
+    tried: set[tuple[int, ...]] = set()
     for _ in range(iterations):
         sample = sorted(rng.choice(n, size=3, replace=False).tolist())
+        if tuple(sample) in tried:  # the same model again: it cannot beat itself
+            continue
+        tried.add(tuple(sample))
         try:
             X = fit(list(itertools.combinations(sample, 2)))
         except (CalibrationError, np.linalg.LinAlgError, ValueError):

@@ -41,6 +41,7 @@ from dvstear.camera.io import read_ros_camera, write_ros_camera
 from dvstear.camera.model import CameraModel
 from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import check_transform
+from dvstear.yamlfile import safe_load
 
 __all__ = ["MissingCorrectionError", "Rig", "RigCorrection", "RigError"]
 
@@ -121,7 +122,7 @@ class Rig:
         if not f.is_file():
             return {"dvstear_version": __version__, "calibrations": {}}
         try:
-            data = yaml.safe_load(f.read_text()) or {}
+            data = safe_load(f.read_text()) or {}
         except yaml.YAMLError as exc:
             raise RigError(f"{f}: not valid YAML ({exc})") from exc
         data.setdefault("calibrations", {})
@@ -210,7 +211,7 @@ class Rig:
         if not f.is_file():
             raise RigError(f"{self.path}: no {what} yet ({name} missing); run the matching `dvstear calibrate` command")
         try:
-            data = yaml.safe_load(f.read_text())
+            data = safe_load(f.read_text())
         except yaml.YAMLError as exc:
             raise RigError(f"{f}: not valid YAML ({exc})") from exc
         if not isinstance(data, dict):

@@ -25,6 +25,7 @@ import numpy as np
 import yaml
 
 from dvstear.camera.model import CameraError, CameraModel
+from dvstear.yamlfile import safe_load
 
 __all__ = ["camera_to_ros_dict", "read_camera", "read_opencv_camera", "read_ros_camera", "write_ros_camera"]
 
@@ -76,7 +77,7 @@ def write_ros_camera(path: PathLike, camera: CameraModel) -> Path:
 def read_ros_camera(path: PathLike) -> CameraModel:
     p = Path(path)
     try:
-        doc = yaml.safe_load(p.read_text(encoding="utf-8"))
+        doc = safe_load(p.read_text(encoding="utf-8"))
     except (OSError, yaml.YAMLError) as exc:
         raise CameraError(f"{p}: cannot read a ROS camera calibration ({exc})") from exc
     if not isinstance(doc, dict) or "camera_matrix" not in doc:

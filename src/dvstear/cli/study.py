@@ -15,6 +15,7 @@ from dvstear.cli.common import (
     print_json,
     source_config,
 )
+from dvstear.yamlfile import safe_load
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -193,7 +194,7 @@ def run_init(args: argparse.Namespace) -> int:
     protocol = None
     if args.protocol:
         try:
-            protocol = yaml.safe_load(args.protocol.read_text())
+            protocol = safe_load(args.protocol.read_text())
         except (OSError, yaml.YAMLError) as exc:
             raise UsageError(f"{args.protocol}: cannot read the protocol ({exc})") from exc
     study = Study.create(args.dir, people, protocol, seed=args.seed, stratify=args.stratify)

@@ -353,38 +353,23 @@ def _pose_errors(targets: Array, cur: Array) -> Array:
 
 
 def _polish_many(psm: PSMKinematics, q: Array, targets: Array, iterations: int = 8) -> tuple[Array, Array]:
-    """:func:`_polish` on stacks: Newton steps for every row at once, each row's Jacobian by central
-    differences of the batched forward kinematics (the chain's own Jacobian is per vector; a
-    Python loop over thousands of vectors is what this avoids). Returns q and the final (N, 6)
-    errors. Newton converges to the exact root with an approximate Jacobian, so the accuracy is
-    :func:`_polish`'s."""
+    """:func:`_polish` on stacks: Newton steps for every row at once, with the chain's geometric
+    Jacobian of every row from one batched pass over the links (:meth:`DHChain.jacobian_many`).
+    Returns q and the final (N, 6) errors; the same steps and accuracy as :func:`_polish`."""
     q = q.copy()
-    h = 1e-6
-    eye = np.eye(6) * h
+    tool = psm.tooltip_offset
     err = _pose_errors(targets, psm.fk(q))
     for _ in range(iterations):
         active = np.einsum("ij,ij->i", err, err) > 1e-28
         if not active.any():
             break
         qa = q[active]
-        # (6, m, 6): column k of each Jacobian from q +- h e_k
-        plus = psm.fk((qa[None, :, :] + eye[:, None, :]).reshape(-1, 6)).reshape(6, -1, 4, 4)
-        minus = psm.fk((qa[None, :, :] - eye[:, None, :]).reshape(-1, 6)).reshape(6, -1, 4, 4)
-        cur = psm.fk(qa)
-        m = qa.shape[0]
-        cols = np.empty((6, m, 6))
-        for k in range(6):
-            dp = (plus[k, :, :3, 3] - minus[k, :, :3, 3]) / (2 * h)
-            dr = Rotation.from_matrix(plus[k, :, :3, :3] @ np.transpose(minus[k, :, :3, :3], (0, 2, 1))).as_rotvec() / (
-                2 * h
-            )
-            cols[k] = np.concatenate([dp, dr], axis=1)
-        jac = np.transpose(cols, (1, 2, 0))  # (m, 6 rows, 6 joints)
+        jac, cur = psm.chain.jacobian_many(qa, tool)  # (m, 6 rows, 6 joints)
         e = _pose_errors(targets[active], cur)
         try:
             step = np.linalg.solve(jac, e[:, :, None])[:, :, 0]
         except np.linalg.LinAlgError:  # a row at a singularity: least squares, row by row
-            step = np.stack([np.linalg.lstsq(jac[i], e[i], rcond=None)[0] for i in range(m)])
+            step = np.stack([np.linalg.lstsq(jac[i], e[i], rcond=None)[0] for i in range(qa.shape[0])])
         q[active] = qa + step
         err = _pose_errors(targets, psm.fk(q))
     return q, err

@@ -30,6 +30,7 @@ import numpy as np
 from dvstear.errors import ConfigError
 from dvstear.kinematics.tools import InstrumentGeometry
 from dvstear.render.meshes import Mesh, box, cylinder
+from dvstear.yamlfile import safe_load
 
 __all__ = ["PARTS", "instrument_meshes", "load_cad_parts", "load_mesh_file"]
 
@@ -127,7 +128,7 @@ def load_cad_parts(description: str | os.PathLike[str], geometry: InstrumentGeom
 
     path = Path(description)
     try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+        doc = safe_load(path.read_text(encoding="utf-8"))
     except (OSError, yaml.YAMLError) as exc:
         raise ConfigError(f"{path}: cannot read the CAD description ({exc})") from exc
     if not isinstance(doc, dict) or not isinstance(doc.get("parts"), dict):

@@ -112,7 +112,10 @@ def _frame(z_axis: Array, y_hint: Array, origin: Array) -> Array:
     y = y_hint - (y_hint @ z) * z
     y /= np.linalg.norm(y)
     out = np.eye(4)
-    out[:3, :3] = np.column_stack([np.cross(y, z), y, z])
+    # y x z written out (np.cross costs more than the rest of this per call, and scripts call it per sample)
+    out[:3, 0] = (y[1] * z[2] - y[2] * z[1], y[2] * z[0] - y[0] * z[2], y[0] * z[1] - y[1] * z[0])
+    out[:3, 1] = y
+    out[:3, 2] = z
     out[:3, 3] = origin
     return out
 

@@ -705,11 +705,20 @@ def _build_params(
 # ---------------------------------------------------------------------------------------------
 
 
+def _cross(a: Array, b: Array) -> Array:
+    """``np.cross`` of (..., 3) arrays, the same products and differences written out: np.cross's
+    axis handling costs more than the arithmetic on the twin's small stacks (a tenth of the test
+    suite's time went into it, profiled)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def _rot_about(v: Array, k: Array, ang: Array) -> Array:
     """Rotate vectors ``v`` (N, 3) about the unit axes ``k`` (N, 3) by ``ang`` (N,) (Rodrigues)."""
     c, s = np.cos(ang)[:, None], np.sin(ang)[:, None]
     kv = np.einsum("ij,ij->i", k, v)[:, None]
-    return v * c + np.cross(k, v) * s + k * kv * (1.0 - c)
+    return v * c + _cross(k, v) * s + k * kv * (1.0 - c)
 
 
 def _rotvec_matrices(w: Array) -> Array:
@@ -858,7 +867,7 @@ class ArmPhysics:
         def moment(points: list[tuple[Array, float]], about: Array) -> Array:
             total = np.zeros_like(g0)
             for p, mass in points:
-                total += np.cross(p - about, mass * g0)
+                total += _cross(p - about, mass * g0)
             return total
 
         distal3 = [(p_link3, mm.m_link3), (p_carr, mm.m_carriage), (p_shaft, mm.m_shaft), (p_tip, m_tip)]
@@ -884,13 +893,13 @@ class ArmPhysics:
         inertia = np.zeros((n, self._n))
         moving_ins = ld["points"][3:]  # carriage, shaft, tip move with the insertion
         for idx, (p, mass) in enumerate(ld["points"]):
-            dyaw = np.cross(u, p)
+            dyaw = _cross(u, p)
             if idx == 0:
-                dpitch = np.cross(k, p - o1)
+                dpitch = _cross(k, p - o1)
             elif idx == 1:
-                dpitch = np.cross(k, j2 - o1)  # link 2 translates with the crank
+                dpitch = _cross(k, j2 - o1)  # link 2 translates with the crank
             else:
-                dpitch = np.cross(k, p)  # the shaft carrier turns about the RCM
+                dpitch = _cross(k, p)  # the shaft carrier turns about the RCM
             w = mass * g0
             tau[:, 0] += _dot(dyaw, w)
             tau[:, 1] += _dot(dpitch, w)
@@ -903,7 +912,7 @@ class ArmPhysics:
             frames, p_tip = ld["frames"], ld["p_tip"]
             w = load_kg * g0
             for j in (3, 4, 5):
-                tau[:, j] = _dot(np.cross(frames[:, j, :3, 2], p_tip - frames[:, j, :3, 3]), w)
+                tau[:, j] = _dot(_cross(frames[:, j, :3, 2], p_tip - frames[:, j, :3, 3]), w)
         return tau, inertia
 
     # -- the true pose -------------------------------------------------------------------------
@@ -954,12 +963,12 @@ class ArmPhysics:
         beta2 = prm.belt_c[1] * ld["tau_b2"] if ld is not None else 0.0
         gamma2 = e1 * phi + g20 + beta1
         gamma3 = gamma2 + e2 * phi + g30 + beta2
-        n_u = np.cross(k1, u1)
+        n_u = _cross(k1, u1)
         o1 = -mm.l2 * u1 + do_u * u1 + do_n * n_u
         j2 = o1 - (mm.l1 + dl1) * s1
         j3 = j2 + (mm.l2 + dl2) * _rot_about(u1, k1, gamma2)
         st = _rot_about(s1, k1, gamma3)
-        pivot1 = j3 + mm.l1 * st + dh * np.cross(k1, st)  # where the true shaft line passes
+        pivot1 = j3 + mm.l1 * st + dh * _cross(k1, st)  # where the true shaft line passes
 
         t01 = links[0].transform(q[:, 0])
         t12 = _translate(links[1].transform(phi + gamma3), pivot1)
@@ -974,7 +983,7 @@ class ArmPhysics:
             defl = prm.inv_ei * (b**2 * (3.0 * a + 4.0 * b) / 12.0)[:, None] * f
             slope = prm.inv_ei * f_norm * b * (a + 2.0 * b) / 4.0
             s0 = t04[:, :3, 2]
-            axis = np.cross(s0, f)
+            axis = _cross(s0, f)
             axis_n = np.linalg.norm(axis, axis=1)
             ok = axis_n > 1e-12
             w = np.zeros((n, 3))

@@ -22,6 +22,7 @@ from scipy.spatial.transform import Rotation
 from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import check_transform, invert
 from dvstear.kinematics.cart import PatientCart
+from dvstear.yamlfile import safe_load
 
 Array = NDArray[np.float64]
 
@@ -76,7 +77,7 @@ def load_setup(name: str, path: str | os.PathLike[str] | None = None) -> Setup:
     """A setup by name from the shipped file (or another setups YAML file)."""
     file = Path(path) if path is not None else SETUP_FILE
     try:
-        data = yaml.safe_load(file.read_text(encoding="utf-8"))
+        data = safe_load(file.read_text(encoding="utf-8"))
     except (OSError, yaml.YAMLError) as exc:
         raise DvstearError(f"{file}: cannot read setups ({exc})") from exc
     setups = data.get("setups", {}) if isinstance(data, dict) else {}

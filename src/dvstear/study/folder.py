@@ -36,6 +36,7 @@ from dvstear.study.protocol import (
     protocol_from_dict,
     schedule,
 )
+from dvstear.yamlfile import safe_load
 
 __all__ = ["Study", "StudyError", "TrialEntry"]
 
@@ -67,7 +68,7 @@ class Study:
         if not f.is_file():
             raise StudyError(f"{self.path}: not a study folder (no study.yaml); create one with `dvstear study init`")
         try:
-            doc = yaml.safe_load(f.read_text()) or {}
+            doc = safe_load(f.read_text()) or {}
         except yaml.YAMLError as exc:
             raise StudyError(f"{f}: not valid YAML ({exc})") from exc
         self.doc = doc

@@ -47,6 +47,7 @@ from scipy.spatial.transform import Rotation
 
 from dvstear.errors import DvstearError
 from dvstear.validate import unknown_keys
+from dvstear.yamlfile import safe_load
 
 Array = NDArray[np.float64]
 
@@ -495,7 +496,7 @@ def load_task(spec: str | os.PathLike[str]) -> TaskDefinition:
         else:
             raise TaskError(f'unknown task "{text}": not a file and not a built-in task ({", ".join(BUILTIN_TASKS)})')
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        data = safe_load(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "parse error"
