@@ -259,6 +259,10 @@ def fit_pose_correction(
     lead_cache: dict[tuple[float, ...], Array] = {}  # the play operator's leads per set of dead bands
 
     def predicted(x: Array, idx: NDArray[np.int64]) -> Array:
+        return _apply(t_cor(x), reported_ck(x, idx))
+
+    def reported_ck(x: Array, idx: NDArray[np.int64]) -> Array:
+        """The touches' tips in the camera frame by the corrected kinematics (before ``c_T_ck``)."""
         joint = JointCorrection.from_vector(kinematics, x[6:])
         leads = None
         if sub_stream is not None and sub_index is not None:
@@ -270,11 +274,18 @@ def fit_pose_correction(
         poses = kept_T[idx] @ joint.rcm_T_tool_many(
             touches.joints[idx], kept_g[idx], None if leads is None else leads[idx]
         )
-        ck = p_ck_reported(ecm_T_c, poses, tip).reshape(-1, 3)
-        return _apply(t_cor(x), ck)
+        return p_ck_reported(ecm_T_c, poses, tip).reshape(-1, 3)
+
+    # the fit touches' tips for the latest joint correction: the finite differences of the six
+    # c_T_ck parameters leave it unchanged (6 of every 27 evaluations reuse it)
+    fit_ck: dict[bytes, Array] = {}
 
     def residual(x: Array) -> Array:
-        data = (predicted(x, fit_idx) - act[fit_idx]).ravel() / TOUCH_STD_M
+        key = x[6:].tobytes()
+        if key not in fit_ck:
+            fit_ck.clear()
+            fit_ck[key] = reported_ck(x, fit_idx)
+        data = (_apply(t_cor(x), fit_ck[key]) - act[fit_idx]).ravel() / TOUCH_STD_M
         return np.r_[data, x[6:] / PRIOR_STD]
 
     rep = p_ck_reported(ecm_T_c, touches.ecm_T_psm, tip).reshape(-1, 3)
