@@ -18,8 +18,8 @@ def make_app(qtbot):
 
     made = []
 
-    def make(rig=None, oracle=False, study=None, recordings=None, realtime=False, **twin_overrides):
-        cfg = SourceConfig(resolution=(640, 360), video_fps=15.0, realtime=realtime, twin_overrides=twin_overrides)
+    def make(rig=None, oracle=False, study=None, recordings=None, realtime=False, video_fps=15.0, **twin_overrides):
+        cfg = SourceConfig(resolution=(640, 360), video_fps=video_fps, realtime=realtime, twin_overrides=twin_overrides)
         engine = Engine("sim", cfg, rig=rig, oracle=oracle, study=study)
         win = MainWindow(engine, rig=None if rig is None else rig.path, recordings=recordings, study=study)
         qtbot.addWidget(win)

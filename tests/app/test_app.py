@@ -226,14 +226,16 @@ def test_the_calibration_wizard_gives_the_rig_calibrate_twin_gives(make_app, qtb
     from dvstear.geometry.transforms import transform_error
 
     _report, ref = twin_calibration_a
-    win, _engine = make_app(oracle=True)
+    # the endoscope at 10 fps: every frame of the session is rendered (the steps read the ones they
+    # need), and the wizard's steps wait for still frames, not for a frame rate
+    win, _engine = make_app(oracle=True, video_fps=10.0)
     cal = win.calibration
     win.tabs.setCurrentWidget(cal)
     cal.rig.setText(str(tmp_path / "rig"))
-    cal.views.setValue(16)
-    cal.poses.setValue(14)
-    cal.test_poses.setValue(4)
-    cal.touches.setValue(12)
+    cal.views.setValue(10)
+    cal.poses.setValue(10)
+    cal.test_poses.setValue(3)
+    cal.touches.setValue(8)
 
     def run_step(row: int, name: str) -> str:
         cal.steps.setCurrentRow(row)

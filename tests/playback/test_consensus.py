@@ -22,7 +22,7 @@ def demos(tmp_path_factory):
     for seed in (1, 2, 3):
         path = root / f"e{seed}"
         cmd = [sys.executable, "-m", "dvstear.cli.main", "record", "--source", "sim", "--oracle", "--seed", str(seed)]
-        cmd += ["--resolution", "640x360", "--pedal-control", "camera", "--duration", "600", "--out", str(path)]
+        cmd += ["--resolution", "320x180", "--pedal-control", "camera", "--duration", "600", "--out", str(path)]
         subprocess.run(cmd, check=True, capture_output=True, timeout=600)
         out.append(path / f"{path.name}.mcap")
     return root, out

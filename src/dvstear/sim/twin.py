@@ -210,7 +210,9 @@ class DVRKTwin:
             setup,
             self.seed,
             self.robot_seed,
-            repr(self.performer),
+            # a script replaces the performer's run (:meth:`_make_run`): every performer's twin
+            # shares its touch session (the oracle's, once per robot rather than once per trial)
+            repr(self.performer) if self.script is None else "",
         )
         return hashlib.sha256(repr((*parts, repr(self.error_model), self.script)).encode()).hexdigest()
 
