@@ -27,7 +27,7 @@ from dvstear.tasks.definition import WireChaser
 
 Array = NDArray[np.float64]
 
-__all__ = ["BANNER", "SerialCollisionEmitter", "format_line", "ring_wire_clearance"]
+__all__ = ["BANNER", "SerialCollisionEmitter", "format_line", "ring_wire_clearance", "ring_wire_contacts"]
 
 BANNER = "# dvstear wire-chaser v1"
 PERIOD_S = 0.01
@@ -59,6 +59,40 @@ def ring_wire_clearance(s_T_ring: Array, wire: WireChaser) -> float:
     closest = a[None] + t[..., None] * ab[None]
     dist = np.linalg.norm(pts[:, None, :] - closest, axis=2).min()
     return float(dist - wire.ring_minor_radius_m - wire.wire_radius_m)
+
+
+def ring_wire_contacts(s_T_ring: Array, wire: WireChaser, chunk: int = 64) -> NDArray[np.bool_]:
+    """Whether the ring touches the wire (:func:`ring_wire_clearance` <= 0) at each of a stack of ring
+    poses (N, 4, 4), computed a chunk of poses at a time (the collision sensor's ticks).
+
+    Each chunk measures against the wire segments within reach of any of its poses' rings (within
+    1.5 major radii + 5 mm of the centre, as :func:`ring_wire_clearance` filters them per pose): a
+    segment out of reach of a pose is farther from that pose's ring than any touching one, so every
+    contact is decided by the same segments and the same formula as one pose at a time.
+    """
+    poses = np.asarray(s_T_ring, dtype=np.float64).reshape(-1, 4, 4)
+    out = np.zeros(poses.shape[0], dtype=bool)
+    r_major = wire.ring_major_radius_m
+    circle = np.stack([np.cos(_CIRCLE), np.sin(_CIRCLE), np.zeros_like(_CIRCLE)], axis=1) * r_major
+    a = wire.wire_points_s[:-1]
+    ab = wire.wire_points_s[1:] - a
+    ab2 = np.maximum(np.einsum("jk,jk->j", ab, ab), 1e-18)
+    touch = wire.ring_minor_radius_m + wire.wire_radius_m
+    for start in range(0, poses.shape[0], chunk):
+        P = poses[start : start + chunk]
+        c = P[:, :3, 3]
+        tc = np.clip(np.einsum("njk,jk->nj", c[:, None, :] - a[None], ab) / ab2, 0.0, 1.0)
+        near = np.linalg.norm(a[None] + tc[..., None] * ab[None] - c[:, None, :], axis=2) <= 1.5 * r_major + 0.005
+        segs = near.any(axis=0)
+        if not segs.any():  # no segment within reach of any ring of the chunk: no contact
+            continue
+        A, AB, AB2 = a[segs], ab[segs], ab2[segs]
+        pts = np.einsum("nij,kj->nki", P[:, :3, :3], circle) + c[:, None, :]  # (n, K, 3)
+        ap = pts[:, :, None, :] - A[None, None]  # (n, K, m, 3)
+        t = np.clip(np.einsum("nkmj,mj->nkm", ap, AB) / AB2, 0.0, 1.0)
+        gap = np.linalg.norm(ap - t[..., None] * AB, axis=3).min(axis=(1, 2))
+        out[start : start + chunk] = gap - touch <= 0.0
+    return out
 
 
 def format_line(millis: int, contact: bool) -> bytes:

@@ -36,7 +36,7 @@ from dvstear.kinematics.correction import touch_rolls
 from dvstear.kinematics.ik import psm_ik_track
 from dvstear.kinematics.tools import InstrumentGeometry, instrument_geometry
 from dvstear.sim.cache import _plan_cache_read, _plan_cache_write
-from dvstear.sim.collision import ring_wire_clearance
+from dvstear.sim.collision import ring_wire_clearance, ring_wire_contacts
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.errors import ErrorModel, built_task, session_optics
 from dvstear.sim.expert import EXPERT, Performer, ScriptedRun, script_run, touch_script
@@ -471,7 +471,7 @@ class DVRKTwin:
             else:
                 assert phase.arm is not None
                 poses[sel] = s_T_cart @ self.true_cart_T_psm_many(phase.arm, st[sel]) @ phase.pose
-        return np.array([ring_wire_clearance(P, wire) <= 0.0 for P in poses], dtype=bool)
+        return ring_wire_contacts(poses, wire)
 
     # --- reported state (what the console publishes) -----------------------------------------
 
