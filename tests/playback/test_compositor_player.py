@@ -26,7 +26,7 @@ def scene():
     stamps = twin.epoch_ns + np.arange(0, 3_000_000_000, 10_000_000, dtype=np.int64)
     tracks = {}
     for psm in twin.psm_names:
-        poses = np.stack([truth.s_T_psm(psm, int(t)) for t in stamps])
+        poses = truth.s_T_psm_many(psm, stamps)
         q = np.stack([truth.psm_joints(psm, int(t))[0] for t in stamps])
         jaw = np.array([truth.psm_joints(psm, int(t))[1] for t in stamps])
         tracks[psm] = PsmTrack(psm, PoseSeries(stamps, poses), stamps, q[:, 4:6], stamps, jaw, twin.geometry[psm], [])

@@ -18,7 +18,7 @@ def twin():
 
 def _track(twin, psm, stamps, holes=()):
     truth = twin.evaluation()
-    poses = np.stack([truth.s_T_psm(psm, int(t)) for t in stamps])
+    poses = truth.s_T_psm_many(psm, stamps)
     q = np.stack([truth.psm_joints(psm, int(t))[0] for t in stamps])
     jaw = np.array([truth.psm_joints(psm, int(t))[1] for t in stamps])
     return PsmTrack(psm, PoseSeries(stamps, poses), stamps, q[:, 4:6], stamps, jaw, twin.geometry[psm], list(holes))

@@ -42,7 +42,7 @@ def record(tmp_path, task="wire-chaser", setup="A", seconds=4.0, start_s=8.0, ec
 def table_i(twin, recording, psm):
     truth = twin.evaluation()
     stamps, poses = recording.s_T_psm(psm)
-    true = np.stack([truth.s_T_psm(psm, int(s)) for s in stamps])
+    true = truth.s_T_psm_many(psm, stamps)
     d = np.abs(poses[:, :3, 3] - true[:, :3, 3]) * 1e3
     ang = np.degrees([rotation_angle_between(a, b) for a, b in zip(poses, true, strict=True)])
     return d, np.linalg.norm(d, axis=1), np.array(ang)

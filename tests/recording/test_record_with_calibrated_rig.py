@@ -36,7 +36,7 @@ def test_recording_with_the_estimated_calibration(twin_calibration_a, tmp_path, 
     rows = []
     for psm in twin.psm_names:
         stamps, poses = recording.s_T_psm(psm)
-        true = np.stack([truth.s_T_psm(psm, int(s)) for s in stamps[::10]])
+        true = truth.s_T_psm_many(psm, stamps[::10])
         d = np.abs(poses[::10, :3, 3] - true[:, :3, 3]) * 1e3
         l2 = np.linalg.norm(d, axis=1)
         ang = np.degrees([rotation_angle_between(a, b) for a, b in zip(poses[::10], true, strict=True)])

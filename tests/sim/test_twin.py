@@ -163,7 +163,7 @@ def test_novice_is_slower_and_touches_the_wire():
     novice = DVRKTwin(task="wire-chaser", setup="A", performer=NOVICE)
     assert novice.run.duration_s > 1.3 * expert.run.duration_s
     stamps = novice.epoch_ns + np.arange(0, novice.duration_ns, 50_000_000)
-    contacts = sum(novice.in_contact(int(s)) for s in stamps)
+    contacts = int(novice.in_contact_many(stamps).sum())
     assert contacts > 0
     assert len(novice.run.clutch) > len(expert.run.clutch)
 

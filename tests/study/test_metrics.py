@@ -38,7 +38,7 @@ def test_metrics_agree_with_the_twins_truth(novice_run):
     assert m["duration_s"] == pytest.approx(true_duration, abs=0.02)
     # collisions: the twin's true contact state sampled every 10 ms, debounced the same way
     grid = np.arange(t0, t1 + 1, 10_000_000, dtype=np.int64)
-    closed = np.array([truth.in_contact(int(t)) for t in grid])
+    closed = truth.in_contact_many(grid)
     got = m["collisions"]
     assert got is not None
     # where the sensor's stream had gaps (the emulated Arduino falls behind a twin running faster
@@ -62,7 +62,7 @@ def test_metrics_agree_with_the_twins_truth(novice_run):
     use = {}
     for psm in ("PSM1", "PSM3"):
         st, _ = rec.s_T_psm(psm)
-        true = np.stack([truth.s_T_psm(psm, int(t)) for t in st])
+        true = truth.s_T_psm_many(psm, st)
         v = _speed(st, true, m["hand_use_window_s"])
         sel = (st >= t0) & (st <= t1)
         dt = np.diff(st[sel], append=st[sel][-1]) * 1e-9

@@ -46,7 +46,7 @@ def _expert_scene(width: int, height: int) -> tuple[Any, Any, np.ndarray, Any, A
     stamps = twin.epoch_ns + np.linspace(0, twin.duration_ns, 400).astype(np.int64)
     tracks = {}
     for psm in twin.psm_names:
-        poses = np.stack([truth.s_T_psm(psm, int(t)) for t in stamps])
+        poses = truth.s_T_psm_many(psm, stamps)
         joints = np.stack([truth.psm_joints(psm, int(t))[0] for t in stamps])
         jaw = np.array([truth.psm_joints(psm, int(t))[1] for t in stamps])
         tracks[psm] = PsmTrack(

@@ -693,6 +693,10 @@ class TwinTruth:
     def s_T_psm(self, name: str, stamp_ns: int) -> Array:
         return invert(self.cart_T_s) @ self._twin.true_cart_T_psm(name, stamp_ns)
 
+    def s_T_psm_many(self, name: str, stamps_ns: ArrayLike) -> Array:
+        """:meth:`s_T_psm` at many stamps at once: (N, 4, 4)."""
+        return invert(self.cart_T_s) @ self._twin.true_cart_T_psm_many(name, stamps_ns)
+
     def psm_joints(self, name: str, stamp_ns: int) -> tuple[Array, float]:
         return self._twin.true_psm_joints(name, stamp_ns)
 
@@ -709,3 +713,7 @@ class TwinTruth:
 
     def in_contact(self, stamp_ns: int) -> bool:
         return self._twin.in_contact(stamp_ns)
+
+    def in_contact_many(self, stamps_ns: ArrayLike) -> NDArray[np.bool_]:
+        """:meth:`in_contact` at many stamps at once."""
+        return self._twin.in_contact_many(stamps_ns)
