@@ -69,12 +69,37 @@ def _rigidity_defect(arr: Array) -> tuple[Array, Array, Array]:
     return ortho, last, det
 
 
+def _is_rigid_one(arr: Array, tol: float) -> bool:
+    """:func:`is_rigid` of one 4x4 in floats: the same defects (columns' dot products against the
+    identity, the last row, the determinant) without numpy's per-call overhead, which was most of
+    the recorder's time per sample (several hundred poses a second are checked)."""
+    if not np.isfinite(arr).all():
+        return False
+    m = arr.tolist()
+    c0 = (m[0][0], m[1][0], m[2][0])
+    c1 = (m[0][1], m[1][1], m[2][1])
+    c2 = (m[0][2], m[1][2], m[2][2])
+
+    def dot(a: tuple[float, float, float], b: tuple[float, float, float]) -> float:
+        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+    ortho = max(
+        abs(dot(c0, c0) - 1.0), abs(dot(c1, c1) - 1.0), abs(dot(c2, c2) - 1.0),
+        abs(dot(c0, c1)), abs(dot(c0, c2)), abs(dot(c1, c2)),
+    )  # fmt: skip
+    last = max(abs(m[3][0]), abs(m[3][1]), abs(m[3][2]), abs(m[3][3] - 1.0))
+    det = dot(c0, (c1[1] * c2[2] - c1[2] * c2[1], c1[2] * c2[0] - c1[0] * c2[2], c1[0] * c2[1] - c1[1] * c2[0]))
+    return ortho <= tol and last <= tol and det > 0.0
+
+
 def is_rigid(a_T_b: ArrayLike, tol: float = RIGID_TOL) -> bool | NDArray[np.bool_]:
     """Whether ``a_T_b`` is a finite proper rigid transform within ``tol``.
 
     Returns a bool for one transform, a boolean array of shape (N,) for a stack.
     """
     arr = as_transform(a_T_b)
+    if arr.ndim == 2:
+        return _is_rigid_one(arr, tol)
     finite = np.isfinite(arr).all(axis=(-2, -1))
     with np.errstate(invalid="ignore"):
         ortho, last, det = _rigidity_defect(np.where(np.isfinite(arr), arr, 0.0))
@@ -108,6 +133,9 @@ def check_transform(a_T_b: ArrayLike, tol: float = RIGID_TOL, name: str = "trans
         On a wrong shape, a non-finite element, a non-orthonormal or reflecting rotation.
     """
     arr = as_transform(a_T_b).copy()
+    if arr.ndim == 2 and _is_rigid_one(arr, tol):  # the common case, cheaply; the defects say why not
+        arr[3, :] = (0.0, 0.0, 0.0, 1.0)
+        return arr
     if not np.isfinite(arr).all():
         raise GeometryError(f"{name} contains NaN or infinite values")
     ortho, last, det = _rigidity_defect(arr)

@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike
 
 from dvstear.errors import DvstearError
 from dvstear.geometry.transforms import pq_xyzw_from_transform
-from dvstear.recording.topics import BOOL, CAMERA_INFO, COMPRESSED_IMAGE, JOINTS, JOY, POSE, STRING, topic_table
+from dvstear.recording.topics import BOOL, CAMERA_INFO, COMPRESSED_IMAGE, JOY, STRING, topic_table
 
 __all__ = ["RecordingError", "RecordingWriter", "typestore"]
 
@@ -64,8 +64,41 @@ def _checksum_chunks(storage: Any) -> None:
     storage.close_chunk = close_chunk
 
 
+_CDR_LE = b"\x00\x01\x00\x00"  # the encapsulation: plain CDR, little endian
+
+
+def _cdr_string(out: bytearray, text: str) -> None:
+    """A CDR string at the end of ``out`` (a payload after the 4-byte encapsulation): aligned to 4,
+    its length with the terminating NUL, the bytes, the NUL."""
+    data = text.encode("utf-8")
+    out += b"\x00" * (-(len(out) - 4) % 4)
+    out += struct.pack("<I", len(data) + 1) + data + b"\x00"
+
+
+def _cdr_prefix(frame_id: str, names: tuple[str, ...] | None = None) -> tuple[bytes, int]:
+    """What a ``PoseStamped`` (``names`` None) or a ``JointState`` message holds after its stamp, up
+    to its doubles: the frame_id (and the joint names and the positions' count), padded so that the
+    doubles start 8-aligned. Returns the bytes and their length."""
+    out = bytearray(_CDR_LE + bytes(8))  # the stamp's place
+    _cdr_string(out, frame_id)
+    if names is not None:
+        out += b"\x00" * (-(len(out) - 4) % 4)
+        out += struct.pack("<I", len(names))
+        for name in names:
+            _cdr_string(out, name)
+        out += b"\x00" * (-(len(out) - 4) % 4)
+        out += b"\xff\xff\xff\xff"  # the positions' count, filled per message
+    out += b"\x00" * (-(len(out) - 4) % 8)
+    return bytes(out[12:]), len(out)
+
+
 class RecordingWriter:
-    """Writes the topics of :func:`topic_table` to ``path`` (a bag folder holding ``<name>.mcap``)."""
+    """Writes the topics of :func:`topic_table` to ``path`` (a bag folder holding ``<name>.mcap``).
+
+    Poses and joint states, hundreds a second, are serialised by :meth:`_pose_cdr` and
+    :meth:`_joints_cdr` (struct.pack of their fixed CDR layout: rosbags' generic serialiser took
+    most of the recorder's time per sample); tests/recording compare their bytes with rosbags' own.
+    """
 
     def __init__(
         self,
@@ -93,6 +126,7 @@ class RecordingWriter:
         }
         self.video_rig, self.jpeg_quality = video_rig, int(jpeg_quality)
         self._types = self.ts.types
+        self._prefixes: dict[tuple[str, Any], tuple[bytes, int]] = {}
         self.flush_interval_ns = flush_interval_ns
         self._last_flush_ns: int | None = None
         self._max_ns = 0
@@ -117,6 +151,9 @@ class RecordingWriter:
 
     def _write(self, topic: str, stamp_ns: int, msg: Any, msgtype: str) -> None:
         self._w.write(self._conns[topic], int(stamp_ns), self.ts.serialize_cdr(msg, msgtype))
+        self._count(topic, stamp_ns)
+
+    def _count(self, topic: str, stamp_ns: int) -> None:
         self.counts[topic] += 1
         self._max_ns = max(self._max_ns, int(stamp_ns))
         if self._last_flush_ns is None:
@@ -133,22 +170,42 @@ class RecordingWriter:
         self.counts[topic] += 1
         self._max_ns = max(self._max_ns, int(stamp_ns))
 
-    def write_pose(self, topic: str, stamp_ns: int, a_T_b: ArrayLike, frame_id: str) -> None:
-        T = self._types
+    def _cdr_write(self, topic: str, stamp_ns: int, cdr: bytes) -> None:
+        self._w.write(self._conns[topic], int(stamp_ns), cdr)
+        self._count(topic, stamp_ns)
+
+    def _pose_cdr(self, stamp_ns: int, a_T_b: ArrayLike, frame_id: str) -> bytes:
+        """A ``geometry_msgs/PoseStamped`` in CDR: the stamp, the frame_id, position and orientation."""
+        key = ("pose", frame_id)
+        if key not in self._prefixes:
+            self._prefixes[key] = _cdr_prefix(frame_id)
+        prefix, _ = self._prefixes[key]
         t, q = pq_xyzw_from_transform(np.asarray(a_T_b, dtype=np.float64))
-        pose = T["geometry_msgs/msg/Pose"](
-            position=T["geometry_msgs/msg/Point"](x=float(t[0]), y=float(t[1]), z=float(t[2])),
-            orientation=T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
-        )
-        self._write(topic, stamp_ns, T[POSE](header=self._header(stamp_ns, frame_id), pose=pose), POSE)
+        stamp = struct.pack("<iI", stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
+        return _CDR_LE + stamp + prefix + struct.pack("<7d", *t.tolist(), *q.tolist())
+
+    def _joints_cdr(self, stamp_ns: int, names: tuple[str, ...], positions: ArrayLike) -> bytes:
+        """A ``sensor_msgs/JointState`` in CDR: the stamp, no frame_id, the names, the positions, no
+        velocities or efforts."""
+        key = ("joints", names)
+        if key not in self._prefixes:
+            self._prefixes[key] = _cdr_prefix("", names)
+        prefix, end = self._prefixes[key]
+        pos = np.asarray(positions, dtype=np.float64).ravel()
+        stamp = struct.pack("<iI", stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
+        count = struct.pack("<I", pos.size)
+        # the count sits 4 bytes before the padding to 8 (or 8 before, with the padding): found once
+        at = prefix.rfind(b"\xff\xff\xff\xff")
+        body = prefix[:at] + count + prefix[at + 4 :]
+        tail = end + 8 * pos.size
+        pad = b"\x00" * (-(tail - 4) % 4)
+        return _CDR_LE + stamp + body + pos.astype("<f8").tobytes() + pad + bytes(8)
+
+    def write_pose(self, topic: str, stamp_ns: int, a_T_b: ArrayLike, frame_id: str) -> None:
+        self._cdr_write(topic, stamp_ns, self._pose_cdr(int(stamp_ns), a_T_b, frame_id))
 
     def write_joints(self, topic: str, stamp_ns: int, names: tuple[str, ...], positions: ArrayLike) -> None:
-        T = self._types
-        pos = np.asarray(positions, dtype=np.float64).ravel()
-        msg = T[JOINTS](
-            header=self._header(stamp_ns, ""), name=list(names), position=pos, velocity=np.zeros(0), effort=np.zeros(0)
-        )
-        self._write(topic, stamp_ns, msg, JOINTS)
+        self._cdr_write(topic, stamp_ns, self._joints_cdr(int(stamp_ns), tuple(names), positions))
 
     def write_joy(self, topic: str, stamp_ns: int, state: int) -> None:
         T = self._types
