@@ -65,29 +65,26 @@ def _stats(e_mm: Array) -> dict[str, float]:
 def _path(q_poses: Array) -> tuple[Array, Array, NDArray[np.intp]]:
     """Minimum-jerk moves through ``q_poses`` with a hold at each: (t, q, index of each hold's end)."""
     dt = 1.0 / REPORT_RATE_HZ
-    ts, qs, rec = [0.0], [q_poses[0]], []
-    t = 0.0
+    hold = max(1, round(HOLD_S / dt))
+    qs: list[Array] = [q_poses[:1]]
+    rec = []
+    n = 1
     for a, b in itertools.pairwise(q_poses):
-        hold = max(1, round(HOLD_S / dt))
-        for _ in range(hold):
-            t += dt
-            ts.append(t)
-            qs.append(a)
-        rec.append(len(qs) - 1)
+        qs.append(np.broadcast_to(a, (hold, a.size)))
+        n += hold
+        rec.append(n - 1)
         dur = max(0.2, float(np.max(np.abs(b - a) * 1.875 / SPEED)))  # min-jerk peak speed 1.875 x mean
         steps = max(2, round(dur / dt))
-        for k in range(1, steps + 1):
-            s = k / steps
-            w = 10 * s**3 - 15 * s**4 + 6 * s**5
-            t += dt
-            ts.append(t)
-            qs.append(a + w * (b - a))
-    for _ in range(max(1, round(HOLD_S / dt))):
-        t += dt
-        ts.append(t)
-        qs.append(q_poses[-1])
-    rec.append(len(qs) - 1)
-    return np.asarray(ts), np.asarray(qs), np.asarray(rec)
+        s = np.arange(1, steps + 1) / steps
+        w = 10 * s**3 - 15 * s**4 + 6 * s**5
+        qs.append(a + w[:, None] * (b - a))
+        n += steps
+    qs.append(np.broadcast_to(q_poses[-1], (hold, q_poses.shape[1])))
+    n += hold
+    rec.append(n - 1)
+    # the clock as a sum of steps in order (as a running t += dt would give)
+    t = np.concatenate([[0.0], np.cumsum(np.full(n - 1, dt))])
+    return t, np.concatenate(qs), np.asarray(rec)
 
 
 def tracker_study(twin: DVRKTwin, arm: str, poses: int = 507, family_poses: int = 200) -> dict[str, Any]:

@@ -35,21 +35,16 @@ class PoseErrorStats:
 def reported_pose_errors(twin: DVRKTwin, arm: str, step_s: float = 0.25) -> PoseErrorStats:
     truth = twin.evaluation()
     stamps = twin.epoch_ns + np.arange(0, twin.duration_ns, int(step_s * 1e9), dtype=np.int64)
-    d = np.empty((stamps.size, 3))
-    ang = np.empty(stamps.size)
-    inst = np.empty(stamps.size)
-    inst_ang = np.empty(stamps.size)
-    for i, stamp in enumerate(stamps):
-        state = twin.reported_arm(arm, int(stamp), i)
-        rep = state.measured_cp
-        assert rep is not None
-        true = truth.ecm_T_psm(arm, int(stamp))
-        d[i] = rep[:3, 3] - true[:3, 3]  # in the ECM tip frame, per axis
-        ang[i] = float(rotation_angle_between(rep, true))
-        cart_T_psm_rep = twin.cart_T_rcm_true[arm] @ twin.cart.psm(arm).fk(state.joint_positions)
-        cart_T_psm_true = twin.true_cart_T_psm(arm, int(stamp))
-        inst[i] = np.linalg.norm(cart_T_psm_rep[:3, 3] - cart_T_psm_true[:3, 3]) * 1e3
-        inst_ang[i] = float(rotation_angle_between(cart_T_psm_rep, cart_T_psm_true))
+    # every stamp at once (the same samples as one by one: the twin's messages are numbered)
+    states = twin.reported_arms(stamps, np.arange(stamps.size))[arm]
+    rep = np.stack([s.measured_cp for s in states])  # type: ignore[misc]
+    true = truth.ecm_T_psm_many(arm, stamps)
+    d = rep[:, :3, 3] - true[:, :3, 3]  # in the ECM tip frame, per axis
+    ang = np.asarray(rotation_angle_between(rep, true))
+    cart_T_psm_rep = twin.cart_T_rcm_true[arm] @ twin.cart.psm(arm).fk(np.stack([s.joint_positions for s in states]))
+    cart_T_psm_true = twin.true_cart_T_psm_many(arm, stamps)
+    inst = np.linalg.norm(cart_T_psm_rep[:, :3, 3] - cart_T_psm_true[:, :3, 3], axis=1) * 1e3
+    inst_ang = np.asarray(rotation_angle_between(cart_T_psm_rep, cart_T_psm_true))
     l2 = np.linalg.norm(d, axis=1) * 1e3
     return PoseErrorStats(
         arm=arm,
@@ -117,13 +112,10 @@ def rigid_fit_residual(twin: DVRKTwin, arm: str, step_s: float = 0.1) -> RigidFi
     truth = twin.evaluation()
     tip = twin.geometry[arm].jaw_tip_psm
     stamps = twin.epoch_ns + np.arange(0, twin.duration_ns, int(step_s * 1e9), dtype=np.int64)
-    rep = np.empty((stamps.size, 4, 4))
-    true_tip = np.empty((stamps.size, 3))
-    for i, stamp in enumerate(stamps):
-        state = twin.reported_arm(arm, int(stamp), i)
-        assert state.measured_cp is not None
-        rep[i] = state.measured_cp
-        true_tip[i] = (truth.ecm_T_psm(arm, int(stamp)) @ np.append(tip, 1.0))[:3]
+    states = twin.reported_arms(stamps, np.arange(stamps.size))[arm]  # (as one by one: numbered samples)
+    rep = np.stack([s.measured_cp for s in states])  # type: ignore[misc]
+    true = truth.ecm_T_psm_many(arm, stamps)
+    true_tip = true[:, :3, :3] @ tip + true[:, :3, 3]
     fit = rigid_fit_of_tool(rep, true_tip, tip)
     return RigidFitResidual(arm, motion, int(stamps.size), fit.raw_mm_mean, fit.mean, fit.median, fit.p95, fit.max)
 
