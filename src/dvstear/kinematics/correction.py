@@ -79,19 +79,28 @@ def play_operator(x: ArrayLike, half_width: ArrayLike) -> Array:
 
     The classic play (hysteresis) operator: the follower stays put until the driver has crossed
     the dead band, so the lead is +half_width while moving up, -half_width while moving down, and
-    keeps its last value while still. A sequential recurrence: no vectorised library routine
-    computes it.
+    keeps its last value while still: ``f_k = clip(f_(k-1), x_k - b, x_k + b)`` from ``f = x_0``.
+
+    A sequential recurrence, computed as a prefix scan (no library routine does it): clamping to
+    one interval and then another is clamping to a third one, so the clamps of samples 0..k
+    compose, a doubling step at a time (log2 N numpy passes), into one interval per sample, and
+    ``f_k`` is ``x_0`` clamped to it. Every value is a selection among the inputs (no arithmetic
+    but ``x_k -+ b``), so this equals the sample-by-sample loop exactly.
     """
     xs = np.asarray(x, dtype=np.float64)
     out = np.zeros_like(xs)
     b = np.broadcast_to(np.asarray(half_width, dtype=np.float64), xs.shape[1:])
     if xs.shape[0] == 0 or not np.any(b > 0):
         return out
-    follower = xs[0].copy()
-    for k in range(xs.shape[0]):
-        follower = np.clip(follower, xs[k] - b, xs[k] + b)
-        out[k] = xs[k] - follower
-    return out
+    lo, hi = xs - b, xs + b  # sample k's clamp; then, after each pass, that of samples k-2d+1..k
+    d = 1
+    while d < xs.shape[0]:
+        # the earlier block's clamp [lo, hi][k - d] followed by the later one's [lo, hi][k]
+        new_lo = np.clip(lo[:-d], lo[d:], hi[d:])
+        new_hi = np.clip(hi[:-d], lo[d:], hi[d:])
+        lo[d:], hi[d:] = new_lo, new_hi
+        d *= 2
+    return xs - np.clip(xs[0], lo, hi)
 
 
 #: the roll range the API-correction protocol asks of the touches: +-150 deg from the usual grip
