@@ -7,6 +7,7 @@ their own part frame, counter-clockwise triangles seen from outside.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,6 +19,9 @@ from dvstear.geometry.transforms import transform_points
 F32 = NDArray[np.float32]
 
 __all__ = ["Mesh", "box", "cylinder", "quad", "sphere", "torus", "tube"]
+
+#: subdivided meshes by their content and edge length (:meth:`Mesh.subdivided`), the oldest dropped first
+_SUBDIVIDED: dict[bytes, Mesh] = {}
 
 
 @dataclass(frozen=True)
@@ -65,7 +69,21 @@ class Mesh:
         triangles of an edge (no cracks); a triangle with one, two or three long edges becomes two,
         three or four. Normals and texture coordinates are interpolated. Written by hand: the mesh
         libraries on PyPI (trimesh, open3d) subdivide uniformly or not at all by edge length.
+
+        Kept per process by content (every renderer of a task subdivides the same meshes).
         """
+        h = hashlib.sha1(repr(float(max_edge)).encode())
+        for a in (self.positions, self.normals, self.uvs, self.triangles):
+            h.update(np.ascontiguousarray(a).tobytes())
+        key = h.digest()
+        done = _SUBDIVIDED.get(key)
+        if done is None:
+            done = _SUBDIVIDED[key] = self._subdivide(max_edge)
+            while len(_SUBDIVIDED) > 512:
+                _SUBDIVIDED.pop(next(iter(_SUBDIVIDED)))
+        return done
+
+    def _subdivide(self, max_edge: float) -> Mesh:
         pos = self.positions.astype(np.float64)
         nrm = self.normals.astype(np.float64)
         uv = self.uvs.astype(np.float64)
