@@ -96,14 +96,11 @@ def extrapolation(
     kin = twin.cart.psm(psm)
     stamps = twin.epoch_ns + np.arange(0, twin.duration_ns, int(1e9 / RATE_HZ), dtype=np.int64)
     n = stamps.size
-    ecm_T_psm = np.empty((n, 4, 4))
-    joints = np.empty((n, 6))
-    cart_T_ecm = np.empty((n, 4, 4))
-    for i, stamp in enumerate(stamps):
-        state = twin.reported_arm(psm, int(stamp), i)
-        ecm = twin.reported_arm("ECM", int(stamp), i)
-        assert state.measured_cp is not None and ecm.measured_cp is not None
-        ecm_T_psm[i], joints[i], cart_T_ecm[i] = state.measured_cp, state.joint_positions, ecm.measured_cp
+    # the console's samples, every stamp at once (numbered: the same as one tick at a time)
+    arms = twin.reported_arms(stamps, np.arange(n))
+    ecm_T_psm = np.stack([s.measured_cp for s in arms[psm]])  # type: ignore[misc]
+    joints = np.stack([s.joint_positions for s in arms[psm]])
+    cart_T_ecm = np.stack([s.measured_cp for s in arms["ECM"]])  # type: ignore[misc]
     # where the tip really was, in the ECM frame the console reports (the camera frame here)
     true_T = truth.ecm_T_psm_many(psm, stamps)
     true_tip = true_T[:, :3, :3] @ tip + true_T[:, :3, 3]
