@@ -141,13 +141,10 @@ def effective_hand_eye(twin: DVRKTwin, eye: str, stamps_ns: Sequence[int]) -> Ar
     from dvstear.calibration.handeye import hand_eye
 
     truth = twin.evaluation()
-    base_T_hand = []
-    for k, stamp in enumerate(stamps_ns):
-        cp = twin.reported_arm("ECM", int(stamp), k).measured_cp
-        assert cp is not None
-        base_T_hand.append(cp)
+    ecm = twin.reported_arms(np.asarray(stamps_ns, dtype=np.int64), np.arange(len(stamps_ns)))["ECM"]
+    base_T_hand = np.stack([m.measured_cp for m in ecm])  # type: ignore[misc]
     cam = np.stack([(truth.lc_T_s if eye == "left" else truth.rc_T_s)(int(s)) for s in stamps_ns])
-    return hand_eye(np.stack(base_T_hand), cam).hand_T_cam
+    return hand_eye(base_T_hand, cam).hand_T_cam
 
 
 def calibrate_twin(
