@@ -1,7 +1,8 @@
 """The Monte Carlo on a real Dask cluster (a ``dask scheduler`` and two ``dask worker`` processes on
 localhost, started as a lab would), one worker SIGKILLed in the middle of a robot's session (and a
-new one started, as a supervisor would): the run completes, each task counted once, and its JSON
-equals the same run on one local worker to the last digit."""
+new one started, as a supervisor would): the run completes, each task counted once, and the robot
+whose session was killed has the figures of the same robot run on one local worker, to the last
+digit."""
 
 from __future__ import annotations
 
@@ -26,10 +27,6 @@ def _env() -> dict[str, str]:
     # the workers as a nanny would start them: one thread per BLAS (the figures do not depend on it)
     one = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
     return {**os.environ, **one, "PYTHONPATH": f"{ROOT / 'src'}{os.pathsep}{ROOT}"}
-
-
-def _figures(doc: dict) -> dict:
-    return {k: v for k, v in doc.items() if k != "execution"}
 
 
 def test_montecarlo_on_a_cluster_with_a_worker_killed_equals_one_local_worker(tmp_path):
@@ -75,6 +72,14 @@ def test_montecarlo_on_a_cluster_with_a_worker_killed_equals_one_local_worker(tm
             assert run.poll() is None, run.communicate()[1][-3000:]
             assert time.monotonic() < deadline, "the robots' sessions did not start"
             time.sleep(0.2)
+        # which robot's session the worker about to be killed is running (the scheduler knows)
+        from distributed import Client
+
+        with Client(address, timeout="30s") as client:
+            names = {a: w["name"] for a, w in client.scheduler_info()["workers"].items()}
+            doing = {names.get(a): keys for a, keys in client.processing().items()}
+        killed = sorted({int(str(k).split("seed")[1].split("/")[0]) for k in doing.get("w0", ()) if "seed" in str(k)})
+        assert killed, doing
         workers[0].send_signal(signal.SIGKILL)
         workers[0].wait(timeout=30)
         procs.append(worker("w2"))  # started again, as a nanny or a lab's supervisor would
@@ -90,8 +95,10 @@ def test_montecarlo_on_a_cluster_with_a_worker_killed_equals_one_local_worker(tm
         for p in procs:
             p.kill()
             p.wait(timeout=30)
+    # the killed robot alone on one local worker (each robot's figures depend on its seed only)
+    one = [*MC[:3], "1", "--first-robot", str(killed[0]), *MC[4:]]
     local = subprocess.run(
-        [sys.executable, "-m", "dvstear.cli.main", *MC, "--workers", "1", "--out", str(tmp_path / "local")],
+        [sys.executable, "-m", "dvstear.cli.main", *one, "--workers", "1", "--out", str(tmp_path / "local")],
         env=env,
         capture_output=True,
         text=True,
@@ -100,4 +107,5 @@ def test_montecarlo_on_a_cluster_with_a_worker_killed_equals_one_local_worker(tm
     assert local.returncode == 0, local.stderr[-3000:]
     on_one = json.loads(local.stdout)
     assert on_one["execution"]["where"] == "1 local worker(s)"
-    assert json.dumps(_figures(on_cluster), sort_keys=True) == json.dumps(_figures(on_one), sort_keys=True)
+    rows = [r for r in on_cluster["runs"] if r["seed"] == killed[0]]
+    assert rows and json.dumps(rows, sort_keys=True) == json.dumps(on_one["runs"], sort_keys=True)

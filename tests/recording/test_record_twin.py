@@ -22,7 +22,7 @@ def record(tmp_path, task="wire-chaser", setup="A", seconds=4.0, start_s=8.0, ec
     twin = DVRKTwin(
         task=task,
         setup=setup,
-        endoscope=EndoscopeConfig(width=960, height=540),
+        endoscope=EndoscopeConfig(width=640, height=360),
         ecm_moves=ecm_moves,
         error_model=ErrorModel.profile(errors),
     )

@@ -178,7 +178,9 @@ def test_record_over_ros_matches_in_process(ros, rig, tmp_path):
     starved machine misses is a benchmark's question (benchmarks/bench_ros.py), not this test's."""
     from dvstear.recording.reader import read_recording
 
-    epoch = time.time_ns() + 8_000_000_000
+    # the twin's clock starts when its node is about up (any epoch gives the same samples: a node
+    # up later publishes from its clock's present tick, on the same 100 Hz grid)
+    epoch = time.time_ns() + 3_000_000_000
     assert ros.run(_record, ros.kind, rig, tmp_path / "ros.mcap", epoch) == 0
     rec = read_recording(tmp_path / "ros")
     assert rec.metadata["source"] == ros.kind
