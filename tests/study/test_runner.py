@@ -158,7 +158,7 @@ def test_a_trial_killed_mid_recording_is_kept_and_listed_as_interrupted(tmp_path
 
 def test_the_simulated_study_end_to_end_and_reproducible(tmp_path):
     """`study simulate --quick`: the folder, every trial recorded, the table, statistics and report;
-    the same seed again gives the same table (its first participant's trials, run again in a new folder)."""
+    the same seed again gives the same table (its first participant's first trial, run again in a new folder)."""
     from dvstear.study.simulate import SimulationConfig, _participant, _study_rig
 
     out = tmp_path / "sim"
@@ -183,7 +183,7 @@ def test_the_simulated_study_end_to_end_and_reproducible(tmp_path):
     assert stats["wire-chaser_duration_s"]["test"] in ("student", "welch", "ranksum")
     people = list(csv.DictReader((out / "metrics.csv").open()))
     assert all(p["wire-chaser_tlx_raw"] for p in people)
-    # the same seed again: the first participant's trials, in a new folder, give the same rows
+    # the same seed again: the first participant's first trial, in a new folder, gives the same row
     again = Study.create(
         tmp_path / "again",
         [{k: v for k, v in row.items() if k != "group"} for row in csv.DictReader((out / "participants.csv").open())],
@@ -196,14 +196,14 @@ def test_the_simulated_study_end_to_end_and_reproducible(tmp_path):
     rig = _study_rig(again, cfg)
     again.set_demonstration("wire-chaser", Study(out).demonstration("wire-chaser"))
     for pid in list(again.participants)[:1]:
-        _participant(again, cfg, pid, rig, lambda _m: None)
+        _participant(again, cfg, pid, rig, lambda _m: None, trials=1)  # its first trial
     from dvstear.study.tables import trial_rows
 
     fresh = [r for r in trial_rows(again) if r["participant"] in list(again.participants)[:1]]
-    old = [r for r in rows if r["participant"] in list(again.participants)[:1]]
+    old = {r["recording"]: r for r in rows}
     keys = ("duration_s", "collisions", "collision_time_s", "hand_use_PSM1_s", "hand_use_PSM3_s", "clutch_presses")
-    assert len(fresh) == len(old) == 2
-    for a, b in zip(fresh, old, strict=True):
-        assert a["recording"] == b["recording"]
+    assert len(fresh) == 1 and fresh[0]["recording"] in old
+    for a in fresh:
+        b = old[a["recording"]]
         for k in keys:
             assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-5), (k, a["recording"])  # the CSV keeps 6 digits

@@ -243,10 +243,14 @@ def simulated_answers(
     return simulated_tlx(m, skill_of(study.seed, pid), learned, step_ar_group(study, pid), rng)
 
 
-def _participant(study: Study, cfg: SimulationConfig, pid: str, rig: Any, say: Callable[[str], None]) -> None:
+def _participant(
+    study: Study, cfg: SimulationConfig, pid: str, rig: Any, say: Callable[[str], None], trials: int | None = None
+) -> None:
+    """``pid``'s session from its next step to its end (or ``trials`` trials on)."""
     from dvstear.study.runner import TrialOptions, calibrate_with, run_break, run_trial
 
-    while (nxt := study.next_step(pid)) is not None:
+    done = 0
+    while (nxt := study.next_step(pid)) is not None and (trials is None or done < trials):
         step, attempt = nxt
         if step.kind == "break":
             run_break(study, pid, wait=False)
@@ -272,6 +276,7 @@ def _participant(study: Study, cfg: SimulationConfig, pid: str, rig: Any, say: C
             res = run_trial(study, pid, src, calibrate_with(rig), opts, rig=rig, oracle=oracle)
             outcome = src.twin.run.outcome if src.twin is not None else {}
         enter_twin_success(study, pid, res, outcome)
+        done += 1
         ar = " (AR)" if step.ar else ""
         say(f"{pid} {step.key}{ar}: {res.duration_s:.1f} s recorded in {time.monotonic() - t0:.0f} s")
 
