@@ -163,7 +163,8 @@ def test_contract_topics_types_frames_and_qos(ros):
 def _record(kind, rig, out, epoch):
     from dvstear.cli.main import main
 
-    node = _start_twin(kind, "--duration", "60", "--resolution", RES, "--fps", "5", "--epoch-ns", str(epoch))
+    # 10 fps: the registration's frames come in 2 s (the recording's rate is the kinematics')
+    node = _start_twin(kind, "--duration", "60", "--resolution", RES, "--fps", "10", "--epoch-ns", str(epoch))
     try:
         _wait_for_video(kind)
         return main(["record", "--source", kind, "--rig", str(rig), "--duration", "3", "--out", str(out)])
@@ -294,7 +295,7 @@ def _play(kind, rig, recording):
             ar.append((stamp_ns(m.header), int(m.width), int(m.height), m.encoding))
 
     sub = client.subscribe(table["/jhu_daVinci/left/image_ar"], on_ar, depth=50)
-    node = _start_twin(kind, "--duration", "120", "--resolution", RES, "--fps", "5")
+    node = _start_twin(kind, "--duration", "120", "--resolution", RES, "--fps", "10")  # (as in _record)
     try:
         _wait_for_video(kind)
         args = ["play", str(recording), "--source", kind, "--rig", str(rig), "--fps", "5", "--duration", "3"]

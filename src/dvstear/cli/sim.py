@@ -256,12 +256,12 @@ def run_sim_node(args: argparse.Namespace) -> int:
     from dvstear.sim.ros_node import TwinRosNode
 
     flag = "--ros2" if args.ros2 else "--ros1"
-    client = ros_client("ros2" if args.ros2 else "ros1", node_name="dvstear_twin")
     if args.resolution is None:
         args.resolution = "640x360" if args.ros2 else "960x540"
     w, h = parse_resolution(args.resolution)
-    twin = _twin(args, EndoscopeConfig(width=w, height=h))
     if args.video_only:
+        client = ros_client("ros2" if args.ros2 else "ros1", node_name="dvstear_twin")
+        twin = _twin(args, EndoscopeConfig(width=w, height=h))
         import os
 
         os.nice(5)  # on a busy CPU the 100 Hz kinematics process comes first, as on a robot
@@ -283,6 +283,9 @@ def run_sim_node(args: argparse.Namespace) -> int:
         if args.duration:
             cmd += ["--duration", str(args.duration)]
         child = subprocess.Popen(cmd, preexec_fn=_die_with_parent)
+    # (the video process starts first: it comes up while this one does)
+    client = ros_client("ros2" if args.ros2 else "ros1", node_name="dvstear_twin")
+    twin = _twin(args, EndoscopeConfig(width=w, height=h))
     node = TwinRosNode(twin, client, rig=args.rig_name, video_fps=args.fps, video=False, roles=("robot", "button"))
     print(
         f"twin ({twin.task.name}, setup {twin.setup.name}) publishing the dVRK console's topics over "
