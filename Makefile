@@ -32,6 +32,7 @@ format: setup
 
 bench: setup
 	$(PY) benchmarks/bench_kinematics.py
+	$(PY) benchmarks/bench_hot_paths.py
 	$(PY) benchmarks/bench_sim.py
 	$(PY) benchmarks/bench_calibration.py
 	$(PY) benchmarks/bench_recording.py

@@ -51,9 +51,10 @@ def test_the_robot_tee_gives_every_branch_every_message():
     assert a.latest("PSM1") is not None and b.latest("PSM1").stamp_ns == a.latest("PSM1").stamp_ns
 
 
-def test_an_ar_trial_plays_the_demonstration_and_a_noar_trial_does_not(tmp_path):
+def test_an_ar_trial_plays_the_demonstration_and_a_noar_trial_does_not(tmp_path, demo_quick):
     """The AR group's practice trial composites the expert's ghosts over the live video (seen on the
-    pixels of the video it wrote) while the trial is recorded; the No AR group's trial shows none."""
+    pixels of the video it wrote) while the trial is recorded; the No AR group's trial shows none.
+    The demonstration: the expert that ``dvstear demo --quick`` recorded (the tests' shared one)."""
     import cv2
 
     from dvstear.backends import SourceConfig, open_sources
@@ -66,19 +67,14 @@ def test_an_ar_trial_plays_the_demonstration_and_a_noar_trial_does_not(tmp_path)
     ar_p = next(p for p in study.participants if study.group(p) == "AR")
     no_p = next(p for p in study.participants if study.group(p) == "NoAR")
     cfg = SourceConfig(task="wire-chaser", resolution=(320, 180), video_fps=4.0, robot_rate_hz=25.0)
-    demo = tmp_path / "demo"
-    with open_sources("sim", cfg) as src:
-        from dvstear.recording.session import RecordingSession
-
-        cal = oracle_calibration(src.twin, src.robot, src.require_video(), src.psms)
-        RecordingSession(src, cal, demo, duration_s=300, pedal_control="camera").run()
+    _doc, demo_dir = demo_quick
 
     def oracle(s):
         return oracle_calibration(s.twin, s.robot, s.require_video(), s.psms), None
 
     with pytest.raises(Exception, match="no demonstration of wire-chaser"), open_sources("sim", cfg) as src:
         run_trial(study, ar_p, src, oracle, TrialOptions(show_ar=None))
-    study.set_demonstration("wire-chaser", demo / "demo.mcap")
+    study.set_demonstration("wire-chaser", demo_dir / "expert" / "expert.mcap")
     results = {}
     for p in (ar_p, no_p):
         step, attempt = study.next_step(p)

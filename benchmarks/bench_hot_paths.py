@@ -1,0 +1,168 @@
+"""The hot paths the test suite's profile found (issue 29), each against the plain way in the same run.
+
+Every line: the fast path's time, the plain way's (a reference written here the way the code did it
+before, or the library call it replaces), the ratio, and that the two agree. Run with `make bench` or
+`.venv/bin/python benchmarks/bench_hot_paths.py`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import platform
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+def _best(fn: Callable[[], Any], repeat: int = 5) -> tuple[float, Any]:
+    out, best = None, np.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def _line(name: str, fast: float, plain: float, agree: str) -> None:
+    print(f"{name:<46} {fast * 1e3:9.2f} ms  plain {plain * 1e3:9.2f} ms  {plain / fast:6.1f}x  {agree}")
+
+
+def _play_loop(xs: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The play operator sample by sample (how kinematics.correction computed it before the scan)."""
+    out = np.zeros_like(xs)
+    follower = xs[0].copy()
+    for k in range(xs.shape[0]):
+        follower = np.clip(follower, xs[k] - b, xs[k] + b)
+        out[k] = xs[k] - follower
+    return out
+
+
+def _ransac_plain(hand: np.ndarray, cam: np.ndarray, iterations: int = 300) -> list[float]:
+    """hand-eye's sampling loop the way it was: every sample's motions made again, repeats fitted."""
+    from dvstear.calibration.handeye import solve_ax_xb
+    from dvstear.geometry.rotations import average_transforms
+    from dvstear.geometry.transforms import invert
+
+    rng = np.random.default_rng(0)
+    meds = []
+    for _ in range(iterations):
+        sample = sorted(rng.choice(len(hand), size=3, replace=False).tolist())
+        pairs = list(itertools.combinations(sample, 2))
+        X = solve_ax_xb([invert(hand[a]) @ hand[b] for a, b in pairs], [cam[a] @ invert(cam[b]) for a, b in pairs])
+        chain = np.stack([h @ X @ c for h, c in zip(hand, cam, strict=True)])
+        Y = average_transforms(chain[sample])
+        mm = np.linalg.norm(chain[:, :3, 3] - Y[:3, 3], axis=1) * 1e3
+        deg = np.degrees([Rotation.from_matrix(Y[:3, :3].T @ c[:3, :3]).magnitude() for c in chain])
+        meds.append(float(np.median(np.hypot(mm / 5.0, deg / 1.5))))
+    return meds
+
+
+def main() -> None:
+    print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}")
+    rng = np.random.default_rng(0)
+
+    # the correction's play operator over a touch session's joint history (600 samples, 4 joints)
+    from dvstear.kinematics.correction import play_operator
+
+    xs = np.cumsum(rng.normal(size=(600, 4)) * 0.01, axis=0)
+    b = np.array([0.001, 0.002, 0.004, 0.004])
+    fast, a = _best(lambda: play_operator(xs, b))
+    plain, c = _best(lambda: _play_loop(xs, b))
+    _line("play operator, 600 x 4 (prefix scan)", fast, plain, f"equal: {np.array_equal(a, c)}")
+
+    # hand-eye over 31 poses (the paper's fit set)
+    from dvstear.calibration.handeye import hand_eye
+
+    def T(r: np.ndarray, t: np.ndarray) -> np.ndarray:
+        M = np.eye(4)
+        M[:3, :3] = Rotation.from_rotvec(r).as_matrix()
+        M[:3, 3] = t
+        return M
+
+    X = T(rng.normal(size=3) * 0.3, rng.normal(size=3) * 0.02)
+    Y = T(rng.normal(size=3), rng.normal(size=3) * 0.1)
+    hand = np.stack([T(rng.normal(size=3) * 0.3, rng.normal(size=3) * 0.05) for _ in range(31)])
+    noise = [T(rng.normal(size=3) * 0.002, rng.normal(size=3) * 0.0005) for _ in range(31)]
+    cam = np.stack([np.linalg.inv(h @ X) @ Y @ n for h, n in zip(hand, noise, strict=True)])
+    fast, res = _best(lambda: hand_eye(hand, cam), repeat=3)
+    plain, _ = _best(lambda: _ransac_plain(hand, cam), repeat=3)
+    err = np.linalg.norm(res.hand_T_cam[:3, 3] - X[:3, 3]) * 1e3
+    _line("hand-eye, 31 poses (whole fit / plain sampling)", fast, plain, f"X within {err:.2f} mm")
+
+    # rotation angles of 2000 rotations: atan2 of the skew part and trace against scipy's
+    from dvstear.geometry.transforms import is_rigid, rotation_angle
+
+    R = Rotation.random(2000, random_state=1).as_matrix()
+    fast, a = _best(lambda: [rotation_angle(r) for r in R])
+    plain, c = _best(lambda: [Rotation.from_matrix(r).magnitude() for r in R])
+    _line("rotation angle, one at a time x 2000", fast, plain, f"max diff {np.abs(np.subtract(a, c)).max():.1e} rad")
+
+    # one pose's rigidity check (the recorder checks every sample) against the stacked check
+    poses = np.tile(np.eye(4), (2000, 1, 1))
+    poses[:, :3, :3] = R
+    fast, a = _best(lambda: [is_rigid(p) for p in poses])
+    plain, c = _best(lambda: [bool(is_rigid(p[None])[0]) for p in poses])
+    _line("is_rigid, one pose at a time x 2000", fast, plain, f"equal: {a == c}")
+
+    # a recording's poses and joint states: the writer's CDR against rosbags' serialiser
+    from dvstear.recording.topics import JOINTS, POSE
+    from dvstear.recording.writer import RecordingWriter
+
+    with tempfile.TemporaryDirectory() as tmp:
+        w = RecordingWriter(Path(tmp) / "bag", ("PSM1",), {"start_ns": 1})
+        Tt = w.ts.types
+        stamps = 1_700_000_000_000_000_000 + np.arange(2000) * 10_000_000
+        names = ("outer_yaw", "outer_pitch", "outer_insertion", "outer_roll", "outer_wrist_pitch", "outer_wrist_yaw")
+        q = rng.normal(size=(2000, 6))
+
+        def ours() -> list[bytes]:
+            return [w._pose_cdr(int(s), p, "ECM") for s, p in zip(stamps, poses, strict=True)] + [
+                w._joints_cdr(int(s), names, j) for s, j in zip(stamps, q, strict=True)
+            ]
+
+        def theirs() -> list[bytes]:
+            from dvstear.geometry.transforms import pq_xyzw_from_transform
+
+            out = []
+            for s, p in zip(stamps, poses, strict=True):
+                t, qu = pq_xyzw_from_transform(p)
+                hdr = Tt["std_msgs/msg/Header"](
+                    stamp=Tt["builtin_interfaces/msg/Time"](sec=int(s) // 10**9, nanosec=int(s) % 10**9), frame_id="ECM"
+                )
+                pose = Tt["geometry_msgs/msg/Pose"](
+                    position=Tt["geometry_msgs/msg/Point"](x=t[0], y=t[1], z=t[2]),
+                    orientation=Tt["geometry_msgs/msg/Quaternion"](x=qu[0], y=qu[1], z=qu[2], w=qu[3]),
+                )
+                out.append(bytes(w.ts.serialize_cdr(Tt[POSE](header=hdr, pose=pose), POSE)))
+            for s, j in zip(stamps, q, strict=True):
+                hdr = Tt["std_msgs/msg/Header"](
+                    stamp=Tt["builtin_interfaces/msg/Time"](sec=int(s) // 10**9, nanosec=int(s) % 10**9), frame_id=""
+                )
+                msg = Tt[JOINTS](header=hdr, name=list(names), position=j, velocity=np.zeros(0), effort=np.zeros(0))
+                out.append(bytes(w.ts.serialize_cdr(msg, JOINTS)))
+            return out
+
+        fast, a = _best(ours, repeat=3)
+        plain, c = _best(theirs, repeat=3)
+        _line("2000 poses + 2000 joint states to CDR", fast, plain, f"byte-equal: {a == c}")
+        w.close()
+
+    # the twin's messages: 500 ticks at once against one tick at a time
+    from dvstear.sim import DVRKTwin
+
+    twin = DVRKTwin(task="wire-chaser", setup="A", seed=0)
+    st = twin.epoch_ns + np.arange(500) * 10_000_000
+    twin.reported_arms(st[:1], [0])  # plans made
+    fast, a = _best(lambda: twin.reported_arms(st, np.arange(500))["PSM1"], repeat=3)
+    plain, c = _best(lambda: [twin.reported_arms([s], [k])["PSM1"][0] for k, s in enumerate(st)], repeat=3)
+    same = all(np.array_equal(x.measured_cp, y.measured_cp) for x, y in zip(a, c, strict=True))
+    _line("twin's PSM1 messages, 500 ticks in one batch", fast, plain, f"equal: {same}")
+
+
+if __name__ == "__main__":
+    main()
