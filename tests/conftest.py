@@ -138,7 +138,7 @@ def demo_quick(tmp_path_factory):
 REFERENCE_FK_PER_S = 27000.0
 REFERENCE_SUITE_S = 380.0
 #: the same for ``make test-quick`` (the cases not marked slow)
-REFERENCE_QUICK_S = 81.0
+REFERENCE_QUICK_S = 60.0
 
 
 def _fk_rate(seconds: float = 0.3) -> float:

@@ -707,7 +707,7 @@ def _build_params(
 
 def _cross(a: Array, b: Array) -> Array:
     """``np.cross`` of (..., 3) arrays, the same products and differences written out: np.cross's
-    axis handling costs more than the arithmetic on the twin's small stacks (a tenth of the test
+    axis handling costs more than the arithmetic on the twin's small stacks (6 % of the test
     suite's time went into it, profiled)."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
