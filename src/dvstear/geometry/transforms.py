@@ -347,7 +347,7 @@ def rotation_angle(rotation: ArrayLike) -> Array | float:
     """Rotation angle in radians, in [0, pi], of a rotation matrix or transform (or a stack).
 
     ``atan2(2 sin, 2 cos)`` from the skew part and the trace: accurate at small angles (unlike
-    ``arccos`` of the trace) and near pi, and without scipy's per-call checks (a tenth of the cost of
+    ``arccos`` of the trace) and near pi, and without scipy's per-call checks (an eighth of the cost of
     ``Rotation.from_matrix(...).magnitude()``, which it equals to 1e-15 rad on rotation matrices).
     """
     rot = _rotation_part(rotation)

@@ -204,13 +204,26 @@ class DHChain:
     def jacobian_many(self, q: ArrayLike, tip_T_point: Array | None = None) -> tuple[Array, Array]:
         """:meth:`jacobian` for a stack of joint vectors (N, n): Jacobians (N, 6, n) in the base
         frame, rows (v, omega), and ``base_T_point`` (N, 4, 4); one batched pass over the links."""
-        frames = self.frames(np.atleast_2d(np.asarray(q, dtype=np.float64)))  # (N, n, 4, 4)
-        base_T_point = frames[:, -1] if tip_T_point is None else frames[:, -1] @ tip_T_point
+        return self._geometric_jacobian(self.frames(np.atleast_2d(np.asarray(q, dtype=np.float64))), tip_T_point)
+
+    def jacobian(self, q: ArrayLike, tip_T_point: Array | None = None) -> tuple[Array, Array]:
+        """Geometric Jacobian (6, n) in the base frame, rows (v, omega), and ``base_T_point``."""
+        return self._geometric_jacobian(self.frames(q), tip_T_point)
+
+    def _geometric_jacobian(self, frames: Array, tip_T_point: Array | None) -> tuple[Array, Array]:
+        """The Jacobian(s) of :meth:`jacobian` from the link frames (..., n, 4, 4)."""
+        base_T_point = frames[..., -1, :, :] if tip_T_point is None else frames[..., -1, :, :] @ tip_T_point
+        # Modified DH: joint i moves about/along z of frame i. Standard DH: z of frame i-1.
         refs = np.empty_like(frames)
-        for i, lk in enumerate(self.links):  # modified DH: about/along z of frame i; standard: of i-1
-            refs[:, i] = frames[:, i] if lk.convention == "modified" else (frames[:, i - 1] if i > 0 else np.eye(4))
-        z = refs[:, :, :3, 2]  # (N, n, 3)
-        r = base_T_point[:, None, :3, 3] - refs[:, :, :3, 3]
+        for i, lk in enumerate(self.links):
+            refs[..., i, :, :] = (
+                frames[..., i, :, :]
+                if lk.convention == "modified"
+                else (frames[..., i - 1, :, :] if i > 0 else np.eye(4))
+            )
+        z = refs[..., :3, 2]  # (..., n, 3)
+        r = base_T_point[..., None, :3, 3] - refs[..., :3, 3]
+        # z x r, written out: np.cross is slow on small arrays and this runs in the IK loop
         cross = np.stack(
             [
                 z[..., 1] * r[..., 2] - z[..., 2] * r[..., 1],
@@ -219,37 +232,8 @@ class DHChain:
             ],
             axis=-1,
         )
-        revolute = np.array([lk.joint_type == "revolute" for lk in self.links])[None, :, None]
-        jac = np.empty((frames.shape[0], 6, len(self.links)))
-        jac[:, :3] = np.swapaxes(np.where(revolute, cross, z), 1, 2)
-        jac[:, 3:] = np.swapaxes(np.where(revolute, z, 0.0), 1, 2)
-        return jac, base_T_point
-
-    def jacobian(self, q: ArrayLike, tip_T_point: Array | None = None) -> tuple[Array, Array]:
-        """Geometric Jacobian (6, n) in the base frame, rows (v, omega), and ``base_T_point``."""
-        frames = self.frames(q)
-        base_T_point = frames[-1] if tip_T_point is None else frames[-1] @ tip_T_point
-        p_end = base_T_point[:3, 3]
-        # Modified DH: joint i moves about/along z of frame i. Standard DH: z of frame i-1.
-        refs = np.array(
-            [
-                frames[i] if lk.convention == "modified" else (frames[i - 1] if i > 0 else np.eye(4))
-                for i, lk in enumerate(self.links)
-            ]
-        )
-        z = refs[:, :3, 2]
-        r = p_end - refs[:, :3, 3]
-        revolute = np.array([lk.joint_type == "revolute" for lk in self.links])
-        # z x r, written out: np.cross is slow on small arrays and this runs in the IK loop
-        cross = np.stack(
-            [
-                z[:, 1] * r[:, 2] - z[:, 2] * r[:, 1],
-                z[:, 2] * r[:, 0] - z[:, 0] * r[:, 2],
-                z[:, 0] * r[:, 1] - z[:, 1] * r[:, 0],
-            ],
-            axis=1,
-        )
-        jac = np.zeros((6, len(self.links)))
-        jac[:3] = np.where(revolute[:, None], cross, z).T
-        jac[3:] = np.where(revolute[:, None], z, 0.0).T
+        revolute = np.array([lk.joint_type == "revolute" for lk in self.links])[:, None]
+        jac = np.empty((*frames.shape[:-3], 6, len(self.links)))
+        jac[..., :3, :] = np.swapaxes(np.where(revolute, cross, z), -1, -2)
+        jac[..., 3:, :] = np.swapaxes(np.where(revolute, z, 0.0), -1, -2)
         return jac, base_T_point

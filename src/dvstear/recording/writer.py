@@ -75,21 +75,26 @@ def _cdr_string(out: bytearray, text: str) -> None:
     out += struct.pack("<I", len(data) + 1) + data + b"\x00"
 
 
-def _cdr_prefix(frame_id: str, names: tuple[str, ...] | None = None) -> tuple[bytes, int]:
-    """What a ``PoseStamped`` (``names`` None) or a ``JointState`` message holds after its stamp, up
-    to its doubles: the frame_id (and the joint names and the positions' count), padded so that the
-    doubles start 8-aligned. Returns the bytes and their length."""
+def _cdr_prefix(frame_id: str, names: tuple[str, ...] | None = None) -> tuple[bytes, bytes]:
+    """What a ``PoseStamped`` (``names`` None) or a ``JointState`` message holds between its stamp
+    and its doubles: the frame_id (and the joint names), then (a ``JointState``) the positions'
+    count, then padding so that the doubles start 8-aligned. Returns the bytes before the count and
+    those after it (the count is each message's; a ``PoseStamped`` has none: all in the first)."""
     out = bytearray(_CDR_LE + bytes(8))  # the stamp's place
     _cdr_string(out, frame_id)
+    count_at = len(out)
     if names is not None:
         out += b"\x00" * (-(len(out) - 4) % 4)
         out += struct.pack("<I", len(names))
         for name in names:
             _cdr_string(out, name)
         out += b"\x00" * (-(len(out) - 4) % 4)
-        out += b"\xff\xff\xff\xff"  # the positions' count, filled per message
+        count_at = len(out)
+        out += bytes(4)  # the positions' count, written per message
     out += b"\x00" * (-(len(out) - 4) % 8)
-    return bytes(out[12:]), len(out)
+    if names is None:
+        return bytes(out[12:]), b""
+    return bytes(out[12:count_at]), bytes(out[count_at + 4 :])
 
 
 class RecordingWriter:
@@ -126,7 +131,7 @@ class RecordingWriter:
         }
         self.video_rig, self.jpeg_quality = video_rig, int(jpeg_quality)
         self._types = self.ts.types
-        self._prefixes: dict[tuple[str, Any], tuple[bytes, int]] = {}
+        self._prefixes: dict[tuple[str, Any], tuple[bytes, bytes]] = {}
         self.flush_interval_ns = flush_interval_ns
         self._last_flush_ns: int | None = None
         self._max_ns = 0
@@ -179,27 +184,21 @@ class RecordingWriter:
         key = ("pose", frame_id)
         if key not in self._prefixes:
             self._prefixes[key] = _cdr_prefix(frame_id)
-        prefix, _ = self._prefixes[key]
+        head, _ = self._prefixes[key]
         t, q = pq_xyzw_from_transform(np.asarray(a_T_b, dtype=np.float64))
         stamp = struct.pack("<iI", stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
-        return _CDR_LE + stamp + prefix + struct.pack("<7d", *t.tolist(), *q.tolist())
+        return _CDR_LE + stamp + head + struct.pack("<7d", *t.tolist(), *q.tolist())
 
     def _joints_cdr(self, stamp_ns: int, names: tuple[str, ...], positions: ArrayLike) -> bytes:
         """A ``sensor_msgs/JointState`` in CDR: the stamp, no frame_id, the names, the positions, no
-        velocities or efforts."""
+        velocities or efforts (their two counts, 0; the positions end 8-aligned, so no padding)."""
         key = ("joints", names)
         if key not in self._prefixes:
             self._prefixes[key] = _cdr_prefix("", names)
-        prefix, end = self._prefixes[key]
+        head, tail = self._prefixes[key]
         pos = np.asarray(positions, dtype=np.float64).ravel()
         stamp = struct.pack("<iI", stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
-        count = struct.pack("<I", pos.size)
-        # the count sits 4 bytes before the padding to 8 (or 8 before, with the padding): found once
-        at = prefix.rfind(b"\xff\xff\xff\xff")
-        body = prefix[:at] + count + prefix[at + 4 :]
-        tail = end + 8 * pos.size
-        pad = b"\x00" * (-(tail - 4) % 4)
-        return _CDR_LE + stamp + body + pos.astype("<f8").tobytes() + pad + bytes(8)
+        return _CDR_LE + stamp + head + struct.pack("<I", pos.size) + tail + pos.astype("<f8").tobytes() + bytes(8)
 
     def write_pose(self, topic: str, stamp_ns: int, a_T_b: ArrayLike, frame_id: str) -> None:
         self._cdr_write(topic, stamp_ns, self._pose_cdr(int(stamp_ns), a_T_b, frame_id))

@@ -22,7 +22,6 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from dvstear.geometry.transforms import transform_points
 from dvstear.tasks.definition import WireChaser
 
 Array = NDArray[np.float64]
@@ -37,61 +36,62 @@ _PENDING_MAX = 1 << 20
 _CIRCLE = np.linspace(0.0, 2.0 * np.pi, 96, endpoint=False)
 
 
+def _segments(wire: WireChaser) -> tuple[Array, Array, Array]:
+    """The wire's segments: starts (M, 3), directions (M, 3), squared lengths (M,)."""
+    a = wire.wire_points_s[:-1]
+    ab = wire.wire_points_s[1:] - a
+    return a, ab, np.maximum(np.einsum("jk,jk->j", ab, ab), 1e-18)
+
+
+def _in_reach(centres: Array, a: Array, ab: Array, ab2: Array, r_major: float) -> NDArray[np.bool_]:
+    """(n, M): the segments within reach of each ring (1.5 major radii + 5 mm of its centre): the
+    collision sensor asks 100 times a second, and only those can touch."""
+    tc = np.clip(np.einsum("njk,jk->nj", centres[:, None, :] - a[None], ab) / ab2, 0.0, 1.0)
+    return np.linalg.norm(a[None] + tc[..., None] * ab[None] - centres[:, None, :], axis=2) <= 1.5 * r_major + 0.005
+
+
+def _surface_gaps(P: Array, a: Array, ab: Array, ab2: Array, wire: WireChaser) -> Array:
+    """(n,): the smallest gap between each ring (poses (n, 4, 4)) and the segments given, surface to
+    surface: the ring a torus in its xy plane (axis z), the wire a tube along the segments."""
+    r_major = wire.ring_major_radius_m
+    circle = np.stack([np.cos(_CIRCLE), np.sin(_CIRCLE), np.zeros_like(_CIRCLE)], axis=1) * r_major
+    pts = np.einsum("nij,kj->nki", P[:, :3, :3], circle) + P[:, None, :3, 3]  # (n, K, 3)
+    ap = pts[:, :, None, :] - a[None, None]  # (n, K, M, 3)
+    t = np.clip(np.einsum("nkmj,mj->nkm", ap, ab) / ab2, 0.0, 1.0)
+    dist = np.linalg.norm(ap - t[..., None] * ab, axis=3).min(axis=(1, 2))
+    return dist - wire.ring_minor_radius_m - wire.wire_radius_m
+
+
 def ring_wire_clearance(s_T_ring: Array, wire: WireChaser) -> float:
     """Smallest gap (m) between the ring's surface and the wire's surface; negative when touching.
 
     The ring is a torus in its xy plane (axis z); the wire a tube along a polyline.
     """
-    circle = np.stack([np.cos(_CIRCLE), np.sin(_CIRCLE), np.zeros_like(_CIRCLE)], axis=1) * wire.ring_major_radius_m
-    pts = transform_points(s_T_ring, circle)
-    a = wire.wire_points_s[:-1]
-    b = wire.wire_points_s[1:]
-    ab = b - a
-    # only the segments within reach of the ring matter (the collision sensor asks 100 times a second)
-    c = s_T_ring[:3, 3]
-    tc = np.clip(np.einsum("jk,jk->j", c - a, ab) / np.maximum(np.einsum("jk,jk->j", ab, ab), 1e-18), 0.0, 1.0)
-    near = np.linalg.norm(a + tc[:, None] * ab - c, axis=1) <= 1.5 * wire.ring_major_radius_m + 0.005
+    P = np.asarray(s_T_ring, dtype=np.float64).reshape(1, 4, 4)
+    a, ab, ab2 = _segments(wire)
+    near = _in_reach(P[:, :3, 3], a, ab, ab2, wire.ring_major_radius_m)[0]
     if near.any():
-        a, ab = a[near], ab[near]
-    # distance from every ring point to every wire segment
-    ap = pts[:, None, :] - a[None, :, :]
-    t = np.clip(np.einsum("ijk,jk->ij", ap, ab) / np.maximum(np.einsum("jk,jk->j", ab, ab), 1e-18), 0.0, 1.0)
-    closest = a[None] + t[..., None] * ab[None]
-    dist = np.linalg.norm(pts[:, None, :] - closest, axis=2).min()
-    return float(dist - wire.ring_minor_radius_m - wire.wire_radius_m)
+        a, ab, ab2 = a[near], ab[near], ab2[near]
+    return float(_surface_gaps(P, a, ab, ab2, wire)[0])
 
 
 def ring_wire_contacts(s_T_ring: Array, wire: WireChaser, chunk: int = 64) -> NDArray[np.bool_]:
     """Whether the ring touches the wire (:func:`ring_wire_clearance` <= 0) at each of a stack of ring
     poses (N, 4, 4), computed a chunk of poses at a time (the collision sensor's ticks).
 
-    Each chunk measures against the wire segments within reach of any of its poses' rings (within
-    1.5 major radii + 5 mm of the centre, as :func:`ring_wire_clearance` filters them per pose): a
-    segment out of reach of a pose is farther from that pose's ring than any touching one, so every
-    contact is decided by the same segments and the same formula as one pose at a time.
+    Each chunk measures against the wire segments within reach of any of its poses' rings (as
+    :func:`ring_wire_clearance` filters them per pose): a segment out of reach of a pose is farther
+    from that pose's ring than any touching one, so every contact is decided by the same segments
+    and the same formula as one pose at a time.
     """
     poses = np.asarray(s_T_ring, dtype=np.float64).reshape(-1, 4, 4)
     out = np.zeros(poses.shape[0], dtype=bool)
-    r_major = wire.ring_major_radius_m
-    circle = np.stack([np.cos(_CIRCLE), np.sin(_CIRCLE), np.zeros_like(_CIRCLE)], axis=1) * r_major
-    a = wire.wire_points_s[:-1]
-    ab = wire.wire_points_s[1:] - a
-    ab2 = np.maximum(np.einsum("jk,jk->j", ab, ab), 1e-18)
-    touch = wire.ring_minor_radius_m + wire.wire_radius_m
+    a, ab, ab2 = _segments(wire)
     for start in range(0, poses.shape[0], chunk):
         P = poses[start : start + chunk]
-        c = P[:, :3, 3]
-        tc = np.clip(np.einsum("njk,jk->nj", c[:, None, :] - a[None], ab) / ab2, 0.0, 1.0)
-        near = np.linalg.norm(a[None] + tc[..., None] * ab[None] - c[:, None, :], axis=2) <= 1.5 * r_major + 0.005
-        segs = near.any(axis=0)
-        if not segs.any():  # no segment within reach of any ring of the chunk: no contact
-            continue
-        A, AB, AB2 = a[segs], ab[segs], ab2[segs]
-        pts = np.einsum("nij,kj->nki", P[:, :3, :3], circle) + c[:, None, :]  # (n, K, 3)
-        ap = pts[:, :, None, :] - A[None, None]  # (n, K, m, 3)
-        t = np.clip(np.einsum("nkmj,mj->nkm", ap, AB) / AB2, 0.0, 1.0)
-        gap = np.linalg.norm(ap - t[..., None] * AB, axis=3).min(axis=(1, 2))
-        out[start : start + chunk] = gap - touch <= 0.0
+        segs = _in_reach(P[:, :3, 3], a, ab, ab2, wire.ring_major_radius_m).any(axis=0)
+        if segs.any():  # (none within reach of any ring of the chunk: no contact)
+            out[start : start + chunk] = _surface_gaps(P, a[segs], ab[segs], ab2[segs], wire) <= 0.0
     return out
 
 
