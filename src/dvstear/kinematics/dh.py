@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Literal
 
 import numpy as np
@@ -180,6 +181,8 @@ class DHChain:
     def frames(self, q: ArrayLike) -> Array:
         """``base_T_i`` for every link i: shape (n, 4, 4) for one q, (N, n, 4, 4) for a stack."""
         qa = self.check_joints(q)
+        if self._all_modified:
+            return self._modified_frames(qa, every=True) if qa.ndim > 1 else np.array(self._modified_one(qa, True))
         out = np.empty((*qa.shape[:-1], len(self.links), 4, 4))
         acc = np.broadcast_to(np.eye(4), (*qa.shape[:-1], 4, 4))
         values = qa.tolist() if qa.ndim == 1 else None
@@ -191,15 +194,82 @@ class DHChain:
     def fk(self, q: ArrayLike) -> Array:
         """``base_T_tip``: (4, 4) for one joint vector, (N, 4, 4) for a stack of shape (N, n)."""
         qa = self.check_joints(q)
+        if qa.ndim == 1 and self._all_modified:
+            return np.array(self._modified_one(qa, False)[-1])
         if qa.ndim == 1:
             acc = np.eye(4)
             for lk, value in zip(self.links, qa.tolist(), strict=True):
                 acc = acc @ lk.transform(value)
             return acc
+        if self._all_modified:
+            return self._modified_frames(qa, every=False)
         acc = np.broadcast_to(np.eye(4), (*qa.shape[:-1], 4, 4))
         for i, lk in enumerate(self.links):
             acc = acc @ lk.transform(qa[..., i])
         return np.array(acc)
+
+    @cached_property
+    def _all_modified(self) -> bool:
+        return all(lk.convention == "modified" for lk in self.links)
+
+    def _modified_one(self, qa: Array, every: bool) -> list[list[list[float]]]:
+        """:meth:`_modified_frames` of one joint vector in Python floats: the same operations in the
+        same order (equal to the bit: a chain and a stack of one give the same pose), without
+        numpy's per-call cost on 3-vectors (IK asks one chain at a time). ``every``: all the frames,
+        else the tip's alone (the last of the list)."""
+        x0, x1, x2, y0, y1, y2, z0, z1, z2 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+        p0 = p1 = p2 = 0.0
+        out = []
+        last = len(self.links) - 1
+        for i, (lk, qi) in enumerate(zip(self.links, qa.tolist(), strict=True)):
+            if lk.joint_type == "revolute":
+                theta, d = lk.theta + lk.offset + qi, lk.d
+            else:
+                theta, d = lk.theta, lk.d + lk.offset + qi
+            ct, st = math.cos(theta), math.sin(theta)
+            ca, sa = math.cos(lk.alpha), math.sin(lk.alpha)
+            b0, b1, b2 = y0 * ca + z0 * sa, y1 * ca + z1 * sa, y2 * ca + z2 * sa
+            p0, p1, p2 = p0 + lk.a * x0, p1 + lk.a * x1, p2 + lk.a * x2
+            x0, x1, x2, y0, y1, y2, z0, z1, z2 = (
+                x0 * ct + b0 * st, x1 * ct + b1 * st, x2 * ct + b2 * st,
+                b0 * ct - x0 * st, b1 * ct - x1 * st, b2 * ct - x2 * st,
+                z0 * ca - y0 * sa, z1 * ca - y1 * sa, z2 * ca - y2 * sa,
+            )  # fmt: skip
+            p0, p1, p2 = p0 + d * z0, p1 + d * z1, p2 + d * z2
+            if every or i == last:
+                out.append([[x0, y0, z0, p0], [x1, y1, z1, p1], [x2, y2, z2, p2], [0.0, 0.0, 0.0, 1.0]])
+        return out
+
+    def _modified_frames(self, qa: Array, every: bool) -> Array:
+        """:meth:`frames` (``every``) or :meth:`fk` of a stack (..., n), modified DH only.
+
+        Each link's product ``base_T_prev @ prev_T_this`` written out by columns of the rotation
+        (``x, y, z, p`` of ``base_T_prev``): ``x' = x ct + b st``, ``y' = b ct - x st``,
+        ``z' = z ca - y sa``, ``p' = p + a x + d z'`` with ``b = y ca + z sa``. numpy's batched
+        matmul of 4x4 stacks is several times slower than these multiply-adds over (N, 3) columns,
+        and the twin's physics and the correction's fit ask for thousands of chains at a time.
+        """
+        lead = qa.shape[:-1]
+        x = np.zeros((*lead, 3))
+        y, z, p = x.copy(), x.copy(), x.copy()
+        x[..., 0], y[..., 1], z[..., 2] = 1.0, 1.0, 1.0
+        out = np.zeros((*lead, len(self.links) if every else 1, 4, 4))
+        out[..., 3, 3] = 1.0
+        for i, lk in enumerate(self.links):
+            qi = qa[..., i, None]
+            if lk.joint_type == "revolute":
+                theta, d = lk.theta + lk.offset + qi, lk.d
+            else:
+                theta, d = np.full_like(qi, lk.theta), lk.d + lk.offset + qi
+            ct, st = np.cos(theta), np.sin(theta)
+            ca, sa = math.cos(lk.alpha), math.sin(lk.alpha)
+            b = y * ca + z * sa
+            x, y, z, p = x * ct + b * st, b * ct - x * st, z * ca - y * sa, p + lk.a * x
+            p = p + d * z
+            if every or i == len(self.links) - 1:
+                f = out[..., i if every else 0, :3, :]
+                f[..., 0], f[..., 1], f[..., 2], f[..., 3] = x, y, z, p
+        return out if every else out[..., 0, :, :]
 
     def jacobian_many(self, q: ArrayLike, tip_T_point: Array | None = None) -> tuple[Array, Array]:
         """:meth:`jacobian` for a stack of joint vectors (N, n): Jacobians (N, 6, n) in the base

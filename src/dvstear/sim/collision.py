@@ -52,13 +52,26 @@ def _in_reach(centres: Array, a: Array, ab: Array, ab2: Array, r_major: float) -
 
 def _surface_gaps(P: Array, a: Array, ab: Array, ab2: Array, wire: WireChaser) -> Array:
     """(n,): the smallest gap between each ring (poses (n, 4, 4)) and the segments given, surface to
-    surface: the ring a torus in its xy plane (axis z), the wire a tube along the segments."""
-    r_major = wire.ring_major_radius_m
-    circle = np.stack([np.cos(_CIRCLE), np.sin(_CIRCLE), np.zeros_like(_CIRCLE)], axis=1) * r_major
-    pts = np.einsum("nij,kj->nki", P[:, :3, :3], circle) + P[:, None, :3, 3]  # (n, K, 3)
-    ap = pts[:, :, None, :] - a[None, None]  # (n, K, M, 3)
-    t = np.clip(np.einsum("nkmj,mj->nkm", ap, ab) / ab2, 0.0, 1.0)
-    dist = np.linalg.norm(ap - t[..., None] * ab, axis=3).min(axis=(1, 2))
+    surface: the ring a torus in its xy plane (axis z), the wire a tube along the segments.
+
+    The ring's centre line is drawn as K points ``p_k = o + r (cos u_k x + sin u_k y)`` (``x``, ``y``
+    its pose's first two axes), each against every segment ``a + t ab``, ``t`` in [0, 1]. The
+    dot products are expanded in ``cos u_k`` and ``sin u_k`` so that the work on the (n, K, M) grid
+    is a few multiply-adds instead of 3-vectors (the collision sensor asks 100 times a second).
+    """
+    r = wire.ring_major_radius_m
+    x, y, o = P[:, :3, 0], P[:, :3, 1], P[:, :3, 3]
+    w = o[:, None, :] - a[None]  # (n, M, 3): from each segment's start to each ring's centre
+    x_ab, y_ab = (x @ ab.T)[:, None], (y @ ab.T)[:, None]  # (n, 1, M)
+    x_w, y_w = np.einsum("nj,nmj->nm", x, w)[:, None], np.einsum("nj,nmj->nm", y, w)[:, None]
+    w_ab = np.einsum("nmj,mj->nm", w, ab)[:, None]
+    w_w = np.einsum("nmj,nmj->nm", w, w)[:, None]
+    c, s = (r * np.cos(_CIRCLE))[None, :, None], (r * np.sin(_CIRCLE))[None, :, None]  # (1, K, 1)
+    dot = c * x_ab + s * y_ab + w_ab  # (p_k - a) . ab
+    t = np.clip(dot / ab2, 0.0, 1.0)
+    # |p_k - a - t ab|^2 = |p_k - a|^2 - 2 t (p_k - a).ab + t^2 |ab|^2
+    d2 = (r * r + w_w + 2.0 * (c * x_w + s * y_w)) + t * (t * ab2 - 2.0 * dot)
+    dist = np.sqrt(np.maximum(d2.min(axis=(1, 2)), 0.0))
     return dist - wire.ring_minor_radius_m - wire.wire_radius_m
 
 

@@ -147,6 +147,16 @@ def _table_texture(seed: int = 7) -> U8:
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
+@functools.lru_cache(maxsize=8)
+def _noise_bank(width: int, height: int, sigma: float, seed: int) -> tuple[U8, U8]:
+    """The sensor noise's bank (positive and negative parts, read-only): the same for every renderer
+    of a size, level and seed, so kept per process (a twin's sessions each open a renderer)."""
+    n = np.random.default_rng(seed).normal(0.0, sigma, size=(height, width, 3))
+    pos, neg = np.clip(n, 0, 255).astype(np.uint8), np.clip(-n, 0, 255).astype(np.uint8)
+    pos.flags.writeable = neg.flags.writeable = False
+    return pos, neg
+
+
 class _FastEye:
     """One camera drawn through its own lens (no canvas, no remap); noise from a bank, as views."""
 
@@ -160,9 +170,7 @@ class _FastEye:
         self.scene = SceneRenderer(
             camera.width, camera.height, samples=samples, ctx=ctx, lens=camera, vignetting=vignetting
         )
-        rng = np.random.default_rng(seed)
-        n = rng.normal(0.0, noise_sigma, size=(camera.height + self.SHIFT, camera.width + self.SHIFT, 3))
-        self.noise = (np.clip(n, 0, 255).astype(np.uint8), np.clip(-n, 0, 255).astype(np.uint8))
+        self.noise = _noise_bank(camera.width + self.SHIFT, camera.height + self.SHIFT, noise_sigma, seed)
 
     def finish(self, img: U8, frame_index: int) -> U8:
         """Sensor noise, in place: a window of the bank that moves from frame to frame (no copies)."""

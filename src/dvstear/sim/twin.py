@@ -189,6 +189,8 @@ class DVRKTwin:
                 self.endoscope = dataclasses.replace(self.endoscope, **optics)  # type: ignore[arg-type]
         self.ecm_moves, self.epoch_ns, self.script = tuple(ecm_moves), int(epoch_ns), script
         self.cart = PatientCart.si_default(PSM_NAMES)
+        # the last true poses asked one at a time (:meth:`true_cart_T_ecm`, :meth:`true_cart_T_psm`)
+        self._pose_memo: dict[Any, Array] = {}
 
     @property
     def serials(self) -> dict[str, str]:
@@ -413,7 +415,16 @@ class DVRKTwin:
 
     def true_cart_T_ecm(self, stamp_ns: int) -> Array:
         """Where the endoscope's tip really is: the true setup joints and the ECM's physics."""
-        return self.true_cart_T_ecm_many(np.array([stamp_ns], dtype=np.int64))[0]
+        # the ECM's pose is a function of its joints alone, and they stand still between the
+        # operator's moves: the renderer and the truth ask it at every frame and sample
+        q = self._true_ecm_joints_many(np.array([stamp_ns], dtype=np.int64))
+        key = q.tobytes()
+        pose = self._pose_memo.get(key)
+        if pose is None:
+            pose = self._cart_T_ecm_base_true @ np.asarray(self.robot_physics.ecm.true_pose(q, self.gravity_rcm("ECM")))
+            self._remember(key, pose[0])
+            return pose[0]
+        return pose.copy()
 
     def true_cart_T_ecm_many(self, stamps_ns: ArrayLike) -> Array:
         """:meth:`true_cart_T_ecm` at many stamps (N,) at once: (N, 4, 4)."""
@@ -421,7 +432,23 @@ class DVRKTwin:
         return self._cart_T_ecm_base_true @ np.asarray(self.robot_physics.ecm.true_pose(q, self.gravity_rcm("ECM")))
 
     def true_cart_T_psm(self, name: str, stamp_ns: int) -> Array:
-        return self.true_cart_T_psm_many(name, np.array([stamp_ns], dtype=np.int64))[0]
+        # asked again for the same stamp by what the tool holds (the ring, a marker)
+        key = (name, int(stamp_ns), self.epoch_ns)
+        pose = self._pose_memo.get(key)
+        if pose is None:
+            pose = self.true_cart_T_psm_many(name, np.array([stamp_ns], dtype=np.int64))[0]
+            self._remember(key, pose)
+            return pose
+        return pose.copy()
+
+    def _remember(self, key: Any, pose: Array) -> None:
+        memo = self._pose_memo
+        if len(memo) >= 32:
+            try:
+                del memo[next(iter(memo))]  # the oldest (dicts keep their order)
+            except (KeyError, RuntimeError, StopIteration):  # another thread (the renderer, the sensor) got there first
+                memo.clear()
+        memo[key] = pose.copy()
 
     def true_cart_T_psm_many(self, name: str, stamps_ns: ArrayLike) -> Array:
         """:meth:`true_cart_T_psm` at many stamps (N,) at once: (N, 4, 4)."""
