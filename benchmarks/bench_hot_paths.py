@@ -62,6 +62,26 @@ def _ransac_plain(hand: np.ndarray, cam: np.ndarray, iterations: int = 300) -> l
     return meds
 
 
+def _gaps_plain(P: np.ndarray, a: np.ndarray, ab: np.ndarray, ab2: np.ndarray, wire: Any) -> np.ndarray:
+    """The ring-wire gaps the way sim.collision computed them before: 3-vectors on an (n, K, M, 3) grid."""
+    from dvstear.sim.collision import _CIRCLE
+
+    circle = np.stack([np.cos(_CIRCLE), np.sin(_CIRCLE), np.zeros_like(_CIRCLE)], axis=1) * wire.ring_major_radius_m
+    pts = np.einsum("nij,kj->nki", P[:, :3, :3], circle) + P[:, None, :3, 3]
+    ap = pts[:, :, None, :] - a[None, None]
+    t = np.clip(np.einsum("nkmj,mj->nkm", ap, ab) / ab2, 0.0, 1.0)
+    dist = np.linalg.norm(ap - t[..., None] * ab, axis=3).min(axis=(1, 2))
+    return dist - wire.ring_minor_radius_m - wire.wire_radius_m
+
+
+def _fk_plain(chain: Any, q: np.ndarray) -> np.ndarray:
+    """A DH chain's tip the plain way: each link's 4x4 matrix, multiplied in turn."""
+    acc = np.broadcast_to(np.eye(4), (*q.shape[:-1], 4, 4))
+    for i, lk in enumerate(chain.links):
+        acc = acc @ lk.transform(q[..., i] if q.ndim > 1 else float(q[i]))
+    return np.array(acc)
+
+
 def main() -> None:
     print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}")
     rng = np.random.default_rng(0)
@@ -162,6 +182,37 @@ def main() -> None:
     plain, c = _best(lambda: [twin.reported_arms([s], [k])["PSM1"][0] for k, s in enumerate(st)], repeat=3)
     same = all(np.array_equal(x.measured_cp, y.measured_cp) for x, y in zip(a, c, strict=True))
     _line("twin's PSM1 messages, 500 ticks in one batch", fast, plain, f"equal: {same}")
+
+    # the collision sensor's ring-wire gaps: a chunk of 64 ticks of a novice's run against the wire
+    from dvstear.geometry.transforms import invert
+    from dvstear.sim.collision import _in_reach, _segments, _surface_gaps
+    from dvstear.sim.expert import NOVICE
+
+    novice = DVRKTwin(task="wire-chaser", setup="A", seed=0, performer=NOVICE)
+    wire = novice.task.wire_chaser
+    ring = novice.run.objects["ring"][-1]
+    st = novice.epoch_ns + int(novice.run.duration_s * 0.5e9) + np.arange(64) * 10_000_000
+    P = invert(novice.setup.cart_T_s) @ novice.true_cart_T_psm_many(ring.arm, st) @ ring.pose
+    a_, ab, ab2 = _segments(wire)
+    near = _in_reach(P[:, :3, 3], a_, ab, ab2, wire.ring_major_radius_m).any(axis=0)
+    args = (P, a_[near], ab[near], ab2[near], wire)
+    fast, a = _best(lambda: _surface_gaps(*args), repeat=20)
+    plain, c = _best(lambda: _gaps_plain(*args), repeat=20)
+    _line(
+        f"ring-wire gaps, 64 ticks x {int(near.sum())} segments", fast, plain, f"max diff {np.abs(a - c).max():.1e} m"
+    )
+
+    # a PSM's DH chain: one joint vector (IK's inner loop) and a stack of 1000 (the twin's physics)
+    chain = twin.cart.psm("PSM1").chain
+    Q = rng.uniform(-0.5, 0.5, size=(1000, 6)) + np.array([0.0, 0.0, 0.1, 0.0, 0.0, 0.0])
+    fast, a = _best(lambda: [chain.fk(q) for q in Q[:200]])
+    plain, c = _best(lambda: [_fk_plain(chain, q) for q in Q[:200]])
+    _line(
+        "PSM forward kinematics, one at a time x 200", fast, plain, f"max diff {np.abs(np.subtract(a, c)).max():.1e} m"
+    )
+    fast, a = _best(lambda: chain.fk(Q))
+    plain, c = _best(lambda: _fk_plain(chain, Q))
+    _line("PSM forward kinematics, a stack of 1000", fast, plain, f"max diff {np.abs(a - c).max():.1e} m")
 
 
 if __name__ == "__main__":

@@ -49,7 +49,9 @@ fi
 if [[ ! -f "$STAMP" || pyproject.toml -nt "$STAMP" || scripts/setup.sh -nt "$STAMP" || "$(cat "$STAMP")" != "$EXTRAS" ]]; then
     log "installing dvstear (editable) with extras [$EXTRAS] (the first time: about 5 minutes)"
     "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
-    "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -e ".[$EXTRAS]"
+    # --no-compile: Python writes each module's bytecode when it is first imported (a third of the
+    # install's time went into compiling every module of every package, most of them never imported)
+    "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-compile -e ".[$EXTRAS]"
     echo "$EXTRAS" > "$STAMP"
 fi
 

@@ -65,7 +65,9 @@ import sys
 from dvstear.parallel import ExecutorConfig, Job, run_jobs
 from tests.parallel import jobs
 out, log, flag = sys.argv[1:4]
-graph = [Job(f"square/{x}", jobs.square, (x, log, 0.0 if x < 2 else 3.0)) for x in range(6)]
+# the later squares take a second: the interrupt comes while they run (or after: either way what
+# finished is on disk and not run again)
+graph = [Job(f"square/{x}", jobs.square, (x, log, 0.0 if x < 2 else 1.0)) for x in range(6)]
 graph.append(Job("gate", jobs.wait_for, (flag, 7)))
 report = run_jobs(graph, out, ExecutorConfig(workers=2), print, name="resume")
 print("RESULTS", sorted(report.results.items()))

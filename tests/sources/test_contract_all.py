@@ -9,6 +9,7 @@ by the arms, stamp 0 = no data and no pose) from each, checked by one function.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -191,7 +192,7 @@ def test_recording_replays_in_real_time_when_asked(tmp_path):
 def _ros_contract(kind, epoch_ns):
     from dvstear.backends import SourceConfig, open_sources
     from dvstear.sources.contract import contract
-    from tests.sources.test_ros import _start_twin, _stop
+    from tests.sources.test_ros import _start_twin, _stop, graph_contract
 
     def probe(src):
         """A stamp-0 sample (the dVRK's "no data") arrives as an invalid state without a pose."""
@@ -218,7 +219,10 @@ def _ros_contract(kind, epoch_ns):
     )
     try:
         with open_sources(kind, SourceConfig(task="wire-chaser")) as src:
-            return _collect(src, after_ns=epoch_ns, timeout_s=90, invalid_probe=probe)
+            doc = _collect(src, after_ns=epoch_ns, timeout_s=90, invalid_probe=probe)
+            # the same node's graph: every topic's type and QoS, the frame_ids (one node for both)
+            doc["graph"] = graph_contract(src, kind)
+            return doc
     finally:
         _stop(node)
 
@@ -226,9 +230,19 @@ def _ros_contract(kind, epoch_ns):
 @pytest.mark.slow
 @pytest.mark.xdist_group("ros-realtime")
 def test_contract_ros(ros):
+    """The contract over ROS 1 and ROS 2, and every topic the sources and the twin node use, with its
+    type, frame_id and QoS, against the one table (``dvstear.sources.contract``, the README's)."""
+    from dvstear.sources.contract import contract, markdown_table
+
     epoch = time.time_ns() + 6_000_000_000
     doc = ros.run(_ros_contract, ros.kind, epoch)
     probe = doc["probe"]
     assert probe is not None, "a stamp-0 message never arrived"
     assert probe["valid"] is False and probe["pose"] is None
     _check(doc, epoch, live=True)
+    table = {t.name: t for t in contract()}
+    for name, frame_id in doc["graph"]["frame_ids"].items():
+        assert frame_id == table[name].frame_id
+        assert doc["graph"]["stamps"][name] > 0
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
+    assert markdown_table() in readme, "the README's topic table is not contract.markdown_table()"

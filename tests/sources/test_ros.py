@@ -13,7 +13,6 @@ import json
 import signal
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -90,100 +89,88 @@ def _start_twin(kind, *args, errors="rigid"):
     return RosEnv(kind, dict(__import__("os").environ)).start_twin(*args, "--errors", errors)
 
 
-def _contract(kind):
+def graph_contract(src, kind) -> dict:
+    """Every topic the sources (``src``, open on a twin node) and the twin node use, with its type
+    and QoS, against the one table; the frame_ids and stamps of raw pose messages as the console
+    sets them (PSM poses in ECM, the ECM pose in Cart). Run in the ROS child of ``test_contract_ros``
+    (``tests/sources/test_contract_all.py``), on the node whose messages it checks."""
     from dvstear.sources.contract import QOS_LATCHED, QOS_SENSOR, contract, stamp_ns
 
-    # a busy machine (the suite's other worker rendering a twin) can take most of a minute to bring
-    # up the node, its video process and the discovery: the node publishes long enough to outlast it
-    node = _start_twin(kind, "--duration", "150", "--resolution", "320x180", "--fps", "4")
-    try:
-        with _sources(kind) as src:
-            frames = []
-            _wait(
-                lambda: frames and src.robot.latest("PSM3") is not None,
-                120,
-                "a stereo frame and a PSM3 sample from the twin node",
-                poll=lambda: (src.robot.read(0.1), frames.append(f) if (f := src.video.read(0.0)) else None),
-            )
-            table = {t.name: t for t in contract()}
-            subscribed = {**src.robot.subscribed, **src.video.subscribed}
-            wanted = {n for n, t in table.items() if t.role in ("robot", "button", "video", "camera_info")}
-            assert set(subscribed) == wanted, set(subscribed) ^ wanted
-            for name, t in subscribed.items():
-                assert table[name] == t
-            client = src.client
-            info: dict = {}
-            _wait(
-                lambda: info.update(client.topic_info()) or all(info.get(n) for n in subscribed),
-                30,
-                "every contract topic on the graph",
-            )
-            for name in subscribed:
-                t = table[name]
-                pubs = [p for p in info[name] if p.get("node", "dvstear_twin") != "dvstear"]  # not our own
-                types = {p["type"] for p in pubs}
-                assert types == {t.ros1_type if kind == "ros1" else t.ros2_type}, (name, types)
-                if kind == "ros2":
-                    for p in pubs:
-                        assert p["reliability"] == ("best_effort" if t.qos == QOS_SENSOR else "reliable"), (name, p)
-                        assert p["durability"] == ("transient_local" if t.qos == QOS_LATCHED else "volatile"), (name, p)
-            # frame_ids as the console sets them: PSM poses in ECM, the ECM pose in Cart; stamps in ns > 0
-            got: dict = {}
-            handles = [
-                client.subscribe(table[n], lambda m, n=n: got.setdefault(n, m), depth=10)
-                for n in ("/PSM1/measured_cp", "/ECM/measured_cp")
-            ]
-            _wait(lambda: len(got) == 2, 20, "raw pose messages")
-            for h in handles:
-                client.unsubscribe(h)
-            f = frames[0]
-            return {
-                "frame_ids": {name: msg.header.frame_id for name, msg in got.items()},
-                "stamps": {name: stamp_ns(msg.header) for name, msg in got.items()},
-                "frame": (f.left.shape, str(f.left.dtype), f.left_camera.size),
-            }
-    finally:
-        _stop(node)
-
-
-def test_contract_topics_types_frames_and_qos(ros):
-    """Every topic the sources and the twin node use, with its type, frame_id and QoS, against the one table."""
-    from dvstear.sources.contract import contract, markdown_table
-
-    doc = ros.run(_contract, ros.kind)
     table = {t.name: t for t in contract()}
-    for name, frame_id in doc["frame_ids"].items():
-        assert frame_id == table[name].frame_id
-        assert doc["stamps"][name] > 0
-    assert doc["frame"] == ((180, 320, 3), "uint8", (320, 180))
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
-    assert markdown_table() in readme, "the README's topic table is not contract.markdown_table()"
+    subscribed = {**src.robot.subscribed, **src.video.subscribed}
+    wanted = {n for n, t in table.items() if t.role in ("robot", "button", "video", "camera_info")}
+    assert set(subscribed) == wanted, set(subscribed) ^ wanted
+    for name, t in subscribed.items():
+        assert table[name] == t
+    client = src.client
+    info: dict = {}
+    _wait(
+        lambda: info.update(client.topic_info()) or all(info.get(n) for n in subscribed),
+        30,
+        "every contract topic on the graph",
+    )
+    for name in subscribed:
+        t = table[name]
+        pubs = [p for p in info[name] if p.get("node", "dvstear_twin") != "dvstear"]  # not our own
+        types = {p["type"] for p in pubs}
+        assert types == {t.ros1_type if kind == "ros1" else t.ros2_type}, (name, types)
+        if kind == "ros2":
+            for p in pubs:
+                assert p["reliability"] == ("best_effort" if t.qos == QOS_SENSOR else "reliable"), (name, p)
+                assert p["durability"] == ("transient_local" if t.qos == QOS_LATCHED else "volatile"), (name, p)
+    got: dict = {}
+    handles = [
+        client.subscribe(table[n], lambda m, n=n: got.setdefault(n, m), depth=10)
+        for n in ("/PSM1/measured_cp", "/ECM/measured_cp")
+    ]
+    _wait(lambda: len(got) == 2, 20, "raw pose messages")
+    for h in handles:
+        client.unsubscribe(h)
+    return {
+        "frame_ids": {name: msg.header.frame_id for name, msg in got.items()},
+        "stamps": {name: stamp_ns(msg.header) for name, msg in got.items()},
+    }
 
 
-def _record(kind, rig, out, epoch):
+def _record_and_play(kind, rig, out, epoch):
+    """One twin node (640x360, 10 fps) for both: ``dvstear record`` of it for 3 s, then ``dvstear
+    play`` of that recording over it while a separate subscriber counts the AR images."""
     from dvstear.cli.main import main
 
     # 10 fps: the registration's frames come in 2 s (the recording's rate is the kinematics')
-    node = _start_twin(kind, "--duration", "60", "--resolution", RES, "--fps", "10", "--epoch-ns", str(epoch))
+    node = _start_twin(kind, "--duration", "120", "--resolution", RES, "--fps", "10", "--epoch-ns", str(epoch))
     try:
         _wait_for_video(kind)
-        return main(["record", "--source", kind, "--rig", str(rig), "--duration", "3", "--out", str(out)])
+        rc = main(["record", "--source", kind, "--rig", str(rig), "--duration", "3", "--out", str(out)])
+        return rc, (_play(kind, rig, out.with_suffix("")) if rc == 0 else None)
     finally:
         _stop(node)
 
 
-def test_record_over_ros_matches_in_process(ros, rig, tmp_path):
+_RUNS: dict = {}
+
+
+def _record_and_play_once(ros, rig, tmp_path_factory):
+    """:func:`_record_and_play` once per ROS version, for the record test and the play test."""
+    if ros.kind not in _RUNS:
+        # the twin's clock starts when its node is about up (any epoch gives the same samples: a node
+        # up later publishes from its clock's present tick, on the same 100 Hz grid)
+        epoch = time.time_ns() + 3_000_000_000
+        out = tmp_path_factory.mktemp(f"record-play-{ros.kind}") / "ros.mcap"
+        _RUNS[ros.kind] = (epoch, out.with_suffix(""), *ros.run(_record_and_play, ros.kind, rig, out, epoch))
+    return _RUNS[ros.kind]
+
+
+def test_record_over_ros_matches_in_process(ros, rig, tmp_path_factory):
     """`dvstear record --source ros1|ros2` of the twin node: the twin's own samples at 100 Hz, and
     every one it published between the first and the last recorded is in the recording or accounted
     for (inside a reported gap, or counted missed in the recording's stream timing). How many a
     starved machine misses is a benchmark's question (benchmarks/bench_ros.py), not this test's."""
     from dvstear.recording.reader import read_recording
 
-    # the twin's clock starts when its node is about up (any epoch gives the same samples: a node
-    # up later publishes from its clock's present tick, on the same 100 Hz grid)
-    epoch = time.time_ns() + 3_000_000_000
-    assert ros.run(_record, ros.kind, rig, tmp_path / "ros.mcap", epoch) == 0
-    rec = read_recording(tmp_path / "ros")
+    epoch, recording, rc, _played = _record_and_play_once(ros, rig, tmp_path_factory)
+    assert rc == 0
+    rec = read_recording(recording)
     assert rec.metadata["source"] == ros.kind
     twin = _twin(epoch)
     for arm in ("ECM", "PSM1", "PSM3"):
@@ -278,6 +265,7 @@ def test_killed_publisher_is_a_gap_and_recording_resumes(ros, tmp_path):
 
 
 def _play(kind, rig, recording):
+    """``dvstear play`` of ``recording`` over the twin node that is up (:func:`_record_and_play`)."""
     import io
     from contextlib import redirect_stdout
 
@@ -295,9 +283,7 @@ def _play(kind, rig, recording):
             ar.append((stamp_ns(m.header), int(m.width), int(m.height), m.encoding))
 
     sub = client.subscribe(table["/jhu_daVinci/left/image_ar"], on_ar, depth=50)
-    node = _start_twin(kind, "--duration", "120", "--resolution", RES, "--fps", "10")  # (as in _record)
     try:
-        _wait_for_video(kind)
         args = ["play", str(recording), "--source", kind, "--rig", str(rig), "--fps", "5", "--duration", "3"]
         out = io.StringIO()
         with redirect_stdout(out):
@@ -307,17 +293,16 @@ def _play(kind, rig, recording):
         _wait(lambda: len(ar) >= n, 120, f"{n} AR images at the subscriber (got {len(ar)})")
         time.sleep(0.5)  # anything more would be a duplicate
     finally:
-        _stop(node)
         client.unsubscribe(sub)
     return rc, doc, list(ar)
 
 
-def test_play_publishes_ar_images_a_subscriber_receives(ros, rig, tmp_path):
-    """`dvstear play --source ros1|ros2`: every frame reaches a separate subscriber, stamped as its video."""
-    from tests.recording.test_record_twin import record
-
-    record(tmp_path, seconds=6.0, start_s=2.0)
-    rc, doc, ar = ros.run(_play, ros.kind, rig, tmp_path / "rec")
+def test_play_publishes_ar_images_a_subscriber_receives(ros, rig, tmp_path_factory):
+    """`dvstear play --source ros1|ros2` (of the recording the record test made over the same node):
+    every frame reaches a separate subscriber, stamped as its video."""
+    _epoch, _recording, rc_record, played = _record_and_play_once(ros, rig, tmp_path_factory)
+    assert rc_record == 0 and played is not None
+    rc, doc, ar = played
     assert rc == 0
     # every frame played goes out, with ghosts once the ECM pose is known (a live camera: frames
     # the player could not keep up with are dropped for the newest, so how many is the machine's)
