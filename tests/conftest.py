@@ -135,7 +135,7 @@ def demo_quick(tmp_path_factory):
 #: ``benchmarks/bench_kinematics.py``'s single-vector PSM FK rate on the machine BENCHMARKS.md
 #: names (2 cores, Debian 12), and the whole suite's time there with two workers and an empty
 #: cache (``make test``; see the README's "Testing")
-REFERENCE_FK_PER_S = 27000.0
+REFERENCE_FK_PER_S = 70000.0
 REFERENCE_SUITE_S = 380.0
 #: the same for ``make test-quick`` (the cases not marked slow)
 REFERENCE_QUICK_S = 60.0

@@ -20,7 +20,9 @@ ROOT = Path(__file__).resolve().parents[2]
 DASK = Path(sys.executable).parent / "dask"
 MC = ["eval", "montecarlo", "--robots", "2", "--setups", "B", "--corrections", "rigid", "--json"]
 
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("dask")]
+# the ROS tests' group: never beside them (the cluster's CPU-bound workers starve their real-time
+# nodes' niced video processes on two cores, and each waits for the other)
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("ros-realtime")]
 
 
 def _env() -> dict[str, str]:

@@ -20,7 +20,8 @@ import pytest
 RES = "640x360"
 
 # Real-time ROS nodes on two cores: one such test at a time (the twin's niced video process starves
-# when two of them run beside each other and the other worker's work).
+# when two of them run beside each other and the other worker's work), and none beside the tests
+# that run Dask workers of their own (tests/parallel/test_cluster.py, the simulated study).
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("ros-realtime")]
 
 

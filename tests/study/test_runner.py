@@ -152,6 +152,7 @@ def test_a_trial_killed_mid_recording_is_kept_and_listed_as_interrupted(tmp_path
     assert statuses == {f"{p}_wire-chaser_practice_01": "interrupted", f"{p}_wire-chaser_practice_01_r2": "done"}
 
 
+@pytest.mark.xdist_group("ros-realtime")  # its two Dask workers would starve the ROS tests' nodes
 def test_the_simulated_study_end_to_end_and_reproducible(tmp_path):
     """`study simulate --quick`: the folder, every trial recorded, the table, statistics and report;
     the same seed again gives the same table (its first participant's first trial, run again in a new folder)."""
