@@ -373,6 +373,11 @@ class DVRKTwin:
 
     @cached_property
     def _ecm_reported_offsets(self) -> tuple[Array, Array]:
+        # the same for every twin of this plan with these endoscope moves (the epoch cancels: the
+        # joints are asked at the epoch plus the grid's times)
+        return self._shared(f"ecm_reported_offsets {self.ecm_moves!r}", self._make_ecm_reported_offsets)
+
+    def _make_ecm_reported_offsets(self) -> tuple[Array, Array]:
         """(times s, (N, 4) reported minus true ECM joints) over the run and every endoscope move."""
         lo = min([0.0, *(m.t_s for m in self.ecm_moves)]) - 1.0
         hi = max([self.run.duration_s, *(m.t_s + m.duration_s for m in self.ecm_moves)]) + 1.0
