@@ -190,8 +190,11 @@ def main() -> None:
 
     novice = DVRKTwin(task="wire-chaser", setup="A", seed=0, performer=NOVICE)
     wire = novice.task.wire_chaser
-    ring = novice.run.objects["ring"][-1]
-    st = novice.epoch_ns + int(novice.run.duration_s * 0.5e9) + np.arange(64) * 10_000_000
+    phases = novice.run.objects["ring"]
+    k = next(i for i, p in enumerate(phases) if p.arm is not None)  # the ring carried along the wire
+    ring, t_mid = phases[k], 0.5 * (phases[k].t_s + phases[k + 1].t_s if k + 1 < len(phases) else novice.run.duration_s)
+    st = novice.epoch_ns + int(t_mid * 1e9) + np.arange(64) * 10_000_000
+    assert ring.arm is not None
     P = invert(novice.setup.cart_T_s) @ novice.true_cart_T_psm_many(ring.arm, st) @ ring.pose
     a_, ab, ab2 = _segments(wire)
     near = _in_reach(P[:, :3, 3], a_, ab, ab2, wire.ring_major_radius_m).any(axis=0)
