@@ -136,7 +136,7 @@ def demo_quick(tmp_path_factory):
 #: names (2 cores, Debian 12), and the whole suite's time there with two workers and an empty
 #: cache (``make test``; see the README's "Testing")
 REFERENCE_FK_PER_S = 70000.0
-REFERENCE_SUITE_S = 380.0
+REFERENCE_SUITE_S = 315.0
 #: the same for ``make test-quick`` (the cases not marked slow)
 REFERENCE_QUICK_S = 60.0
 
