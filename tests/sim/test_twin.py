@@ -246,6 +246,30 @@ def test_the_planned_trajectories_are_kept_between_processes_and_read_back_uncha
     assert cache._plan_cache_file(twin._plan_key) is None
 
 
+def test_the_oracles_api_correction_is_kept_between_processes_and_read_back_unchanged(tmp_path, monkeypatch):
+    """The oracle's API correction (a touch session's physics) is cached on disk like the plans:
+    read back, the same matrix to the bit, without the touch session; another eye, arm or endoscope
+    is another entry; a damaged entry is computed again."""
+    from dvstear.sim.endoscope import EndoscopeConfig
+    from dvstear.sim.oracle import oracle_api_correction
+
+    def twin(width=320, height=180):
+        return DVRKTwin(task="wire-chaser", setup="A", seed=4, endoscope=EndoscopeConfig(width=width, height=height))
+
+    monkeypatch.setenv("DVSTEAR_CACHE_DIR", str(tmp_path))
+    first = oracle_api_correction(twin(), "PSM1")
+    (entry,) = (tmp_path / "twin-oracle").glob("*.npy")
+    with monkeypatch.context() as m:
+        m.setattr(DVRKTwin, "evaluation", lambda self: (_ for _ in ()).throw(AssertionError("computed again")))
+        assert np.array_equal(oracle_api_correction(twin(), "PSM1"), first)  # a new twin, from the file
+    oracle_api_correction(twin(640, 360), "PSM1")
+    oracle_api_correction(twin(), "PSM1", "right")
+    oracle_api_correction(twin(), "PSM3")
+    assert len(list((tmp_path / "twin-oracle").glob("*.npy"))) == 4
+    entry.write_bytes(b"not an npy")
+    assert np.array_equal(oracle_api_correction(twin(), "PSM1"), first)  # computed again, the same
+
+
 def test_one_setup_joint_draw_per_robot_setup_and_session():
     """The touches and the recording of one session share their setup joints (whatever each run
     does); another session in the same setup, or another robot, draws its own."""

@@ -257,6 +257,7 @@ class DHChain:
         out[..., 3, 3] = 1.0
         for i, lk in enumerate(self.links):
             qi = qa[..., i, None]
+            d: Array | float
             if lk.joint_type == "revolute":
                 theta, d = lk.theta + lk.offset + qi, lk.d
             else:

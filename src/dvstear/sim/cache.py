@@ -1,9 +1,10 @@
 """The twin's on-disk cache: what takes seconds to compute and is the same in every process.
 
-Entries (the planned joint trajectories of a run) are named by what they are computed from: their
-key and the code of the packages that compute them (a change of the code makes new entries). Each
-is written whole or not at all (a temporary file renamed over it), so several processes (the test
-workers, Dask's workers on one machine) may read and write the same cache at once.
+Entries (the planned joint trajectories of a run, the oracle's API corrections) are named by what
+they are computed from: their key and the code of the packages that compute them (a change of the
+code makes new entries). Each is written whole or not at all (a temporary file renamed over it), so
+several processes (the test workers, Dask's workers on one machine) may read and write the same
+cache at once.
 ``DVSTEAR_CACHE_DIR`` says where (default ``~/.cache/dvstear``; ``off`` for none).
 """
 
@@ -25,7 +26,7 @@ log = logging.getLogger(__name__)
 
 Array = NDArray[np.float64]
 
-__all__ = ["PLAN_CACHE_ENTRIES", "cache_root"]
+__all__ = ["ORACLE_CACHE_ENTRIES", "PLAN_CACHE_ENTRIES", "cache_root"]
 
 
 def cache_root() -> Path | None:
@@ -102,6 +103,46 @@ def _plan_cache_write(plan_key: str, t_nodes: Array, nodes: dict[str, Array]) ->
         log.debug("twin plan cache not pruned: %s", exc)
 
 
+#: the oracle's API corrections kept on disk (the newest; 200 bytes each)
+ORACLE_CACHE_ENTRIES = 2000
+
+
+def _oracle_cache_file(key: str) -> Path | None:
+    """Where the API correction of a perfect touch session is kept between processes
+    (:func:`dvstear.sim.oracle.oracle_api_correction`: a touch session's physics, a second or two,
+    in every command, test and Dask worker that runs on the oracle's calibration)."""
+    return _cache_file("twin-oracle", key, ".npy")
+
+
+def _oracle_cache_read(key: str) -> Array | None:
+    """The (4, 4) correction, or None where there is no entry or it is not one (damaged)."""
+    f = _oracle_cache_file(key)
+    if f is None or not f.is_file():
+        return None
+    try:
+        T = np.asarray(np.load(f, allow_pickle=False), dtype=np.float64)
+    except (OSError, ValueError, EOFError) as exc:
+        log.debug("oracle cache entry %s unreadable (%s): computed again", f, exc)
+        return None
+    return T if T.shape == (4, 4) and np.isfinite(T).all() else None
+
+
+def _oracle_cache_write(key: str, T: Array) -> None:
+    f = _oracle_cache_file(key)
+    if f is None or not _cache_put(f, lambda tmp: np.save(tmp, np.asarray(T, dtype=np.float64)), "oracle correction"):
+        return
+    try:
+        entries = sorted((e for e in f.parent.glob("*.npy") if ".tmp" not in e.name), key=lambda e: e.stat().st_mtime)
+        for old in entries[:-ORACLE_CACHE_ENTRIES]:
+            old.unlink(missing_ok=True)
+    except OSError as exc:  # a race with another process pruning
+        log.debug("oracle cache not pruned: %s", exc)
+
+
+#: besides the packages of :func:`_code_digest`, the modules the oracle's correction is computed with
+_DIGEST_FILES = ("chain.py", "calibration/api_correction.py")
+
+
 @functools.lru_cache(maxsize=1)
 def _code_digest() -> bytes:
     pkg = Path(__file__).resolve().parent.parent
@@ -111,4 +152,7 @@ def _code_digest() -> bytes:
             if f.is_file() and f.suffix in (".py", ".yaml", ".json", ".jsonc"):
                 h.update(f.relative_to(pkg).as_posix().encode())
                 h.update(f.read_bytes())
+    for name in _DIGEST_FILES:
+        h.update(name.encode())
+        h.update((pkg / name).read_bytes())
     return h.digest()

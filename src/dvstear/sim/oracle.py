@@ -31,7 +31,15 @@ def oracle_api_correction(twin: DVRKTwin, psm: str, eye: str = "left") -> np.nda
     seed and error model), so they span the workspace even for an arm the task leaves idle. The
     touching point is the PSM's own instrument's jaw tip.
     """
+    from dvstear.sim.cache import _oracle_cache_read, _oracle_cache_write
+
     touch = dataclasses.replace(twin, script=("touch", psm, tuple(twin.task.fiducials)), ecm_moves=())
+    # what it is computed from: the touch session's plan, the endoscope (the true hand-eye), the
+    # epoch (the stamps), the arm and the eye; the code is in the cache's own name
+    key = repr(("oracle-api-correction", touch._plan_key, repr(touch.endoscope), touch.epoch_ns, psm, eye))
+    cached = _oracle_cache_read(key)
+    if cached is not None:
+        return cached
     truth = touch.evaluation()
     ecm_T_c = truth.ecm_T_lc if eye == "left" else truth.ecm_T_rc
     c_T_s = truth.lc_T_s if eye == "left" else truth.rc_T_s
@@ -44,7 +52,9 @@ def oracle_api_correction(twin: DVRKTwin, psm: str, eye: str = "left") -> np.nda
         rep.append(p_ck_reported(ecm_T_c, state.measured_cp, tip))
         p_s = (truth.s_T_psm(psm, stamp) @ np.append(tip, 1.0))[:3]
         act.append(p_c_actual(c_T_s(stamp), p_s[None])[0])
-    return kabsch_umeyama(np.array(rep), np.array(act))
+    T = kabsch_umeyama(np.array(rep), np.array(act))
+    _oracle_cache_write(key, T)
+    return T
 
 
 def _latest_ecm_pose(robot: RobotSource) -> np.ndarray:
