@@ -426,14 +426,17 @@ class DVRKTwin:
         key = q.tobytes()
         pose = self._pose_memo.get(key)
         if pose is None:
-            pose = self._cart_T_ecm_base_true @ np.asarray(self.robot_physics.ecm.true_pose(q, self.gravity_rcm("ECM")))
-            self._remember(key, pose[0])
-            return pose[0]
+            pose = self._cart_T_ecm_true(q)[0]
+            self._remember(key, pose)
+            return pose
         return pose.copy()
 
     def true_cart_T_ecm_many(self, stamps_ns: ArrayLike) -> Array:
         """:meth:`true_cart_T_ecm` at many stamps (N,) at once: (N, 4, 4)."""
-        q = self._true_ecm_joints_many(stamps_ns)
+        return self._cart_T_ecm_true(self._true_ecm_joints_many(stamps_ns))
+
+    def _cart_T_ecm_true(self, q: Array) -> Array:
+        """(N, 4, 4) true endoscope tips for true ECM joints (N, 4): the setup joints, the physics."""
         return self._cart_T_ecm_base_true @ np.asarray(self.robot_physics.ecm.true_pose(q, self.gravity_rcm("ECM")))
 
     def true_cart_T_psm(self, name: str, stamp_ns: int) -> Array:
