@@ -376,6 +376,9 @@ class _FitMixin:
     def _fit(self, engine: Engine, fn: Any, *args: Any) -> None:
         self.fit_future = engine.workers.submit(fn, *args)
 
+    def waiting_on(self) -> concurrent.futures.Future[Any] | None:
+        return self.fit_future
+
     @staticmethod
     def _bind_robot(engine: Engine, rig: Any, tools: dict[str, str] | None = None) -> None:
         """The rig records the robot it is calibrated on; a rig of another robot is refused here,

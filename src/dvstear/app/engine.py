@@ -10,7 +10,9 @@ loop: per loop the commands the UI queued, the robot's messages, one video frame
 activities (the ghosts composited, overlays drawn), the outputs (console windows, ROS images,
 GStreamer), and a :class:`Snapshot` the UI picks up. Every GL context (the twin's renderer, the
 compositor) lives on this thread. Fits that take seconds run on a worker thread beside it, so the
-video keeps coming.
+video keeps coming; on a manual clock (the twin stepped as fast as it goes, no one at the console)
+simulated time stands still while an activity waits on its fit, rather than racing on and rendering
+frames nobody is there to see (:meth:`Activity.waiting_on`).
 
 The UI never waits on the engine: it queues commands (:meth:`Engine.call`) and polls
 :meth:`Engine.snapshot` and :meth:`Engine.events`.
@@ -90,6 +92,11 @@ class Activity:
 
     def on_frame(self, engine: Engine, frame: StereoFrame, images: Images) -> Images:
         return images
+
+    def waiting_on(self) -> concurrent.futures.Future[Any] | None:
+        """A computation off the engine thread that the activity waits for before it goes on (a fit),
+        or None. On a manual clock the engine holds simulated time still until it is done."""
+        return None
 
     def status(self) -> Mapping[str, Any]:
         """What the screens show of it (a typed dictionary of :mod:`dvstear.app.status`)."""
@@ -402,6 +409,8 @@ class Engine:
                 act.tick(self)
             except Exception as exc:
                 self._fail(slot, act, exc)
+        if self._hold_time():
+            return
         frame = self._next_frame()
         if frame is not None:
             self._show(frame)
@@ -426,6 +435,22 @@ class Engine:
                     self._rates.note(f"/{m.arm}/measured_cp", m.stamp_ns, now)
             elif isinstance(m, ButtonEvent):
                 self._buttons[m.button] = m.state
+
+    def _hold_time(self) -> bool:
+        """On a manual clock, while an activity waits on a fit: no frame (simulated time stands still,
+        as the fit takes no simulated time); the commands, the ticks and the status go on."""
+        if self.video.clock.live:
+            return False
+        pending = [f for act in self.activities.values() if (f := act.waiting_on()) is not None and not f.done()]
+        if not pending:
+            return False
+        concurrent.futures.wait(pending, timeout=0.02)
+        now = time.monotonic()
+        if self._snapshot is not None and now - self._status_at >= 0.1:
+            self._status, self._status_at = self.status(), now
+            self._seq += 1
+            self._snapshot = dataclasses.replace(self._snapshot, seq=self._seq, status=self._status)
+        return True
 
     def _next_frame(self) -> StereoFrame | None:
         video = self.video
