@@ -133,8 +133,8 @@ def demo_quick(tmp_path_factory):
 
 
 #: ``benchmarks/bench_kinematics.py``'s single-vector PSM FK rate on the machine BENCHMARKS.md
-#: names (2 cores, Debian 12), and the whole suite's time there with two workers and an empty
-#: cache (``make test``; see the README's "Testing")
+#: names (2 cores, Debian 12), and the whole suite's time there with ``make test``'s workers (3 on
+#: 2 cores) and an empty cache (see the README's "Testing")
 REFERENCE_FK_PER_S = 70000.0
 REFERENCE_SUITE_S = 315.0
 #: the same for ``make test-quick`` (the cases not marked slow)
@@ -164,9 +164,12 @@ def pytest_report_header(config: pytest.Config) -> list[str]:
         return [f"dvstear: speed probe failed ({exc})"]
     slow = REFERENCE_FK_PER_S / rate
     workers = config.getoption("numprocesses", None) or 1
-    workers = workers if isinstance(workers, int) else 2
+    workers = workers if isinstance(workers, int) else 3
     reference = REFERENCE_QUICK_S if "not slow" in (config.getoption("markexpr", "") or "") else REFERENCE_SUITE_S
-    expected = reference * max(slow, 0.5) * (2.0 / max(1, min(workers, 2)))
+    # the reference ran 3 workers on 2 cores: fewer workers than that leave a core idle at times
+    # (2 workers about 1.2x the time, one about 2x), more cores than 2 it does not count on
+    parallel = min(workers, os.cpu_count() or 1)
+    expected = reference * max(slow, 0.5) * {1: 2.0, 2: 1.2}.get(parallel, 1.0)
     verdict = (
         f"this machine is {slow:.1f}x slower than the reference: expect about {expected / 60:.0f} min"
         if slow > 1.5
