@@ -18,11 +18,14 @@ demo: setup
 # loadgroup: tests that share an expensive session fixture (xdist_group) run on one worker.
 PYTEST_WORKERS ?= $(shell expr $$(nproc 2>/dev/null || echo 1) + 1)
 
+# PYTHONDONTWRITEBYTECODE cleared for the suite: each test module is rewritten by pytest (its
+# asserts) and compiled in every worker and subprocess again otherwise (what is written stays in
+# the checkout's __pycache__ folders, which git ignores)
 test: setup
-	$(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadgroup $(PYTEST_ARGS)
+	PYTHONDONTWRITEBYTECODE= $(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadgroup $(PYTEST_ARGS)
 
 test-quick: setup
-	$(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadgroup -m "not slow" $(PYTEST_ARGS)
+	PYTHONDONTWRITEBYTECODE= $(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadgroup -m "not slow" $(PYTEST_ARGS)
 
 lint: setup
 	$(VENV)/bin/ruff check src tests benchmarks

@@ -53,7 +53,21 @@ if [[ ! -f "$STAMP" || pyproject.toml -nt "$STAMP" || scripts/setup.sh -nt "$STA
     # install's time went into compiling every module of every package, most of them never imported)
     "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-compile -e ".[$EXTRAS]"
     echo "$EXTRAS" > "$STAMP"
+    rm -f "$VENV/.dvstear-bytecode"
 fi
+# The bytecode of the environment's modules, compiled once on every core (pip's own compiling is
+# single-threaded) without the packages' test suites. Not left to the first import: where
+# PYTHONDONTWRITEBYTECODE is set (as on many CI images) nothing would ever write it, and every one
+# of the suite's hundreds of Python processes compiled numpy, scipy, OpenCV's and Dask's modules
+# again (1.4 s a process: 40 s of a 5-minute suite). The project's own modules likewise (only
+# those changed since are compiled again).
+if [[ ! -f "$VENV/.dvstear-bytecode" ]]; then
+    log "compiling the environment's modules to bytecode"
+    SITE=$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
+    "$VENV/bin/python" -m compileall -q -j 0 -x '/(tests?|testing)/' "$SITE" >/dev/null || true
+    touch "$VENV/.dvstear-bytecode"
+fi
+"$VENV/bin/python" -m compileall -q -j 0 src >/dev/null || true
 
 log "3/4 compositing kernel"
 # --- compiled compositing kernel (optional: without it compositing uses OpenCV, at half the speed)

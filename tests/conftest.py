@@ -166,10 +166,10 @@ def pytest_report_header(config: pytest.Config) -> list[str]:
     workers = config.getoption("numprocesses", None) or 1
     workers = workers if isinstance(workers, int) else 3
     reference = REFERENCE_QUICK_S if "not slow" in (config.getoption("markexpr", "") or "") else REFERENCE_SUITE_S
-    # the reference ran 3 workers on 2 cores: fewer workers than that leave a core idle at times
-    # (2 workers about 1.2x the time, one about 2x), more cores than 2 it does not count on
-    parallel = min(workers, os.cpu_count() or 1)
-    expected = reference * max(slow, 0.5) * {1: 2.0, 2: 1.2}.get(parallel, 1.0)
+    # the reference ran 3 workers on 2 cores: no more workers than cores leave a core idle at
+    # times (about 1.2x the time), one worker about 2x; more cores than 2 it does not count on
+    factor = 2.0 if workers == 1 else 1.2 if workers <= (os.cpu_count() or 1) else 1.0
+    expected = reference * max(slow, 0.5) * factor
     verdict = (
         f"this machine is {slow:.1f}x slower than the reference: expect about {expected / 60:.0f} min"
         if slow > 1.5
