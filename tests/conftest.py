@@ -136,7 +136,7 @@ def demo_quick(tmp_path_factory):
 #: names (2 cores, Debian 12), and the whole suite's time there with ``make test``'s workers (3 on
 #: 2 cores) and an empty cache (see the README's "Testing")
 REFERENCE_FK_PER_S = 70000.0
-REFERENCE_SUITE_S = 315.0
+REFERENCE_SUITE_S = 255.0
 #: the same for ``make test-quick`` (the cases not marked slow)
 REFERENCE_QUICK_S = 60.0
 
