@@ -82,6 +82,27 @@ def _fk_plain(chain: Any, q: np.ndarray) -> np.ndarray:
     return np.array(acc)
 
 
+def _ring_poses_plain(
+    center: np.ndarray, tang: np.ndarray, port: np.ndarray, beta: float, ring: np.ndarray
+) -> np.ndarray:
+    """The wire chaser's tool poses sample by sample (how sim.expert built them before)."""
+    from dvstear.sim.expert import _frame
+
+    poses = np.empty((center.shape[0], 4, 4))
+    for i in range(center.shape[0]):
+        d = center[i] - port
+        d /= np.linalg.norm(d)
+        s = 1.0 if d @ tang[i] >= 0 else -1.0
+        u = d - (d @ tang[i]) * tang[i]
+        u /= np.linalg.norm(u)
+        z = s * np.cos(beta) * tang[i] + np.sin(beta) * u
+        y = s * tang[i] - np.cos(beta) * z
+        pose = _frame(z, y, np.zeros(3))
+        pose[:3, 3] = center[i] - pose[:3, :3] @ ring
+        poses[i] = pose
+    return poses
+
+
 def main() -> None:
     print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}")
     rng = np.random.default_rng(0)
@@ -204,6 +225,21 @@ def main() -> None:
     _line(
         f"ring-wire gaps, 64 ticks x {int(near.sum())} segments", fast, plain, f"max diff {np.abs(a - c).max():.1e} m"
     )
+
+    # the wire chaser's tool poses along the wire (a 47 s expert run: 4701 samples)
+    from dvstear.sim.expert import PORT, _ring_poses
+
+    wc = twin.task.wire_chaser
+    assert wc is not None
+    arc, pts = wc.arc_length_m, wc.wire_points_s
+    target = np.linspace(0.0, arc[-1], 4701)
+    center = np.stack([np.interp(target, arc, pts[:, k]) for k in range(3)], axis=1)
+    tang = np.gradient(center, axis=0)
+    tang /= np.linalg.norm(tang, axis=1, keepdims=True)
+    ring = np.array([0.0, -0.004, 0.03])
+    fast, a = _best(lambda: _ring_poses(center, tang, PORT["PSM1"], 0.3, ring))
+    plain, c = _best(lambda: _ring_poses_plain(center, tang, PORT["PSM1"], 0.3, ring), repeat=2)
+    _line("wire chaser's tool poses, 4701 samples", fast, plain, f"equal: {np.array_equal(a, c)}")
 
     # a PSM's DH chain: one joint vector (IK's inner loop) and a stack of 1000 (the twin's physics)
     chain = twin.cart.psm("PSM1").chain

@@ -120,6 +120,36 @@ def _frame(z_axis: Array, y_hint: Array, origin: Array) -> Array:
     return out
 
 
+def _dots(a: Array, b: Array) -> Array:
+    """Row-wise dot products of two (N, 3) stacks."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+
+
+def _norms(a: Array) -> Array:
+    """Row-wise lengths of an (N, 3) stack, as a column (N, 1)."""
+    return np.sqrt(_dots(a, a))[:, None]
+
+
+def _frames(z_axis: Array, y_hint: Array) -> Array:
+    """:func:`_frame` for stacks (N, 3) of axes and hints; origins at zero."""
+    z = z_axis / _norms(z_axis)
+    y = y_hint - _dots(y_hint, z)[:, None] * z
+    y /= _norms(y)
+    out = np.zeros((z.shape[0], 4, 4))
+    out[:, 3, 3] = 1.0
+    out[:, :3, 0] = np.stack(
+        [
+            y[:, 1] * z[:, 2] - y[:, 2] * z[:, 1],
+            y[:, 2] * z[:, 0] - y[:, 0] * z[:, 2],
+            y[:, 0] * z[:, 1] - y[:, 1] * z[:, 0],
+        ],
+        axis=1,
+    )
+    out[:, :3, 1] = y
+    out[:, :3, 2] = z
+    return out
+
+
 #: Nominal tool axis (task frame) of each arm: down, towards the middle, away from the surgeon.
 APPROACH = {"PSM1": np.array([-0.45, 0.15, -0.88]), "PSM3": np.array([0.45, 0.15, -0.88])}
 #: Where each arm's port (RCM) usually is, task frame: the scripts aim the tools from there.
@@ -158,6 +188,24 @@ def _still(
     pose = np.repeat(_rest_pose(arm)[None], t.size, axis=0)
     pose[:, :3, 3] += smooth_noise(rng, t, 0.3 * performer.tremor_m, 0.5) * _still_envelope(t, clutch)[:, None]
     return pose, np.zeros(t.size)
+
+
+def _ring_poses(center: Array, tang: Array, port: Array, beta: float, ring_in_psm: Array) -> Array:
+    """The tool poses (N, 4, 4) holding the ring's centre at ``center`` (N, 3): the tool axis on the
+    cone of half-angle ``beta`` about the wire's tangent ``tang``, as close as it gets to the shaft
+    from ``port``; ``ring_in_psm`` is the ring's centre in the tool frame. Every sample at once (a
+    Python loop over the samples was most of a run's cost; the same to the bit)."""
+    d = center - port
+    d /= _norms(d)
+    along = _dots(d, tang)
+    s = np.where(along >= 0, 1.0, -1.0)[:, None]
+    u = d - along[:, None] * tang
+    u /= _norms(u)
+    z = s * np.cos(beta) * tang + np.sin(beta) * u
+    y = s * tang - np.cos(beta) * z
+    poses = _frames(z, y)
+    poses[:, :3, 3] = center - poses[:, :3, :3] @ ring_in_psm
+    return poses
 
 
 def _wire_chaser(task: TaskDefinition, performer: Performer, rng: np.random.Generator) -> ScriptedRun:
@@ -224,18 +272,7 @@ def _wire_chaser(task: TaskDefinition, performer: Performer, rng: np.random.Gene
     e_tool = np.array([0.0, -np.cos(beta), np.sin(beta)])
     psm_T_ring[:3, :3] = np.column_stack([e_tool, np.cross(n_tool, e_tool), n_tool])
     psm_T_ring[:3, 3] = [0.0, 0.0, GRIP_DEPTH_M + wc.ring_stem_length_m] + wc.ring_major_radius_m * e_tool
-    poses = np.empty((t.size, 4, 4))
-    for i in range(t.size):
-        d = center[i] - PORT["PSM1"]
-        d /= np.linalg.norm(d)
-        s = 1.0 if d @ tang[i] >= 0 else -1.0
-        u = d - (d @ tang[i]) * tang[i]
-        u /= np.linalg.norm(u)
-        z = s * np.cos(beta) * tang[i] + np.sin(beta) * u
-        y = s * tang[i] - np.cos(beta) * z
-        pose = _frame(z, y, np.zeros(3))
-        pose[:3, 3] = center[i] - pose[:3, :3] @ psm_T_ring[:3, 3]
-        poses[i] = pose
+    poses = _ring_poses(center, tang, PORT["PSM1"], beta, psm_T_ring[:3, 3])
     jaw = np.zeros(t.size)
     t_open = t_move_end
     sel = t > t_open
