@@ -246,6 +246,47 @@ def test_the_planned_trajectories_are_kept_between_processes_and_read_back_uncha
     assert cache._plan_cache_file(twin._plan_key) is None
 
 
+def test_the_reported_joints_offsets_are_kept_between_processes_and_read_back_unchanged(tmp_path, monkeypatch):
+    """The physics along a planned run (the reported minus the true joints, the PSMs' and the ECM's)
+    is cached on disk beside the plans: read back, the same offsets to the bit without the physics;
+    other endoscope moves are another entry; a damaged entry is computed again."""
+    from collections import OrderedDict
+
+    import dvstear.sim.physics as physics
+    import dvstear.sim.twin as tw
+    from dvstear.sim.twin import EcmMove
+
+    monkeypatch.setenv("DVSTEAR_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(tw, "_shared", OrderedDict())  # this process's shared plans, the test's own
+    moves = (EcmMove(t_s=5.0, duration_s=2.0, delta=(0.05, 0.0, 0.0, 0.0)),)
+
+    def fresh(ecm_moves=moves):
+        tw._shared.clear()  # as a new process: nothing computed yet
+        return DVRKTwin(task="wire-chaser", setup="A", seed=13, ecm_moves=ecm_moves)
+
+    first = fresh()
+    psm, ecm = first._reported_offsets, first._ecm_reported_offsets
+    assert len(list((tmp_path / "twin-offsets").glob("*.npz"))) == 2
+    with monkeypatch.context() as m:
+        m.setattr(
+            physics.ArmPhysics,
+            "reported_joints_and_jaw",
+            lambda *a, **k: (_ for _ in ()).throw(AssertionError("computed again")),
+        )
+        again = fresh()
+        for name, (t, dq, dj) in again._reported_offsets.items():
+            assert np.array_equal(t, psm[name][0]) and np.array_equal(dq, psm[name][1])
+            assert np.array_equal(dj, psm[name][2])
+        assert all(np.array_equal(a, b) for a, b in zip(again._ecm_reported_offsets, ecm, strict=True))
+    assert fresh(())._ecm_reported_offsets[1].shape[1] == 4  # without the move: another entry
+    entries = sorted((tmp_path / "twin-offsets").glob("*.npz"))
+    assert len(entries) == 3
+    for e in entries:
+        e.write_bytes(b"not an npz")
+    damaged = fresh()
+    assert np.array_equal(damaged._reported_offsets["PSM1"][1], psm["PSM1"][1])  # computed again, the same
+
+
 def test_the_oracles_api_correction_is_kept_between_processes_and_read_back_unchanged(tmp_path, monkeypatch):
     """The oracle's API correction (a touch session's physics) is cached on disk like the plans:
     read back, the same matrix to the bit, without the touch session; another eye, arm or endoscope

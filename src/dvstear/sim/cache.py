@@ -1,6 +1,7 @@
 """The twin's on-disk cache: what takes seconds to compute and is the same in every process.
 
-Entries (the planned joint trajectories of a run, the oracle's API corrections) are named by what
+Entries (the planned joint trajectories of a run, the reported joints' offsets along it, the
+oracle's API corrections) are named by what
 they are computed from: their key and the code of the packages that compute them (a change of the
 code makes new entries). Each is written whole or not at all (a temporary file renamed over it), so
 several processes (the test workers, Dask's workers on one machine) may read and write the same
@@ -17,7 +18,6 @@ import os
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 
 Array = NDArray[np.float64]
 
-__all__ = ["ORACLE_CACHE_ENTRIES", "PLAN_CACHE_ENTRIES", "cache_root"]
+__all__ = ["OFFSETS_CACHE_ENTRIES", "ORACLE_CACHE_ENTRIES", "PLAN_CACHE_ENTRIES", "cache_root"]
 
 
 def cache_root() -> Path | None:
@@ -61,6 +61,39 @@ def _cache_put(f: Path, write: Callable[[Path], object], what: str) -> bool:
 
 #: planned runs kept on disk (the newest)
 PLAN_CACHE_ENTRIES = 400
+#: the reported joints' offsets from the physics along a planned run, kept on disk (the newest)
+OFFSETS_CACHE_ENTRIES = 400
+
+
+def _prune(folder: Path, pattern: str, keep: int) -> None:
+    """The newest ``keep`` entries of a cache folder kept, the others removed."""
+    try:
+        # entries only: another process's file being written (``.tmp``) is not one to prune
+        entries = sorted((e for e in folder.glob(pattern) if ".tmp" not in e.name), key=lambda e: e.stat().st_mtime)
+        for old in entries[:-keep]:
+            old.unlink(missing_ok=True)
+    except OSError as exc:  # a race with another process pruning: nothing else changes
+        log.debug("cache %s not pruned: %s", folder, exc)
+
+
+def _arrays_read(kind: str, key: str) -> dict[str, Array] | None:
+    """A cache entry of named float arrays, or None where there is none or it is unreadable (damaged:
+    computed again). The caller checks that the arrays are what it asked for."""
+    f = _cache_file(kind, key, ".npz")
+    if f is None or not f.is_file():
+        return None
+    try:
+        with np.load(f, allow_pickle=False) as z:
+            return {n: np.asarray(z[n], dtype=np.float64) for n in z.files}
+    except (OSError, ValueError, KeyError, EOFError) as exc:
+        log.debug("%s cache entry %s unreadable (%s): computed again", kind, f, exc)
+        return None
+
+
+def _arrays_write(kind: str, key: str, arrays: dict[str, Array], keep: int) -> None:
+    f = _cache_file(kind, key, ".npz")
+    if f is not None and _cache_put(f, lambda tmp: np.savez(tmp, **arrays), kind):
+        _prune(f.parent, "*.npz", keep)  # about 0.3 MB each: the oldest go
 
 
 def _plan_cache_file(plan_key: str) -> Path | None:
@@ -73,34 +106,33 @@ def _plan_cache_file(plan_key: str) -> Path | None:
 def _plan_cache_read(plan_key: str, t_nodes: Array, names: tuple[str, ...]) -> dict[str, Array] | None:
     """The joint nodes of each PSM, or None where there is no entry or it does not fit (damaged,
     another node grid: planned again)."""
-    f = _plan_cache_file(plan_key)
-    if f is None or not f.is_file():
+    z = _arrays_read("twin-plans", plan_key)
+    if z is None or "t_nodes" not in z or not np.array_equal(z["t_nodes"], t_nodes) or not set(names) <= set(z):
         return None
-    try:
-        with np.load(f, allow_pickle=False) as z:
-            if not np.array_equal(z["t_nodes"], t_nodes):
-                return None
-            out = {n: np.asarray(z[n], dtype=np.float64) for n in names}
-    except (OSError, ValueError, KeyError, EOFError) as exc:
-        log.debug("twin plan cache entry %s unreadable (%s): planned again", f, exc)
-        return None
+    out = {n: z[n] for n in names}
     if any(q.shape != (t_nodes.size, 6) or not np.isfinite(q).all() for q in out.values()):
         return None
     return out
 
 
 def _plan_cache_write(plan_key: str, t_nodes: Array, nodes: dict[str, Array]) -> None:
-    f = _plan_cache_file(plan_key)
-    arrays: dict[str, Any] = {"t_nodes": t_nodes, **nodes}
-    if f is None or not _cache_put(f, lambda tmp: np.savez(tmp, **arrays), "twin plan"):
-        return
-    try:
-        # entries only: another process's file being written (``.tmp``) is not one to prune
-        entries = sorted((e for e in f.parent.glob("*.npz") if ".tmp" not in e.name), key=lambda e: e.stat().st_mtime)
-        for old in entries[:-PLAN_CACHE_ENTRIES]:  # about 0.3 MB each: the oldest go
-            old.unlink(missing_ok=True)
-    except OSError as exc:  # a race with another process pruning: nothing else changes
-        log.debug("twin plan cache not pruned: %s", exc)
+    _arrays_write("twin-plans", plan_key, {"t_nodes": t_nodes, **nodes}, PLAN_CACHE_ENTRIES)
+
+
+def _offsets_cache_read(key: str, t: Array, widths: dict[str, int]) -> dict[str, Array] | None:
+    """The reported-minus-true offsets (``name`` -> (N, width)) on the grid ``t``, or None (no entry,
+    damaged, another grid)."""
+    z = _arrays_read("twin-offsets", key)
+    if z is None or "t" not in z or not np.array_equal(z["t"], t) or not set(widths) <= set(z):
+        return None
+    out = {n: z[n] for n in widths}
+    if any(a.shape != (t.size, widths[n]) or not np.isfinite(a).all() for n, a in out.items()):
+        return None
+    return out
+
+
+def _offsets_cache_write(key: str, t: Array, offsets: dict[str, Array]) -> None:
+    _arrays_write("twin-offsets", key, {"t": t, **offsets}, OFFSETS_CACHE_ENTRIES)
 
 
 #: the oracle's API corrections kept on disk (the newest; 200 bytes each)
@@ -129,14 +161,8 @@ def _oracle_cache_read(key: str) -> Array | None:
 
 def _oracle_cache_write(key: str, T: Array) -> None:
     f = _oracle_cache_file(key)
-    if f is None or not _cache_put(f, lambda tmp: np.save(tmp, np.asarray(T, dtype=np.float64)), "oracle correction"):
-        return
-    try:
-        entries = sorted((e for e in f.parent.glob("*.npy") if ".tmp" not in e.name), key=lambda e: e.stat().st_mtime)
-        for old in entries[:-ORACLE_CACHE_ENTRIES]:
-            old.unlink(missing_ok=True)
-    except OSError as exc:  # a race with another process pruning
-        log.debug("oracle cache not pruned: %s", exc)
+    if f is not None and _cache_put(f, lambda tmp: np.save(tmp, np.asarray(T, dtype=np.float64)), "oracle correction"):
+        _prune(f.parent, "*.npy", ORACLE_CACHE_ENTRIES)
 
 
 #: besides the packages of :func:`_code_digest`, the modules the oracle's correction is computed with

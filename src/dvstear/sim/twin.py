@@ -35,7 +35,7 @@ from dvstear.kinematics.cart import PatientCart
 from dvstear.kinematics.correction import touch_rolls
 from dvstear.kinematics.ik import psm_ik_track
 from dvstear.kinematics.tools import InstrumentGeometry, instrument_geometry
-from dvstear.sim.cache import _plan_cache_read, _plan_cache_write
+from dvstear.sim.cache import _offsets_cache_read, _offsets_cache_write, _plan_cache_read, _plan_cache_write
 from dvstear.sim.collision import ring_wire_clearance, ring_wire_contacts
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.errors import ErrorModel, built_task, session_optics
@@ -362,6 +362,13 @@ class DVRKTwin:
         """Per PSM: (times s, (N, 6) reported minus true joints, (N,) reported minus true jaw) at
         :data:`REPORT_RATE_HZ` over the run, from the physics along the true trajectory."""
         t = np.arange(0.0, self.run.duration_s + 1.0 / REPORT_RATE_HZ, 1.0 / REPORT_RATE_HZ)
+        # (kept on disk beside the plans: a run's physics, a second, in every process on this plan)
+        key = f"psm offsets {self._plan_key}"
+        cached = _offsets_cache_read(key, t, {n: 7 for n in PSM_NAMES})
+        if cached is not None:
+            return {
+                name: (t, np.ascontiguousarray(cached[name][:, :6]), cached[name][:, 6].copy()) for name in PSM_NAMES
+            }
         out = {}
         for name in PSM_NAMES:
             plan = self._plans[name]
@@ -369,6 +376,7 @@ class DVRKTwin:
             jaw = np.interp(t, plan.jaw_t, plan.jaw)
             rep, jaw_rep = self.robot_physics.psm[name].reported_joints_and_jaw(t, q, self.gravity_rcm(name), 0.0, jaw)
             out[name] = (t, rep - q, (jaw_rep - jaw) if jaw_rep is not None else np.zeros_like(t))
+        _offsets_cache_write(key, t, {name: np.column_stack([dq, dj]) for name, (_t, dq, dj) in out.items()})
         return out
 
     @cached_property
@@ -382,8 +390,13 @@ class DVRKTwin:
         lo = min([0.0, *(m.t_s for m in self.ecm_moves)]) - 1.0
         hi = max([self.run.duration_s, *(m.t_s + m.duration_s for m in self.ecm_moves)]) + 1.0
         t = np.arange(lo, hi, 1.0 / REPORT_RATE_HZ)
+        key = f"ecm offsets {self._plan_key} {self.ecm_moves!r}"
+        cached = _offsets_cache_read(key, t, {"ECM": 4})
+        if cached is not None:
+            return t, cached["ECM"]
         q = self._true_ecm_joints_many(self.epoch_ns + np.round(t * 1e9).astype(np.int64))
         rep = self.robot_physics.ecm.reported_joints(t, q, self.gravity_rcm("ECM"))
+        _offsets_cache_write(key, t, {"ECM": rep - q})
         return t, rep - q
 
     def capture_ns(self, stamp_ns: int) -> int:
