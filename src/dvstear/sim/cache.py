@@ -18,6 +18,7 @@ import os
 import threading
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -92,7 +93,8 @@ def _arrays_read(kind: str, key: str) -> dict[str, Array] | None:
 
 def _arrays_write(kind: str, key: str, arrays: dict[str, Array], keep: int) -> None:
     f = _cache_file(kind, key, ".npz")
-    if f is not None and _cache_put(f, lambda tmp: np.savez(tmp, **arrays), kind):
+    named: dict[str, Any] = dict(arrays)  # (numpy's stubs type savez's keywords as its options)
+    if f is not None and _cache_put(f, lambda tmp: np.savez(tmp, **named), kind):
         _prune(f.parent, "*.npz", keep)  # about 0.3 MB each: the oldest go
 
 
