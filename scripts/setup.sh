@@ -47,11 +47,26 @@ if [[ ! -x "$VENV/bin/python" ]]; then
 fi
 # Reinstall when the project's dependencies changed since the last install.
 if [[ ! -f "$STAMP" || pyproject.toml -nt "$STAMP" || scripts/setup.sh -nt "$STAMP" || "$(cat "$STAMP")" != "$EXTRAS" ]]; then
-    log "installing dvstear (editable) with extras [$EXTRAS] (the first time: about 5 minutes)"
-    "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
-    # --no-compile: Python writes each module's bytecode when it is first imported (a third of the
-    # install's time went into compiling every module of every package, most of them never imported)
-    "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-compile -e ".[$EXTRAS]"
+    log "installing dvstear (editable) with extras [$EXTRAS] (the first time: about 1 GB of wheels)"
+    PIPQ=(--quiet --disable-pip-version-check)
+    installed=0
+    # uv (installed into the environment by pip) installs the same wheels as pip, the same versions
+    # (checked package by package against pip's environment), in a fraction of its time: 4 s with
+    # its cache warm and 9 s with it empty, against pip's 20-30 s with pip's cache warm.
+    # DVSTEAR_INSTALLER=pip, or uv failing, installs with pip alone.
+    if [[ "${DVSTEAR_INSTALLER:-uv}" == uv ]] && "$VENV/bin/python" -m pip install "${PIPQ[@]}" uv; then
+        if "$VENV/bin/uv" pip install --quiet --python "$VENV/bin/python" --upgrade pip \
+            && "$VENV/bin/uv" pip install --quiet --python "$VENV/bin/python" -e ".[$EXTRAS]"; then
+            installed=1
+        else
+            log "uv could not install the environment: pip instead"
+        fi
+    fi
+    if [[ $installed == 0 ]]; then
+        "$VENV/bin/python" -m pip install "${PIPQ[@]}" --upgrade pip
+        # --no-compile: the bytecode is compiled below, on every core
+        "$VENV/bin/python" -m pip install "${PIPQ[@]}" --no-compile -e ".[$EXTRAS]"
+    fi
     echo "$EXTRAS" > "$STAMP"
     rm -f "$VENV/.dvstear-bytecode"
 fi
