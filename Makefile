@@ -16,7 +16,8 @@ demo: setup
 # worker uses the core they leave idle (on 2 cores: 4 min 20 s with 3 workers, 5 min 10 s with 2).
 # No case depends on the machine's speed, so any count passes (make test PYTEST_WORKERS=1).
 # loadgroup: tests that share an expensive session fixture (xdist_group) run on one worker.
-PYTEST_WORKERS ?= $(shell expr $$(nproc 2>/dev/null || echo 1) + 1)
+# (at most 8: more would only add workers that each open their own twins and GL contexts)
+PYTEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 1); echo $$(( n + 1 < 8 ? n + 1 : 8 )))
 
 # PYTHONDONTWRITEBYTECODE cleared for the suite: each test module is rewritten by pytest (its
 # asserts) and compiled in every worker and subprocess again otherwise (what is written stays in

@@ -54,9 +54,32 @@ if [[ ! -f "$STAMP" || pyproject.toml -nt "$STAMP" || scripts/setup.sh -nt "$STA
     # (checked package by package against pip's environment), in a fraction of its time: 4 s with
     # its cache warm and 9 s with it empty, against pip's 20-30 s with pip's cache warm.
     # DVSTEAR_INSTALLER=pip, or uv failing, installs with pip alone.
+    # uv reads none of pip's configuration: a lab's index or mirror, extra indexes, local wheel
+    # folders and constraints are passed on as pip has them (those that exist), and across several
+    # indexes uv takes the best version as pip does
+    PIPCFG=$("$VENV/bin/python" -m pip config list 2>/dev/null || true)
+    # an option's value as pip sees it: its environment variable, else the install or global section
+    pipcfg() {
+        local v
+        for scope in ":env:" install global; do
+            v=$(sed -n "s/^${scope}\.$1='\(.*\)'\$/\1/p" <<< "$PIPCFG" | tail -n 1)
+            if [[ -n "$v" ]]; then printf '%s\n' "$v"; return; fi
+        done
+    }
+    usable() { [[ "$1" != file://* && "$1" != /* ]] || [[ -e "${1#file://}" ]]; }
+    UVARGS=(--quiet --python "$VENV/bin/python")
+    index=$(pipcfg index-url)
+    if [[ -n "$index" ]]; then UVARGS+=(--index-url "$index"); fi
+    extra=0
+    for u in $(pipcfg extra-index-url); do
+        if usable "$u"; then UVARGS+=(--extra-index-url "$u"); extra=1; fi
+    done
+    if [[ $extra == 1 ]]; then UVARGS+=(--index-strategy unsafe-best-match); fi
+    for u in $(pipcfg find-links); do if usable "$u"; then UVARGS+=(--find-links "$u"); fi; done
+    for c in $(pipcfg constraint); do if [[ -f "$c" ]]; then UVARGS+=(--constraint "$c"); fi; done
     if [[ "${DVSTEAR_INSTALLER:-uv}" == uv ]] && "$VENV/bin/python" -m pip install "${PIPQ[@]}" uv; then
-        if "$VENV/bin/uv" pip install --quiet --python "$VENV/bin/python" --upgrade pip \
-            && "$VENV/bin/uv" pip install --quiet --python "$VENV/bin/python" -e ".[$EXTRAS]"; then
+        if "$VENV/bin/uv" pip install "${UVARGS[@]}" --upgrade pip \
+            && "$VENV/bin/uv" pip install "${UVARGS[@]}" -e ".[$EXTRAS]"; then
             installed=1
         else
             log "uv could not install the environment: pip instead"
@@ -79,7 +102,7 @@ fi
 if [[ ! -f "$VENV/.dvstear-bytecode" ]]; then
     log "compiling the environment's modules to bytecode"
     SITE=$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
-    "$VENV/bin/python" -m compileall -q -j 0 -x '/(tests?|testing)/' "$SITE" >/dev/null || true
+    "$VENV/bin/python" -m compileall -q -j 0 -x '/site-packages/.+/(tests?|testing)/' "$SITE" >/dev/null || true
     touch "$VENV/.dvstear-bytecode"
 fi
 "$VENV/bin/python" -m compileall -q -j 0 src >/dev/null || true

@@ -351,3 +351,36 @@ def test_choosing_the_task_sets_the_twin_up_for_it(make_app, qtbot):
     tab._set_task("pick-and-place")  # what choosing it in the list does
     wait_status(qtbot, win, lambda s: s["task"] == "pick-and-place")
     qtbot.waitUntil(lambda: "task: pick-and-place" in win.log.toPlainText(), timeout=120_000)
+
+
+def test_on_a_manual_clock_simulated_time_stands_still_while_a_fit_runs():
+    """While an activity waits on its fit, the engine reads no frame on a manual clock (the status
+    still refreshes); once the fit is done, or on a live clock, the frames come as before."""
+    import concurrent.futures
+    import types
+
+    from dvstear.app.engine import Activity, Engine, Snapshot
+    from dvstear.backends import SourceConfig
+
+    fit: concurrent.futures.Future = concurrent.futures.Future()
+
+    class Fitting(Activity):
+        def waiting_on(self):
+            return fit
+
+    engine = Engine("sim", SourceConfig(resolution=(320, 180)), oracle=True)
+    clock = types.SimpleNamespace(live=False)
+    engine.sources = types.SimpleNamespace(require_video=lambda: types.SimpleNamespace(clock=clock))
+    engine.status = lambda: {"now": "fitting"}  # type: ignore[method-assign]
+    img = np.zeros((2, 2, 3), np.uint8)
+    engine._seq = 1
+    engine._snapshot = Snapshot(1, 0, img, img, {})  # type: ignore[arg-type]
+    engine.activities["calibration"] = Fitting()
+    assert engine._hold_time() is True
+    assert engine._snapshot.status == {"now": "fitting"} and engine._snapshot.seq > 1  # the status goes on
+    clock.live = True
+    assert engine._hold_time() is False  # a live camera's frames keep coming
+    clock.live = False
+    fit.set_result(None)
+    assert engine._hold_time() is False  # done: time moves on
+    engine.workers.shutdown()

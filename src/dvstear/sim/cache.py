@@ -16,6 +16,7 @@ import hashlib
 import logging
 import os
 import threading
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -60,10 +61,11 @@ def _cache_put(f: Path, write: Callable[[Path], object], what: str) -> bool:
         return False
 
 
-#: planned runs kept on disk (the newest)
+#: planned runs kept on disk (the newest; about 0.1 MB each)
 PLAN_CACHE_ENTRIES = 400
-#: the reported joints' offsets from the physics along a planned run, kept on disk (the newest)
-OFFSETS_CACHE_ENTRIES = 400
+#: the reported joints' offsets from the physics along a planned run, kept on disk (the newest;
+#: compressed, 0.04-1.6 MB each: the test suite makes about 160, the cache stays under about 300 MB)
+OFFSETS_CACHE_ENTRIES = 300
 
 
 def _prune(folder: Path, pattern: str, keep: int) -> None:
@@ -86,16 +88,17 @@ def _arrays_read(kind: str, key: str) -> dict[str, Array] | None:
     try:
         with np.load(f, allow_pickle=False) as z:
             return {n: np.asarray(z[n], dtype=np.float64) for n in z.files}
-    except (OSError, ValueError, KeyError, EOFError) as exc:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
         log.debug("%s cache entry %s unreadable (%s): computed again", kind, f, exc)
         return None
 
 
-def _arrays_write(kind: str, key: str, arrays: dict[str, Array], keep: int) -> None:
+def _arrays_write(kind: str, key: str, arrays: dict[str, Array], keep: int, compress: bool = False) -> None:
     f = _cache_file(kind, key, ".npz")
     named: dict[str, Any] = dict(arrays)  # (numpy's stubs type savez's keywords as its options)
-    if f is not None and _cache_put(f, lambda tmp: np.savez(tmp, **named), kind):
-        _prune(f.parent, "*.npz", keep)  # about 0.3 MB each: the oldest go
+    save = np.savez_compressed if compress else np.savez
+    if f is not None and _cache_put(f, lambda tmp: save(tmp, **named), kind):
+        _prune(f.parent, "*.npz", keep)  # the oldest go
 
 
 def _plan_cache_file(plan_key: str) -> Path | None:
@@ -134,7 +137,7 @@ def _offsets_cache_read(key: str, t: Array, widths: dict[str, int]) -> dict[str,
 
 
 def _offsets_cache_write(key: str, t: Array, offsets: dict[str, Array]) -> None:
-    _arrays_write("twin-offsets", key, {"t": t, **offsets}, OFFSETS_CACHE_ENTRIES)
+    _arrays_write("twin-offsets", key, {"t": t, **offsets}, OFFSETS_CACHE_ENTRIES, compress=True)
 
 
 #: the oracle's API corrections kept on disk (the newest; 200 bytes each)

@@ -383,14 +383,21 @@ class DVRKTwin:
     def _ecm_reported_offsets(self) -> tuple[Array, Array]:
         # the same for every twin of this plan with these endoscope moves (the epoch cancels: the
         # joints are asked at the epoch plus the grid's times)
-        return self._shared(f"ecm_reported_offsets {self.ecm_moves!r}", self._make_ecm_reported_offsets)
+        return self._shared(f"ecm_reported_offsets {self._ecm_joints_key}", self._make_ecm_reported_offsets)
+
+    @property
+    def _ecm_joints_key(self) -> str:
+        """What the true ECM joints depend on besides the plan's key: the setup's ECM joints (a setup
+        file may change them alone) and the operator's endoscope moves."""
+        assert isinstance(self.setup, Setup)
+        return f"{np.asarray(self.setup.ecm_joints, dtype=np.float64).tolist()!r} {self.ecm_moves!r}"
 
     def _make_ecm_reported_offsets(self) -> tuple[Array, Array]:
         """(times s, (N, 4) reported minus true ECM joints) over the run and every endoscope move."""
         lo = min([0.0, *(m.t_s for m in self.ecm_moves)]) - 1.0
         hi = max([self.run.duration_s, *(m.t_s + m.duration_s for m in self.ecm_moves)]) + 1.0
         t = np.arange(lo, hi, 1.0 / REPORT_RATE_HZ)
-        key = f"ecm offsets {self._plan_key} {self.ecm_moves!r}"
+        key = f"ecm offsets {self._plan_key} {self._ecm_joints_key}"
         cached = _offsets_cache_read(key, t, {"ECM": 4})
         if cached is not None:
             return t, cached["ECM"]
