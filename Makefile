@@ -13,7 +13,7 @@ demo: setup
 
 # One worker per core and one more: the real-time cases (ROS nodes, the recorder's signals, the
 # Dask cluster) wait on the wall clock and on subprocesses a good part of their time, and the extra
-# worker uses the core they leave idle (on 2 cores: 4 min 20 s with 3 workers, 5 min 10 s with 2).
+# worker uses the core they leave idle (on 2 cores the CPU went from 88 % to 97 % busy; BENCHMARKS.md).
 # No case depends on the machine's speed, so any count passes (make test PYTEST_WORKERS=1).
 # loadgroup: tests that share an expensive session fixture (xdist_group) run on one worker.
 # (at most 8: more would only add workers that each open their own twins and GL contexts)
