@@ -108,16 +108,21 @@ def _plan_cache_file(plan_key: str) -> Path | None:
     return _cache_file("twin-plans", plan_key, ".npz")
 
 
-def _plan_cache_read(plan_key: str, t_nodes: Array, names: tuple[str, ...]) -> dict[str, Array] | None:
-    """The joint nodes of each PSM, or None where there is no entry or it does not fit (damaged,
-    another node grid: planned again)."""
-    z = _arrays_read("twin-plans", plan_key)
-    if z is None or "t_nodes" not in z or not np.array_equal(z["t_nodes"], t_nodes) or not set(names) <= set(z):
+def _grid_read(kind: str, key: str, grid_name: str, grid: Array, widths: dict[str, int]) -> dict[str, Array] | None:
+    """The arrays ``name`` -> (len(grid), width) of an entry made on ``grid``, or None where there is
+    no entry or it does not fit (damaged, another grid, another shape, not finite: made again)."""
+    z = _arrays_read(kind, key)
+    if z is None or grid_name not in z or not np.array_equal(z[grid_name], grid) or not set(widths) <= set(z):
         return None
-    out = {n: z[n] for n in names}
-    if any(q.shape != (t_nodes.size, 6) or not np.isfinite(q).all() for q in out.values()):
+    out = {n: z[n] for n in widths}
+    if any(a.shape != (grid.size, widths[n]) or not np.isfinite(a).all() for n, a in out.items()):
         return None
     return out
+
+
+def _plan_cache_read(plan_key: str, t_nodes: Array, names: tuple[str, ...]) -> dict[str, Array] | None:
+    """The joint nodes of each PSM, or None where there is no entry or it does not fit (planned again)."""
+    return _grid_read("twin-plans", plan_key, "t_nodes", t_nodes, {n: 6 for n in names})
 
 
 def _plan_cache_write(plan_key: str, t_nodes: Array, nodes: dict[str, Array]) -> None:
@@ -125,15 +130,8 @@ def _plan_cache_write(plan_key: str, t_nodes: Array, nodes: dict[str, Array]) ->
 
 
 def _offsets_cache_read(key: str, t: Array, widths: dict[str, int]) -> dict[str, Array] | None:
-    """The reported-minus-true offsets (``name`` -> (N, width)) on the grid ``t``, or None (no entry,
-    damaged, another grid)."""
-    z = _arrays_read("twin-offsets", key)
-    if z is None or "t" not in z or not np.array_equal(z["t"], t) or not set(widths) <= set(z):
-        return None
-    out = {n: z[n] for n in widths}
-    if any(a.shape != (t.size, widths[n]) or not np.isfinite(a).all() for n, a in out.items()):
-        return None
-    return out
+    """The reported-minus-true offsets (``name`` -> (N, width)) on the grid ``t``, or None (computed again)."""
+    return _grid_read("twin-offsets", key, "t", t, widths)
 
 
 def _offsets_cache_write(key: str, t: Array, offsets: dict[str, Array]) -> None:
