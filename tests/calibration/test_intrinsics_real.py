@@ -94,3 +94,14 @@ def test_bad_inputs(tmp_path):
         read_ros_camera(bad)
     with pytest.raises(CalibrationError, match="look like 9x6"):
         Board.parse("nine", 0.01)
+
+
+def test_the_tutorial_reprojection_metric_is_each_views_rms_over_the_root_of_its_point_count():
+    """The paper's Table II figure (OpenCV's tutorial: a view's residual norm over its point count):
+    0.216 px RMS on an 8 x 8 board prints as 0.027."""
+    from dvstear.calibration.intrinsics import tutorial_reprojection_error
+
+    assert tutorial_reprojection_error([0.216, 0.216], 64) == pytest.approx(0.027)
+    assert tutorial_reprojection_error([0.1, 0.3], 16) == pytest.approx(0.05)
+    with pytest.raises(ValueError):
+        tutorial_reprojection_error([], 64)

@@ -85,3 +85,49 @@ def test_table_i_follows_the_papers_protocol_on_the_demos_recording(demo_quick):
         assert np.isfinite(row["truth_l2"]["mean"])
         assert t["pose"][psm]["n"] == 6
     assert t["protocol"]["marker_m"] == paper.HELD_MARKER_M
+
+
+def test_table_v_moves_the_target_as_the_papers_tracker_data_shows():
+    """The paper's Table V protocol as measured on its own tracker data: turns of 14.6 deg on
+    average (at most 38), shifts of 46.6 mm at 358 mm scaled to the twin's distance; the first
+    pose is the base."""
+    rng = np.random.default_rng(0)
+    motions = paper.table_v_motions(rng, 3001, 0.179)  # half the paper's distance
+    assert np.allclose(motions[0], np.eye(4))
+    turns = np.array([np.degrees(rotation_angle_between(np.eye(3), m[:3, :3])) for m in motions[1:]])
+    shifts = np.array([np.linalg.norm(m[:3, 3]) for m in motions[1:]])
+    assert turns.max() <= paper.TABLE_V_TURN_MAX_DEG + 1e-9
+    assert abs(turns.mean() - paper.TABLE_V_TURN_MEAN_DEG) < 1.0  # the clip at 38 deg costs about 0.3
+    assert abs(shifts.mean() - paper.TABLE_V_SHIFT_MEAN_M / 2) < 0.05 * paper.TABLE_V_SHIFT_MEAN_M / 2
+
+
+@pytest.mark.slow
+def test_the_task_carried_in_front_of_the_endoscope_registers_where_it_was_put():
+    """Table V's images: the task rendered at a pose it was carried to is registered (Algorithm 1,
+    one eye, the true intrinsics, the task as in its file) within 1 mm and 0.5 deg of that pose."""
+    from dvstear.registration.aruco import MarkerDetector
+    from dvstear.registration.scene import register_scene
+    from dvstear.sim.endoscope import EndoscopeConfig
+    from dvstear.sim.errors import ErrorModel
+    from dvstear.sim.render import EndoscopeRenderer
+    from dvstear.sim.twin import DVRKTwin
+
+    twin = DVRKTwin(
+        task="wire-chaser", setup="A", seed=0, endoscope=EndoscopeConfig(width=960, height=540),
+        error_model=ErrorModel.profile("none"),
+    )  # fmt: skip
+    lc_T_s0 = twin.evaluation().lc_T_s(twin.epoch_ns)
+    renderer = EndoscopeRenderer(twin)
+    detector = MarkerDetector(twin.task.aruco_dictionary)
+    cams = twin.endoscope.stereo()
+    rc_T_lc = np.linalg.inv(cams.lc_T_rc)
+    try:
+        for s0_T_sk in paper.table_v_motions(np.random.default_rng(1), 4, float(np.linalg.norm(lc_T_s0[:3, 3]))):
+            lc_T_s = lc_T_s0 @ s0_T_sk
+            left, right = renderer.render_task_at(lc_T_s)
+            for img, cam, c_T_s in ((left, cams.left, lc_T_s), (right, cams.right, rc_T_lc @ lc_T_s)):
+                est = register_scene([detector.detect(img)], twin.task, cam, n_detect=4).c_T_s
+                assert np.linalg.norm(est[:3, 3] - c_T_s[:3, 3]) < 1e-3
+                assert np.degrees(rotation_angle_between(est[:3, :3], c_T_s[:3, :3])) < 0.5
+    finally:
+        renderer.release()

@@ -7,20 +7,25 @@ Table I   pose estimation: an ArUco marker on a block in each PSM's jaws, its po
 Table II  camera calibration from 40 checkerboard views;
 Table III hand-eye, 31 ECM motions to fit, 10 to test;
 Table IV  API correction, 8 touches to fit, 8 to test;
-Table V   scene registration against a simulated optical tracker, N = 29 poses relative to the first;
+Table V   scene registration against a simulated optical tracker: the task carried by hand to
+          N = 29 poses in front of the still endoscope (turns and shifts as in the paper's own
+          tracker data), each registered on one eye, its motion from the first pose against the
+          tracker's;
 then the ghosts (eq. 3) over setups B and C with the endoscope moving, for the paper's rigid
 correction and the pose-dependent one, and the temporal calibration.
 
 Everything is estimated from rendered images and reported kinematics; the twin's truth is only
 the reference the estimates are compared with, through the paper's own references: Table I's
 visual baseline (a small marker's PnP, the block a little off its CAD pose in the jaws), Table V's
-optical tracker (its noise, an NDI Polaris' specification, and its rigid body's mount off the CAD).
+optical tracker (its noise, an NDI Polaris' specification, and its rigid body's mount off the CAD by
+as much as the paper's was: 22.8 mm and 3.4 deg, measured on the paper's own tracker data).
 The paper's figures sit beside the twin's.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,13 +36,13 @@ from numpy.typing import NDArray
 
 from dvstear.calibration.correction_model import CorrectionModel
 from dvstear.calibration.rig import Rig
+from dvstear.errors import DvstearError
 from dvstear.eval.ghost_eval import GhostEvalConfig, eval_ghost, expert_twin
 from dvstear.eval.twin_calibration import calibrate_twin, report_dict
 from dvstear.geometry.transforms import invert, rotation_angle_between
 from dvstear.parallel import ExecutorConfig, Job, run_jobs
 from dvstear.playback.trajectory import GhostTrajectory, calibration_from_rig
 from dvstear.recording.reader import read_recording
-from dvstear.sim.calibration_script import ecm_tour, tour_end_s
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.errors import ErrorModel
 from dvstear.sim.twin import DVRKTwin
@@ -79,10 +84,23 @@ PAPER: dict[str, Any] = {
 TRACKER_NOISE_M = 0.00025
 TRACKER_NOISE_RAD = np.deg2rad(0.25)
 #: the rigid body's mount on the registration target (the paper: ``track_T_s`` "known from the CAD
-#: model"): where the CAD puts the target's origin in the tracker's frame, and how far the printed
-#: and assembled mount is from it (per axis, RMS; UNVERIFIED: printing and assembly tolerances)
+#: model"): where the CAD puts the target's origin in the tracker's frame, and how far the target's
+#: frame really is from it. Measured on the paper's own tracker data (the authors' ExpertPlaybackApp,
+#: ``resources/validation/camToScene/DecData``, 4 sets of 28 trials, left and right, one- and
+#: ten-frame registrations): the ``track_T_s`` that best explains the tracker's motions against the
+#: registrations' is 21-24 mm (mean 22.8) and 2.9-4.4 deg (mean 3.4) off the CAD's in every set
+#: (``benchmarks/bench_paper_raw_data.py``): the CAD's mount and the marker map together, as the
+#: paper's comparison sees them. The twin's mount is off by those magnitudes in a direction drawn
+#: per session.
 TRACKER_MOUNT_M = (0.08, 0.0, -0.03)
-TRACKER_MOUNT_ERROR_M, TRACKER_MOUNT_ERROR_RAD = 0.0005, np.deg2rad(0.5)
+TRACKER_MOUNT_ERROR_M, TRACKER_MOUNT_ERROR_RAD = 0.0228, np.deg2rad(3.4)
+#: the paper's Table V motions, measured on the same data (the ten-frame sets, left and right):
+#: the target turned by 13.6 / 15.6 deg on average from its base pose (at most 37.8 / 36.0) and
+#: shifted by 46.2 / 47.1 mm, 351 / 365 mm from the endoscope
+TABLE_V_TURN_MEAN_DEG, TABLE_V_TURN_MAX_DEG = 14.6, 38.0
+TABLE_V_SHIFT_MEAN_M, TABLE_V_PAPER_DISTANCE_M = 0.0466, 0.358
+
+log = logging.getLogger(__name__)
 
 #: the correction models every table is made with
 MODELS = tuple(str(m) for m in CorrectionModel)
@@ -271,6 +289,42 @@ def table_i(
     return out
 
 
+def table_v_motions(rng: np.random.Generator, n: int, distance_m: float) -> list[Array]:
+    """The paper's Table V protocol: the target carried by hand in front of a still endoscope to
+    ``n - 1`` poses after its base pose (``s0_T_sk``, the first the identity).
+
+    Drawn like the motions in the paper's own tracker data (``resources/validation/camToScene/
+    DecData`` of the authors' ExpertPlaybackApp, 28 trials per eye, measured by
+    ``benchmarks/bench_paper_raw_data.py``): a turn about an axis in any direction, its angle
+    half-normal with the paper's mean (:data:`TABLE_V_TURN_MEAN_DEG`, at most
+    :data:`TABLE_V_TURN_MAX_DEG`), and a shift in any direction whose mean is the paper's
+    (:data:`TABLE_V_SHIFT_MEAN_M` at its 351 mm) scaled to this view's ``distance_m``, so the
+    target moves as far across the image as the paper's did.
+    """
+    from scipy.spatial.transform import Rotation
+
+    scale = distance_m / TABLE_V_PAPER_DISTANCE_M
+    out = [np.eye(4)]
+    for _ in range(n - 1):
+        axis = rng.normal(size=3)
+        angle = min(abs(rng.normal(0.0, TABLE_V_TURN_MEAN_DEG / np.sqrt(2.0 / np.pi))), TABLE_V_TURN_MAX_DEG)
+        shift = rng.normal(size=3)
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_rotvec(np.radians(angle) * axis / np.linalg.norm(axis)).as_matrix()
+        T[:3, 3] = (
+            shift / np.linalg.norm(shift) * abs(rng.normal(0.0, TABLE_V_SHIFT_MEAN_M * scale * np.sqrt(np.pi / 2)))
+        )
+        out.append(T)
+    return out
+
+
+def _motion_stats(motions: list[Array]) -> dict[str, Any]:
+    """The sizes of the motions from the base pose: turn (deg) and shift (mm)."""
+    turn = [float(np.degrees(rotation_angle_between(np.eye(3), m[:3, :3]))) for m in motions[1:]]
+    shift = [float(np.linalg.norm(m[:3, 3]) * 1e3) for m in motions[1:]]
+    return {"turn_deg": _ms(turn), "shift_mm": _ms(shift)}
+
+
 def table_v(
     rig: Rig,
     setup: str,
@@ -278,47 +332,77 @@ def table_v(
     errors: str,
     resolution: tuple[int, int],
     n: int = 29,
+    frames_per_pose: int = 3,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """Registration motion relative to the first pose against a tracker's, ``n`` poses, both eyes."""
-    from dvstear.backends import SourceConfig, open_sources
-    from dvstear.calibration.collect import collect_hand_eye_samples
+    """Scene registration against a simulated optical tracker, as the paper's Table V: the task
+    carried to ``n`` poses in front of the still endoscope (:func:`table_v_motions`), each pose
+    registered by Algorithm 1 on each eye alone (the rig's intrinsics, ``frames_per_pose``
+    frames), its motion from the first pose against the tracker's."""
+    from scipy.spatial.transform import Rotation
 
-    rng = np.random.default_rng([seed, 37])
-    base = DVRKTwin(task="wire-chaser", setup=setup, seed=seed, error_model=ErrorModel.profile(errors))
+    from dvstear.camera.model import for_video
+    from dvstear.registration.aruco import MarkerDetector, RegistrationError
+    from dvstear.registration.scene import register_scene
+    from dvstear.sim.render import EndoscopeRenderer
+
     twin = DVRKTwin(
         task="wire-chaser",
         setup=setup,
         seed=seed,
         endoscope=EndoscopeConfig(width=resolution[0], height=resolution[1]),
-        ecm_moves=ecm_tour(base, n, rng, 1.0),
         error_model=ErrorModel.profile(errors),
     )
-    cams = (rig.camera("left"), rig.camera("right"))
-    with open_sources("sim", SourceConfig(twin=twin)) as src:
-        samples = collect_hand_eye_samples(
-            src.robot,
-            src.require_video(),
-            twin.task,
-            cams,
-            n,
-            frames_per_pose=3,
-            until_ns=twin.epoch_ns + int(tour_end_s(n) * 1e9),
-            progress=(lambda i, k: progress(f"  table V: pose {i}/{k}")) if progress else None,
-        )
     truth = twin.evaluation()
+    lc_T_s0 = truth.lc_T_s(twin.epoch_ns)
+    motions = table_v_motions(np.random.default_rng([seed, 37]), n, float(np.linalg.norm(lc_T_s0[:3, 3])))
     noise = np.random.default_rng([seed, 41])
-    from scipy.spatial.transform import Rotation
-
-    # the tracker's rigid body on the target, where the CAD says (track_T_s) and where it was built
+    # the tracker's rigid body on the target, where the CAD says (track_T_s) and where it is: off
+    # by the paper's measured mount error, in a direction of this session's draw
     track_T_s_cad = np.eye(4)
     track_T_s_cad[:3, 3] = TRACKER_MOUNT_M
     built = np.eye(4)
-    built[:3, :3] = Rotation.from_rotvec(noise.normal(0.0, TRACKER_MOUNT_ERROR_RAD, 3)).as_matrix()
-    built[:3, 3] = noise.normal(0.0, TRACKER_MOUNT_ERROR_M, 3)
+    axis, shift = noise.normal(size=3), noise.normal(size=3)
+    built[:3, :3] = Rotation.from_rotvec(TRACKER_MOUNT_ERROR_RAD * axis / np.linalg.norm(axis)).as_matrix()
+    built[:3, 3] = TRACKER_MOUNT_ERROR_M * shift / np.linalg.norm(shift)
     s_T_track_true = invert(track_T_s_cad @ built)
+    cams = for_video((rig.camera("left"), rig.camera("right")), resolution)
+    detector = MarkerDetector(twin.task.aruco_dictionary)
+    renderer = EndoscopeRenderer(twin)
+    seen: dict[str, list[Array | None]] = {"left": [], "right": []}
+    real = []
+    try:
+        for k, s0_T_sk in enumerate(motions):
+            if progress:
+                progress(f"  table V: pose {k + 1}/{n}")
+            lc_T_s = lc_T_s0 @ s0_T_sk
+            frames = [
+                renderer.render_task_at(lc_T_s, frame_index=k * frames_per_pose + f) for f in range(frames_per_pose)
+            ]
+            for i, eye in enumerate(("left", "right")):
+                try:
+                    dets = [detector.detect(fr[i]) for fr in frames]
+                    seen[eye].append(register_scene(dets, twin.task, cams[i], n_detect=min(4, len(dets) * 4)).c_T_s)
+                except RegistrationError as exc:
+                    log.warning("table V: no %s registration at pose %d (%s)", eye, k, exc)
+                    seen[eye].append(None)
+            # what the tracker reports: its rigid body (noisy, RMS position and orientation), then
+            # the CAD's track_T_s (the paper's NDI_T_track @ track_T_s); the tracker's frame is the
+            # left camera's (both still: a motion relative to the base pose does not see it)
+            nd_T_track = lc_T_s @ s_T_track_true
+            nd_T_track[:3, 3] += noise.normal(0.0, TRACKER_NOISE_M / np.sqrt(3), 3)
+            nd_T_track[:3, :3] = (
+                Rotation.from_rotvec(noise.normal(0.0, TRACKER_NOISE_RAD / np.sqrt(3), 3)).as_matrix()
+                @ nd_T_track[:3, :3]
+            )
+            real.append(nd_T_track @ track_T_s_cad)
+    finally:
+        renderer.release()
     out: dict[str, Any] = {
-        "n": len(samples),
+        "n": n,
+        "motions": _motion_stats(motions),
+        "paper_motions": {"turn_deg_mean": TABLE_V_TURN_MEAN_DEG, "shift_mm_mean": TABLE_V_SHIFT_MEAN_M * 1e3},
+        "distance_mm": float(np.linalg.norm(lc_T_s0[:3, 3]) * 1e3),
         "tracker": {
             "noise_mm": TRACKER_NOISE_M * 1e3,
             "noise_deg": float(np.degrees(TRACKER_NOISE_RAD)),
@@ -327,29 +411,29 @@ def table_v(
         },
     }
     for eye in ("left", "right"):
-        true_of = truth.lc_T_s if eye == "left" else truth.rc_T_s
-        seen = [getattr(s, eye).c_T_s for s in samples]
-        real = []
-        for s in samples:
-            # what the tracker reports: its rigid body (noisy, RMS position and orientation), then
-            # the CAD's track_T_s (the paper's NDI_T_track @ track_T_s)
-            nd_T_track = true_of(s.stamp_ns) @ s_T_track_true
-            nd_T_track[:3, 3] += noise.normal(0.0, TRACKER_NOISE_M / np.sqrt(3), 3)
-            nd_T_track[:3, :3] = (
-                Rotation.from_rotvec(noise.normal(0.0, TRACKER_NOISE_RAD / np.sqrt(3), 3)).as_matrix()
-                @ nd_T_track[:3, :3]
-            )
-            real.append(nd_T_track @ track_T_s_cad)
+        est = seen[eye]
+        if est[0] is None or sum(e is not None for e in est) < 3:
+            raise DvstearError(f"table V: the {eye} eye registered {sum(e is not None for e in est)} of {n} poses")
         axes, l2, ang = [], [], []
-        for k in range(1, len(samples)):
-            a = invert(seen[0]) @ seen[k]  # the task's motion relative to the base pose, as registered
+        for k in range(1, n):
+            e_k = est[k]
+            if e_k is None:
+                continue
+            a = invert(est[0]) @ e_k  # the task's motion relative to the base pose, as registered
             b = invert(real[0]) @ real[k]  # and as the tracker saw it
             d = np.abs(a[:3, 3] - b[:3, 3]) * 1e3
             axes.append(d)
             l2.append(float(np.linalg.norm(d)))
             ang.append(float(np.degrees(rotation_angle_between(a[:3, :3], b[:3, :3]))))
         ax = np.asarray(axes)
-        out[eye] = {"x": _ms(ax[:, 0]), "y": _ms(ax[:, 1]), "z": _ms(ax[:, 2]), "l2": _ms(l2), "angle": _ms(ang)}
+        out[eye] = {
+            "x": _ms(ax[:, 0]),
+            "y": _ms(ax[:, 1]),
+            "z": _ms(ax[:, 2]),
+            "l2": _ms(l2),
+            "angle": _ms(ang),
+            "registered": int(sum(e is not None for e in est)),
+        }
     return out
 
 
@@ -479,6 +563,8 @@ def run_paper(
         "endoscope_moved": True,
         "table_i": r["table_i"],
         "table_ii": {eye: cal["intrinsics"][eye]["rms_px"] for eye in ("left", "right")},
+        # the paper's Table II is OpenCV's tutorial metric (its code: RMS / 8 on its 8 x 8 board)
+        "table_ii_tutorial_metric": {eye: cal["intrinsics"][eye].get("tutorial_error_px") for eye in ("left", "right")},
         "table_iii": {
             eye: {"l2": _ms(cal["hand_eye"][eye]["heldout_mm"]), "angle": _ms(cal["hand_eye"][eye]["heldout_deg"])}
             for eye in ("left", "right")

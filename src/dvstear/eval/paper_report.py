@@ -14,6 +14,10 @@ def _f(m: dict[str, float]) -> str:
     return f"{m['mean']:.2f} &plusmn; {m['std']:.2f}"
 
 
+def _num(v: float | None) -> str:
+    return "n/a" if v is None or not np.isfinite(v) else f"{v:.4f}"
+
+
 def _p(t: tuple[float, float]) -> str:
     return f"{t[0]:.2f} &plusmn; {t[1]:.2f}"
 
@@ -49,8 +53,10 @@ def write_html(out: Path, doc: dict[str, Any]) -> Path:
         f"<td>{_p(P['table_iii'][eye]['angle'])}</td><td>{_f(doc['table_iii'][eye]['angle'])}</td></tr>"
         for eye in ("left", "right")
     )
+    tut = doc.get("table_ii_tutorial_metric") or {}
     t2 = "".join(
-        f"<tr><td>{eye}</td><td>{_p(P['table_ii'][eye])}</td><td>{doc['table_ii'][eye]:.3f}</td></tr>"
+        f"<tr><td>{eye}</td><td>{_p(P['table_ii'][eye])}</td><td>{_num(tut.get(eye))}</td>"
+        f"<td>{doc['table_ii'][eye]:.3f}</td></tr>"
         for eye in ("left", "right")
     )
     g = "".join(
@@ -100,7 +106,11 @@ PSM3 {doc["table_i"]["rigid"]["PSM3"]["truth_l2"]["mean"]:.2f} mm.</p>
 <table><tr><th>PSM</th><th></th><th>paper</th>
 <th>twin, rigid (paper's)</th><th>twin, pose-dependent</th></tr>{t1}</table>
 <h2>Table II: camera calibration, reprojection error (px)</h2>
-<table><tr><th>eye</th><th>paper</th><th>twin</th></tr>{t2}</table>
+<p>The paper's figure is OpenCV's tutorial metric (its code divides each view's residual norm by
+its number of corners: the RMS over 8 on its 8 x 8 board; the authors' files give 0.22-0.26 px RMS
+for the calibration behind it); the twin's in that metric and as an RMS beside it.</p>
+<table><tr><th>eye</th><th>paper (tutorial metric)</th><th>twin (tutorial metric)</th>
+<th>twin (RMS)</th></tr>{t2}</table>
 <h2>Table III: hand-eye on held-out motions</h2>
 <table><tr><th>eye</th><th>paper mm</th><th>twin mm</th><th>paper deg</th><th>twin deg</th></tr>{t3}</table>
 <h2>Table IV: API correction on held-out touches (mm)</h2>

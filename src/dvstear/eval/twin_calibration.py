@@ -26,7 +26,13 @@ from dvstear.calibration.collect import (
     touches_from_samples,
 )
 from dvstear.calibration.handeye import HandEyeResult
-from dvstear.calibration.intrinsics import Board, BoardView, StereoResult, detect_board
+from dvstear.calibration.intrinsics import (
+    Board,
+    BoardView,
+    StereoResult,
+    detect_board,
+    tutorial_reprojection_error,
+)
 from dvstear.calibration.kinematic_correction import (
     API_TOUCHES,
     PoseCorrectionResult,
@@ -75,6 +81,8 @@ class TwinCalibrationReport:
     true_latency_ms: float = 0.0
     #: the marker survey from the hand-eye views, against the task as the twin built it
     survey: dict[str, Any] | None = None
+    #: the checkerboard's corners (each kept view has all of them)
+    board_corners: int = 0
 
     def tables(self) -> str:
         L = []
@@ -360,6 +368,7 @@ def calibrate_twin(
         latency,
         true_latency_ms,
         survey_truth,
+        board.columns * board.rows,
     )
 
 
@@ -404,6 +413,12 @@ def report_dict(report: TwinCalibrationReport) -> dict[str, Any]:
         "intrinsics": {
             eye: {
                 "rms_px": r.rms_px,
+                # the paper's Table II figure is this metric (RMS / sqrt(corners)), not an RMS
+                "tutorial_error_px": (
+                    tutorial_reprojection_error(list(r.per_view_rms_px.values()), report.board_corners)
+                    if report.board_corners
+                    else float("nan")
+                ),
                 "K": r.camera.K.tolist(),
                 "dist": r.camera.D.tolist(),
                 **report.intrinsics_vs_truth[eye],

@@ -437,6 +437,19 @@ class EndoscopeRenderer:
                 eye.scene.remove(name)
         return out[0], out[1]
 
+    def render_task_at(self, lc_T_s: Array, frame_index: int = 0) -> tuple[U8, U8]:
+        """Stereo view of the task alone (its board, parts and markers; no instrument, no object)
+        as if it stood at ``lc_T_s`` from the left camera: a task carried by hand in front of a
+        still endoscope, as the paper's tracker validation (Table V) moves its target."""
+        shown = [n for n in self.eyes[0].scene._objects if not n.startswith(("PSM", "object/", "held/"))]
+        cart_T_s = self.cart_T_s
+        out = []
+        lc_T_rc = self.stereo.lc_T_rc
+        for eye, c_T_lc in zip(self.eyes, (np.eye(4), invert(lc_T_rc)), strict=True):
+            img = self._view(eye, c_T_lc @ lc_T_s @ invert(cart_T_s), (0.02, 0.02, 0.02), only=shown)
+            out.append(eye.finish(img, frame_index))
+        return out[0], out[1]
+
     def release(self) -> None:
         for eye in self.eyes:
             eye.scene.release()
