@@ -131,3 +131,30 @@ def test_the_task_carried_in_front_of_the_endoscope_registers_where_it_was_put()
                 assert np.degrees(rotation_angle_between(est[:3, :3], c_T_s[:3, :3])) < 0.5
     finally:
         renderer.release()
+
+
+def test_the_twins_figures_sit_beside_the_papers_with_their_ratio():
+    """``beside_the_paper``: each table's twin figure, the paper's, their ratio and whether it lies
+    within 0.5x-2x; Table IV both held out (the paper's text) and on the fitted touches (its code)."""
+
+    def ms(v: float) -> dict:
+        return {"mean": v, "std": 0.0, "n": 8}
+
+    doc = {
+        "table_i": {"rigid": {p: {"l2": ms(v)} for p, v in (("PSM1", 3.06), ("PSM3", 1.0))}},
+        "table_iii": {e: {"l2": ms(1.0)} for e in ("left", "right")},
+        "table_iv": {
+            k: {"rigid": ms(1.1), "pose": ms(0.5), "rigid_in_sample": ms(0.55)} for k in ("PSM1/left", "PSM3/left")
+        },
+        "table_v": {e: {"l2": ms(6.56)} for e in ("left", "right")},
+        "ghosts": {"B/rigid": {"tip_error_mm": {"PSM1": ms(3.0), "PSM3": ms(5.0)}}},
+    }
+    b = paper.beside_the_paper(doc)
+    assert b["table_I"]["PSM1"] == {"twin": 3.06, "paper": 3.06, "ratio": 1.0, "within_half_to_double": True}
+    assert b["table_I"]["PSM3"]["within_half_to_double"] is False
+    assert b["table_IV"]["ratio"] == pytest.approx(2.0) and b["table_IV_in_sample"]["ratio"] == pytest.approx(1.0)
+    assert b["table_V"]["right"]["ratio"] == pytest.approx(6.56 / 9.94)
+    assert b["ghost_tip_error"]["twin"] == pytest.approx(4.0)
+    for v in doc["table_iv"].values():
+        del v["rigid_in_sample"]
+    assert paper.beside_the_paper(doc)["table_IV_in_sample"] is None

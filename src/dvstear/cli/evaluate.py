@@ -363,8 +363,8 @@ def run_paper_command(args: argparse.Namespace) -> int:
             f"(endoscope up to {g['ecm_rotation_deg']:.0f} deg)"
         )
     print(f"beside the paper ({doc['method']}; twin / paper, ratio):")
-    for key in ("table_I", "table_III", "table_IV", "table_V", "ghost_tip_error"):
-        v = doc[key]
+    for key in ("table_I", "table_III", "table_IV", "table_IV_in_sample", "table_V", "ghost_tip_error"):
+        v = doc.get(key)
         items = [("", v)] if v is None or "twin" in v else list(v.items())
         for sub, b in items:
             if b is not None:

@@ -570,7 +570,10 @@ def run_paper(
             for eye in ("left", "right")
         },
         "table_iv": {
-            key: {m: _ms(v["heldout_mm"] if m == "rigid" else v.get(f"{m}_heldout_mm", [])) for m in MODELS}
+            key: {
+                **{m: _ms(v["heldout_mm"] if m == "rigid" else v.get(f"{m}_heldout_mm", [])) for m in MODELS},
+                "rigid_in_sample": _ms(v.get("fit_mm", [])),
+            }
             for key, v in cal["api_correction"].items()
         },
         "table_v": r["table_v"],
@@ -598,6 +601,7 @@ def beside_the_paper(doc: dict[str, Any]) -> dict[str, Any]:
     """Tables I, III, IV, V and the ghost tip error of the paper's method (the rigid correction),
     each twin figure beside the paper's with their ratio (``table_I``, ... keys)."""
     t4 = [v["rigid"]["mean"] for v in doc["table_iv"].values()]
+    t4_in = [v["rigid_in_sample"]["mean"] for v in doc["table_iv"].values() if v.get("rigid_in_sample", {}).get("n")]
     ghosts = [
         float(np.mean([g["tip_error_mm"][p]["mean"] for p in g["tip_error_mm"]]))
         for k, g in doc["ghosts"].items()
@@ -613,6 +617,10 @@ def beside_the_paper(doc: dict[str, Any]) -> dict[str, Any]:
             for eye in ("left", "right")
         },
         "table_IV": _beside(float(np.mean(t4)), 0.55),
+        # the paper says 8 touches to fit and 8 others to test; the authors' published code reports
+        # the residual on the touches it fitted (its test split is off, and would test on training
+        # touches if on): that figure beside the paper's too
+        "table_IV_in_sample": _beside(float(np.mean(t4_in)), 0.55) if t4_in else None,
         "table_V": {
             eye: _beside(doc["table_v"][eye]["l2"]["mean"], PAPER["table_v"][eye]["l2"][0]) for eye in ("left", "right")
         },

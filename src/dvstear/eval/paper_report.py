@@ -45,7 +45,8 @@ def write_html(out: Path, doc: dict[str, Any]) -> Path:
     )
     t4 = "".join(
         f"<tr><td>{key}</td><td>{_p(P['table_iv'][key.split('/')[0]][key.split('/')[1]])}</td>"
-        f"<td>{_f(v['rigid'])}</td><td>{_f(v['pose'])}</td></tr>"
+        f"<td>{_f(v['rigid'])}</td><td>{_f(v['pose'])}</td>"
+        f"<td>{_f(v['rigid_in_sample']) if v.get('rigid_in_sample', {}).get('n') else 'n/a'}</td></tr>"
         for key, v in sorted(doc["table_iv"].items())
     )
     t3 = "".join(
@@ -114,12 +115,21 @@ for the calibration behind it); the twin's in that metric and as an RMS beside i
 <h2>Table III: hand-eye on held-out motions</h2>
 <table><tr><th>eye</th><th>paper mm</th><th>twin mm</th><th>paper deg</th><th>twin deg</th></tr>{t3}</table>
 <h2>Table IV: API correction on held-out touches (mm)</h2>
-<table><tr><th>PSM / eye</th><th>paper</th><th>twin, rigid</th><th>twin, pose-dependent</th></tr>{t4}</table>
+<p>The paper fits 8 touches and tests on 8 others; the authors' published code reports the residual
+on the touches it fitted (its test split is switched off, and would test on fitted touches if on):
+the twin's rigid correction on its own fit touches in the last column.</p>
+<table><tr><th>PSM / eye</th><th>paper</th><th>twin, rigid</th><th>twin, pose-dependent</th>
+<th>twin, rigid on its fit touches</th></tr>{t4}</table>
 <h2>Table V: scene registration against an optical tracker</h2>
 <p>The tracker: {doc["table_v"]["tracker"]["noise_mm"]:.2f} mm /
 {doc["table_v"]["tracker"]["noise_deg"]:.2f} deg RMS noise, its rigid body's mount
 {doc["table_v"]["tracker"]["mount_error_mm"]:.1f} mm / {doc["table_v"]["tracker"]["mount_error_deg"]:.1f} deg
-per axis off the CAD's <code>track_T_s</code>.</p>
+off the CAD's <code>track_T_s</code> (as far as the paper's was: measured on its own tracker data). The task
+carried to {doc["table_v"]["n"]} poses {doc["table_v"]["distance_mm"]:.0f} mm in front of the still endoscope,
+turned by {doc["table_v"]["motions"]["turn_deg"]["mean"]:.1f} deg and shifted by
+{doc["table_v"]["motions"]["shift_mm"]["mean"]:.1f} mm on average from its first pose (the paper's:
+{doc["table_v"]["paper_motions"]["turn_deg_mean"]:.1f} deg, {doc["table_v"]["paper_motions"]["shift_mm_mean"]:.1f}
+mm at 358 mm).</p>
 <table><tr><th>eye</th><th></th><th>paper</th><th>twin</th></tr>{t5}</table>
 <h2>Temporal calibration</h2><p>video latency estimated {temporal["latency_ms"]:.1f} ms
 (the twin's mean {temporal["true_mean_ms"]:.1f} ms).</p>

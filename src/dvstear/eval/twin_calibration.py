@@ -441,6 +441,8 @@ def report_dict(report: TwinCalibrationReport) -> dict[str, Any]:
             f"{psm}/{eye}": {
                 "c_T_ck": r.c_T_ck.tolist(),
                 "heldout_mm": r.heldout_residual_mm.tolist(),
+                # on the touches it was fitted to: what the paper's code reports as Table IV
+                "fit_mm": r.fit_residual_mm.tolist(),
                 "uncorrected_mm": r.uncorrected_heldout_mm.tolist(),
                 "vs_truth_mm": report.api_vs_truth_mm[(psm, eye)],
                 **(
