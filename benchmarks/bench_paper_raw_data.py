@@ -32,6 +32,8 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
+from dvstear.eval.paper import table_v_trials
+
 #: the CAD's ``track_T_s`` in the paper's analysis (``NDI_T_ARUCO_RIGID_TRANSFORM``, m)
 CAD_TRACK_T_S = np.array(
     [[0.0, 0.0, -1.0, 0.0745744], [1.0, 0.0, 0.0, -0.05207], [0.0, -1.0, 0.0, -0.0485902], [0.0, 0.0, 0.0, 1.0]]
@@ -58,15 +60,10 @@ def load(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def metric(tracker: np.ndarray, seen: np.ndarray, track_T_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The paper's Table V: per trial after the first, |x|,|y|,|z| (mm) and the angle (deg)."""
-    inv = np.linalg.inv
-    d, ang = [], []
-    for k in range(1, len(tracker)):
-        a = inv(tracker[0] @ track_T_s) @ tracker[k] @ track_T_s
-        b = inv(seen[0]) @ seen[k]
-        d.append(np.abs(a[:3, 3] - b[:3, 3]) * 1e3)
-        ang.append(np.degrees(Rotation.from_matrix(a[:3, :3].T @ b[:3, :3]).magnitude()))
-    return np.array(d), np.array(ang)
+    """The paper's Table V (``dvstear.eval.paper.table_v_trials``, the twin's own): per trial after
+    the first, |x|,|y|,|z| (mm) and the angle (deg), the tracker's poses through ``track_T_s``."""
+    ax, _, ang = table_v_trials(list(seen), [T @ track_T_s for T in tracker])
+    return ax, ang
 
 
 def fit_mount(tracker: np.ndarray, seen: np.ndarray) -> np.ndarray:

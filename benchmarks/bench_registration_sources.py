@@ -3,8 +3,9 @@
 The paper's Table V (registration against a tracker, motion relative to a base pose) is 6.56 / 9.94
 mm and 2.84 / 7.40 deg, most of it its tracker's mount (``bench_paper_raw_data.py``: 2.5 / 6.7 mm and
 2.7 / 7.3 deg left once that is fitted); the twin's registration alone, every source on, about
-0.7 mm and 0.5 deg. This measures which camera-side source could make the difference: the twin renders the wire chaser alone (the arms hidden)
-from a base view and from views of the task turned in place (tilt up to ``--tilt`` deg about an
+0.7 mm and 0.5 deg. This measures which camera-side source could make the difference: the twin
+renders the wire chaser alone (the arms hidden) from a base view and from views of the task turned
+in place (tilt up to ``--tilt`` deg about an
 axis in the board's plane, a turn about its normal), one frame each, and registers each frame
 with Algorithm 1 (one eye, the task file) given one source alone:
 

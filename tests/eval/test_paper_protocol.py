@@ -89,16 +89,38 @@ def test_table_i_follows_the_papers_protocol_on_the_demos_recording(demo_quick):
 
 def test_table_v_moves_the_target_as_the_papers_tracker_data_shows():
     """The paper's Table V protocol as measured on its own tracker data: turns of 14.6 deg on
-    average (at most 38), shifts of 46.6 mm at 358 mm scaled to the twin's distance; the first
-    pose is the base."""
+    average (at most 38), shifts of 46.6 mm (at most 79.6) at 358 mm scaled to the twin's distance;
+    the first pose is the base."""
     rng = np.random.default_rng(0)
     motions = paper.table_v_motions(rng, 3001, 0.179)  # half the paper's distance
     assert np.allclose(motions[0], np.eye(4))
     turns = np.array([np.degrees(rotation_angle_between(np.eye(3), m[:3, :3])) for m in motions[1:]])
     shifts = np.array([np.linalg.norm(m[:3, 3]) for m in motions[1:]])
     assert turns.max() <= paper.TABLE_V_TURN_MAX_DEG + 1e-9
-    assert abs(turns.mean() - paper.TABLE_V_TURN_MEAN_DEG) < 1.0  # the clip at 38 deg costs about 0.3
-    assert abs(shifts.mean() - paper.TABLE_V_SHIFT_MEAN_M / 2) < 0.05 * paper.TABLE_V_SHIFT_MEAN_M / 2
+    assert shifts.max() <= paper.TABLE_V_SHIFT_MAX_M / 2 + 1e-12
+    assert abs(turns.mean() - paper.TABLE_V_TURN_MEAN_DEG) < 0.03 * paper.TABLE_V_TURN_MEAN_DEG
+    assert abs(shifts.mean() - paper.TABLE_V_SHIFT_MEAN_M / 2) < 0.03 * paper.TABLE_V_SHIFT_MEAN_M / 2
+
+
+def test_table_v_tracker_sees_the_motions_through_its_mount():
+    """The tracker's motions from the base pose (no noise): the true motions seen through the mount
+    error, ``built @ m @ inv(built)``; with the mount where the CAD says, the true motions."""
+    from dvstear.geometry.transforms import invert
+
+    rng = np.random.default_rng(4)
+    motions = paper.table_v_motions(rng, 6, 0.15)
+    lc_T_s0 = paper._random_pose(rng, 0.3, 0.15)
+    cad = np.eye(4)
+    cad[:3, 3] = paper.TRACKER_MOUNT_M
+    built = paper._random_pose(rng, paper.TRACKER_MOUNT_ERROR_RAD, paper.TRACKER_MOUNT_ERROR_M)
+    carried = [lc_T_s0 @ m for m in motions]
+    real = paper.tracker_readings(carried, invert(cad @ built), cad)
+    for m, r in zip(motions[1:], real[1:], strict=True):
+        assert np.allclose(invert(real[0]) @ r, built @ m @ invert(built), atol=1e-12)
+    exact = paper.tracker_readings(carried, invert(cad), cad)
+    errs = paper.table_v_errors(carried, exact)
+    assert errs["l2"]["mean"] < 1e-9 and errs["angle"]["mean"] < 1e-6 and errs["l2"]["n"] == 5
+    assert paper.table_v_errors(carried, real)["l2"]["mean"] > 1.0  # 22.8 mm off: millimetres
 
 
 @pytest.mark.slow

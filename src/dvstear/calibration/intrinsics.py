@@ -160,7 +160,8 @@ def tutorial_reprojection_error(per_view_rms_px: Sequence[float], points_per_vie
     """The "mean reprojection error" of OpenCV's calibration tutorial, which the paper's code prints
     (its Table II): per view, the L2 norm of all residuals divided by the number of points, then
     the mean over views. That is each view's RMS over the square root of its point count (RMS / 8
-    for the paper's 8 x 8 board), not an RMS: compare a calibration with the paper's in this metric."""
+    for the paper's 8 x 8 board), not an RMS: it shrinks with a bigger board, so compare RMS with
+    RMS (the paper's 0.027 px is 0.22 px RMS) and give this figure only beside the paper's."""
     if points_per_view < 1 or not len(per_view_rms_px):
         raise ValueError("need views and points")
     return float(np.mean(np.asarray(per_view_rms_px, dtype=np.float64)) / np.sqrt(points_per_view))

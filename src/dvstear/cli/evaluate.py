@@ -355,7 +355,11 @@ def run_paper_command(args: argparse.Namespace) -> int:
     print(doc["calibration_tables"])
     for eye in ("left", "right"):
         t5 = doc["table_v"][eye]
-        print(f"Table V {eye}: L2 {t5['l2']['mean']:.2f} mm, {t5['angle']['mean']:.2f} deg")
+        print(
+            f"Table V {eye}: L2 {t5['l2']['mean']:.2f} mm, {t5['angle']['mean']:.2f} deg over "
+            f"{t5['compared']} of {doc['table_v']['n'] - 1} motions; the registration alone "
+            f"{t5['registration_alone']['l2']['mean']:.2f} mm, {t5['registration_alone']['angle']['mean']:.2f} deg"
+        )
     for key, g in doc["ghosts"].items():
         print(
             f"ghosts {key}: PSM1 {g['tip_error_mm']['PSM1']['mean']:.2f} mm, "

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,6 +43,7 @@ from dvstear.geometry.transforms import invert, rotation_angle_between
 from dvstear.parallel import ExecutorConfig, Job, run_jobs
 from dvstear.playback.trajectory import GhostTrajectory, calibration_from_rig
 from dvstear.recording.reader import read_recording
+from dvstear.registration.scene import N_FRAME
 from dvstear.sim.endoscope import EndoscopeConfig
 from dvstear.sim.errors import ErrorModel
 from dvstear.sim.twin import DVRKTwin
@@ -96,9 +97,9 @@ TRACKER_MOUNT_M = (0.08, 0.0, -0.03)
 TRACKER_MOUNT_ERROR_M, TRACKER_MOUNT_ERROR_RAD = 0.0228, np.deg2rad(3.4)
 #: the paper's Table V motions, measured on the same data (the ten-frame sets, left and right):
 #: the target turned by 13.6 / 15.6 deg on average from its base pose (at most 37.8 / 36.0) and
-#: shifted by 46.2 / 47.1 mm, 351 / 365 mm from the endoscope
+#: shifted by 46.2 / 47.1 mm (at most 78.1 / 79.6), 351 / 365 mm from the endoscope
 TABLE_V_TURN_MEAN_DEG, TABLE_V_TURN_MAX_DEG = 14.6, 38.0
-TABLE_V_SHIFT_MEAN_M, TABLE_V_PAPER_DISTANCE_M = 0.0466, 0.358
+TABLE_V_SHIFT_MEAN_M, TABLE_V_SHIFT_MAX_M, TABLE_V_PAPER_DISTANCE_M = 0.0466, 0.0796, 0.358
 
 log = logging.getLogger(__name__)
 
@@ -289,40 +290,104 @@ def table_i(
     return out
 
 
+def _sized(rng: np.random.Generator, mean: float, top: float) -> float:
+    """A size in [0, ``top``] with mean ``mean``: ``top * u ** (1 / k)``, ``u`` uniform, whose mean
+    is ``top * k / (k + 1)`` (``k = mean / (top - mean)``: k < 1 favours small sizes, k > 1 large
+    ones). The paper's turns (k 0.62) and shifts (k 1.41) are of both kinds."""
+    k = mean / (top - mean)
+    return float(top * rng.uniform() ** (1.0 / k))
+
+
+def _random_pose(rng: np.random.Generator, angle_rad: float, shift_m: float) -> Array:
+    """A turn of ``angle_rad`` about an axis and a shift of ``shift_m`` in a direction, both uniform
+    on the sphere."""
+    from scipy.spatial.transform import Rotation
+
+    axis, direction = rng.normal(size=3), rng.normal(size=3)
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(angle_rad * axis / np.linalg.norm(axis)).as_matrix()
+    T[:3, 3] = shift_m * direction / np.linalg.norm(direction)
+    return T
+
+
 def table_v_motions(rng: np.random.Generator, n: int, distance_m: float) -> list[Array]:
     """The paper's Table V protocol: the target carried by hand in front of a still endoscope to
     ``n - 1`` poses after its base pose (``s0_T_sk``, the first the identity).
 
-    Drawn like the motions in the paper's own tracker data (``resources/validation/camToScene/
-    DecData`` of the authors' ExpertPlaybackApp, 28 trials per eye, measured by
-    ``benchmarks/bench_paper_raw_data.py``): a turn about an axis in any direction, its angle
-    half-normal with the paper's mean (:data:`TABLE_V_TURN_MEAN_DEG`, at most
-    :data:`TABLE_V_TURN_MAX_DEG`), and a shift in any direction whose mean is the paper's
-    (:data:`TABLE_V_SHIFT_MEAN_M` at its 351 mm) scaled to this view's ``distance_m``, so the
-    target moves as far across the image as the paper's did.
+    The sizes match the motions in the paper's own tracker data (``resources/validation/camToScene/
+    DecData`` of the authors' ExpertPlaybackApp, the ten-frame sets, 28 trials per eye, measured by
+    ``benchmarks/bench_paper_raw_data.py``) in their mean and their largest: a turn about an axis in
+    any direction, its angle with the paper's mean (:data:`TABLE_V_TURN_MEAN_DEG`) and never over
+    its largest (:data:`TABLE_V_TURN_MAX_DEG`; :func:`_sized`), and a shift in any direction
+    likewise (:data:`TABLE_V_SHIFT_MEAN_M`, :data:`TABLE_V_SHIFT_MAX_M` at the paper's
+    :data:`TABLE_V_PAPER_DISTANCE_M`), scaled to this view's ``distance_m`` so the target moves as
+    far across the image as the paper's did.
     """
-    from scipy.spatial.transform import Rotation
-
     scale = distance_m / TABLE_V_PAPER_DISTANCE_M
     out = [np.eye(4)]
     for _ in range(n - 1):
-        axis = rng.normal(size=3)
-        angle = min(abs(rng.normal(0.0, TABLE_V_TURN_MEAN_DEG / np.sqrt(2.0 / np.pi))), TABLE_V_TURN_MAX_DEG)
-        shift = rng.normal(size=3)
-        T = np.eye(4)
-        T[:3, :3] = Rotation.from_rotvec(np.radians(angle) * axis / np.linalg.norm(axis)).as_matrix()
-        T[:3, 3] = (
-            shift / np.linalg.norm(shift) * abs(rng.normal(0.0, TABLE_V_SHIFT_MEAN_M * scale * np.sqrt(np.pi / 2)))
-        )
-        out.append(T)
+        angle = np.radians(_sized(rng, TABLE_V_TURN_MEAN_DEG, TABLE_V_TURN_MAX_DEG))
+        shift = _sized(rng, TABLE_V_SHIFT_MEAN_M * scale, TABLE_V_SHIFT_MAX_M * scale)
+        out.append(_random_pose(rng, float(angle), shift))
     return out
 
 
-def _motion_stats(motions: list[Array]) -> dict[str, Any]:
+def _motion_stats(motions: Sequence[Array]) -> dict[str, Any]:
     """The sizes of the motions from the base pose: turn (deg) and shift (mm)."""
-    turn = [float(np.degrees(rotation_angle_between(np.eye(3), m[:3, :3]))) for m in motions[1:]]
-    shift = [float(np.linalg.norm(m[:3, 3]) * 1e3) for m in motions[1:]]
+    turn = [float(np.degrees(rotation_angle_between(np.eye(3), m[:3, :3]))) for m in motions]
+    shift = [float(np.linalg.norm(m[:3, 3]) * 1e3) for m in motions]
     return {"turn_deg": _ms(turn), "shift_mm": _ms(shift)}
+
+
+def tracker_readings(
+    lc_T_s: Sequence[Array],
+    s_T_track: Array,
+    track_T_s_cad: Array,
+    rng: np.random.Generator | None = None,
+    noise_m: float = TRACKER_NOISE_M,
+    noise_rad: float = TRACKER_NOISE_RAD,
+) -> list[Array]:
+    """What the paper's comparison takes from the tracker at each pose of the target: the rigid
+    body's pose (``NDI_T_track``, its noise RMS in position and orientation when ``rng`` is given),
+    then the CAD's ``track_T_s``. The tracker's frame is the left camera's (both still: a motion
+    relative to the base pose does not see it)."""
+    from scipy.spatial.transform import Rotation
+
+    out = []
+    for T in lc_T_s:
+        nd_T_track = T @ s_T_track
+        if rng is not None:
+            nd_T_track[:3, 3] += rng.normal(0.0, noise_m / np.sqrt(3), 3)
+            nd_T_track[:3, :3] = (
+                Rotation.from_rotvec(rng.normal(0.0, noise_rad / np.sqrt(3), 3)).as_matrix() @ nd_T_track[:3, :3]
+            )
+        out.append(nd_T_track @ track_T_s_cad)
+    return out
+
+
+def table_v_trials(seen: Sequence[Array], reference: Sequence[Array]) -> tuple[Array, Array, Array]:
+    """The paper's Table V metric per pose after the first: each pose's motion from the first
+    (``inv(T_0) @ T_k``) as registered against as the reference saw it. Returns |x|, |y|, |z| of
+    the translation's difference (mm, the target's frame; shape (n - 1, 3)), its L2 and the angle
+    between the rotations (deg)."""
+    axes, ang = [], []
+    for k in range(1, len(seen)):
+        a = invert(seen[0]) @ seen[k]
+        b = invert(reference[0]) @ reference[k]
+        axes.append(np.abs(a[:3, 3] - b[:3, 3]) * 1e3)
+        ang.append(float(np.degrees(rotation_angle_between(a[:3, :3], b[:3, :3]))))
+    ax = np.asarray(axes, dtype=np.float64).reshape(-1, 3)
+    return ax, np.linalg.norm(ax, axis=1), np.asarray(ang, dtype=np.float64)
+
+
+def table_v_errors(seen: Sequence[Array], reference: Sequence[Array]) -> dict[str, Any]:
+    """:func:`table_v_trials`' figures as the table gives them (mean, std, n)."""
+    ax, l2, ang = table_v_trials(seen, reference)
+    return {"x": _ms(ax[:, 0]), "y": _ms(ax[:, 1]), "z": _ms(ax[:, 2]), "l2": _ms(l2), "angle": _ms(ang)}
+
+
+#: fewer compared poses than this for an eye and Table V is not reported (a protocol of 29)
+TABLE_V_MIN_POSES = 5
 
 
 def table_v(
@@ -332,18 +397,23 @@ def table_v(
     errors: str,
     resolution: tuple[int, int],
     n: int = 29,
-    frames_per_pose: int = 3,
+    frames_per_pose: int = N_FRAME,
+    mount_error: bool = True,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Scene registration against a simulated optical tracker, as the paper's Table V: the task
     carried to ``n`` poses in front of the still endoscope (:func:`table_v_motions`), each pose
-    registered by Algorithm 1 on each eye alone (the rig's intrinsics, ``frames_per_pose``
-    frames), its motion from the first pose against the tracker's."""
-    from scipy.spatial.transform import Rotation
+    registered by Algorithm 1 on each eye alone (the rig's intrinsics, ``frames_per_pose`` frames,
+    the paper's ten by default), its motion from the first pose against the tracker's.
 
+    ``mount_error`` False: the tracker's rigid body exactly where the CAD says (the registration's
+    share alone). Each eye also gets ``registration_alone``: its motions against the true ones.
+    A pose an eye does not register is left out of that eye's figures (``compared`` says how many
+    were kept, ``motions`` their sizes).
+    """
     from dvstear.camera.model import for_video
     from dvstear.registration.aruco import MarkerDetector, RegistrationError
-    from dvstear.registration.scene import register_scene
+    from dvstear.registration.scene import N_DETECT, register_scene
     from dvstear.sim.render import EndoscopeRenderer
 
     twin = DVRKTwin(
@@ -355,84 +425,63 @@ def table_v(
     )
     truth = twin.evaluation()
     lc_T_s0 = truth.lc_T_s(twin.epoch_ns)
-    motions = table_v_motions(np.random.default_rng([seed, 37]), n, float(np.linalg.norm(lc_T_s0[:3, 3])))
+    distance_m = float(np.linalg.norm(lc_T_s0[:3, 3]))
+    motions = table_v_motions(np.random.default_rng([seed, 37]), n, distance_m)
     noise = np.random.default_rng([seed, 41])
     # the tracker's rigid body on the target, where the CAD says (track_T_s) and where it is: off
     # by the paper's measured mount error, in a direction of this session's draw
     track_T_s_cad = np.eye(4)
     track_T_s_cad[:3, 3] = TRACKER_MOUNT_M
-    built = np.eye(4)
-    axis, shift = noise.normal(size=3), noise.normal(size=3)
-    built[:3, :3] = Rotation.from_rotvec(TRACKER_MOUNT_ERROR_RAD * axis / np.linalg.norm(axis)).as_matrix()
-    built[:3, 3] = TRACKER_MOUNT_ERROR_M * shift / np.linalg.norm(shift)
-    s_T_track_true = invert(track_T_s_cad @ built)
+    built = _random_pose(noise, TRACKER_MOUNT_ERROR_RAD, TRACKER_MOUNT_ERROR_M) if mount_error else np.eye(4)
+    carried = [lc_T_s0 @ m for m in motions]
+    real = tracker_readings(carried, invert(track_T_s_cad @ built), track_T_s_cad, noise)
     cams = for_video((rig.camera("left"), rig.camera("right")), resolution)
     detector = MarkerDetector(twin.task.aruco_dictionary)
     renderer = EndoscopeRenderer(twin)
     seen: dict[str, list[Array | None]] = {"left": [], "right": []}
-    real = []
     try:
-        for k, s0_T_sk in enumerate(motions):
+        for k, lc_T_s in enumerate(carried):
             if progress:
                 progress(f"  table V: pose {k + 1}/{n}")
-            lc_T_s = lc_T_s0 @ s0_T_sk
-            frames = [
-                renderer.render_task_at(lc_T_s, frame_index=k * frames_per_pose + f) for f in range(frames_per_pose)
-            ]
+            frames = [renderer.render_task_at(lc_T_s, k * frames_per_pose + f) for f in range(frames_per_pose)]
             for i, eye in enumerate(("left", "right")):
                 try:
                     dets = [detector.detect(fr[i]) for fr in frames]
-                    seen[eye].append(register_scene(dets, twin.task, cams[i], n_detect=min(4, len(dets) * 4)).c_T_s)
+                    seen[eye].append(register_scene(dets, twin.task, cams[i], n_detect=N_DETECT).c_T_s)
                 except RegistrationError as exc:
-                    log.warning("table V: no %s registration at pose %d (%s)", eye, k, exc)
+                    log.warning("table V: no %s registration at pose %d of %d (%s)", eye, k + 1, n, exc)
                     seen[eye].append(None)
-            # what the tracker reports: its rigid body (noisy, RMS position and orientation), then
-            # the CAD's track_T_s (the paper's NDI_T_track @ track_T_s); the tracker's frame is the
-            # left camera's (both still: a motion relative to the base pose does not see it)
-            nd_T_track = lc_T_s @ s_T_track_true
-            nd_T_track[:3, 3] += noise.normal(0.0, TRACKER_NOISE_M / np.sqrt(3), 3)
-            nd_T_track[:3, :3] = (
-                Rotation.from_rotvec(noise.normal(0.0, TRACKER_NOISE_RAD / np.sqrt(3), 3)).as_matrix()
-                @ nd_T_track[:3, :3]
-            )
-            real.append(nd_T_track @ track_T_s_cad)
     finally:
         renderer.release()
     out: dict[str, Any] = {
         "n": n,
-        "motions": _motion_stats(motions),
-        "paper_motions": {"turn_deg_mean": TABLE_V_TURN_MEAN_DEG, "shift_mm_mean": TABLE_V_SHIFT_MEAN_M * 1e3},
-        "distance_mm": float(np.linalg.norm(lc_T_s0[:3, 3]) * 1e3),
+        "frames_per_pose": frames_per_pose,
+        "paper_motions": {
+            "turn_deg_mean": TABLE_V_TURN_MEAN_DEG,
+            "shift_mm_mean": TABLE_V_SHIFT_MEAN_M * 1e3,
+            "distance_mm": TABLE_V_PAPER_DISTANCE_M * 1e3,
+        },
+        "distance_mm": distance_m * 1e3,
         "tracker": {
             "noise_mm": TRACKER_NOISE_M * 1e3,
             "noise_deg": float(np.degrees(TRACKER_NOISE_RAD)),
-            "mount_error_mm": TRACKER_MOUNT_ERROR_M * 1e3,
-            "mount_error_deg": float(np.degrees(TRACKER_MOUNT_ERROR_RAD)),
+            "mount_error_mm": TRACKER_MOUNT_ERROR_M * 1e3 if mount_error else 0.0,
+            "mount_error_deg": float(np.degrees(TRACKER_MOUNT_ERROR_RAD)) if mount_error else 0.0,
         },
     }
     for eye in ("left", "right"):
-        est = seen[eye]
-        if est[0] is None or sum(e is not None for e in est) < 3:
-            raise DvstearError(f"table V: the {eye} eye registered {sum(e is not None for e in est)} of {n} poses")
-        axes, l2, ang = [], [], []
-        for k in range(1, n):
-            e_k = est[k]
-            if e_k is None:
-                continue
-            a = invert(est[0]) @ e_k  # the task's motion relative to the base pose, as registered
-            b = invert(real[0]) @ real[k]  # and as the tracker saw it
-            d = np.abs(a[:3, 3] - b[:3, 3]) * 1e3
-            axes.append(d)
-            l2.append(float(np.linalg.norm(d)))
-            ang.append(float(np.degrees(rotation_angle_between(a[:3, :3], b[:3, :3]))))
-        ax = np.asarray(axes)
+        kept = [k for k, e in enumerate(seen[eye]) if e is not None]
+        if not kept or kept[0] != 0 or len(kept) - 1 < TABLE_V_MIN_POSES:
+            raise DvstearError(
+                f"table V: the {eye} eye registered {len(kept)} of {n} poses"
+                + ("" if kept and kept[0] == 0 else " (not the base pose)")
+            )
+        est = [e for e in seen[eye] if e is not None]
         out[eye] = {
-            "x": _ms(ax[:, 0]),
-            "y": _ms(ax[:, 1]),
-            "z": _ms(ax[:, 2]),
-            "l2": _ms(l2),
-            "angle": _ms(ang),
-            "registered": int(sum(e is not None for e in est)),
+            **table_v_errors(est, [real[k] for k in kept]),
+            "registration_alone": table_v_errors(est, [carried[k] for k in kept]),
+            "compared": len(kept) - 1,
+            "motions": _motion_stats([motions[k] for k in kept[1:]]),
         }
     return out
 
@@ -495,7 +544,10 @@ def paper_table_i(out: str, quick: bool, upstream: dict[str, Any]) -> dict[str, 
 def paper_table_v(
     out: str, setup: str, seed: int, errors: str, quick: bool, upstream: dict[str, Any]
 ) -> dict[str, Any]:
-    return table_v(Rig(Path(out) / "rig"), setup, seed, errors, _resolution(quick), n=8 if quick else 29)
+    return table_v(
+        Rig(Path(out) / "rig"), setup, seed, errors, _resolution(quick), n=8 if quick else 29,
+        frames_per_pose=3 if quick else N_FRAME,
+    )  # fmt: skip
 
 
 def paper_ghosts(

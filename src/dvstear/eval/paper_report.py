@@ -55,6 +55,7 @@ def write_html(out: Path, doc: dict[str, Any]) -> Path:
         for eye in ("left", "right")
     )
     tut = doc.get("table_ii_tutorial_metric") or {}
+    tv_l, tv_p = doc["table_v"]["left"], doc["table_v"]["paper_motions"]
     t2 = "".join(
         f"<tr><td>{eye}</td><td>{_p(P['table_ii'][eye])}</td><td>{_num(tut.get(eye))}</td>"
         f"<td>{doc['table_ii'][eye]:.3f}</td></tr>"
@@ -125,11 +126,16 @@ the twin's rigid correction on its own fit touches in the last column.</p>
 {doc["table_v"]["tracker"]["noise_deg"]:.2f} deg RMS noise, its rigid body's mount
 {doc["table_v"]["tracker"]["mount_error_mm"]:.1f} mm / {doc["table_v"]["tracker"]["mount_error_deg"]:.1f} deg
 off the CAD's <code>track_T_s</code> (as far as the paper's was: measured on its own tracker data). The task
-carried to {doc["table_v"]["n"]} poses {doc["table_v"]["distance_mm"]:.0f} mm in front of the still endoscope,
-turned by {doc["table_v"]["motions"]["turn_deg"]["mean"]:.1f} deg and shifted by
-{doc["table_v"]["motions"]["shift_mm"]["mean"]:.1f} mm on average from its first pose (the paper's:
-{doc["table_v"]["paper_motions"]["turn_deg_mean"]:.1f} deg, {doc["table_v"]["paper_motions"]["shift_mm_mean"]:.1f}
-mm at 358 mm).</p>
+carried to {doc["table_v"]["n"]} poses {doc["table_v"]["distance_mm"]:.0f} mm in front of the still endoscope
+({doc["table_v"]["frames_per_pose"]} frames each), turned by {tv_l["motions"]["turn_deg"]["mean"]:.1f} deg and
+shifted by {tv_l["motions"]["shift_mm"]["mean"]:.1f} mm on average from its first pose (the paper's:
+{tv_p["turn_deg_mean"]:.1f} deg, {tv_p["shift_mm_mean"]:.1f} mm at {tv_p["distance_mm"]:.0f} mm). Compared poses:
+left {tv_l["compared"]}, right {doc["table_v"]["right"]["compared"]} of {doc["table_v"]["n"] - 1}. The
+registration alone, against the true motions: left {tv_l["registration_alone"]["l2"]["mean"]:.2f} mm /
+{tv_l["registration_alone"]["angle"]["mean"]:.2f} deg, right
+{doc["table_v"]["right"]["registration_alone"]["l2"]["mean"]:.2f} mm /
+{doc["table_v"]["right"]["registration_alone"]["angle"]["mean"]:.2f} deg (the paper's, once its tracker's mount
+is fitted on its own data: 2.47 / 6.65 mm, 2.69 / 7.34 deg).</p>
 <table><tr><th>eye</th><th></th><th>paper</th><th>twin</th></tr>{t5}</table>
 <h2>Temporal calibration</h2><p>video latency estimated {temporal["latency_ms"]:.1f} ms
 (the twin's mean {temporal["true_mean_ms"]:.1f} ms).</p>

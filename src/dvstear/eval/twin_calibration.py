@@ -81,7 +81,8 @@ class TwinCalibrationReport:
     true_latency_ms: float = 0.0
     #: the marker survey from the hand-eye views, against the task as the twin built it
     survey: dict[str, Any] | None = None
-    #: the checkerboard's corners (each kept view has all of them)
+    #: the checkerboard's inner corners (each kept view has all of them; the twin's board is a
+    #: checkerboard, whose ``columns x rows`` count corners)
     board_corners: int = 0
 
     def tables(self) -> str:
@@ -417,7 +418,7 @@ def report_dict(report: TwinCalibrationReport) -> dict[str, Any]:
                 "tutorial_error_px": (
                     tutorial_reprojection_error(list(r.per_view_rms_px.values()), report.board_corners)
                     if report.board_corners
-                    else float("nan")
+                    else None
                 ),
                 "K": r.camera.K.tolist(),
                 "dist": r.camera.D.tolist(),

@@ -411,6 +411,15 @@ class EndoscopeRenderer:
             masks.append(mask.astype(bool))
         return masks[0], masks[1]
 
+    def _stereo(self, lc_T_x: Array, background: tuple[float, ...], only: list[str], frame_index: int) -> tuple[U8, U8]:
+        """Both eyes' images of the ``only`` objects, drawn as if the cart frame stood at ``lc_T_x``
+        from the left camera (the right eye through the twin's true stereo rig)."""
+        out = []
+        for eye, c_T_lc in zip(self.eyes, (np.eye(4), self.twin.endoscope.rc_T_lc()), strict=True):
+            img = self._view(eye, c_T_lc @ lc_T_x, background, only=only)
+            out.append(eye.finish(img, frame_index))
+        return out[0], out[1]
+
     def render_target(
         self, lc_T_target: Array, texture: U8, size_m: tuple[float, float], frame_index: int = 0
     ) -> tuple[U8, U8]:
@@ -426,29 +435,21 @@ class EndoscopeRenderer:
         edge = min(size_m) / 16.0
         self._add(name, quad(*size_m), color=(1, 1, 1), texture_rgb=texture, specular=0.05, edge_m=edge)
         try:
-            out = []
-            lc_T_rc = self.stereo.lc_T_rc
-            for eye, c_T_lc in zip(self.eyes, (np.eye(4), invert(lc_T_rc)), strict=True):
-                eye.scene.set_pose(name, np.eye(4))
-                img = self._view(eye, c_T_lc @ lc_T_target, (0.25, 0.25, 0.25), only=[name])
-                out.append(eye.finish(img, frame_index))
+            self._pose(name, np.eye(4))
+            return self._stereo(lc_T_target, (0.25, 0.25, 0.25), [name], frame_index)
         finally:
             for eye in self.eyes:
                 eye.scene.remove(name)
-        return out[0], out[1]
 
     def render_task_at(self, lc_T_s: Array, frame_index: int = 0) -> tuple[U8, U8]:
-        """Stereo view of the task alone (its board, parts and markers; no instrument, no object)
-        as if it stood at ``lc_T_s`` from the left camera: a task carried by hand in front of a
-        still endoscope, as the paper's tracker validation (Table V) moves its target."""
-        shown = [n for n in self.eyes[0].scene._objects if not n.startswith(("PSM", "object/", "held/"))]
-        cart_T_s = self.cart_T_s
-        out = []
-        lc_T_rc = self.stereo.lc_T_rc
-        for eye, c_T_lc in zip(self.eyes, (np.eye(4), invert(lc_T_rc)), strict=True):
-            img = self._view(eye, c_T_lc @ lc_T_s @ invert(cart_T_s), (0.02, 0.02, 0.02), only=shown)
-            out.append(eye.finish(img, frame_index))
-        return out[0], out[1]
+        """Stereo view of the task alone (its parts, wire and markers; not the table under it, no
+        instrument, no object) as if it stood at ``lc_T_s`` from the left camera: a task carried by
+        hand in front of a still endoscope, as the paper's tracker validation (Table V) moves its
+        target."""
+        shown = [
+            n for n in self.eyes[0].scene._objects if n != "table" and not n.startswith(("PSM", "object/", "held/"))
+        ]
+        return self._stereo(lc_T_s @ invert(self.cart_T_s), (0.02, 0.02, 0.02), shown, frame_index)
 
     def release(self) -> None:
         for eye in self.eyes:
