@@ -18,8 +18,8 @@ def _num(v: float | None) -> str:
     return "n/a" if v is None or not np.isfinite(v) else f"{v:.4f}"
 
 
-def _p(t: tuple[float, float]) -> str:
-    return f"{t[0]:.2f} &plusmn; {t[1]:.2f}"
+def _p(t: tuple[float, float], digits: int = 2) -> str:
+    return f"{t[0]:.{digits}f} &plusmn; {t[1]:.{digits}f}"
 
 
 def write_html(out: Path, doc: dict[str, Any]) -> Path:
@@ -57,7 +57,7 @@ def write_html(out: Path, doc: dict[str, Any]) -> Path:
     tut = doc.get("table_ii_tutorial_metric") or {}
     tv_l, tv_p = doc["table_v"]["left"], doc["table_v"]["paper_motions"]
     t2 = "".join(
-        f"<tr><td>{eye}</td><td>{_p(P['table_ii'][eye])}</td><td>{_num(tut.get(eye))}</td>"
+        f"<tr><td>{eye}</td><td>{_p(P['table_ii'][eye], 3)}</td><td>{_num(tut.get(eye))}</td>"
         f"<td>{doc['table_ii'][eye]:.3f}</td></tr>"
         for eye in ("left", "right")
     )
