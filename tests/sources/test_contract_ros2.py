@@ -32,6 +32,15 @@ def test_conversions_of_either_ros_version():
     bgr = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
     img = Ns(encoding="bgr8", height=2, width=3, step=9, data=bgr.tobytes())
     np.testing.assert_array_equal(image_to_rgb(img), bgr[..., ::-1])
+    # an rgb8 image comes back writable: the ghosts and cues are drawn on it (OpenCV 5 refuses a
+    # read-only array), and drawing on it leaves the message alone
+    raw = bgr.tobytes()
+    rgb = image_to_rgb(Ns(encoding="rgb8", height=2, width=3, step=9, data=raw))
+    assert rgb.flags.writeable
+    import cv2
+
+    cv2.rectangle(rgb, (0, 0), (1, 1), (255, 255, 255), -1)
+    assert raw == bgr.tobytes()
     from dvstear.sources.base import SourceError
 
     with pytest.raises(SourceError, match="truncated"):

@@ -164,7 +164,9 @@ class Player:
         cart_T_ecm = self.ecm.at(frame.stamp_ns - self.video_latency_ns)
         if cart_T_ecm is None:
             self.stats.without_ecm += 1
-            out = (frame.left, frame.right)
+            # shown as it came; a copy where the source still needs its images (or lent them
+            # read-only): the frame hook and the outputs may draw on what is shown
+            out = (frame.left, frame.right) if frame.owned else (frame.left.copy(), frame.right.copy())
         else:
             t0 = time.perf_counter()
             if self.compositor.tracker is not None:  # the markers, read before anything is drawn

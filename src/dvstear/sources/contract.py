@@ -174,7 +174,7 @@ def image_to_rgb(msg: Any) -> NDArray[np.uint8]:
     from dvstear.sources.base import SourceError
 
     if hasattr(msg, "format") and not hasattr(msg, "encoding"):  # CompressedImage
-        buf = np.frombuffer(bytes(msg.data), np.uint8)
+        buf = np.frombuffer(bytearray(msg.data), np.uint8)
         bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR)
         if bgr is None:
             raise SourceError(f"cannot decode a compressed image ({msg.format})")
@@ -184,7 +184,9 @@ def image_to_rgb(msg: Any) -> NDArray[np.uint8]:
     if ch is None:
         raise SourceError(f"unsupported image encoding {msg.encoding!r} (rgb8, bgr8, rgba8, bgra8, mono8)")
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
-    data = np.frombuffer(bytes(msg.data), np.uint8)
+    # a bytearray, not bytes: the image comes back writable (ghosts and cues are drawn on it;
+    # OpenCV 5 refuses to draw on a read-only array), with the one copy bytes() made anyway
+    data = np.frombuffer(bytearray(msg.data), np.uint8)
     if data.size < h * step or step < w * ch:
         raise SourceError(f"truncated image: {data.size} bytes for {w}x{h} {enc} with step {step}")
     img = data[: h * step].reshape(h, step)[:, : w * ch].reshape(h, w, ch)
