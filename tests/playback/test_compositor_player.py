@@ -174,3 +174,34 @@ def test_a_ghost_out_of_reach_is_drawn_in_the_warning_colour(scene):
         assert warned > calm + 40.0, (warned, calm)
     finally:
         comp.release()
+
+
+def test_a_frame_shown_without_ghosts_is_drawn_on_as_a_copy_when_the_source_keeps_it(scene):
+    """Before the first ECM pose a frame is shown as it came: the frame hook may draw on what is
+    shown (the follow cues), but a source that keeps its images (or lent them read-only, as a ROS
+    message's buffer) keeps them untouched."""
+    import cv2
+
+    from dvstear.sources.base import StereoFrame
+
+    twin, _truth, traj, cal = scene
+    clock = ManualClock(twin.epoch_ns)
+    drawn = []
+
+    def hook(frame, rec_ns, shown):
+        for img in shown:
+            cv2.rectangle(img, (0, 0), (9, 9), (255, 0, 0), -1)
+        drawn.append(shown)
+
+    with SimRobotSource(twin, clock=clock) as robot, SimVideoSource(twin, clock=clock, rate_hz=10) as video:
+        comp = Compositor(traj, cal, video.cameras)
+        player = Player(video, robot, comp, PlaybackClock(traj.start_ns, traj.end_ns), [], on_frame=hook)
+        left = np.full((360, 640, 3), 7, np.uint8)
+        right = left.copy()
+        left.flags.writeable = right.flags.writeable = False
+        frame = StereoFrame(twin.epoch_ns - 10**9, left, right, *video.cameras)  # before any ECM pose
+        out = player.process(frame)
+        player.close()
+        comp.release()
+    assert player.stats.without_ecm == 1 and drawn
+    assert (out[0][:10, :10] == (255, 0, 0)).all() and (left == 7).all() and (right == 7).all()
